@@ -1,0 +1,3 @@
+from mislab.cli import main
+
+raise SystemExit(main())
