@@ -1,0 +1,517 @@
+"""Exact MIS theory on an interval by composite Gauss-Legendre quadrature (paper Sec. 3-6, App. B-D).
+
+Everything here is deterministic and float64. A problem is an integrand ``f`` (a callable on
+float64 tensors), N one-dimensional techniques (:mod:`mislab.techniques.oned`, densities in
+1/length) and the per-iteration sample counts ``n_1..n_N`` (``M = sum n_i``).
+
+Two layers:
+
+1. Tensor functions that work on *any* quadrature rule ``(nodes [Q], quadrature_weights [Q])``
+   given the integrand values ``f_values [Q]`` and the technique densities ``pdf_values [Q, N]``
+   at the nodes: :func:`technique_matrix` (Eq. 10), :func:`contribution_vector` (Eq. 11),
+   :func:`optimal_alpha` (Eq. 12), :func:`weighted_contributions` (``w_i(x) f(x)`` of every
+   strategy, Eq. 5 / 13 / Veach's maximum and cutoff), :func:`mis_variance` (Eq. 7),
+   :func:`optimal_variance`, :func:`balance_minus_control_variance` (Eq. 18 with Eq. 37),
+   :func:`single_technique_variance` (the best-technique heuristic), :func:`veach_bound` (Eq. 6),
+   :func:`one_sample_variance` (Eq. 4). A product of intervals would only need a tensor-product
+   rule for ``nodes``; that is not built here (the 1-D lab does not need it).
+2. :class:`IntervalProblem`, which builds the quadrature on ``[low, high]`` with panel boundaries
+   at the union of the techniques' and the integrand's breakpoints and exposes the same
+   quantities as methods, plus :meth:`IntervalProblem.summary` (the ``theory`` block of a
+   1-D lab ``metrics.json``).
+
+Variances are those of ONE iteration of the multi-sample estimator (Eq. 1) with ``n_i``
+samples per technique; K independent iterations averaged have variance ``V / K``.
+
+Degenerate but legal inputs get finite, documented answers: points where every pdf is 0 add
+nothing to ``A`` or ``b`` (0/0 := 0); a singular ``A`` (a technique with pdf 0 everywhere, or a
+technique that is a mixture of others, App. C) is solved in the minimum-norm least-squares sense;
+``f = 0`` gives ``alpha = 0`` and zero variances. A strategy that violates unbiasedness (a weight
+on a technique whose pdf is 0 where ``w f != 0``; a single technique that does not cover ``f``)
+has variance ``inf``, reported as such.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from mislab.techniques.oned import Technique1D
+
+__all__ = [
+    "gauss_legendre_rule",
+    "technique_matrix",
+    "contribution_vector",
+    "optimal_alpha",
+    "weighted_contributions",
+    "mis_variance",
+    "optimal_variance",
+    "balance_minus_control_variance",
+    "single_technique_variance",
+    "veach_bound",
+    "one_sample_variance",
+    "IntervalProblem",
+    "STRATEGIES",
+]
+
+STRATEGIES = ("balance", "power", "maximum", "cutoff", "technique", "optimal")
+
+
+# ----------------------------------------------------------------------------------------------
+# quadrature
+# ----------------------------------------------------------------------------------------------
+def gauss_legendre_rule(low: float, high: float, breakpoints: Sequence[float] | Tensor = (),
+                        order: int = 24, panels: int = 16) -> tuple[Tensor, Tensor]:
+    """Composite Gauss-Legendre rule on ``[low, high]``.
+
+    The interval is cut at every breakpoint inside it; each piece is split into ``panels``
+    equal panels carrying an ``order``-point Gauss-Legendre rule (exact for polynomials of
+    degree ``2 order - 1`` on each panel). Returns ``nodes [Q]`` and ``quadrature_weights [Q]``
+    (float64, length units), ``Q = order * panels * pieces``.
+    """
+    if not (math.isfinite(low) and math.isfinite(high) and high > low):
+        raise ValueError(f"low/high: need finite low < high, got low={low}, high={high}")
+    if int(order) < 1:
+        raise ValueError(f"order: must be a positive integer, got {order}")
+    if int(panels) < 1:
+        raise ValueError(f"panels: must be a positive integer, got {panels}")
+    cuts = torch.as_tensor(breakpoints, dtype=torch.float64).reshape(-1)
+    cuts = cuts[(cuts > low) & (cuts < high)]
+    edges = torch.unique(torch.cat([torch.tensor([low, high], dtype=torch.float64), cuts]))
+    # subdivide each piece into `panels` panels
+    fractions = torch.linspace(0.0, 1.0, int(panels) + 1, dtype=torch.float64)
+    left, right = edges[:-1, None], edges[1:, None]
+    panel_edges = (left + (right - left) * fractions).reshape(-1)
+    panel_edges = torch.unique(panel_edges)
+    x_ref, w_ref = np.polynomial.legendre.leggauss(int(order))
+    x_ref = torch.from_numpy(x_ref)
+    w_ref = torch.from_numpy(w_ref)
+    a, b = panel_edges[:-1, None], panel_edges[1:, None]
+    half = 0.5 * (b - a)
+    nodes = (0.5 * (a + b) + half * x_ref).reshape(-1)
+    weights = (half * w_ref).reshape(-1)
+    return nodes, weights
+
+
+# ----------------------------------------------------------------------------------------------
+# tensor-level theory
+# ----------------------------------------------------------------------------------------------
+def _counts_tensor(counts: Sequence[int] | Tensor, n_techniques: int) -> Tensor:
+    counts_t = torch.as_tensor(counts, dtype=torch.float64).reshape(-1)
+    if counts_t.numel() != n_techniques:
+        raise ValueError(f"counts: expected {n_techniques} sample counts (one per technique), got {counts_t.numel()}")
+    if not bool((counts_t >= 1).all()) or not bool((counts_t == counts_t.round()).all()):
+        raise ValueError(f"counts: must be positive integers, got {counts_t.tolist()}")
+    return counts_t
+
+
+def _check_rule(pdf_values: Tensor, quadrature_weights: Tensor) -> None:
+    if pdf_values.dim() != 2:
+        raise ValueError(f"pdf_values: expected shape [Q, N], got {tuple(pdf_values.shape)}")
+    if quadrature_weights.shape != pdf_values.shape[:1]:
+        raise ValueError(f"quadrature_weights: expected shape [{pdf_values.shape[0]}], got {tuple(quadrature_weights.shape)}")
+    if bool((pdf_values < 0).any()):
+        raise ValueError("pdf_values: densities must be non-negative")
+
+
+def _safe_inverse(values: Tensor) -> Tensor:
+    """1/values where values > 0, else 0 (the 0/0 := 0 convention)."""
+    return torch.where(values > 0, 1.0 / torch.where(values > 0, values, 1.0), torch.zeros((), dtype=values.dtype))
+
+
+def mixture_density(pdf_values: Tensor, counts: Sequence[int] | Tensor) -> Tensor:
+    """``S(x) = sum_j n_j p_j(x)``: [Q] from pdf_values [Q, N] (the balance-heuristic denominator)."""
+    counts_t = _counts_tensor(counts, pdf_values.shape[-1]).to(pdf_values.dtype)
+    return pdf_values @ counts_t
+
+
+def technique_matrix(pdf_values: Tensor, counts: Sequence[int] | Tensor, quadrature_weights: Tensor) -> Tensor:
+    """Technique matrix A (Eq. 10): ``a_ik = int p_i p_k / sum_j n_j p_j dx``.
+
+    pdf_values: [Q, N] densities at the nodes; quadrature_weights: [Q]. Returns [N, N] (float64,
+    symmetric, units 1/length).
+    """
+    pdf_values = pdf_values.double()
+    quadrature_weights = quadrature_weights.double()
+    _check_rule(pdf_values, quadrature_weights)
+    scale = quadrature_weights * _safe_inverse(mixture_density(pdf_values, counts))   # [Q]
+    matrix = pdf_values.T @ (pdf_values * scale[:, None])
+    return 0.5 * (matrix + matrix.T)
+
+
+def contribution_vector(f_values: Tensor, pdf_values: Tensor, counts: Sequence[int] | Tensor,
+                        quadrature_weights: Tensor) -> Tensor:
+    """Contribution vector b (Eq. 11): ``b_i = int f p_i / sum_j n_j p_j dx``.
+
+    f_values: [Q] or [Q, C]; pdf_values: [Q, N]. Returns [N] or [N, C]; ``counts . b = F``
+    wherever the techniques cover f.
+    """
+    pdf_values = pdf_values.double()
+    f_values = f_values.double()
+    _check_rule(pdf_values, quadrature_weights)
+    if f_values.shape[0] != pdf_values.shape[0] or f_values.dim() > 2:
+        raise ValueError(f"f_values: expected shape [Q] or [Q, C] with Q={pdf_values.shape[0]}, got {tuple(f_values.shape)}")
+    scale = quadrature_weights.double() * _safe_inverse(mixture_density(pdf_values, counts))
+    weighted = pdf_values * scale[:, None]                                                # [Q, N]
+    return weighted.T @ f_values
+
+
+def optimal_alpha(matrix: Tensor, vector: Tensor, rcond: float = 1e-12) -> Tensor:
+    """Solve ``A alpha = b`` (Eq. 12) in the minimum-norm least-squares sense.
+
+    matrix: [N, N] technique matrix; vector: [N] or [N, C]. Singular values below
+    ``rcond * s_max`` are treated as zero (SVD-based ``gelsd``), so a singular but consistent
+    system (App. C) gets its minimum-norm solution and ``A = 0`` gives ``alpha = 0``.
+    Returns alpha with the shape of ``vector``.
+    """
+    matrix = matrix.double()
+    vector = vector.double()
+    if matrix.dim() != 2 or matrix.shape[0] != matrix.shape[1]:
+        raise ValueError(f"matrix: expected a square [N, N] matrix, got {tuple(matrix.shape)}")
+    if vector.shape[0] != matrix.shape[0]:
+        raise ValueError(f"vector: expected leading size {matrix.shape[0]}, got {tuple(vector.shape)}")
+    if not bool(torch.isfinite(matrix).all()) or not bool(torch.isfinite(vector).all()):
+        raise ValueError("matrix/vector: must be finite")
+    if float(matrix.abs().max()) == 0.0:
+        return torch.zeros_like(vector)
+    column = vector if vector.dim() == 2 else vector[:, None]
+    solution = torch.linalg.lstsq(matrix, column, rcond=rcond, driver="gelsd").solution
+    return solution if vector.dim() == 2 else solution[:, 0]
+
+
+def weighted_contributions(method: str, f_values: Tensor, pdf_values: Tensor, counts: Sequence[int] | Tensor,
+                           **options) -> Tensor:
+    """``w_i(x) f(x)`` of a combination strategy at the nodes: [Q, N] (f_values [Q], pdf_values [Q, N]).
+
+    Working with ``w_i f`` instead of ``w_i`` keeps the optimal weights (Eq. 13, which divide by f)
+    finite where ``f = 0``. Strategies (with ``q_i = n_i p_i``):
+
+    - ``balance``: ``w_i = q_i / sum_k q_k`` (Eq. 5, beta = 1);
+    - ``power`` (option ``beta``, default 2): ``w_i = q_i^beta / sum_k q_k^beta`` (Eq. 5);
+    - ``maximum``: unit weight to the largest ``q_i`` (ties share equally) [Veach 1997];
+    - ``cutoff`` (option ``alpha`` in [0, 1], default 0.1): ``w_i = q_i / sum_{q_k >= alpha q_max} q_k``
+      if ``q_i >= alpha q_max`` else 0 [Veach 1997];
+    - ``technique`` (option ``index``): unit weight to one technique (the best-technique heuristic);
+    - ``optimal`` (option ``alpha`` [N], default: the exact solution of Eq. 12 is required, pass it):
+      Eq. 13 times f, ``w_i f = alpha_i p_i + (q_i / sum_k q_k) (f - sum_k alpha_k p_k)``.
+    Where every pdf is 0 all weights are 0.
+    """
+    f_values = f_values.double()
+    pdf_values = pdf_values.double()
+    n_techniques = pdf_values.shape[-1]
+    counts_t = _counts_tensor(counts, n_techniques)
+    if f_values.shape != pdf_values.shape[:1]:
+        raise ValueError(f"f_values: expected shape [{pdf_values.shape[0]}] (scalar integrand), got {tuple(f_values.shape)}")
+    q = pdf_values * counts_t                                                           # [Q, N]
+    if method == "balance":
+        weights = q * _safe_inverse(q.sum(-1))[:, None]
+    elif method == "power":
+        beta = float(options.get("beta", 2.0))
+        if not beta > 0:
+            raise ValueError(f"beta: must be positive, got {beta}")
+        powered = q ** beta
+        weights = powered * _safe_inverse(powered.sum(-1))[:, None]
+    elif method == "maximum":
+        largest = q.max(-1, keepdim=True).values
+        is_max = ((q == largest) & (largest > 0)).double()
+        weights = is_max * _safe_inverse(is_max.sum(-1))[:, None]
+    elif method == "cutoff":
+        threshold = float(options.get("alpha", 0.1))
+        if not 0.0 <= threshold <= 1.0:
+            raise ValueError(f"alpha: the cutoff threshold must lie in [0, 1], got {threshold}")
+        largest = q.max(-1, keepdim=True).values
+        kept = torch.where((q >= threshold * largest) & (q > 0), q, torch.zeros((), dtype=q.dtype))
+        weights = kept * _safe_inverse(kept.sum(-1))[:, None]
+    elif method == "technique":
+        index = options.get("index")
+        if not isinstance(index, int) or not 0 <= index < n_techniques:
+            raise ValueError(f"index: expected a technique index in [0, {n_techniques}), got {index!r}")
+        weights = torch.zeros_like(q)
+        weights[:, index] = 1.0
+    elif method == "optimal":
+        alpha = options.get("alpha")
+        if alpha is None:
+            raise ValueError("alpha: the optimal strategy needs the alpha vector (see optimal_alpha)")
+        alpha = torch.as_tensor(alpha, dtype=torch.float64).reshape(-1)
+        if alpha.numel() != n_techniques:
+            raise ValueError(f"alpha: expected {n_techniques} values, got {alpha.numel()}")
+        control = pdf_values @ alpha                                                     # g(x)
+        balance = q * _safe_inverse(q.sum(-1))[:, None]
+        return alpha * pdf_values + balance * (f_values - control)[:, None]               # Eq. 13 times f
+    else:
+        raise ValueError(f"method: unknown strategy {method!r}; expected one of {STRATEGIES}")
+    return weights * f_values[:, None]
+
+
+def mis_variance(weighted: Tensor, pdf_values: Tensor, counts: Sequence[int] | Tensor,
+                 quadrature_weights: Tensor) -> float:
+    """Variance of one multi-sample MIS estimate (Eq. 7) from ``weighted = w_i f`` [Q, N]:
+
+    ``V = sum_i int (w_i f)^2 / (n_i p_i) dx - sum_i (1/n_i) (int w_i f dx)^2``.
+
+    Returns ``inf`` if some ``w_i f != 0`` where ``p_i = 0`` (weights violating Eq. 3).
+    """
+    weighted = weighted.double()
+    pdf_values = pdf_values.double()
+    counts_t = _counts_tensor(counts, pdf_values.shape[-1])
+    if weighted.shape != pdf_values.shape:
+        raise ValueError(f"weighted: expected shape {tuple(pdf_values.shape)}, got {tuple(weighted.shape)}")
+    if bool(((pdf_values == 0) & (weighted != 0)).any()):
+        return math.inf
+    first = (weighted ** 2 * _safe_inverse(pdf_values * counts_t)).T @ quadrature_weights.double()   # [N]
+    second = (weighted.T @ quadrature_weights.double()) ** 2 / counts_t                              # [N]
+    return float(first.sum() - second.sum())
+
+
+def optimal_variance(f_values: Tensor, pdf_values: Tensor, counts: Sequence[int] | Tensor,
+                     quadrature_weights: Tensor, alpha: Tensor) -> float:
+    """Variance of the MIS estimator with optimal weights (Eq. 16 as a balance estimator of f - g):
+
+    ``V[F^o] = int (f - g)^2 / sum_k n_k p_k dx - sum_i n_i (b_i - (A alpha)_i)^2``, ``g = sum_k alpha_k p_k``.
+
+    The second term vanishes when alpha solves Eq. 12; it is kept so that any alpha (e.g. a
+    least-squares one) gets its true variance. Shapes: f_values [Q], pdf_values [Q, N], alpha [N].
+    """
+    counts_t = _counts_tensor(counts, pdf_values.shape[-1])
+    pdf_values = pdf_values.double()
+    residual = f_values.double() - pdf_values @ alpha.double()
+    inverse_mixture = _safe_inverse(pdf_values @ counts_t)
+    first = float((residual ** 2 * inverse_mixture) @ quadrature_weights.double())
+    per_technique = (pdf_values * (residual * inverse_mixture * quadrature_weights.double())[:, None]).sum(0)
+    return first - float((counts_t * per_technique ** 2).sum())
+
+
+def balance_minus_control_variance(balance_variance: float, matrix: Tensor, alpha: Tensor,
+                                   counts: Sequence[int] | Tensor) -> float:
+    """Right-hand side of Eq. 18, ``V[F^b] - V[G^b]`` with ``V[G^b] = alpha^T (A - A N A) alpha`` (Eq. 37)."""
+    counts_t = _counts_tensor(counts, matrix.shape[0])
+    matrix = matrix.double()
+    alpha = alpha.double()
+    control_variance = alpha @ (matrix - matrix @ torch.diag(counts_t) @ matrix) @ alpha
+    return float(balance_variance - control_variance)
+
+
+def single_technique_variance(f_values: Tensor, pdf_values: Tensor, counts: Sequence[int] | Tensor,
+                              quadrature_weights: Tensor, index: int, use_all_samples: bool = False) -> float:
+    """Variance of the best-technique heuristic for technique ``index`` (footnote 6 of the paper):
+    unit weight to technique i, the other techniques' samples are drawn but weighted 0, so
+
+    ``V_i = int f^2 / (n_i p_i) dx - F^2 / n_i``  (Eq. 7 with w_i = 1).
+
+    With ``use_all_samples=True`` it is instead technique i drawing all ``M = sum n`` samples
+    (``n_i -> M``), an equal-sample comparison. ``inf`` if f != 0 where p_i = 0 (biased).
+    """
+    counts_t = _counts_tensor(counts, pdf_values.shape[-1])
+    n_samples = float(counts_t.sum()) if use_all_samples else float(counts_t[index])
+    f_values = f_values.double()
+    pdf_i = pdf_values[:, index].double()
+    if bool(((pdf_i == 0) & (f_values != 0)).any()):
+        return math.inf
+    integral = float(f_values @ quadrature_weights.double())
+    second_moment = float((f_values ** 2 * _safe_inverse(pdf_i)) @ quadrature_weights.double())
+    return (second_moment - integral ** 2) / n_samples
+
+
+def veach_bound(integral: float, counts: Sequence[int] | Tensor) -> float:
+    """Veach's bound (Eq. 6): ``(1/min_i n_i - 1/sum_i n_i) F^2`` -- the most any non-negative
+    weighting strategy can improve on the balance heuristic."""
+    counts_t = _counts_tensor(counts, len(counts) if not isinstance(counts, Tensor) else counts.numel())
+    return float((1.0 / counts_t.min() - 1.0 / counts_t.sum()) * integral ** 2)
+
+
+def one_sample_variance(weighted: Tensor, pdf_values: Tensor, selection_probabilities: Sequence[float] | Tensor,
+                        quadrature_weights: Tensor) -> float:
+    """Variance of the one-sample MIS model (Eq. 4): pick technique i with probability ``c_i``,
+    draw one sample, return ``w_i f / (c_i p_i)``:
+
+    ``V = sum_i int (w_i f)^2 / (c_i p_i) dx - F^2``,  F = int sum_i w_i f.
+
+    The balance heuristic with ``n_i := c_i`` minimises it [Veach 1997, Thm 9.4]. weighted: [Q, N].
+    Returns ``inf`` when a weight sits where ``c_i p_i = 0``.
+    """
+    c = torch.as_tensor(selection_probabilities, dtype=torch.float64).reshape(-1)
+    if c.numel() != pdf_values.shape[-1] or bool((c < 0).any()) or abs(float(c.sum()) - 1.0) > 1e-9:
+        raise ValueError(f"selection_probabilities: expected {pdf_values.shape[-1]} non-negative values summing to 1, "
+                         f"got {c.tolist()}")
+    weighted = weighted.double()
+    scaled = pdf_values.double() * c
+    if bool(((scaled == 0) & (weighted != 0)).any()):
+        return math.inf
+    integral = float(weighted.sum(-1) @ quadrature_weights.double())
+    second = float((weighted ** 2 * _safe_inverse(scaled)).sum(-1) @ quadrature_weights.double())
+    return second - integral ** 2
+
+
+# ----------------------------------------------------------------------------------------------
+# problem object
+# ----------------------------------------------------------------------------------------------
+class IntervalProblem:
+    """An MIS integration problem on ``[low, high]`` with exact (quadrature) answers.
+
+    integrand: callable ``f(x: Tensor[Q] float64) -> Tensor[Q]``; techniques: list of N
+    :class:`~mislab.techniques.oned.Technique1D` with ``batch_shape == ()`` (evaluated in
+    float64); counts: N positive ints. ``low``/``high`` default to the union of the
+    techniques' supports. ``integrand_breakpoints``: discontinuities/kinks of f. ``order`` and
+    ``panels`` set the composite Gauss-Legendre rule (see :func:`gauss_legendre_rule`).
+    """
+
+    def __init__(self, integrand: Callable[[Tensor], Tensor], techniques: Sequence[Technique1D],
+                 counts: Sequence[int], low: float | None = None, high: float | None = None,
+                 integrand_breakpoints: Sequence[float] = (), order: int = 24, panels: int = 16):
+        if not callable(integrand):
+            raise ValueError("integrand: expected a callable f(x) -> Tensor")
+        if len(techniques) == 0 or not all(isinstance(t, Technique1D) for t in techniques):
+            raise ValueError("techniques: expected a non-empty list of Technique1D objects")
+        for i, technique in enumerate(techniques):
+            if technique.batch_shape != torch.Size([]):
+                raise ValueError(f"techniques[{i}]: exact theory needs unbatched techniques, got batch_shape "
+                                 f"{tuple(technique.batch_shape)}")
+        self.techniques = list(techniques)
+        self.counts = [int(n) for n in _counts_tensor(counts, len(self.techniques)).tolist()]
+        supports = [t.support for t in self.techniques]
+        self.low = float(min(float(s[0]) for s in supports)) if low is None else float(low)
+        self.high = float(max(float(s[1]) for s in supports)) if high is None else float(high)
+        breakpoints = torch.cat([t.breakpoints() for t in self.techniques]
+                                + [torch.as_tensor(list(integrand_breakpoints), dtype=torch.float64).reshape(-1)])
+        self.nodes, self.quadrature_weights = gauss_legendre_rule(self.low, self.high, breakpoints, order, panels)
+        f_values = torch.as_tensor(integrand(self.nodes)).double()
+        if f_values.shape != self.nodes.shape:
+            raise ValueError(f"integrand: must map x [Q] to [Q] values, got shape {tuple(f_values.shape)}")
+        if not bool(torch.isfinite(f_values).all()):
+            raise ValueError("integrand: returned non-finite values on the domain")
+        self.f_values = f_values
+        self.pdf_values = torch.stack([t.pdf(self.nodes.to(t.dtype)).double() for t in self.techniques], -1)  # [Q, N]
+
+    # basic integrals --------------------------------------------------------------------------
+    def integral(self) -> float:
+        """F = int f dx."""
+        return float(self.f_values @ self.quadrature_weights)
+
+    def pdf_masses(self) -> Tensor:
+        """int p_i dx over [low, high] for each technique: [N] (1 up to quadrature error)."""
+        return self.pdf_values.T @ self.quadrature_weights
+
+    def uncovered_integral(self) -> float:
+        """int |f| over the points where every pdf is 0 (no MIS strategy can reach them; bias)."""
+        uncovered = self.pdf_values.sum(-1) == 0
+        return float((self.f_values.abs() * uncovered) @ self.quadrature_weights)
+
+    def technique_matrix(self) -> Tensor:
+        """A (Eq. 10): [N, N]."""
+        return technique_matrix(self.pdf_values, self.counts, self.quadrature_weights)
+
+    def contribution_vector(self) -> Tensor:
+        """b (Eq. 11): [N]."""
+        return contribution_vector(self.f_values, self.pdf_values, self.counts, self.quadrature_weights)
+
+    def optimal_alpha(self) -> Tensor:
+        """alpha solving A alpha = b (Eq. 12), minimum-norm: [N]."""
+        return optimal_alpha(self.technique_matrix(), self.contribution_vector())
+
+    def control_function(self, x: Tensor | None = None) -> Tensor:
+        """g(x) = sum_k alpha_k p_k(x) (Sec. 6.2) at ``x`` (default: the quadrature nodes)."""
+        alpha = self.optimal_alpha()
+        if x is None:
+            return self.pdf_values @ alpha
+        pdfs = torch.stack([t.pdf(x.to(t.dtype)).double() for t in self.techniques], -1)
+        return pdfs @ alpha
+
+    # variances --------------------------------------------------------------------------------
+    def weighted_contributions(self, method: str, **options) -> Tensor:
+        """``w_i f`` at the nodes for a strategy (see :func:`weighted_contributions`): [Q, N]."""
+        if method == "optimal" and options.get("alpha") is None:
+            options = dict(options, alpha=self.optimal_alpha())
+        return weighted_contributions(method, self.f_values, self.pdf_values, self.counts, **options)
+
+    def variance(self, method: str, **options) -> float:
+        """Eq. 7 variance of one iteration with strategy ``method`` (``optimal`` uses exact alpha)."""
+        return mis_variance(self.weighted_contributions(method, **options), self.pdf_values, self.counts,
+                            self.quadrature_weights)
+
+    def optimal_variance(self) -> float:
+        """V[F^o] = int (f - g)^2 / sum n p (Sec. 6.3)."""
+        return optimal_variance(self.f_values, self.pdf_values, self.counts, self.quadrature_weights,
+                                self.optimal_alpha())
+
+    def eq18_variance(self) -> float:
+        """V[F^b] - V[G^b] (Eq. 18, Eq. 37): equals :meth:`optimal_variance` up to quadrature error."""
+        return balance_minus_control_variance(self.variance("balance"), self.technique_matrix(),
+                                              self.optimal_alpha(), self.counts)
+
+    def single_technique_variances(self, use_all_samples: bool = False) -> list[float]:
+        """Best-technique-heuristic variance of each technique (see :func:`single_technique_variance`)."""
+        return [single_technique_variance(self.f_values, self.pdf_values, self.counts, self.quadrature_weights, i,
+                                          use_all_samples) for i in range(len(self.techniques))]
+
+    def best_technique(self) -> tuple[int, float]:
+        """(index, variance) of the single technique with the lowest best-technique-heuristic variance."""
+        variances = self.single_technique_variances()
+        index = int(np.argmin(variances))
+        return index, variances[index]
+
+    def veach_bound(self) -> float:
+        """Eq. 6 bound ``(1/min n - 1/sum n) F^2``."""
+        return veach_bound(self.integral(), self.counts)
+
+    def one_sample_variance(self, method: str = "balance", selection_probabilities: Sequence[float] | None = None,
+                            **options) -> float:
+        """One-sample model variance (Eq. 4) with selection probabilities ``c`` (default ``n / M``);
+        the strategy's weights are computed with ``n_i := c_i`` (balance then is optimal)."""
+        counts = torch.tensor(self.counts, dtype=torch.float64)
+        c = counts / counts.sum() if selection_probabilities is None else torch.as_tensor(selection_probabilities,
+                                                                                          dtype=torch.float64)
+        q = self.pdf_values * c
+        if method == "optimal":
+            raise ValueError("method: 'optimal' is a multi-sample strategy; the balance heuristic is optimal for Eq. 4")
+        # weights only depend on n through q_i = n_i p_i; scale counts to c by passing pdf*c with unit counts
+        weighted = weighted_contributions(method, self.f_values, q, [1] * len(self.techniques), **options)
+        return one_sample_variance(weighted, self.pdf_values, c, self.quadrature_weights)
+
+    # summary ----------------------------------------------------------------------------------
+    def summary(self, strategies: Sequence[tuple[str, str, dict]] | None = None) -> dict:
+        """Exact-theory block for reports (all floats, lists; JSON-ready).
+
+        strategies: (label, method, options) triples evaluated with :meth:`variance`; default:
+        balance, power(beta=2), maximum, cutoff(alpha=0.1), optimal, and each technique alone.
+        """
+        if strategies is None:
+            strategies = [("balance", "balance", {}), ("power", "power", {"beta": 2.0}), ("maximum", "maximum", {}),
+                          ("cutoff", "cutoff", {"alpha": 0.1}), ("optimal", "optimal", {})]
+            strategies += [(f"technique-{i}", "technique", {"index": i}) for i in range(len(self.techniques))]
+        matrix = self.technique_matrix()
+        vector = self.contribution_vector()
+        alpha = self.optimal_alpha()
+        integral = self.integral()
+        variances = {label: self.variance(method, **options) for label, method, options in strategies}
+        balance = self.variance("balance")
+        bound = self.veach_bound()
+        best_index, best_variance = self.best_technique()
+        singular = torch.linalg.svdvals(matrix)
+        return {
+            "integral": integral,
+            "counts": list(self.counts),
+            "domain": [self.low, self.high],
+            "quadrature_nodes": int(self.nodes.numel()),
+            "pdf_masses": self.pdf_masses().tolist(),
+            "uncovered_integral": self.uncovered_integral(),
+            "technique_matrix": matrix.tolist(),
+            "technique_matrix_condition": float(singular[0] / singular[-1]) if float(singular[-1]) > 0 else math.inf,
+            "contribution_vector": vector.tolist(),
+            "counts_dot_b": float(torch.tensor(self.counts, dtype=torch.float64) @ vector),
+            "alpha": alpha.tolist(),
+            "alpha_sum": float(alpha.sum()),
+            "variance": variances,
+            "optimal_variance_control_form": self.optimal_variance(),
+            "optimal_variance_eq18": self.eq18_variance(),
+            "control_variance_eq37": float(balance - self.eq18_variance()),
+            "best_technique": {"index": best_index, "variance": best_variance},
+            "single_technique_all_samples": self.single_technique_variances(use_all_samples=True),
+            "veach_bound": bound,
+            "veach_nonnegative_floor": balance - bound,
+            "one_sample_balance": self.one_sample_variance("balance"),
+            "one_sample_power": self.one_sample_variance("power", beta=2.0),
+        }
