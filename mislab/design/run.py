@@ -1,0 +1,47 @@
+"""``mislab design CONFIG``: validate a design config, train, save, evaluate (paper Sec. 8.3 generalized).
+
+The top-level key ``design`` selects the problem:
+- ``oned``: a learned 1-D mixture added to fixed 1-D techniques, evaluated by exact quadrature
+  (:mod:`mislab.design.run_oned`);
+- ``light_selection``: a learned per-cell reweighting of Trained light selection next to Trained
+  (NoMax rediscovered; :mod:`mislab.design.run_scene`);
+- ``plane_orientation``: a plane-projection light sampler with a learned plane orientation next
+  to Spherical (Parallel rediscovered; :mod:`mislab.design.run_scene`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from mislab.config import ConfigError, validation_error
+
+KINDS = ("oned", "light_selection", "plane_orientation")
+
+
+def run_config(raw: dict[str, Any], out: Path) -> dict:
+    """Validate ``raw`` (a parsed YAML mapping), run the design, write outputs into ``out``; returns metrics."""
+    if not isinstance(raw, dict):
+        raise ConfigError("config: the top level must be a mapping")
+    kind = raw.get("design")
+    if kind not in KINDS:
+        raise ConfigError(f"config: key 'design': expected one of {list(KINDS)}, got {kind!r}")
+    out = Path(out)
+    if kind == "oned":
+        from mislab.design.run_oned import OneDDesignConfig, run_oned
+
+        try:
+            config = OneDDesignConfig.model_validate(raw)
+        except ValidationError as error:
+            raise validation_error(error) from error
+        return run_oned(config, out)
+    from mislab.design import run_scene
+
+    model = run_scene.LightSelectionDesignConfig if kind == "light_selection" else run_scene.PlaneDesignConfig
+    try:
+        config = model.model_validate(raw)
+    except ValidationError as error:
+        raise validation_error(error) from error
+    return run_scene.run_scene_design(config, out)
