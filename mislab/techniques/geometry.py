@@ -82,5 +82,123 @@ class QuadLights:
         """[L] emitted power pi * area * mean(radiance) (luminance-free RGB mean)."""
         return torch.pi * self.area * self.radiance.mean(dim=-1)
 
+    def select(self, indices: Tensor | list[int] | slice) -> "QuadLights":
+        """Sub-set of the lights (index tensor, list or slice)."""
+        return QuadLights(*(t[indices] for t in (self.corner, self.edge_u, self.edge_v, self.radiance)))
+
     def to(self, dtype: torch.dtype) -> "QuadLights":
         return QuadLights(*(t.to(dtype) for t in (self.corner, self.edge_u, self.edge_v, self.radiance)))
+
+
+# ---------------------------------------------------------------------------------------------
+# Shared geometric helpers of the direct-illumination techniques (owned by the techniques code).
+# ---------------------------------------------------------------------------------------------
+
+
+def safe_normalize(vectors: Tensor, fallback: Tensor) -> Tensor:
+    """Unit vectors ``vectors / |vectors|`` ([..., 3]); where ``|vectors|`` is 0 or not finite, ``fallback``.
+
+    ``fallback`` ([..., 3], broadcastable, unit) keeps every returned direction a unit vector, so a
+    degenerate input (a shading point lying on a light) never produces NaN.
+    """
+    length = vectors.norm(dim=-1, keepdim=True)
+    good = (length > torch.finfo(vectors.dtype).tiny) & torch.isfinite(length)
+    safe_length = torch.where(good, length, torch.ones_like(length))
+    return torch.where(good, vectors / safe_length, fallback.expand_as(vectors))
+
+
+def orthonormal_basis(axis: Tensor) -> tuple[Tensor, Tensor]:
+    """Two unit tangents (t, b) with (t, b, axis) right-handed orthonormal, for unit ``axis`` [..., 3].
+
+    Branch-free construction of Duff et al. 2017 ("Building an orthonormal basis, revisited").
+    """
+    x, y, z = axis.unbind(-1)
+    sign = torch.where(z >= 0, torch.ones_like(z), -torch.ones_like(z))
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    tangent = torch.stack([1.0 + sign * x * x * a, sign * b, -sign * x], dim=-1)
+    bitangent = torch.stack([b, sign + y * y * a, -y], dim=-1)
+    return tangent, bitangent
+
+
+@dataclass(frozen=True)
+class LightHits:
+    """Where the rays ``x + t w`` (t > 0) hit the EMITTING side of each light (all [P, S, L]).
+
+    hit:       bool, the ray hits light l from the side its normal points to (w . n_l < 0).
+    distance:  t, the distance x -> y_l (the directions are unit); 1 where ``hit`` is False.
+    cos_light: |cos theta_l| = -w . n_l at the hit point; 1 where ``hit`` is False.
+    u, v:      parallelogram coordinates of the hit point y = corner + u edge_u + v edge_v
+               (meaningful only where ``hit``).
+    The placeholder values 1 keep every density formula finite where there is no hit.
+    """
+
+    hit: Tensor
+    distance: Tensor
+    cos_light: Tensor
+    u: Tensor
+    v: Tensor
+
+
+def intersect_lights(position: Tensor, directions: Tensor, lights: QuadLights) -> LightHits:
+    """Analytic ray/parallelogram intersection of every ray with every light.
+
+    position:   [P, 3] ray origins (shading points).
+    directions: [P, S, 3] unit ray directions.
+    lights:     L parallelogram lights.
+    Returns :class:`LightHits` with [P, S, L] fields. Only front-side hits count (one-sided emitters).
+    Cost: einsums of [P, S, 3] with [L, 3]; no [P, S, L, 3] temporaries.
+    """
+    if position.ndim != 2 or position.shape[-1] != 3:
+        raise ValueError(f"position must be [P, 3], got {tuple(position.shape)}")
+    if directions.ndim != 3 or directions.shape[-1] != 3 or directions.shape[0] != position.shape[0]:
+        raise ValueError(f"directions must be [P, S, 3] with P = {position.shape[0]}, got {tuple(directions.shape)}")
+    cross = torch.linalg.cross(lights.edge_u, lights.edge_v)  # [L, 3], |cross| = area
+    cross_sq = (cross * cross).sum(-1)  # [L]
+    grad_u = torch.linalg.cross(lights.edge_v, cross) / cross_sq[:, None]  # u = (y - corner) . grad_u
+    grad_v = torch.linalg.cross(cross, lights.edge_u) / cross_sq[:, None]
+    offset = lights.corner[None, :, :] - position[:, None, :]  # [P, L, 3] corner - x
+    denom = torch.einsum("psc,lc->psl", directions, cross)  # w . (e_u x e_v)
+    numer = (offset * cross[None]).sum(-1)[:, None, :]  # [P, 1, L]
+    front = denom < 0
+    safe_denom = torch.where(front, denom, -torch.ones_like(denom))
+    distance = numer / safe_denom
+    # (y - corner) = t w - (corner - x)
+    u = distance * torch.einsum("psc,lc->psl", directions, grad_u) - (offset * grad_u[None]).sum(-1)[:, None, :]
+    v = distance * torch.einsum("psc,lc->psl", directions, grad_v) - (offset * grad_v[None]).sum(-1)[:, None, :]
+    hit = front & (distance > 0) & (u >= 0) & (u <= 1) & (v >= 0) & (v <= 1) & torch.isfinite(distance)
+    one = torch.ones_like(distance)
+    cos_light = torch.where(hit, -denom / cross_sq.sqrt(), one)
+    return LightHits(hit, torch.where(hit, distance, one), cos_light, u, v)
+
+
+def intersect_parallelogram(
+    position: Tensor, directions: Tensor, corner: Tensor, edge_u: Tensor, edge_v: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Front-side hit of rays with ONE parallelogram per ray, all arguments broadcast together.
+
+    position, directions (unit), corner, edge_u, edge_v: [..., 3] (broadcastable).
+    Returns (hit [...] bool, distance [...], cos_light [...]); distance and cos_light are 1 where not hit.
+    """
+    cross = torch.linalg.cross(*torch.broadcast_tensors(edge_u, edge_v))
+    cross_sq = (cross * cross).sum(-1)
+    offset = corner - position
+    denom = (directions * cross).sum(-1)
+    front = denom < 0
+    safe_denom = torch.where(front, denom, -torch.ones_like(denom))
+    distance = (offset * cross).sum(-1) / safe_denom
+    relative = distance[..., None] * directions - offset
+    grad_u = torch.linalg.cross(*torch.broadcast_tensors(edge_v, cross))
+    grad_v = torch.linalg.cross(*torch.broadcast_tensors(cross, edge_u))
+    u = (relative * grad_u).sum(-1) / cross_sq
+    v = (relative * grad_v).sum(-1) / cross_sq
+    hit = front & (distance > 0) & (u >= 0) & (u <= 1) & (v >= 0) & (v <= 1) & torch.isfinite(distance)
+    one = torch.ones_like(distance)
+    cos_light = torch.where(hit, -denom / cross_sq.sqrt(), one)
+    return hit, torch.where(hit, distance, one), cos_light
+
+
+def in_front_of_lights(position: Tensor, lights: QuadLights) -> Tensor:
+    """[P, L] bool: the point lies strictly on the emitting side of light l's plane (it can receive light)."""
+    cross = torch.linalg.cross(lights.edge_u, lights.edge_v)
+    return ((position[:, None, :] - lights.corner[None]) * cross[None]).sum(-1) > 0

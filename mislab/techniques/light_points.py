@@ -1,0 +1,475 @@
+"""Sampling a point on ONE light, expressed as a direction at the shading point (paper Sec. 8.3).
+
+Every sampler here draws DIRECTIONS and reports densities in SOLID ANGLE at the shading point x
+(the one measure of mislab's direct-illumination integrands, see :mod:`mislab.techniques.geometry`).
+An area density on light l converts as ``p_solid_angle = p_area * dist**2 / |cos theta_l|``.
+
+Samplers (all take ``lights`` at construction, then are called for a batch of shading points):
+
+* :class:`UniformAreaSampler` (*Uniform area*): y uniform on the parallelogram,
+  ``p(w) = dist**2 / (area * |cos theta_l|)``.
+* :class:`SphericalSampler` (*Spherical*): w uniform over the solid angle subtended by the light,
+  ``p(w) = 1 / Omega_l(x)``; Urena et al. 2013 spherical-rectangle sampling (lights must be
+  rectangles). Where ``Omega_l(x) < min_solid_angle`` (default 1e-5 sr) it falls back to uniform
+  area sampling AND reports the uniform-area pdf there, so sampler and pdf always agree.
+  The spherical-rectangle arithmetic runs in float64 internally (the solid angle is a difference
+  of angles summing to ~2 pi, which loses all digits in float32 for small lights).
+* :class:`ParallelSampler` (*Parallel*, new in Sec. 8.3): w uniform on the projection of the light
+  onto a plane parallel to the shading surface, see :func:`sample_plane_projection`.
+
+Interface of a sampler (``P`` points, ``S`` samples, ``L`` lights)::
+
+    can_sample(points)                    -> [P, L] bool   light l can be sampled from x
+    sample(points, light_index, u)        -> [P, S, 3]     unit directions; light_index [P, S] long,
+                                                             u [P, S, 2] uniforms in [0, 1)
+    pdf(points, directions, hits=None)    -> [P, S, L]     solid-angle density of sampling light l
+                                                             in direction w (0 where w misses l)
+
+``can_sample`` is False where x is not strictly in front of the light (a one-sided emitter gives
+no light there, and every pdf of this module counts front-side hits only), or where the Parallel
+projection of the light is empty (entirely below the tangent plane). Where a light cannot be sampled,
+``sample`` still returns unit directions (the shading normal for Parallel, a direction towards the
+light otherwise) and ``pdf`` is 0 for every direction at that point: such a sampler integrates to 0,
+not 1, there. :class:`~mislab.techniques.light_selection.LightTechnique` excludes such lights from
+the selection, so its pdf integrates to one wherever at least one light can be sampled.
+
+Plane projection (general form of Parallel, differentiable w.r.t. the plane normal, reused by the
+design module): :func:`projected_light_polygon`, :func:`sample_plane_projection`,
+:func:`plane_projection_pdf`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from mislab.techniques.geometry import (
+    LightHits,
+    QuadLights,
+    ShadingPoints,
+    in_front_of_lights,
+    intersect_lights,
+    intersect_parallelogram,
+    safe_normalize,
+)
+
+__all__ = [
+    "LightPointSampler",
+    "UniformAreaSampler",
+    "SphericalSampler",
+    "ParallelSampler",
+    "POINT_SAMPLERS",
+    "make_point_sampler",
+    "projected_light_polygon",
+    "sample_plane_projection",
+    "plane_projection_pdf",
+    "spherical_rectangle_solid_angle",
+]
+
+
+def _gather_lights(lights: QuadLights, light_index: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """corner, edge_u, edge_v of the light chosen per sample: light_index [P, S] -> 3 x [P, S, 3]."""
+    return lights.corner[light_index], lights.edge_u[light_index], lights.edge_v[light_index]
+
+
+def _check_sample_args(points: ShadingPoints, light_index: Tensor, u: Tensor, light_count: int) -> None:
+    if light_index.ndim != 2 or light_index.shape[0] != points.count:
+        raise ValueError(f"light_index must be [P, S] with P = {points.count}, got {tuple(light_index.shape)}")
+    if u.shape != (*light_index.shape, 2):
+        raise ValueError(f"u must be [P, S, 2] = {(*light_index.shape, 2)}, got {tuple(u.shape)}")
+    if light_index.numel() and (int(light_index.min()) < 0 or int(light_index.max()) >= light_count):
+        raise ValueError(f"light_index must lie in [0, {light_count}), got range "
+                         f"[{int(light_index.min())}, {int(light_index.max())}]")
+
+
+class LightPointSampler:
+    """Base class: one point-sampling strategy applied to each of ``lights`` (see the module docstring)."""
+
+    name: str = "abstract"
+
+    def __init__(self, lights: QuadLights):
+        if not isinstance(lights, QuadLights):
+            raise ValueError(f"lights must be a QuadLights, got {type(lights).__name__}")
+        if lights.count == 0:
+            raise ValueError("lights must contain at least one light, got 0")
+        if not bool((lights.area > 0).all()):
+            raise ValueError("lights: every light must have a positive area (edge_u x edge_v != 0)")
+        self.lights = lights
+
+    def _lights_for(self, points: ShadingPoints) -> QuadLights:
+        return self.lights.to(points.position.dtype)
+
+    def can_sample(self, points: ShadingPoints) -> Tensor:
+        """[P, L] bool: x is strictly on the emitting side of light l."""
+        return in_front_of_lights(points.position, self._lights_for(points))
+
+    def sample(self, points: ShadingPoints, light_index: Tensor, u: Tensor) -> Tensor:  # pragma: no cover
+        raise NotImplementedError
+
+    def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
+        raise NotImplementedError  # pragma: no cover
+
+
+# ------------------------------------------------------------------------------------ uniform area
+
+
+def _uniform_area_directions(position: Tensor, corner: Tensor, edge_u: Tensor, edge_v: Tensor, u: Tensor,
+                             fallback: Tensor) -> Tensor:
+    """Direction towards y = corner + u0 edge_u + u1 edge_v (uniform on the parallelogram); [..., 3]."""
+    target = corner + u[..., 0:1] * edge_u + u[..., 1:2] * edge_v
+    return safe_normalize(target - position, fallback)
+
+
+class UniformAreaSampler(LightPointSampler):
+    """*Uniform area*: y uniform on the light, ``p(w) = dist**2 / (area * |cos theta_l|)`` [1/sr]."""
+
+    name = "uniform-area"
+
+    def sample(self, points: ShadingPoints, light_index: Tensor, u: Tensor) -> Tensor:
+        """Unit directions [P, S, 3] towards uniform points of light ``light_index`` [P, S]; u [P, S, 2]."""
+        lights = self._lights_for(points)
+        _check_sample_args(points, light_index, u, lights.count)
+        corner, edge_u, edge_v = _gather_lights(lights, light_index)
+        return _uniform_area_directions(points.position[:, None], corner, edge_u, edge_v, u, points.normal[:, None])
+
+    def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
+        """[P, S, L] solid-angle density dist^2 / (area |cos_l|) where w hits light l's front, else 0."""
+        lights = self._lights_for(points)
+        if hits is None:
+            hits = intersect_lights(points.position, directions, lights)
+        density = hits.distance**2 / (lights.area * hits.cos_light)
+        return torch.where(hits.hit, density, torch.zeros_like(density))
+
+
+# ------------------------------------------------------------------------------------ spherical
+
+
+def _angle_between(a: Tensor, b: Tensor) -> Tensor:
+    """Angle between unit vectors [..., 3] -> [...], accurate near 0 and pi (pbrt-v4 AngleBetween)."""
+    dot = (a * b).sum(-1)
+    small = 2.0 * torch.asin(((b - a).norm(dim=-1) / 2).clamp(max=1.0))
+    large = math.pi - 2.0 * torch.asin(((a + b).norm(dim=-1) / 2).clamp(max=1.0))
+    return torch.where(dot < 0, large, small)
+
+
+def _spherical_rectangle_setup(position: Tensor, corner: Tensor, edge_u: Tensor, edge_v: Tensor) -> dict:
+    """Urena et al. 2013 local frame and interior angles, float64, broadcast over [...]."""
+    position, corner, edge_u, edge_v = (t.to(torch.float64) for t in torch.broadcast_tensors(
+        position, corner, edge_u, edge_v))
+    length_u = edge_u.norm(dim=-1)
+    length_v = edge_v.norm(dim=-1)
+    axis_x = edge_u / length_u[..., None]
+    axis_y = edge_v / length_v[..., None]
+    axis_z = torch.linalg.cross(axis_x, axis_y)
+    offset = corner - position
+    x0 = (offset * axis_x).sum(-1)
+    y0 = (offset * axis_y).sum(-1)
+    z0 = (offset * axis_z).sum(-1)
+    front = z0 < 0  # x is on the emitting side (normal = axis_z)
+    flip = z0 > 0  # make z point away from the rectangle, as in Urena et al.
+    axis_z = torch.where(flip[..., None], -axis_z, axis_z)
+    z0 = torch.where(flip, -z0, z0)
+    x1 = x0 + length_u
+    y1 = y0 + length_v
+    def corner_vector(a, b):
+        return torch.stack([a, b, z0], dim=-1)
+    v00, v01, v10, v11 = corner_vector(x0, y0), corner_vector(x0, y1), corner_vector(x1, y0), corner_vector(x1, y1)
+    normalize = torch.nn.functional.normalize
+    n0 = normalize(torch.linalg.cross(v00, v10), dim=-1)
+    n1 = normalize(torch.linalg.cross(v10, v11), dim=-1)
+    n2 = normalize(torch.linalg.cross(v11, v01), dim=-1)
+    n3 = normalize(torch.linalg.cross(v01, v00), dim=-1)
+    g0 = _angle_between(-n0, n1)
+    g1 = _angle_between(-n1, n2)
+    g2 = _angle_between(-n2, n3)
+    g3 = _angle_between(-n3, n0)
+    solid_angle = (g0 + g1 + g2 + g3 - 2 * math.pi).clamp(min=0.0)
+    solid_angle = torch.where(front & (z0 < 0), solid_angle, torch.zeros_like(solid_angle))
+    return dict(position=position, axis_x=axis_x, axis_y=axis_y, axis_z=axis_z, x0=x0, x1=x1, y0=y0, y1=y1,
+                z0=z0, n0=n0, n2=n2, g0=g0, g1=g1, g2=g2, g3=g3, solid_angle=solid_angle)
+
+
+def spherical_rectangle_solid_angle(position: Tensor, corner: Tensor, edge_u: Tensor, edge_v: Tensor) -> Tensor:
+    """Solid angle [sr] of the rectangle seen from ``position``, all [..., 3] broadcast -> [...] (float64).
+
+    Sum of the spherical rectangle's interior angles minus 2 pi (Urena et al. 2013, Eq. 2);
+    0 where the position is not strictly in front of the emitting side. Edges must be perpendicular.
+    """
+    return _spherical_rectangle_setup(position, corner, edge_u, edge_v)["solid_angle"]
+
+
+def _sample_spherical_rectangle(setup: dict, u: Tensor) -> Tensor:
+    """Urena et al. 2013, Algorithm 1 (as in pbrt-v4 SampleSphericalRectangle): points [..., 3] float64."""
+    u = u.to(torch.float64)
+    u0, u1 = u[..., 0], u[..., 1]
+    x0, x1, y0, y1, z0 = setup["x0"], setup["x1"], setup["y0"], setup["y1"], setup["z0"]
+    b0 = setup["n0"][..., 2]
+    b1 = setup["n2"][..., 2]
+    g0, g1, g2, g3 = setup["g0"], setup["g1"], setup["g2"], setup["g3"]
+    # azimuth of the sample: the sub-rectangle [x0, xu] has solid angle u0 * Omega
+    au = u0 * (g0 + g1 - 2 * math.pi) + (u0 - 1) * (g2 + g3)
+    fu = (torch.cos(au) * b0 - b1) / torch.sin(au)
+    cu = torch.copysign(1 / torch.sqrt(fu * fu + b0 * b0), fu).clamp(-1 + 1e-15, 1 - 1e-15)
+    xu = -(cu * z0) / torch.sqrt((1 - cu * cu).clamp(min=0.0))
+    xu = torch.minimum(torch.maximum(xu, x0), x1)
+    # elevation: uniform in h = cos of the angle to the y axis between the two edge heights
+    dd = torch.sqrt(xu * xu + z0 * z0)
+    h0 = y0 / torch.sqrt(dd * dd + y0 * y0)
+    h1 = y1 / torch.sqrt(dd * dd + y1 * y1)
+    hv = h0 + u1 * (h1 - h0)
+    hv2 = hv * hv
+    yv = torch.where(hv2 < 1 - 1e-14, hv * dd / torch.sqrt((1 - hv2).clamp(min=1e-300)), y1)
+    yv = torch.minimum(torch.maximum(yv, y0), y1)
+    return (setup["position"] + xu[..., None] * setup["axis_x"] + yv[..., None] * setup["axis_y"]
+            + z0[..., None] * setup["axis_z"])
+
+
+class SphericalSampler(LightPointSampler):
+    """*Spherical*: w uniform in the solid angle of a rectangular light, ``p(w) = 1 / Omega_l(x)``.
+
+    Urena et al. 2013 spherical-rectangle sampling. Lights must be rectangles (edge_u perpendicular
+    to edge_v, |cos| <= 1e-6): ValueError otherwise. Where ``Omega_l(x) < min_solid_angle`` [sr]
+    the sampler uses uniform area sampling and its pdf is the uniform-area pdf (consistent with
+    the sampler; for such tiny lights the two densities differ by < 1e-3 relative anyway).
+    """
+
+    name = "spherical"
+
+    def __init__(self, lights: QuadLights, min_solid_angle: float = 1e-5):
+        super().__init__(lights)
+        cosine = (lights.edge_u * lights.edge_v).sum(-1) / (lights.edge_u.norm(dim=-1) * lights.edge_v.norm(dim=-1))
+        bad = (cosine.abs() > 1e-6).nonzero().flatten().tolist()
+        if bad:
+            raise ValueError(f"lights: spherical sampling needs rectangular lights (edge_u perpendicular to "
+                             f"edge_v); lights {bad} are not (cos = {cosine[bad].tolist()})")
+        if not (min_solid_angle >= 0 and math.isfinite(min_solid_angle)):
+            raise ValueError(f"min_solid_angle must be a finite number >= 0, got {min_solid_angle}")
+        self.min_solid_angle = float(min_solid_angle)
+
+    def solid_angle(self, points: ShadingPoints) -> Tensor:
+        """[P, L] solid angle [sr] of every light seen from every point (0 behind the light), float64."""
+        lights = self.lights
+        return spherical_rectangle_solid_angle(points.position[:, None].to(torch.float64), lights.corner[None],
+                                               lights.edge_u[None], lights.edge_v[None])
+
+    def sample(self, points: ShadingPoints, light_index: Tensor, u: Tensor) -> Tensor:
+        """Unit directions [P, S, 3] uniform in the solid angle of light ``light_index`` [P, S]; u [P, S, 2]."""
+        lights = self._lights_for(points)
+        _check_sample_args(points, light_index, u, lights.count)
+        corner, edge_u, edge_v = _gather_lights(lights, light_index)
+        position = points.position[:, None]
+        setup = _spherical_rectangle_setup(position, corner, edge_u, edge_v)
+        target = _sample_spherical_rectangle(setup, u).to(position.dtype)
+        spherical_dirs = safe_normalize(target - position, points.normal[:, None])
+        area_dirs = _uniform_area_directions(position, corner, edge_u, edge_v, u, points.normal[:, None])
+        use_spherical = (setup["solid_angle"] >= self.min_solid_angle) & (setup["solid_angle"] > 0)
+        use_spherical = use_spherical & torch.isfinite(spherical_dirs).all(-1)
+        return torch.where(use_spherical[..., None], spherical_dirs, area_dirs)
+
+    def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
+        """[P, S, L] solid-angle density 1/Omega_l(x) where w hits light l's front (fallback: uniform area)."""
+        lights = self._lights_for(points)
+        if hits is None:
+            hits = intersect_lights(points.position, directions, lights)
+        solid_angle = self.solid_angle(points)  # [P, L] float64
+        use_spherical = ((solid_angle >= self.min_solid_angle) & (solid_angle > 0))[:, None, :]
+        inverse = torch.where(solid_angle > 0, 1 / solid_angle.clamp(min=1e-300), torch.zeros_like(solid_angle))
+        spherical_density = inverse.to(directions.dtype)[:, None, :].expand_as(hits.distance)
+        area_density = hits.distance**2 / (lights.area * hits.cos_light)
+        density = torch.where(use_spherical, spherical_density, area_density)
+        return torch.where(hits.hit, density, torch.zeros_like(density))
+
+
+# ------------------------------------------------------------------------------------ plane projection
+
+
+def projected_light_polygon(position: Tensor, plane_normal: Tensor, corner: Tensor, edge_u: Tensor, edge_v: Tensor,
+                            clip_epsilon: float = 1e-3) -> tuple[Tensor, Tensor, Tensor]:
+    """Central projection of a parallelogram light from x onto the plane {z : (z - x) . m = 1}.
+
+    All inputs [..., 3] broadcast together to a batch shape B; ``plane_normal`` (m) need not be unit
+    (it is normalized; gradients flow through the normalization). The part of the light with
+    ``(y - x) . m < clip_epsilon`` (below / too close to the plane through x) is clipped first
+    (Sutherland-Hodgman against one plane: the quad becomes a convex polygon of at most 5 vertices,
+    stored in 8 padded slots). Then z = x + (y - x) / ((y - x) . m).
+
+    Returns
+      vertices:       [*B, 8, 3] projected vertices RELATIVE to x (z - x), valid ones first, padding
+                      slots repeat vertex 0 (so their fan triangles have zero area);
+      vertex_count:   [*B] long, number of valid vertices (0 or 3..5);
+      triangle_areas: [*B, 6] areas of the fan triangles (v0, v_k, v_{k+1}), k = 1..6, on the plane.
+    Differentiable w.r.t. ``plane_normal`` and the light (piecewise: the clip topology is constant).
+    """
+    position, plane_normal, corner, edge_u, edge_v = torch.broadcast_tensors(
+        position, plane_normal, corner, edge_u, edge_v)
+    normal = torch.nn.functional.normalize(plane_normal, dim=-1)
+    relative = torch.stack([corner, corner + edge_u, corner + edge_u + edge_v, corner + edge_v], dim=-2) \
+        - position[..., None, :]  # [*B, 4, 3], counter-clockwise around the light normal
+    height = (relative * normal[..., None, :]).sum(-1) - clip_epsilon  # [*B, 4]
+    inside = height >= 0
+    next_relative = relative.roll(-1, dims=-2)
+    next_height = height.roll(-1, dims=-1)
+    crossing = inside != (next_height >= 0)
+    safe_gap = torch.where(crossing, height - next_height, torch.ones_like(height))
+    fraction = torch.where(crossing, height / safe_gap, torch.zeros_like(height))
+    intersection = relative + fraction[..., None] * (next_relative - relative)
+    # slots: v0, (v0,v1)-crossing, v1, (v1,v2)-crossing, ... in polygon order
+    slots = torch.stack([relative, intersection], dim=-2).flatten(-3, -2)  # [*B, 8, 3]
+    valid = torch.stack([inside, crossing], dim=-1).flatten(-2, -1)  # [*B, 8]
+    order = torch.argsort((~valid).to(torch.int8), dim=-1, stable=True)
+    slots = torch.gather(slots, -2, order[..., None].expand_as(slots))
+    vertex_count = valid.sum(-1)
+    is_valid = torch.arange(8, device=slots.device) < vertex_count[..., None]
+    slots = torch.where(is_valid[..., None], slots, slots[..., :1, :])
+    usable = vertex_count >= 3
+    slots = torch.where(usable[..., None, None], slots, normal[..., None, :].expand_as(slots))
+    # project onto the plane at unit distance: z - x = r / (r . m); r . m >= clip_epsilon > 0 on valid slots
+    depth = (slots * normal[..., None, :]).sum(-1, keepdim=True)
+    safe_depth = torch.where(depth > 0, depth, torch.ones_like(depth))
+    vertices = slots / safe_depth
+    first = vertices[..., :1, :]
+    edges = vertices[..., 1:, :] - first  # [*B, 7, 3]
+    cross = torch.linalg.cross(edges[..., :-1, :], edges[..., 1:, :])  # [*B, 6, 3], parallel to m
+    triangle_areas = 0.5 * (cross * normal[..., None, :]).sum(-1).abs()
+    triangle_areas = torch.where(usable[..., None], triangle_areas, torch.zeros_like(triangle_areas))
+    return vertices, torch.where(usable, vertex_count, torch.zeros_like(vertex_count)), triangle_areas
+
+
+def sample_plane_projection(position: Tensor, plane_normal: Tensor, corner: Tensor, edge_u: Tensor, edge_v: Tensor,
+                            u: Tensor, clip_epsilon: float = 1e-3) -> tuple[Tensor, Tensor]:
+    """Directions uniform on the light's projection onto the plane {(z - x) . m = 1}.
+
+    position, plane_normal (m, any length), corner, edge_u, edge_v: [..., 3]; u: [..., 2] uniforms;
+    all broadcast to a batch shape B. Builds :func:`projected_light_polygon`, picks a fan triangle
+    with probability proportional to its area (u0, then u0 is rescaled within the chosen triangle's
+    CDF interval), samples it uniformly (sqrt parameterization) and returns
+      directions: [*B, 3] unit w = normalize(z - x);
+      valid:      [*B] bool, False where the clipped projection is empty (the light lies entirely
+                  below the clip plane); there ``directions`` = m and every pdf of this sampler is 0.
+    The density of w is :func:`plane_projection_pdf`. Differentiable w.r.t. ``plane_normal``
+    (reparameterization gradient, piecewise constant triangle choice).
+    """
+    vertices, vertex_count, triangle_areas = projected_light_polygon(position, plane_normal, corner, edge_u, edge_v,
+                                                                     clip_epsilon)
+    batch_shape = triangle_areas.shape[:-1]
+    u = u.expand(*batch_shape, 2) if u.shape[:-1] != batch_shape else u
+    total = triangle_areas.sum(-1)
+    valid = (vertex_count >= 3) & (total > 0)
+    cdf = triangle_areas.cumsum(-1)
+    target = u[..., 0] * total
+    triangle = torch.searchsorted(cdf.detach().contiguous(), target.detach()[..., None].contiguous(),
+                                  right=True).squeeze(-1)
+    # never pick a zero-area triangle: clamp to the last triangle of positive area
+    last_positive = 5 - torch.argmax((triangle_areas.flip(-1) > 0).to(torch.int8), dim=-1)
+    triangle = torch.minimum(triangle, last_positive)
+    chosen_area = torch.gather(triangle_areas, -1, triangle[..., None]).squeeze(-1)
+    before = torch.gather(cdf - triangle_areas, -1, triangle[..., None]).squeeze(-1)
+    safe_area = torch.where(chosen_area > 0, chosen_area, torch.ones_like(chosen_area))
+    rescaled = ((target - before) / safe_area).clamp(0.0, 1.0)
+    first = vertices[..., 0, :]
+    second = torch.gather(vertices, -2, (triangle + 1)[..., None, None].expand(*batch_shape, 1, 3)).squeeze(-2)
+    third = torch.gather(vertices, -2, (triangle + 2)[..., None, None].expand(*batch_shape, 1, 3)).squeeze(-2)
+    root = torch.sqrt(rescaled)[..., None]
+    weight = u[..., 1:2]
+    point = first + root * ((1 - weight) * (second - first) + weight * (third - first))
+    normal = torch.nn.functional.normalize(plane_normal, dim=-1).expand(*batch_shape, 3)
+    directions = safe_normalize(point, normal)
+    directions = torch.where(valid[..., None], directions, normal)
+    return directions, valid
+
+
+def plane_projection_pdf(position: Tensor, plane_normal: Tensor, corner: Tensor, edge_u: Tensor, edge_v: Tensor,
+                         directions: Tensor, clip_epsilon: float = 1e-3) -> Tensor:
+    """Solid-angle density [1/sr] of :func:`sample_plane_projection` at ``directions``.
+
+    position, plane_normal, corner, edge_u, edge_v: [*B, 3] (broadcastable); directions: [*B, S, 3] unit.
+    Returns [*B, S].
+
+    Derivation (m unit): the sampler picks z uniformly on the projected polygon of area A_proj in the
+    plane (z - x) . m = 1, so p_area(z) = 1 / A_proj. The direction is w = (z - x)/|z - x|, with
+    |z - x| = 1 / (m . w) and the plane's normal making angle theta (cos theta = m . w) with w; the
+    area <-> solid angle Jacobian is d omega = cos(theta) dA / |z - x|^2 = (m . w)^3 dA. Hence
+
+        p(w) = p_area / (m . w)^3 = 1 / (A_proj (m . w)^3)
+
+    for w that hits the FRONT of the light at a point y with (y - x) . m >= clip_epsilon, else 0.
+    (Parallel: m = shading normal, cos theta = n . w.) Differentiable w.r.t. ``plane_normal``;
+    finite everywhere (0 where the projection is empty).
+    """
+    _, _, triangle_areas = projected_light_polygon(position, plane_normal, corner, edge_u, edge_v, clip_epsilon)
+    area = triangle_areas.sum(-1)[..., None]  # [*B, 1]
+    normal = torch.nn.functional.normalize(plane_normal, dim=-1)[..., None, :]
+    hit, distance, _ = intersect_parallelogram(position[..., None, :], directions, corner[..., None, :],
+                                               edge_u[..., None, :], edge_v[..., None, :])
+    cosine = (directions * normal).sum(-1)
+    valid = hit & (distance * cosine >= clip_epsilon) & (area > 0) & (cosine > 0)
+    denominator = torch.where(valid, area * cosine**3, torch.ones_like(cosine))
+    return torch.where(valid, 1 / denominator, torch.zeros_like(cosine))
+
+
+class ParallelSampler(LightPointSampler):
+    """*Parallel* (Sec. 8.3): uniform on the light's projection onto a plane parallel to the surface.
+
+    Uses :func:`sample_plane_projection` / :func:`plane_projection_pdf` with m = :meth:`plane_normal`
+    (the shading normal; a subclass may override it, e.g. the design module's learned orientations).
+    ``p(w) = 1 / (A_proj (n . w)^3)``. ``clip_epsilon`` [scene units]: the light is clipped to
+    ``(y - x) . n >= clip_epsilon``; for a light crossing the tangent plane A_proj grows like
+    1 / clip_epsilon (the projection of points near the horizon recedes to infinity).
+    """
+
+    name = "parallel"
+
+    def __init__(self, lights: QuadLights, clip_epsilon: float = 1e-3):
+        super().__init__(lights)
+        if not (clip_epsilon > 0 and math.isfinite(clip_epsilon)):
+            raise ValueError(f"clip_epsilon must be a finite number > 0, got {clip_epsilon}")
+        self.clip_epsilon = float(clip_epsilon)
+
+    def plane_normal(self, points: ShadingPoints) -> Tensor:
+        """[P, 3] normal m of the projection plane at each point (here: the shading normal)."""
+        return points.normal
+
+    def projected_area(self, points: ShadingPoints) -> Tensor:
+        """[P, L] area A_proj of each light's clipped projection (0: cannot sample)."""
+        lights = self._lights_for(points)
+        _, _, areas = projected_light_polygon(points.position[:, None], self.plane_normal(points)[:, None],
+                                              lights.corner[None], lights.edge_u[None], lights.edge_v[None],
+                                              self.clip_epsilon)
+        return areas.sum(-1)
+
+    def can_sample(self, points: ShadingPoints) -> Tensor:
+        """[P, L] bool: x in front of light l and the clipped projection is non-empty."""
+        return super().can_sample(points) & (self.projected_area(points) > 0)
+
+    def sample(self, points: ShadingPoints, light_index: Tensor, u: Tensor) -> Tensor:
+        """Unit directions [P, S, 3] uniform on the projection of light ``light_index`` [P, S]; u [P, S, 2]."""
+        lights = self._lights_for(points)
+        _check_sample_args(points, light_index, u, lights.count)
+        corner, edge_u, edge_v = _gather_lights(lights, light_index)
+        directions, _ = sample_plane_projection(points.position[:, None], self.plane_normal(points)[:, None],
+                                                corner, edge_u, edge_v, u, self.clip_epsilon)
+        return directions
+
+    def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
+        """[P, S, L] solid-angle density 1 / (A_proj (n . w)^3) where w hits the clipped light's front."""
+        lights = self._lights_for(points)
+        if hits is None:
+            hits = intersect_lights(points.position, directions, lights)
+        area = self.projected_area(points)[:, None, :]  # [P, 1, L]
+        cosine = (directions * torch.nn.functional.normalize(self.plane_normal(points), dim=-1)[:, None]).sum(-1)
+        cosine = cosine[..., None]  # [P, S, 1]
+        valid = hits.hit & (hits.distance * cosine >= self.clip_epsilon) & (area > 0) & (cosine > 0)
+        denominator = torch.where(valid, area * cosine**3, torch.ones_like(hits.distance))
+        return torch.where(valid, 1 / denominator, torch.zeros_like(hits.distance))
+
+
+POINT_SAMPLERS = {"uniform-area": UniformAreaSampler, "spherical": SphericalSampler, "parallel": ParallelSampler}
+
+
+def make_point_sampler(name: str, lights: QuadLights, **options) -> LightPointSampler:
+    """Point sampler by name: 'uniform-area', 'spherical' (option min_solid_angle), 'parallel' (clip_epsilon)."""
+    if name not in POINT_SAMPLERS:
+        raise ValueError(f"point sampler must be one of {sorted(POINT_SAMPLERS)}, got {name!r}")
+    return POINT_SAMPLERS[name](lights, **options)

@@ -1,0 +1,351 @@
+"""Light selection (paper Sec. 8.2, 8.3) and the composite light-sampling techniques.
+
+A light selection gives per shading point the probabilities ``[P, L]`` of choosing each light:
+
+* :class:`UniformSelection` -- 1 / L (the defensive *Uniform* technique).
+* :class:`PowerSelection` -- proportional to :attr:`QuadLights.power` (0 for all lights if all powers
+  are 0: the technique then cannot sample anywhere).
+* :class:`GridLightSelection` -- a per-cell table ``[cells, L]`` on a regular grid over the scene
+  bounds, looked up by the shading point's cell (:meth:`GridLightSelection.cell_index`). Built by
+  :func:`trained_selection` (*Trained*, pbrt-v3's SpatialLightDistribution: see
+  :func:`train_light_table`) and :func:`nomax_selection` (*NoMax*, Sec. 8.3: Trained with the cell's
+  strongest light at probability 0, renormalized). The design module may build its own tables.
+
+The composite techniques (:class:`LightTechnique`, :class:`SingleLightTechnique`) implement the
+:class:`~mislab.techniques.DirectionTechnique` protocol: ``sample(points, count, generator) ->
+[P, count, 3]`` unit directions and ``pdf(points, directions [P, S, 3]) -> [P, S]`` in SOLID ANGLE
+at the shading point, evaluated at ANY direction as
+
+    pdf(w) = sum_l P_eff(l | x) p_l(w),   p_l(w) = p_area,l(y_l) dist_l^2 / |cos theta_l|,
+
+summed over every light whose FRONT is hit by the ray x + t w (exact where lights overlap in
+direction; 0 where no light is hit). ``P_eff`` is the selection restricted to the lights the point
+sampler can sample from x (x in front of the light; for Parallel a non-empty clipped projection)
+and renormalized: lights that cannot contribute are never chosen, so wherever at least one light is
+samplable the pdf integrates to one. Where none is (all selection probabilities 0, or every light
+behind x / below the horizon), ``sample`` returns the shading normal and ``pdf`` is 0 for every
+direction at that point; the integrand assembly treats such samples as f = 0 and the estimators give
+samples whose pdfs are all 0 zero contribution.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+from mislab.techniques.geometry import QuadLights, ShadingPoints, intersect_lights
+from mislab.techniques.light_points import LightPointSampler
+
+__all__ = [
+    "LightSelection",
+    "UniformSelection",
+    "PowerSelection",
+    "GridLightSelection",
+    "train_light_table",
+    "nomax_table",
+    "trained_selection",
+    "nomax_selection",
+    "choose_lights",
+    "LightTechnique",
+    "SingleLightTechnique",
+]
+
+
+class LightSelection:
+    """Base: ``probabilities(points) -> [P, L]`` selection probabilities (rows sum to 1, or are all 0)."""
+
+    name: str = "abstract"
+    light_count: int
+
+    def probabilities(self, points: ShadingPoints) -> Tensor:  # pragma: no cover
+        raise NotImplementedError
+
+
+class UniformSelection(LightSelection):
+    """*Uniform*: every light with probability 1 / L."""
+
+    name = "uniform"
+
+    def __init__(self, light_count: int):
+        if int(light_count) < 1:
+            raise ValueError(f"light_count must be >= 1, got {light_count}")
+        self.light_count = int(light_count)
+
+    def probabilities(self, points: ShadingPoints) -> Tensor:
+        """[P, L] all equal to 1 / L."""
+        dtype = points.position.dtype
+        return torch.full((points.count, self.light_count), 1.0 / self.light_count, dtype=dtype)
+
+
+class PowerSelection(LightSelection):
+    """*Power*: probability proportional to the emitted power pi * area * mean(radiance)."""
+
+    name = "power"
+
+    def __init__(self, lights: QuadLights):
+        power = lights.power.clamp(min=0)
+        if not bool(torch.isfinite(power).all()):
+            raise ValueError("lights: power must be finite for power selection")
+        total = power.sum()
+        self.light_count = lights.count
+        self.table = power / total if float(total) > 0 else torch.zeros_like(power)
+
+    def probabilities(self, points: ShadingPoints) -> Tensor:
+        """[P, L] the same power-proportional row at every point (all 0 if every power is 0)."""
+        return self.table.to(points.position.dtype)[None].expand(points.count, -1)
+
+
+def _resolution(resolution: int | Sequence[int]) -> tuple[int, int, int]:
+    if isinstance(resolution, int):
+        resolution = (resolution,) * 3
+    resolution = tuple(int(r) for r in resolution)
+    if len(resolution) != 3 or min(resolution) < 1:
+        raise ValueError(f"grid resolution must be an int >= 1 or three ints >= 1, got {resolution}")
+    return resolution  # type: ignore[return-value]
+
+
+def _check_bounds(bounds: Tensor) -> Tensor:
+    bounds = torch.as_tensor(bounds)
+    if bounds.shape != (2, 3):
+        raise ValueError(f"bounds must be [2, 3] (min corner, max corner), got {tuple(bounds.shape)}")
+    if not bool(torch.isfinite(bounds).all()) or not bool((bounds[1] >= bounds[0]).all()):
+        raise ValueError(f"bounds must be finite with max >= min on every axis, got {bounds.tolist()}")
+    return bounds
+
+
+class GridLightSelection(LightSelection):
+    """Per-cell light selection on a regular grid over ``bounds``.
+
+    bounds:     [2, 3] scene box (min corner, max corner).
+    resolution: cells per axis (int or 3 ints); cells = rx * ry * rz, row-major index
+                ``(ix * ry + iy) * rz + iz``.
+    table:      [cells, L] selection probabilities per cell (rows sum to 1 or are all 0).
+    Points outside the box use the nearest cell (coordinates clamped). An axis of zero extent has
+    all points in its cell 0.
+    """
+
+    def __init__(self, bounds: Tensor, resolution: int | Sequence[int], table: Tensor, name: str = "grid"):
+        self.bounds = _check_bounds(bounds)
+        self.resolution = _resolution(resolution)
+        cells = math.prod(self.resolution)
+        if table.ndim != 2 or table.shape[0] != cells:
+            raise ValueError(f"table must be [cells = {cells}, L], got {tuple(table.shape)}")
+        if not bool(torch.isfinite(table).all()) or bool((table < 0).any()):
+            raise ValueError("table must be finite and >= 0")
+        self.table = table
+        self.light_count = table.shape[1]
+        self.name = name
+
+    @property
+    def cell_count(self) -> int:
+        return math.prod(self.resolution)
+
+    def cell_index(self, positions: Tensor) -> Tensor:
+        """[P] long cell index of world positions [P, 3]."""
+        bounds = self.bounds.to(positions.dtype)
+        extent = bounds[1] - bounds[0]
+        resolution = torch.tensor(self.resolution, dtype=positions.dtype)
+        safe_extent = torch.where(extent > 0, extent, torch.ones_like(extent))
+        scaled = (positions - bounds[0]) / safe_extent * resolution
+        scaled = torch.where(extent > 0, scaled, torch.zeros_like(scaled))
+        cell = torch.floor(scaled).to(torch.long)
+        cell = torch.minimum(cell.clamp(min=0), torch.tensor(self.resolution) - 1)
+        return (cell[:, 0] * self.resolution[1] + cell[:, 1]) * self.resolution[2] + cell[:, 2]
+
+    def cell_centers(self, dtype: torch.dtype = torch.float64) -> Tensor:
+        """[cells, 3] world-space cell centres (in cell-index order)."""
+        return self._cell_lows(dtype) + 0.5 * self._cell_size(dtype)
+
+    def _cell_size(self, dtype: torch.dtype) -> Tensor:
+        bounds = self.bounds.to(dtype)
+        return (bounds[1] - bounds[0]) / torch.tensor(self.resolution, dtype=dtype)
+
+    def _cell_lows(self, dtype: torch.dtype) -> Tensor:
+        grids = torch.meshgrid(*(torch.arange(r, dtype=dtype) for r in self.resolution), indexing="ij")
+        index = torch.stack(grids, dim=-1).reshape(-1, 3)
+        return self.bounds.to(dtype)[0] + index * self._cell_size(dtype)
+
+    def probabilities(self, points: ShadingPoints) -> Tensor:
+        """[P, L] the row of the point's cell."""
+        return self.table.to(points.position.dtype)[self.cell_index(points.position)]
+
+
+def train_light_table(lights: QuadLights, bounds: Tensor, resolution: int | Sequence[int], training_samples: int,
+                      generator: torch.Generator, floor: float = 1e-3, chunk_cells: int = 4096) -> Tensor:
+    """*Trained* selection table [cells, L]: estimated UNOCCLUDED contribution of each light per cell.
+
+    pbrt-v3 SpatialLightDistribution: in each cell, ``training_samples`` uniform random points x_j;
+    for each x_j and each light one uniform random point y_j on the light; the contribution of light l
+    is estimated as ``mean_j mean(Le_l) * area_l * max(0, cos theta_l) / |y_j - x_j|^2`` (irradiance-like:
+    no visibility, no receiver normal, no BRDF). As in pbrt, each light's estimate is raised to at
+    least ``floor * (mean contribution of the cell)`` so every light keeps a nonzero probability
+    (a cell where every estimate is 0 becomes uniform); ``floor = 0`` disables this (such a cell's
+    row is then all 0: the technique cannot sample there). Rows are normalized to sum 1.
+    Deterministic given ``generator``. dtype of the lights. Work chunked over cells.
+    """
+    resolution = _resolution(resolution)
+    if int(training_samples) < 1:
+        raise ValueError(f"training_samples must be >= 1, got {training_samples}")
+    if not (floor >= 0 and math.isfinite(floor)):
+        raise ValueError(f"floor must be a finite number >= 0, got {floor}")
+    grid = GridLightSelection(bounds, resolution, torch.zeros(math.prod(resolution), lights.count), name="trained")
+    dtype = lights.corner.dtype
+    lows = grid._cell_lows(dtype)
+    size = grid._cell_size(dtype)
+    normal = lights.normal
+    area = lights.area
+    emitted = lights.radiance.mean(-1).clamp(min=0)
+    tiny = torch.finfo(dtype).tiny
+    rows = []
+    for start in range(0, lows.shape[0], chunk_cells):
+        cell_lows = lows[start:start + chunk_cells]
+        cells = cell_lows.shape[0]
+        x = cell_lows[:, None] + torch.rand(cells, training_samples, 3, generator=generator, dtype=dtype) * size
+        uv = torch.rand(cells, training_samples, lights.count, 2, generator=generator, dtype=dtype)
+        y = lights.corner + uv[..., 0:1] * lights.edge_u + uv[..., 1:2] * lights.edge_v  # [C, T, L, 3]
+        offset = x[:, :, None] - y  # from light to receiver
+        dist_sq = (offset * offset).sum(-1).clamp(min=tiny)
+        cos_light = ((offset * normal).sum(-1) / dist_sq.sqrt()).clamp(min=0)
+        rows.append((emitted * area * cos_light / dist_sq).mean(1))
+    contribution = torch.cat(rows)  # [cells, L]
+    if floor > 0:
+        mean = contribution.mean(-1, keepdim=True)
+        minimum = torch.where(mean > 0, floor * mean, torch.ones_like(mean))
+        contribution = torch.maximum(contribution, minimum)
+    total = contribution.sum(-1, keepdim=True)
+    safe_total = torch.where(total > 0, total, torch.ones_like(total))
+    return torch.where(total > 0, contribution / safe_total, torch.zeros_like(contribution))
+
+
+def nomax_table(table: Tensor) -> Tensor:
+    """*NoMax* (Sec. 8.3): each row with its largest entry set to 0 and renormalized; [cells, L].
+
+    Ties: the first maximal light. A row whose only nonzero entry is the maximum (e.g. L = 1)
+    becomes all 0 (the technique cannot sample in that cell).
+    """
+    strongest = table.argmax(-1, keepdim=True)
+    zeroed = table.scatter(-1, strongest, torch.zeros_like(strongest, dtype=table.dtype))
+    total = zeroed.sum(-1, keepdim=True)
+    safe_total = torch.where(total > 0, total, torch.ones_like(total))
+    return torch.where(total > 0, zeroed / safe_total, torch.zeros_like(zeroed))
+
+
+def trained_selection(lights: QuadLights, bounds: Tensor, resolution: int | Sequence[int] = 8,
+                      training_samples: int = 64, generator: torch.Generator | None = None,
+                      floor: float = 1e-3) -> GridLightSelection:
+    """*Trained* light selection (see :func:`train_light_table`)."""
+    if generator is None:
+        raise ValueError("generator is required to train the light selection (training is random)")
+    table = train_light_table(lights, bounds, resolution, training_samples, generator, floor)
+    return GridLightSelection(bounds, resolution, table, name="trained")
+
+
+def nomax_selection(lights: QuadLights, bounds: Tensor, resolution: int | Sequence[int] = 8,
+                    training_samples: int = 64, generator: torch.Generator | None = None,
+                    floor: float = 1e-3) -> GridLightSelection:
+    """*NoMax* light selection: the Trained table (same training) through :func:`nomax_table`."""
+    trained = trained_selection(lights, bounds, resolution, training_samples, generator, floor)
+    return GridLightSelection(bounds, resolution, nomax_table(trained.table), name="nomax")
+
+
+def choose_lights(probabilities: Tensor, uniforms: Tensor) -> Tensor:
+    """Inverse-CDF light choice: probabilities [P, L] (rows >= 0), uniforms [P, S] in [0,1) -> [P, S] long.
+
+    Lights of probability 0 are never chosen (rows of all zeros give light 0).
+    """
+    cdf = probabilities.cumsum(-1)
+    total = cdf[:, -1:]
+    index = torch.searchsorted(cdf.contiguous(), (uniforms * total).contiguous(), right=True)
+    light_count = probabilities.shape[-1]
+    last_positive = light_count - 1 - torch.argmax((probabilities.flip(-1) > 0).to(torch.int8), dim=-1)
+    return torch.minimum(index, last_positive[:, None])
+
+
+def _check_points_directions(points: ShadingPoints, directions: Tensor) -> None:
+    if directions.ndim != 3 or directions.shape[0] != points.count or directions.shape[-1] != 3:
+        raise ValueError(f"directions must be [P, S, 3] with P = {points.count}, got {tuple(directions.shape)}")
+
+
+def _check_count(count: int) -> None:
+    if int(count) < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+
+
+class LightTechnique:
+    """Light selection followed by a point sampler: pdf(w) = sum_l P_eff(l|x) p_l(w) (module docstring).
+
+    selection:     a :class:`LightSelection` (probabilities [P, L]).
+    point_sampler: a :class:`~mislab.techniques.light_points.LightPointSampler` over the same lights.
+    """
+
+    def __init__(self, selection: LightSelection, point_sampler: LightPointSampler, name: str | None = None):
+        if selection.light_count != point_sampler.lights.count:
+            raise ValueError(f"selection has {selection.light_count} lights but point_sampler has "
+                             f"{point_sampler.lights.count}")
+        self.selection = selection
+        self.point_sampler = point_sampler
+        self.name = name or f"{selection.name}+{point_sampler.name}"
+
+    def effective_probabilities(self, points: ShadingPoints) -> Tensor:
+        """[P, L] selection restricted to samplable lights and renormalized (all 0: cannot sample)."""
+        probabilities = self.selection.probabilities(points)
+        probabilities = probabilities * self.point_sampler.can_sample(points).to(probabilities.dtype)
+        total = probabilities.sum(-1, keepdim=True)
+        safe_total = torch.where(total > 0, total, torch.ones_like(total))
+        return torch.where(total > 0, probabilities / safe_total, torch.zeros_like(probabilities))
+
+    def sample(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
+        """[P, count, 3] unit directions: light by P_eff, then a direction by the point sampler."""
+        _check_count(count)
+        dtype = points.position.dtype
+        probabilities = self.effective_probabilities(points)
+        light_index = choose_lights(probabilities, torch.rand(points.count, count, generator=generator, dtype=dtype))
+        uniforms = torch.rand(points.count, count, 2, generator=generator, dtype=dtype)
+        directions = self.point_sampler.sample(points, light_index, uniforms)
+        able = (probabilities.sum(-1) > 0)[:, None, None]
+        return torch.where(able, directions, points.normal[:, None].expand_as(directions))
+
+    def pdf(self, points: ShadingPoints, directions: Tensor) -> Tensor:
+        """[P, S] solid-angle density at any directions [P, S, 3]."""
+        _check_points_directions(points, directions)
+        probabilities = self.effective_probabilities(points)
+        hits = intersect_lights(points.position, directions, self.point_sampler._lights_for(points))
+        per_light = self.point_sampler.pdf(points, directions, hits)  # [P, S, L]
+        return (per_light * probabilities[:, None, :]).sum(-1)
+
+
+class SingleLightTechnique:
+    """One fixed light, sampled by ``point_sampler`` (the Veach scene's per-light problems).
+
+    pdf(w) = p_l(w) where x can sample light l, else 0 (then ``sample`` returns the shading normal).
+    """
+
+    def __init__(self, point_sampler: LightPointSampler, light_index: int, name: str | None = None):
+        light_count = point_sampler.lights.count
+        if not 0 <= int(light_index) < light_count:
+            raise ValueError(f"light_index must lie in [0, {light_count}), got {light_index}")
+        self.point_sampler = point_sampler
+        self.light_index = int(light_index)
+        self.name = name or f"light{self.light_index}+{point_sampler.name}"
+
+    def sample(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
+        """[P, count, 3] unit directions towards light ``light_index``."""
+        _check_count(count)
+        dtype = points.position.dtype
+        light_index = torch.full((points.count, count), self.light_index, dtype=torch.long)
+        uniforms = torch.rand(points.count, count, 2, generator=generator, dtype=dtype)
+        directions = self.point_sampler.sample(points, light_index, uniforms)
+        able = self.point_sampler.can_sample(points)[:, self.light_index][:, None, None]
+        return torch.where(able, directions, points.normal[:, None].expand_as(directions))
+
+    def pdf(self, points: ShadingPoints, directions: Tensor) -> Tensor:
+        """[P, S] solid-angle density of light ``light_index`` only (hits of other lights ignored)."""
+        _check_points_directions(points, directions)
+        lights = self.point_sampler._lights_for(points)
+        hits = intersect_lights(points.position, directions, lights)
+        density = self.point_sampler.pdf(points, directions, hits)[..., self.light_index]
+        able = self.point_sampler.can_sample(points)[:, self.light_index][:, None]
+        return torch.where(able, density, torch.zeros_like(density))
