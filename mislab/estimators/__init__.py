@@ -1,0 +1,105 @@
+"""Estimators for multiple importance sampling (paper Sec. 3-7): heuristics, optimal weights, Direct,
+Progressive, Fan et al. 2006, streaming A/b accumulators and a robust solve.
+
+API
+---
+``estimate(method, f, pdf, counts, **options) -> Tensor``
+
+* ``f``: ``[*batch, K, M]`` or ``[*batch, K, M, C]`` -- integrand at every sample; K iterations.
+* ``pdf``: ``[*batch, K, M, N]`` -- every technique's pdf at every sample, all in ONE measure.
+* ``counts``: ``(n_1, ..., n_N)`` samples per technique per iteration, ``M = sum(counts)``; within an
+  iteration the samples are ordered technique by technique (first ``n_1`` from technique 1, ...).
+* returns ``[*batch]`` or ``[*batch, C]``: the estimate of the integral (mean over the K iterations).
+* option ``validate=True`` checks values (NaN/Inf, negative pdf); shapes, counts and options are
+  always checked. Bad input raises ``ValueError`` naming the argument.
+
+=============================  ==========================================================================
+method (options)               paper
+=============================  ==========================================================================
+``balance``                    Eq. (1) with Eq. (5), beta = 1: each sample contributes ``f / sum_k n_k p_k``
+``power`` (beta=2)             Eq. (1) with Eq. (5)
+``maximum``                    Veach's maximum heuristic (w = 1 for the largest ``n_i p_i``; ties: first)
+``cutoff`` (alpha=0.1)         Veach's cutoff heuristic: ``n_i p_i < alpha max_k n_k p_k`` -> 0, rest balance
+``technique`` (index)          one technique alone: ``(1/n_i) sum_j f(X_ij)/p_i(X_ij)`` over its own samples
+``control-variate`` (alpha)    Eq. (16) with a given alpha ``[*batch, N]`` or ``[*batch, N, C]``
+``direct``                     Alg. 2: ``<A>, <b>`` by Eq. (21)-(22) over all K iterations, one solve of
+                               Eq. (12), ``sum(alpha)`` (Eq. 24). Biased, consistent (~1/K)
+``progressive`` (update_step)  Alg. 1: alpha = 0 (balance) at iteration 0, re-solved at ``it >= 1``,
+                               ``it % U == 0`` from the previous iterations' ``<A>, <b>``; Eq. (16) per
+                               iteration, averaged. Unbiased. Vectorized: one batched solve.
+``direct-uncorrelated``        Sec. 7.4: ``<A>`` from an independent sample set -- option ``matrix_pdf``
+                               ``[*batch, K2, M, N]`` -- else even iterations -> ``<A>``, odd -> ``<b>``
+                               (needs K >= 2; then only the odd iterations' f is used)
+``progressive-uncorrelated``   Sec. 7.4, Alg. 1 with ``<A>`` at iteration t from the first ``min(t+1, K2)``
+                               iterations of ``matrix_pdf`` (or of the even iterations; the estimate
+                               then averages Eq. 16 over the odd iterations only)
+``fan2006`` (skip, batch_size, Sec. 7.5 / 8.4: Owen-Zhou regression with regressor ``skip`` dropped, solved
+regularization)                per batch of ``batch_size`` samples (default 8, rounded up to a multiple
+                               of M), batch intercepts averaged (not consistent). ``regularization``:
+                               ridge on the control coefficients. With 0 and one batch == ``direct``.
+=============================  ==========================================================================
+
+Optimal methods also accept solver options: ``solver`` (``"ldl"`` default, ``"pinv"``), ``rcond``
+(relative cutoff, default ``1000 eps``), ``regularization`` (ridge, relative to ``mean(diag A)``);
+see :mod:`mislab.estimators.solve`.
+
+Conventions
+-----------
+* Pooled density: ``S = 1 / sum_k n_k p_k(x)`` (Eq. 21-22), ``W = S p(x)``. A sample where every pdf
+  is 0 contributes nothing (``0/0 := 0``): its weights and its W vector are 0. Samples with
+  ``f = 0`` are kept (Sec. 7.3): they contribute to ``<A>`` and, under Eq. (16), to the estimate.
+* Normalization: ``<A> = (1/K) sum_iterations sum_samples W W^T``, ``<b> = (1/K) sum f S W``, so
+  ``A alpha = b`` is Eq. (12) for the per-iteration counts ``n_i`` and ``counts . <b>`` is the
+  balance estimate of F.
+* Singular/near-singular ``<A>`` (duplicated technique, convex combination, K = 1, a technique with
+  pdf 0 everywhere): pivot-dropping LDL^T solve, finite; ``sum(alpha)`` unaffected because the
+  null vectors of A sum to zero (Appendix C). ``f = 0`` everywhere gives exactly 0.
+* Multichannel ``f [..., C]``: A shared across channels, b and alpha per channel ``[*batch, N, C]``.
+* Differentiable (autograd into f and pdf), float32 and float64; no Python loops over samples,
+  iterations or problems (only over the N techniques inside the small solve).
+
+Other entry points
+------------------
+* ``weights(method, pdf, counts, f=None, alpha=None, **options) -> [*batch, K, M, N]`` -- w_i at every
+  sample (balance, power, maximum, cutoff, technique, optimal = Eq. 13); ``average_weights`` (mean
+  over samples, for false-colour maps) and ``contribution_shares(alpha)`` (``alpha_i / sum alpha``).
+* ``technique_matrix_and_contributions(f, pdf, counts)`` (Eq. 21-22), ``technique_matrix(pdf, counts)``,
+  ``solve_alpha(A, b, ...)``.
+* Streaming: ``OptimalMISAccumulator`` (Direct; state A, b per problem; pixel chunks via
+  ``batch_index``), ``ProgressiveMISAccumulator`` (Alg. 1 across iteration chunks, honours U).
+* ``progressive_estimates`` / ``direct_running_estimates``: per-iteration / per-prefix values
+  ``[*batch, K, C]`` for convergence plots.
+"""
+
+from .accumulate import OptimalMISAccumulator, technique_matrix, technique_matrix_and_contributions
+from .api import METHODS, WEIGHT_METHODS, average_weights, contribution_shares, estimate, weights
+from .fan import fan2006_estimate
+from .optimal import (
+    ProgressiveMISAccumulator,
+    control_variate_estimate,
+    direct_estimate,
+    direct_running_estimates,
+    optimal_weights,
+    progressive_estimates,
+)
+from .solve import solve_alpha
+
+__all__ = [
+    "METHODS",
+    "WEIGHT_METHODS",
+    "OptimalMISAccumulator",
+    "ProgressiveMISAccumulator",
+    "average_weights",
+    "contribution_shares",
+    "control_variate_estimate",
+    "direct_estimate",
+    "direct_running_estimates",
+    "estimate",
+    "fan2006_estimate",
+    "optimal_weights",
+    "progressive_estimates",
+    "solve_alpha",
+    "technique_matrix",
+    "technique_matrix_and_contributions",
+    "weights",
+]

@@ -1,0 +1,202 @@
+"""Estimates of the technique matrix A and contribution vector b (Eq. 21-22) and streaming accumulators.
+
+Per sample ``X`` (every technique's pdf ``p(X) = (p_1..p_N)`` known):
+
+* ``S = 1 / sum_k n_k p_k(X)`` (``0/0 := 0``: a sample with all pdfs 0 contributes nothing),
+* ``W = S p(X)`` (Eq. 22), an N-vector,
+* ``<A> += W W^T``, ``<b> += f(X) S W`` (Eq. 21).
+
+Normalization: the functions here return the *mean over iterations*,
+``<A> = (1/K) sum_iterations sum_samples W W^T`` and ``<b> = (1/K) sum f S W``, so that
+``E<A> = A`` and ``E<b> = b`` of Definition 5.1 with the per-iteration counts ``n_i``
+(check: ``counts . <b>`` is the balance-heuristic estimate of F). With ``f`` of C channels,
+``A`` is shared and ``b`` is ``[*batch, N, C]``.
+
+Streaming: :class:`OptimalMISAccumulator` keeps per problem only ``A [N, N]``, ``b [N, C]`` and the
+iteration count (Direct estimator, Alg. 2); :class:`ProgressiveMISAccumulator` additionally keeps
+the current ``alpha [N, C]`` and the running sum of per-iteration estimates (Alg. 1). Memory is
+``O(batch * (N^2 + N C))`` independent of the number of iterations.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from .heuristics import counts_tensor, pooled_density_reciprocal
+from .solve import solve_alpha
+from .validate import check_counts, check_pdf, check_sample_arrays
+
+
+def scaled_pdfs(pdf: Tensor, counts: Sequence[int]) -> tuple[Tensor, Tensor]:
+    """Return ``(W, S)``: ``W = S p`` (Eq. 22) ``[*batch, K, M, N]`` and ``S`` ``[*batch, K, M]``."""
+    sample_density_reciprocal = pooled_density_reciprocal(pdf, counts)
+    return pdf * sample_density_reciprocal[..., None], sample_density_reciprocal
+
+
+def _sums(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Sums over all K iterations: ``(sum W W^T [*,N,N], sum f S W [*,N,C], sum W [*,N], sum f S [*,C])``."""
+    scaled, sample_density_reciprocal = scaled_pdfs(pdf, counts)
+    f_scaled = f * sample_density_reciprocal[..., None]  # f S, [*, K, M, C]
+    matrix = torch.einsum("...kmi,...kmj->...ij", scaled, scaled)  # Eq. 21, left
+    contributions = torch.einsum("...kmi,...kmc->...ic", scaled, f_scaled)  # Eq. 21, right
+    return matrix, contributions, scaled.sum((-3, -2)), f_scaled.sum((-3, -2))
+
+
+def per_iteration_sums(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Per-iteration sums: ``A_k [*,K,N,N]``, ``b_k [*,K,N,C]``, ``g_k = sum_s W_s [*,K,N]``,
+    ``F^b_k = sum_s f S [*,K,C]`` (the balance estimate of iteration k). ``f`` has a channel dim."""
+    scaled, sample_density_reciprocal = scaled_pdfs(pdf, counts)
+    f_scaled = f * sample_density_reciprocal[..., None]
+    matrix = torch.einsum("...kmi,...kmj->...kij", scaled, scaled)
+    contributions = torch.einsum("...kmi,...kmc->...kic", scaled, f_scaled)
+    return matrix, contributions, scaled.sum(-2), f_scaled.sum(-2)
+
+
+def technique_matrix_and_contributions(
+    f: Tensor, pdf: Tensor, counts: Sequence[int], *, validate: bool = True
+) -> tuple[Tensor, Tensor]:
+    """Estimate the technique matrix and contribution vector, Eq. (21)-(22), averaged over iterations.
+
+    Args:
+        f: ``[*batch, K, M]`` or ``[*batch, K, M, C]`` integrand at every sample.
+        pdf: ``[*batch, K, M, N]`` every technique's pdf at every sample (one measure).
+        counts: ``n_1..n_N`` samples per technique per iteration, ``sum == M``.
+
+    Returns:
+        ``<A>`` ``[*batch, N, N]`` (symmetric) and ``<b>`` ``[*batch, N]`` or ``[*batch, N, C]``,
+        both ``(1/K) sum`` over the iterations (unbiased for A, b of Definition 5.1).
+    """
+    f_channels, has_channels, counts = check_sample_arrays(f, pdf, counts, check_values=validate)
+    matrix, contributions, _, _ = _sums(f_channels, pdf, counts)
+    iterations = pdf.shape[-3]
+    contributions = contributions / iterations
+    return matrix / iterations, contributions if has_channels else contributions.squeeze(-1)
+
+
+def technique_matrix(pdf: Tensor, counts: Sequence[int], *, validate: bool = True) -> Tensor:
+    """``<A>`` alone (it does not depend on f): ``pdf [*batch, K, M, N] -> [*batch, N, N]``, mean over K."""
+    counts = check_counts(counts)
+    check_pdf(pdf, counts, check_values=validate)
+    scaled, _ = scaled_pdfs(pdf, counts)
+    return torch.einsum("...kmi,...kmj->...ij", scaled, scaled) / pdf.shape[-3]
+
+
+def _add_state(state: Tensor | None, batch_index: Any, value: Tensor) -> Tensor:
+    """``state + value`` (full batch) or ``state[batch_index] += value`` (autograd-safe when needed)."""
+    assert state is not None
+    if batch_index is None:
+        return state + value
+    if state.requires_grad or value.requires_grad:
+        state = state.clone()
+    state[batch_index] = state[batch_index] + value
+    return state
+
+
+class OptimalMISAccumulator:
+    """Streaming ``<A>``, ``<b>`` for the Direct estimator (Alg. 2), per problem ``O(N^2 + N C)`` memory.
+
+    Usage::
+
+        acc = OptimalMISAccumulator(counts)            # shapes fixed at the first update
+        for f_chunk, pdf_chunk in chunks:               # [*batch, k, M(, C)], [*batch, k, M, N]
+            acc.update(f_chunk, pdf_chunk)
+        alpha = acc.solve()                             # [*batch, N(, C)]
+        image = acc.estimate()                          # [*batch(, C)] = sum(alpha), Alg. 2 line 15
+
+    For pixel chunks pass ``batch_index`` (anything that indexes the leading batch dims of the
+    state, e.g. a slice of pixels) to ``update``; give ``batch_shape`` (and ``channels`` if f has
+    channels) at construction so the state is allocated for the whole image. Iterations are counted
+    per problem, so chunks may cover pixels and iterations in any order.
+
+    State: ``matrix_sum [*batch, N, N]``, ``contribution_sum [*batch, N, C]``,
+    ``balance_sum [*batch, C]`` (sum of ``f S``: the balance-heuristic estimate comes for free),
+    ``iteration_count [*batch]``.
+    """
+
+    def __init__(
+        self,
+        counts: Sequence[int],
+        *,
+        batch_shape: Sequence[int] | None = None,
+        channels: int | None = None,
+        dtype: torch.dtype | None = None,
+        device: torch.device | str | None = None,
+        validate: bool = True,
+    ) -> None:
+        self.counts = check_counts(counts)
+        self.validate = validate
+        self.has_channels = channels is not None
+        self.matrix_sum: Tensor | None = None
+        self.contribution_sum: Tensor | None = None
+        self.balance_sum: Tensor | None = None
+        self.iteration_count: Tensor | None = None
+        if batch_shape is not None:
+            dtype = dtype or torch.get_default_dtype()
+            self._allocate(tuple(batch_shape), channels if channels is not None else 1, dtype, device)
+
+    def _allocate(self, batch_shape: tuple[int, ...], channels: int, dtype: torch.dtype, device: Any) -> None:
+        size = len(self.counts)
+        self.matrix_sum = torch.zeros(*batch_shape, size, size, dtype=dtype, device=device)
+        self.contribution_sum = torch.zeros(*batch_shape, size, channels, dtype=dtype, device=device)
+        self.balance_sum = torch.zeros(*batch_shape, channels, dtype=dtype, device=device)
+        self.iteration_count = torch.zeros(batch_shape, dtype=dtype, device=device)
+
+    def _prepare(self, f: Tensor, pdf: Tensor) -> Tensor:
+        f_channels, has_channels, _ = check_sample_arrays(f, pdf, self.counts, check_values=self.validate)
+        if self.matrix_sum is None:
+            self.has_channels = has_channels
+            self._allocate(tuple(pdf.shape[:-3]), f_channels.shape[-1], pdf.dtype, pdf.device)
+        elif has_channels != self.has_channels:
+            raise ValueError(
+                f"f: {'has' if has_channels else 'has no'} channel dimension, unlike the accumulator's state"
+            )
+        return f_channels
+
+    def update(self, f: Tensor, pdf: Tensor, batch_index: Any = None) -> None:
+        """Add a chunk of iterations: ``f [*b, k, M(, C)]``, ``pdf [*b, k, M, N]`` (Eq. 21, Alg. 2 lines 11-12).
+
+        ``batch_index``: optional index into the state's batch dims (a pixel chunk); ``*b`` is then
+        the indexed shape.
+        """
+        f_channels = self._prepare(f, pdf)
+        matrix, contributions, _, balance = _sums(f_channels, pdf, self.counts)
+        self.matrix_sum = _add_state(self.matrix_sum, batch_index, matrix)
+        self.contribution_sum = _add_state(self.contribution_sum, batch_index, contributions)
+        self.balance_sum = _add_state(self.balance_sum, batch_index, balance)
+        self.iteration_count = _add_state(
+            self.iteration_count, batch_index, torch.full_like(balance[..., 0], float(pdf.shape[-3]))
+        )
+
+    def _require(self) -> Tensor:
+        if self.iteration_count is None or not bool((self.iteration_count > 0).all()):
+            raise ValueError("accumulator: some problems have no iterations yet (call update first)")
+        return self.iteration_count
+
+    def technique_matrix(self) -> Tensor:
+        """``<A> = (1/K) sum W W^T``, ``[*batch, N, N]``."""
+        count = self._require()
+        return self.matrix_sum / count[..., None, None]  # type: ignore[operator]
+
+    def contributions(self) -> Tensor:
+        """``<b> = (1/K) sum f S W``, ``[*batch, N]`` or ``[*batch, N, C]``."""
+        count = self._require()
+        value = self.contribution_sum / count[..., None, None]  # type: ignore[operator]
+        return value if self.has_channels else value.squeeze(-1)
+
+    def solve(self, **solver_options: Any) -> Tensor:
+        """``alpha`` solving ``<A> alpha = <b>`` (Eq. 12) with :func:`solve_alpha`; ``[*batch, N(, C)]``."""
+        return solve_alpha(self.technique_matrix(), self.contributions(), **solver_options)
+
+    def estimate(self, **solver_options: Any) -> Tensor:
+        """Direct estimate ``sum_i alpha_i`` (Alg. 2 line 15, Eq. 24): ``[*batch]`` or ``[*batch, C]``."""
+        return self.solve(**solver_options).sum(-2 if self.has_channels else -1)
+
+    def balance_estimate(self) -> Tensor:
+        """Balance-heuristic estimate from the same samples (``(1/K) sum f S``): ``[*batch(, C)]``."""
+        count = self._require()
+        value = self.balance_sum / count[..., None]  # type: ignore[operator]
+        return value if self.has_channels else value.squeeze(-1)

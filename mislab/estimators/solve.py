@@ -1,0 +1,171 @@
+"""Robust batched solve of the optimal-MIS system ``A alpha = b`` (Eq. 12), Sec. 7.2.
+
+The estimated technique matrix ``<A>`` is symmetric positive semi-definite (a sum of ``W W^T``,
+Eq. 21) and can be singular or nearly so: a duplicated technique, a technique that is a convex
+combination of others (Appendix C), a technique whose pdf is 0 everywhere, or too few samples
+(K = 1). The answer must still be finite and ``sum(alpha)`` well defined.
+
+Two solvers, both batched over any leading dims, both differentiable:
+
+``method="ldl"`` (default; fast, a loop over the N <= ~16 columns, vectorized over the batch)
+    Symmetric Gaussian elimination ``A = L D L^T`` without pivoting, in technique order. A pivot
+    ``d_j <= rcond * A_jj`` means technique j is (numerically) in the span of techniques ``< j``
+    (or has ``A_jj = 0``); it is *dropped*: ``alpha_j = 0`` and column j eliminates nothing.
+    The result solves the system restricted to the kept techniques exactly, so for a consistent
+    system it is *a* solution of ``A alpha = b``. Any two solutions differ by a null vector of
+    ``A``; for the singular cases above those null vectors sum to zero (Appendix C: a technique
+    that is a convex combination ``p_i = sum c_j p_j``, ``sum c_j = 1``, gives the null vector
+    ``e_i - c``), so ``sum(alpha)`` -- the Direct estimate -- is the same as for any other solution.
+    Gradients are those of this piecewise-smooth function (finite: dropped pivots contribute 0).
+
+``method="pinv"``
+    Minimum-norm least-squares ``alpha = A^+ b`` from ``torch.linalg.eigh``, eigenvalues below
+    ``rcond * max|eigenvalue|`` treated as 0. The backward pass is written from the pseudo-inverse
+    itself (Golub & Pereyra's formula for the derivative of ``A^+``), not by differentiating
+    eigh, so it stays finite when eigenvalues repeat (eigh's backward divides by eigenvalue gaps).
+    About 10x slower than "ldl" for small N on CPU.
+
+``regularization = lambda >= 0`` adds ``lambda * mean(diag A) * I`` (Tikhonov / ridge, relative to
+the matrix scale) before solving; 0 by default.
+
+``rcond`` default: ``1000 * eps`` of the dtype (2.2e-13 for float64, 1.2e-4 for float32).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+SOLVERS = ("ldl", "pinv")
+
+
+def default_rcond(dtype: torch.dtype) -> float:
+    """Relative pivot / eigenvalue cutoff used when ``rcond`` is None: ``1000 * eps(dtype)``."""
+    return 1000.0 * torch.finfo(dtype).eps
+
+
+def solve_alpha(
+    technique_matrix: Tensor,
+    contributions: Tensor,
+    *,
+    method: str = "ldl",
+    rcond: float | None = None,
+    regularization: float = 0.0,
+) -> Tensor:
+    """Solve ``A alpha = b`` (Eq. 12) robustly for a batch of small symmetric PSD systems.
+
+    Args:
+        technique_matrix: ``A``, ``[*batch, N, N]`` symmetric (only its symmetric part is used).
+        contributions: ``b``, ``[*batch, N]`` or ``[*batch, N, C]`` (one column per channel; A shared).
+        method: ``"ldl"`` (default, pivot-dropping LDL^T) or ``"pinv"`` (minimum-norm, eigh based).
+        rcond: relative cutoff (see module docstring); ``None`` -> ``1000 * eps``.
+        regularization: ridge ``lambda >= 0``; solves ``(A + lambda * mean(diag A) I) alpha = b``.
+
+    Returns:
+        ``alpha`` with the shape of ``contributions``. Finite for every finite input; all-zero ``A``
+        gives ``alpha = 0``.
+    """
+    if method not in SOLVERS:
+        raise ValueError(f"solver: unknown method {method!r}; choose one of {SOLVERS}")
+    if technique_matrix.dim() < 2 or technique_matrix.shape[-1] != technique_matrix.shape[-2]:
+        raise ValueError(f"technique_matrix: expected [*batch, N, N], got {tuple(technique_matrix.shape)}")
+    size = technique_matrix.shape[-1]
+    vector = contributions.dim() == technique_matrix.dim() - 1
+    columns = contributions.unsqueeze(-1) if vector else contributions
+    if columns.shape[-2] != size or columns.dim() != technique_matrix.dim():
+        raise ValueError(
+            f"contributions: shape {tuple(contributions.shape)} does not match technique_matrix "
+            f"{tuple(technique_matrix.shape)} ([*batch, N] or [*batch, N, C])"
+        )
+    if regularization < 0:
+        raise ValueError(f"regularization: must be >= 0, got {regularization}")
+    if rcond is None:
+        rcond = default_rcond(technique_matrix.dtype)
+    matrix = 0.5 * (technique_matrix + technique_matrix.transpose(-1, -2))
+    if regularization > 0:
+        scale = matrix.diagonal(dim1=-2, dim2=-1).mean(-1)
+        matrix = matrix + (regularization * scale)[..., None, None] * torch.eye(
+            size, dtype=matrix.dtype, device=matrix.device
+        )
+    batch_shape = torch.broadcast_shapes(matrix.shape[:-2], columns.shape[:-2])
+    matrix = matrix.expand(*batch_shape, size, size)
+    columns = columns.expand(*batch_shape, *columns.shape[-2:])
+    if method == "ldl":
+        alpha = _ldl_solve(matrix, columns, rcond)
+    else:
+        alpha = _PseudoInverseSolve.apply(matrix, columns, rcond)
+    return alpha.squeeze(-1) if vector else alpha
+
+
+def _ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
+    """Pivot-dropping ``L D L^T`` solve; ``matrix [*, N, N]`` symmetric PSD, ``columns [*, N, C]``."""
+    size = matrix.shape[-1]
+    diagonal = matrix.diagonal(dim1=-2, dim2=-1)
+    positions = torch.arange(size, device=matrix.device)
+    schur = matrix  # Schur complement, updated out of place (autograd-friendly)
+    lower_columns = []  # L[:, j] restricted to rows > j, [*, N]
+    pivot_inverses = []  # 1/d_j or 0 for a dropped pivot, [*]
+    for j in range(size):
+        column = schur[..., :, j]
+        pivot = column[..., j]
+        kept = pivot > rcond * diagonal[..., j]
+        pivot_inverse = torch.where(kept, 1.0 / torch.where(kept, pivot, torch.ones_like(pivot)), torch.zeros_like(pivot))
+        multipliers = column * pivot_inverse[..., None]
+        lower = multipliers * (positions > j)
+        lower_columns.append(lower)
+        pivot_inverses.append(pivot_inverse)
+        if j + 1 < size:
+            schur = schur - multipliers[..., :, None] * column[..., None, :]
+    # forward substitution L y = b (rows in order), then z = D^+ y
+    rows = list(columns.unbind(-2))  # each [*, C]
+    solved_forward = []
+    for j in range(size):
+        y_j = rows[j]
+        solved_forward.append(y_j)
+        for k in range(j + 1, size):
+            rows[k] = rows[k] - lower_columns[j][..., k, None] * y_j
+    scaled = [solved_forward[j] * pivot_inverses[j][..., None] for j in range(size)]
+    # back substitution L^T alpha = z
+    alpha_rows: list[Tensor] = [None] * size  # type: ignore[list-item]
+    for j in reversed(range(size)):
+        value = scaled[j]
+        for k in range(j + 1, size):
+            value = value - lower_columns[j][..., k, None] * alpha_rows[k]
+        alpha_rows[j] = value
+    return torch.stack(alpha_rows, dim=-2)
+
+
+def _pseudo_inverse(matrix: Tensor, rcond: float) -> Tensor:
+    """Symmetric truncated pseudo-inverse via eigh: eigenvalues ``<= rcond * max|lambda|`` -> 0."""
+    eigenvalues, eigenvectors = torch.linalg.eigh(matrix)
+    cutoff = rcond * eigenvalues.abs().amax(-1, keepdim=True)
+    kept = eigenvalues.abs() > cutoff
+    inverse_values = torch.where(kept, 1.0 / torch.where(kept, eigenvalues, torch.ones_like(eigenvalues)), torch.zeros_like(eigenvalues))
+    return (eigenvectors * inverse_values[..., None, :]) @ eigenvectors.transpose(-1, -2)
+
+
+class _PseudoInverseSolve(torch.autograd.Function):
+    """``alpha = A^+ b`` with a backward from the pseudo-inverse derivative (no eigenvalue gaps)."""
+
+    @staticmethod
+    def forward(ctx, matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:  # type: ignore[override]
+        pinv = _pseudo_inverse(matrix, rcond)
+        alpha = pinv @ columns
+        ctx.save_for_backward(matrix, columns, pinv, alpha)
+        return alpha
+
+    @staticmethod
+    def backward(ctx, grad_alpha: Tensor):  # type: ignore[override]
+        matrix, columns, pinv, alpha = ctx.saved_tensors
+        # d(A^+) = -A^+ dA A^+ + A^+ A^+ dA (I - A A^+) + (I - A^+ A) dA A^+ A^+   (A symmetric)
+        projector = pinv @ matrix
+        identity = torch.eye(matrix.shape[-1], dtype=matrix.dtype, device=matrix.device)
+        residual = columns - matrix @ alpha  # (I - A A^+) b
+        grad_columns = pinv @ grad_alpha
+        grad_matrix = (
+            -grad_columns @ alpha.transpose(-1, -2)
+            + (pinv @ grad_columns) @ residual.transpose(-1, -2)
+            + ((identity - projector) @ grad_alpha) @ (pinv @ alpha).transpose(-1, -2)
+        )
+        grad_matrix = 0.5 * (grad_matrix + grad_matrix.transpose(-1, -2))
+        return grad_matrix, grad_columns, None

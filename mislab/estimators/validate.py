@@ -1,0 +1,120 @@
+"""Input validation for the estimators (cheap: shape checks plus one pass over ``f`` and ``pdf``).
+
+Every check raises :class:`ValueError` naming the argument and what is wrong. The value checks
+(NaN/Inf, negative pdf) cost one reduction over each tensor; pass ``validate=False`` to
+:func:`mislab.estimators.estimate` to skip them on a hot path whose inputs are known good
+(shape and option checks always run: they cost nothing).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import torch
+from torch import Tensor
+
+
+def check_counts(counts: Sequence[int] | Tensor, num_techniques: int | None = None) -> tuple[int, ...]:
+    """Return ``counts`` as a tuple of positive Python ints (``n_1..n_N``, samples per technique per iteration)."""
+    if isinstance(counts, Tensor):
+        if counts.dim() != 1 or counts.is_floating_point():
+            raise ValueError(f"counts: expected a 1-D sequence of integers, got tensor of shape {tuple(counts.shape)}")
+        counts = [int(c) for c in counts.tolist()]
+    if isinstance(counts, (str, bytes)) or not isinstance(counts, Iterable):
+        raise ValueError(f"counts: expected a sequence of N positive ints, got {type(counts).__name__}")
+    result = []
+    for position, count in enumerate(counts):
+        if isinstance(count, bool) or not hasattr(count, "__index__"):
+            raise ValueError(f"counts[{position}]: expected an int, got {count!r}")
+        count = int(count)
+        if count <= 0:
+            raise ValueError(f"counts[{position}] = {count}: every technique needs a positive sample count")
+        result.append(count)
+    if not result:
+        raise ValueError("counts: empty; at least one technique is needed")
+    if num_techniques is not None and len(result) != num_techniques:
+        raise ValueError(
+            f"counts: {len(result)} entries but pdf has {num_techniques} techniques in its last dimension"
+        )
+    return tuple(result)
+
+
+def check_sample_arrays(
+    f: Tensor, pdf: Tensor, counts: Sequence[int] | Tensor, *, check_values: bool = True
+) -> tuple[Tensor, bool, tuple[int, ...]]:
+    """Validate ``(f, pdf, counts)`` and return ``(f_with_channel_dim, has_channels, counts)``.
+
+    Shapes: ``f`` is ``[*batch, K, M]`` or ``[*batch, K, M, C]``, ``pdf`` is ``[*batch, K, M, N]``,
+    ``sum(counts) == M``, ``len(counts) == N``. The returned ``f`` always has a trailing channel
+    dimension (``C = 1`` added when ``f`` had none).
+    """
+    if not isinstance(f, Tensor):
+        raise ValueError(f"f: expected a torch.Tensor, got {type(f).__name__}")
+    pdf = check_pdf(pdf, counts, check_values=check_values)
+    counts = check_counts(counts, pdf.shape[-1])
+    if not f.is_floating_point():
+        raise ValueError(f"f: expected a floating-point tensor, got dtype {f.dtype}")
+    if f.dtype != pdf.dtype:
+        raise ValueError(f"f: dtype {f.dtype} differs from pdf dtype {pdf.dtype}")
+    leading = tuple(pdf.shape[:-1])  # [*batch, K, M]
+    if f.dim() == pdf.dim() - 1:
+        has_channels = False
+        if tuple(f.shape) != leading:
+            raise ValueError(
+                f"f: shape {tuple(f.shape)} does not match pdf's [*batch, K, M] = {leading}"
+            )
+        f_channels = f.unsqueeze(-1)
+    elif f.dim() == pdf.dim():
+        has_channels = True
+        if tuple(f.shape[:-1]) != leading:
+            raise ValueError(
+                f"f: shape {tuple(f.shape)} does not match pdf's [*batch, K, M] = {leading} (plus channels C)"
+            )
+        f_channels = f
+    else:
+        raise ValueError(
+            f"f: {f.dim()} dimensions, expected {pdf.dim() - 1} ([*batch, K, M]) or {pdf.dim()} "
+            f"([*batch, K, M, C]) to match pdf of shape {tuple(pdf.shape)}"
+        )
+    if check_values and not bool(torch.isfinite(f).all()):
+        raise ValueError("f: contains NaN or Inf")
+    return f_channels, has_channels, counts
+
+
+def check_pdf(pdf: Tensor, counts: Sequence[int] | Tensor, *, check_values: bool = True, name: str = "pdf") -> Tensor:
+    """Validate a pdf array ``[*batch, K, M, N]`` against ``counts`` (``len == N``, ``sum == M``)."""
+    if not isinstance(pdf, Tensor):
+        raise ValueError(f"{name}: expected a torch.Tensor, got {type(pdf).__name__}")
+    if not pdf.is_floating_point():
+        raise ValueError(f"{name}: expected a floating-point tensor, got dtype {pdf.dtype}")
+    if pdf.dim() < 3:
+        raise ValueError(f"{name}: expected shape [*batch, K, M, N] (at least 3 dims), got {tuple(pdf.shape)}")
+    counts = check_counts(counts)
+    if len(counts) != pdf.shape[-1]:
+        raise ValueError(
+            f"{name}: last dimension {pdf.shape[-1]} != len(counts) = {len(counts)} (one pdf per technique)"
+        )
+    if sum(counts) != pdf.shape[-2]:
+        raise ValueError(
+            f"counts: sum(counts) = {sum(counts)} but {name} has M = {pdf.shape[-2]} samples per iteration"
+        )
+    if pdf.shape[-3] < 1:
+        raise ValueError(f"{name}: needs at least one iteration (K >= 1), got shape {tuple(pdf.shape)}")
+    if check_values:
+        # NaN fails both comparisons, so this one pass catches NaN, +Inf and negative values.
+        if not bool(((pdf >= 0) & (pdf < float("inf"))).all()):
+            if not bool(torch.isfinite(pdf).all()):
+                raise ValueError(f"{name}: contains NaN or Inf")
+            raise ValueError(f"{name}: contains negative densities")
+    return pdf
+
+
+def check_options(method: str, options: Mapping[str, Any], allowed: Iterable[str]) -> None:
+    """Raise ValueError if ``options`` has a key not in ``allowed`` for ``method``."""
+    allowed = set(allowed)
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        raise ValueError(
+            f"options: unknown option(s) {unknown} for method {method!r}; allowed: {sorted(allowed)}"
+        )
