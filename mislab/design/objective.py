@@ -101,7 +101,7 @@ def importance_weighted_system(f: Tensor, technique_pdf: Tensor, proposal_pdf: T
 
 def _solve(technique_matrix: Tensor, contributions: Tensor) -> Tensor:
     """alpha [*batch, N] from A alpha = b with the estimators' robust differentiable solve."""
-    from mislab.estimators import solve_alpha
+    from mislab.estimators.solve import solve_alpha
 
     return solve_alpha(technique_matrix, contributions)
 
