@@ -1,0 +1,107 @@
+"""The one place where experiments call scenes (:mod:`mislab.scenes`) and techniques
+(:mod:`mislab.techniques.registry`): a thin adapter so the runner reads as the paper's pipeline.
+
+Shapes: P shading points (one per non-emitter pixel hit by the primary ray), H x W image,
+K iterations, M = sum(counts) samples per iteration, N techniques, C = 3 colour channels,
+L lights (per-light problems, Veach scene).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+
+@dataclass
+class View:
+    """Everything the runner needs from a scene's camera pass.
+
+    points: the ShadingPoints of the P evaluated pixels; pixel_index: [P] flat indices into H*W;
+    emitter: [H, W, 3] radiance seen directly (emitters, background), added to every estimate;
+    valid: [H, W] bool, the pixels entering the error metrics (shading points, not emitters).
+    """
+
+    points: Any
+    pixel_index: Tensor
+    emitter: Tensor
+    valid: Tensor
+    height: int
+    width: int
+
+
+def build_scene(scene_config: dict[str, Any]):
+    """Build the scene from its config block (``mislab.scenes.build_scene``)."""
+    from mislab.scenes import build_scene as _build
+
+    return _build(scene_config)
+
+
+def validate_scene_config(scene_config: dict[str, Any]) -> None:
+    """Validate the scene block without building it, if mislab.scenes offers a validator."""
+    import mislab.scenes as scenes
+
+    validator = getattr(scenes, "validate_scene_config", None)
+    if validator is not None:
+        validator(scene_config)
+
+
+def view(scene, dtype: torch.dtype) -> View:
+    """Primary rays through the pixel centres -> shading points (``Scene.shading_points``)."""
+    shading = scene.shading_points(dtype=dtype)
+    points = shading.points
+    height, width = shading.emitter.shape[:2]
+    return View(points=points, pixel_index=torch.as_tensor(shading.pixel_index).long(),
+                emitter=torch.as_tensor(shading.emitter, dtype=torch.float64),
+                valid=torch.as_tensor(shading.mask).bool(), height=int(height), width=int(width))
+
+
+def reference(scene_config: dict[str, Any], reference_config: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """(reference [H, W, 3], per-pixel standard error [H, W, 3]), cached under references/."""
+    from mislab.scenes import load_or_make_reference
+
+    result = load_or_make_reference(scene_config, **reference_config)
+    image, stderr = result[0], result[1]
+    return np.asarray(image, dtype=np.float64), np.asarray(stderr, dtype=np.float64)
+
+
+def make_techniques(specs: list[dict[str, Any]], scene, generator: torch.Generator) -> list[Any]:
+    """Instantiate technique specs (``mislab.techniques.registry.make_technique``) for the scene."""
+    from mislab.techniques.registry import make_technique
+
+    return [make_technique(dict(spec), scene.lights, scene.bounds, generator) for spec in specs]
+
+
+def sample(scene, points, techniques: list[Any], counts: list[int], iterations: int, generator: torch.Generator,
+           per_light: bool) -> tuple[Tensor, Tensor]:
+    """Draw ``iterations`` iterations at the points -> (f [P(, L), k, M, 3], pdf [P(, L), k, M, N])."""
+    from mislab.scenes.integrand import sample_direct_illumination
+
+    f, pdf, _ = sample_direct_illumination(scene, points, techniques, counts, iterations, generator,
+                                           per_light=per_light)
+    return f, pdf
+
+
+def write_exr(path: Path, image: np.ndarray) -> None:
+    from mislab import imageio
+
+    imageio.write_exr(path, np.asarray(image, dtype=np.float32))
+
+
+def write_png(path: Path, image: np.ndarray) -> None:
+    from mislab import imageio
+
+    imageio.write_png(path, np.asarray(image, dtype=np.float32))
+
+
+def validate_technique_spec(spec: dict[str, Any]) -> None:
+    """Check one technique spec without a scene, if the registry offers a validator (ValueError)."""
+    try:
+        import mislab.techniques.registry as registry
+    except ImportError:
+        return
+    registry.parse_technique_spec(dict(spec))

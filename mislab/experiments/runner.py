@@ -1,0 +1,322 @@
+"""Run a rendering experiment: equal-sample pass, equal-time pass, sample-count ladder, outputs.
+
+Pipeline (paper Sec. 8): scene -> one shading point per pixel -> for every *sample group*
+(methods with the same techniques, counts and K share the SAME samples) and every chunk of
+pixels, draw blocks of iterations and stream them through each method's :class:`Combiner`
+-> images -> metrics against the scene's reference -> comparisons (Table 1) -> files.
+
+Timing: a method's ``time_s`` is its group's sampling time (drawing samples and evaluating all
+pdfs, paid in full by every method of the group, as if it ran alone) plus the time of its own
+combiner calls. Technique construction (e.g. training the Trained grid) and the replay pass that
+computes weight maps are not timed into any method. Timings share the machine with other work;
+ratios within one run are what count.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import time
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+import mislab
+from mislab.config import ConfigError, validation_error
+from mislab.experiments import backend, metrics
+from mislab.experiments.combine import Combiner, WeightMapAccumulator
+from mislab.experiments.outputs import git_commit, slug, write_json, write_npz, write_yaml
+from mislab.experiments.schema import ExperimentConfig, MethodConfig, cross_reference_errors
+
+METRICS_SCHEMA_VERSION = 1
+
+
+def parse_config(raw: dict[str, Any]) -> ExperimentConfig:
+    """Validate a raw config dict; raises ConfigError naming the failing key (before any work)."""
+    from pydantic import ValidationError
+
+    try:
+        config = ExperimentConfig.model_validate(raw)
+    except ValidationError as error:
+        raise validation_error(error) from error
+    problems = cross_reference_errors(config)
+    if problems:
+        raise ConfigError("; ".join(f"config: key '{key}': {message}" for key, message in problems))
+    try:
+        backend.validate_scene_config(config.scene)
+    except ConfigError:
+        raise
+    except ValueError as error:
+        raise ConfigError(f"config: key 'scene': {error}") from error
+    for index, method in enumerate(config.methods):
+        for position, spec in enumerate(method.techniques):
+            try:
+                backend.validate_technique_spec(spec)
+            except ValueError as error:
+                raise ConfigError(f"config: key 'methods.{index}.techniques.{position}': {error}") from error
+    return config
+
+
+@dataclass
+class Rendered:
+    """One method rendered at one sample count. image: [H, W, 3] float64 (incl. emitters)."""
+
+    label: str
+    samples_per_technique: int
+    image: np.ndarray
+    time_s: float
+    sampling_time_s: float
+    estimator_time_s: float
+    weight_maps: np.ndarray | None = None      # [H, W, N] contribution-weighted mean weights
+    weight_valid: np.ndarray | None = None     # [H, W] bool
+    zero_fraction: np.ndarray | None = None    # [H, W] fraction of samples with f = 0
+    skipped: str | None = None
+
+
+@dataclass
+class Experiment:
+    """A scene, its view and reference, and cached technique instances."""
+
+    config: ExperimentConfig
+    setup_time_s: float = 0.0
+    _techniques: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        start = time.perf_counter()
+        self.dtype = getattr(torch, self.config.dtype)
+        self.scene = backend.build_scene(self.config.scene)
+        self.view = backend.view(self.scene, self.dtype)
+        self.reference, self.reference_stderr = backend.reference(self.config.scene, self.config.reference)
+        expected = (self.view.height, self.view.width)
+        if self.reference.shape[:2] != expected:
+            raise ValueError(f"reference: shape {self.reference.shape} does not match the view {expected}")
+        self.setup_time_s = time.perf_counter() - start
+
+    # ---------------------------------------------------------------- techniques
+    def techniques(self, specs: list[dict[str, Any]]) -> list[Any]:
+        """Technique instances for the specs; one instance per distinct spec, shared by all methods."""
+        result = []
+        for spec in specs:
+            key = json.dumps(spec, sort_keys=True)
+            if key not in self._techniques:
+                start = time.perf_counter()
+                generator = torch.Generator().manual_seed(_derive_seed(self.config.seed, "technique", key))
+                self._techniques[key] = backend.make_techniques([spec], self.scene, generator)[0]
+                self.setup_time_s += time.perf_counter() - start
+            result.append(self._techniques[key])
+        return result
+
+    # ---------------------------------------------------------------- rendering
+    def render(self, jobs: list[tuple[MethodConfig, int]], pass_name: str, weight_maps: bool = False) -> dict:
+        """Render every (method, K) job; returns {(label, K): Rendered}.
+
+        Jobs with the same techniques, counts and K form a group drawing one set of samples.
+        """
+        groups: dict[str, list[tuple[MethodConfig, int]]] = {}
+        for method, samples in jobs:
+            key = json.dumps([method.techniques, method.counts, samples], sort_keys=True)
+            groups.setdefault(key, []).append((method, samples))
+        results = {}
+        for key, members in groups.items():
+            results.update(self._render_group(key, members, pass_name, weight_maps))
+        return results
+
+    def _render_group(self, key: str, members: list[tuple[MethodConfig, int]], pass_name: str,
+                      weight_maps: bool) -> dict:
+        config = self.config
+        first, samples = members[0]
+        counts = list(first.counts)
+        techniques = self.techniques(first.techniques)
+        points = self.view.points
+        total_points = points.count
+        per_light = config.per_light
+        light_count = int(self.scene.lights.count) if per_light else 1
+        chunk = max(1, config.chunk_pixels // light_count)
+        batch_iterations = [Combiner(m.weighting, counts).batch_iterations for m, _ in members]
+        block = _block_size(config.iteration_block, batch_iterations)
+        skipped = {m.label: f"K = {samples} is not a multiple of the fan2006 batch ({b} iterations)"
+                   for (m, _), b in zip(members, batch_iterations) if samples % b}
+        active = [m for m, _ in members if m.label not in skipped]
+        estimates = {m.label: torch.zeros(total_points, 3, dtype=torch.float64) for m in active}
+        maps = {m.label: torch.zeros(total_points, len(techniques), dtype=torch.float64) for m in active}
+        maps_valid = {m.label: torch.zeros(total_points, dtype=torch.bool) for m in active}
+        zero_fraction = torch.zeros(total_points, dtype=torch.float64)
+        sampling_time = 0.0
+        estimator_time = {m.label: 0.0 for m in active}
+        names = ", ".join(m.label for m in active)
+        chunks = range(0, total_points, chunk)
+        for chunk_index, start in enumerate(tqdm(chunks, desc=f"{pass_name} K={samples} [{names}]", leave=False,
+                                                 unit="chunk", disable=None)):
+            stop = min(start + chunk, total_points)
+            chunk_points = points.index(slice(start, stop))
+            seed = _derive_seed(config.seed, key, chunk_index)
+            generator = torch.Generator().manual_seed(seed)
+            combiners = {m.label: Combiner(m.weighting, counts) for m in active}
+            remaining = samples
+            while remaining > 0:
+                iterations = min(block, remaining)
+                tick = time.perf_counter()
+                f, pdf = backend.sample(self.scene, chunk_points, techniques, counts, iterations, generator, per_light)
+                sampling_time += time.perf_counter() - tick
+                for label, combiner in combiners.items():
+                    tick = time.perf_counter()
+                    combiner.update(f, pdf)
+                    estimator_time[label] += time.perf_counter() - tick
+                remaining -= iterations
+                del f, pdf
+            alphas = {}
+            for label, combiner in combiners.items():
+                tick = time.perf_counter()
+                value = combiner.result()
+                if per_light:
+                    value = value.sum(dim=1)     # Veach: per-light problems are summed (Sec. 8.4)
+                estimator_time[label] += time.perf_counter() - tick
+                estimates[label][start:stop] = value.to(torch.float64)
+                alphas[label] = combiner.alpha()
+            if weight_maps:
+                self._replay_weight_maps(members, active, combiners, alphas, chunk_points, techniques, counts, samples,
+                                         block, seed, per_light, maps, maps_valid, zero_fraction, start, stop)
+        results = {}
+        for method, samples_k in members:
+            label = method.label
+            if label in skipped:
+                results[(label, samples_k)] = Rendered(label, samples_k, np.full((1,), np.nan), math.nan, math.nan,
+                                                       math.nan, skipped=skipped[label])
+                continue
+            image = self._image(estimates[label])
+            rendered = Rendered(label, samples_k, image, sampling_time + estimator_time[label], sampling_time,
+                                estimator_time[label])
+            if weight_maps and method.weight_map and maps_valid[label].any():
+                rendered.weight_maps = self._pixel_image(maps[label])
+                rendered.weight_valid = self._pixel_image(maps_valid[label].double()[:, None])[..., 0] > 0.5
+                rendered.zero_fraction = self._pixel_image(zero_fraction[:, None])[..., 0]
+            results[(label, samples_k)] = rendered
+        return results
+
+    def _replay_weight_maps(self, members, active, combiners, alphas, chunk_points, techniques, counts, samples,
+                            block, seed, per_light, maps, maps_valid, zero_fraction, start, stop) -> None:
+        """Re-draw the chunk's samples (same generator seed: identical samples) to average the weights.
+
+        Optimal weights (Eq. 13) need the final alpha, known only after all blocks: Direct methods
+        use their own alpha; Progressive/fan2006 maps are not drawn (their alpha varies over time).
+        """
+        accumulators = {}
+        for method in active:
+            if not method.weight_map:
+                continue
+            method_name = method.weighting.method
+            if method_name in ("progressive", "fan2006"):
+                continue
+            accumulators[method.label] = WeightMapAccumulator(method.weighting, counts, alpha=alphas[method.label],
+                                                              sum_dims=1 if per_light else 0)
+        if not accumulators:
+            return
+        generator = torch.Generator().manual_seed(seed)
+        zero_count = torch.zeros(stop - start, dtype=torch.float64)
+        total = 0
+        remaining = samples
+        while remaining > 0:
+            iterations = min(block, remaining)
+            f, pdf = backend.sample(self.scene, chunk_points, techniques, counts, iterations, generator, per_light)
+            for accumulator in accumulators.values():
+                accumulator.update(f, pdf)
+            is_zero = (f.mean(dim=-1) == 0).to(torch.float64)          # [P(, L), k, M]
+            zero_count += is_zero.flatten(start_dim=1).sum(dim=1)
+            total += is_zero[0].numel()
+            remaining -= iterations
+        zero_fraction[start:stop] = zero_count / max(total, 1)
+        for label, accumulator in accumulators.items():
+            chunk_maps, valid = accumulator.result()
+            maps[label][start:stop] = chunk_maps.to(torch.float64)
+            maps_valid[label][start:stop] = valid
+
+    def _pixel_image(self, values: torch.Tensor) -> np.ndarray:
+        """Scatter per-point values [P, D] into an [H, W, D] image (0 elsewhere)."""
+        view = self.view
+        image = torch.zeros(view.height * view.width, values.shape[-1], dtype=torch.float64)
+        image[view.pixel_index] = values.to(torch.float64)
+        return image.reshape(view.height, view.width, -1).numpy()
+
+    def _image(self, estimate: torch.Tensor) -> np.ndarray:
+        """Per-point estimates [P, 3] + directly seen emission -> [H, W, 3]."""
+        return self._pixel_image(estimate) + self.view.emitter.numpy()
+
+    def metrics(self, image: np.ndarray) -> dict[str, Any]:
+        return metrics.image_metrics(image, self.reference, self.view.valid.numpy(), self.reference_stderr)
+
+
+def _block_size(block: int, batch_iterations: list[int]) -> int:
+    """Iterations per streamed block: ``block`` rounded up to a multiple of every fan2006 batch."""
+    multiple = 1
+    for value in batch_iterations:
+        multiple = multiple * value // math.gcd(multiple, value)
+    return max(multiple, int(math.ceil(block / multiple)) * multiple)
+
+
+def _derive_seed(seed: int, *parts: Any) -> int:
+    """A 63-bit generator seed from the run seed and a key (stable across runs and platforms)."""
+    text = "|".join([str(seed), *map(str, parts)])
+    return (zlib.crc32(text.encode()) << 31 | zlib.crc32(text[::-1].encode())) & ((1 << 63) - 1)
+
+
+# ==================================================================== the run
+def run_config(raw: dict[str, Any], out: Path) -> Path:
+    """Validate ``raw``, run the experiment and write the run directory ``out``; returns metrics.json.
+
+    Files: config.resolved.yaml, run_info.json, metrics.json (schema: docs/metrics-schema.md),
+    images/<method>.exr|.png, errors/<method>_relerr.png, weights/<method>.png|.npz, charts/*.png.
+    """
+    config = parse_config(raw)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.time()
+    write_yaml(out / "config.resolved.yaml", config.model_dump(mode="json"))
+    info = {"mislab_version": mislab.__version__, "git_commit": git_commit(), "torch_version": torch.__version__,
+            "torch_threads": torch.get_num_threads(), "python": platform.python_version(),
+            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started))}
+    write_json(out / "run_info.json", info)
+
+    experiment = Experiment(config)
+    main_jobs = [(method, config.samples_of(method)) for method in config.methods]
+    main = experiment.render(main_jobs, "equal-sample", weight_maps=True)
+
+    from mislab.experiments import report_data
+
+    methods = report_data.method_entries(experiment, main, out)
+    comparisons = report_data.comparisons(experiment, main, methods)
+    if config.budget.equal_time and comparisons:
+        report_data.equal_time(experiment, main, comparisons)
+    ladder = report_data.ladder(experiment, main) if config.budget.ladder else {}
+    charts = report_data.charts(experiment, methods, comparisons, ladder, out)
+
+    view = experiment.view
+    result = {
+        "schema_version": METRICS_SCHEMA_VERSION,
+        "name": config.name or out.name,
+        "description": config.description,
+        "stress": config.stress,
+        "scene": config.scene,
+        "seed": config.seed,
+        "dtype": config.dtype,
+        "per_light": config.per_light,
+        "resolution": [view.width, view.height],
+        "pixels_evaluated": int(view.valid.sum()),
+        "reference": {"noise_mse": metrics.image_metrics(experiment.reference, experiment.reference,
+                                                         view.valid.numpy(), experiment.reference_stderr)
+                      .get("reference_noise_mse"),
+                      "png": "images/reference.png", "exr": "images/reference.exr"},
+        "methods": methods,
+        "comparisons": comparisons,
+        "ladder": ladder,
+        "charts": charts,
+        "timing": {"setup_s": experiment.setup_time_s, "total_s": time.time() - started},
+        "run_info": info,
+    }
+    path = write_json(out / "metrics.json", result)
+    return path

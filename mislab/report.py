@@ -1,0 +1,272 @@
+"""Markdown report over rendering runs: ``mislab report RUN_DIR... --out DIR``.
+
+:func:`write_report` reads each run's ``metrics.json`` (schema: docs/metrics-schema.md), copies
+its images and charts under ``DIR/<run name>/`` and writes ``DIR/report.md`` with
+
+1. the Table-1 analogue: every comparison of every run, our figures beside the paper's, and for
+   each figure not reached by how much, with the measured evidence (MSEs, their standard errors,
+   the reference-noise floor, the squared-bias share);
+2. per scene: the method table, images, relative-error and weight maps, charts and a paragraph of
+   computed facts about the weight maps (fraction of negative weights, mean weights in pixels whose
+   samples are mostly zero vs mostly non-zero);
+3. a stability section for runs marked ``stress`` (MSE, bias, non-finite pixels per method).
+
+Every sentence states a number read from metrics.json; nothing is claimed that was not measured.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["write_report", "load_run"]
+
+
+def load_run(run_dir: Path) -> dict[str, Any]:
+    """The parsed metrics.json of a run directory (ValueError naming the path if missing/invalid)."""
+    path = Path(run_dir) / "metrics.json"
+    if not path.is_file():
+        raise ValueError(f"runs: {str(run_dir)!r} has no metrics.json (not a finished rendering run)")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"runs: {str(path)!r} is not valid JSON: {error}") from error
+    if "methods" not in data:
+        raise ValueError(f"runs: {str(path)!r} has no 'methods' (not a rendering run's metrics.json)")
+    return data
+
+
+def _fmt(value: Any, digits: int = 3, suffix: str = "") -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if value != 0 and (abs(value) < 1e-3 or abs(value) >= 1e5):
+            return f"{value:.{digits - 1}e}{suffix}"
+        return f"{value:.{digits}g}{suffix}"
+    return str(value)
+
+
+def _percent(value: float | None) -> str:
+    return "n/a" if value is None else f"{100 * value:+.1f}%"
+
+
+def _copy(run_dir: Path, relative: str | None, target_dir: Path, name: str) -> str | None:
+    """Copy ``run_dir/relative`` into ``target_dir``; returns its path relative to the report dir."""
+    if not relative:
+        return None
+    source = Path(run_dir) / relative
+    if not source.is_file():
+        return None
+    destination = target_dir / name / relative
+    destination.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(source, destination)
+    return str(Path(name) / relative)
+
+
+def _evidence(comparison: dict[str, Any], methods: dict[str, Any], reference_noise: float | None) -> str:
+    """Measured facts behind an equal-sample ratio that is below its target."""
+    method = methods.get(comparison["method"], {})
+    baseline = methods.get(comparison["baseline"], {})
+    parts = [f"MSE {comparison['baseline']} = {_fmt(baseline.get('mse'))} (se {_fmt(baseline.get('mse_stderr'))}), "
+             f"{comparison['method']} = {_fmt(method.get('mse'))} (se {_fmt(method.get('mse_stderr'))})"]
+    interval = comparison.get("equal_sample_improvement_ci95")
+    if interval:
+        parts.append(f"95% interval of the ratio {_fmt(interval[0])}-{_fmt(interval[1])}")
+    if reference_noise is not None and method.get("mse"):
+        share = reference_noise / method["mse"]
+        parts.append(f"reference noise is {100 * share:.1f}% of the method's MSE"
+                     + (" (the ratio is capped by reference noise)" if share > 0.1 else ""))
+    if method.get("bias") is not None and method.get("mse"):
+        parts.append(f"squared bias is {100 * method['bias'] ** 2 / method['mse']:.2f}% of the method's MSE")
+    for label, entry in ((comparison["baseline"], baseline), (comparison["method"], method)):
+        if entry.get("nonfinite_pixels"):
+            parts.append(f"{label} has {entry['nonfinite_pixels']} non-finite pixels")
+    return "; ".join(parts)
+
+
+def _table1(runs: list[tuple[Path, dict[str, Any]]]) -> list[str]:
+    lines = ["## Table 1 analogue", "",
+             "Equal-sample improvement and equal-time speedup are MSE ratios baseline / method; overhead is the "
+             "relative increase of render time per sample against the baseline (paper Table 1). "
+             "`reached` compares the equal-sample figure with the target (the paper's figure unless set).", "",
+             "| run | comparison | equal-sample (ours) | paper | 95% interval | equal-time (ours) | paper | "
+             "overhead (ours) | paper | reached |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    misses = []
+    for run_dir, data in runs:
+        if data.get("stress"):
+            continue
+        for comparison in data.get("comparisons", []):
+            interval = comparison.get("equal_sample_improvement_ci95")
+            interval_text = f"{_fmt(interval[0])}-{_fmt(interval[1])}" if interval else "n/a"
+            lines.append(
+                f"| {data['name']} | {comparison['name']} | {_fmt(comparison.get('equal_sample_improvement'))}x | "
+                f"{_fmt(comparison.get('paper'))}x | {interval_text} | {_fmt(comparison.get('equal_time_speedup'))}x | "
+                f"{_fmt(comparison.get('paper_equal_time'))}x | {_percent(comparison.get('overhead'))} | "
+                f"{_percent(comparison.get('paper_overhead'))} | {_fmt(comparison.get('target_reached'))} |")
+            if comparison.get("target_reached") is False:
+                misses.append(f"- **{data['name']} / {comparison['name']}**: measured "
+                              f"{_fmt(comparison.get('equal_sample_improvement'))}x against the target "
+                              f"{_fmt(comparison.get('target'))}x (short by a factor "
+                              f"{_fmt(comparison.get('shortfall_factor'))}). Evidence: "
+                              + _evidence(comparison, data["methods"], (data.get("reference") or {}).get("noise_mse")))
+            if comparison.get("equal_time"):
+                eq = comparison["equal_time"]
+                if eq.get("time_ratio") is not None and abs(eq["time_ratio"] - 1) > 0.25:
+                    misses.append(f"- {data['name']} / {comparison['name']}: the equal-time run took "
+                                  f"{_fmt(eq['time_ratio'])}x the baseline's time (K = "
+                                  f"{eq['method_samples_per_technique']} vs {eq['baseline_samples_per_technique']}); "
+                                  "the equal-time figure is only approximate.")
+    if misses:
+        lines += ["", "### Figures not reached / caveats", ""] + misses
+    return lines
+
+
+def _method_table(data: dict[str, Any]) -> list[str]:
+    lines = ["| method | K per technique | samples per pixel | MSE | rel. MSE | bias (+-se) | time [s] | "
+             "non-finite pixels |", "|---|---|---|---|---|---|---|---|"]
+    for label, entry in data["methods"].items():
+        if entry.get("skipped"):
+            lines.append(f"| {label} | {entry['samples_per_technique']} | - | skipped: {entry['skipped']} | | | | |")
+            continue
+        lines.append(f"| {label} | {entry['samples_per_technique']} | {entry['total_samples_per_pixel']} | "
+                     f"{_fmt(entry.get('mse'))} | {_fmt(entry.get('rel_mse'))} | {_fmt(entry.get('bias'))} "
+                     f"(+-{_fmt(entry.get('bias_stderr'))}) | {_fmt(entry.get('time_s'))} | "
+                     f"{entry.get('nonfinite_pixels')} |")
+    return lines
+
+
+def weight_paragraph(label: str, stats: dict[str, Any]) -> str:
+    """One paragraph of computed facts about a method's weight maps (from metrics.json weight_stats)."""
+    sentences = [f"**{label}** ({stats['pixels']} pixels; {stats['pixels_mostly_zero']} with more than half of "
+                 f"their samples at f = 0, {stats['pixels_mostly_nonzero']} with fewer than 10%):"]
+    for name, entry in stats["techniques"].items():
+        if entry.get("mean") is None:
+            continue
+        text = (f"technique {name} has mean contribution-weighted weight {_fmt(entry['mean'])} "
+                f"(5-95%: {_fmt(entry['p05'])} to {_fmt(entry['p95'])}); "
+                f"{100 * entry['fraction_negative']:.1f}% of pixels have a negative weight")
+        if entry.get("mean_mostly_zero") is not None or entry.get("mean_mostly_nonzero") is not None:
+            text += (f"; mean {_fmt(entry.get('mean_mostly_zero'))} in mostly-zero pixels vs "
+                     f"{_fmt(entry.get('mean_mostly_nonzero'))} in mostly-non-zero pixels")
+        sentences.append(text + ".")
+    return " ".join(sentences)
+
+
+def _scene_section(run_dir: Path, data: dict[str, Any], out: Path, name: str) -> list[str]:
+    lines = [f"## {data['name']}" + (f" (stress: {data['stress']})" if data.get("stress") else ""), ""]
+    if data.get("description"):
+        lines += [data["description"].strip(), ""]
+    width, height = data.get("resolution", [None, None])
+    lines += [f"Scene `{data['scene'].get('type')}`, {width}x{height}, {data.get('pixels_evaluated')} evaluated "
+              f"pixels, seed {data.get('seed')}, {data.get('dtype')}; reference noise MSE "
+              f"{_fmt((data.get('reference') or {}).get('noise_mse'))}; total run time "
+              f"{_fmt((data.get('timing') or {}).get('total_s'))} s (setup {_fmt((data.get('timing') or {}).get('setup_s'))} s).",
+              ""]
+    lines += _method_table(data) + [""]
+    reference_png = _copy(run_dir, (data.get("reference") or {}).get("png"), out, name)
+    images = [("reference", reference_png)]
+    for label, entry in data["methods"].items():
+        images.append((label, _copy(run_dir, (entry.get("files") or {}).get("png"), out, name)))
+    shown = [(label, path) for label, path in images if path]
+    if shown:
+        lines += ["| " + " | ".join(label for label, _ in shown) + " |", "|" + "---|" * len(shown),
+                  "| " + " | ".join(f"![{label}]({path})" for label, path in shown) + " |", ""]
+    for chart_name, relative in (data.get("charts") or {}).items():
+        path = _copy(run_dir, relative, out, name)
+        if path:
+            lines += [f"![{chart_name}]({path})", ""]
+    paragraphs = []
+    for label, entry in data["methods"].items():
+        files = entry.get("files") or {}
+        weights_png = _copy(run_dir, files.get("weights_png"), out, name)
+        error_png = _copy(run_dir, files.get("relative_error_png"), out, name)
+        if weights_png:
+            lines += [f"![weights {label}]({weights_png})", ""]
+        if error_png and not data.get("stress"):
+            lines += [f"<details><summary>relative error {label}</summary>\n\n![relerr {label}]({error_png})\n\n"
+                      "</details>", ""]
+        if entry.get("weight_stats"):
+            paragraphs.append(weight_paragraph(label, entry["weight_stats"]))
+    if paragraphs:
+        lines += ["### What the weight maps show (computed)", "",
+                  "The map of technique i is the contribution-weighted mean of its MIS weight over a pixel's "
+                  "samples, sum w_i f / p_mix / sum f / p_mix (its share of the pixel value; shares sum to 1; "
+                  "optimal weights from the Direct alpha, Eq. 13).", ""]
+        lines += [p + "\n" for p in paragraphs]
+    return lines
+
+
+def _stability(runs: list[tuple[Path, dict[str, Any]]]) -> list[str]:
+    stress = [(run_dir, data) for run_dir, data in runs if data.get("stress")]
+    if not stress:
+        return []
+    lines = ["## Stability", "",
+             "| stress case | method | K | MSE | bias (+-se) | relative bias | non-finite pixels |",
+             "|---|---|---|---|---|---|---|"]
+    for _, data in stress:
+        for label, entry in data["methods"].items():
+            if entry.get("skipped"):
+                continue
+            lines.append(f"| {data['stress']} ({data['name']}) | {label} | {entry['samples_per_technique']} | "
+                         f"{_fmt(entry.get('mse'))} | {_fmt(entry.get('bias'))} (+-{_fmt(entry.get('bias_stderr'))}) | "
+                         f"{_fmt(entry.get('relative_bias'))} | {entry.get('nonfinite_pixels')} |")
+        for label, points in (data.get("ladder") or {}).items():
+            for point in points:
+                if point.get("nonfinite_pixels"):
+                    lines.append(f"| {data['stress']} | {label} | {point['samples_per_technique']} | "
+                                 f"{_fmt(point.get('mse'))} | {_fmt(point.get('bias'))} | | "
+                                 f"{point['nonfinite_pixels']} |")
+    total = sum(entry.get("nonfinite_pixels") or 0 for _, data in stress for entry in data["methods"].values())
+    total += sum(point.get("nonfinite_pixels") or 0 for _, data in stress
+                 for points in (data.get("ladder") or {}).values() for point in points)
+    lines += ["", f"Non-finite pixels over all stress runs and sample counts: {total}.", ""]
+    return lines
+
+
+def write_report(runs: list[Path], out: Path) -> Path:
+    """Write ``out/report.md`` (plus copied images/charts) from rendering run directories; returns its path."""
+    if not runs:
+        raise ValueError("runs: at least one run directory is needed")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    loaded = [(Path(run_dir), load_run(Path(run_dir))) for run_dir in runs]
+    names: dict[str, int] = {}
+    lines = ["# mislab rendering report", "",
+             f"Generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} from {len(loaded)} run(s): "
+             + ", ".join(f"`{run_dir}`" for run_dir, _ in loaded) + ".", ""]
+    commits = sorted({(data.get("run_info") or {}).get("git_commit", "unknown") for _, data in loaded})
+    lines += [f"Source commits: {', '.join(commits)}. Timings were taken on a shared 2-core machine; ratios "
+              "within one run are what count.", ""]
+    lines += _table1(loaded) + [""]
+    for run_dir, data in loaded:
+        if data.get("stress"):
+            continue
+        name = _unique(data["name"], names)
+        lines += _scene_section(run_dir, data, out, name)
+    lines += _stability(loaded)
+    for run_dir, data in loaded:
+        if data.get("stress"):
+            name = _unique(data["name"], names)
+            lines += _scene_section(run_dir, data, out, name)
+    text = "\n".join(lines) + "\n"
+    path = out / "report.md"
+    tmp = out / f".report.tmp{os.getpid()}.md"
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
+def _unique(name: str, seen: dict[str, int]) -> str:
+    safe = "".join(c if c.isalnum() or c in "-_" else "-" for c in name) or "run"
+    count = seen.get(safe, 0)
+    seen[safe] = count + 1
+    return safe if count == 0 else f"{safe}-{count}"
