@@ -124,8 +124,7 @@ def diverging_maps(path: Path, maps: np.ndarray, titles: Sequence[str], valid: n
     norm = TwoSlopeNorm(vcenter=0.0, vmin=-limit, vmax=limit)
     count = maps.shape[-1]
     figure, axes = plt.subplots(1, count, figsize=(3.6 * count, 3.2), squeeze=False)
-    colormap = matplotlib.colormaps[cmap].copy()
-    colormap.set_bad("0.6")
+    colormap = matplotlib.colormaps[cmap].with_extremes(bad="0.6")
     image = None
     for index in range(count):
         shown = np.ma.masked_array(maps[..., index], mask=~mask)
@@ -143,8 +142,7 @@ def scalar_map(path: Path, values: np.ndarray, title: str = "", valid: np.ndarra
     """One scalar image ``values [H, W]`` with a colour bar; log colour scale by default."""
     values = np.asarray(values, dtype=float)
     mask = np.isfinite(values) if valid is None else (np.asarray(valid, dtype=bool) & np.isfinite(values))
-    colormap = matplotlib.colormaps[cmap].copy()
-    colormap.set_bad("0.6")
+    colormap = matplotlib.colormaps[cmap].with_extremes(bad="0.6")
     if log:
         positive = values[mask & (values > 0)]
         low = vmin if vmin is not None else (float(np.percentile(positive, 1)) if positive.size else 1e-6)

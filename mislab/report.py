@@ -54,6 +54,10 @@ def _fmt(value: Any, digits: int = 3, suffix: str = "") -> str:
     return str(value)
 
 
+def _times(value: Any) -> str:
+    return "n/a" if value is None else _fmt(value) + "x"
+
+
 def _percent(value: float | None) -> str:
     return "n/a" if value is None else f"{100 * value:+.1f}%"
 
@@ -108,9 +112,9 @@ def _table1(runs: list[tuple[Path, dict[str, Any]]]) -> list[str]:
             interval = comparison.get("equal_sample_improvement_ci95")
             interval_text = f"{_fmt(interval[0])}-{_fmt(interval[1])}" if interval else "n/a"
             lines.append(
-                f"| {data['name']} | {comparison['name']} | {_fmt(comparison.get('equal_sample_improvement'))}x | "
-                f"{_fmt(comparison.get('paper'))}x | {interval_text} | {_fmt(comparison.get('equal_time_speedup'))}x | "
-                f"{_fmt(comparison.get('paper_equal_time'))}x | {_percent(comparison.get('overhead'))} | "
+                f"| {data['name']} | {comparison['name']} | {_times(comparison.get('equal_sample_improvement'))} | "
+                f"{_times(comparison.get('paper'))} | {interval_text} | {_times(comparison.get('equal_time_speedup'))} | "
+                f"{_times(comparison.get('paper_equal_time'))} | {_percent(comparison.get('overhead'))} | "
                 f"{_percent(comparison.get('paper_overhead'))} | {_fmt(comparison.get('target_reached'))} |")
             if comparison.get("target_reached") is False:
                 misses.append(f"- **{data['name']} / {comparison['name']}**: measured "

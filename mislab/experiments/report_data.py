@@ -151,13 +151,19 @@ def _cost_per_sample(entry: dict[str, Any]) -> float | None:
     return time_s / samples
 
 
-def equal_time(experiment, main: dict, comparison_entries: list[dict[str, Any]]) -> None:
+def equal_time(experiment, main: dict, comparison_entries: list[dict[str, Any]], rounds: int = 2,
+               tolerance: float = 0.15) -> None:
     """Equal-time pass (paper Sec. 8.1): per comparison, K of the method from its measured cost so it
-    takes about the baseline's time; renders those K and fills ``equal_time_speedup`` in place."""
+    takes about the baseline's time; renders those K and fills ``equal_time_speedup`` in place.
+
+    Calibration: the cost per iteration comes from the equal-sample run; when the equal-time run
+    misses the baseline's time by more than ``tolerance``, K is re-estimated from that run's cost
+    and rendered again (at most ``rounds`` renders). The achieved times are reported.
+    """
     from mislab.experiments.combine import Combiner
 
     config = experiment.config
-    jobs: dict[tuple[str, int], Any] = {}
+    rendered = dict(main)
     plans = []
     for entry in comparison_entries:
         method, baseline = config.method(entry["method"]), config.method(entry["baseline"])
@@ -165,19 +171,33 @@ def equal_time(experiment, main: dict, comparison_entries: list[dict[str, Any]])
         baseline_run = main[(baseline.label, config.samples_of(baseline))]
         if method_run.skipped or baseline_run.skipped:
             continue
-        multiple = Combiner(method.weighting, method.counts).batch_iterations
-        samples = metrics.equal_time_samples(config.samples_of(baseline), baseline_run.time_s,
-                                             config.samples_of(method), method_run.time_s, minimum=multiple)
-        samples = max(multiple, int(round(samples / multiple)) * multiple)
-        plans.append((entry, method, baseline_run, samples))
-        if (method.label, samples) not in main:
-            jobs[(method.label, samples)] = method
-    rendered = dict(main)
-    if jobs:
+        plans.append({"entry": entry, "method": method, "baseline_run": baseline_run, "calibration": method_run,
+                      "multiple": Combiner(method.weighting, method.counts).batch_iterations, "samples": None})
+    for round_index in range(rounds):
+        jobs: dict[tuple[str, int], Any] = {}
+        for plan in plans:
+            if plan["samples"] is not None:
+                run = rendered[(plan["method"].label, plan["samples"])]
+                if abs(run.time_s / plan["baseline_run"].time_s - 1) <= tolerance:
+                    continue
+                plan["calibration"] = run
+            calibration, baseline_run, multiple = plan["calibration"], plan["baseline_run"], plan["multiple"]
+            samples = metrics.equal_time_samples(baseline_run.samples_per_technique, baseline_run.time_s,
+                                                 calibration.samples_per_technique, calibration.time_s,
+                                                 minimum=multiple)
+            samples = max(multiple, int(round(samples / multiple)) * multiple)
+            if samples == plan["samples"]:
+                continue
+            plan["samples"] = samples
+            if (plan["method"].label, samples) not in rendered:
+                jobs[(plan["method"].label, samples)] = plan["method"]
+        if not jobs:
+            break
         rendered.update(experiment.render([(method, samples) for (label, samples), method in jobs.items()],
-                                          "equal-time"))
-    for entry, method, baseline_run, samples in plans:
-        run = rendered[(method.label, samples)]
+                                          f"equal-time {round_index + 1}"))
+    for plan in plans:
+        entry, baseline_run, samples = plan["entry"], plan["baseline_run"], plan["samples"]
+        run = rendered[(plan["method"].label, samples)]
         figures = experiment.metrics(run.image)
         baseline_figures = experiment.metrics(baseline_run.image)
         entry["equal_time_speedup"] = metrics.ratio(baseline_figures.get("mse"), figures.get("mse"))

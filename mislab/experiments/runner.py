@@ -30,6 +30,7 @@ from tqdm import tqdm
 import mislab
 from mislab.config import ConfigError, validation_error
 from mislab.experiments import backend, metrics
+from mislab.experiments.backend import View
 from mislab.experiments.combine import Combiner, WeightMapAccumulator
 from mislab.experiments.outputs import git_commit, slug, write_json, write_npz, write_yaml
 from mislab.experiments.schema import ExperimentConfig, MethodConfig, cross_reference_errors
@@ -126,6 +127,21 @@ class Experiment:
         for key, members in groups.items():
             results.update(self._render_group(key, members, pass_name, weight_maps))
         return results
+
+    def warm_up(self, methods: list[MethodConfig]) -> None:
+        """Untimed tiny render of every method (first calls pay lazy initialisation: kernels, tracer)."""
+        saved_view = self.view
+        count = min(256, saved_view.points.count)
+        self.view = View(saved_view.points.index(slice(0, count)), saved_view.pixel_index[:count], saved_view.emitter,
+                         saved_view.valid, saved_view.height, saved_view.width)
+        try:
+            jobs = []
+            for method in methods:
+                multiple = Combiner(method.weighting, method.counts).batch_iterations
+                jobs.append((method, multiple))
+            self.render(jobs, "warm-up")
+        finally:
+            self.view = saved_view
 
     def _render_group(self, key: str, members: list[tuple[MethodConfig, int]], pass_name: str,
                       weight_maps: bool) -> dict:
@@ -283,6 +299,7 @@ def run_config(raw: dict[str, Any], out: Path) -> Path:
     write_json(out / "run_info.json", info)
 
     experiment = Experiment(config)
+    experiment.warm_up(config.methods)
     main_jobs = [(method, config.samples_of(method)) for method in config.methods]
     main = experiment.render(main_jobs, "equal-sample", weight_maps=True)
 
