@@ -353,8 +353,11 @@ def sample_plane_projection(position: Tensor, plane_normal: Tensor, corner: Tens
     """
     vertices, vertex_count, triangle_areas = projected_light_polygon(position, plane_normal, corner, edge_u, edge_v,
                                                                      clip_epsilon)
-    batch_shape = triangle_areas.shape[:-1]
-    u = u.expand(*batch_shape, 2) if u.shape[:-1] != batch_shape else u
+    batch_shape = torch.broadcast_shapes(triangle_areas.shape[:-1], u.shape[:-1])
+    u = u.expand(*batch_shape, 2)
+    vertices = vertices.expand(*batch_shape, 8, 3)
+    vertex_count = vertex_count.expand(*batch_shape)
+    triangle_areas = triangle_areas.expand(*batch_shape, 6)
     total = triangle_areas.sum(-1)
     valid = (vertex_count >= 3) & (total > 0)
     cdf = triangle_areas.cumsum(-1)
@@ -415,8 +418,11 @@ class ParallelSampler(LightPointSampler):
     Uses :func:`sample_plane_projection` / :func:`plane_projection_pdf` with m = :meth:`plane_normal`
     (the shading normal; a subclass may override it, e.g. the design module's learned orientations).
     ``p(w) = 1 / (A_proj (n . w)^3)``. ``clip_epsilon`` [scene units]: the light is clipped to
-    ``(y - x) . n >= clip_epsilon``; for a light crossing the tangent plane A_proj grows like
-    1 / clip_epsilon (the projection of points near the horizon recedes to infinity).
+    ``(y - x) . n >= clip_epsilon``. For a light CROSSING the tangent plane the projection of its
+    points near the horizon recedes to infinity: A_proj grows like 1 / clip_epsilon^2 and almost all
+    samples land next to the clip line (measured: light 1 x 0.8 at height 2 cut in half by the
+    tangent plane, clip_epsilon = 1e-3: A_proj = 8.0e5, 99% of the samples have n . w < 5e-3), where
+    the integrand's cosine factor is ~0. Parallel is meant for lights above the horizon.
     """
 
     name = "parallel"

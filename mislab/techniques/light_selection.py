@@ -184,7 +184,8 @@ def train_light_table(lights: QuadLights, bounds: Tensor, resolution: int | Sequ
     least ``floor * (mean contribution of the cell)`` so every light keeps a nonzero probability
     (a cell where every estimate is 0 becomes uniform); ``floor = 0`` disables this (such a cell's
     row is then all 0: the technique cannot sample there). Rows are normalized to sum 1.
-    Deterministic given ``generator``. dtype of the lights. Work chunked over cells.
+    Deterministic given ``generator`` (computed in float64, returned in the lights' dtype, so float32
+    and float64 lights get the same table). Work chunked over cells.
     """
     resolution = _resolution(resolution)
     if int(training_samples) < 1:
@@ -192,7 +193,9 @@ def train_light_table(lights: QuadLights, bounds: Tensor, resolution: int | Sequ
     if not (floor >= 0 and math.isfinite(floor)):
         raise ValueError(f"floor must be a finite number >= 0, got {floor}")
     grid = GridLightSelection(bounds, resolution, torch.zeros(math.prod(resolution), lights.count), name="trained")
-    dtype = lights.corner.dtype
+    output_dtype = lights.corner.dtype
+    lights = lights.to(torch.float64)  # train in float64: the same table for float32 and float64 lights
+    dtype = torch.float64
     lows = grid._cell_lows(dtype)
     size = grid._cell_size(dtype)
     normal = lights.normal
@@ -217,7 +220,8 @@ def train_light_table(lights: QuadLights, bounds: Tensor, resolution: int | Sequ
         contribution = torch.maximum(contribution, minimum)
     total = contribution.sum(-1, keepdim=True)
     safe_total = torch.where(total > 0, total, torch.ones_like(total))
-    return torch.where(total > 0, contribution / safe_total, torch.zeros_like(contribution))
+    table = torch.where(total > 0, contribution / safe_total, torch.zeros_like(contribution))
+    return table.to(output_dtype)
 
 
 def nomax_table(table: Tensor) -> Tensor:

@@ -1,0 +1,463 @@
+"""Light-sampling techniques: normalization, sampler/pdf agreement, Jacobians, selection tables.
+
+Fixed shading points and lights (tests/test_techniques_helpers.py): a ceiling light, a tilted light,
+a tiny light (spherical falls back to uniform area), a point whose tangent plane cuts the ceiling light
+(Parallel clips it), a point with every light behind its tangent plane (Parallel cannot sample).
+Tolerances: quadrature checks use 10 x the difference between the order-n and order-n/2 Gauss rules;
+Monte Carlo checks use 5 standard errors; chi-square tests reject at p < 1e-4.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+
+import numpy as np
+import pytest
+import scipy.stats
+import torch
+
+sys.path.insert(0, os.path.dirname(__file__))
+from test_techniques_helpers import (  # noqa: E402
+    integrate_boxes,
+    integrate_over_light,
+    light_arrays,
+    make_lights,
+    make_points,
+    point_pdf_fn,
+    quadrature_tolerance,
+)
+
+from mislab.config import ConfigError  # noqa: E402
+from mislab.techniques import (  # noqa: E402
+    DirectionTechnique,
+    GridLightSelection,
+    LightTechnique,
+    ParallelSampler,
+    PowerSelection,
+    QuadLights,
+    ShadingPoints,
+    SingleLightTechnique,
+    SphericalSampler,
+    UniformAreaSampler,
+    UniformSelection,
+    intersect_lights,
+    make_technique,
+    nomax_table,
+    plane_projection_pdf,
+    projected_light_polygon,
+    sample_plane_projection,
+    train_light_table,
+)
+from mislab.techniques.light_points import spherical_rectangle_solid_angle  # noqa: E402
+
+CLIP = 0.05  # Parallel clip distance in these tests: keeps 1/cos^3 bounded (<= (d/0.05)^3) for quadrature
+BOUNDS = torch.tensor([[-1.0, -1.0, -0.5], [2.0, 1.5, 2.6]], dtype=torch.float64)
+
+
+def samplers(lights):
+    return {
+        "uniform-area": UniformAreaSampler(lights),
+        "spherical": SphericalSampler(lights),
+        "parallel": ParallelSampler(lights, clip_epsilon=CLIP),
+    }
+
+
+def clip_for(name, points, index):
+    if name != "parallel":
+        return None
+    return points.normal[index].numpy(), CLIP
+
+
+# ---------------------------------------------------------------------------------- normalization
+
+
+@pytest.mark.parametrize("name", ["uniform-area", "spherical", "parallel"])
+def test_single_light_pdf_integrates_to_one(name):
+    """Integral of each light's solid-angle pdf over the directions towards the light = 1 where it can
+    sample (independent (u, v)-Gauss quadrature with the A cos_l / d^2 Jacobian), 0 elsewhere."""
+    lights, points = make_lights(), make_points()
+    sampler = samplers(lights)[name]
+    able = sampler.can_sample(points)
+    checked = 0
+    for light in range(lights.count):
+        technique = SingleLightTechnique(sampler, light)
+        for index in range(points.count):
+            high, low = integrate_over_light(point_pdf_fn(technique, points, index), points.position[index].numpy(),
+                                             light_arrays(lights, light), clip=clip_for(name, points, index))
+            expected = 1.0 if bool(able[index, light]) else 0.0
+            assert abs(high - expected) <= quadrature_tolerance(high, low), (name, light, index, high, low)
+            checked += int(expected == 1.0)
+    assert checked >= 6  # the configuration really exercises sampling
+
+
+def test_cases_are_as_designed():
+    """The fixture has the geometric situations the tests claim to cover."""
+    lights, points = make_lights(), make_points()
+    omega = spherical_rectangle_solid_angle(points.position[:, None], lights.corner[None], lights.edge_u[None],
+                                            lights.edge_v[None])
+    assert bool((omega[:, 2] < 1e-5).all()) and bool((omega[:, 2] > 0).all())  # tiny light: fallback
+    parallel = ParallelSampler(lights, clip_epsilon=CLIP)
+    area = parallel.projected_area(points)
+    _, count, _ = projected_light_polygon(points.position[2], points.normal[2], lights.corner[0], lights.edge_u[0],
+                                          lights.edge_v[0], CLIP)
+    assert int(count) >= 3 and float(area[2, 0]) > 0  # point 2 sees a clipped part of light 0
+    below = ((lights.corner[0] - points.position[2]) @ points.normal[2]) < 0
+    assert bool(below)
+    assert not bool(parallel.can_sample(points)[3].any())  # point 3: every light behind its tangent plane
+    assert bool(UniformAreaSampler(lights).can_sample(points)[3].all())
+
+
+@pytest.mark.parametrize("selection", ["uniform", "power", "trained", "nomax"])
+@pytest.mark.parametrize("point", ["uniform-area", "spherical", "parallel"])
+def test_light_technique_pdf_integrates_to_one(selection, point):
+    """sum_l P_eff(l|x) p_l integrates to 1 where some light can be sampled, else the pdf is 0.
+    (The fixture's lights do not overlap in direction from these points, so the sphere integral is the
+    sum of the per-light integrals.)"""
+    lights, points = make_lights(), make_points()
+    spec = {"type": "light", "selection": selection, "point": point, "grid": 2, "training_samples": 32,
+            "seed": 7, "clip_epsilon": CLIP}
+    technique = make_technique(spec, lights, BOUNDS)
+    assert isinstance(technique, DirectionTechnique)
+    able = technique.effective_probabilities(points).sum(-1) > 0
+    for index in range(points.count):
+        total_high = total_low = 0.0
+        for light in range(lights.count):
+            high, low = integrate_over_light(point_pdf_fn(technique, points, index), points.position[index].numpy(),
+                                             light_arrays(lights, light), clip=clip_for(point, points, index))
+            total_high, total_low = total_high + high, total_low + low
+        expected = 1.0 if bool(able[index]) else 0.0
+        assert abs(total_high - expected) <= quadrature_tolerance(total_high, total_low), (index, total_high)
+
+
+# ---------------------------------------------------------------------------------- samples follow the pdf
+
+
+def chi_square_pvalue(technique, points, index, lights, clip, count=30000, bins=5, seed=0):
+    """Binned test of samples against the pdf: bins = (light, u-bin, v-bin) of the hit point, plus
+    'no light hit'; expected probabilities by Gauss quadrature of the pdf over each bin; bins with
+    expected count < 5 are pooled."""
+    one = points.index(slice(index, index + 1))
+    generator = torch.Generator().manual_seed(seed)
+    directions = technique.sample(one, count, generator)
+    hits = intersect_lights(one.position, directions, lights.to(directions.dtype))
+    observed, expected = [], []
+    hit_any = hits.hit[0].any(-1)
+    for light in range(lights.count):
+        hit = hits.hit[0, :, light]
+        u = hits.u[0, :, light][hit].clamp(0, 1 - 1e-12).numpy()
+        v = hits.v[0, :, light][hit].clamp(0, 1 - 1e-12).numpy()
+        counts, _, _ = np.histogram2d(u, v, bins=bins, range=[[0, 1], [0, 1]])
+        boxes = [(a / bins, (a + 1) / bins, b / bins, (b + 1) / bins) for a in range(bins) for b in range(bins)]
+        mass = integrate_boxes(point_pdf_fn(technique, points, index), points.position[index].numpy(),
+                               light_arrays(lights, light), boxes, clip=clip, order=24)
+        observed.extend(counts.reshape(-1).tolist())
+        expected.extend((mass * count).tolist())
+    observed.append(float((~hit_any).sum()))
+    expected.append(max(count - sum(expected), 0.0))
+    observed, expected = np.array(observed), np.array(expected)
+    assert observed.sum() == count
+    small = expected < 5
+    if small.any():
+        observed = np.append(observed[~small], observed[small].sum())
+        expected = np.append(expected[~small], expected[small].sum())
+    keep = expected > 0
+    assert observed[~keep].sum() == 0, "samples in a region of zero probability"
+    observed, expected = observed[keep], expected[keep]
+    statistic = ((observed - expected) ** 2 / expected).sum()
+    return scipy.stats.chi2.sf(statistic, len(observed) - 1)
+
+
+@pytest.mark.parametrize("point", ["uniform-area", "spherical", "parallel"])
+@pytest.mark.parametrize("index", [0, 1, 2])
+def test_single_light_samples_follow_pdf(point, index):
+    lights, points = make_lights(), make_points()
+    light = 0 if index != 1 else 1
+    technique = SingleLightTechnique(samplers(lights)[point], light)
+    pvalue = chi_square_pvalue(technique, points, index, lights, clip_for(point, points, index))
+    assert pvalue > 1e-4, pvalue
+
+
+@pytest.mark.parametrize("spec", [
+    {"selection": "power", "point": "spherical"},
+    {"selection": "uniform", "point": "uniform-area"},
+    {"selection": "trained", "point": "parallel"},
+])
+def test_mixture_samples_follow_pdf(spec):
+    lights, points = make_lights(), make_points()
+    technique = make_technique({"type": "light", "grid": 2, "seed": 3, "clip_epsilon": CLIP, **spec}, lights, BOUNDS)
+    for index in (0, 1):
+        pvalue = chi_square_pvalue(technique, points, index, lights, clip_for(spec["point"], points, index))
+        assert pvalue > 1e-4, (index, pvalue)
+
+
+@pytest.mark.parametrize("point", ["uniform-area", "spherical", "parallel"])
+def test_pdf_positive_at_own_samples(point):
+    """Where a technique can sample, its pdf is > 0 (and finite) at every sample it draws;
+    where it cannot, the samples are unit vectors and the pdf is 0."""
+    lights, points = make_lights(), make_points()
+    for clip in (CLIP, 1e-3):
+        sampler = samplers(lights)[point] if point != "parallel" else ParallelSampler(lights, clip)
+        technique = LightTechnique(UniformSelection(lights.count), sampler)
+        directions = technique.sample(points, 4000, torch.Generator().manual_seed(5))
+        assert torch.allclose(directions.norm(dim=-1), torch.ones(()).double())
+        pdf = technique.pdf(points, directions)
+        able = technique.effective_probabilities(points).sum(-1) > 0
+        assert bool(torch.isfinite(pdf).all())
+        assert bool((pdf[able] > 0).all()), (point, clip, (pdf[able] <= 0).sum())
+        assert bool((pdf[~able] == 0).all())
+
+
+def test_parallel_cannot_sample_below_horizon():
+    lights, points = make_lights(), make_points()
+    technique = LightTechnique(UniformSelection(lights.count), ParallelSampler(lights))
+    directions = technique.sample(points, 100, torch.Generator().manual_seed(0))
+    assert torch.allclose(directions[3], points.normal[3].expand(100, 3))
+    random_dirs = torch.nn.functional.normalize(torch.randn(points.count, 5000, 3, dtype=torch.float64,
+                                                            generator=torch.Generator().manual_seed(1)), dim=-1)
+    assert bool((technique.pdf(points, random_dirs)[3] == 0).all())
+
+
+def test_zero_power_lights_give_zero_pdf():
+    lights = make_lights()
+    dark = QuadLights(lights.corner, lights.edge_u, lights.edge_v, torch.zeros_like(lights.radiance))
+    points = make_points()
+    technique = LightTechnique(PowerSelection(dark), SphericalSampler(dark))
+    directions = technique.sample(points, 50, torch.Generator().manual_seed(0))
+    assert bool(torch.isfinite(directions).all())
+    assert bool((technique.pdf(points, directions) == 0).all())
+
+
+def test_overlapping_lights_pdf_is_sum():
+    """Two lights seen in the same direction: the mixture pdf is sum_l P(l) p_l(w)."""
+    lights = make_lights()
+    big = QuadLights(torch.tensor([[-1.0, -1.0, 3.0]]), torch.tensor([[0.0, 2.0, 0.0]]),
+                     torch.tensor([[2.0, 0.0, 0.0]]), torch.ones(1, 3)).to(torch.float64)
+    both = QuadLights(*(torch.cat([a[:1], b]) for a, b in zip(
+        (lights.corner, lights.edge_u, lights.edge_v, lights.radiance),
+        (big.corner, big.edge_u, big.edge_v, big.radiance))))
+    points = make_points().index(slice(0, 1))
+    direction = torch.nn.functional.normalize(torch.tensor([[[0.0, 0.1, 2.0]]], dtype=torch.float64)
+                                              - points.position[:, None], dim=-1)
+    sampler = SphericalSampler(both)
+    mixture = LightTechnique(UniformSelection(2), sampler).pdf(points, direction)
+    singles = [SingleLightTechnique(sampler, light).pdf(points, direction) for light in range(2)]
+    assert bool((singles[0] > 0).all()) and bool((singles[1] > 0).all())
+    assert torch.allclose(mixture, 0.5 * (singles[0] + singles[1]), rtol=1e-12)
+
+
+# ---------------------------------------------------------------------------------- Jacobians
+
+
+def finite_difference_solid_angle(map_fn, coords, step=1e-5):
+    """|dw/da x dw/db| for the map (a, b) -> unit direction, by central differences."""
+    a, b = coords
+    da = (map_fn(a + step, b) - map_fn(a - step, b)) / (2 * step)
+    db = (map_fn(a, b + step) - map_fn(a, b - step)) / (2 * step)
+    return torch.linalg.cross(da, db).norm()
+
+
+def test_uniform_area_conversion_matches_finite_jacobian():
+    lights, points = make_lights(), make_points()
+    sampler = UniformAreaSampler(lights)
+    for index, light, uv in [(0, 0, (0.3, 0.6)), (1, 1, (0.8, 0.2)), (2, 0, (0.1, 0.9))]:
+        x = points.position[index]
+        def direction(u, v, light=light, x=x):
+            y = lights.corner[light] + u * lights.edge_u[light] + v * lights.edge_v[light]
+            return torch.nn.functional.normalize(y - x, dim=-1)
+        jacobian = finite_difference_solid_angle(direction, uv)  # d omega / (du dv); p_uv = 1
+        w = direction(*uv)[None, None]
+        pdf = sampler.pdf(points.index(slice(index, index + 1)), w)[0, 0, light]
+        assert abs(float(pdf) * float(jacobian) - 1) < 1e-7, float(pdf) * float(jacobian)
+
+
+def test_plane_projection_pdf_matches_finite_jacobian():
+    """p(w) = 1 / (A_proj (m.w)^3) is the uniform plane density 1/A_proj over d omega / dA_plane."""
+    lights, points = make_lights(), make_points()
+    x, m = points.position[1], torch.nn.functional.normalize(torch.tensor([0.3, -0.2, 1.0], dtype=torch.float64), dim=0)
+    _, _, areas = projected_light_polygon(x, m, lights.corner[0], lights.edge_u[0], lights.edge_v[0])
+    area = areas.sum()
+    helper = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
+    e1 = torch.nn.functional.normalize(torch.linalg.cross(m, helper), dim=0)
+    e2 = torch.linalg.cross(m, e1)
+    y = lights.corner[0] + 0.4 * lights.edge_u[0] + 0.7 * lights.edge_v[0]
+    z = (y - x) / ((y - x) @ m)
+    coords = (float(z @ e1), float(z @ e2))
+    def direction(a, b):
+        return torch.nn.functional.normalize(m + a * e1 + b * e2, dim=-1)
+    jacobian = finite_difference_solid_angle(direction, coords)  # d omega / dA_plane
+    w = direction(*coords)
+    pdf = plane_projection_pdf(x, m, lights.corner[0], lights.edge_u[0], lights.edge_v[0], w[None])
+    assert abs(float(pdf[0]) * float(jacobian) * float(area) - 1) < 1e-7
+
+
+def test_projected_area_matches_independent_quadrature():
+    """A_proj = integral over the clipped light of dA_plane/dA_light = cos_l/d^2 / (m.w)^3 (Gauss rule)."""
+    lights, points = make_lights(), make_points()
+    for index in (0, 1, 2):
+        x, m = points.position[index].numpy(), points.normal[index].numpy()
+        def plane_jacobian(direction):  # dA_plane / d omega = 1 / (m . w)^3
+            return 1.0 / (direction @ m) ** 3
+        high, low = integrate_over_light(plane_jacobian, x, light_arrays(lights, 0), clip=(m, CLIP))
+        _, _, areas = projected_light_polygon(points.position[index], points.normal[index], lights.corner[0],
+                                              lights.edge_u[0], lights.edge_v[0], CLIP)
+        assert abs(float(areas.sum()) - high) <= quadrature_tolerance(high, low), (index, float(areas.sum()), high)
+
+
+# ---------------------------------------------------------------------------------- differentiability
+
+
+def test_plane_projection_gradients_match_finite_differences():
+    lights, points = make_lights(), make_points()
+    corner, edge_u, edge_v = lights.corner[0], lights.edge_u[0], lights.edge_v[0]
+    x = points.position[2]  # clipped case: the clip vertices move with the plane normal
+    targets = torch.stack([corner + a * edge_u + b * edge_v for a, b in [(0.3, 0.8), (0.6, 0.9), (0.5, 0.7)]])
+    directions = torch.nn.functional.normalize(targets - x, dim=-1)
+    normal = torch.tensor([1.0, 0.05, 0.1], dtype=torch.float64, requires_grad=True)
+    def pdf(m):
+        return plane_projection_pdf(x, m, corner, edge_u, edge_v, directions, clip_epsilon=CLIP)
+    assert bool((pdf(normal) > 0).all())
+    assert torch.autograd.gradcheck(pdf, (normal,), eps=1e-6, atol=1e-8, rtol=1e-5)
+    u = torch.tensor([[0.2, 0.3], [0.7, 0.9], [0.45, 0.1]], dtype=torch.float64)
+    def sample(m):
+        return sample_plane_projection(x, m, corner, edge_u, edge_v, u, clip_epsilon=CLIP)[0]
+    assert torch.autograd.gradcheck(sample, (normal,), eps=1e-6, atol=1e-8, rtol=1e-5)
+    gradient, = torch.autograd.grad(pdf(normal).sum(), normal)
+    assert bool(torch.isfinite(gradient).all()) and float(gradient.abs().sum()) > 0
+
+
+def test_plane_projection_gradient_finite_where_empty():
+    """No NaN gradients where the projection is empty (light entirely below the plane)."""
+    lights, points = make_lights(), make_points()
+    normal = torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64, requires_grad=True)
+    directions = torch.nn.functional.normalize(torch.randn(10, 3, dtype=torch.float64,
+                                                           generator=torch.Generator().manual_seed(0)), dim=-1)
+    pdf = plane_projection_pdf(points.position[3], normal, lights.corner[0], lights.edge_u[0], lights.edge_v[0],
+                               directions)
+    assert bool((pdf == 0).all())
+    pdf.sum().backward()
+    assert bool(torch.isfinite(normal.grad).all())
+
+
+# ---------------------------------------------------------------------------------- selection
+
+
+def test_trained_table_estimates_unoccluded_contribution():
+    """A one-cell grid of zero extent puts every training point at x; then the estimated contribution
+    of light l is mean(Le_l) * Omega_l(x) (integral of cos_l / d^2 over the light). Replicas with
+    different seeds give the Monte Carlo error of the normalized probabilities (5-sigma bound)."""
+    lights = make_lights()
+    x = torch.tensor([0.2, 0.1, 0.3], dtype=torch.float64)
+    bounds = torch.stack([x, x])
+    omega = spherical_rectangle_solid_angle(x, lights.corner, lights.edge_u, lights.edge_v)
+    contribution = lights.radiance.mean(-1) * omega
+    exact = contribution / contribution.sum()
+    replicas = torch.stack([train_light_table(lights, bounds, 1, 4000, torch.Generator().manual_seed(s), floor=0.0)[0]
+                            for s in range(12)])
+    mean, error = replicas.mean(0), replicas.std(0) / math.sqrt(12)
+    assert bool(((mean - exact).abs() <= 5 * error + 1e-12).all()), (mean, exact, error)
+
+
+def test_trained_and_nomax_tables():
+    lights = make_lights()
+    generator = torch.Generator().manual_seed(0)
+    table = train_light_table(lights, BOUNDS, (3, 2, 4), 16, generator)
+    assert table.shape == (24, lights.count)
+    assert torch.allclose(table.sum(-1), torch.ones(24, dtype=torch.float64))
+    assert bool((table > 0).all())  # pbrt-style floor keeps every light selectable
+    again = train_light_table(lights, BOUNDS, (3, 2, 4), 16, torch.Generator().manual_seed(0))
+    assert torch.equal(table, again)  # deterministic given the generator
+    nomax = nomax_table(table)
+    strongest = table.argmax(-1)
+    assert bool((nomax.gather(-1, strongest[:, None]) == 0).all())
+    assert torch.allclose(nomax.sum(-1), torch.ones(24, dtype=torch.float64))
+    others = table.scatter(-1, strongest[:, None], 0.0)
+    assert torch.allclose(nomax, others / others.sum(-1, keepdim=True))
+    single = nomax_table(torch.ones(3, 1, dtype=torch.float64))
+    assert bool((single == 0).all())  # L = 1: NoMax cannot sample
+
+
+def test_grid_cell_lookup():
+    table = torch.eye(8, dtype=torch.float64)[:, :8]
+    grid = GridLightSelection(torch.tensor([[0.0, 0, 0], [2.0, 2, 2]]), 2, table)
+    positions = torch.tensor([[0.5, 0.5, 0.5], [1.5, 0.5, 1.5], [-3.0, 9.0, 1.0], [2.0, 2.0, 2.0]])
+    assert grid.cell_index(positions).tolist() == [0, 5, 3, 7]
+    centers = grid.cell_centers()
+    assert grid.cell_index(centers).tolist() == list(range(8))
+    flat = GridLightSelection(torch.tensor([[0.0, 0, 1], [2.0, 2, 1]]), 2, table)
+    assert flat.cell_index(torch.tensor([[0.5, 1.5, 1.0]])).tolist() == [2]
+    with pytest.raises(ValueError, match="bounds"):
+        GridLightSelection(torch.tensor([[1.0, 0, 0], [0.0, 1, 1]]), 2, table)
+    with pytest.raises(ValueError, match="table"):
+        GridLightSelection(torch.tensor([[0.0, 0, 0], [1.0, 1, 1]]), 3, table)
+
+
+def test_selection_probabilities_sum_to_one():
+    lights, points = make_lights(), make_points()
+    for selection in ("uniform", "power", "trained", "nomax"):
+        technique = make_technique({"type": "light", "selection": selection, "grid": 4, "seed": 1}, lights, BOUNDS)
+        probabilities = technique.selection.probabilities(points)
+        assert torch.allclose(probabilities.sum(-1), torch.ones(points.count, dtype=torch.float64))
+    power = PowerSelection(lights).probabilities(points)[0]
+    assert torch.allclose(power, lights.power / lights.power.sum())
+
+
+# ---------------------------------------------------------------------------------- API, dtypes, errors
+
+
+def test_float32_matches_float64():
+    lights64, points64 = make_lights(), make_points()
+    lights32, points32 = make_lights(torch.float32), make_points(torch.float32)
+    for point in ("uniform-area", "spherical", "parallel"):
+        spec = {"type": "light", "selection": "trained", "point": point, "grid": 2, "seed": 2}
+        t64 = make_technique(spec, lights64, BOUNDS)
+        t32 = make_technique(spec, lights32, BOUNDS.float())
+        directions = t64.sample(points64, 2000, torch.Generator().manual_seed(0))
+        p64 = t64.pdf(points64, directions)
+        p32 = t32.pdf(points32, directions.float())
+        assert p32.dtype == torch.float32
+        samples32 = t32.sample(points32, 500, torch.Generator().manual_seed(0))
+        assert samples32.dtype == torch.float32 and bool(torch.isfinite(samples32).all())
+        close = torch.isclose(p32.double(), p64, rtol=2e-3, atol=0)
+        assert float(close.double().mean()) > 0.995, point  # hit-status flips only at light edges
+
+
+def test_registry_errors_name_the_key():
+    lights = make_lights()
+    with pytest.raises(ConfigError, match="point"):
+        make_technique({"type": "light", "point": "cosine"}, lights, BOUNDS)
+    with pytest.raises(ConfigError, match="selection"):
+        make_technique({"type": "light", "selection": "best"}, lights, BOUNDS)
+    with pytest.raises(ConfigError, match="light"):
+        make_technique({"type": "single-light", "light": 7}, lights, BOUNDS)
+    with pytest.raises(ConfigError, match="grid"):
+        make_technique({"type": "light", "selection": "trained", "grid": 0, "seed": 1}, lights, BOUNDS)
+    with pytest.raises(ConfigError, match="seed"):
+        make_technique({"type": "light", "selection": "trained"}, lights, BOUNDS)
+    with pytest.raises(ConfigError, match="colour"):
+        make_technique({"type": "bsdf", "colour": 1}, lights, BOUNDS)
+    with pytest.raises(ConfigError, match="type"):
+        make_technique({"type": "magic"}, lights, BOUNDS)
+    single = make_technique({"type": "single-light", "light": 1, "point": "uniform-area"}, lights)
+    assert single.name == "light1+uniform-area"
+
+
+def test_spherical_rejects_non_rectangles():
+    lights = make_lights()
+    skewed = QuadLights(lights.corner, lights.edge_u, lights.edge_u + lights.edge_v, lights.radiance)
+    with pytest.raises(ValueError, match="rectangular"):
+        SphericalSampler(skewed)
+    UniformAreaSampler(skewed)  # parallelograms are fine for the other samplers
+    ParallelSampler(skewed)
+
+
+def test_shape_errors():
+    lights, points = make_lights(), make_points()
+    technique = LightTechnique(UniformSelection(lights.count), SphericalSampler(lights))
+    with pytest.raises(ValueError, match="directions"):
+        technique.pdf(points, torch.zeros(2, 3, 3, dtype=torch.float64))
+    with pytest.raises(ValueError, match="count"):
+        technique.sample(points, 0, torch.Generator())
+    with pytest.raises(ValueError, match="lights"):
+        LightTechnique(UniformSelection(2), SphericalSampler(lights))
