@@ -33,7 +33,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from mislab.config import ConfigError, validation_error
 
@@ -110,9 +110,12 @@ class Problem(_Strict):
 
     @field_validator("counts")
     @classmethod
-    def _counts(cls, value):
+    def _counts(cls, value, info: ValidationInfo):
         if any(n < 1 for n in value):
             raise ValueError("every sample count must be a positive integer")
+        techniques = info.data.get("techniques")
+        if techniques is not None and len(value) != len(techniques):
+            raise ValueError(f"counts has {len(value)} entries but there are {len(techniques)} techniques")
         return value
 
     @field_validator("techniques")
@@ -122,12 +125,6 @@ class Problem(_Strict):
             if not isinstance(spec.get("type"), str):
                 raise ValueError("every technique needs a string 'type'")
         return value
-
-    @model_validator(mode="after")
-    def _counts_match(self):
-        if len(self.counts) != len(self.techniques):
-            raise ValueError(f"counts has {len(self.counts)} entries but there are {len(self.techniques)} techniques")
-        return self
 
 
 class Method(_Strict):
