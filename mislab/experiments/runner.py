@@ -42,6 +42,8 @@ def parse_config(raw: dict[str, Any]) -> ExperimentConfig:
     """Validate a raw config dict; raises ConfigError naming the failing key (before any work)."""
     from pydantic import ValidationError
 
+    # Top-level keys starting with 'x-' only hold YAML anchors (e.g. shared technique lists).
+    raw = {key: value for key, value in raw.items() if not str(key).startswith("x-")}
     try:
         config = ExperimentConfig.model_validate(raw)
     except ValidationError as error:

@@ -20,7 +20,8 @@ seed. Example (see ``configs/table1/*.yaml``)::
          paper: 9.56, paper_equal_time: 8.89, paper_overhead: 0.062}
 
 ``samples_per_technique`` is the number of iterations K with one sample per technique per
-iteration (n_i = 1, paper Sec. 8.1); ``counts`` changes n_i per technique.
+iteration (n_i = 1, paper Sec. 8.1); ``counts`` changes n_i per technique. Top-level keys starting
+with ``x-`` are ignored (a place for YAML anchors, e.g. ``x-techniques: {pair: &pair [...]}``).
 """
 
 from __future__ import annotations
