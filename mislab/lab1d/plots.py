@@ -41,7 +41,7 @@ def _weights(problem: LabProblem, method: str, **options):
     theory = problem.theory
     weighted = theory.weighted_contributions(method, **options)
     f = theory.f_values
-    visible = f.abs() > 1e-3 * float(f.abs().max())
+    visible = f.abs() > 2e-2 * float(f.abs().max())   # weights are only shown where f is not ~0
     weights = weighted / torch.where(visible, f, torch.ones_like(f))[:, None]
     return torch.where(visible[:, None], weights, torch.full_like(weights, float("nan")))
 
