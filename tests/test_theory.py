@@ -164,3 +164,34 @@ def test_singular_and_degenerate_inputs_are_finite():
 def test_bad_input_names_the_argument(call, argument):
     with pytest.raises(ValueError, match=argument):
         call()
+
+
+def test_quadrature_is_converged_on_the_lab_problem():
+    coarse = _lab_like_problem()
+    f = lambda x: 5.0 * torch.exp(-0.5 * ((x - 0.5) / 0.06) ** 2)
+    fine = IntervalProblem(f, coarse.techniques, coarse.counts, low=0.0, high=1.0, order=32, panels=48)
+    assert torch.allclose(coarse.technique_matrix(), fine.technique_matrix(), atol=1e-11, rtol=0)
+    assert torch.allclose(coarse.optimal_alpha(), fine.optimal_alpha(), atol=1e-10, rtol=0)
+    for method in ("balance", "power", "optimal"):
+        assert abs(coarse.variance(method) - fine.variance(method)) < 1e-10
+
+
+def test_weight_functions_agree_with_the_estimator_package():
+    """theory.weighted_contributions / f equals mislab.estimators.weights at the same points."""
+    from mislab.estimators import weights
+
+    problem = _lab_like_problem()
+    keep = problem.f_values > 1e-3 * float(problem.f_values.max())
+    nodes_pdf = problem.pdf_values[keep]
+    nodes_f = problem.f_values[keep]
+    usable = (nodes_pdf.shape[0] // 3) * 3
+    pdf = nodes_pdf[:usable].reshape(-1, 1, 3, 3)            # treat nodes as [batch, K=1, M=3] samples
+    f = nodes_f[:usable].reshape(-1, 1, 3)
+    alpha = problem.optimal_alpha()
+    for method, ours_options, theirs_options in [("balance", {}, {}), ("power", {"beta": 2.0}, {"beta": 2.0}),
+                                                 ("cutoff", {"alpha": 0.2}, {"cutoff": 0.2}),
+                                                 ("optimal", {"alpha": alpha}, {"alpha": alpha.expand(pdf.shape[0], -1)})]:
+        ours = theory.weighted_contributions(method, nodes_f[:usable], nodes_pdf[:usable], problem.counts, **ours_options)
+        ours = (ours / nodes_f[:usable, None]).reshape(-1, 1, 3, 3)
+        theirs = weights(method, pdf, problem.counts, f=f, **theirs_options)
+        assert torch.allclose(ours, theirs, atol=1e-9, rtol=1e-9), method
