@@ -10,7 +10,7 @@ import torch
 from torch import Tensor
 
 from . import heuristics, optimal
-from .fan import fan2006_estimate
+from .fan import default_batch_size, fan2006_estimate
 from .solve import SOLVERS
 from .validate import check_options, check_pdf, check_sample_arrays
 
@@ -162,9 +162,7 @@ def estimate(method: str, f: Tensor, pdf: Tensor, counts: Sequence[int], **optio
             if batch_size % total:
                 raise ValueError(f"batch_size: {batch_size} is not a multiple of M = sum(counts) = {total}")
         else:
-            from .fan import default_batch_size
-
-            batch_size = default_batch_size(counts)
+            batch_size = default_batch_size(counts, iterations)
         if (iterations * total) % batch_size:
             raise ValueError(
                 f"batch_size: {batch_size} samples per batch does not divide the K * M = {iterations * total} samples"
@@ -269,8 +267,8 @@ def average_weights(method: str, pdf: Tensor, counts: Sequence[int], f: Tensor |
     ``|f|`` is tiny; :func:`contribution_shares` is the robust alternative for them."""
     values = weights(method, pdf, counts, f=f, alpha=alpha, **options)
     if method == "optimal" and f is not None and f.dim() == pdf.dim():
-        return values.mean((-5, -4))
-    return values.mean((-4, -3))
+        return values.mean((-4, -3))
+    return values.mean((-3, -2))
 
 
 def contribution_shares(alpha: Tensor, *, channel_dim: bool = False) -> Tensor:

@@ -8,17 +8,21 @@ is removed). Fan et al. do this on fixed-size batches of samples and average the
 intercepts -- hence the estimator is not consistent -- and add a ridge regularization.
 
 Implementation in terms of Eq. 21-22. Per batch (``L = batch_size`` samples = ``L/M`` iterations),
-``Y_s = M f S`` and ``p_k/p_c = M W_k``, so the least-squares objective
-``(1/L) sum_s (Y_s - beta_0 - sum_{k != skip} beta_k X_k)^2 + lambda sum_k beta_k^2`` equals, with
-the batch means ``<A>, <b>`` and the reparametrization ``alpha = T theta``, ``theta = (beta_0,
-beta_{k != skip})``, ``alpha_k = (beta_0 - sum beta) c_k + beta_k``:
+``Y_s = M f S`` and ``p_k/p_c = M W_k``. The regression function
+``beta_0 + sum_{k != skip} beta_k X_k`` equals ``sum_k alpha_k p_k / p_c`` with
+``alpha_skip = c_skip (beta_0 - sum beta)``, ``alpha_k = beta_k + c_k (beta_0 - sum beta)``, an invertible
+change of variables with ``beta_0 = sum(alpha)`` and ``beta_k = alpha_k - (n_k / n_skip) alpha_skip``.
+The objective ``(1/L) sum_s (Y_s - beta_0 - sum_{k != skip} beta_k X_k)^2 + lambda sum_k beta_k^2``
+is therefore ``M (alpha^T <A> alpha - 2 alpha^T <b>) + lambda |D alpha|^2 + const`` with the batch means
+``<A>, <b>`` and ``D = rows k != skip of (I - (n / n_skip) e_skip^T)``, minimized by
 
-    (T^T <A> T + (lambda / M) P) theta = T^T <b>,      P = diag(0, 1, ..., 1),
+    (<A> + (lambda / M) D^T D) alpha = <b>,      estimate = beta_0 = sum(alpha).
 
-and ``beta_0 = sum(alpha)``. ``T`` is invertible, so with ``lambda = 0`` the batch estimate is
-exactly the Direct estimate (Alg. 2) of that batch, for any skipped technique -- the paper's
-statement in Sec. 8.4. (Simply deleting row/column ``skip`` of ``<A>`` would be wrong: it drops the
-intercept.) Samples with all pdfs 0 have ``Y = 0`` and ``p/p_c := 0`` and do not enter the fit.
+With ``lambda = 0`` the batch estimate is exactly the Direct estimate (Alg. 2) of that batch, for
+any skipped technique -- the paper's statement in Sec. 8.4 -- and degenerate inputs (e.g. a technique
+with pdf 0 everywhere) get the same treatment as in Direct. ``skip`` matters only through the
+regularization, as in the paper. (Deleting row/column ``skip`` of ``<A>`` itself would be wrong: it
+drops the intercept.) Samples with all pdfs 0 have ``Y = 0``, ``p / p_c := 0`` and do not enter the fit.
 """
 
 from __future__ import annotations
@@ -33,28 +37,26 @@ from .accumulate import _sums
 from .solve import solve_alpha
 
 
-def default_batch_size(counts: Sequence[int]) -> int:
-    """8 samples (the paper's setting, Sec. 8.4), rounded up to a multiple of ``M = sum(counts)``."""
+def default_batch_size(counts: Sequence[int], iterations: int | None = None) -> int:
+    """The paper's 8 samples per batch (Sec. 8.4) adapted to whole iterations: the smallest number of
+    iterations d dividing K with ``d * M >= 8`` (all K iterations if none), times ``M = sum(counts)``.
+    Without ``iterations``: 8 rounded up to a multiple of M."""
     total = sum(counts)
-    return total * -(-8 // total)
+    per_batch = -(-8 // total)
+    if iterations is None:
+        return total * per_batch
+    divisors = [d for d in range(per_batch, iterations + 1) if iterations % d == 0]
+    return total * (divisors[0] if divisors else iterations)
 
 
-def regression_basis(counts: Sequence[int], skip: int, *, dtype: torch.dtype, device: Any = None) -> Tensor:
-    """``T [N, N]`` with ``alpha = T theta``, ``theta = (beta_0, beta_k for k != skip in order)``.
-
-    Column 0 is ``c = n / M`` (the intercept, since ``sum_k c_k p_k / p_c = 1``); column m >= 1 is
-    ``e_{r_m} - c`` for the m-th kept regressor ``r_m``. Columns sum to (1, 0, ..., 0), so
-    ``sum(alpha) = beta_0``.
-    """
+def ridge_matrix(counts: Sequence[int], skip: int, *, dtype: torch.dtype, device: Any = None) -> Tensor:
+    """``D^T D`` ``[N, N]`` for the penalty ``sum_{k != skip} beta_k^2``, ``beta_k = alpha_k - (n_k/n_skip) alpha_skip``."""
     size = len(counts)
-    mixture = torch.tensor(list(counts), dtype=dtype, device=device) / sum(counts)
-    kept = [k for k in range(size) if k != skip]
-    basis = torch.zeros(size, size, dtype=dtype, device=device)
-    basis[:, 0] = mixture
-    for column, regressor in enumerate(kept, start=1):
-        basis[:, column] = -mixture
-        basis[regressor, column] += 1.0
-    return basis
+    ratios = torch.tensor(list(counts), dtype=dtype, device=device) / counts[skip]
+    difference = torch.eye(size, dtype=dtype, device=device)
+    difference[:, skip] -= ratios  # row k: e_k - (n_k / n_skip) e_skip (row skip becomes 0)
+    difference = difference[[k for k in range(size) if k != skip]]
+    return difference.T @ difference
 
 
 def fan2006_estimate(
@@ -74,7 +76,7 @@ def fan2006_estimate(
         f: ``[*batch, K, M, C]``; pdf: ``[*batch, K, M, N]``; counts: ``n_1..n_N``.
         skip: index of the dropped regressor (technique), default the last one.
         batch_size: samples per regression batch, a multiple of M dividing ``K * M``; default
-            :func:`default_batch_size` (8 samples).
+            :func:`default_batch_size` (8 samples, adapted to whole iterations dividing K).
         regularization: ridge ``lambda >= 0`` on the control-variate coefficients (Fan et al.'s
             regularization; shrinks towards the balance heuristic).
         return_batches: also return the per-batch estimates ``[*batch, K*M/batch_size, C]``.
@@ -85,7 +87,7 @@ def fan2006_estimate(
     size = pdf.shape[-1]
     total = sum(counts)
     skip = size - 1 if skip is None else skip
-    batch_size = default_batch_size(counts) if batch_size is None else batch_size
+    batch_size = default_batch_size(counts, pdf.shape[-3]) if batch_size is None else batch_size
     iterations = pdf.shape[-3]
     per_batch = batch_size // total
     batches = iterations // per_batch
@@ -94,14 +96,10 @@ def fan2006_estimate(
     pdf_batched = pdf.reshape(*batch_shape, batches, per_batch, *pdf.shape[-2:])
     matrix, contributions, _, _ = _sums(f_batched, pdf_batched, counts)
     matrix, contributions = matrix / per_batch, contributions / per_batch  # batch means <A>, <b>
-    basis = regression_basis(counts, skip, dtype=pdf.dtype, device=pdf.device)
-    system = basis.T @ matrix @ basis  # [*, batches, N, N]
-    right = basis.T @ contributions  # [*, batches, N, C]
     if regularization > 0:
-        penalty = torch.ones(size, dtype=pdf.dtype, device=pdf.device)
-        penalty[0] = 0.0
-        system = system + torch.diag(penalty * (regularization / total))
-    theta = solve_alpha(system, right, **solver_options)
-    per_batch_estimates = theta[..., 0, :]  # beta_0 = sum(alpha), [*, batches, C]
+        penalty = ridge_matrix(counts, skip, dtype=pdf.dtype, device=pdf.device)
+        matrix = matrix + (regularization / total) * penalty
+    alpha = solve_alpha(matrix, contributions, **solver_options)  # [*, batches, N, C]
+    per_batch_estimates = alpha.sum(-2)  # beta_0 = sum(alpha), [*, batches, C]
     estimate = per_batch_estimates.mean(-2)
     return (estimate, per_batch_estimates) if return_batches else estimate
