@@ -13,6 +13,7 @@ Two layers:
    strategy, Eq. 5 / 13 / Veach's maximum and cutoff), :func:`mis_variance` (Eq. 7),
    :func:`optimal_variance`, :func:`balance_minus_control_variance` (Eq. 18 with Eq. 37),
    :func:`single_technique_variance` (the best-technique heuristic), :func:`veach_bound` (Eq. 6),
+   :func:`direct_asymptotic_variance` (the 1/K constant of the Direct estimator, correlated or not),
    :func:`one_sample_variance` (Eq. 4). A product of intervals would only need a tensor-product
    rule for ``nodes``; that is not built here (the 1-D lab does not need it).
 2. :class:`IntervalProblem`, which builds the quadrature on ``[low, high]`` with panel boundaries
@@ -52,6 +53,7 @@ __all__ = [
     "optimal_variance",
     "balance_minus_control_variance",
     "single_technique_variance",
+    "direct_asymptotic_variance",
     "veach_bound",
     "one_sample_variance",
     "IntervalProblem",
@@ -295,6 +297,24 @@ def balance_minus_control_variance(balance_variance: float, matrix: Tensor, alph
     return float(balance_variance - control_variance)
 
 
+def direct_asymptotic_variance(balance_variance: float, optimal_variance: float, correlated: bool = True) -> float:
+    """Leading-order (1/K) variance constant of the Direct estimator (Alg. 2), ``MSE ~ V / K``.
+
+    Linearising ``sum(<alpha>) = 1^T <A>^{-1} <b>`` about (A, b) and using ``A n = 1``
+    (``sum_k a_ik n_k = int p_i = 1``, so ``A^{-1} 1 = n``) gives
+    ``sum(<alpha>) - F ~ (<F>^b - F) - (<G>^b - G)`` with ``<F>^b = n . <b>`` the balance estimate
+    of f and ``<G>^b = n . <A> alpha`` that of ``g = sum_k alpha_k p_k`` (Eq. 17). Hence
+
+    - correlated (``<A>`` and ``<b>`` from the same samples): ``V[F^b - G^b] = V_opt`` (Eq. 18);
+    - uncorrelated (``<A>`` from an independent sample set, Sec. 7.4): ``V[F^b] + V[G^b]
+      = 2 V_bal - V_opt`` -- worse than the balance heuristic itself, which explains the much
+      worse uncorrelated curves of the paper's Fig. 5 (left there as future work).
+
+    Needs an invertible A; higher-order terms (bias ~1/K, extra variance ~1/K^2) are not included.
+    """
+    return float(optimal_variance if correlated else 2.0 * balance_variance - optimal_variance)
+
+
 def single_technique_variance(f_values: Tensor, pdf_values: Tensor, counts: Sequence[int] | Tensor,
                               quadrature_weights: Tensor, index: int, use_all_samples: bool = False) -> float:
     """Variance of the best-technique heuristic for technique ``index`` (footnote 6 of the paper):
@@ -508,6 +528,7 @@ class IntervalProblem:
             "optimal_variance_control_form": self.optimal_variance(),
             "optimal_variance_eq18": self.eq18_variance(),
             "control_variance_eq37": float(balance - self.eq18_variance()),
+            "direct_uncorrelated_asymptotic": direct_asymptotic_variance(balance, self.optimal_variance(), False),
             "best_technique": {"index": best_index, "variance": best_variance},
             "single_technique_all_samples": self.single_technique_variances(use_all_samples=True),
             "veach_bound": bound,

@@ -136,3 +136,18 @@ def test_float32_estimates_agree_with_theory():
     direct32 = estimate("direct", f_values, pdf, [1, 1, 1]).double()
     direct64 = estimate("direct", f_values.double(), pdf.double(), [1, 1, 1])
     assert float((direct32 - direct64).abs().median()) < 1e-4
+
+
+def test_uncorrelated_direct_approaches_twice_balance_minus_optimal():
+    """Leading order of Direct with <A> from an independent set: MSE ~ (2 V_bal - V_opt) / K
+    (mislab.theory.direct_asymptotic_variance); measured excess at K = 256 ~2 %, below 5 SE here."""
+    f, techniques, theory = _problem(0.3)
+    counts, iterations, replicas = [1, 1, 1], 256, 3000
+    f_values, pdf, _ = _draw(f, techniques, counts, replicas, iterations, seed=17)
+    matrix_pdf = _draw(f, techniques, counts, replicas, iterations, seed=18)[1]
+    squared = (estimate("direct-uncorrelated", f_values, pdf, counts, matrix_pdf=matrix_pdf) - theory.integral()) ** 2
+    from mislab.theory import direct_asymptotic_variance
+
+    predicted = direct_asymptotic_variance(theory.variance("balance"), theory.optimal_variance(), correlated=False)
+    assert predicted > theory.variance("balance")
+    assert abs(float(squared.mean()) - predicted / iterations) < Z * float(squared.std() / math.sqrt(replicas))

@@ -133,6 +133,9 @@ def _convergence_chart(metrics: dict[str, Any], out: Path) -> str:
         left.plot(iterations, (optimal / ks).numpy(), color="black", lw=1.5, label="exact V_opt / K")
     left.plot(iterations, (block["variance"]["balance"] / ks).numpy(), color="grey", lw=1, ls="-.",
               label="exact V_bal / K")
+    if any(r["method"] == "direct-uncorrelated" for r in metrics["methods"].values()):
+        left.plot(iterations, (block["direct_uncorrelated_asymptotic"] / ks).numpy(), color="black", lw=1, ls=":",
+                  label="(2 V_bal - V_opt) / K: Direct-uncorrelated, leading order")
     left.set_xscale("log")
     left.set_yscale("log")
     left.set_xlabel("iterations K")

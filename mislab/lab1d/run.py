@@ -10,7 +10,8 @@ Per method and K, ``metrics.json`` records: mean estimate, empirical MSE against
 (with its standard error), signed bias (mean error, with standard error), mean absolute error
 (the paper's footnote-5 "bias"), sample variance, the exact variance ``V/K`` where theory
 knows it (heuristics, known-alpha optimum; for Direct/Progressive ``V_opt/K`` is the asymptotic
-reference, flagged ``exact_variance_kind = "asymptotic"``), and wall time of the estimator call
+reference, flagged ``exact_variance_kind = "asymptotic"``; for Direct-uncorrelated it is
+``2 V_bal - V_opt``, see :func:`mislab.theory.direct_asymptotic_variance`), and wall time of the estimator call
 (noisy on a shared machine). The ``theory`` block holds A, b, alpha, every strategy's exact
 variance, Eq. 18 check and Veach's bound.
 """
@@ -82,7 +83,10 @@ def exact_variance(problem: LabProblem, method: Method) -> tuple[float | None, s
         from mislab.theory import optimal_variance
         alpha = torch.as_tensor(options["alpha"], dtype=torch.float64).reshape(-1)
         return optimal_variance(theory.f_values, theory.pdf_values, theory.counts, theory.quadrature_weights, alpha), "exact"
-    if name in ("direct", "progressive", "direct-uncorrelated", "progressive-uncorrelated", "fan2006"):
+    if name == "direct-uncorrelated":
+        from mislab.theory import direct_asymptotic_variance
+        return direct_asymptotic_variance(theory.variance("balance"), theory.optimal_variance(), False), "asymptotic"
+    if name in ("direct", "progressive", "progressive-uncorrelated", "fan2006"):
         return theory.optimal_variance(), "asymptotic"
     return None, "none"
 
