@@ -373,8 +373,9 @@ class IntervalProblem:
     """An MIS integration problem on ``[low, high]`` with exact (quadrature) answers.
 
     integrand: callable ``f(x: Tensor[Q] float64) -> Tensor[Q]``; techniques: list of N
-    :class:`~mislab.techniques.oned.Technique1D` with ``batch_shape == ()`` (evaluated in
-    float64); counts: N positive ints. ``low``/``high`` default to the union of the
+    :class:`~mislab.techniques.oned.Technique1D` with ``batch_shape == ()`` (each is evaluated in
+    its own dtype and the results promoted to float64: build them with ``dtype=torch.float64``
+    for exact answers); counts: N positive ints. ``low``/``high`` default to the union of the
     techniques' supports. ``integrand_breakpoints``: discontinuities/kinks of f. ``order`` and
     ``panels`` set the composite Gauss-Legendre rule (see :func:`gauss_legendre_rule`).
     """
