@@ -14,8 +14,8 @@ Pipeline of one run (all in SOLID ANGLE at the shading point, the measure of eve
    [fixed technique, learned technique] with ``counts``; divided by the pixel count.
 4. Save ``learned.pt`` (state_dict) and ``learned.json``.
 5. Evaluate on the held-out pixels with FRESH samples: Direct estimator (Alg. 2) for every method,
-   equal samples per technique, against an independent reference (balance heuristic of hand-designed
-   techniques with ``reference_samples_per_technique`` iterations, fresh samples). ``metrics.json``
+   equal samples per technique, against an independent reference (Direct estimator of three
+   hand-designed techniques, ``reference_samples_per_technique`` iterations, its own fresh samples). ``metrics.json``
    (``methods.<label>.mse`` / ``time_s``, ``comparisons``), figures, ``summary.md``.
 """
 
@@ -177,14 +177,16 @@ def _render_method(scene, points, techniques: list, counts: list[int], iteration
 
 def _reference(scene, points, techniques: list, iterations: int, generator: torch.Generator,
                chunk: int) -> tuple[Tensor, float]:
-    """Independent reference [P, 3] (balance heuristic, two halves) and its noise MSE estimate.
+    """Reference [P, 3] from fresh, independent samples: the Direct estimator (Alg. 2) of ``techniques``
+    (one sample each per iteration) in two independent halves, and its noise MSE estimate.
 
-    The noise MSE of the mean of two independent halves r1, r2 is ``mean((r1 - r2)^2) / 4``.
+    The noise MSE of the mean of two independent halves r1, r2 is ``mean((r1 - r2)^2) / 4``; it adds
+    (in expectation) to every method's measured MSE alike.
     """
     half = max(1, iterations // 2)
     counts = [1] * len(techniques)
-    first, _ = _render_method(scene, points, techniques, counts, half, "balance", generator, chunk)
-    second, _ = _render_method(scene, points, techniques, counts, half, "balance", generator, chunk)
+    first, _ = _render_method(scene, points, techniques, counts, half, "direct", generator, chunk)
+    second, _ = _render_method(scene, points, techniques, counts, half, "direct", generator, chunk)
     noise = float(((first - second) ** 2).mean() / 4)
     return 0.5 * (first + second), noise
 
@@ -282,8 +284,8 @@ def _evaluate(config, scene, test_points, methods: dict[str, tuple[list, list[in
         estimate, seconds = _render_method(scene, test_points, techniques, counts, ev.samples_per_technique,
                                            method, generator, ev.chunk_pixels)
         mse = float(((estimate - reference) ** 2).mean())
-        results[label] = {"mse": mse, "time_s": seconds, "estimator": method, "counts": counts,
-                          "iterations": ev.samples_per_technique}
+        results[label] = {"mse": mse, "mse_minus_reference_noise": mse - noise, "time_s": seconds,
+                          "estimator": method, "counts": counts, "iterations": ev.samples_per_technique}
     return results, noise
 
 
@@ -368,7 +370,7 @@ def _light_selection(config: LightSelectionDesignConfig, scene, train_points, te
         "Direct Train+Learned": ([trained, learned], [1, 1]),
         "power Train+Uni": ([trained, uniform], [1, 1]),
     }
-    results, noise = _evaluate(config, scene, test_points, methods, [trained, uniform], generator)
+    results, noise = _evaluate(config, scene, test_points, methods, [trained, uniform, nomax], generator)
     comparisons = [
         _comparison("learned-vs-nomax", "Direct Train+Learned", "Direct Train+NoMax", results, None),
         _comparison("learned-vs-uniform", "Direct Train+Learned", "Direct Train+Uni", results, None),
@@ -503,9 +505,10 @@ def _plane_orientation(config: PlaneDesignConfig, scene, train_points, test_poin
         "Direct Sp+Par": ([spherical, parallel], [1, 1]),
         learned_label: (fixed + [learned], counts),
     }
-    if config.learned.third_technique:
-        methods["Direct Sp+Par"] = ([spherical, parallel, spherical], [1, 1, 1])
-    results, noise = _evaluate(config, scene, test_points, methods, [spherical, uniform_area], generator)
+    if config.learned.third_technique:   # equal samples: 3 per iteration for every method
+        methods["Direct Sp+UniArea"] = ([spherical, uniform_area], [2, 1])
+        methods["Direct Sp+Par"] = ([spherical, parallel], [2, 1])
+    results, noise = _evaluate(config, scene, test_points, methods, [spherical, uniform_area, parallel], generator)
     comparisons = [
         _comparison("learned-vs-parallel", learned_label, "Direct Sp+Par", results, None),
         _comparison("learned-vs-spherical", learned_label, "Spherical alone", results, None),
@@ -533,8 +536,8 @@ def _plane_orientation(config: PlaneDesignConfig, scene, train_points, test_poin
                f"reference noise MSE {noise:.3g}.", ""] + _methods_table(results) + [""] \
         + _comparison_lines(comparisons)
     if config.learned.third_technique:
-        summary += ["", "Note: with the third technique, 'Direct Sp+Par' here is Spherical (2 of 3 samples) + "
-                        "Parallel (1 of 3) so that all methods use 3 samples per iteration."]
+        summary += ["", "Note: with the third technique, 'Direct Sp+Par' and 'Direct Sp+UniArea' here take 2 "
+                        "Spherical + 1 other sample per iteration so that all methods use 3 samples per iteration."]
     return metrics, summary
 
 
