@@ -1,0 +1,181 @@
+"""Direct-illumination integrand assembly: ``(f, pdf, counts)`` for the estimators (DESIGN.md).
+
+The integration problem of a pixel is the direct illumination at its shading point x,
+``F = integral over the sphere of f(w) dw`` (solid angle at x, the one measure of all pdfs) with
+
+    f(w) = Le(y(w), -w) * brdf(x, wo, w) * max(0, n . w),
+
+where y(w) is the CLOSEST surface hit along w (paper Sec. 8.2: F_DI = int Le B V G dy, here
+changed to solid angle, G dy = cos dw). Le is the light's radiance if y lies on a light and the
+ray arrives on its emitting side, else 0. f depends on the direction only, so a light sample and
+a BSDF sample along the same direction get the same f; a BSDF sample that misses every light is
+a legal sample with f = 0 and is kept (Sec. 7.3).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+import torch
+from torch import Tensor
+
+from mislab.techniques.bsdf import evaluate_brdf
+from mislab.techniques.geometry import ShadingPoints
+
+__all__ = ["evaluate_direct_integrand", "sample_direct_illumination", "make_scene_techniques"]
+
+
+def _check_counts(counts: Sequence[int], technique_count: int) -> list[int]:
+    counts = [int(c) for c in counts]
+    if len(counts) != technique_count:
+        raise ValueError(f"counts: expected {technique_count} entries (one per technique), got {len(counts)}")
+    if any(c < 0 for c in counts) or sum(counts) == 0:
+        raise ValueError(f"counts: expected non-negative sample counts with a positive sum, got {counts}")
+    return counts
+
+
+def evaluate_direct_integrand(scene, points: ShadingPoints, directions: Tensor,
+                              per_light: bool = False) -> Tensor:
+    """f(w) at the given directions (see the module docstring).
+
+    points: P shading points; directions: [P, S, 3] unit (solid angle at the point).
+    Returns [P, S, 3] RGB, or with ``per_light`` [P, L, S, 3] where entry l keeps only the
+    contribution of light l (f restricted to the directions whose closest hit is light l).
+    Closest-hit rays via the scene's embree tracer (chunked, ``scene.tracer.workers`` processes).
+    """
+    if directions.ndim != 3 or directions.shape[0] != points.count or directions.shape[-1] != 3:
+        raise ValueError(f"directions: expected [P={points.count}, S, 3], got {tuple(directions.shape)}")
+    light = scene.first_hit_light(points.position, points.normal, directions)  # [P, S]
+    return _integrand_from_hits(scene, points, directions, light, per_light)
+
+
+def _integrand_from_hits(scene, points: ShadingPoints, directions: Tensor, light: Tensor, per_light: bool) -> Tensor:
+    dtype = directions.dtype
+    radiance = scene.lights.radiance.to(dtype)
+    seen = light >= 0
+    emitted = torch.where(seen[..., None], radiance[light.clamp(min=0)], torch.zeros((), dtype=dtype))
+    safe_directions = torch.where(torch.isfinite(directions), directions, torch.zeros((), dtype=dtype))
+    cosine = (safe_directions * points.normal[:, None, :]).sum(-1).clamp(min=0)
+    brdf = evaluate_brdf(points, safe_directions)
+    f = emitted * brdf * cosine[..., None]
+    f = torch.where(seen[..., None], f, torch.zeros((), dtype=dtype))
+    if not per_light:
+        return f
+    light_ids = torch.arange(scene.lights.count)[None, :, None]  # [1, L, 1]
+    mask = light[:, None, :] == light_ids  # [P, L, S]
+    return torch.where(mask[..., None], f[:, None], torch.zeros((), dtype=dtype))
+
+
+def _draw(techniques: Sequence[Any], points: ShadingPoints, counts: list[int], iterations: int,
+          generator: torch.Generator) -> Tensor:
+    """Directions [P, K, M, 3], technique-by-technique within each iteration."""
+    blocks = []
+    for technique, count in zip(techniques, counts):
+        if count == 0:
+            continue
+        drawn = technique.sample(points, count * iterations, generator)  # iid, so one call for all K
+        if drawn.shape != (points.count, count * iterations, 3):
+            raise ValueError(f"techniques: {getattr(technique, 'name', technique)!r}.sample returned shape "
+                             f"{tuple(drawn.shape)}, expected {(points.count, count * iterations, 3)}")
+        blocks.append(drawn.reshape(points.count, iterations, count, 3))
+    return torch.cat(blocks, dim=2)
+
+
+def _all_pdfs(techniques: Sequence[Any], points: ShadingPoints, directions: Tensor) -> Tensor:
+    """pdf [P, K, M, N] of every technique at every sample (solid angle)."""
+    points_count, iterations, samples, _ = directions.shape
+    flat = directions.reshape(points_count, iterations * samples, 3)
+    columns = [technique.pdf(points, flat).reshape(points_count, iterations, samples) for technique in techniques]
+    return torch.stack(columns, dim=-1)
+
+
+def sample_direct_illumination(scene, points: ShadingPoints, techniques, counts: Sequence[int], iterations: int,
+                               generator: torch.Generator, per_light: bool = False):
+    """Draw samples and assemble ``(f, pdf, counts)`` for the estimators (DESIGN.md contract).
+
+    scene:      :class:`mislab.scenes.scene.Scene` (rays are traced in it).
+    points:     P shading points (e.g. a chunk of ``scene.shading_points().points``).
+    techniques: N DirectionTechniques (``sample(points, count, generator) -> [P, count, 3]``,
+                ``pdf(points, directions [P, S, 3]) -> [P, S]``, solid angle). With ``per_light``,
+                a sequence of L such lists (one per light: techniques[l][i] is technique i of
+                light l's problem, e.g. from :func:`make_scene_techniques`).
+    counts:     n_1..n_N samples per technique per iteration; M = sum(counts).
+    iterations: K >= 1.
+    generator:  torch.Generator for all random numbers.
+
+    Returns ``(f, pdf, counts)``:
+      * per_light=False: f [P, K, M, 3] (RGB), pdf [P, K, M, N];
+      * per_light=True (Veach: each light's illumination estimated separately, then added):
+        f [P, L, K, M, 3], pdf [P, L, K, M, N], where problem (p, l) has f restricted to light l
+        and samples drawn by light l's techniques.
+    Within an iteration the M samples are ordered technique by technique (n_1 of technique 1,
+    then n_2 of technique 2, ...). Every technique's pdf is evaluated at every sample.
+    Samples with f = 0 (occluded, BSDF misses, below the horizon) are kept.
+
+    Memory: about P * K * M * (3 + 3 + N + a few) numbers of the points' dtype (times L with
+    per_light), plus the techniques' temporaries (light techniques use [P, S, L] intersection
+    tensors). Chunk pixels so P * K * M stays around 2-4 million (e.g. P = 4096 for K * M = 40 * 2 -
+    ... / 1024 for K * M = 20 * 2 * 6 lights).
+    """
+    if not isinstance(iterations, int) or iterations < 1:
+        raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")
+    if not isinstance(generator, torch.Generator):
+        raise ValueError(f"generator: expected a torch.Generator, got {type(generator).__name__}")
+    if not per_light:
+        techniques = list(techniques)
+        counts = _check_counts(counts, len(techniques))
+        directions = _draw(techniques, points, counts, iterations, generator)  # [P, K, M, 3]
+        pdf = _all_pdfs(techniques, points, directions)
+        flat = directions.reshape(points.count, -1, 3)
+        f = evaluate_direct_integrand(scene, points, flat).reshape(*directions.shape[:3], 3)
+        return f, pdf, counts
+
+    per_light_techniques = [list(group) for group in techniques]
+    if len(per_light_techniques) != scene.lights.count:
+        raise ValueError(f"techniques: per_light needs one technique list per light "
+                         f"({scene.lights.count}), got {len(per_light_techniques)}")
+    technique_count = len(per_light_techniques[0])
+    if any(len(group) != technique_count for group in per_light_techniques):
+        raise ValueError("techniques: every light needs the same number of techniques")
+    counts = _check_counts(counts, technique_count)
+    f_blocks, pdf_blocks = [], []
+    for light_number, group in enumerate(per_light_techniques):
+        directions = _draw(group, points, counts, iterations, generator)
+        pdf_blocks.append(_all_pdfs(group, points, directions))
+        flat = directions.reshape(points.count, -1, 3)
+        light = scene.first_hit_light(points.position, points.normal, flat)
+        light = torch.where(light == light_number, light, torch.full_like(light, -1))  # restrict to light l
+        f = _integrand_from_hits(scene, points, flat, light, per_light=False)
+        f_blocks.append(f.reshape(*directions.shape[:3], 3))
+    return torch.stack(f_blocks, dim=1), torch.stack(pdf_blocks, dim=1), counts
+
+
+def make_scene_techniques(scene, specs: Sequence[dict], generator: torch.Generator | None = None,
+                          per_light: bool = False, dtype: torch.dtype = torch.float64):
+    """Instantiate technique specs (mislab.techniques.registry) for a scene.
+
+    per_light=False: list of N techniques over all of ``scene.lights``.
+    per_light=True: list of L lists; in light l's list a ``{type: light, point: X}`` spec becomes
+    ``{type: single-light, light: l, point: X}`` (selection is meaningless for one light), other
+    specs (``bsdf``, ``single-light``) are used as given.
+    generator: training randomness for trained / nomax selection.
+    """
+    from mislab.techniques.registry import make_technique
+
+    lights = scene.lights.to(dtype)
+    bounds = scene.bounds.to(dtype)
+    if not per_light:
+        return [make_technique(spec, lights, bounds, generator, source=f"techniques[{i}]")
+                for i, spec in enumerate(specs)]
+    groups = []
+    for light_number in range(scene.lights.count):
+        group = []
+        for i, spec in enumerate(specs):
+            spec = dict(spec)
+            if spec.get("type") == "light":
+                spec = {"type": "single-light", "light": light_number,
+                        **{k: v for k, v in spec.items() if k not in ("type", "selection", "grid",
+                                                                      "training_samples", "floor", "seed")}}
+            group.append(make_technique(spec, lights, bounds, generator, source=f"techniques[{i}]"))
+        groups.append(group)
+    return groups

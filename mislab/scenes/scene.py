@@ -1,0 +1,221 @@
+"""A traced scene: triangles with materials, quad lights (also geometry), bounds, pinhole camera.
+
+:func:`build_scene` turns a scene config into a :class:`Scene`; :meth:`Scene.shading_points`
+traces the primary rays (one through each pixel centre) and returns the paper's per-pixel
+integration problems as :class:`mislab.techniques.geometry.ShadingPoints`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from pydantic import BaseModel
+from torch import Tensor
+
+from mislab.scenes.builders import BUILDERS, SceneDescription
+from mislab.scenes.camera import PinholeCamera
+from mislab.scenes.config import parse_scene_config
+from mislab.scenes.tracing import MISS, RayTracer
+from mislab.techniques.geometry import QuadLights, ShadingPoints
+
+__all__ = ["Scene", "PrimaryHits", "build_scene", "DEFAULT_WORKERS"]
+
+DEFAULT_WORKERS = 2
+"""Ray-tracing processes per scene (the lab machine has 2 cores)."""
+
+RAY_OFFSET_SCALE = 2e-5
+"""Secondary-ray origins move off the surface by RAY_OFFSET_SCALE * |scene diagonal| along the normal."""
+
+
+@dataclass(frozen=True)
+class PrimaryHits:
+    """What the primary rays of an image see.
+
+    points:        ShadingPoints [P] of the pixels whose primary ray hits a non-emitting surface
+                   (normal flipped to face the camera; wo = unit direction to the camera).
+    pixel_index:   [P] int64 flat row-major pixel index (row * width + column) of each point.
+    shading_mask:  [H, W] bool, True where a shading point exists.
+    emitter_mask:  [H, W] bool, True where the primary ray first hits a light (either side).
+    emission:      [H, W, 3] radiance seen directly (light's front side; 0 elsewhere). Shown in
+                   images, left out of error metrics.
+    """
+
+    points: ShadingPoints
+    pixel_index: Tensor
+    shading_mask: Tensor
+    emitter_mask: Tensor
+    emission: Tensor
+
+    @property
+    def height(self) -> int:
+        return self.shading_mask.shape[0]
+
+    @property
+    def width(self) -> int:
+        return self.shading_mask.shape[1]
+
+    def to_image(self, values: Tensor, add_emission: bool = False, background: float = 0.0) -> Tensor:
+        """Scatter per-point values [P, C] into an image [H, W, C] (other pixels ``background``,
+        plus the directly seen emission if ``add_emission``)."""
+        if values.ndim != 2 or values.shape[0] != self.pixel_index.shape[0]:
+            raise ValueError(f"values: expected [P={self.pixel_index.shape[0]}, C], got {tuple(values.shape)}")
+        image = torch.full((self.height * self.width, values.shape[1]), float(background), dtype=values.dtype)
+        image[self.pixel_index] = values
+        image = image.reshape(self.height, self.width, values.shape[1])
+        if add_emission and values.shape[1] == 3:
+            image = torch.where(self.emitter_mask[..., None], self.emission.to(values.dtype), image)
+        return image
+
+
+class Scene:
+    """Triangle scene ready for ray queries.
+
+    triangles:       [T, 3, 3] float64 world vertices (surfaces first, then 2 triangles per light).
+    normals:         [T, 3] float64 unit geometric normals (orientation arbitrary for surfaces;
+                     for light triangles, the emitting normal).
+    material_index:  [T] int64 into ``albedo`` [Mat, 3] / ``exponent`` [Mat] (0 = Lambertian).
+    triangle_light:  [T] int64 light index of a light triangle, -1 for a surface.
+    lights:          QuadLights (float64) - the emitters, which are also geometry (they block rays).
+    bounds:          [2, 3] float64 (min, max) box of all geometry.
+    camera:          PinholeCamera.
+    tracer:          RayTracer over ``triangles`` (float32 embree BVH).
+    ray_offset:      metres; secondary rays start this far off the surface along the normal.
+    """
+
+    def __init__(self, description: SceneDescription, camera: PinholeCamera, config: BaseModel | None = None,
+                 workers: int = DEFAULT_WORKERS, chunk_rays: int = 1 << 17) -> None:
+        if not description.lights:
+            raise ValueError("description: a scene needs at least one light")
+        surface_triangles = np.concatenate(description.triangles, axis=0)
+        surface_material = np.concatenate(description.material_index, axis=0)
+        light_triangles, light_owner = [], []
+        for light_number, light in enumerate(description.lights):
+            c, u, v = light.corner, light.edge_u, light.edge_v
+            # Winding (c, c+u, c+u+v) has normal u x v: the emitting side.
+            light_triangles += [np.stack([c, c + u, c + u + v]), np.stack([c, c + u + v, c + v])]
+            light_owner += [light_number, light_number]
+        self.triangles = np.concatenate([surface_triangles, np.stack(light_triangles)], axis=0)
+        edge1 = self.triangles[:, 1] - self.triangles[:, 0]
+        edge2 = self.triangles[:, 2] - self.triangles[:, 0]
+        cross = np.cross(edge1, edge2)
+        lengths = np.linalg.norm(cross, axis=1, keepdims=True)
+        if np.any(lengths == 0):
+            raise ValueError("description: contains degenerate (zero-area) triangles")
+        self.normals = cross / lengths
+        self.material_index = np.concatenate(
+            [surface_material, np.zeros(len(light_triangles), dtype=np.int64)]).astype(np.int64)
+        self.triangle_light = np.concatenate(
+            [np.full(len(surface_triangles), -1, dtype=np.int64), np.asarray(light_owner, dtype=np.int64)])
+        self.albedo = np.asarray([m.albedo for m in description.materials], dtype=np.float64)
+        self.exponent = np.asarray([m.exponent for m in description.materials], dtype=np.float64)
+        self.lights = QuadLights(
+            torch.tensor(np.stack([l.corner for l in description.lights]), dtype=torch.float64),
+            torch.tensor(np.stack([l.edge_u for l in description.lights]), dtype=torch.float64),
+            torch.tensor(np.stack([l.edge_v for l in description.lights]), dtype=torch.float64),
+            torch.tensor(np.asarray([l.radiance for l in description.lights]), dtype=torch.float64),
+        )
+        flat = self.triangles.reshape(-1, 3)
+        self.bounds = torch.tensor(np.stack([flat.min(0), flat.max(0)]), dtype=torch.float64)
+        diagonal = float(np.linalg.norm(flat.max(0) - flat.min(0)))
+        self.ray_offset = RAY_OFFSET_SCALE * diagonal
+        self.camera = camera
+        self.config = config
+        self.description = description
+        self.tracer = RayTracer(self.triangles.astype(np.float32), workers=workers, chunk_rays=chunk_rays)
+        self._triangle_light_t = torch.from_numpy(self.triangle_light)
+        self._light_normals = self.lights.normal
+
+    # -------------------------------------------------------------------------------- tracing
+    def first_hit_light(self, position: Tensor, normal: Tensor, directions: Tensor) -> Tensor:
+        """Which light the ray from each point first hits ON ITS EMITTING SIDE, or -1.
+
+        position, normal: [P, 3] (normal: unit, facing the side the rays leave from);
+        directions: [P, S, 3] unit. Returns [P, S] int64. Rays with n . w <= 0 or non-finite
+        directions are not traced and return -1 (their cosine factor is 0 anyway). The closest
+        hit decides: a light behind another surface (or behind another light) is not seen.
+        """
+        points_count, sample_count = directions.shape[:2]
+        cosine = (directions * normal[:, None, :]).sum(-1)
+        traced = (cosine > 0) & torch.isfinite(directions).all(-1)
+        result = torch.full((points_count, sample_count), -1, dtype=torch.int64)
+        if not bool(traced.any()):
+            return result
+        origin = position + self.ray_offset * normal  # offset on the outgoing side (n . w > 0)
+        point_number = traced.nonzero(as_tuple=True)[0]
+        ray_directions = directions[traced]
+        origins = origin[point_number]
+        triangle = self.tracer.first_hit(origins.to(torch.float32).numpy(), ray_directions.to(torch.float32).numpy())
+        triangle = torch.from_numpy(triangle.astype(np.int64))
+        hit_any = triangle != MISS
+        light = torch.where(hit_any, self._triangle_light_t[triangle.clamp(min=0)], torch.full_like(triangle, -1))
+        # Emitting side only: w . n_light < 0.
+        is_light = light >= 0
+        facing = (ray_directions * self._light_normals.to(ray_directions.dtype)[light.clamp(min=0)]).sum(-1) < 0
+        result[traced] = torch.where(is_light & facing, light, torch.full_like(light, -1))
+        return result
+
+    # ---------------------------------------------------------------------------- primary rays
+    def shading_points(self, dtype: torch.dtype = torch.float64) -> PrimaryHits:
+        """Trace one primary ray through each pixel centre; see :class:`PrimaryHits`.
+
+        dtype: torch.float32 or torch.float64 for the returned tensors.
+        """
+        if dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"dtype: expected torch.float32 or torch.float64, got {dtype}")
+        origins, directions = self.camera.primary_rays()
+        triangle, _ = self.tracer.hit_distance(origins.astype(np.float32), directions.astype(np.float32))
+        triangle = triangle.astype(np.int64)
+        hit = triangle != MISS
+        safe = np.where(hit, triangle, 0)
+        light = np.where(hit, self.triangle_light[safe], -1)
+        emitter = light >= 0
+        surface = hit & ~emitter
+        # Hit position recomputed in float64 from the triangle plane (embree's t is float32).
+        normal = self.normals[safe]
+        denominator = np.einsum("rc,rc->r", directions, normal)
+        denominator = np.where(np.abs(denominator) > 1e-12, denominator, 1e-12)
+        distance = np.einsum("rc,rc->r", self.triangles[safe, 0] - origins, normal) / denominator
+        position = origins + distance[:, None] * directions
+        facing_camera = np.where(denominator[:, None] < 0, normal, -normal)
+        emission = np.zeros_like(directions)
+        front = emitter & (denominator < 0)
+        emission[front] = self.lights.radiance.numpy()[light[front]]
+        height, width = self.camera.height, self.camera.width
+        pixel_index = np.nonzero(surface)[0]
+        material = self.material_index[safe[pixel_index]]
+        points = ShadingPoints(
+            position=torch.tensor(position[pixel_index], dtype=dtype),
+            normal=torch.tensor(facing_camera[pixel_index], dtype=dtype),
+            wo=torch.tensor(-directions[pixel_index], dtype=dtype),
+            albedo=torch.tensor(self.albedo[material], dtype=dtype),
+            exponent=torch.tensor(self.exponent[material], dtype=dtype),
+        )
+        return PrimaryHits(
+            points=points,
+            pixel_index=torch.from_numpy(pixel_index.astype(np.int64)),
+            shading_mask=torch.from_numpy(surface.reshape(height, width)),
+            emitter_mask=torch.from_numpy(emitter.reshape(height, width)),
+            emission=torch.tensor(emission.reshape(height, width, 3), dtype=dtype),
+        )
+
+    def close(self) -> None:
+        """Stop the ray-tracing helper processes."""
+        self.tracer.close()
+
+
+def build_scene(config: dict[str, Any] | BaseModel, workers: int = DEFAULT_WORKERS) -> Scene:
+    """Scene from a scene config (see :mod:`mislab.scenes.config`); ConfigError names a bad key.
+
+    workers: ray-tracing processes (1 = trace in the calling process only).
+    """
+    model = parse_scene_config(config)
+    description = BUILDERS[model.type](model)
+    camera_settings = dict(description.camera)
+    for key, value in model.camera.model_dump().items():
+        if value is not None:
+            camera_settings[key] = tuple(value) if isinstance(value, (list, tuple)) else value
+    camera = PinholeCamera(width=model.width, height=model.height, **camera_settings)
+    return Scene(description, camera, config=model, workers=workers)

@@ -1,0 +1,241 @@
+"""Ray queries against a triangle soup with embreex, chunked and spread over processes.
+
+``embreex.rtcore_scene.EmbreeScene.run`` loops over rays serially and holds the GIL for the
+whole call, so a thread pool does not scale (measured: 5.07 M vs 5.13 M occlusion rays/s with
+1 and 2 threads on the same rays). :class:`RayTracer` therefore parallelises over
+*processes*: with ``workers = W`` the calling process traces one share of the chunks itself
+and ``W - 1`` helper processes (started once, each holding its own copy of the BVH) trace the
+rest; rays and results travel through per-helper shared-memory buffers, so nothing is pickled
+per call. Memory is bounded by ``chunk_rays`` per buffer, independent of the batch size.
+
+All queries take float32 numpy arrays (embree is single precision): ``origins``/``directions``
+``[R, 3]``; ``directions`` need not be unit length for ``first_hit`` (the distance is then in
+units of the direction's length), but they are unit in all mislab callers.
+"""
+
+from __future__ import annotations
+
+import select
+import subprocess
+import sys
+import weakref
+from multiprocessing import shared_memory
+
+import numpy as np
+
+__all__ = ["RayTracer", "MISS"]
+
+MISS = -1
+"""Primitive index reported for a ray that hits nothing."""
+
+_QUERIES = ("first_hit", "hit_distance", "occluded")
+
+
+def _build_embree(triangles: np.ndarray):
+    from embreex.mesh_construction import TriangleMesh
+    from embreex.rtcore_scene import EmbreeScene
+
+    scene = EmbreeScene()
+    TriangleMesh(scene, np.ascontiguousarray(triangles, dtype=np.float32))
+    return scene
+
+
+def _run_query(scene, query: str, origins: np.ndarray, directions: np.ndarray,
+               max_distance: np.ndarray | None, out_index: np.ndarray, out_distance: np.ndarray) -> None:
+    """Trace one chunk; writes primitive index (or occluded flag) into ``out_index`` and, for
+    ``hit_distance``, the distance into ``out_distance``."""
+    if query == "first_hit":
+        out_index[:] = scene.run(origins, directions, query="INTERSECT")
+    elif query == "hit_distance":
+        result = scene.run(origins, directions, output=1)
+        out_index[:] = result["primID"]
+        out_distance[:] = result["tfar"]
+    elif query == "occluded":
+        # embreex returns a geometry id (>= 0) for an occluded ray and -1 otherwise.
+        out_index[:] = scene.run(origins, directions, dists=max_distance, query="OCCLUDED") >= 0
+    else:  # pragma: no cover - guarded by RayTracer
+        raise ValueError(f"query: unknown {query!r}")
+
+
+class _Helper:
+    """One helper process (``python -m mislab.scenes._ray_worker``) with its shared-memory buffers.
+
+    A subprocess rather than ``multiprocessing.Process``: it needs no ``if __name__ == "__main__"``
+    guard in the caller's script and does not import torch."""
+
+    def __init__(self, triangles: np.ndarray, chunk_rays: int) -> None:
+        self.triangles_memory = shared_memory.SharedMemory(create=True, size=triangles.nbytes)
+        np.ndarray(triangles.shape, dtype=np.float32, buffer=self.triangles_memory.buf)[:] = triangles
+        self.input_memory = shared_memory.SharedMemory(create=True, size=chunk_rays * 7 * 4)
+        self.output_memory = shared_memory.SharedMemory(create=True, size=chunk_rays * 8)
+        self.rays = np.ndarray((chunk_rays, 7), dtype=np.float32, buffer=self.input_memory.buf)
+        self.out_index = np.ndarray((chunk_rays,), dtype=np.int32, buffer=self.output_memory.buf)
+        self.out_distance = np.ndarray((chunk_rays,), dtype=np.float32, buffer=self.output_memory.buf,
+                                       offset=4 * chunk_rays)
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "mislab.scenes._ray_worker", self.triangles_memory.name,
+             str(triangles.shape[0]), self.input_memory.name, self.output_memory.name, str(chunk_rays)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        )
+        if self.process.stdout.readline().strip() != b"ready":
+            self.close()
+            raise RuntimeError("ray worker process failed to start")
+
+    def send(self, query: str, count: int) -> None:
+        self.process.stdin.write(f"{query} {count}\n".encode())
+        self.process.stdin.flush()
+
+    def receive(self) -> int:
+        line = self.process.stdout.readline()
+        if not line:
+            raise RuntimeError("ray worker process died")
+        return int(line)
+
+    def close(self) -> None:
+        try:
+            if self.process.poll() is None:
+                self.process.stdin.write(b"\n")
+                self.process.stdin.flush()
+                self.process.wait(timeout=5)
+        except (BrokenPipeError, OSError, subprocess.TimeoutExpired):  # pragma: no cover
+            self.process.kill()
+        for stream in (self.process.stdin, self.process.stdout):
+            try:
+                stream.close()
+            except OSError:  # pragma: no cover
+                pass
+        del self.rays, self.out_index, self.out_distance
+        for memory in (self.triangles_memory, self.input_memory, self.output_memory):
+            memory.close()
+            memory.unlink()
+
+
+def _readable(helper: "_Helper") -> bool:
+    return bool(select.select([helper.process.stdout], [], [], 0)[0])
+
+
+def _close_helpers(helpers: list[_Helper]) -> None:
+    for helper in helpers:
+        helper.close()
+    helpers.clear()
+
+
+class RayTracer:
+    """Closest-hit and occlusion queries on ``triangles`` [T, 3, 3] (world space, float32).
+
+    workers: processes tracing at once (1 = only the caller; W > 1 starts W - 1 helpers lazily
+      on the first query that has more than one chunk). chunk_rays: rays per chunk / buffer.
+    Results are identical for any ``workers`` (each ray is traced by the same embree code).
+    """
+
+    def __init__(self, triangles: np.ndarray, workers: int = 1, chunk_rays: int = 1 << 17) -> None:
+        triangles = np.ascontiguousarray(triangles, dtype=np.float32)
+        if triangles.ndim != 3 or triangles.shape[1:] != (3, 3) or triangles.shape[0] == 0:
+            raise ValueError(f"triangles: expected shape [T>0, 3, 3], got {tuple(triangles.shape)}")
+        if not np.isfinite(triangles).all():
+            raise ValueError("triangles: contains non-finite coordinates")
+        if not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+        if not isinstance(chunk_rays, int) or chunk_rays < 1:
+            raise ValueError(f"chunk_rays: expected an integer >= 1, got {chunk_rays!r}")
+        self.triangles = triangles
+        self.workers = workers
+        self.chunk_rays = chunk_rays
+        self._scene = _build_embree(triangles)
+        self._helpers: list[_Helper] = []
+        self._finalizer = weakref.finalize(self, _close_helpers, self._helpers)
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def close(self) -> None:
+        """Stop the helper processes (they are also stopped at garbage collection / exit)."""
+        _close_helpers(self._helpers)
+
+    def set_workers(self, workers: int) -> None:
+        """Change the number of tracing processes (stops helpers no longer needed)."""
+        if not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+        while len(self._helpers) > workers - 1:
+            self._helpers.pop().close()
+        self.workers = workers
+
+    def _ensure_helpers(self) -> None:
+        if len(self._helpers) >= self.workers - 1:
+            return
+        while len(self._helpers) < self.workers - 1:
+            self._helpers.append(_Helper(self.triangles, self.chunk_rays))
+
+    # -- queries ---------------------------------------------------------------------------
+    def first_hit(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """[R] int32 index of the first triangle hit along each ray (MISS = -1 for none)."""
+        index, _ = self._dispatch("first_hit", origins, directions, None)
+        return index
+
+    def hit_distance(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """([R] int32 first triangle index or MISS, [R] float32 ray parameter t of the hit; huge if MISS)."""
+        return self._dispatch("hit_distance", origins, directions, None)
+
+    def occluded(self, origins: np.ndarray, directions: np.ndarray, max_distance: np.ndarray) -> np.ndarray:
+        """[R] bool: does any triangle cross the ray segment (0, max_distance) (t in direction units)?"""
+        index, _ = self._dispatch("occluded", origins, directions, max_distance)
+        return index.astype(bool)
+
+    def _dispatch(self, query: str, origins, directions, max_distance):
+        origins = np.ascontiguousarray(origins, dtype=np.float32)
+        directions = np.ascontiguousarray(directions, dtype=np.float32)
+        if origins.ndim != 2 or origins.shape[1] != 3:
+            raise ValueError(f"origins: expected shape [R, 3], got {tuple(origins.shape)}")
+        if directions.shape != origins.shape:
+            raise ValueError(f"directions: expected shape {tuple(origins.shape)}, got {tuple(directions.shape)}")
+        count = origins.shape[0]
+        if max_distance is not None:
+            max_distance = np.ascontiguousarray(max_distance, dtype=np.float32).reshape(-1)
+            if max_distance.shape[0] != count:
+                raise ValueError(f"max_distance: expected {count} values, got {max_distance.shape[0]}")
+        out_index = np.empty(count, dtype=np.int32)
+        out_distance = np.empty(count, dtype=np.float32) if query == "hit_distance" else np.empty(0, np.float32)
+        if count == 0:
+            return out_index, out_distance
+        starts = list(range(0, count, self.chunk_rays))
+        if self.workers > 1 and len(starts) > 1:
+            self._ensure_helpers()
+        helpers = self._helpers[: self.workers - 1] if len(starts) > 1 else []
+
+        def slot(start):
+            return slice(start, min(start + self.chunk_rays, count))
+
+        def local(start):
+            part = slot(start)
+            _run_query(self._scene, query, origins[part], directions[part],
+                       None if max_distance is None else max_distance[part], out_index[part],
+                       out_distance[part] if query == "hit_distance" else out_distance)
+
+        # Round-robin: helpers get a chunk each, the caller traces one, then collect and refill.
+        pending: dict[int, int] = {}
+        queue = list(starts)
+        while queue or pending:
+            for helper_number, helper in enumerate(helpers):
+                if helper_number not in pending and queue:
+                    start = queue.pop()
+                    part = slot(start)
+                    n = part.stop - part.start
+                    helper.rays[:n, 0:3] = origins[part]
+                    helper.rays[:n, 3:6] = directions[part]
+                    if max_distance is not None:
+                        helper.rays[:n, 6] = max_distance[part]
+                    helper.send(query, n)
+                    pending[helper_number] = start
+            if queue:
+                local(queue.pop())
+            for helper_number in list(pending):
+                helper = helpers[helper_number]
+                if queue and not _readable(helper):
+                    continue
+                n = helper.receive()
+                part = slot(pending.pop(helper_number))
+                out_index[part] = helper.out_index[:n]
+                if query == "hit_distance":
+                    out_distance[part] = helper.out_distance[:n]
+        return out_index, out_distance
+
+    def __getstate__(self):
+        raise TypeError("RayTracer holds an embree scene and worker processes; it cannot be pickled")
