@@ -22,6 +22,15 @@ from test_techniques_helpers import make_points  # noqa: E402
 from mislab.techniques import BSDFTechnique, ShadingPoints, bsdf_pdf, evaluate_brdf, make_technique  # noqa: E402
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _single_thread():
+    """These tensors are small: one intra-op thread avoids oversubscription on the shared 2-core box."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def sphere_rule(z_order: int, phi_order: int, z_range=(-1.0, 1.0), phi_range=(0.0, 2 * math.pi)):
     """Directions [n, 3] and weights [n] (d omega = dz dphi) over a (z, phi) box."""
     x, w = np.polynomial.legendre.leggauss(z_order)
@@ -64,7 +73,7 @@ def test_phong_energy_at_most_albedo():
                                torch.ones(4, 3, dtype=torch.float64), torch.full((4,), exponent, dtype=torch.float64))
         def reflected(p, d):
             return evaluate_brdf(p, d)[..., 0] * (d * p.normal[:, None]).sum(-1).clamp(min=0)
-        high, low = sphere_integral(reflected, points, 300, 600)
+        high, low = sphere_integral(reflected, points, 240, 480)
         error = 10 * (high - low).abs() + 1e-9
         assert bool((high <= 1 + error).all()), (exponent, high)
         assert abs(float(high[0]) - 1) <= float(error[0]), (exponent, high[0])

@@ -56,6 +56,15 @@ CLIP = 0.05  # Parallel clip distance in these tests: keeps 1/cos^3 bounded (<= 
 BOUNDS = torch.tensor([[-1.0, -1.0, -0.5], [2.0, 1.5, 2.6]], dtype=torch.float64)
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _single_thread():
+    """These tensors are small: one intra-op thread avoids oversubscription on the shared 2-core box."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def samplers(lights):
     return {
         "uniform-area": UniformAreaSampler(lights),
@@ -461,3 +470,20 @@ def test_shape_errors():
         technique.sample(points, 0, torch.Generator())
     with pytest.raises(ValueError, match="lights"):
         LightTechnique(UniformSelection(2), SphericalSampler(lights))
+
+
+def test_plane_parallel_to_light_is_uniform_area():
+    """Projecting onto a plane parallel to the light (m = -n_light) rescales the light uniformly, so the
+    plane-projection pdf equals the uniform-area pdf (two independent formulas for the same density)."""
+    lights, points = make_lights(), make_points()
+    uniform_area = UniformAreaSampler(lights)
+    for light in (0, 1):
+        m = -lights.normal[light]
+        one = points.index(slice(0, 2))
+        targets = torch.stack([lights.corner[light] + a * lights.edge_u[light] + b * lights.edge_v[light]
+                               for a, b in [(0.1, 0.2), (0.5, 0.5), (0.9, 0.7)]])
+        directions = torch.nn.functional.normalize(targets[None] - one.position[:, None], dim=-1)
+        plane = plane_projection_pdf(one.position, m.expand(2, 3), lights.corner[light], lights.edge_u[light],
+                                     lights.edge_v[light], directions)
+        area = uniform_area.pdf(one, directions)[..., light]
+        assert torch.allclose(plane, area, rtol=1e-10), (plane, area)

@@ -64,6 +64,7 @@ __all__ = [
     "make_point_sampler",
     "projected_light_polygon",
     "sample_plane_projection",
+    "sample_projected_polygon",
     "plane_projection_pdf",
     "spherical_rectangle_solid_angle",
 ]
@@ -98,12 +99,15 @@ class LightPointSampler:
             raise ValueError("lights: every light must have a positive area (edge_u x edge_v != 0)")
         self.lights = lights
 
-    def _lights_for(self, points: ShadingPoints) -> QuadLights:
+    def lights_for(self, points: ShadingPoints) -> QuadLights:
+        """The sampler's lights in the dtype of ``points``."""
         return self.lights.to(points.position.dtype)
+
+    _lights_for = lights_for  # (older name, kept for callers)
 
     def can_sample(self, points: ShadingPoints) -> Tensor:
         """[P, L] bool: x is strictly on the emitting side of light l."""
-        return in_front_of_lights(points.position, self._lights_for(points))
+        return in_front_of_lights(points.position, self.lights_for(points))
 
     def sample(self, points: ShadingPoints, light_index: Tensor, u: Tensor) -> Tensor:  # pragma: no cover
         raise NotImplementedError
@@ -129,14 +133,14 @@ class UniformAreaSampler(LightPointSampler):
 
     def sample(self, points: ShadingPoints, light_index: Tensor, u: Tensor) -> Tensor:
         """Unit directions [P, S, 3] towards uniform points of light ``light_index`` [P, S]; u [P, S, 2]."""
-        lights = self._lights_for(points)
+        lights = self.lights_for(points)
         _check_sample_args(points, light_index, u, lights.count)
         corner, edge_u, edge_v = _gather_lights(lights, light_index)
         return _uniform_area_directions(points.position[:, None], corner, edge_u, edge_v, u, points.normal[:, None])
 
     def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
         """[P, S, L] solid-angle density dist^2 / (area |cos_l|) where w hits light l's front, else 0."""
-        lights = self._lights_for(points)
+        lights = self.lights_for(points)
         if hits is None:
             hits = intersect_lights(points.position, directions, lights)
         density = hits.distance**2 / (lights.area * hits.cos_light)
@@ -256,7 +260,7 @@ class SphericalSampler(LightPointSampler):
 
     def sample(self, points: ShadingPoints, light_index: Tensor, u: Tensor) -> Tensor:
         """Unit directions [P, S, 3] uniform in the solid angle of light ``light_index`` [P, S]; u [P, S, 2]."""
-        lights = self._lights_for(points)
+        lights = self.lights_for(points)
         _check_sample_args(points, light_index, u, lights.count)
         corner, edge_u, edge_v = _gather_lights(lights, light_index)
         position = points.position[:, None]
@@ -270,7 +274,7 @@ class SphericalSampler(LightPointSampler):
 
     def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
         """[P, S, L] solid-angle density 1/Omega_l(x) where w hits light l's front (fallback: uniform area)."""
-        lights = self._lights_for(points)
+        lights = self.lights_for(points)
         if hits is None:
             hits = intersect_lights(points.position, directions, lights)
         solid_angle = self.solid_angle(points)  # [P, L] float64
@@ -337,29 +341,21 @@ def projected_light_polygon(position: Tensor, plane_normal: Tensor, corner: Tens
     return vertices, torch.where(usable, vertex_count, torch.zeros_like(vertex_count)), triangle_areas
 
 
-def sample_plane_projection(position: Tensor, plane_normal: Tensor, corner: Tensor, edge_u: Tensor, edge_v: Tensor,
-                            u: Tensor, clip_epsilon: float = 1e-3) -> tuple[Tensor, Tensor]:
-    """Directions uniform on the light's projection onto the plane {(z - x) . m = 1}.
+def sample_projected_polygon(vertices: Tensor, triangle_areas: Tensor, plane_normal: Tensor, u: Tensor
+                             ) -> tuple[Tensor, Tensor]:
+    """Uniform directions on a polygon from :func:`projected_light_polygon` (the sampling half of
+    :func:`sample_plane_projection`, for callers that build the polygon once per point and light).
 
-    position, plane_normal (m, any length), corner, edge_u, edge_v: [..., 3]; u: [..., 2] uniforms;
-    all broadcast to a batch shape B. Builds :func:`projected_light_polygon`, picks a fan triangle
-    with probability proportional to its area (u0, then u0 is rescaled within the chosen triangle's
-    CDF interval), samples it uniformly (sqrt parameterization) and returns
-      directions: [*B, 3] unit w = normalize(z - x);
-      valid:      [*B] bool, False where the clipped projection is empty (the light lies entirely
-                  below the clip plane); there ``directions`` = m and every pdf of this sampler is 0.
-    The density of w is :func:`plane_projection_pdf`. Differentiable w.r.t. ``plane_normal``
-    (reparameterization gradient, piecewise constant triangle choice).
+    vertices [*B, 8, 3], triangle_areas [*B, 6], plane_normal [*B, 3] (any length), u [*B, 2];
+    batch shapes broadcast. Returns (directions [*B, 3] unit, valid [*B] bool) as sample_plane_projection.
     """
-    vertices, vertex_count, triangle_areas = projected_light_polygon(position, plane_normal, corner, edge_u, edge_v,
-                                                                     clip_epsilon)
-    batch_shape = torch.broadcast_shapes(triangle_areas.shape[:-1], u.shape[:-1])
+    batch_shape = torch.broadcast_shapes(triangle_areas.shape[:-1], vertices.shape[:-2], plane_normal.shape[:-1],
+                                         u.shape[:-1])
     u = u.expand(*batch_shape, 2)
     vertices = vertices.expand(*batch_shape, 8, 3)
-    vertex_count = vertex_count.expand(*batch_shape)
     triangle_areas = triangle_areas.expand(*batch_shape, 6)
     total = triangle_areas.sum(-1)
-    valid = (vertex_count >= 3) & (total > 0)
+    valid = total > 0
     cdf = triangle_areas.cumsum(-1)
     target = u[..., 0] * total
     triangle = torch.searchsorted(cdf.detach().contiguous(), target.detach()[..., None].contiguous(),
@@ -381,6 +377,25 @@ def sample_plane_projection(position: Tensor, plane_normal: Tensor, corner: Tens
     directions = safe_normalize(point, normal)
     directions = torch.where(valid[..., None], directions, normal)
     return directions, valid
+
+
+def sample_plane_projection(position: Tensor, plane_normal: Tensor, corner: Tensor, edge_u: Tensor, edge_v: Tensor,
+                            u: Tensor, clip_epsilon: float = 1e-3) -> tuple[Tensor, Tensor]:
+    """Directions uniform on the light's projection onto the plane {(z - x) . m = 1}.
+
+    position, plane_normal (m, any length), corner, edge_u, edge_v: [..., 3]; u: [..., 2] uniforms;
+    all broadcast to a batch shape B. Builds :func:`projected_light_polygon`, picks a fan triangle
+    with probability proportional to its area (u0, then u0 is rescaled within the chosen triangle's
+    CDF interval), samples it uniformly (sqrt parameterization) and returns
+      directions: [*B, 3] unit w = normalize(z - x);
+      valid:      [*B] bool, False where the clipped projection is empty (the light lies entirely
+                  below the clip plane); there ``directions`` = m and every pdf of this sampler is 0.
+    The density of w is :func:`plane_projection_pdf`. Differentiable w.r.t. ``plane_normal``
+    (reparameterization gradient, piecewise constant triangle choice).
+    """
+    vertices, _, triangle_areas = projected_light_polygon(position, plane_normal, corner, edge_u, edge_v,
+                                                          clip_epsilon)
+    return sample_projected_polygon(vertices, triangle_areas, plane_normal, u)
 
 
 def plane_projection_pdf(position: Tensor, plane_normal: Tensor, corner: Tensor, edge_u: Tensor, edge_v: Tensor,
@@ -439,7 +454,7 @@ class ParallelSampler(LightPointSampler):
 
     def projected_area(self, points: ShadingPoints) -> Tensor:
         """[P, L] area A_proj of each light's clipped projection (0: cannot sample)."""
-        lights = self._lights_for(points)
+        lights = self.lights_for(points)
         _, _, areas = projected_light_polygon(points.position[:, None], self.plane_normal(points)[:, None],
                                               lights.corner[None], lights.edge_u[None], lights.edge_v[None],
                                               self.clip_epsilon)
@@ -451,16 +466,21 @@ class ParallelSampler(LightPointSampler):
 
     def sample(self, points: ShadingPoints, light_index: Tensor, u: Tensor) -> Tensor:
         """Unit directions [P, S, 3] uniform on the projection of light ``light_index`` [P, S]; u [P, S, 2]."""
-        lights = self._lights_for(points)
+        lights = self.lights_for(points)
         _check_sample_args(points, light_index, u, lights.count)
-        corner, edge_u, edge_v = _gather_lights(lights, light_index)
-        directions, _ = sample_plane_projection(points.position[:, None], self.plane_normal(points)[:, None],
-                                                corner, edge_u, edge_v, u, self.clip_epsilon)
+        plane_normal = self.plane_normal(points)
+        # one polygon per (point, light), gathered per sample: [P, L, 8, 3] -> [P, S, 8, 3]
+        vertices, _, triangle_areas = projected_light_polygon(
+            points.position[:, None], plane_normal[:, None], lights.corner[None], lights.edge_u[None],
+            lights.edge_v[None], self.clip_epsilon)
+        vertices = torch.gather(vertices, 1, light_index[..., None, None].expand(*light_index.shape, 8, 3))
+        triangle_areas = torch.gather(triangle_areas, 1, light_index[..., None].expand(*light_index.shape, 6))
+        directions, _ = sample_projected_polygon(vertices, triangle_areas, plane_normal[:, None], u)
         return directions
 
     def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
         """[P, S, L] solid-angle density 1 / (A_proj (n . w)^3) where w hits the clipped light's front."""
-        lights = self._lights_for(points)
+        lights = self.lights_for(points)
         if hits is None:
             hits = intersect_lights(points.position, directions, lights)
         area = self.projected_area(points)[:, None, :]  # [P, 1, L]

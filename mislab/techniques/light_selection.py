@@ -316,7 +316,7 @@ class LightTechnique:
         """[P, S] solid-angle density at any directions [P, S, 3]."""
         _check_points_directions(points, directions)
         probabilities = self.effective_probabilities(points)
-        hits = intersect_lights(points.position, directions, self.point_sampler._lights_for(points))
+        hits = intersect_lights(points.position, directions, self.point_sampler.lights_for(points))
         per_light = self.point_sampler.pdf(points, directions, hits)  # [P, S, L]
         return (per_light * probabilities[:, None, :]).sum(-1)
 
@@ -348,7 +348,7 @@ class SingleLightTechnique:
     def pdf(self, points: ShadingPoints, directions: Tensor) -> Tensor:
         """[P, S] solid-angle density of light ``light_index`` only (hits of other lights ignored)."""
         _check_points_directions(points, directions)
-        lights = self.point_sampler._lights_for(points)
+        lights = self.point_sampler.lights_for(points)
         hits = intersect_lights(points.position, directions, lights)
         density = self.point_sampler.pdf(points, directions, hits)[..., self.light_index]
         able = self.point_sampler.can_sample(points)[:, self.light_index][:, None]
