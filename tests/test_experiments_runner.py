@@ -70,7 +70,7 @@ def fake_backend(monkeypatch):
     monkeypatch.setattr(backend, "view", lambda s, dtype: backend.View(_Points(amplitude), pixel_index, emitter, valid,
                                                                        HEIGHT, WIDTH))
     monkeypatch.setattr(backend, "reference", lambda s, r: (reference.numpy(), np.zeros((HEIGHT, WIDTH, 3))))
-    monkeypatch.setattr(backend, "make_techniques", lambda specs, s, g: list(specs))
+    monkeypatch.setattr(backend, "make_techniques", lambda specs, s, g, per_light=False, dtype=None: list(specs))
     monkeypatch.setattr(backend, "sample", _fake_sample)
     try:
         import mislab.imageio  # noqa: F401  (the real EXR/PNG writers, once present)
@@ -93,7 +93,7 @@ def _config():
     methods.append({"label": "linear alone", "techniques": [techniques[1]], "samples_per_technique": 16,
                     "weighting": {"method": "technique", "index": 0}})
     return {"name": "synthetic", "scene": {"type": "fake"}, "seed": 3, "chunk_pixels": 67, "iteration_block": 3,
-            "budget": {"samples_per_technique": 8, "ladder": [4, 8], "equal_time": True},
+            "budget": {"samples_per_technique": 8, "ladder": [4, 8], "equal_time": True, "ladder_stride": 2, "equal_time_stride": 3},
             "methods": methods,
             "comparisons": [{"name": "direct vs power", "method": "direct", "baseline": "power", "paper": 2.0},
                             {"name": "direct vs linear", "method": "direct", "baseline": "linear alone"}]}

@@ -42,22 +42,18 @@ def build_scene(scene_config: dict[str, Any]):
 
 
 def validate_scene_config(scene_config: dict[str, Any]) -> None:
-    """Validate the scene block without building it, if mislab.scenes offers a validator."""
-    import mislab.scenes as scenes
+    """Validate the scene block without building it (ConfigError naming the key)."""
+    from mislab.scenes import parse_scene_config
 
-    validator = getattr(scenes, "validate_scene_config", None)
-    if validator is not None:
-        validator(scene_config)
+    parse_scene_config(scene_config)
 
 
 def view(scene, dtype: torch.dtype) -> View:
     """Primary rays through the pixel centres -> shading points (``Scene.shading_points``)."""
-    shading = scene.shading_points(dtype=dtype)
-    points = shading.points
-    height, width = shading.emitter.shape[:2]
-    return View(points=points, pixel_index=torch.as_tensor(shading.pixel_index).long(),
-                emitter=torch.as_tensor(shading.emitter, dtype=torch.float64),
-                valid=torch.as_tensor(shading.mask).bool(), height=int(height), width=int(width))
+    hits = scene.shading_points(dtype=dtype)
+    return View(points=hits.points, pixel_index=torch.as_tensor(hits.pixel_index).long(),
+                emitter=torch.as_tensor(hits.emission, dtype=torch.float64),
+                valid=torch.as_tensor(hits.shading_mask).bool(), height=int(hits.height), width=int(hits.width))
 
 
 def reference(scene_config: dict[str, Any], reference_config: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -69,11 +65,16 @@ def reference(scene_config: dict[str, Any], reference_config: dict[str, Any]) ->
     return np.asarray(image, dtype=np.float64), np.asarray(stderr, dtype=np.float64)
 
 
-def make_techniques(specs: list[dict[str, Any]], scene, generator: torch.Generator) -> list[Any]:
-    """Instantiate technique specs (``mislab.techniques.registry.make_technique``) for the scene."""
-    from mislab.techniques.registry import make_technique
+def make_techniques(specs: list[dict[str, Any]], scene, generator: torch.Generator, per_light: bool = False,
+                    dtype: torch.dtype = torch.float64) -> list[Any]:
+    """Instantiate technique specs for the scene (``mislab.scenes.make_scene_techniques``).
 
-    return [make_technique(dict(spec), scene.lights, scene.bounds, generator) for spec in specs]
+    Returns N techniques, or with ``per_light`` L lists of N (light l's problem: a ``light`` spec
+    becomes ``single-light`` l).
+    """
+    from mislab.scenes import make_scene_techniques
+
+    return make_scene_techniques(scene, [dict(spec) for spec in specs], generator, per_light=per_light, dtype=dtype)
 
 
 def sample(scene, points, techniques: list[Any], counts: list[int], iterations: int, generator: torch.Generator,
@@ -92,10 +93,18 @@ def write_exr(path: Path, image: np.ndarray) -> None:
     imageio.write_exr(path, np.asarray(image, dtype=np.float32))
 
 
-def write_png(path: Path, image: np.ndarray) -> None:
+def write_png(path: Path, image: np.ndarray, exposure: float | None = None) -> None:
+    """PNG preview; pass the reference's ``exposure`` so all images of a run share one tone mapping."""
     from mislab import imageio
 
-    imageio.write_png(path, np.asarray(image, dtype=np.float32))
+    imageio.write_png(path, np.asarray(image, dtype=np.float32), exposure=exposure)
+
+
+def exposure_of(image: np.ndarray) -> float:
+    """Exposure mapping the 99th percentile of the positive pixels to 1 (imageio's default rule)."""
+    positive = np.asarray(image)[np.asarray(image) > 0]
+    level = float(np.percentile(positive, 99)) if positive.size else 1.0
+    return 1.0 / level if level > 0 else 1.0
 
 
 def validate_technique_spec(spec: dict[str, Any]) -> None:

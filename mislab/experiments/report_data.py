@@ -54,11 +54,11 @@ def weight_statistics(maps: np.ndarray, valid: np.ndarray, zero_fraction: np.nda
     return result
 
 
-def _write_image_pair(out: Path, stem: str, image: np.ndarray) -> dict[str, str]:
+def _write_image_pair(out: Path, stem: str, image: np.ndarray, exposure: float) -> dict[str, str]:
     exr = Path("images") / f"{stem}.exr"
     png = Path("images") / f"{stem}.png"
     atomic_write(out / exr, lambda tmp: backend.write_exr(tmp, image))
-    atomic_write(out / png, lambda tmp: backend.write_png(tmp, image))
+    atomic_write(out / png, lambda tmp: backend.write_png(tmp, image, exposure=exposure))
     return {"exr": str(exr), "png": str(png)}
 
 
@@ -66,7 +66,8 @@ def method_entries(experiment, main: dict, out: Path) -> dict[str, Any]:
     """metrics.json ``methods``: figures of every method at its main budget; writes its files."""
     config = experiment.config
     valid = experiment.view.valid.numpy()
-    _write_image_pair(out, "reference", experiment.reference)
+    exposure = backend.exposure_of(experiment.reference)       # one tone mapping for all PNGs of the run
+    _write_image_pair(out, "reference", experiment.reference, exposure)
     light_factor = int(experiment.scene.lights.count) if config.per_light else 1
     entries = {}
     for method in config.methods:
@@ -88,7 +89,7 @@ def method_entries(experiment, main: dict, out: Path) -> dict[str, Any]:
         entry.update(time_s=rendered.time_s, sampling_time_s=rendered.sampling_time_s,
                      estimator_time_s=rendered.estimator_time_s)
         stem = slug(method.label)
-        files = _write_image_pair(out, stem, rendered.image)
+        files = _write_image_pair(out, stem, rendered.image, exposure)
         error_map = metrics.relative_error_map(rendered.image, experiment.reference)
         files["relative_error_png"] = str(Path("errors") / f"{stem}_relerr.png")
         plots.scalar_map(out / files["relative_error_png"], error_map, valid=valid,
@@ -178,12 +179,12 @@ def equal_time(experiment, main: dict, comparison_entries: list[dict[str, Any]],
         for plan in plans:
             if plan["samples"] is not None:
                 run = rendered[(plan["method"].label, plan["samples"])]
-                if abs(run.time_s / plan["baseline_run"].time_s - 1) <= tolerance:
+                if abs(_full_time(run) / plan["baseline_run"].time_s - 1) <= tolerance:
                     continue
                 plan["calibration"] = run
             calibration, baseline_run, multiple = plan["calibration"], plan["baseline_run"], plan["multiple"]
             samples = metrics.equal_time_samples(baseline_run.samples_per_technique, baseline_run.time_s,
-                                                 calibration.samples_per_technique, calibration.time_s,
+                                                 calibration.samples_per_technique, _full_time(calibration),
                                                  minimum=multiple)
             samples = max(multiple, int(round(samples / multiple)) * multiple)
             if samples == plan["samples"]:
@@ -194,19 +195,20 @@ def equal_time(experiment, main: dict, comparison_entries: list[dict[str, Any]],
         if not jobs:
             break
         rendered.update(experiment.render([(method, samples) for (label, samples), method in jobs.items()],
-                                          f"equal-time {round_index + 1}"))
+                                          f"equal-time {round_index + 1}", stride=config.budget.equal_time_stride))
     for plan in plans:
         entry, baseline_run, samples = plan["entry"], plan["baseline_run"], plan["samples"]
         run = rendered[(plan["method"].label, samples)]
-        figures = experiment.metrics(run.image)
-        baseline_figures = experiment.metrics(baseline_run.image)
+        figures = experiment.metrics(run.image, run.valid)
+        baseline_figures = experiment.metrics(baseline_run.image, run.valid)     # the same pixels
         entry["equal_time_speedup"] = metrics.ratio(baseline_figures.get("mse"), figures.get("mse"))
         entry["equal_time"] = {
             "method_samples_per_technique": samples,
             "baseline_samples_per_technique": baseline_run.samples_per_technique,
-            "method_time_s": run.time_s,
+            "method_time_s": _full_time(run),
             "baseline_time_s": baseline_run.time_s,
-            "time_ratio": metrics.ratio(run.time_s, baseline_run.time_s),
+            "time_ratio": metrics.ratio(_full_time(run), baseline_run.time_s),
+            "pixel_fraction": run.pixel_fraction,
             "method_mse": figures.get("mse"),
             "baseline_mse": baseline_figures.get("mse"),
             "method_nonfinite_pixels": figures.get("nonfinite_pixels"),
@@ -226,7 +228,7 @@ def ladder(experiment, main: dict) -> dict[str, list[dict[str, Any]]]:
     todo = [(m, k) for m, k in jobs if (m.label, k) not in main]
     rendered = dict(main)
     if todo:
-        rendered.update(experiment.render(todo, "ladder"))
+        rendered.update(experiment.render(todo, "ladder", stride=config.budget.ladder_stride))
     result: dict[str, list[dict[str, Any]]] = {label: [] for label in labels}
     for method, samples in jobs:
         run = rendered[(method.label, samples)]
@@ -234,8 +236,9 @@ def ladder(experiment, main: dict) -> dict[str, list[dict[str, Any]]]:
         if run.skipped:
             point["skipped"] = run.skipped
         else:
-            point.update(experiment.metrics(run.image))
-            point["time_s"] = run.time_s
+            point.update(experiment.metrics(run.image, run.valid))
+            point["time_s"] = _full_time(run)
+            point["pixel_fraction"] = run.pixel_fraction
         result[method.label].append(point)
     return result
 
@@ -287,6 +290,11 @@ def charts(experiment, methods: dict[str, Any], comparison_entries: list[dict[st
             out / "charts" / "bias_vs_samples.png", series_bias, "samples per technique per pixel",
             "|mean signed error| (hollow: < 2 standard errors)", title=f"{name}: bias against samples"))
     return written
+
+
+def _full_time(run) -> float:
+    """A render's time scaled to the full image (runs on a pixel subset are timed on the subset)."""
+    return run.time_s / run.pixel_fraction
 
 
 def _relative(out: Path, path: Path) -> str:

@@ -80,6 +80,8 @@ class Rendered:
     weight_valid: np.ndarray | None = None     # [H, W] bool
     zero_fraction: np.ndarray | None = None    # [H, W] fraction of samples with f = 0
     skipped: str | None = None
+    valid: np.ndarray | None = None            # [H, W] pixels rendered and evaluated (None: all of the view)
+    pixel_fraction: float = 1.0                # rendered shading points / all shading points
 
 
 @dataclass
@@ -103,31 +105,59 @@ class Experiment:
 
     # ---------------------------------------------------------------- techniques
     def techniques(self, specs: list[dict[str, Any]]) -> list[Any]:
-        """Technique instances for the specs; one instance per distinct spec, shared by all methods."""
-        result = []
+        """Technique instances for the specs; one instance per distinct spec, shared by all methods.
+
+        Returns N techniques, or for per-light problems L lists of N (``backend.make_techniques``).
+        """
+        per_spec = []
         for spec in specs:
             key = json.dumps(spec, sort_keys=True)
             if key not in self._techniques:
                 start = time.perf_counter()
                 generator = torch.Generator().manual_seed(_derive_seed(self.config.seed, "technique", key))
-                self._techniques[key] = backend.make_techniques([spec], self.scene, generator)[0]
+                made = backend.make_techniques([spec], self.scene, generator, per_light=self.config.per_light,
+                                               dtype=self.dtype)
+                self._techniques[key] = [group[0] for group in made] if self.config.per_light else made[0]
                 self.setup_time_s += time.perf_counter() - start
-            result.append(self._techniques[key])
-        return result
+            per_spec.append(self._techniques[key])
+        if self.config.per_light:
+            return [[per_spec[i][light] for i in range(len(specs))] for light in range(len(per_spec[0]))]
+        return per_spec
 
     # ---------------------------------------------------------------- rendering
-    def render(self, jobs: list[tuple[MethodConfig, int]], pass_name: str, weight_maps: bool = False) -> dict:
+    def render(self, jobs: list[tuple[MethodConfig, int]], pass_name: str, weight_maps: bool = False,
+               stride: int = 1) -> dict:
         """Render every (method, K) job; returns {(label, K): Rendered}.
 
         Jobs with the same techniques, counts and K form a group drawing one set of samples.
+        ``stride`` > 1 renders only every stride-th shading point (a regular subset of the image:
+        its MSE estimates the full image's; its time is for the subset, see ``pixel_fraction``).
         """
         groups: dict[str, list[tuple[MethodConfig, int]]] = {}
         for method, samples in jobs:
             key = json.dumps([method.techniques, method.counts, samples], sort_keys=True)
             groups.setdefault(key, []).append((method, samples))
+        full_view = self.view
+        valid = None
+        if stride > 1:
+            subset = torch.arange(0, full_view.points.count, stride)
+            pixel_index = full_view.pixel_index[subset]
+            mask = torch.zeros(full_view.height * full_view.width, dtype=torch.bool)
+            mask[pixel_index] = True
+            valid = (full_view.valid & mask.reshape(full_view.height, full_view.width)).numpy()
+            self.view = View(full_view.points.index(subset), pixel_index, full_view.emitter, full_view.valid,
+                             full_view.height, full_view.width)
         results = {}
-        for key, members in groups.items():
-            results.update(self._render_group(key, members, pass_name, weight_maps))
+        try:
+            for key, members in groups.items():
+                results.update(self._render_group(key + (f"|stride{stride}" if stride > 1 else ""), members,
+                                                  pass_name, weight_maps))
+        finally:
+            fraction = self.view.points.count / full_view.points.count
+            self.view = full_view
+        for rendered in results.values():
+            rendered.valid = valid
+            rendered.pixel_fraction = fraction
         return results
 
     def warm_up(self, methods: list[MethodConfig]) -> None:
@@ -265,8 +295,10 @@ class Experiment:
         """Per-point estimates [P, 3] + directly seen emission -> [H, W, 3]."""
         return self._pixel_image(estimate) + self.view.emitter.numpy()
 
-    def metrics(self, image: np.ndarray) -> dict[str, Any]:
-        return metrics.image_metrics(image, self.reference, self.view.valid.numpy(), self.reference_stderr)
+    def metrics(self, image: np.ndarray, valid: np.ndarray | None = None) -> dict[str, Any]:
+        """Error figures of an image over ``valid`` (default: all evaluated pixels of the view)."""
+        mask = self.view.valid.numpy() if valid is None else valid
+        return metrics.image_metrics(image, self.reference, mask, self.reference_stderr)
 
 
 def _block_size(block: int, batch_iterations: list[int]) -> int:

@@ -126,12 +126,19 @@ class Comparison(_Strict):
 
 
 class Budget(_Strict):
-    """Sample budget: K iterations (one sample per technique each), an optional ladder of K for charts."""
+    """Sample budget: K iterations (one sample per technique each), an optional ladder of K for charts.
+
+    ladder_stride / equal_time_stride: render the ladder / the equal-time runs on every s-th shading
+    point only (cheaper; the MSE of a regular pixel subset estimates the image's, the baseline is
+    evaluated on the same pixels and times are scaled by the pixel fraction).
+    """
 
     samples_per_technique: int = Field(ge=1)
     ladder: list[int] = Field(default_factory=list)
     ladder_methods: list[str] | None = None
     equal_time: bool = True
+    ladder_stride: int = Field(1, ge=1)
+    equal_time_stride: int = Field(1, ge=1)
 
     @field_validator("ladder")
     @classmethod
