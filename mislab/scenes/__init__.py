@@ -21,6 +21,7 @@ _EXPORTS = {
     "evaluate_direct_integrand": "mislab.scenes.integrand",
     "make_scene_techniques": "mislab.scenes.integrand",
     "quad_irradiance": "mislab.scenes.closed_form",
+    "quad_over_floor_radiance": "mislab.scenes.closed_form",
     "render_reference": "mislab.scenes.reference",
     "load_or_make_reference": "mislab.scenes.reference",
     "RayTracer": "mislab.scenes.tracing",

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
@@ -153,7 +154,10 @@ def parse_scene_config(config: dict[str, Any] | BaseModel, source: str = "scene"
 
 def _strip_tag(error: ConfigError, tag: str) -> ConfigError:
     # pydantic prefixes discriminated-union locations with the tag ("staircase-1.width"); drop it.
-    return ConfigError(str(error).replace(f"key '{tag}.", "key '"))
+    # Cross-field (model) validators report at the tag; their messages start with "field: ...".
+    text = str(error).replace(f"key '{tag}.", "key '")
+    text = re.sub(rf"key '{re.escape(tag)}': Value error, (\w+): ", r"key '\1': ", text)
+    return ConfigError(text)
 
 
 def scene_config_hash(config: dict[str, Any] | BaseModel) -> str:
