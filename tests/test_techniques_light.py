@@ -50,6 +50,7 @@ from mislab.techniques import (  # noqa: E402
     sample_plane_projection,
     train_light_table,
 )
+from mislab.techniques.geometry import intersect_parallelogram  # noqa: E402
 from mislab.techniques.light_points import spherical_rectangle_solid_angle  # noqa: E402
 
 CLIP = 0.05  # Parallel clip distance in these tests: keeps 1/cos^3 bounded (<= (d/0.05)^3) for quadrature
@@ -487,3 +488,43 @@ def test_plane_parallel_to_light_is_uniform_area():
                                      lights.edge_v[light], directions)
         area = uniform_area.pdf(one, directions)[..., light]
         assert torch.allclose(plane, area, rtol=1e-10), (plane, area)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_random_configurations_stress(dtype):
+    """1000 random rectangles (sizes 0.01..10, distances 0.03..30, random orientations and shading
+    normals), each sampled 32 times by every point sampler: samples are finite unit vectors and hit
+    their own light with pdf > 0 wherever the sampler can sample. In float32 a sample within rounding
+    distance of a light edge can miss in the pdf's ray test: allowed for < 1e-3 of the samples."""
+    generator = torch.Generator().manual_seed(11)
+    count = 1000
+    def rand(*shape):
+        return torch.rand(*shape, generator=generator, dtype=torch.float64)
+    normal = torch.nn.functional.normalize(torch.randn(count, 3, generator=generator, dtype=torch.float64), dim=-1)
+    helper = torch.where(normal[:, 2:].abs() < 0.9, torch.tensor([0.0, 0, 1]).double(), torch.tensor([1.0, 0, 0]).double())
+    axis_u = torch.nn.functional.normalize(torch.linalg.cross(helper, normal), dim=-1)
+    axis_v = torch.linalg.cross(normal, axis_u)
+    edge_u, edge_v = axis_u * 10 ** (rand(count, 1) * 3 - 2), axis_v * 10 ** (rand(count, 1) * 3 - 2)
+    center = torch.nn.functional.normalize(torch.randn(count, 3, generator=generator, dtype=torch.float64), dim=-1) \
+        * 10 ** (rand(count, 1) * 3 - 1.5)
+    lights = QuadLights(center - 0.5 * edge_u - 0.5 * edge_v, edge_u, edge_v, torch.ones(count, 3)).to(dtype)
+    shading = torch.nn.functional.normalize(torch.randn(count, 3, generator=generator, dtype=torch.float64), dim=-1)
+    points = ShadingPoints(torch.zeros(count, 3, dtype=dtype), shading.to(dtype), shading.to(dtype),
+                           torch.ones(count, 3, dtype=dtype), torch.zeros(count, dtype=dtype))
+    own = torch.arange(count)
+    for sampler in (UniformAreaSampler(lights), SphericalSampler(lights), ParallelSampler(lights)):
+        directions = sampler.sample(points, own[:, None].expand(count, 32), rand(count, 32, 2).to(dtype))
+        assert bool(torch.isfinite(directions).all())
+        assert torch.allclose(directions.norm(dim=-1), torch.ones((), dtype=dtype), atol=1e-5)
+        able = sampler.can_sample(points)[own, own]
+        if isinstance(sampler, ParallelSampler):
+            pdf = plane_projection_pdf(points.position, points.normal, lights.corner, lights.edge_u, lights.edge_v,
+                                       directions, sampler.clip_epsilon)
+        else:  # front-side hit of the own light (the uniform-area and spherical pdfs are > 0 exactly there)
+            hits = intersect_parallelogram(points.position[:, None], directions, lights.corner[:, None],
+                                           lights.edge_u[:, None], lights.edge_v[:, None])[0]
+            pdf = hits.to(dtype)
+        assert int(able.sum()) > 300
+        misses = int((pdf[able] <= 0).sum())
+        allowed = 0 if dtype == torch.float64 else 1e-3 * pdf[able].numel()
+        assert misses <= allowed, (sampler.name, misses)

@@ -33,6 +33,11 @@ light otherwise) and ``pdf`` is 0 for every direction at that point: such a samp
 not 1, there. :class:`~mislab.techniques.light_selection.LightTechnique` excludes such lights from
 the selection, so its pdf integrates to one wherever at least one light can be sampled.
 
+Precision: the spherical-rectangle arithmetic is float64 internally; the ray tests of the pdfs run
+in the input dtype. In float32 a sample within rounding distance of a light's edge can miss that
+light in the pdf's ray test and get pdf 0 (a random-configuration stress test measured 3 such
+samples in ~94,000; none in float64) -- the integrand assembly treats pdf-0 samples as f = 0.
+
 Plane projection (general form of Parallel, differentiable w.r.t. the plane normal, reused by the
 design module): :func:`projected_light_polygon`, :func:`sample_plane_projection`,
 :func:`plane_projection_pdf`.
