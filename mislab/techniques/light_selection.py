@@ -44,6 +44,7 @@ __all__ = [
     "UniformSelection",
     "PowerSelection",
     "GridLightSelection",
+    "grid_resolution",
     "train_light_table",
     "nomax_table",
     "trained_selection",
@@ -98,13 +99,17 @@ class PowerSelection(LightSelection):
         return self.table.to(points.position.dtype)[None].expand(points.count, -1)
 
 
-def _resolution(resolution: int | Sequence[int]) -> tuple[int, int, int]:
+def grid_resolution(resolution: int | Sequence[int]) -> tuple[int, int, int]:
+    """Validated grid resolution: an int r -> (r, r, r), or three ints >= 1 (ValueError otherwise)."""
     if isinstance(resolution, int):
         resolution = (resolution,) * 3
     resolution = tuple(int(r) for r in resolution)
     if len(resolution) != 3 or min(resolution) < 1:
         raise ValueError(f"grid resolution must be an int >= 1 or three ints >= 1, got {resolution}")
     return resolution  # type: ignore[return-value]
+
+
+_resolution = grid_resolution  # (older private name, kept for callers)
 
 
 def _check_bounds(bounds: Tensor) -> Tensor:
@@ -184,6 +189,7 @@ def train_light_table(lights: QuadLights, bounds: Tensor, resolution: int | Sequ
     least ``floor * (mean contribution of the cell)`` so every light keeps a nonzero probability
     (a cell where every estimate is 0 becomes uniform); ``floor = 0`` disables this (such a cell's
     row is then all 0: the technique cannot sample there). Rows are normalized to sum 1.
+    pbrt-v3 uses 128 (Halton) points per voxel; here ``training_samples`` i.i.d. uniform points.
     Deterministic given ``generator`` (computed in float64, returned in the lights' dtype, so float32
     and float64 lights get the same table). Work chunked over cells.
     """
