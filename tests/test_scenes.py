@@ -152,10 +152,11 @@ def test_no_shadow_acne_on_floor_under_light(tilt):
     in_front = ((points.position - lights.corner[0]) * lights.normal[0]).sum(-1) > 0
     light = scene.first_hit_light(points.position, points.normal, directions)
     assert bool((light[in_front] == 0).all())
+    assert float(points.position[:, 1].min()) == pytest.approx(scene.ray_offset)
     # From behind the light plane the rays hit its back: not a light hit (one-sided).
     assert bool((light[~in_front] == -1).all())
     # Raw occlusion towards the targets: nothing in the way (the light itself excluded by distance).
-    origins = points.position[:, None].expand_as(directions) + scene.ray_offset * points.normal[:, None]
+    origins = points.position[:, None].expand_as(directions)  # shading points are already lifted off the floor
     distance = (targets - origins).norm(dim=-1) * (1 - 1e-2)  # embree t: up to 2.5e-3 relative error seen
     blocked = scene.tracer.occluded(origins.reshape(-1, 3).numpy(), directions.reshape(-1, 3).numpy(),
                                     distance.reshape(-1).numpy())
@@ -292,7 +293,7 @@ def test_integrand_closest_hit_decides_and_backside_is_dark():
     # A point on the floor just under the ceiling light, looking up: sees light 0.
     lights = scene.lights
     centre = lights.corner[0] + 0.5 * lights.edge_u[0] + 0.5 * lights.edge_v[0]
-    position = torch.tensor([[centre[0].item(), 0.0, centre[2].item()], [centre[0].item(), 3.0 - 1e-3, -1.0]],
+    position = torch.tensor([[centre[0].item(), 1e-3, centre[2].item()], [centre[0].item(), 3.0 - 1e-3, -1.0]],
                             dtype=torch.float64)
     normal = torch.tensor([[0.0, 1.0, 0.0], [0.0, 1.0, 0.0]], dtype=torch.float64)
     points = ShadingPoints(position, normal, normal.clone(), torch.full((2, 3), 0.5, dtype=torch.float64),

@@ -27,7 +27,7 @@ DEFAULT_WORKERS = 2
 """Ray-tracing processes per scene (the lab machine has 2 cores)."""
 
 RAY_OFFSET_SCALE = 2e-5
-"""Secondary-ray origins move off the surface by RAY_OFFSET_SCALE * |scene diagonal| along the normal."""
+"""Shading points sit RAY_OFFSET_SCALE * |scene diagonal| above their surface (against self-hits)."""
 
 
 @dataclass(frozen=True)
@@ -35,7 +35,11 @@ class PrimaryHits:
     """What the primary rays of an image see.
 
     points:        ShadingPoints [P] of the pixels whose primary ray hits a non-emitting surface
-                   (normal flipped to face the camera; wo = unit direction to the camera).
+                   (normal flipped to face the camera; wo = unit direction to the camera). The
+                   position lies ``Scene.ray_offset`` above the surface along that normal, so
+                   secondary rays start there without self-intersection AND techniques, integrand
+                   and closed forms all refer to the same point (offsetting only the ray origins
+                   would bias grazing light samples).
     pixel_index:   [P] int64 flat row-major pixel index (row * width + column) of each point.
     shading_mask:  [H, W] bool, True where a shading point exists.
     emitter_mask:  [H, W] bool, True where the primary ray first hits a light (either side).
@@ -82,7 +86,8 @@ class Scene:
     bounds:          [2, 3] float64 (min, max) box of all geometry.
     camera:          PinholeCamera.
     tracer:          RayTracer over ``triangles`` (float32 embree BVH).
-    ray_offset:      metres; secondary rays start this far off the surface along the normal.
+    ray_offset:      metres; shading points are lifted this far off their surface along the normal
+                     (secondary rays start there).
     """
 
     def __init__(self, description: SceneDescription, camera: PinholeCamera, config: BaseModel | None = None,
@@ -129,11 +134,12 @@ class Scene:
         self._light_normals = self.lights.normal
 
     # -------------------------------------------------------------------------------- tracing
-    def first_hit_light(self, position: Tensor, normal: Tensor, directions: Tensor) -> Tensor:
+    def first_hit_light(self, position: Tensor, normal: Tensor, directions: Tensor, offset: float = 0.0) -> Tensor:
         """Which light the ray from each point first hits ON ITS EMITTING SIDE, or -1.
 
         position, normal: [P, 3] (normal: unit, facing the side the rays leave from);
-        directions: [P, S, 3] unit. Returns [P, S] int64. Rays with n . w <= 0 or non-finite
+        directions: [P, S, 3] unit. Rays start at position + offset * normal (metres); points from
+        :meth:`shading_points` are already lifted off their surface, so the default offset is 0. Returns [P, S] int64. Rays with n . w <= 0 or non-finite
         directions are not traced and return -1 (their cosine factor is 0 anyway). The closest
         hit decides: a light behind another surface (or behind another light) is not seen.
         """
@@ -143,7 +149,7 @@ class Scene:
         result = torch.full((points_count, sample_count), -1, dtype=torch.int64)
         if not bool(traced.any()):
             return result
-        origin = position + self.ray_offset * normal  # offset on the outgoing side (n . w > 0)
+        origin = position + offset * normal if offset else position
         point_number = traced.nonzero(as_tuple=True)[0]
         ray_directions = directions[traced]
         origins = origin[point_number]
@@ -178,8 +184,8 @@ class Scene:
         denominator = np.einsum("rc,rc->r", directions, normal)
         denominator = np.where(np.abs(denominator) > 1e-12, denominator, 1e-12)
         distance = np.einsum("rc,rc->r", self.triangles[safe, 0] - origins, normal) / denominator
-        position = origins + distance[:, None] * directions
         facing_camera = np.where(denominator[:, None] < 0, normal, -normal)
+        position = origins + distance[:, None] * directions + self.ray_offset * facing_camera
         emission = np.zeros_like(directions)
         front = emitter & (denominator < 0)
         emission[front] = self.lights.radiance.numpy()[light[front]]

@@ -1,0 +1,310 @@
+"""Reference images of direct illumination, with a per-pixel standard error, cached on disk.
+
+The reference estimator is deliberately independent of the code under test (it does not use
+``mislab.estimators`` nor the light/BSDF techniques of ``mislab.techniques``; only the scene's
+BRDF definition ``evaluate_brdf`` and the ray tracer are shared):
+
+* every light is handled separately and the contributions are summed (no light selection noise);
+* per light, ``light_samples`` = g x g STRATIFIED uniform-area samples on the rectangle
+  (jittered grid), converted to solid angle, ``p = d^2 / (A |cos theta_l|)``;
+* optionally ``bsdf_samples`` = h x h stratified samples of the power-cosine BRDF lobe (around the
+  mirror direction for Phong, around n for Lambertian), combined with the light samples by the
+  balance heuristic written out here, ``sum_j f(w_j) / (n_L p_L(w_j) + n_B p_B(w_j))`` (Veach 1995);
+  used for scenes with very glossy surfaces (veach-mis), where lobe samples have lower variance;
+* ``batches`` independent replicas of all of that; the pixel value is their mean and the
+  standard error their standard deviation / sqrt(batches) (stratified samples are not iid, so
+  the error is estimated across replicas).
+
+Files (``references/<type>-<config hash>/``): ``reference.exr`` (radiance; emitters show their
+emission), ``stderr.exr``, ``reference.npz`` (float64 image, stderr, masks) and ``meta.json``
+(scene config, its hash, sample counts, seed, code version). :func:`load_or_make_reference`
+re-uses a cache entry only when all of these match, and otherwise renders it again.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from mislab.scenes.config import parse_scene_config, scene_config_hash
+from mislab.techniques.bsdf import evaluate_brdf
+from mislab.techniques.geometry import ShadingPoints
+
+__all__ = ["Reference", "ReferenceSettings", "render_reference", "load_or_make_reference", "load_reference",
+           "default_reference_settings", "REFERENCE_CODE_VERSION"]
+
+REFERENCE_CODE_VERSION = "1"
+"""Bump when the reference estimator changes; cached references of another version are re-made."""
+
+
+@dataclass(frozen=True)
+class ReferenceSettings:
+    """light_samples: stratified area samples per light per batch (a perfect square);
+    bsdf_samples: stratified lobe samples per light per batch (a perfect square or 0);
+    batches: independent replicas (>= 2, for the standard error); seed: torch generator seed."""
+
+    light_samples: int = 64
+    bsdf_samples: int = 0
+    batches: int = 8
+    seed: int = 12345
+
+    def __post_init__(self) -> None:
+        for name in ("light_samples", "bsdf_samples"):
+            value = getattr(self, name)
+            root = math.isqrt(max(value, 0))
+            if value < 0 or root * root != value:
+                raise ValueError(f"{name}: expected a perfect square >= 0 (stratified grid), got {value}")
+        if self.light_samples == 0:
+            raise ValueError("light_samples: must be positive")
+        if self.batches < 2:
+            raise ValueError(f"batches: expected >= 2 (for the standard error), got {self.batches}")
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(light_samples=self.light_samples, bsdf_samples=self.bsdf_samples, batches=self.batches,
+                    seed=self.seed)
+
+
+def default_reference_settings(scene_type: str) -> ReferenceSettings:
+    """Sample budgets sized so the reference standard error is <= 5% of the RMSE of a
+    40-samples-per-pixel balance render (measured by scripts/make_references.py)."""
+    return {
+        "staircase-1": ReferenceSettings(light_samples=144, batches=8),
+        "staircase-2": ReferenceSettings(light_samples=100, batches=8),
+        "dining-room": ReferenceSettings(light_samples=400, batches=8),
+        "veach-mis": ReferenceSettings(light_samples=64, bsdf_samples=64, batches=8),
+        "quad-over-floor": ReferenceSettings(light_samples=64, batches=8),
+    }.get(scene_type, ReferenceSettings())
+
+
+@dataclass
+class Reference:
+    """image: [H, W, 3] float64 radiance (shading pixels: direct illumination; emitter pixels:
+    their emission); standard_error: [H, W, 3] (0 at non-shading pixels); shading_mask /
+    emitter_mask: [H, W] bool; meta: the parameters it was made with; directory: cache folder."""
+
+    image: Tensor
+    standard_error: Tensor
+    shading_mask: Tensor
+    emitter_mask: Tensor
+    meta: dict[str, Any]
+    directory: Path | None = None
+    seconds: float = field(default=0.0)
+
+
+# --------------------------------------------------------------------------------- estimator
+def _stratified(points_count: int, replicas: int, grid: int, generator: torch.Generator, dtype) -> Tensor:
+    """[P, B, grid*grid, 2] jittered-grid uniforms on [0,1)^2."""
+    cells = torch.arange(grid, dtype=dtype)
+    i, j = torch.meshgrid(cells, cells, indexing="ij")
+    base = torch.stack([i.reshape(-1), j.reshape(-1)], dim=-1)  # [g*g, 2]
+    jitter = torch.rand(points_count, replicas, grid * grid, 2, generator=generator, dtype=dtype)
+    return (base + jitter) / grid
+
+
+def _light_density(position: Tensor, directions: Tensor, corner: Tensor, edge_u: Tensor, edge_v: Tensor) -> Tensor:
+    """Solid-angle density of uniform-area sampling of one quad at directions [P, S, 3]: d^2/(A cos)
+    where the ray hits the quad's emitting side, else 0."""
+    cross = torch.linalg.cross(edge_u, edge_v)
+    area = cross.norm()
+    normal = cross / area
+    denominator = (directions * normal).sum(-1)  # w . n_l, < 0 for the emitting side
+    offset = corner - position  # [P, 3]
+    distance = (offset * normal).sum(-1)[:, None] / torch.where(denominator < 0, denominator, -torch.ones_like(denominator))
+    relative = distance[..., None] * directions - offset[:, None, :]
+    u = (relative * edge_u).sum(-1) / (edge_u * edge_u).sum()
+    v = (relative * edge_v).sum(-1) / (edge_v * edge_v).sum()
+    hit = (denominator < 0) & (distance > 0) & (u >= 0) & (u <= 1) & (v >= 0) & (v <= 1)
+    density = distance.square() / (area * (-denominator).clamp(min=1e-300))
+    return torch.where(hit, density, torch.zeros_like(density))
+
+
+def _lobe(points: ShadingPoints) -> tuple[Tensor, Tensor]:
+    """Power-cosine lobe per point: axis [P, 3] (mirror of wo for Phong, n for Lambertian), exponent [P]."""
+    normal, wo = points.normal, points.wo
+    mirror = torch.nn.functional.normalize(2 * (normal * wo).sum(-1, keepdim=True) * normal - wo, dim=-1)
+    glossy = points.exponent > 0
+    axis = torch.where(glossy[:, None], mirror, normal)
+    exponent = torch.where(glossy, points.exponent, torch.ones_like(points.exponent))
+    return axis, exponent
+
+
+def _lobe_density(axis: Tensor, exponent: Tensor, directions: Tensor) -> Tensor:
+    cosine = (directions * axis[:, None, :]).sum(-1).clamp(min=0)
+    return (exponent[:, None] + 1) / (2 * math.pi) * cosine ** exponent[:, None]
+
+
+def _lobe_directions(axis: Tensor, exponent: Tensor, uniforms: Tensor) -> Tensor:
+    """uniforms [P, S, 2] -> directions [P, S, 3] with density (k+1)/(2 pi) cos^k around axis."""
+    cos_alpha = uniforms[..., 0] ** (1.0 / (exponent[:, None] + 1))
+    sin_alpha = (1 - cos_alpha.square()).clamp(min=0).sqrt()
+    phi = 2 * math.pi * uniforms[..., 1]
+    helper = torch.where(axis[:, :1].abs() < 0.9, torch.tensor([1.0, 0.0, 0.0], dtype=axis.dtype),
+                         torch.tensor([0.0, 1.0, 0.0], dtype=axis.dtype))
+    tangent = torch.nn.functional.normalize(torch.linalg.cross(helper, axis), dim=-1)
+    bitangent = torch.linalg.cross(axis, tangent)
+    return (sin_alpha[..., None] * (phi.cos()[..., None] * tangent[:, None] + phi.sin()[..., None] * bitangent[:, None])
+            + cos_alpha[..., None] * axis[:, None])
+
+
+def _reference_chunk(scene, points: ShadingPoints, settings: ReferenceSettings, generator: torch.Generator) -> Tensor:
+    """Per-replica estimates [P, B, 3] of the direct illumination of a chunk of points."""
+    dtype = points.position.dtype
+    lights = scene.lights.to(dtype)
+    count, replicas = points.count, settings.batches
+    light_grid, bsdf_grid = math.isqrt(settings.light_samples), math.isqrt(settings.bsdf_samples)
+    n_light, n_bsdf = settings.light_samples, settings.bsdf_samples
+    axis, exponent = _lobe(points)
+    total = torch.zeros(count, replicas, 3, dtype=dtype)
+    for light in range(lights.count):
+        corner, edge_u, edge_v = lights.corner[light], lights.edge_u[light], lights.edge_v[light]
+        uv = _stratified(count, replicas, light_grid, generator, dtype).reshape(count, -1, 2)
+        targets = corner + uv[..., :1] * edge_u + uv[..., 1:] * edge_v
+        directions = [torch.nn.functional.normalize(targets - points.position[:, None, :], dim=-1)]
+        if n_bsdf:
+            lobe_uniforms = _stratified(count, replicas, bsdf_grid, generator, dtype).reshape(count, -1, 2)
+            directions.append(_lobe_directions(axis, exponent, lobe_uniforms))
+        directions = torch.cat(directions, dim=1)  # [P, B*(nL+nB), 3]
+        denominator = n_light * _light_density(points.position, directions, corner, edge_u, edge_v)
+        if n_bsdf:
+            denominator = denominator + n_bsdf * _lobe_density(axis, exponent, directions)
+        hit = scene.first_hit_light(points.position, points.normal, directions) == light
+        cosine = (directions * points.normal[:, None, :]).sum(-1).clamp(min=0)
+        f = lights.radiance[light] * evaluate_brdf(points, directions) * cosine[..., None]
+        weight = torch.where(hit & (denominator > 0), 1.0 / denominator.clamp(min=1e-300), torch.zeros_like(denominator))
+        contribution = f * weight[..., None]  # balance-heuristic weighted f / p per sample
+        light_part = contribution[:, : replicas * n_light].reshape(count, replicas, n_light, 3).sum(2)
+        if n_bsdf:
+            light_part = light_part + contribution[:, replicas * n_light:].reshape(count, replicas, n_bsdf, 3).sum(2)
+        total = total + light_part
+    return total
+
+
+def render_reference(scene, settings: ReferenceSettings | None = None, chunk_rays: int = 1 << 21,
+                     progress: bool = False) -> Reference:
+    """Render the reference of ``scene`` (see the module docstring); float64 throughout.
+
+    chunk_rays bounds memory: points are processed in chunks of chunk_rays // (B (nL + nB)).
+    """
+    scene_type = scene.config.type if scene.config is not None else "scene"
+    settings = settings or default_reference_settings(scene_type)
+    start = time.perf_counter()
+    hits = scene.shading_points(torch.float64)
+    generator = torch.Generator().manual_seed(settings.seed)
+    per_point = settings.batches * (settings.light_samples + settings.bsdf_samples)
+    chunk_points = max(1, chunk_rays // per_point)
+    estimates, errors = [], []
+    chunks = range(0, hits.points.count, chunk_points)
+    if progress:
+        from tqdm import tqdm
+
+        chunks = tqdm(chunks, desc=f"reference {scene_type}", unit="chunk")
+    for first in chunks:
+        points = hits.points.index(slice(first, first + chunk_points))
+        replicas = _reference_chunk(scene, points, settings, generator)  # [P, B, 3]
+        estimates.append(replicas.mean(1))
+        errors.append(replicas.std(1) / math.sqrt(settings.batches))
+    values = torch.cat(estimates) if estimates else torch.zeros(0, 3, dtype=torch.float64)
+    stderr = torch.cat(errors) if errors else torch.zeros(0, 3, dtype=torch.float64)
+    image = hits.to_image(values, add_emission=True)
+    error_image = hits.to_image(stderr)
+    meta = {
+        "scene": scene.config.model_dump(mode="json") if scene.config is not None else None,
+        "scene_hash": scene_config_hash(scene.config) if scene.config is not None else None,
+        "settings": settings.as_dict(),
+        "code_version": REFERENCE_CODE_VERSION,
+        "width": hits.width,
+        "height": hits.height,
+    }
+    return Reference(image, error_image, hits.shading_mask, hits.emitter_mask, meta,
+                     seconds=time.perf_counter() - start)
+
+
+# ------------------------------------------------------------------------------------ cache
+def _expected_meta(scene_config, settings: ReferenceSettings) -> dict[str, Any]:
+    model = parse_scene_config(scene_config)
+    return {"scene_hash": scene_config_hash(model), "settings": settings.as_dict(),
+            "code_version": REFERENCE_CODE_VERSION}
+
+
+def _mismatches(meta: dict[str, Any], expected: dict[str, Any]) -> list[str]:
+    return [f"{key}: cached {meta.get(key)!r} != wanted {value!r}" for key, value in expected.items()
+            if meta.get(key) != value]
+
+
+def load_reference(directory: str | os.PathLike, scene_config=None, settings: ReferenceSettings | None = None,
+                   ) -> Reference:
+    """Load a cached reference. With ``scene_config`` (and ``settings``, default for its type), raise
+    ValueError listing every parameter that does not match (scene hash, sample counts, seed, code version)."""
+    directory = Path(directory)
+    meta_path, data_path = directory / "meta.json", directory / "reference.npz"
+    if not meta_path.is_file() or not data_path.is_file():
+        raise ValueError(f"directory: {str(directory)!r} holds no reference (meta.json / reference.npz missing)")
+    meta = json.loads(meta_path.read_text())
+    if scene_config is not None:
+        model = parse_scene_config(scene_config)
+        settings = settings or default_reference_settings(model.type)
+        problems = _mismatches(meta, _expected_meta(model, settings))
+        if problems:
+            raise ValueError(f"reference {str(directory)!r} does not match: " + "; ".join(problems))
+    with np.load(data_path) as data:
+        return Reference(torch.from_numpy(data["image"]), torch.from_numpy(data["standard_error"]),
+                         torch.from_numpy(data["shading_mask"]), torch.from_numpy(data["emitter_mask"]), meta,
+                         directory)
+
+
+def save_reference(reference: Reference, directory: str | os.PathLike) -> Path:
+    """Write reference.exr, stderr.exr, reference.png, reference.npz and meta.json (atomic writes)."""
+    from mislab.imageio import write_exr, write_png
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    write_exr(directory / "reference.exr", reference.image, comment=json.dumps(reference.meta["settings"]))
+    write_exr(directory / "stderr.exr", reference.standard_error)
+    write_png(directory / "reference.png", reference.image)
+    temporary = directory / ".reference.tmp.npz"
+    np.savez(temporary, image=reference.image.numpy(), standard_error=reference.standard_error.numpy(),
+             shading_mask=reference.shading_mask.numpy(), emitter_mask=reference.emitter_mask.numpy())
+    os.replace(temporary, directory / "reference.npz")
+    meta = dict(reference.meta, seconds=reference.seconds)
+    temporary = directory / ".meta.tmp.json"
+    temporary.write_text(json.dumps(meta, indent=2, sort_keys=True))
+    os.replace(temporary, directory / "meta.json")  # written last: marks the entry complete
+    reference.directory = directory
+    return directory
+
+
+def load_or_make_reference(scene_config, settings: ReferenceSettings | None = None,
+                           root: str | os.PathLike = "references", force: bool = False, progress: bool = False,
+                           workers: int | None = None) -> Reference:
+    """The reference of ``scene_config`` from ``root/<type>-<hash>/``, rendered (and cached) when
+    missing, when its parameters (scene hash, settings, code version) differ, or with ``force``.
+
+    settings: default :func:`default_reference_settings` of the scene type. workers: ray-tracing
+    processes (default: the scene default, 2).
+    """
+    from mislab.scenes.scene import DEFAULT_WORKERS, build_scene
+
+    model = parse_scene_config(scene_config)
+    settings = settings or default_reference_settings(model.type)
+    directory = Path(root) / f"{model.type}-{scene_config_hash(model)}"
+    if not force and (directory / "meta.json").is_file():
+        try:
+            return load_reference(directory, model, settings)
+        except ValueError:
+            pass  # stale or different parameters: render again below
+    scene = build_scene(model, workers=workers or DEFAULT_WORKERS)
+    try:
+        reference = render_reference(scene, settings, progress=progress)
+    finally:
+        scene.close()
+    save_reference(reference, directory)
+    return reference
