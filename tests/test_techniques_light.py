@@ -528,3 +528,64 @@ def test_random_configurations_stress(dtype):
         misses = int((pdf[able] <= 0).sum())
         allowed = 0 if dtype == torch.float64 else 1e-3 * pdf[able].numel()
         assert misses <= allowed, (sampler.name, misses)
+
+
+def lambert_polygon_integral(position, normal, vertices):
+    """Closed form of the integral of max(0, n . w) over the solid angle of a polygon lying on the positive
+    side of the tangent plane (Lambert 1760): (1/2) |sum_i angle(v_i, v_i+1) n . unit(v_i x v_i+1)|."""
+    relative = [np.asarray(v) - position for v in vertices]
+    total = 0.0
+    for i in range(len(relative)):
+        a, b = relative[i], relative[(i + 1) % len(relative)]
+        cross = np.cross(a, b)
+        angle = math.atan2(np.linalg.norm(cross), a @ b)
+        total += angle * (normal @ cross) / np.linalg.norm(cross)
+    return 0.5 * abs(total)
+
+
+def clipped_light_vertices(position, normal, light, eps):
+    """3-D vertices of the part of the light with (y - x) . n >= eps (clipped in (u, v), independent code)."""
+    from test_techniques_helpers import clip_square
+    corner, edge_u, edge_v = light
+    polygon = clip_square(float((corner - position) @ normal - eps), float(edge_u @ normal), float(edge_v @ normal))
+    return [corner + u * edge_u + v * edge_v for u, v in polygon]
+
+
+@pytest.mark.parametrize("spec", [
+    {"type": "light", "selection": "uniform", "point": "uniform-area"},
+    {"type": "light", "selection": "power", "point": "spherical"},
+    {"type": "light", "selection": "trained", "point": "parallel", "grid": 2, "seed": 4, "clip_epsilon": CLIP},
+    {"type": "single-light", "light": 0, "point": "parallel", "clip_epsilon": CLIP},
+    {"type": "bsdf"},
+])
+def test_unbiased_irradiance_against_lambert_formula(spec):
+    """E[f / p] with f = mean(Le) max(0, n.w) (no occlusion) equals Lambert's closed form over the
+    technique's support (lights clipped at the horizon; at clip_epsilon for Parallel); 5 standard errors."""
+    lights, points = make_lights(), make_points()
+    points = points.index(slice(0, 3))
+    points = ShadingPoints(points.position, points.normal, points.wo, points.albedo, torch.zeros(3, dtype=torch.float64))
+    technique = make_technique(spec, lights, BOUNDS)
+    count = 40000
+    directions = technique.sample(points, count, torch.Generator().manual_seed(2))
+    pdf = technique.pdf(points, directions)
+    hits = intersect_lights(points.position, directions, lights)
+    emitted = lights.radiance.mean(-1)
+    lit = hits.hit.double()
+    if spec["type"] == "single-light":
+        lit = lit * (torch.arange(lights.count) == spec["light"]).double()
+    radiance = (lit * emitted).sum(-1)  # (the fixture's lights do not overlap in direction)
+    f = radiance * (directions * points.normal[:, None]).sum(-1).clamp(min=0)
+    ratio = torch.where(pdf > 0, f / pdf.clamp(min=1e-300), torch.zeros_like(f))
+    estimate, error = ratio.mean(-1), ratio.std(-1) / math.sqrt(count)
+    for index in range(points.count):
+        x, n = points.position[index].numpy(), points.normal[index].numpy()
+        eps = CLIP if spec.get("point") == "parallel" else 0.0
+        used = [spec["light"]] if spec["type"] == "single-light" else range(lights.count)
+        exact = 0.0
+        for light in used:
+            vertices = clipped_light_vertices(x, n, light_arrays(lights, light), eps)
+            if len(vertices) >= 3:
+                exact += float(emitted[light]) * lambert_polygon_integral(x, n, vertices)
+        assert exact > 0
+        assert abs(float(estimate[index]) - exact) <= 5 * float(error[index]) + 1e-12, \
+            (spec, index, float(estimate[index]), exact, float(error[index]))
