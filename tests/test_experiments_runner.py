@@ -65,8 +65,9 @@ def fake_backend(monkeypatch):
         built.append(config)
         return scene
 
-    monkeypatch.setattr(backend, "build_scene", build)
+    monkeypatch.setattr(backend, "build_scene", lambda config, workers=2: build(config))
     monkeypatch.setattr(backend, "validate_scene_config", lambda config: None)
+    monkeypatch.setattr(backend, "validate_reference_config", lambda config: None)
     monkeypatch.setattr(backend, "view", lambda s, dtype: backend.View(_Points(amplitude), pixel_index, emitter, valid,
                                                                        HEIGHT, WIDTH))
     monkeypatch.setattr(backend, "reference", lambda s, r: (reference.numpy(), np.zeros((HEIGHT, WIDTH, 3))))

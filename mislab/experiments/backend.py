@@ -34,11 +34,11 @@ class View:
     width: int
 
 
-def build_scene(scene_config: dict[str, Any]):
-    """Build the scene from its config block (``mislab.scenes.build_scene``)."""
+def build_scene(scene_config: dict[str, Any], workers: int = 2):
+    """Build the scene from its config block (``mislab.scenes.build_scene``); ``workers`` ray-tracing processes."""
     from mislab.scenes import build_scene as _build
 
-    return _build(scene_config)
+    return _build(scene_config, workers=workers)
 
 
 def validate_scene_config(scene_config: dict[str, Any]) -> None:
@@ -57,12 +57,32 @@ def view(scene, dtype: torch.dtype) -> View:
 
 
 def reference(scene_config: dict[str, Any], reference_config: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """(reference [H, W, 3], per-pixel standard error [H, W, 3]), cached under references/."""
-    from mislab.scenes import load_or_make_reference
+    """(reference [H, W, 3], per-pixel standard error [H, W, 3]), cached under references/.
 
-    result = load_or_make_reference(scene_config, **reference_config)
-    image, stderr = result[0], result[1]
-    return np.asarray(image, dtype=np.float64), np.asarray(stderr, dtype=np.float64)
+    reference_config: optional ``light_samples``, ``bsdf_samples``, ``batches``, ``seed`` (the
+    reference estimator's budget; default per scene type) and ``root`` (cache folder).
+    """
+    from mislab.scenes.reference import ReferenceSettings, load_or_make_reference
+
+    options = dict(reference_config)
+    root = options.pop("root", "references")
+    settings = ReferenceSettings(**options) if options else None
+    result = load_or_make_reference(scene_config, settings, root=root, progress=True)
+    return (result.image.numpy().astype(np.float64), result.standard_error.numpy().astype(np.float64))
+
+
+def validate_reference_config(reference_config: dict[str, Any]) -> None:
+    """Check the reference block (ValueError naming the key)."""
+    from mislab.scenes.reference import ReferenceSettings
+
+    options = dict(reference_config)
+    root = options.pop("root", None)
+    if root is not None and not isinstance(root, str):
+        raise ValueError(f"root: expected a folder name, got {root!r}")
+    try:
+        ReferenceSettings(**options)
+    except TypeError as error:
+        raise ValueError(f"unknown key ({error})") from error
 
 
 def make_techniques(specs: list[dict[str, Any]], scene, generator: torch.Generator, per_light: bool = False,

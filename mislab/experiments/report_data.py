@@ -87,7 +87,8 @@ def method_entries(experiment, main: dict, out: Path) -> dict[str, Any]:
             continue
         entry.update(experiment.metrics(rendered.image))
         entry.update(time_s=rendered.time_s, sampling_time_s=rendered.sampling_time_s,
-                     estimator_time_s=rendered.estimator_time_s)
+                     estimator_time_s=rendered.estimator_time_s, wall_time_s=rendered.wall_time_s,
+                     cpu_time_s=rendered.cpu_time_s, clock=config.clock)
         stem = slug(method.label)
         files = _write_image_pair(out, stem, rendered.image, exposure)
         error_map = metrics.relative_error_map(rendered.image, experiment.reference)
@@ -281,7 +282,8 @@ def charts(experiment, methods: dict[str, Any], comparison_entries: list[dict[st
                                 "hollow": [p.get("bias") is None or p.get("bias_stderr") is None
                                            or abs(p["bias"]) < 2 * p["bias_stderr"] for p in good]})
         written["mse_vs_time"] = _relative(out, plots.line_chart(
-            out / "charts" / "mse_vs_time.png", series_time, "wall time [s]", "MSE",
+            out / "charts" / "mse_vs_time.png", series_time,
+            f"{'CPU' if experiment.config.clock == 'cpu' else 'wall'} time [s]", "MSE",
             title=f"{name}: accuracy against time (ladder of sample counts)"))
         written["mse_vs_samples"] = _relative(out, plots.line_chart(
             out / "charts" / "mse_vs_samples.png", series_mse, "samples per technique per pixel", "MSE",

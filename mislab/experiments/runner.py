@@ -57,6 +57,10 @@ def parse_config(raw: dict[str, Any]) -> ExperimentConfig:
         raise
     except ValueError as error:
         raise ConfigError(f"config: key 'scene': {error}") from error
+    try:
+        backend.validate_reference_config(config.reference)
+    except ValueError as error:
+        raise ConfigError(f"config: key 'reference': {error}") from error
     for index, method in enumerate(config.methods):
         for position, spec in enumerate(method.techniques):
             try:
@@ -81,6 +85,8 @@ class Rendered:
     zero_fraction: np.ndarray | None = None    # [H, W] fraction of samples with f = 0
     skipped: str | None = None
     valid: np.ndarray | None = None            # [H, W] pixels rendered and evaluated (None: all of the view)
+    wall_time_s: float = math.nan              # wall-clock time (time_s is this or the CPU time, config.clock)
+    cpu_time_s: float = math.nan               # CPU time of this process (all threads)
     pixel_fraction: float = 1.0                # rendered shading points / all shading points
 
 
@@ -95,7 +101,8 @@ class Experiment:
     def __post_init__(self) -> None:
         start = time.perf_counter()
         self.dtype = getattr(torch, self.config.dtype)
-        self.scene = backend.build_scene(self.config.scene)
+        # With the CPU clock all ray tracing must run in this process to be counted (workers=1).
+        self.scene = backend.build_scene(self.config.scene, workers=1 if self.config.clock == "cpu" else 2)
         self.view = backend.view(self.scene, self.dtype)
         self.reference, self.reference_stderr = backend.reference(self.config.scene, self.config.reference)
         expected = (self.view.height, self.view.width)
@@ -160,6 +167,11 @@ class Experiment:
             rendered.pixel_fraction = fraction
         return results
 
+    @staticmethod
+    def clock() -> np.ndarray:
+        """(wall, cpu) time stamps in seconds: perf_counter and this process's CPU time (all threads)."""
+        return np.array([time.perf_counter(), time.process_time()])
+
     def warm_up(self, methods: list[MethodConfig]) -> None:
         """Untimed tiny render of every method (first calls pay lazy initialisation: kernels, tracer)."""
         saved_view = self.view
@@ -195,8 +207,8 @@ class Experiment:
         maps = {m.label: torch.zeros(total_points, len(techniques), dtype=torch.float64) for m in active}
         maps_valid = {m.label: torch.zeros(total_points, dtype=torch.bool) for m in active}
         zero_fraction = torch.zeros(total_points, dtype=torch.float64)
-        sampling_time = 0.0
-        estimator_time = {m.label: 0.0 for m in active}
+        sampling_time = np.zeros(2)                       # (wall, cpu) seconds
+        estimator_time = {m.label: np.zeros(2) for m in active}
         names = ", ".join(m.label for m in active)
         chunks = range(0, total_points, chunk)
         for chunk_index, start in enumerate(tqdm(chunks, desc=f"{pass_name} K={samples} [{names}]", leave=False,
@@ -209,22 +221,22 @@ class Experiment:
             remaining = samples
             while remaining > 0:
                 iterations = min(block, remaining)
-                tick = time.perf_counter()
+                tick = self.clock()
                 f, pdf = backend.sample(self.scene, chunk_points, techniques, counts, iterations, generator, per_light)
-                sampling_time += time.perf_counter() - tick
+                sampling_time += self.clock() - tick
                 for label, combiner in combiners.items():
-                    tick = time.perf_counter()
+                    tick = self.clock()
                     combiner.update(f, pdf)
-                    estimator_time[label] += time.perf_counter() - tick
+                    estimator_time[label] += self.clock() - tick
                 remaining -= iterations
                 del f, pdf
             alphas = {}
             for label, combiner in combiners.items():
-                tick = time.perf_counter()
+                tick = self.clock()
                 value = combiner.result()
                 if per_light:
                     value = value.sum(dim=1)     # Veach: per-light problems are summed (Sec. 8.4)
-                estimator_time[label] += time.perf_counter() - tick
+                estimator_time[label] += self.clock() - tick
                 estimates[label][start:stop] = value.to(torch.float64)
                 alphas[label] = combiner.alpha()
             if weight_maps:
@@ -238,8 +250,11 @@ class Experiment:
                                                        math.nan, skipped=skipped[label])
                 continue
             image = self._image(estimates[label])
-            rendered = Rendered(label, samples_k, image, sampling_time + estimator_time[label], sampling_time,
-                                estimator_time[label])
+            pick = 0 if config.clock == "wall" else 1
+            total = sampling_time + estimator_time[label]
+            rendered = Rendered(label, samples_k, image, float(total[pick]), float(sampling_time[pick]),
+                                float(estimator_time[label][pick]), wall_time_s=float(total[0]),
+                                cpu_time_s=float(total[1]))
             if weight_maps and method.weight_map and maps_valid[label].any():
                 rendered.weight_maps = self._pixel_image(maps[label])
                 rendered.weight_valid = self._pixel_image(maps_valid[label].double()[:, None])[..., 0] > 0.5
@@ -323,7 +338,16 @@ def run_config(raw: dict[str, Any], out: Path) -> Path:
     images/<method>.exr|.png, errors/<method>_relerr.png, weights/<method>.png|.npz, charts/*.png.
     """
     config = parse_config(raw)
-    out = Path(out)
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(config.threads)
+    try:
+        return _run(config, Path(out))
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _run(config: ExperimentConfig, out: Path) -> Path:
+    """The body of :func:`run_config` (threads already set)."""
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()
     write_yaml(out / "config.resolved.yaml", config.model_dump(mode="json"))

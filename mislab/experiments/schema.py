@@ -149,7 +149,14 @@ class Budget(_Strict):
 
 
 class ExperimentConfig(_Strict):
-    """A rendering experiment (see module docstring)."""
+    """A rendering experiment (see module docstring).
+
+    clock: what ``time_s`` measures -- ``cpu`` (default): this process's CPU time over all threads,
+    with ray tracing kept in-process so it is counted; robust when other jobs share the machine.
+    ``wall``: wall-clock time (2 ray-tracing processes). Both are always recorded.
+    threads: torch intra-op threads during the run (default 1: on the shared 2-core machine two
+    OpenMP threads were measured 2-20x slower than one, and their CPU time is inflated by spin-waits).
+    """
 
     name: str | None = None
     description: str = ""
@@ -160,6 +167,8 @@ class ExperimentConfig(_Strict):
     chunk_pixels: int = Field(8192, ge=1)
     iteration_block: int = Field(8, ge=1)
     per_light: bool = False
+    clock: Literal["cpu", "wall"] = "cpu"
+    threads: int = Field(1, ge=1)
     budget: Budget
     methods: list[MethodConfig] = Field(min_length=1)
     comparisons: list[Comparison] = Field(default_factory=list)
