@@ -269,7 +269,17 @@ class SphericalSampler(LightPointSampler):
         _check_sample_args(points, light_index, u, lights.count)
         corner, edge_u, edge_v = _gather_lights(lights, light_index)
         position = points.position[:, None]
-        setup = _spherical_rectangle_setup(position, corner, edge_u, edge_v)
+        # frame and angles once per (point, light) [P, L], gathered per sample [P, S]
+        per_light = _spherical_rectangle_setup(position, lights.corner[None], lights.edge_u[None],
+                                               lights.edge_v[None])
+        setup = {"position": position.to(torch.float64)}
+        for key, value in per_light.items():
+            if key == "position":
+                continue
+            if value.ndim == 3:
+                setup[key] = torch.gather(value, 1, light_index[..., None].expand(*light_index.shape, 3))
+            else:
+                setup[key] = torch.gather(value, 1, light_index)
         target = _sample_spherical_rectangle(setup, u).to(position.dtype)
         spherical_dirs = safe_normalize(target - position, points.normal[:, None])
         area_dirs = _uniform_area_directions(position, corner, edge_u, edge_v, u, points.normal[:, None])
