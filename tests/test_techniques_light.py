@@ -589,3 +589,17 @@ def test_unbiased_irradiance_against_lambert_formula(spec):
         assert exact > 0
         assert abs(float(estimate[index]) - exact) <= 5 * float(error[index]) + 1e-12, \
             (spec, index, float(estimate[index]), exact, float(error[index]))
+
+
+def test_tiny_light_fallback_samples_follow_pdf():
+    """Solid angle < min_solid_angle: spherical samples uniformly on the area and reports that pdf."""
+    lights, points = make_lights(), make_points()
+    sampler = SphericalSampler(lights)
+    assert bool((sampler.solid_angle(points)[:2, 2] < sampler.min_solid_angle).all())
+    technique = SingleLightTechnique(sampler, 2)
+    for index in (0, 1):
+        pvalue = chi_square_pvalue(technique, points, index, lights, None, count=20000)
+        assert pvalue > 1e-4, (index, pvalue)
+    # just above the threshold the Urena sampler is used: with min_solid_angle = 0 the same test passes
+    exact = SingleLightTechnique(SphericalSampler(lights, min_solid_angle=0.0), 2)
+    assert chi_square_pvalue(exact, points, 0, lights, None, count=20000) > 1e-4
