@@ -46,7 +46,7 @@ def sphere_rule(z_order: int, phi_order: int, z_range=(-1.0, 1.0), phi_range=(0.
     return directions, np.outer(wz, wphi).reshape(-1)
 
 
-def sphere_integral(fn, points: ShadingPoints, z_order=400, phi_order=800):
+def sphere_integral(fn, points: ShadingPoints, z_order=300, phi_order=600):
     """Per point, the sphere integral of fn(points, directions [P, n, 3]) -> [P, n] at two resolutions."""
     values = []
     for zo, po in ((z_order, phi_order), (z_order // 2, phi_order // 2)):

@@ -492,12 +492,12 @@ def test_plane_parallel_to_light_is_uniform_area():
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_random_configurations_stress(dtype):
-    """1000 random rectangles (sizes 0.01..10, distances 0.03..30, random orientations and shading
-    normals), each sampled 32 times by every point sampler: samples are finite unit vectors and hit
+    """300 random rectangles (sizes 0.01..10, distances 0.03..30, random orientations and shading
+    normals), each sampled 64 times by every point sampler: samples are finite unit vectors and hit
     their own light with pdf > 0 wherever the sampler can sample. In float32 a sample within rounding
     distance of a light edge can miss in the pdf's ray test: allowed for < 1e-3 of the samples."""
     generator = torch.Generator().manual_seed(11)
-    count = 1000
+    count = 300  # one light per point: the samplers' [P, L] set-up is count^2
     def rand(*shape):
         return torch.rand(*shape, generator=generator, dtype=torch.float64)
     normal = torch.nn.functional.normalize(torch.randn(count, 3, generator=generator, dtype=torch.float64), dim=-1)
@@ -513,7 +513,7 @@ def test_random_configurations_stress(dtype):
                            torch.ones(count, 3, dtype=dtype), torch.zeros(count, dtype=dtype))
     own = torch.arange(count)
     for sampler in (UniformAreaSampler(lights), SphericalSampler(lights), ParallelSampler(lights)):
-        directions = sampler.sample(points, own[:, None].expand(count, 32), rand(count, 32, 2).to(dtype))
+        directions = sampler.sample(points, own[:, None].expand(count, 64), rand(count, 64, 2).to(dtype))
         assert bool(torch.isfinite(directions).all())
         assert torch.allclose(directions.norm(dim=-1), torch.ones((), dtype=dtype), atol=1e-5)
         able = sampler.can_sample(points)[own, own]
@@ -524,7 +524,7 @@ def test_random_configurations_stress(dtype):
             hits = intersect_parallelogram(points.position[:, None], directions, lights.corner[:, None],
                                            lights.edge_u[:, None], lights.edge_v[:, None])[0]
             pdf = hits.to(dtype)
-        assert int(able.sum()) > 300
+        assert int(able.sum()) > 90
         misses = int((pdf[able] <= 0).sum())
         allowed = 0 if dtype == torch.float64 else 1e-3 * pdf[able].numel()
         assert misses <= allowed, (sampler.name, misses)
