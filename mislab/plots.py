@@ -111,8 +111,9 @@ def diverging_maps(path: Path, maps: np.ndarray, titles: Sequence[str], valid: n
                    limit: float | None = None, suptitle: str = "", cmap: str = "RdBu") -> Path:
     """False-colour panels of signed maps ``maps [H, W, N]`` with a diverging colormap centred on 0.
 
-    Limits are symmetric [-limit, limit] (default: max(1, 99th percentile of |map|)) so negative
-    values (e.g. optimal MIS weights, Eq. 13) are visible. Pixels where ``valid`` is False are grey.
+    Limits are symmetric [-limit, limit] (default: the 95th percentile of |map| clipped to [1, 3], so
+    a few extreme pixels do not wash out the range; values beyond saturate) so negative values
+    (e.g. optimal MIS weights, Eq. 13) are visible. Pixels where ``valid`` is False are grey.
     """
     maps = np.asarray(maps, dtype=float)
     if maps.ndim != 3 or maps.shape[-1] != len(titles):
@@ -120,7 +121,7 @@ def diverging_maps(path: Path, maps: np.ndarray, titles: Sequence[str], valid: n
     mask = np.ones(maps.shape[:2], dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
     if limit is None:
         values = np.abs(maps[mask]) if mask.any() else np.zeros(1)
-        limit = max(1.0, float(np.percentile(values, 99)) if values.size else 1.0)
+        limit = min(3.0, max(1.0, float(np.percentile(values, 95)) if values.size else 1.0))
     norm = TwoSlopeNorm(vcenter=0.0, vmin=-limit, vmax=limit)
     count = maps.shape[-1]
     figure, axes = plt.subplots(1, count, figsize=(3.6 * count, 3.2), squeeze=False)
