@@ -59,10 +59,11 @@ class TrainingConfig(_Strict):
 
 class EvaluationConfig(_Strict):
     """samples_per_technique: iterations K (one sample per technique per iteration, Sec. 8.1);
-    max_pixels: cap on held-out pixels; reference_samples_per_technique: iterations of the reference;
+    repeats: independent renders (fresh samples) per method, MSE averaged over them; max_pixels: cap on held-out pixels; reference_samples_per_technique: iterations of the reference;
     chunk_pixels: pixels per chunk (bounds memory)."""
 
     samples_per_technique: int = Field(20, ge=1)
+    repeats: int = Field(1, ge=1)
     max_pixels: int = Field(8192, ge=1)
     reference_samples_per_technique: int = Field(512, ge=2)
     chunk_pixels: int = Field(1024, ge=1)
@@ -82,6 +83,7 @@ class _SceneDesign(_Strict):
     seed: int = 1
     dtype: Literal["float32", "float64"] = "float64"
     scene: dict[str, Any]
+    threads: int | None = Field(None, ge=1)
     training: TrainingConfig = TrainingConfig()
     evaluation: EvaluationConfig = EvaluationConfig()
     show_progress: bool = True
@@ -112,11 +114,14 @@ class LightSelectionDesignConfig(_SceneDesign):
 class LearnedPlaneConfig(_Strict):
     """initial_fraction: start t (0 = Uniform area, 1 = Parallel); regions: None = one global t,
     else a grid resolution (int or 3 ints) over the scene bounds with one t per cell (past the
-    paper); third_technique: also keep Parallel in the set (Spherical + Parallel + learned)."""
+    paper); third_technique: also keep Parallel in the set (Spherical + Parallel + learned);
+    scan: values of a GLOBAL t at which the training objective is also evaluated (chart
+    ``objective_scan.png``; shows the landscape the optimiser walks on)."""
 
     initial_fraction: float = 0.0
     regions: int | list[int] | None = None
     third_technique: bool = False
+    scan: list[float] = Field(default_factory=list)
 
 
 class PlaneDesignConfig(_SceneDesign):
@@ -130,9 +135,9 @@ class PlaneDesignConfig(_SceneDesign):
 # ---------------------------------------------------------------------------------------------- helpers
 def _integrand_at(scene, points, directions: Tensor) -> Tensor:
     """f [P, S, 3] of the scene's direct illumination at ``directions`` [P, S, 3] (solid angle)."""
-    from mislab.scenes.integrand import evaluate_integrand
+    from mislab.scenes.integrand import evaluate_direct_integrand
 
-    return evaluate_integrand(scene, points, directions)
+    return evaluate_direct_integrand(scene, points, directions)
 
 
 def _chunks(count: int, size: int):
@@ -146,6 +151,7 @@ def _sample_training_set(scene, points, proposal: list, samples_per_pixel: int, 
 
     Returns directions [P, S, 3], f [P, S] (channel mean), q [P, S]; chunked over pixels.
     """
+    start = time.perf_counter()
     per_component = max(1, samples_per_pixel // len(proposal))
     parts: dict[str, list[Tensor]] = {"directions": [], "f": [], "q": []}
     for block in _chunks(points.count, chunk):
@@ -156,6 +162,7 @@ def _sample_training_set(scene, points, proposal: list, samples_per_pixel: int, 
         parts["directions"].append(directions)
         parts["f"].append(f)
         parts["q"].append(q)
+    PHASES["training_set_s"] = time.perf_counter() - start
     return {key: torch.cat(value, 0) for key, value in parts.items()}
 
 
@@ -219,9 +226,9 @@ def _write_outputs(out: Path, config, metrics: dict, summary_lines: list[str]) -
 
 
 def _methods_table(methods: dict) -> list[str]:
-    lines = ["| method | MSE (held-out pixels) | time [s] |", "|---|---|---|"]
+    lines = ["| method | MSE (held-out pixels) +- std. error | time per render [s] |", "|---|---|---|"]
     for label, entry in methods.items():
-        lines.append(f"| {label} | {entry['mse']:.5g} | {entry['time_s']:.2f} |")
+        lines.append(f"| {label} | {entry['mse']:.5g} +- {entry['mse_stderr']:.2g} | {entry['time_s']:.2f} |")
     return lines
 
 
@@ -243,18 +250,26 @@ def run_scene_design(config, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     dtype = torch.float64 if config.dtype == "float64" else torch.float32
     generator = torch.Generator().manual_seed(config.seed)
+    if config.threads is not None:   # intra-op threads of this process (ray tracing has its own workers)
+        torch.set_num_threads(config.threads)
     started = time.perf_counter()
+    PHASES.clear()
     scene = build_scene(dict(config.scene))
     points = _shading(scene, dtype)
     train_index, test_index = _split(points.count, config.training.pixel_fraction, config.training.max_pixels,
                                      config.evaluation.max_pixels, generator)
     train_points, test_points = points.index(train_index), points.index(test_index)
-    if isinstance(config, LightSelectionDesignConfig):
-        result = _light_selection(config, scene, train_points, test_points, generator, out, dtype)
-    else:
-        result = _plane_orientation(config, scene, train_points, test_points, generator, out, dtype)
+    try:
+        if isinstance(config, LightSelectionDesignConfig):
+            result = _light_selection(config, scene, train_points, test_points, generator, out, dtype)
+        else:
+            result = _plane_orientation(config, scene, train_points, test_points, generator, out, dtype)
+    finally:
+        close = getattr(scene, "close", None)
+        if close is not None:
+            close()
     metrics, summary = result
-    metrics.update({"design": config.design, "name": config.name, "scene": config.scene,
+    metrics.update({"design": config.design, "name": config.name, "scene": config.scene, "phases_s": dict(PHASES),
                     "pixels": {"training": int(train_points.count), "held_out": int(test_points.count)},
                     "total_time_s": time.perf_counter() - started})
     summary.append("")
@@ -268,24 +283,43 @@ def _train(config, objective_fn, parameters, out: Path, label: str) -> tuple[lis
     history = fit(objective_fn, parameters, config.training.steps, config.training.learning_rate,
                   description=f"design {label}", show_progress=config.show_progress)
     seconds = time.perf_counter() - start
+    PHASES["training_s"] = seconds
     plot_history({f"{config.training.objective} objective": history}, out / "objective.png",
                  f"{config.name}: training objective (mean over training pixels)")
     return history, seconds
 
 
+PHASES: dict[str, float] = {}
+
+
 def _evaluate(config, scene, test_points, methods: dict[str, tuple[list, list[int]]], reference_techniques: list,
               generator: torch.Generator) -> tuple[dict, float]:
     ev = config.evaluation
+    start = time.perf_counter()
     reference, noise = _reference(scene, test_points, reference_techniques, ev.reference_samples_per_technique,
                                   generator, ev.chunk_pixels)
+    PHASES["reference_s"] = time.perf_counter() - start
     results = {}
+    warm = test_points.index(slice(0, min(64, test_points.count)))
+    for techniques, counts in methods.values():   # warm-up (tracer helpers, caches) so timings compare
+        _render_method(scene, warm, techniques, counts, 1, "balance", generator, ev.chunk_pixels)
+    start = time.perf_counter()
     for label, (techniques, counts) in methods.items():
         method = "power" if label.startswith("power") else ("balance" if len(techniques) == 1 else "direct")
-        estimate, seconds = _render_method(scene, test_points, techniques, counts, ev.samples_per_technique,
-                                           method, generator, ev.chunk_pixels)
-        mse = float(((estimate - reference) ** 2).mean())
-        results[label] = {"mse": mse, "mse_minus_reference_noise": mse - noise, "time_s": seconds,
-                          "estimator": method, "counts": counts, "iterations": ev.samples_per_technique}
+        squared, seconds = [], 0.0
+        for _ in range(ev.repeats):
+            estimate, elapsed = _render_method(scene, test_points, techniques, counts, ev.samples_per_technique,
+                                               method, generator, ev.chunk_pixels)
+            squared.append(((estimate - reference) ** 2).mean(-1))                          # [P] channel mean
+            seconds += elapsed
+        per_pixel = torch.stack(squared).mean(0)                                            # [P]
+        mse = float(per_pixel.mean())
+        # standard error of the MSE over pixels (pixels are independent given the reference)
+        stderr = float(per_pixel.std() / math.sqrt(per_pixel.numel()))
+        results[label] = {"mse": mse, "mse_stderr": stderr, "mse_minus_reference_noise": mse - noise,
+                          "time_s": seconds / ev.repeats, "estimator": method, "counts": counts,
+                          "iterations": ev.samples_per_technique, "repeats": ev.repeats}
+    PHASES["evaluation_s"] = time.perf_counter() - start
     return results, noise
 
 
@@ -341,11 +375,21 @@ def _light_selection(config: LightSelectionDesignConfig, scene, train_points, te
         used = samples_on_strongest > 0
         learned_p = table[cell_ids, strongest]
         trained_p = base[cell_ids, strongest]
-        nomax_p = torch.zeros_like(trained_p)
+        nomax_rows = nomax_table(base)
+        weights = samples_on_strongest / samples_on_strongest.sum().clamp_min(1)
+
+        def distance(first: Tensor, second: Tensor) -> float:
+            """Total-variation distance of two tables, averaged over cells weighted by training samples."""
+            return float((0.5 * (first - second).abs().sum(-1) * weights).sum())
+
         shadowed = used & (occlusion > 0.5)
         lit = used & (occlusion < 0.1)
         stats = {
             "cells_with_training_samples": int(used.sum()),
+            "tv_distance_learned_to_nomax": distance(table, nomax_rows),
+            "tv_distance_learned_to_trained": distance(table, base),
+            "tv_distance_learned_to_uniform": distance(table, torch.full_like(table, 1.0 / table.shape[1])),
+            "tv_distance_nomax_to_trained": distance(nomax_rows, base),
             "cells_strongest_mostly_occluded": int(shadowed.sum()),
             "cells_strongest_mostly_visible": int(lit.sum()),
             "mean_learned_over_trained_strongest_occluded_cells":
@@ -394,7 +438,12 @@ def _light_selection(config: LightSelectionDesignConfig, scene, train_points, te
         f"{_fmt(stats['mean_learned_strongest_probability_occluded_cells'])} vs Trained "
         f"{_fmt(stats['mean_trained_strongest_probability_occluded_cells'])} (learned/Trained ratio "
         f"{_fmt(stats['mean_learned_over_trained_strongest_occluded_cells'])}); in mostly-visible cells the "
-        f"ratio is {_fmt(stats['mean_learned_over_trained_strongest_visible_cells'])}."]
+        f"ratio is {_fmt(stats['mean_learned_over_trained_strongest_visible_cells'])}.",
+        "",
+        f"Total-variation distance of the learned table (cells weighted by training samples) to NoMax "
+        f"{stats['tv_distance_learned_to_nomax']:.3f}, to Trained {stats['tv_distance_learned_to_trained']:.3f}, "
+        f"to Uniform {stats['tv_distance_learned_to_uniform']:.3f} (NoMax to Trained: "
+        f"{stats['tv_distance_nomax_to_trained']:.3f})."]
     return metrics, summary
 
 
@@ -475,6 +524,15 @@ def _plane_orientation(config: PlaneDesignConfig, scene, train_points, test_poin
         pdf = torch.cat([fixed_pdf, learned_pdf.unsqueeze(-1)], -1)
         return variance_objective(config.training.objective, f_train, pdf, q_train, counts).sum() / pixels
 
+    scan = {}
+    if config.learned.scan:
+        with torch.no_grad():
+            saved = learned_sampler.fraction.detach().clone()
+            for value in config.learned.scan:
+                learned_sampler.fraction.fill_(value)
+                scan[value] = float(objective())
+            learned_sampler.fraction.copy_(saved)
+        _plot_scan(scan, out / "objective_scan.png", config.name)
     initial_angle = _angles(learned_sampler, test_points)
     history, train_seconds = _train(config, objective, learned_sampler.parameters(), out, "plane orientation")
     torch.save(learned_sampler.state_dict(), out / "learned.pt")
@@ -493,6 +551,7 @@ def _plane_orientation(config: PlaneDesignConfig, scene, train_points, test_poin
         "mean_angle_light_normal_to_shading_normal_deg_tilted_pixels":
             float(light_angle[tilted].mean()) if bool(tilted.any()) else None,
         "tilted_pixels": int(tilted.sum()),
+        "objective_scan": {str(k): v for k, v in scan.items()},
     }
     (out / "learned.json").write_text(json.dumps({"regions": config.learned.regions, "third_technique":
                                                   config.learned.third_technique, **angle_stats}, indent=1))
@@ -539,6 +598,24 @@ def _plane_orientation(config: PlaneDesignConfig, scene, train_points, test_poin
         summary += ["", "Note: with the third technique, 'Direct Sp+Par' and 'Direct Sp+UniArea' here take 2 "
                         "Spherical + 1 other sample per iteration so that all methods use 3 samples per iteration."]
     return metrics, summary
+
+
+def _plot_scan(scan: dict[float, float], path: Path, name: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axis = plt.subplots(figsize=(5.5, 4))
+    axis.plot(list(scan), list(scan.values()), "o-")
+    axis.axvline(0.0, color="0.6", lw=0.8)
+    axis.axvline(1.0, color="k", lw=0.8)
+    axis.set_xlabel("global fraction t (0 = Uniform area, 1 = Parallel)")
+    axis.set_ylabel("training objective (mean optimal variance)")
+    axis.set_title(f"{name}: objective along t")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
 
 
 def _short(values: list[float]) -> str:
