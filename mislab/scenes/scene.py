@@ -130,8 +130,8 @@ class Scene:
         self.config = config
         self.description = description
         self.tracer = RayTracer(self.triangles.astype(np.float32), workers=workers, chunk_rays=chunk_rays)
-        self._triangle_light_t = torch.from_numpy(self.triangle_light)
-        self._light_normals = self.lights.normal
+        self._triangle_light_padded = np.append(self.triangle_light, -1)  # index -1 (a miss) -> -1
+        self._light_normals_f32 = self.lights.normal.numpy().astype(np.float32)
 
     # -------------------------------------------------------------------------------- tracing
     def first_hit_light(self, position: Tensor, normal: Tensor, directions: Tensor, offset: float = 0.0) -> Tensor:
@@ -145,22 +145,22 @@ class Scene:
         """
         points_count, sample_count = directions.shape[:2]
         cosine = (directions * normal[:, None, :]).sum(-1)
-        traced = (cosine > 0) & torch.isfinite(directions).all(-1)
+        traced = cosine > 0  # False for NaN directions too
         result = torch.full((points_count, sample_count), -1, dtype=torch.int64)
         if not bool(traced.any()):
             return result
         origin = position + offset * normal if offset else position
         point_number = traced.nonzero(as_tuple=True)[0]
-        ray_directions = directions[traced]
-        origins = origin[point_number]
-        triangle = self.tracer.first_hit(origins.to(torch.float32).numpy(), ray_directions.to(torch.float32).numpy())
-        triangle = torch.from_numpy(triangle.astype(np.int64))
-        hit_any = triangle != MISS
-        light = torch.where(hit_any, self._triangle_light_t[triangle.clamp(min=0)], torch.full_like(triangle, -1))
-        # Emitting side only: w . n_light < 0.
+        ray_directions = directions[traced].to(torch.float32).numpy()
+        origins = origin.to(torch.float32).numpy()[point_number.numpy()]
+        triangle = self.tracer.first_hit(origins, ray_directions)
+        # MISS (-1) indexes the appended sentinel entry -1 of triangle_light_padded.
+        light = self._triangle_light_padded[triangle]
         is_light = light >= 0
-        facing = (ray_directions * self._light_normals.to(ray_directions.dtype)[light.clamp(min=0)]).sum(-1) < 0
-        result[traced] = torch.where(is_light & facing, light, torch.full_like(light, -1))
+        # Emitting side only: w . n_light < 0.
+        facing = np.einsum("rc,rc->r", ray_directions[is_light], self._light_normals_f32[light[is_light]]) < 0
+        light[np.flatnonzero(is_light)[~facing]] = -1
+        result[traced] = torch.from_numpy(light)
         return result
 
     # ---------------------------------------------------------------------------- primary rays
