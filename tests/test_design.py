@@ -91,7 +91,7 @@ def test_tiny_design_run_lowers_objective(tmp_path):
                           "heights": [[1.0, 0.3], [0.0, 0.3]], "offset": 0.05},
            "fixed": [{"type": "uniform"}, {"type": "truncated_normal", "loc": 0.3, "scale": 0.08}],
            "learned": {"loc": [0.5], "scale": [0.3]}, "counts": [1, 1, 1], "objectives": ["optimal"],
-           "training": {"samples": 2048, "steps": 80, "learning_rate": 0.1}}
+           "training": {"samples": 2048, "steps": 40, "learning_rate": 0.15}}
     metrics = run_config(raw, tmp_path)
     trained = metrics["results"]["trained"]["optimal"]
     # the only shape missing from span{uniform, bump-at-0.3} is the second bump (0.7, width 0.07):
