@@ -37,12 +37,21 @@ def scaled_pdfs(pdf: Tensor, counts: Sequence[int]) -> tuple[Tensor, Tensor]:
     return pdf * sample_density_reciprocal[..., None], sample_density_reciprocal
 
 
-def _sums(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Sums over all K iterations: ``(sum W W^T [*,N,N], sum f S W [*,N,C], sum W [*,N], sum f S [*,C])``."""
+def _sums(
+    f: Tensor, pdf: Tensor, counts: Sequence[int], *, with_vectors: bool = True
+) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
+    """Sums over all K iterations: ``(sum W W^T [*,N,N], sum f S W [*,N,C], sum W [*,N], sum f S [*,C])``
+    (the last two None unless ``with_vectors``). ``f`` has a channel dim."""
     scaled, sample_density_reciprocal = scaled_pdfs(pdf, counts)
     f_scaled = f * sample_density_reciprocal[..., None]  # f S, [*, K, M, C]
-    matrix = torch.einsum("...kmi,...kmj->...ij", scaled, scaled)  # Eq. 21, left
-    contributions = torch.einsum("...kmi,...kmc->...ic", scaled, f_scaled)  # Eq. 21, right
+    # Eq. 21 as two batched matrix products over the K*M samples of each problem (no [.., M, N, N])
+    samples = pdf.shape[-3] * pdf.shape[-2]
+    scaled_rows = scaled.reshape(*scaled.shape[:-3], samples, scaled.shape[-1])
+    scaled_columns = scaled_rows.transpose(-1, -2)
+    matrix = scaled_columns @ scaled_rows  # Eq. 21, left
+    contributions = scaled_columns @ f_scaled.reshape(*f_scaled.shape[:-3], samples, f_scaled.shape[-1])  # right
+    if not with_vectors:
+        return matrix, contributions, None, None
     return matrix, contributions, scaled.sum((-3, -2)), f_scaled.sum((-3, -2))
 
 
@@ -71,7 +80,7 @@ def technique_matrix_and_contributions(
         both ``(1/K) sum`` over the iterations (unbiased for A, b of Definition 5.1).
     """
     f_channels, has_channels, counts = check_sample_arrays(f, pdf, counts, check_values=validate)
-    matrix, contributions, _, _ = _sums(f_channels, pdf, counts)
+    matrix, contributions, _, _ = _sums(f_channels, pdf, counts, with_vectors=False)
     iterations = pdf.shape[-3]
     contributions = contributions / iterations
     return matrix / iterations, contributions if has_channels else contributions.squeeze(-1)

@@ -94,7 +94,7 @@ def fan2006_estimate(
     batch_shape = pdf.shape[:-3]
     f_batched = f.reshape(*batch_shape, batches, per_batch, *f.shape[-2:])
     pdf_batched = pdf.reshape(*batch_shape, batches, per_batch, *pdf.shape[-2:])
-    matrix, contributions, _, _ = _sums(f_batched, pdf_batched, counts)
+    matrix, contributions, _, _ = _sums(f_batched, pdf_batched, counts, with_vectors=False)
     matrix, contributions = matrix / per_batch, contributions / per_batch  # batch means <A>, <b>
     if regularization > 0:
         penalty = ridge_matrix(counts, skip, dtype=pdf.dtype, device=pdf.device)

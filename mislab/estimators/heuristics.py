@@ -36,6 +36,8 @@ def counts_tensor(counts: Sequence[int], like: Tensor) -> Tensor:
 def safe_reciprocal(value: Tensor) -> Tensor:
     """``1/value`` where ``value > 0``, else 0 (the ``0/0 := 0`` convention; gradient-safe)."""
     positive = value > 0
+    if not value.requires_grad:  # fast path: inf from 1/0 is masked, no gradient to poison
+        return torch.where(positive, value.reciprocal(), 0.0)
     return torch.where(positive, 1.0 / torch.where(positive, value, torch.ones_like(value)), torch.zeros_like(value))
 
 

@@ -67,7 +67,9 @@ def control_variate_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], alph
 
     ``f [*batch, K, M, C]``, ``pdf [*batch, K, M, N]``, ``alpha [*batch, N, C]`` -> ``[*batch, C]``.
     """
-    _, _, scaled_sum, balance_sum = _sums(f, pdf, counts)
+    scaled, sample_density_reciprocal = scaled_pdfs(pdf, counts)
+    scaled_sum = scaled.sum((-3, -2))  # sum W, [*, N]
+    balance_sum = torch.einsum("...km,...kmc->...c", sample_density_reciprocal, f)  # sum f S, [*, C]
     iterations = pdf.shape[-3]
     mean_scaled = scaled_sum / iterations  # (1/K) sum W, [*, N]
     return balance_sum / iterations + torch.einsum("...ic,...i->...c", alpha, 1.0 - mean_scaled)
@@ -81,7 +83,7 @@ def direct_estimate(
     ``f [*batch, K, M, C]``, ``pdf [*batch, K, M, N]`` -> ``[*batch, C]`` (and ``alpha [*batch, N, C]``
     if ``return_alpha``). ``solver_options`` go to :func:`solve_alpha`.
     """
-    matrix, contributions, _, _ = _sums(f, pdf, counts)
+    matrix, contributions, _, _ = _sums(f, pdf, counts, with_vectors=False)
     iterations = pdf.shape[-3]
     alpha = solve_alpha(matrix / iterations, contributions / iterations, **solver_options)
     estimate = alpha.sum(-2)
@@ -233,7 +235,7 @@ def direct_uncorrelated_estimate(
     independent sample set), ``<b>`` from ``(f, pdf)``; ``sum(alpha)``. ``-> [*batch, C]``."""
     scaled_matrix, _ = scaled_pdfs(matrix_pdf, counts)
     matrix = torch.einsum("...kmi,...kmj->...ij", scaled_matrix, scaled_matrix) / matrix_pdf.shape[-3]
-    _, contributions, _, _ = _sums(f, pdf, counts)
+    _, contributions, _, _ = _sums(f, pdf, counts, with_vectors=False)
     alpha = solve_alpha(matrix, contributions / pdf.shape[-3], **solver_options)
     return alpha.sum(-2)
 

@@ -98,41 +98,36 @@ def solve_alpha(
 
 
 def _ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
-    """Pivot-dropping ``L D L^T`` solve; ``matrix [*, N, N]`` symmetric PSD, ``columns [*, N, C]``."""
+    """Pivot-dropping ``L D L^T`` solve; ``matrix [*, N, N]`` symmetric PSD, ``columns [*, N, C]``.
+
+    Right-looking elimination on a shrinking Schur complement (``~N^3/3`` multiply-adds per
+    problem, a loop over the N columns vectorized over the batch), then two batched triangular
+    solves ``L y = b``, ``z = D^+ y``, ``L^T alpha = z``. Dropped pivots have ``1/d := 0``
+    and a zero column of L, so ``alpha_j = 0`` for them.
+    """
     size = matrix.shape[-1]
     diagonal = matrix.diagonal(dim1=-2, dim2=-1)
-    positions = torch.arange(size, device=matrix.device)
-    schur = matrix  # Schur complement, updated out of place (autograd-friendly)
-    lower_columns = []  # L[:, j] restricted to rows > j, [*, N]
+    schur = matrix  # trailing Schur complement, [*, N - j, N - j] at step j
+    lower_columns = []  # L[j+1:, j], [*, N - j - 1]
     pivot_inverses = []  # 1/d_j or 0 for a dropped pivot, [*]
     for j in range(size):
-        column = schur[..., :, j]
-        pivot = column[..., j]
+        pivot = schur[..., 0, 0]
         kept = pivot > rcond * diagonal[..., j]
         pivot_inverse = torch.where(kept, 1.0 / torch.where(kept, pivot, torch.ones_like(pivot)), torch.zeros_like(pivot))
-        multipliers = column * pivot_inverse[..., None]
-        lower = multipliers * (positions > j)
-        lower_columns.append(lower)
+        below = schur[..., 1:, 0]
+        multipliers = below * pivot_inverse[..., None]
+        lower_columns.append(multipliers)
         pivot_inverses.append(pivot_inverse)
         if j + 1 < size:
-            schur = schur - multipliers[..., :, None] * column[..., None, :]
-    # forward substitution L y = b (rows in order), then z = D^+ y
-    rows = list(columns.unbind(-2))  # each [*, C]
-    solved_forward = []
-    for j in range(size):
-        y_j = rows[j]
-        solved_forward.append(y_j)
-        for k in range(j + 1, size):
-            rows[k] = rows[k] - lower_columns[j][..., k, None] * y_j
-    scaled = [solved_forward[j] * pivot_inverses[j][..., None] for j in range(size)]
-    # back substitution L^T alpha = z
-    alpha_rows: list[Tensor] = [None] * size  # type: ignore[list-item]
-    for j in reversed(range(size)):
-        value = scaled[j]
-        for k in range(j + 1, size):
-            value = value - lower_columns[j][..., k, None] * alpha_rows[k]
-        alpha_rows[j] = value
-    return torch.stack(alpha_rows, dim=-2)
+            schur = schur[..., 1:, 1:] - multipliers[..., :, None] * below[..., None, :]
+    pivot_inverse = torch.stack(pivot_inverses, dim=-1)  # [*, N]
+    lower = torch.stack(
+        [torch.nn.functional.pad(column, (j + 1, 0)) for j, column in enumerate(lower_columns)], dim=-1
+    ) + torch.eye(size, dtype=matrix.dtype, device=matrix.device)
+    forward = torch.linalg.solve_triangular(lower, columns, upper=False, unitriangular=True)
+    return torch.linalg.solve_triangular(
+        lower.transpose(-1, -2), forward * pivot_inverse[..., None], upper=True, unitriangular=True
+    )
 
 
 def _pseudo_inverse(matrix: Tensor, rcond: float) -> Tensor:

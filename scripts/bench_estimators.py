@@ -1,0 +1,157 @@
+"""Benchmark the estimator hot path: balance vs Direct (accumulate + solve) vs Progressive (U = 1, 4).
+
+Default: 2^18 problems, K = 16 iterations, one sample per technique per iteration (M = N),
+N in {2, 4, 8, 16}, float32 and float64. The batch is processed in chunks so peak memory stays
+bounded (``--chunk-mb`` caps the pdf array of one chunk; intermediates are a few times that).
+Every chunk reuses the same synthetic data (the work per chunk is identical), so data generation is
+not timed. Times are the best of ``--repeats`` runs over the whole batch, wall clock, with
+``validate=False`` (value checks are timed separately as ``validation``).
+
+    .venv/bin/python scripts/bench_estimators.py            # full run (a few minutes on 2 cores)
+    .venv/bin/python scripts/bench_estimators.py --quick    # smoke run (seconds)
+
+Prints a table and writes JSON (``--output``, default runs/bench/estimators.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import time
+from pathlib import Path
+
+import torch
+
+from mislab.estimators import estimate, solve_alpha
+from mislab.estimators.accumulate import _sums
+from mislab.estimators.validate import check_sample_arrays
+
+
+def synthetic_chunk(problems: int, iterations: int, techniques: int, dtype: torch.dtype, seed: int = 0):
+    """Random positive pdfs and integrand values with the package's shapes (M = N, counts all 1)."""
+    generator = torch.Generator().manual_seed(seed)
+    pdf = 0.1 + torch.rand(problems, iterations, techniques, techniques, generator=generator, dtype=dtype)
+    f = torch.rand(problems, iterations, techniques, generator=generator, dtype=dtype)
+    return f, pdf
+
+
+def best_time(function, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def run(args: argparse.Namespace) -> list[dict]:
+    rows = []
+    problems = 2**args.batch_log2
+    for dtype_name in args.dtypes:
+        dtype = getattr(torch, dtype_name)
+        itemsize = torch.finfo(dtype).bits // 8
+        for techniques in args.techniques:
+            counts = (1,) * techniques
+            pdf_bytes_per_problem = args.iterations * techniques * techniques * itemsize
+            chunk = min(problems, max(1, int(args.chunk_mb * 2**20 // pdf_bytes_per_problem)))
+            chunk = 2 ** (chunk.bit_length() - 1)  # a power of two dividing the batch
+            chunks = problems // chunk
+            f, pdf = synthetic_chunk(chunk, args.iterations, techniques, dtype)
+
+            def over_batch(function):
+                def whole():
+                    for _ in range(chunks):
+                        function()
+                return whole
+
+            f_channels = f.unsqueeze(-1)
+
+            def accumulate_only():
+                matrix, contributions, _, _ = _sums(f_channels, pdf, counts, with_vectors=False)
+                return matrix, contributions
+
+            matrix, contributions = accumulate_only()
+            matrix, contributions = matrix / args.iterations, contributions / args.iterations
+            methods = {
+                "balance": lambda: estimate("balance", f, pdf, counts, validate=False),
+                "direct": lambda: estimate("direct", f, pdf, counts, validate=False),
+                "direct:accumulate": accumulate_only,
+                "direct:solve": lambda: solve_alpha(matrix, contributions),
+                "progressive U=1": lambda: estimate("progressive", f, pdf, counts, update_step=1, validate=False),
+                "progressive U=4": lambda: estimate("progressive", f, pdf, counts, update_step=4, validate=False),
+                "validation": lambda: check_sample_arrays(f, pdf, counts, check_values=True),
+            }
+            timings = {}
+            for name, function in methods.items():
+                function()  # warm-up
+                timings[name] = best_time(over_batch(function), args.repeats)
+            for name, seconds in timings.items():
+                rows.append(
+                    dict(
+                        dtype=dtype_name,
+                        N=techniques,
+                        method=name,
+                        seconds=seconds,
+                        ns_per_problem=seconds / problems * 1e9,
+                        ratio_to_balance=seconds / timings["balance"],
+                        problems=problems,
+                        iterations=args.iterations,
+                        chunk=chunk,
+                    )
+                )
+            print_rows([r for r in rows if r["dtype"] == dtype_name and r["N"] == techniques], header=not rows[:-len(timings)])
+    return rows
+
+
+def print_rows(rows: list[dict], header: bool) -> None:
+    if header:
+        print(f"{'dtype':8} {'N':>3} {'method':18} {'seconds':>9} {'ns/problem':>11} {'x balance':>9}")
+    for row in rows:
+        print(
+            f"{row['dtype']:8} {row['N']:>3} {row['method']:18} {row['seconds']:9.4f} "
+            f"{row['ns_per_problem']:11.1f} {row['ratio_to_balance']:9.2f}"
+        )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--batch-log2", type=int, default=18, help="number of problems = 2^this (default 18)")
+    parser.add_argument("--iterations", type=int, default=16, help="K (default 16)")
+    parser.add_argument("--techniques", type=int, nargs="+", default=[2, 4, 8, 16], help="values of N")
+    parser.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
+    parser.add_argument("--repeats", type=int, default=3, help="best of this many runs (default 3)")
+    parser.add_argument("--chunk-mb", type=float, default=128.0, help="max MB of the pdf array per chunk")
+    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    parser.add_argument("--output", type=Path, default=Path("runs/bench/estimators.json"))
+    parser.add_argument("--quick", action="store_true", help="smoke run: 2^12 problems, N in {2, 4}, 1 repeat")
+    args = parser.parse_args()
+    if args.quick:
+        args.batch_log2, args.techniques, args.repeats = 12, [2, 4], 1
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}")
+    rows = run(args)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    n2 = [r for r in rows if r["N"] == 2 and r["method"] == "direct"]
+    for row in n2:
+        print(f"direct / balance at N=2 ({row['dtype']}): {row['ratio_to_balance']:.2f}x")
+    print(f"peak resident memory: {peak_mb:.0f} MB")
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    summary = dict(
+        torch=torch.__version__,
+        threads=torch.get_num_threads(),
+        machine=platform.machine(),
+        peak_resident_mb=peak_mb,
+        settings=dict(batch_log2=args.batch_log2, iterations=args.iterations, techniques=args.techniques,
+                      dtypes=args.dtypes, repeats=args.repeats, chunk_mb=args.chunk_mb),
+        direct_over_balance_at_n2={r["dtype"]: r["ratio_to_balance"] for r in n2},
+        rows=rows,
+    )
+    args.output.write_text(json.dumps(summary, indent=2))
+    print(f"wrote {args.output}")
+
+
+if __name__ == "__main__":
+    main()
