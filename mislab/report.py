@@ -62,6 +62,13 @@ def _percent(value: float | None) -> str:
     return "n/a" if value is None else f"{100 * value:+.1f}%"
 
 
+def metrics_ratio(numerator: float | None, denominator: float | None) -> float | None:
+    """numerator / denominator or None."""
+    if numerator is None or not denominator:
+        return None
+    return numerator / denominator
+
+
 def _copy(run_dir: Path, relative: str | None, target_dir: Path, name: str) -> str | None:
     """Copy ``run_dir/relative`` into ``target_dir``; returns its path relative to the report dir."""
     if not relative:
@@ -88,6 +95,16 @@ def _evidence(comparison: dict[str, Any], methods: dict[str, Any], reference_noi
         share = reference_noise / method["mse"]
         parts.append(f"reference noise is {100 * share:.1f}% of the method's MSE"
                      + (" (the ratio is capped by reference noise)" if share > 0.1 else ""))
+    for label, entry in ((comparison["baseline"], baseline), (comparison["method"], method)):
+        if entry.get("mse_worst_share") is not None:
+            parts.append(f"the worst 0.1% of pixels hold {100 * entry['mse_worst_share']:.1f}% of the squared error "
+                         f"of {label}")
+    if method.get("mse_mostly_zero") is not None and baseline.get("mse_mostly_zero") is not None:
+        parts.append(
+            f"in the {method.get('pixels_mostly_zero')} pixels where most samples of {method.get('region_source')} "
+            f"are zero (shadows) the ratio is {_times(metrics_ratio(baseline.get('mse_mostly_zero'), method.get('mse_mostly_zero')))}"
+            f", in the {method.get('pixels_mostly_nonzero')} mostly-non-zero pixels "
+            f"{_times(metrics_ratio(baseline.get('mse_mostly_nonzero'), method.get('mse_mostly_nonzero')))}")
     if method.get("bias") is not None and method.get("mse"):
         parts.append(f"squared bias is {100 * method['bias'] ** 2 / method['mse']:.2f}% of the method's MSE")
     for label, entry in ((comparison["baseline"], baseline), (comparison["method"], method)):
@@ -135,14 +152,17 @@ def _table1(runs: list[tuple[Path, dict[str, Any]]]) -> list[str]:
 
 
 def _method_table(data: dict[str, Any]) -> list[str]:
-    lines = ["| method | K per technique | samples per pixel | MSE | rel. MSE | bias (+-se) | time [s] | "
-             "non-finite pixels |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| method | K per technique | samples per pixel | MSE | rel. MSE | MSE share of worst 0.1% px | "
+             "MSE mostly-zero px | MSE mostly-non-zero px | bias (+-se) | time [s] | non-finite pixels |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, entry in data["methods"].items():
         if entry.get("skipped"):
-            lines.append(f"| {label} | {entry['samples_per_technique']} | - | skipped: {entry['skipped']} | | | | |")
+            lines.append(f"| {label} | {entry['samples_per_technique']} | - | skipped: {entry['skipped']} | | | | | | | |")
             continue
         lines.append(f"| {label} | {entry['samples_per_technique']} | {entry['total_samples_per_pixel']} | "
-                     f"{_fmt(entry.get('mse'))} | {_fmt(entry.get('rel_mse'))} | {_fmt(entry.get('bias'))} "
+                     f"{_fmt(entry.get('mse'))} | {_fmt(entry.get('rel_mse'))} | {_fmt(entry.get('mse_worst_share'))} | "
+                     f"{_fmt(entry.get('mse_mostly_zero'))} | {_fmt(entry.get('mse_mostly_nonzero'))} | "
+                     f"{_fmt(entry.get('bias'))} "
                      f"(+-{_fmt(entry.get('bias_stderr'))}) | {_fmt(entry.get('time_s'))} | "
                      f"{entry.get('nonfinite_pixels')} |")
     return lines

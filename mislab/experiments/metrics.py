@@ -13,6 +13,8 @@ import numpy as np
 
 #: Regulariser of the relative MSE denominator (the usual relMSE convention).
 RELATIVE_EPSILON = 1e-2
+#: ``mse_worst_share`` is the share of the squared error in this fraction of worst pixels (outliers).
+WORST_FRACTION = 1e-3
 
 
 def _as_pixels(image: Any, valid: Any | None) -> np.ndarray:
@@ -40,6 +42,7 @@ def image_metrics(estimate: Any, reference: Any, valid: Any | None = None,
     Returns a dict with
       mse            mean over pixels and channels of (estimate - reference)^2
       mse_stderr     standard error of ``mse`` over pixels (pixels are independent problems)
+      mse_worst_share  share of the total squared error in the worst 0.1% of pixels (fireflies)
       rel_mse        mean of (estimate - reference)^2 / (reference^2 + 1e-2)
       bias           mean signed error (estimate - reference), bias_stderr its standard error
       relative_bias  bias / mean(reference)
@@ -62,6 +65,10 @@ def image_metrics(estimate: Any, reference: Any, valid: Any | None = None,
     squared = error ** 2
     result["mse"] = _finite_or_none(squared.mean())
     per_pixel_squared = squared.mean(axis=1)
+    total_squared = per_pixel_squared.sum()
+    worst = max(1, int(math.ceil(WORST_FRACTION * len(per_pixel_squared))))
+    result["mse_worst_share"] = (_finite_or_none(np.sort(per_pixel_squared)[-worst:].sum() / total_squared)
+                                 if total_squared > 0 else None)
     result["mse_stderr"] = _finite_or_none(per_pixel_squared.std(ddof=1) / math.sqrt(len(per_pixel_squared))
                                            if len(per_pixel_squared) > 1 else float("nan"))
     result["rel_mse"] = _finite_or_none((squared / (ref ** 2 + RELATIVE_EPSILON)).mean())

@@ -111,7 +111,35 @@ def method_entries(experiment, main: dict, out: Path) -> dict[str, Any]:
                                                       rendered.zero_fraction, valid, names)
         entry["files"] = files
         entries[method.label] = entry
+    _region_errors(experiment, main, entries, valid)
     return entries
+
+
+def _region_errors(experiment, main: dict, entries: dict[str, Any], valid: np.ndarray) -> None:
+    """Per-method MSE in 'mostly zero' vs 'mostly non-zero' pixels (e.g. shadow vs lit).
+
+    The regions come from the zero-sample fraction map of the first method (config order) that has
+    weight maps, so every method is measured on the same pixels; stored as ``mse_mostly_zero`` /
+    ``mse_mostly_nonzero`` and ``region_source`` in each method entry.
+    """
+    config = experiment.config
+    source = next((m for m in config.methods
+                   if main[(m.label, config.samples_of(m))].zero_fraction is not None), None)
+    if source is None:
+        return
+    zero_fraction = main[(source.label, config.samples_of(source))].zero_fraction
+    regions = {"mostly_zero": valid & (zero_fraction > MOSTLY_ZERO_FRACTION),
+               "mostly_nonzero": valid & (zero_fraction < NONZERO_FRACTION)}
+    for method in config.methods:
+        rendered = main[(method.label, config.samples_of(method))]
+        if rendered.skipped:
+            continue
+        entry = entries[method.label]
+        entry["region_source"] = source.label
+        for name, mask in regions.items():
+            figures = experiment.metrics(rendered.image, mask) if mask.any() else {}
+            entry[f"mse_{name}"] = figures.get("mse")
+            entry[f"pixels_{name}"] = int(mask.sum())
 
 
 def comparisons(experiment, main: dict, methods: dict[str, Any]) -> list[dict[str, Any]]:
