@@ -19,6 +19,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import LogNorm, TwoSlopeNorm  # noqa: E402
 
@@ -46,6 +47,9 @@ def line_chart(path: Path, series: Sequence[dict], xlabel: str, ylabel: str, tit
     "not significant"), ``linestyle``, ``marker``, ``color``.
     """
     figure, axes = plt.subplots(figsize=(6.4, 4.4))
+    axes.set_prop_cycle(color=[plt.get_cmap("tab10")(i) for i in range(10)],
+                        linestyle=["-", "-", "-", "-", "-", "--", "--", "--", "--", "--"])
+    all_x: set[float] = set()
     for entry in series:
         x = np.asarray([np.nan if v is None else v for v in entry["x"]], dtype=float)
         y = np.asarray([np.nan if v is None else v for v in entry["y"]], dtype=float)
@@ -63,9 +67,16 @@ def line_chart(path: Path, series: Sequence[dict], xlabel: str, ylabel: str, tit
             hollow = np.asarray(hollow, dtype=bool)[keep]
             if hollow.any():
                 axes.plot(x[keep][hollow], y[keep][hollow], linestyle="none", marker=entry.get("marker", "o"),
-                          markerfacecolor="white", markeredgecolor=line.get_color(), markersize=5)
+                          color=line.get_color(), markerfacecolor="white", markeredgecolor=line.get_color(),
+                          markersize=5)
+        all_x.update(float(v) for v in x[keep])
     if logx:
         axes.set_xscale("log")
+        if all_x and len(all_x) <= 12 and all(v == int(v) for v in all_x):
+            # integer x (sample counts): plain tick labels at the data values
+            axes.set_xticks(sorted(all_x))
+            axes.set_xticklabels([str(int(v)) for v in sorted(all_x)])
+            axes.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     if logy:
         axes.set_yscale("log")
     axes.set_xlabel(xlabel)
