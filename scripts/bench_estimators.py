@@ -4,8 +4,10 @@ Default: 2^18 problems, K = 16 iterations, one sample per technique per iteratio
 N in {2, 4, 8, 16}, float32 and float64. The batch is processed in chunks so peak memory stays
 bounded (``--chunk-mb`` caps the pdf array of one chunk; intermediates are a few times that).
 Every chunk reuses the same synthetic data (the work per chunk is identical), so data generation is
-not timed. Times are the best of ``--repeats`` runs over the whole batch, wall clock, with
-``validate=False`` (value checks are timed separately as ``validation``).
+not timed. Times are the best of ``--repeats`` runs over the whole batch (methods measured
+round-robin), wall clock or process CPU time (``--clock``), with ``validate=False`` (the value checks
+are timed separately as ``validation``). ``direct:accumulate`` is Eq. 21-22 alone and
+``direct:solve`` the solve alone (on the accumulated systems).
 
     .venv/bin/python scripts/bench_estimators.py            # full run (a few minutes on 2 cores)
     .venv/bin/python scripts/bench_estimators.py --quick    # smoke run (seconds)
@@ -37,13 +39,12 @@ def synthetic_chunk(problems: int, iterations: int, techniques: int, dtype: torc
     return f, pdf
 
 
-def best_time(function, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return min(times)
+def timed(function, clock: str) -> float:
+    """Seconds for one call: wall clock, or CPU time of this process (summed over its threads)."""
+    now = time.perf_counter if clock == "wall" else time.process_time
+    start = now()
+    function()
+    return now() - start
 
 
 def run(args: argparse.Namespace) -> list[dict]:
@@ -83,10 +84,13 @@ def run(args: argparse.Namespace) -> list[dict]:
                 "progressive U=4": lambda: estimate("progressive", f, pdf, counts, update_step=4, validate=False),
                 "validation": lambda: check_sample_arrays(f, pdf, counts, check_values=True),
             }
-            timings = {}
-            for name, function in methods.items():
+            for function in methods.values():
                 function()  # warm-up
-                timings[name] = best_time(over_batch(function), args.repeats)
+            # round-robin over the methods so that load from other processes hits all of them alike
+            timings = {name: float("inf") for name in methods}
+            for _ in range(args.repeats):
+                for name, function in methods.items():
+                    timings[name] = min(timings[name], timed(over_batch(function), args.clock))
             for name, seconds in timings.items():
                 rows.append(
                     dict(
@@ -124,6 +128,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="best of this many runs (default 3)")
     parser.add_argument("--chunk-mb", type=float, default=128.0, help="max MB of the pdf array per chunk")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    parser.add_argument("--clock", choices=["wall", "cpu"], default="wall",
+                        help="wall clock, or process CPU time (steadier on a shared machine with --threads 1)")
     parser.add_argument("--output", type=Path, default=Path("runs/bench/estimators.json"))
     parser.add_argument("--quick", action="store_true", help="smoke run: 2^12 problems, N in {2, 4}, 1 repeat")
     args = parser.parse_args()
@@ -131,7 +137,8 @@ def main() -> None:
         args.batch_log2, args.techniques, args.repeats = 12, [2, 4], 1
     if args.threads:
         torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.clock} clock, "
+          f"2^{args.batch_log2} problems, K = {args.iterations}, M = N")
     rows = run(args)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     n2 = [r for r in rows if r["N"] == 2 and r["method"] == "direct"]
@@ -145,7 +152,7 @@ def main() -> None:
         machine=platform.machine(),
         peak_resident_mb=peak_mb,
         settings=dict(batch_log2=args.batch_log2, iterations=args.iterations, techniques=args.techniques,
-                      dtypes=args.dtypes, repeats=args.repeats, chunk_mb=args.chunk_mb),
+                      dtypes=args.dtypes, repeats=args.repeats, chunk_mb=args.chunk_mb, clock=args.clock),
         direct_over_balance_at_n2={r["dtype"]: r["ratio_to_balance"] for r in n2},
         rows=rows,
     )

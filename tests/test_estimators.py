@@ -472,3 +472,23 @@ def test_validation_errors_name_the_argument():
         weights("direct", pdf, counts)
     # validate=False skips the value checks only
     assert torch.isnan(estimate("balance", f.clone().fill_(float("nan")), pdf, counts, validate=False)).all()
+
+
+def test_cholesky_fast_path_equals_ldl_loop():
+    from mislab.estimators import solve as solve_module
+
+    generator = torch.Generator().manual_seed(19)
+    factor = torch.rand(6, 12, 7, generator=generator, dtype=DTYPE)
+    matrix = factor.transpose(-1, -2) @ factor
+    matrix[1, :, 3] = matrix[1, :, 2]  # problem 1: duplicated technique 2/3 (singular)
+    matrix[1, 3, :] = matrix[1, 2, :]
+    matrix[2, 5, :] = 0  # problem 2: a technique with zero pdf everywhere
+    matrix[2, :, 5] = 0
+    contributions = torch.rand(6, 7, 2, generator=generator, dtype=DTYPE)
+    contributions[1, 3] = contributions[1, 2]
+    contributions[2, 5] = 0
+    fast = solve_module._cholesky_then_ldl(matrix, contributions, 1e-12)
+    loop = solve_module._ldl_solve(matrix, contributions, 1e-12)
+    torch.testing.assert_close(fast, loop, rtol=1e-9, atol=1e-9)
+    assert bool(torch.isfinite(fast).all())
+    torch.testing.assert_close(matrix[1] @ fast[1], contributions[1], rtol=1e-8, atol=1e-10)

@@ -91,7 +91,7 @@ def solve_alpha(
     matrix = matrix.expand(*batch_shape, size, size)
     columns = columns.expand(*batch_shape, *columns.shape[-2:])
     if method == "ldl":
-        alpha = _ldl_solve(matrix, columns, rcond)
+        alpha = _cholesky_then_ldl(matrix, columns, rcond) if size >= _CHOLESKY_MIN_SIZE else _ldl_solve(matrix, columns, rcond)
     else:
         alpha = _PseudoInverseSolve.apply(matrix, columns, rcond)
     return alpha.squeeze(-1) if vector else alpha
@@ -101,8 +101,8 @@ def _ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
     """Pivot-dropping ``L D L^T`` solve; ``matrix [*, N, N]`` symmetric PSD, ``columns [*, N, C]``.
 
     Right-looking elimination on a shrinking Schur complement (``~N^3/3`` multiply-adds per
-    problem, a loop over the N columns vectorized over the batch), then two batched triangular
-    solves ``L y = b``, ``z = D^+ y``, ``L^T alpha = z``. Dropped pivots have ``1/d := 0``
+    problem, a loop over the N columns vectorized over the batch), then the substitutions
+    ``L y = b``, ``z = D^+ y``, ``L^T alpha = z`` (unrolled for small N, LAPACK triangular solves above). Dropped pivots have ``1/d := 0``
     and a zero column of L, so ``alpha_j = 0`` for them.
     """
     size = matrix.shape[-1]
@@ -121,6 +121,8 @@ def _ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
         if j + 1 < size:
             schur = schur[..., 1:, 1:] - multipliers[..., :, None] * below[..., None, :]
     pivot_inverse = torch.stack(pivot_inverses, dim=-1)  # [*, N]
+    if size <= _SUBSTITUTION_LOOP_MAX:
+        return _substitute_small(lower_columns, pivot_inverse, columns)
     lower = torch.stack(
         [torch.nn.functional.pad(column, (j + 1, 0)) for j, column in enumerate(lower_columns)], dim=-1
     ) + torch.eye(size, dtype=matrix.dtype, device=matrix.device)
@@ -128,6 +130,49 @@ def _ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
     return torch.linalg.solve_triangular(
         lower.transpose(-1, -2), forward * pivot_inverse[..., None], upper=True, unitriangular=True
     )
+
+
+_SUBSTITUTION_LOOP_MAX = 8  # up to this N the substitutions are unrolled vector ops (LAPACK's
+# per-matrix overhead dominates tiny triangular solves: ~7 ns vs ~120 ns per 2x2 problem, measured)
+
+
+def _substitute_small(lower_columns: list[Tensor], pivot_inverse: Tensor, columns: Tensor) -> Tensor:
+    """``L y = b``, ``z = D^+ y``, ``L^T alpha = z`` with L given by its columns below the diagonal."""
+    size = columns.shape[-2]
+    rows = list(columns.unbind(-2))  # each [*, C]
+    for j in range(size):
+        for k in range(j + 1, size):
+            rows[k] = rows[k] - lower_columns[j][..., k - j - 1, None] * rows[j]
+    scaled = [rows[j] * pivot_inverse[..., j, None] for j in range(size)]
+    alpha_rows: list[Tensor] = list(scaled)
+    for j in reversed(range(size)):
+        value = scaled[j]
+        for k in range(j + 1, size):
+            value = value - lower_columns[j][..., k - j - 1, None] * alpha_rows[k]
+        alpha_rows[j] = value
+    return torch.stack(alpha_rows, dim=-2)
+
+
+_CHOLESKY_MIN_SIZE = 6  # from this N on, LAPACK Cholesky first (faster than the column loop)
+
+
+def _cholesky_then_ldl(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
+    """Same result as :func:`_ldl_solve`, faster for larger N: batched Cholesky ``A = R R^T``; where no
+    pivot would be dropped (``R_jj^2 > rcond * A_jj`` for all j, i.e. the LDL pivots ``d_j = R_jj^2``
+    pass the test) the Cholesky solution is used -- mathematically identical to the LDL one -- and
+    only the remaining problems go through the pivot-dropping loop."""
+    factor, info = torch.linalg.cholesky_ex(matrix)
+    pivots = factor.diagonal(dim1=-2, dim2=-1) ** 2
+    good = (info == 0) & (pivots > rcond * matrix.diagonal(dim1=-2, dim2=-1)).all(-1)
+    good = good & torch.isfinite(pivots).all(-1)
+    safe_factor = torch.where(good[..., None, None], factor, torch.eye(matrix.shape[-1], dtype=matrix.dtype, device=matrix.device))
+    alpha = torch.cholesky_solve(columns, safe_factor)
+    alpha = torch.where(good[..., None, None], alpha, torch.zeros_like(alpha))
+    if bool(good.all()):
+        return alpha
+    bad = ~good
+    fallback = _ldl_solve(matrix[bad], columns[bad], rcond)
+    return alpha.index_put((bad,), fallback) if alpha.requires_grad or fallback.requires_grad else alpha.index_put_((bad,), fallback)
 
 
 def _pseudo_inverse(matrix: Tensor, rcond: float) -> Tensor:
