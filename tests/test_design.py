@@ -86,7 +86,7 @@ def test_objective_gradient_matches_finite_differences():
 def test_tiny_design_run_lowers_objective(tmp_path):
     from mislab.design.run import run_config
 
-    raw = {"design": "oned", "seed": 2, "show_progress": False,
+    raw = {"design": "oned", "seed": 2, "show_progress": False, "threads": 1,
            "integrands": {"type": "bumps", "centres": [0.25, 0.7], "widths": [0.05, 0.07],
                           "heights": [[1.0, 0.3], [0.0, 0.3]], "offset": 0.05},
            "fixed": [{"type": "uniform"}, {"type": "truncated_normal", "loc": 0.3, "scale": 0.08}],
@@ -128,3 +128,23 @@ def test_learned_mixture_normalised_and_sampler_follows_pdf():
     keep = expected > 5
     statistic = float((((observed - expected) ** 2 / expected)[keep]).sum())
     assert stats.chi2.sf(statistic, int(keep.sum()) - 1) > 1e-4
+
+
+def test_objectives_float32_and_degenerate_inputs():
+    integrand, fixed, learned = _problem()
+    counts = [1, 1, 1]
+    f, pdf, q = _mc_terms(integrand, fixed, learned, 4096, 11, counts)
+    pdf = pdf.detach()
+    for objective in (optimal_variance, balance_variance, power_variance):
+        double = objective(f, pdf, q, counts)
+        single = objective(f.float(), pdf.float(), q.float(), counts)
+        assert single.dtype == torch.float32
+        assert torch.allclose(single.double(), double, rtol=2e-3)
+    # f = 0 everywhere: every variance is exactly 0
+    for objective in (optimal_variance, balance_variance, power_variance):
+        assert float(objective(torch.zeros_like(f), pdf, q, counts).abs().max()) == 0.0
+    # a technique whose pdf is 0 everywhere: finite, and the optimal variance equals that of the others
+    dead = torch.cat([pdf[..., :2], torch.zeros_like(pdf[..., :1])], -1)
+    value = optimal_variance(f, dead, q, counts)
+    assert bool(torch.isfinite(value).all())
+    assert torch.allclose(value, optimal_variance(f, pdf[..., :2], q, counts[:2]), rtol=1e-9)

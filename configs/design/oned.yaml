@@ -6,6 +6,7 @@
 design: oned
 name: oned-occlusion
 seed: 1
+threads: 1   # intra-op torch threads; 1 was 3-4x faster than 2 on the shared 2-core machine
 integrands:
   type: bumps
   centres: [0.25, 0.7]
@@ -22,4 +23,4 @@ fixed:
 learned: {loc: [0.4, 0.6], scale: [0.3, 0.3]}
 counts: [1, 1, 1]
 objectives: [optimal, balance, power]
-training: {samples: 8192, steps: 300, learning_rate: 0.05}
+training: {samples: 4096, steps: 200, learning_rate: 0.05}

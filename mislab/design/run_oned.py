@@ -101,6 +101,7 @@ class OneDDesignConfig(_Strict):
     objectives: list[Literal["optimal", "balance", "power"]] = Field(default_factory=lambda: ["optimal"], min_length=1)
     training: TrainingConfig = TrainingConfig()
     show_progress: bool = True
+    threads: int | None = Field(None, ge=1)
 
     @model_validator(mode="after")
     def _check(self):
@@ -147,6 +148,8 @@ def run_oned(config: OneDDesignConfig, out: Path) -> dict:
     from mislab.techniques.oned import Uniform, make_technique
 
     out.mkdir(parents=True, exist_ok=True)
+    if config.threads is not None:   # intra-op torch threads of this process
+        torch.set_num_threads(config.threads)
     dtype = torch.float64
     generator = torch.Generator().manual_seed(config.seed)
     integ = config.integrands
@@ -233,7 +236,7 @@ def _plot_oned(integrands: BumpIntegrands, fixed: list, trained: dict, config: O
     for row in f[:: max(1, integrands.count // 6)]:
         axis.plot(x, row / row.max(), color="0.75", lw=0.8)
     for i, technique in enumerate(fixed):
-        axis.plot(x, technique.pdf(x), "--", label=f"fixed {i}")
+        axis.plot(x, technique.pdf(x), "--", label=f"fixed {i}: {config.fixed[i].get('type')}")
     for name, entry in trained.items():
         t = entry["technique"]
         from mislab.techniques.oned import Mixture, TruncatedNormal
