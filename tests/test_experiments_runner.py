@@ -152,3 +152,32 @@ def test_invalid_config_fails_before_any_work(fake_backend, tmp_path):
     with pytest.raises(ConfigError, match=r"methods\.2\.weighting\.update_step"):
         run_config(raw, tmp_path / "bad")
     assert fake_backend == [] and not (tmp_path / "bad").exists()
+
+
+def test_per_light_problems_are_summed(fake_backend, monkeypatch, tmp_path):
+    """Veach-style runs: problems [P, L] (here L = 2 copies of the 1-D problem with half the
+    amplitude each) are estimated separately and summed; weight maps sum over lights."""
+    def per_light_sample(scene, points, techniques, counts, iterations, generator, per_light):
+        assert per_light and len(techniques) == 2 and all(len(group) == 2 for group in techniques)
+        blocks = [_fake_sample(scene, points, group, counts, iterations, generator, False) for group in techniques]
+        return torch.stack([b[0] for b in blocks], dim=1) / 2, torch.stack([b[1] for b in blocks], dim=1)
+
+    monkeypatch.setattr(backend, "sample", per_light_sample)
+    monkeypatch.setattr(backend, "make_techniques",
+                        lambda specs, s, g, per_light=False, dtype=None: [list(specs), list(specs)])
+    import mislab.experiments.runner as runner
+    monkeypatch.setattr(runner.backend, "build_scene",
+                        lambda config, workers=2: SimpleNamespace(lights=SimpleNamespace(count=2)))
+    raw = _config()
+    raw["methods"] = raw["methods"][:3]
+    raw["comparisons"] = raw["comparisons"][:1]
+    raw.update(per_light=True, budget={"samples_per_technique": 8, "equal_time": False})
+    data = json.loads(Path(run_config(raw, tmp_path / "veach")).read_text())
+    direct = data["methods"]["direct"]
+    assert direct["total_samples_per_pixel"] == 8 * 2 * 2 and direct["nonfinite_pixels"] == 0
+    balance = data["methods"]["balance"]     # unbiased: the summed per-light estimates match the reference
+    assert abs(balance["bias"]) < 5 * balance["bias_stderr"]
+    maps = np.load(tmp_path / "veach" / direct["files"]["weights_npz"])["maps"]
+    assert maps.shape == (HEIGHT, WIDTH, 2)
+    stats = data["methods"]["balance"]["weight_stats"]["techniques"]
+    assert sum(entry["mean"] for entry in stats.values()) == pytest.approx(1.0)

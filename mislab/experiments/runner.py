@@ -204,7 +204,7 @@ class Experiment:
                    for (m, _), b in zip(members, batch_iterations) if samples % b}
         active = [m for m, _ in members if m.label not in skipped]
         estimates = {m.label: torch.zeros(total_points, 3, dtype=torch.float64) for m in active}
-        maps = {m.label: torch.zeros(total_points, len(techniques), dtype=torch.float64) for m in active}
+        maps = {m.label: torch.zeros(total_points, len(first.techniques), dtype=torch.float64) for m in active}
         maps_valid = {m.label: torch.zeros(total_points, dtype=torch.bool) for m in active}
         zero_fraction = torch.zeros(total_points, dtype=torch.float64)
         sampling_time = np.zeros(2)                       # (wall, cpu) seconds
