@@ -97,9 +97,11 @@ class _SceneDesign(_Strict):
 
 
 class LearnedSelectionConfig(_Strict):
-    """init: start the learned table at Uniform or at Trained (never at NoMax)."""
+    """init: start the learned table at Uniform or at Trained (never at NoMax); third_technique:
+    keep NoMax in the fixed set too (Trained + NoMax + learned, past the paper)."""
 
     init: Literal["uniform", "trained"] = "uniform"
+    third_technique: bool = False
 
 
 class LightSelectionDesignConfig(_SceneDesign):
@@ -351,15 +353,16 @@ def _light_selection(config: LightSelectionDesignConfig, scene, train_points, te
         hits = intersect_lights(train_points.position, directions, sampler._lights_for(train_points))
         per_light = sampler.pdf(train_points, directions, hits)                                  # [P, S, L]
         can_sample = sampler.can_sample(train_points)                                            # [P, L]
-        trained_pdf = trained.pdf(train_points, directions)                                      # [P, S]
+        fixed = [trained, nomax] if config.learned.third_technique else [trained]
+        fixed_pdf = torch.stack([t.pdf(train_points, directions) for t in fixed], -1)           # [P, S, F]
     cells = learned_selection.cell_index(train_points.position)
-    counts = [1, 1]
+    counts = [1] * (len(fixed) + 1)
     pixels = train_points.count
 
     def objective() -> Tensor:
         probabilities = effective_selection(learned_selection.table.to(dtype)[cells], can_sample)  # [P, L]
         learned_pdf = (per_light * probabilities[:, None, :]).sum(-1)                             # [P, S]
-        pdf = torch.stack([trained_pdf, learned_pdf], -1)
+        pdf = torch.cat([fixed_pdf, learned_pdf.unsqueeze(-1)], -1)
         return variance_objective(config.training.objective, f_train, pdf, q_train, counts).sum() / pixels
 
     history, train_seconds = _train(config, objective, learned_selection.parameters(), out, "light selection")
@@ -408,19 +411,33 @@ def _light_selection(config: LightSelectionDesignConfig, scene, train_points, te
     _plot_selection_factors(trained_p[used], learned_p[used], occlusion[used], out / "learned_factors.png",
                             config.name)
 
-    methods = {
-        "Direct Train+Uni": ([trained, uniform], [1, 1]),
-        "Direct Train+NoMax": ([trained, nomax], [1, 1]),
-        "Direct Train+Learned": ([trained, learned], [1, 1]),
-        "power Train+Uni": ([trained, uniform], [1, 1]),
-    }
+    if config.learned.third_technique:   # equal samples: 3 per iteration for every method
+        learned_label = "Direct Train+NoMax+Learned"
+        methods = {
+            "Direct Train+Uni": ([trained, uniform], [2, 1]),
+            "Direct Train+NoMax": ([trained, nomax], [2, 1]),
+            "Direct Train+NoMax+Uni": ([trained, nomax, uniform], [1, 1, 1]),
+            learned_label: ([trained, nomax, learned], [1, 1, 1]),
+            "power Train+Uni": ([trained, uniform], [2, 1]),
+        }
+    else:
+        learned_label = "Direct Train+Learned"
+        methods = {
+            "Direct Train+Uni": ([trained, uniform], [1, 1]),
+            "Direct Train+NoMax": ([trained, nomax], [1, 1]),
+            learned_label: ([trained, learned], [1, 1]),
+            "power Train+Uni": ([trained, uniform], [1, 1]),
+        }
     results, noise = _evaluate(config, scene, test_points, methods, [trained, uniform, nomax], generator)
     comparisons = [
-        _comparison("learned-vs-nomax", "Direct Train+Learned", "Direct Train+NoMax", results, None),
-        _comparison("learned-vs-uniform", "Direct Train+Learned", "Direct Train+Uni", results, None),
+        _comparison("learned-vs-nomax", learned_label, "Direct Train+NoMax", results, None),
+        _comparison("learned-vs-uniform", learned_label, "Direct Train+Uni", results, None),
         _comparison("nomax-vs-uniform", "Direct Train+NoMax", "Direct Train+Uni", results, 3.7),
-        _comparison("learned-vs-power", "Direct Train+Learned", "power Train+Uni", results, None),
+        _comparison("learned-vs-power", learned_label, "power Train+Uni", results, None),
     ]
+    if config.learned.third_technique:
+        comparisons.append(_comparison("learned-vs-nomax-uniform", learned_label, "Direct Train+NoMax+Uni",
+                                       results, None))
     metrics = {"methods": results, "comparisons": comparisons, "reference_noise_mse": noise,
                "training": {"objective": config.training.objective, "first": history[0], "last": history[-1],
                             "steps": config.training.steps, "time_s": train_seconds,
@@ -444,6 +461,9 @@ def _light_selection(config: LightSelectionDesignConfig, scene, train_points, te
         f"{stats['tv_distance_learned_to_nomax']:.3f}, to Trained {stats['tv_distance_learned_to_trained']:.3f}, "
         f"to Uniform {stats['tv_distance_learned_to_uniform']:.3f} (NoMax to Trained: "
         f"{stats['tv_distance_nomax_to_trained']:.3f})."]
+    if config.learned.third_technique:
+        summary += ["", "Third technique: the learned table is trained next to Trained AND NoMax; two-technique "
+                        "baselines take 2 Trained + 1 other sample per iteration (3 per iteration everywhere)."]
     return metrics, summary
 
 
