@@ -26,7 +26,7 @@ from pathlib import Path
 
 import torch
 
-from mislab.estimators import estimate, solve_alpha
+from mislab.estimators import estimate, set_fused_accumulation, solve_alpha
 from mislab.estimators.accumulate import _sums
 from mislab.estimators.validate import check_sample_arrays
 
@@ -75,6 +75,26 @@ def run(args: argparse.Namespace) -> list[dict]:
 
             matrix, contributions = accumulate_only()
             matrix, contributions = matrix / args.iterations, contributions / args.iterations
+            compiled = {}
+            if args.compile and techniques in args.compile:
+                # opt-in: Eq. 21-22 fused by torch.compile (inductor; compile time is not timed)
+                start = time.perf_counter()
+                set_fused_accumulation(True)
+                fused_value = estimate("direct", f, pdf, counts, validate=False)
+                set_fused_accumulation(False)
+                eager_value = estimate("direct", f, pdf, counts, validate=False)
+                difference = float(((fused_value - eager_value).abs() / eager_value.abs().clamp(min=1e-30)).max())
+                print(f"  (torch.compile of the accumulation took {time.perf_counter() - start:.0f} s; "
+                      f"max relative difference fused vs eager direct estimate: {difference:.1e})")
+
+                def fused_direct():
+                    set_fused_accumulation(True)
+                    try:
+                        return estimate("direct", f, pdf, counts, validate=False)
+                    finally:
+                        set_fused_accumulation(False)
+
+                compiled["direct (fused accumulation)"] = fused_direct
             methods = {
                 "balance": lambda: estimate("balance", f, pdf, counts, validate=False),
                 "direct": lambda: estimate("direct", f, pdf, counts, validate=False),
@@ -83,6 +103,7 @@ def run(args: argparse.Namespace) -> list[dict]:
                 "progressive U=1": lambda: estimate("progressive", f, pdf, counts, update_step=1, validate=False),
                 "progressive U=4": lambda: estimate("progressive", f, pdf, counts, update_step=4, validate=False),
                 "validation": lambda: check_sample_arrays(f, pdf, counts, check_values=True),
+                **compiled,
             }
             for function in methods.values():
                 function()  # warm-up
@@ -111,10 +132,10 @@ def run(args: argparse.Namespace) -> list[dict]:
 
 def print_rows(rows: list[dict], header: bool) -> None:
     if header:
-        print(f"{'dtype':8} {'N':>3} {'method':18} {'seconds':>9} {'ns/problem':>11} {'x balance':>9}")
+        print(f"{'dtype':8} {'N':>3} {'method':34} {'seconds':>9} {'ns/problem':>11} {'x balance':>9}")
     for row in rows:
         print(
-            f"{row['dtype']:8} {row['N']:>3} {row['method']:18} {row['seconds']:9.4f} "
+            f"{row['dtype']:8} {row['N']:>3} {row['method']:34} {row['seconds']:9.4f} "
             f"{row['ns_per_problem']:11.1f} {row['ratio_to_balance']:9.2f}"
         )
 
@@ -130,6 +151,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     parser.add_argument("--clock", choices=["wall", "cpu"], default="wall",
                         help="wall clock, or process CPU time (steadier on a shared machine with --threads 1)")
+    parser.add_argument("--compile", type=int, nargs="*", default=[], metavar="N",
+                        help="also time a torch.compile-fused accumulation for these N (opt-in experiment)")
     parser.add_argument("--output", type=Path, default=Path("runs/bench/estimators.json"))
     parser.add_argument("--quick", action="store_true", help="smoke run: 2^12 problems, N in {2, 4}, 1 repeat")
     args = parser.parse_args()

@@ -96,6 +96,12 @@ def test_weights_sum_to_one_and_match_estimates():
         assert w.shape == pdf.shape
         torch.testing.assert_close(w.sum(-1), torch.ones_like(w[..., 0]), rtol=0, atol=1e-14)
         assert float(w.min()) >= 0
+    torch.testing.assert_close(weights("cutoff", pdf, counts, alpha=0.3), weights("cutoff", pdf, counts, cutoff=0.3))
+    # "optimal" without alpha uses the Direct alpha of the same samples ("direct" is an alias)
+    from mislab.estimators import direct_estimate
+
+    _, direct_alpha = direct_estimate(f[..., None], pdf, counts, return_alpha=True)
+    torch.testing.assert_close(weights("direct", pdf, counts, f=f), weights("optimal", pdf, counts, f=f, alpha=direct_alpha[..., 0]))
     technique = weights("technique", pdf, counts, index=0)
     assert bool((technique[..., 0] == 1).all()) and bool((technique[..., 1] == 0).all())
     shares = average_weights("balance", pdf, counts)
@@ -419,6 +425,16 @@ def test_streaming_progressive_equals_batch_progressive(update_step):
     torch.testing.assert_close(accumulator.estimate(), batch, rtol=1e-10, atol=1e-12)
     per_iteration = progressive_estimates(f[..., None], pdf, counts, update_step=update_step).squeeze(-1)
     torch.testing.assert_close(torch.cat(chunks, -1), per_iteration, rtol=1e-10, atol=1e-12)
+    # pixel chunks x iteration chunks, in any interleaving, into a preallocated state
+    tiled = ProgressiveMISAccumulator(counts, update_step=update_step, batch_shape=(5,), dtype=DTYPE)
+    for start, stop in ((0, 2), (2, 7), (7, 11)):
+        for pixels in (slice(3, 5), slice(0, 3)):
+            tiled.update(f[pixels, start:stop], pdf[pixels, start:stop], batch_index=pixels)
+    torch.testing.assert_close(tiled.estimate(), batch, rtol=1e-10, atol=1e-12)
+    assert tiled.iterations == 11
+    with pytest.raises(ValueError, match="batch_index"):
+        tiled.update(f[:2, :1], pdf[:2, :1], batch_index=slice(0, 2))
+        tiled.update(f[1:3, :1], pdf[1:3, :1], batch_index=slice(1, 3))
 
 
 def test_contribution_shares():
@@ -469,7 +485,7 @@ def test_validation_errors_name_the_argument():
     with pytest.raises(ValueError, match="f: method 'optimal' needs"):
         weights("optimal", pdf, counts)
     with pytest.raises(ValueError, match="method"):
-        weights("direct", pdf, counts)
+        weights("progressive", pdf, counts)
     # validate=False skips the value checks only
     assert torch.isnan(estimate("balance", f.clone().fill_(float("nan")), pdf, counts, validate=False)).all()
 

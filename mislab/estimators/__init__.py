@@ -67,11 +67,17 @@ Other entry points
   ``solve_alpha(A, b, ...)``.
 * Streaming: ``OptimalMISAccumulator`` (Direct; state A, b per problem; pixel chunks via
   ``batch_index``), ``ProgressiveMISAccumulator`` (Alg. 1 across iteration chunks, honours U).
+* ``set_fused_accumulation(True)``: opt-in ``torch.compile`` fusion of Eq. 21-22 (no-grad inputs only).
 * ``progressive_estimates`` / ``direct_running_estimates``: per-iteration / per-prefix values
   ``[*batch, K, C]`` for convergence plots.
 """
 
-from .accumulate import OptimalMISAccumulator, technique_matrix, technique_matrix_and_contributions
+from .accumulate import (
+    OptimalMISAccumulator,
+    set_fused_accumulation,
+    technique_matrix,
+    technique_matrix_and_contributions,
+)
 from .api import METHODS, WEIGHT_METHODS, average_weights, contribution_shares, estimate, weights
 from .fan import fan2006_estimate
 from .optimal import (
@@ -98,6 +104,7 @@ __all__ = [
     "fan2006_estimate",
     "optimal_weights",
     "progressive_estimates",
+    "set_fused_accumulation",
     "solve_alpha",
     "technique_matrix",
     "technique_matrix_and_contributions",

@@ -21,6 +21,7 @@ the current ``alpha [N, C]`` and the running sum of per-iteration estimates (Alg
 from __future__ import annotations
 
 from collections.abc import Sequence
+import warnings
 from typing import Any
 
 import torch
@@ -37,11 +38,49 @@ def scaled_pdfs(pdf: Tensor, counts: Sequence[int]) -> tuple[Tensor, Tensor]:
     return pdf * sample_density_reciprocal[..., None], sample_density_reciprocal
 
 
+_fused_accumulation: dict[str, Any] = {"enabled": False, "function": None}
+
+
+def set_fused_accumulation(enabled: bool = True) -> None:
+    """Opt in to a ``torch.compile``-fused Eq. 21-22 accumulation (Direct, accumulators, Fan).
+
+    Used only for inputs that do not require gradients. It needs a working inductor toolchain
+    (a C++ compiler) and compiles once per shape (seconds to a minute); if compiling fails, a
+    warning is issued and the eager path is used from then on. Measured by
+    ``scripts/bench_estimators.py --compile 2``: about 2.5x faster accumulation than eager at N = 2.
+    """
+    _fused_accumulation["enabled"] = bool(enabled)
+    if enabled and _fused_accumulation["function"] is None:
+        _fused_accumulation["function"] = torch.compile(_fusable_sums)
+
+
+def _fusable_sums(f: Tensor, pdf: Tensor, counts_vector: Tensor) -> tuple[Tensor, Tensor]:
+    """Eq. 21-22 written as broadcast-and-reduce, for torch.compile to fuse (eager it would materialize
+    ``[*, K, M, N, N]``; it is only ever run compiled)."""
+    pooled = pdf @ counts_vector
+    reciprocal = torch.where(pooled > 0, pooled.reciprocal(), 0.0)
+    scaled = pdf * reciprocal[..., None]
+    matrix = (scaled[..., :, None] * scaled[..., None, :]).sum((-4, -3))
+    contributions = (scaled[..., :, None] * (f * reciprocal[..., None])[..., None, :]).sum((-4, -3))
+    return matrix, contributions
+
+
 def _sums(
     f: Tensor, pdf: Tensor, counts: Sequence[int], *, with_vectors: bool = True
 ) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
     """Sums over all K iterations: ``(sum W W^T [*,N,N], sum f S W [*,N,C], sum W [*,N], sum f S [*,C])``
     (the last two None unless ``with_vectors``). ``f`` has a channel dim."""
+    if (
+        _fused_accumulation["enabled"]
+        and not with_vectors
+        and not (f.requires_grad or pdf.requires_grad)
+    ):
+        try:
+            matrix, contributions = _fused_accumulation["function"](f, pdf, counts_tensor(counts, pdf))
+            return matrix, contributions, None, None
+        except Exception as error:  # noqa: BLE001 - any compile/toolchain failure falls back to eager
+            warnings.warn(f"fused accumulation disabled (torch.compile failed: {error!r:.200})", RuntimeWarning)
+            _fused_accumulation["enabled"] = False
     scaled, sample_density_reciprocal = scaled_pdfs(pdf, counts)
     f_scaled = f * sample_density_reciprocal[..., None]  # f S, [*, K, M, C]
     # Eq. 21 as two batched matrix products over the K*M samples of each problem (no [.., M, N, N])

@@ -29,7 +29,7 @@ METHOD_OPTIONS: dict[str, tuple[str, ...]] = {
     "fan2006": ("skip", "batch_size", "regularization", "solver", "rcond"),
 }
 METHODS = tuple(METHOD_OPTIONS)
-WEIGHT_METHODS = ("balance", "power", "maximum", "cutoff", "technique", "optimal")
+WEIGHT_METHODS = ("balance", "power", "maximum", "cutoff", "technique", "optimal", "direct")
 
 
 def _check_method(method: Any, known: Sequence[str]) -> str:
@@ -211,10 +211,10 @@ def weights(
     """MIS weights ``w_i`` at every sample for every technique.
 
     Args:
-        method: ``"balance"``, ``"power"`` (``beta``), ``"maximum"``, ``"cutoff"`` (``alpha`` option is
-            the cutoff threshold, passed as ``cutoff=...`` here since ``alpha`` names the optimal
-            vector), ``"technique"`` (``index``), ``"optimal"`` (Eq. 13; needs ``f``; ``alpha`` given, or
-            estimated by the Direct estimator from the same samples when None).
+        method: ``"balance"``, ``"power"`` (``beta``), ``"maximum"``, ``"cutoff"`` (threshold as
+            ``cutoff=`` or ``alpha=``, default 0.1), ``"technique"`` (``index``), ``"optimal"`` (Eq. 13;
+            needs ``f``; ``alpha`` given, or -- when None -- estimated by the Direct estimator from
+            the same samples; ``"direct"`` is an alias).
         pdf: ``[*batch, K, M, N]``; counts: ``n_1..n_N``.
         f: ``[*batch, K, M]`` or ``[*batch, K, M, C]`` (only "optimal" uses it).
         alpha: ``[*batch, N]`` or ``[*batch, N, C]`` for "optimal".
@@ -226,6 +226,13 @@ def weights(
         weight is 0.
     """
     method = _check_method(method, WEIGHT_METHODS)
+    if method == "direct":
+        method = "optimal"
+    if method == "cutoff" and alpha is not None:  # weights("cutoff", pdf, counts, alpha=0.1) also works
+        if "cutoff" in options:
+            raise ValueError("alpha: give the cutoff threshold once (alpha= or cutoff=)")
+        options["cutoff"] = alpha
+        alpha = None
     validate = bool(options.pop("validate", True))
     allowed = {"balance": (), "power": ("beta",), "maximum": (), "cutoff": ("cutoff",), "technique": ("index",),
                "optimal": SOLVER_OPTIONS}[method]

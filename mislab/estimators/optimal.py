@@ -285,68 +285,119 @@ class ProgressiveMISAccumulator:
     """Streaming Progressive estimator (Alg. 1) over chunks of iterations, honouring the update step U.
 
     Keeps per problem ``<A>`` sums ``[*batch, N, N]``, ``<b>`` sums ``[*batch, N, C]``, the current
-    ``alpha [*batch, N, C]`` and the running sum of per-iteration estimates ``[*batch, C]``; the
-    global iteration index decides when alpha is re-solved, so any chunking gives the same result as
-    :func:`progressive_estimate` on all iterations at once (up to float rounding).
+    ``alpha [*batch, N, C]``, the running sum of per-iteration estimates ``[*batch, C]`` and the
+    iteration count ``[*batch]``. The global iteration index of each problem decides when alpha is
+    re-solved, so any chunking gives the same result as :func:`progressive_estimate` on all
+    iterations at once (up to float rounding).
 
-    ``update(f_chunk [*batch, k, M(, C)], pdf_chunk [*batch, k, M, N])``; ``estimate()`` ->
-    ``[*batch(, C)]``. All problems advance together (no pixel-chunk indexing: create one accumulator
-    per pixel chunk if needed).
+    ``update(f_chunk [*b, k, M(, C)], pdf_chunk [*b, k, M, N], batch_index=None)`` returns the chunk's
+    per-iteration estimates; ``estimate()`` -> ``[*batch(, C)]``. For pixel chunks give
+    ``batch_shape`` (and ``channels``) at construction and pass ``batch_index`` (indexing the
+    leading batch dims); all problems of one chunk must have done the same number of iterations.
     """
 
-    def __init__(self, counts: Sequence[int], *, update_step: int = 1, validate: bool = True, **solver_options: Any):
+    def __init__(
+        self,
+        counts: Sequence[int],
+        *,
+        update_step: int = 1,
+        batch_shape: Sequence[int] | None = None,
+        channels: int | None = None,
+        dtype: torch.dtype | None = None,
+        device: torch.device | str | None = None,
+        validate: bool = True,
+        **solver_options: Any,
+    ):
         if isinstance(update_step, bool) or not isinstance(update_step, int) or update_step < 1:
             raise ValueError(f"update_step: must be an int >= 1, got {update_step!r}")
         self.counts = check_counts(counts)
         self.update_step = update_step
         self.validate = validate
         self.solver_options = solver_options
-        self.iterations = 0
-        self.has_channels: bool | None = None
+        self.has_channels = channels is not None
         self.matrix_sum: Tensor | None = None
         self.contribution_sum: Tensor | None = None
         self.alpha: Tensor | None = None
         self.estimate_sum: Tensor | None = None
+        self.iteration_count: Tensor | None = None
+        if batch_shape is not None:
+            self._allocate(tuple(batch_shape), channels or 1, dtype or torch.get_default_dtype(), device)
 
-    def update(self, f: Tensor, pdf: Tensor) -> Tensor:
-        """Process a chunk of k iterations; returns that chunk's per-iteration estimates ``[*batch, k(, C)]``."""
+    def _allocate(self, batch: tuple[int, ...], channels: int, dtype: torch.dtype, device: Any) -> None:
+        size = len(self.counts)
+        self.matrix_sum = torch.zeros(*batch, size, size, dtype=dtype, device=device)
+        self.contribution_sum = torch.zeros(*batch, size, channels, dtype=dtype, device=device)
+        self.alpha = torch.zeros(*batch, size, channels, dtype=dtype, device=device)
+        self.estimate_sum = torch.zeros(*batch, channels, dtype=dtype, device=device)
+        self.iteration_count = torch.zeros(batch, dtype=torch.long, device=device)
+
+    @property
+    def iterations(self) -> int:
+        """Iterations done (all problems must agree; raises otherwise)."""
+        if self.iteration_count is None:
+            return 0
+        low, high = int(self.iteration_count.min()), int(self.iteration_count.max())
+        if low != high:
+            raise ValueError(f"accumulator: problems have done different numbers of iterations ({low}..{high})")
+        return low
+
+    def update(self, f: Tensor, pdf: Tensor, batch_index: Any = None) -> Tensor:
+        """Process a chunk of k iterations; returns that chunk's per-iteration estimates ``[*b, k(, C)]``."""
         f_channels, has_channels, _ = check_sample_arrays(f, pdf, self.counts, check_values=self.validate)
-        batch = pdf.shape[:-3]
-        size, channels = pdf.shape[-1], f_channels.shape[-1]
         if self.matrix_sum is None:
             self.has_channels = has_channels
-            self.matrix_sum = pdf.new_zeros(*batch, size, size)
-            self.contribution_sum = pdf.new_zeros(*batch, size, channels)
-            self.alpha = pdf.new_zeros(*batch, size, channels)
-            self.estimate_sum = pdf.new_zeros(*batch, channels)
-        elif has_channels != self.has_channels or tuple(self.matrix_sum.shape[:-2]) != tuple(batch):
+            self._allocate(tuple(pdf.shape[:-3]), f_channels.shape[-1], pdf.dtype, pdf.device)
+        elif has_channels != self.has_channels:
+            raise ValueError("f: channel dimension differs from the accumulator's state")
+
+        def part(state: Tensor) -> Tensor:
+            return state if batch_index is None else state[batch_index]
+
+        counts_done = part(self.iteration_count)  # type: ignore[arg-type]
+        if tuple(counts_done.shape) != tuple(pdf.shape[:-3]):
             raise ValueError(
-                f"f, pdf: chunk batch shape {tuple(batch)} / channels differ from the accumulator's state"
+                f"pdf: chunk batch shape {tuple(pdf.shape[:-3])} does not match the state's "
+                f"{tuple(counts_done.shape)} (selected by batch_index)"
             )
+        start = int(counts_done.min()) if counts_done.numel() else 0
+        if counts_done.numel() and int(counts_done.max()) != start:
+            raise ValueError("batch_index: the selected problems have done different numbers of iterations")
         matrix_k, contributions_k, scaled_sum_k, balance_k = per_iteration_sums(f_channels, pdf, self.counts)
-        estimates, self.matrix_sum, self.contribution_sum, _, _, self.alpha = _progressive_chunk(
+        estimates, matrix_sum, contribution_sum, _, _, alpha = _progressive_chunk(
             matrix_k,
             contributions_k,
             scaled_sum_k,
             balance_k,
-            start=self.iterations,
+            start=start,
             update_step=self.update_step,
-            matrix_before=self.matrix_sum,
-            contributions_before=self.contribution_sum,  # type: ignore[arg-type]
-            matrix_count_before=float(self.iterations),
-            contribution_count_before=float(self.iterations),
-            alpha_before=self.alpha,  # type: ignore[arg-type]
+            matrix_before=part(self.matrix_sum),
+            contributions_before=part(self.contribution_sum),  # type: ignore[arg-type]
+            matrix_count_before=float(start),
+            contribution_count_before=float(start),
+            alpha_before=part(self.alpha),  # type: ignore[arg-type]
             solver_options=self.solver_options,
         )
-        self.iterations += pdf.shape[-3]
-        self.estimate_sum = self.estimate_sum + estimates.sum(-2)  # type: ignore[operator]
+        estimate_sum = part(self.estimate_sum) + estimates.sum(-2)  # type: ignore[arg-type]
+        if batch_index is None:
+            self.matrix_sum, self.contribution_sum, self.alpha = matrix_sum, contribution_sum, alpha
+            self.estimate_sum = estimate_sum
+            self.iteration_count = self.iteration_count + pdf.shape[-3]  # type: ignore[operator]
+        else:
+            for name, value in (("matrix_sum", matrix_sum), ("contribution_sum", contribution_sum),
+                                ("alpha", alpha), ("estimate_sum", estimate_sum)):
+                state = getattr(self, name)
+                if state.requires_grad or value.requires_grad:
+                    state = state.clone()
+                state[batch_index] = value
+                setattr(self, name, state)
+            self.iteration_count[batch_index] = start + pdf.shape[-3]  # type: ignore[index]
         return estimates if has_channels else estimates.squeeze(-1)
 
     def estimate(self) -> Tensor:
         """Progressive estimate so far: mean of the per-iteration Eq. (16) estimates, ``[*batch(, C)]``."""
-        if self.estimate_sum is None or self.iterations == 0:
-            raise ValueError("accumulator: no iterations recorded yet (call update first)")
-        value = self.estimate_sum / self.iterations
+        if self.estimate_sum is None or not bool((self.iteration_count > 0).all()):  # type: ignore[operator]
+            raise ValueError("accumulator: some problems have no iterations yet (call update first)")
+        value = self.estimate_sum / self.iteration_count[..., None].to(self.estimate_sum.dtype)  # type: ignore[index]
         return value if self.has_channels else value.squeeze(-1)
 
     def current_alpha(self) -> Tensor:
