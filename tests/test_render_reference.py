@@ -21,13 +21,11 @@ from mislab.scenes.reference import (
 TINY = {"type": "quad-over-floor", "width": 20, "height": 15, "tilt": 30.0}
 
 
-@pytest.mark.parametrize("bsdf_samples", [0, 4])
-def test_reference_matches_closed_form_within_its_standard_error(bsdf_samples):
+def test_reference_matches_closed_form_within_its_standard_error():
     """64 replicas: per-pixel t-values (63 dof) below 4.5 at all ~190 pixels (Bonferroni ~1e-3),
-    pooled error within 4.5 pooled standard errors. Exercises both the stratified light-only and the
-    light + lobe balance-heuristic paths, and validates the reported standard error."""
+    pooled error within 4.5 pooled standard errors; validates the reported standard error too."""
     scene = build_scene(TINY, workers=1)
-    reference = render_reference(scene, ReferenceSettings(light_samples=4, bsdf_samples=bsdf_samples, batches=64))
+    reference = render_reference(scene, ReferenceSettings(light_samples=4, batches=64))
     hits = scene.shading_points()
     exact = hits.to_image(quad_over_floor_radiance(scene, hits.points))
     lit = hits.shading_mask & (reference.standard_error[..., 0] > 0)
@@ -82,3 +80,21 @@ def test_reference_cache_round_trip_and_mismatch(tmp_path):
     assert json.loads((directory / "meta.json").read_text())["code_version"] == remade.meta["code_version"]
     with pytest.raises(ValueError, match="directory"):
         load_reference(tmp_path / "missing")
+
+
+def test_glossy_light_plus_lobe_path_agrees_with_light_only():
+    """On a Phong floor (exponent 30) the light + lobe balance-heuristic reference and a light-only
+    reference (independent random numbers) agree within their combined standard errors."""
+    scene = build_scene(dict(TINY, tilt=0.0, light_height=0.6), workers=1)
+    scene.exponent[:] = 30.0  # the floor becomes glossy
+    light_only = render_reference(scene, ReferenceSettings(light_samples=16, batches=32, seed=1))
+    mixed = render_reference(scene, ReferenceSettings(light_samples=4, bsdf_samples=16, batches=8,
+                                                      glossy_batches=32, seed=2))
+    assert mixed.meta["settings"]["glossy_batches"] == 32
+    both = light_only.shading_mask & (light_only.standard_error[..., 0] > 0) & (mixed.standard_error[..., 0] > 0)
+    assert int(both.sum()) > 100
+    difference = (mixed.image - light_only.image)[both][:, 0]
+    combined = (mixed.standard_error.square() + light_only.standard_error.square()).sqrt()[both][:, 0]
+    assert float((difference / combined).abs().max()) < 4.5
+    assert abs(float(difference.sum() / combined.square().sum().sqrt())) < 4.5
+    scene.close()

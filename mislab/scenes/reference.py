@@ -49,13 +49,17 @@ REFERENCE_CODE_VERSION = "1"
 @dataclass(frozen=True)
 class ReferenceSettings:
     """light_samples: stratified area samples per light per batch (a perfect square);
-    bsdf_samples: stratified lobe samples per light per batch (a perfect square or 0);
-    batches: independent replicas (>= 2, for the standard error); seed: torch generator seed."""
+    bsdf_samples: stratified lobe samples per light per batch at GLOSSY (Phong) points (a perfect
+    square or 0; Lambertian points use light samples only, where cosine samples do not help);
+    batches: independent replicas (>= 2, for the standard error) at Lambertian points;
+    glossy_batches: replicas at glossy points (default = batches; more where variance concentrates);
+    seed: torch generator seed."""
 
     light_samples: int = 64
     bsdf_samples: int = 0
     batches: int = 8
     seed: int = 12345
+    glossy_batches: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("light_samples", "bsdf_samples"):
@@ -67,10 +71,22 @@ class ReferenceSettings:
             raise ValueError("light_samples: must be positive")
         if self.batches < 2:
             raise ValueError(f"batches: expected >= 2 (for the standard error), got {self.batches}")
+        if self.glossy_batches is not None and self.glossy_batches < 2:
+            raise ValueError(f"glossy_batches: expected >= 2 (for the standard error), got {self.glossy_batches}")
 
     def as_dict(self) -> dict[str, int]:
-        return dict(light_samples=self.light_samples, bsdf_samples=self.bsdf_samples, batches=self.batches,
-                    seed=self.seed)
+        settings = dict(light_samples=self.light_samples, bsdf_samples=self.bsdf_samples, batches=self.batches,
+                        seed=self.seed)
+        if self.glossy_batches is not None:
+            settings["glossy_batches"] = self.glossy_batches
+        return settings
+
+    def for_points(self, glossy: bool) -> "ReferenceSettings":
+        """The settings used for the Lambertian (glossy=False) or the Phong (glossy=True) points."""
+        if glossy:
+            return ReferenceSettings(self.light_samples, self.bsdf_samples, self.glossy_batches or self.batches,
+                                     self.seed)
+        return ReferenceSettings(self.light_samples, 0, self.batches, self.seed)
 
 
 def default_reference_settings(scene_type: str) -> ReferenceSettings:
@@ -80,7 +96,7 @@ def default_reference_settings(scene_type: str) -> ReferenceSettings:
         "staircase-1": ReferenceSettings(light_samples=64, batches=8),
         "staircase-2": ReferenceSettings(light_samples=64, batches=8),
         "dining-room": ReferenceSettings(light_samples=256, batches=8),
-        "veach-mis": ReferenceSettings(light_samples=64, bsdf_samples=64, batches=8),
+        "veach-mis": ReferenceSettings(light_samples=64, bsdf_samples=64, batches=8, glossy_batches=32),
         "quad-over-floor": ReferenceSettings(light_samples=256, batches=8),
     }.get(scene_type, ReferenceSettings())
 
@@ -192,28 +208,35 @@ def render_reference(scene, settings: ReferenceSettings | None = None, chunk_ray
                      progress: bool = False) -> Reference:
     """Render the reference of ``scene`` (see the module docstring); float64 throughout.
 
-    chunk_rays bounds memory: points are processed in chunks of chunk_rays // (B (nL + nB)).
+    Lambertian and glossy points are rendered in separate passes (see :class:`ReferenceSettings`).
+    chunk_rays bounds memory: points are processed in chunks of about chunk_rays // (B (nL + nB)).
     """
     scene_type = scene.config.type if scene.config is not None else "scene"
     settings = settings or default_reference_settings(scene_type)
     start = time.perf_counter()
     hits = scene.shading_points(torch.float64)
     generator = torch.Generator().manual_seed(settings.seed)
-    per_point = settings.batches * (settings.light_samples + settings.bsdf_samples)
-    chunk_points = max(1, chunk_rays // per_point)
-    estimates, errors = [], []
-    chunks = range(0, hits.points.count, chunk_points)
-    if progress:
-        from tqdm import tqdm
+    values = torch.zeros(hits.points.count, 3, dtype=torch.float64)
+    stderr = torch.zeros(hits.points.count, 3, dtype=torch.float64)
+    glossy = hits.points.exponent > 0
+    for subset_is_glossy in (False, True):
+        subset = (glossy == subset_is_glossy).nonzero(as_tuple=True)[0]
+        if subset.numel() == 0:
+            continue
+        subset_settings = settings.for_points(subset_is_glossy)
+        per_point = subset_settings.batches * (subset_settings.light_samples + subset_settings.bsdf_samples)
+        chunk_points = max(1, chunk_rays // per_point)
+        chunks = range(0, subset.numel(), chunk_points)
+        if progress:
+            from tqdm import tqdm
 
-        chunks = tqdm(chunks, desc=f"reference {scene_type}", unit="chunk")
-    for first in chunks:
-        points = hits.points.index(slice(first, first + chunk_points))
-        replicas = _reference_chunk(scene, points, settings, generator)  # [P, B, 3]
-        estimates.append(replicas.mean(1))
-        errors.append(replicas.std(1) / math.sqrt(settings.batches))
-    values = torch.cat(estimates) if estimates else torch.zeros(0, 3, dtype=torch.float64)
-    stderr = torch.cat(errors) if errors else torch.zeros(0, 3, dtype=torch.float64)
+            label = "glossy" if subset_is_glossy else "diffuse"
+            chunks = tqdm(chunks, desc=f"reference {scene_type} ({label})", unit="chunk")
+        for first in chunks:
+            selection = subset[first:first + chunk_points]
+            replicas = _reference_chunk(scene, hits.points.index(selection), subset_settings, generator)  # [P, B, 3]
+            values[selection] = replicas.mean(1)
+            stderr[selection] = replicas.std(1) / math.sqrt(subset_settings.batches)
     image = hits.to_image(values, add_emission=True)
     error_image = hits.to_image(stderr)
     meta = {

@@ -29,6 +29,7 @@ MISS = -1
 """Primitive index reported for a ray that hits nothing."""
 
 _QUERIES = ("first_hit", "hit_distance", "occluded")
+_MIN_SPLIT = 4096  # batches below 2 * _MIN_SPLIT rays are traced by the caller alone
 
 
 def _build_embree(triangles: np.ndarray):
@@ -195,13 +196,17 @@ class RayTracer:
         out_distance = np.empty(count, dtype=np.float32) if query == "hit_distance" else np.empty(0, np.float32)
         if count == 0:
             return out_index, out_distance
-        starts = list(range(0, count, self.chunk_rays))
+        chunk = self.chunk_rays
+        if self.workers > 1 and count >= 2 * _MIN_SPLIT:
+            # Split so every worker gets a share (a batch smaller than chunk_rays would run serially).
+            chunk = min(chunk, max(_MIN_SPLIT, -(-count // self.workers)))
+        starts = list(range(0, count, chunk))
         if self.workers > 1 and len(starts) > 1:
             self._ensure_helpers()
         helpers = self._helpers[: self.workers - 1] if len(starts) > 1 else []
 
         def slot(start):
-            return slice(start, min(start + self.chunk_rays, count))
+            return slice(start, min(start + chunk, count))
 
         def local(start):
             part = slot(start)
