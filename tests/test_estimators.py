@@ -508,3 +508,14 @@ def test_cholesky_fast_path_equals_ldl_loop():
     torch.testing.assert_close(fast, loop, rtol=1e-9, atol=1e-9)
     assert bool(torch.isfinite(fast).all())
     torch.testing.assert_close(matrix[1] @ fast[1], contributions[1], rtol=1e-8, atol=1e-10)
+
+
+def test_gradients_finite_through_cholesky_fast_path_on_singular_problems():
+    generator = torch.Generator().manual_seed(20)
+    factor = torch.rand(4, 12, 7, generator=generator, dtype=DTYPE)
+    factor[1, :, 3] = factor[1, :, 2]  # duplicated technique
+    factor[2, :, 5] = 0  # technique with zero pdf everywhere
+    factor.requires_grad_(True)
+    contributions = torch.rand(4, 7, generator=generator, dtype=DTYPE, requires_grad=True)
+    solve_alpha(factor.transpose(-1, -2) @ factor, contributions).sum().backward()
+    assert bool(torch.isfinite(factor.grad).all()) and bool(torch.isfinite(contributions.grad).all())

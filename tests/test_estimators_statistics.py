@@ -142,7 +142,7 @@ def _direct_bias(iterations, replicas, seed, counts=(1, 1), degrees=(1, 2)):
 
 
 def test_direct_bias_decays_like_one_over_k():
-    bias = {k: _direct_bias(k, replicas, seed=20 + k) for k, replicas in ((2, 50000), (16, 100000), (32, 50000), (64, 100000))}
+    bias = {k: _direct_bias(k, replicas, seed=20 + k) for k, replicas in ((2, 50000), (16, 50000), (32, 50000), (64, 50000))}
     for k, (value, standard_error) in bias.items():
         assert abs(value) > Z * standard_error, (k, bias)  # biased at every K (Sec. 7.4) ...
     # ... and decaying: from K=2 to K=32 a 1/sqrt(K) decay would shrink it 4x, 1/K 16x

@@ -161,11 +161,17 @@ def _cholesky_then_ldl(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
     pivot would be dropped (``R_jj^2 > rcond * A_jj`` for all j, i.e. the LDL pivots ``d_j = R_jj^2``
     pass the test) the Cholesky solution is used -- mathematically identical to the LDL one -- and
     only the remaining problems go through the pivot-dropping loop."""
-    factor, info = torch.linalg.cholesky_ex(matrix)
-    pivots = factor.diagonal(dim1=-2, dim2=-1) ** 2
-    good = (info == 0) & (pivots > rcond * matrix.diagonal(dim1=-2, dim2=-1)).all(-1)
-    good = good & torch.isfinite(pivots).all(-1)
-    safe_factor = torch.where(good[..., None, None], factor, torch.eye(matrix.shape[-1], dtype=matrix.dtype, device=matrix.device))
+    identity = torch.eye(matrix.shape[-1], dtype=matrix.dtype, device=matrix.device)
+    with torch.no_grad():
+        factor, info = torch.linalg.cholesky_ex(matrix)
+        pivots = factor.diagonal(dim1=-2, dim2=-1) ** 2
+        good = (info == 0) & (pivots > rcond * matrix.diagonal(dim1=-2, dim2=-1)).all(-1)
+        good = good & torch.isfinite(pivots).all(-1)
+    if matrix.requires_grad:
+        # refactor with gradients on a matrix that is positive definite everywhere (a failed
+        # factorization's garbage would otherwise leak NaN into the backward pass)
+        factor = torch.linalg.cholesky(torch.where(good[..., None, None], matrix, identity))
+    safe_factor = torch.where(good[..., None, None], factor, identity)
     alpha = torch.cholesky_solve(columns, safe_factor)
     alpha = torch.where(good[..., None, None], alpha, torch.zeros_like(alpha))
     if bool(good.all()):
