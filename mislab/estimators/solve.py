@@ -16,7 +16,12 @@ Two solvers, both batched over any leading dims, both differentiable:
     ``A``; for the singular cases above those null vectors sum to zero (Appendix C: a technique
     that is a convex combination ``p_i = sum c_j p_j``, ``sum c_j = 1``, gives the null vector
     ``e_i - c``), so ``sum(alpha)`` -- the Direct estimate -- is the same as for any other solution.
+    A technique with pdf 0 everywhere has the null vector ``e_i`` (which does not sum to zero), but
+    then ``b_i = 0`` too and both solvers return ``alpha_i = 0``: the technique is ignored.
     Gradients are those of this piecewise-smooth function (finite: dropped pivots contribute 0).
+    For N >= 6 a batched LAPACK Cholesky runs first; problems whose Cholesky pivots ``R_jj^2``
+    (= the LDL pivots) all pass the test use it -- the same solution -- and only the others go
+    through the column loop (2-3x faster at N = 16).
 
 ``method="pinv"``
     Minimum-norm least-squares ``alpha = A^+ b`` from ``torch.linalg.eigh``, eigenvalues below
