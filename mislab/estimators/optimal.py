@@ -134,9 +134,10 @@ def _progressive_chunk(
     update_positions = torch.nonzero(is_update).flatten()
     if matrix_increments is None:
         matrix_increments = torch.ones(chunk, dtype=dtype, device=device)
-    # inclusive cumulative sums over the chunk; "before t" = state + inclusive sum up to t-1
-    matrix_inclusive = matrix_before[..., None, :, :] + matrix_k.cumsum(-3)
-    contributions_inclusive = contributions_before[..., None, :, :] + contributions_k.cumsum(-3)
+    # inclusive cumulative sums over the chunk (the state before the chunk is added only where used);
+    # "before t" = state + inclusive sum up to t-1
+    matrix_inclusive = matrix_k.cumsum(-3)
+    contributions_inclusive = contributions_k.cumsum(-3)
     matrix_count_inclusive = matrix_count_before + matrix_increments.cumsum(0)
     contribution_count_inclusive = contribution_count_before + torch.arange(1, chunk + 1, dtype=dtype, device=device)
     if update_positions.numel() > 0:
@@ -144,8 +145,8 @@ def _progressive_chunk(
         previous = update_positions - 1
         first_is_start = previous < 0
         previous_clamped = previous.clamp(min=0)
-        matrix_at = matrix_inclusive.index_select(-3, previous_clamped)
-        contributions_at = contributions_inclusive.index_select(-3, previous_clamped)
+        matrix_at = matrix_before[..., None, :, :] + matrix_inclusive.index_select(-3, previous_clamped)
+        contributions_at = contributions_before[..., None, :, :] + contributions_inclusive.index_select(-3, previous_clamped)
         matrix_count_at = matrix_count_inclusive.index_select(0, previous_clamped)
         contribution_count_at = contribution_count_inclusive.index_select(0, previous_clamped)
         if bool(first_is_start.any()):
@@ -157,11 +158,9 @@ def _progressive_chunk(
             contribution_count_at = torch.where(
                 first_is_start, torch.full_like(contribution_count_at, contribution_count_before), contribution_count_at
             )
-        alpha_updates = solve_alpha(
-            matrix_at / matrix_count_at.clamp(min=1)[:, None, None],
-            contributions_at / contribution_count_at.clamp(min=1)[:, None, None],
-            **solver_options,
-        )  # [*, updates, N, C]
+        # solve(<A>/count_A, <b>/count_b) = solve(<A>, <b> count_A/count_b): scale only the small b
+        scale = matrix_count_at.clamp(min=1) / contribution_count_at.clamp(min=1)
+        alpha_updates = solve_alpha(matrix_at, contributions_at * scale[:, None, None], **solver_options)  # [*, updates, N, C]
         alpha_table = torch.cat([alpha_before[..., None, :, :], alpha_updates], dim=-3)
     else:
         alpha_table = alpha_before[..., None, :, :]
@@ -171,8 +170,8 @@ def _progressive_chunk(
     estimates = balance_k + torch.einsum("...kic,...ki->...kc", alpha_per_iteration, 1.0 - scaled_sum_k)
     return (
         estimates,
-        matrix_inclusive[..., -1, :, :],
-        contributions_inclusive[..., -1, :, :],
+        matrix_before + matrix_inclusive[..., -1, :, :],
+        contributions_before + contributions_inclusive[..., -1, :, :],
         float(matrix_count_inclusive[-1]),
         float(contribution_count_inclusive[-1]),
         alpha_table[..., -1, :, :],

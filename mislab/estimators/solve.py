@@ -86,7 +86,11 @@ def solve_alpha(
         raise ValueError(f"regularization: must be >= 0, got {regularization}")
     if rcond is None:
         rcond = default_rcond(technique_matrix.dtype)
-    matrix = 0.5 * (technique_matrix + technique_matrix.transpose(-1, -2))
+    # both solvers read only the lower triangle; symmetrizing matters for the gradient w.r.t. A
+    if technique_matrix.requires_grad:
+        matrix = 0.5 * (technique_matrix + technique_matrix.transpose(-1, -2))
+    else:
+        matrix = technique_matrix
     if regularization > 0:
         scale = matrix.diagonal(dim1=-2, dim2=-1).mean(-1)
         matrix = matrix + (regularization * scale)[..., None, None] * torch.eye(
@@ -172,6 +176,11 @@ def _cholesky_then_ldl(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
         pivots = factor.diagonal(dim1=-2, dim2=-1) ** 2
         good = (info == 0) & (pivots > rcond * matrix.diagonal(dim1=-2, dim2=-1)).all(-1)
         good = good & torch.isfinite(pivots).all(-1)
+    all_good = bool(good.all())
+    if all_good:
+        if matrix.requires_grad:
+            factor = torch.linalg.cholesky(matrix)
+        return torch.cholesky_solve(columns, factor)
     if matrix.requires_grad:
         # refactor with gradients on a matrix that is positive definite everywhere (a failed
         # factorization's garbage would otherwise leak NaN into the backward pass)
@@ -179,8 +188,6 @@ def _cholesky_then_ldl(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
     safe_factor = torch.where(good[..., None, None], factor, identity)
     alpha = torch.cholesky_solve(columns, safe_factor)
     alpha = torch.where(good[..., None, None], alpha, torch.zeros_like(alpha))
-    if bool(good.all()):
-        return alpha
     bad = ~good
     fallback = _ldl_solve(matrix[bad], columns[bad], rcond)
     return alpha.index_put((bad,), fallback) if alpha.requires_grad or fallback.requires_grad else alpha.index_put_((bad,), fallback)
