@@ -196,7 +196,7 @@ def run_oned(config: OneDDesignConfig, out: Path) -> dict:
         states[objective_name] = learned.state_dict()
         exact = exact_variances(integrands, fixed + [learned.to_technique()], config.counts, config.low, config.high)
         results["trained"][objective_name] = {
-            "exact": exact, "objective_first": history[0], "objective_last": history[-1],
+            "exact": exact, "objective_first": history[0], "objective_last": history[-1], "history": history,
             "train_time_s": seconds, "technique": learned.describe(),
         }
 

@@ -211,6 +211,27 @@ def _split(count: int, fraction: float, max_train: int, max_test: int, generator
     return order[:cut][:max_train], order[cut:][:max_test]
 
 
+PER_PIXEL: dict[str, Tensor] = {}
+"""Per-pixel squared errors [P] of the last evaluation, by method label (for paired standard errors)."""
+
+
+def _ratio_stderr(method: str, baseline: str) -> float | None:
+    """Delta-method standard error of MSE(baseline) / MSE(method) from the PAIRED per-pixel errors
+    (same held-out pixels and reference for both; pixel-to-pixel magnitude differences cancel)."""
+    if method not in PER_PIXEL or baseline not in PER_PIXEL:
+        return None
+    first, second = PER_PIXEL[method], PER_PIXEL[baseline]
+    count = first.numel()
+    mean_m, mean_b = float(first.mean()), float(second.mean())
+    if mean_m <= 0 or mean_b <= 0 or count < 2:
+        return None
+    covariance = torch.cov(torch.stack([first, second]))
+    ratio = mean_b / mean_m
+    relative = (float(covariance[1, 1]) / mean_b ** 2 + float(covariance[0, 0]) / mean_m ** 2
+                - 2 * float(covariance[0, 1]) / (mean_m * mean_b)) / count
+    return ratio * math.sqrt(max(relative, 0.0))
+
+
 def _comparison(name: str, method: str, baseline: str, methods: dict, paper: float | None) -> dict:
     mse_m, mse_b = methods[method]["mse"], methods[baseline]["mse"]
     time_m, time_b = methods[method]["time_s"], methods[baseline]["time_s"]
@@ -218,7 +239,7 @@ def _comparison(name: str, method: str, baseline: str, methods: dict, paper: flo
     # equal-time speedup from the measured (noisy) times: ratio of the inverse efficiencies MSE * time
     speedup = (mse_b * time_b) / (mse_m * time_m) if mse_m > 0 and time_m > 0 else None
     return {"name": name, "method": method, "baseline": baseline, "equal_sample_improvement": improvement,
-            "equal_time_speedup": speedup, "overhead": time_m / time_b - 1 if time_b > 0 else None,
+            "equal_sample_improvement_stderr": _ratio_stderr(method, baseline), "equal_time_speedup": speedup, "overhead": time_m / time_b - 1 if time_b > 0 else None,
             "paper": paper}
 
 
@@ -237,8 +258,10 @@ def _methods_table(methods: dict) -> list[str]:
 def _comparison_lines(comparisons: list[dict]) -> list[str]:
     lines = []
     for c in comparisons:
-        paper = f" (paper, a different comparison context: {c['paper']})" if c["paper"] is not None else ""
-        lines.append(f"- {c['name']}: equal-sample MSE improvement {c['equal_sample_improvement']:.3g}x "
+        paper = f" (paper, its own scene: {c['paper']}x)" if c["paper"] is not None else ""
+        stderr = c.get("equal_sample_improvement_stderr")
+        spread = f" +- {stderr:.2g}" if stderr is not None else ""
+        lines.append(f"- {c['name']}: equal-sample MSE improvement {c['equal_sample_improvement']:.3g}x{spread} "
                      f"({c['method']} vs {c['baseline']}){paper}")
     return lines
 
@@ -302,6 +325,7 @@ def _evaluate(config, scene, test_points, methods: dict[str, tuple[list, list[in
                                   generator, ev.chunk_pixels)
     PHASES["reference_s"] = time.perf_counter() - start
     results = {}
+    PER_PIXEL.clear()
     warm = test_points.index(slice(0, min(64, test_points.count)))
     for techniques, counts in methods.values():   # warm-up (tracer helpers, caches) so timings compare
         _render_method(scene, warm, techniques, counts, 1, "balance", generator, ev.chunk_pixels)
@@ -315,6 +339,7 @@ def _evaluate(config, scene, test_points, methods: dict[str, tuple[list, list[in
             squared.append(((estimate - reference) ** 2).mean(-1))                          # [P] channel mean
             seconds += elapsed
         per_pixel = torch.stack(squared).mean(0)                                            # [P]
+        PER_PIXEL[label] = per_pixel
         mse = float(per_pixel.mean())
         # standard error of the MSE over pixels (pixels are independent given the reference)
         stderr = float(per_pixel.std() / math.sqrt(per_pixel.numel()))
@@ -440,7 +465,7 @@ def _light_selection(config: LightSelectionDesignConfig, scene, train_points, te
                                        results, None))
     metrics = {"methods": results, "comparisons": comparisons, "reference_noise_mse": noise,
                "training": {"objective": config.training.objective, "first": history[0], "last": history[-1],
-                            "steps": config.training.steps, "time_s": train_seconds,
+                            "steps": config.training.steps, "time_s": train_seconds, "history": history,
                             "samples_per_pixel": int(directions.shape[1])},
                "learned": stats}
     summary = [f"# {config.name}: learned light selection next to Trained ({config.scene['type']})", "",
@@ -595,7 +620,7 @@ def _plane_orientation(config: PlaneDesignConfig, scene, train_points, test_poin
     ]
     metrics = {"methods": results, "comparisons": comparisons, "reference_noise_mse": noise,
                "training": {"objective": config.training.objective, "first": history[0], "last": history[-1],
-                            "steps": config.training.steps, "time_s": train_seconds,
+                            "steps": config.training.steps, "time_s": train_seconds, "history": history,
                             "samples_per_pixel": int(directions.shape[1])},
                "learned": angle_stats}
     where = "one global fraction" if regions is None else f"one fraction per cell of a {config.learned.regions} grid"
