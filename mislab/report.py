@@ -193,7 +193,8 @@ def _scene_section(run_dir: Path, data: dict[str, Any], out: Path, name: str) ->
     lines += [f"Scene `{data['scene'].get('type')}`, {width}x{height}, {data.get('pixels_evaluated')} evaluated "
               f"pixels, seed {data.get('seed')}, {data.get('dtype')}; reference noise MSE "
               f"{_fmt((data.get('reference') or {}).get('noise_mse'))}; total run time "
-              f"{_fmt((data.get('timing') or {}).get('total_s'))} s (setup {_fmt((data.get('timing') or {}).get('setup_s'))} s).",
+              f"{_fmt((data.get('timing') or {}).get('total_s'))} s (setup {_fmt((data.get('timing') or {}).get('setup_s'))} s); "
+              f"samples with f != 0 but pdf 0 under their own technique: {data.get('own_pdf_zero_samples', 'n/a')}.",
               ""]
     lines += _method_table(data) + [""]
     reference_png = _copy(run_dir, (data.get("reference") or {}).get("png"), out, name)

@@ -7,6 +7,7 @@ stress: bright light (10^4 x radiance)
 scene: {type: veach-mis, width: 96, height: 72, light_sizes: [0.01, 1.0, 1.0, 1.0]}
 seed: 13
 per_light: false
+dtype: float64   # float32 light pdfs of tiny lights disagree with their samples (see configs/table1/veach-mis.yaml)
 budget: {samples_per_technique: 8, ladder: [2, 8, 16], equal_time: false}
 x-techniques:
   bsdf+light: &bsdf_light

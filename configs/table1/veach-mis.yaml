@@ -8,6 +8,10 @@ description: >
 scene: {type: veach-mis, width: 192, height: 144}
 seed: 4
 per_light: true
+# float64: in float32 the uniform-area light technique's pdf() returned 0 for about 1 in 10^5 of its
+# own samples of the 5 cm light (f > 0), each such sample becoming a firefly under balance/optimal
+# weights (measured: 2 of 200k samples at one pixel; 0 in float64). See own_pdf_zero_samples.
+dtype: float64
 budget:
   samples_per_technique: 10
   ladder: [2, 4, 8, 16, 32]

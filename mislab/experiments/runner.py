@@ -96,6 +96,7 @@ class Experiment:
 
     config: ExperimentConfig
     setup_time_s: float = 0.0
+    own_pdf_zero_samples: int = 0      # replayed samples with f != 0 but pdf 0 under their own technique
     _techniques: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -283,6 +284,7 @@ class Experiment:
         generator = torch.Generator().manual_seed(seed)
         zero_count = torch.zeros(stop - start, dtype=torch.float64)
         total = 0
+        own_technique = torch.repeat_interleave(torch.arange(len(counts)), torch.as_tensor(counts))   # [M]
         remaining = samples
         while remaining > 0:
             iterations = min(block, remaining)
@@ -290,6 +292,9 @@ class Experiment:
             for accumulator in accumulators.values():
                 accumulator.update(f, pdf)
             is_zero = (f.mean(dim=-1) == 0).to(torch.float64)          # [P(, L), k, M]
+            # Consistency check: a sample with f != 0 must have a non-zero pdf under the technique that drew it.
+            own_pdf = pdf.gather(-1, own_technique.expand(*pdf.shape[:-1]).unsqueeze(-1)).squeeze(-1)
+            self.own_pdf_zero_samples += int(((f.mean(dim=-1) != 0) & (own_pdf == 0)).sum())
             zero_count += is_zero.flatten(start_dim=1).sum(dim=1)
             total += is_zero[0].numel()
             remaining -= iterations
@@ -391,6 +396,7 @@ def _run(config: ExperimentConfig, out: Path) -> Path:
         "ladder": ladder,
         "charts": charts,
         "timing": {"setup_s": experiment.setup_time_s, "total_s": time.time() - started},
+        "own_pdf_zero_samples": experiment.own_pdf_zero_samples,
         "run_info": info,
     }
     path = write_json(out / "metrics.json", result)
