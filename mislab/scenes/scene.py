@@ -7,6 +7,7 @@ integration problems as :class:`mislab.techniques.geometry.ShadingPoints`.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,8 +24,8 @@ from mislab.techniques.geometry import QuadLights, ShadingPoints
 
 __all__ = ["Scene", "PrimaryHits", "build_scene", "DEFAULT_WORKERS"]
 
-DEFAULT_WORKERS = 2
-"""Ray-tracing processes per scene (the lab machine has 2 cores)."""
+DEFAULT_WORKERS = int(os.environ.get("MISLAB_RAY_WORKERS", "2"))
+"""Ray-tracing processes per scene (the lab machine has 2 cores); environment MISLAB_RAY_WORKERS overrides."""
 
 RAY_OFFSET_SCALE = 2e-5
 """Shading points sit RAY_OFFSET_SCALE * |scene diagonal| above their surface (against self-hits)."""
