@@ -113,9 +113,10 @@ def sample_direct_illumination(scene, points: ShadingPoints, techniques, counts:
     Samples with f = 0 (occluded, BSDF misses, below the horizon) are kept.
 
     Memory: about P * K * M * (3 + 3 + N + a few) numbers of the points' dtype (times L with
-    per_light), plus the techniques' temporaries (light techniques use [P, S, L] intersection
-    tensors). Chunk pixels so P * K * M stays around 2-4 million (e.g. P = 4096 for K * M = 40 * 2 -
-    ... / 1024 for K * M = 20 * 2 * 6 lights).
+    per_light), plus the techniques' temporaries (light techniques build [P, K*M, L] intersection
+    tensors). Chunk pixels so that P * K * M stays near 1-4 million: e.g. P = 4096 pixels for
+    K = 20 iterations of M = 2 samples (164k samples, well under 1 GB in float64), P = 1024 for
+    per_light with L = 4 lights and K * M = 20 * 2.
     """
     if not isinstance(iterations, int) or iterations < 1:
         raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")
