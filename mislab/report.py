@@ -272,6 +272,14 @@ def write_report(runs: list[Path], out: Path) -> Path:
     lines += [f"Source commits: {', '.join(commits)}. Timings were taken on a shared 2-core machine; ratios "
               "within one run are what count.", ""]
     lines += _table1(loaded) + [""]
+    lines += ["### Run times", "", "| run | total [s] | of which setup (scene, reference, techniques) [s] | pixels | "
+              "non-finite pixels (all methods) | own-pdf-zero samples |", "|---|---|---|---|---|---|"]
+    for _, data in loaded:
+        timing = data.get("timing") or {}
+        nonfinite = sum(entry.get("nonfinite_pixels") or 0 for entry in data["methods"].values())
+        lines.append(f"| {data['name']} | {_fmt(timing.get('total_s'))} | {_fmt(timing.get('setup_s'))} | "
+                     f"{data.get('pixels_evaluated')} | {nonfinite} | {data.get('own_pdf_zero_samples', 'n/a')} |")
+    lines.append("")
     for run_dir, data in loaded:
         if data.get("stress"):
             continue
