@@ -7,9 +7,10 @@ pixels, draw blocks of iterations and stream them through each method's :class:`
 
 Timing: a method's ``time_s`` is its group's sampling time (drawing samples and evaluating all
 pdfs, paid in full by every method of the group, as if it ran alone) plus the time of its own
-combiner calls. Technique construction (e.g. training the Trained grid) and the replay pass that
-computes weight maps are not timed into any method. Timings share the machine with other work;
-ratios within one run are what count.
+combiner calls, on the configured clock (default: CPU time of this process with one torch thread
+and in-process ray tracing; wall time is recorded too). Technique construction (e.g. training the
+Trained grid) and the replay pass that computes weight maps are not timed into any method. An
+untimed warm-up render precedes the timed passes. Ratios within one run are what count.
 """
 
 from __future__ import annotations
