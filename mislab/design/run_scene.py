@@ -125,6 +125,16 @@ class LearnedPlaneConfig(_Strict):
     third_technique: bool = False
     scan: list[float] = Field(default_factory=list)
 
+    @field_validator("regions")
+    @classmethod
+    def _regions(cls, value):
+        if value is None:
+            return value
+        sizes = [value] * 3 if isinstance(value, int) else list(value)
+        if len(sizes) != 3 or min(sizes) < 1:
+            raise ValueError("regions must be an int >= 1 or 3 ints >= 1 (grid cells per axis)")
+        return value
+
 
 class PlaneDesignConfig(_SceneDesign):
     """Learn the plane orientation of a plane-projection sampler next to Spherical (Parallel rediscovered)."""
@@ -542,9 +552,8 @@ def _plane_orientation(config: PlaneDesignConfig, scene, train_points, test_poin
                               name="parallel")
     regions = None
     if config.learned.regions is not None:
-        from mislab.techniques.light_selection import _resolution
-
-        resolution = _resolution(config.learned.regions)
+        regions_spec = config.learned.regions
+        resolution = [regions_spec] * 3 if isinstance(regions_spec, int) else list(regions_spec)
         regions = GridLightSelection(scene.bounds, resolution, torch.zeros(math.prod(resolution), lights.count),
                                      name="regions")
     learned_sampler = LearnedPlaneSampler(lights, config.learned.initial_fraction, regions,
