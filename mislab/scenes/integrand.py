@@ -81,12 +81,69 @@ def _draw(techniques: Sequence[Any], points: ShadingPoints, counts: list[int], i
     return torch.cat(blocks, dim=2)
 
 
+def _same_lights(a, b) -> bool:
+    return a is b or all(torch.equal(x, y) for x, y in zip((a.corner, a.edge_u, a.edge_v), (b.corner, b.edge_u, b.edge_v)))
+
+
+def _sampler_key(sampler) -> tuple:
+    """Point samplers with equal keys (and equal lights) give identical ``pdf`` values: the built-in
+    samplers are equivalent when their class and scalar options agree; any other sampler (e.g. a
+    subclass with learned parameters) only equals itself."""
+    from mislab.techniques.light_points import ParallelSampler, SphericalSampler, UniformAreaSampler
+
+    if type(sampler) in (UniformAreaSampler, SphericalSampler, ParallelSampler):
+        options = tuple(sorted((k, v) for k, v in vars(sampler).items() if isinstance(v, (int, float, str, bool))))
+        return (type(sampler), options)
+    return ("object", id(sampler))
+
+
 def _all_pdfs(techniques: Sequence[Any], points: ShadingPoints, directions: Tensor) -> Tensor:
-    """pdf [P, K, M, N] of every technique at every sample (solid angle)."""
+    """pdf [P, K, M, N] of every technique at every sample (solid angle).
+
+    Light techniques (those with ``point_sampler`` and ``light_weights``, i.e. LightTechnique and
+    SingleLightTechnique) are evaluated together: the ray/light intersections are computed ONCE per
+    set of lights, each distinct point sampler's per-light density p_l(w) [P, S, L] once, and the
+    techniques' pdfs sum_l w_l(x) p_l(w) as one batched matmul [P, S, L] x [P, L, n]. Other
+    techniques call their own ``pdf``. Identical values to calling every technique's ``pdf``.
+    """
+    from mislab.techniques.geometry import intersect_lights
+
     points_count, iterations, samples, _ = directions.shape
     flat = directions.reshape(points_count, iterations * samples, 3)
-    columns = [technique.pdf(points, flat).reshape(points_count, iterations, samples) for technique in techniques]
-    return torch.stack(columns, dim=-1)
+    columns: list[Tensor | None] = [None] * len(techniques)
+    hit_sets: list[tuple[Any, Any]] = []  # (lights, LightHits)
+    groups: list[tuple[tuple, Any, list[int]]] = []  # (key, sampler, technique numbers)
+    for number, technique in enumerate(techniques):
+        sampler = getattr(technique, "point_sampler", None)
+        if sampler is None or not hasattr(technique, "light_weights"):
+            columns[number] = technique.pdf(points, flat)
+            continue
+        key = _sampler_key(sampler)
+        for group_key, group_sampler, members in groups:
+            if group_key == key and _same_lights(group_sampler.lights, sampler.lights):
+                members.append(number)
+                break
+        else:
+            groups.append((key, sampler, [number]))
+    if groups and flat.shape[0] > 0:
+        from mislab.techniques.light_selection import _check_points_directions
+
+        _check_points_directions(points, flat)
+    for _, sampler, members in groups:
+        lights = sampler.lights_for(points)
+        for known_lights, known_hits in hit_sets:
+            if _same_lights(known_lights, lights):
+                hits = known_hits
+                break
+        else:
+            hits = intersect_lights(points.position, flat, lights)
+            hit_sets.append((lights, hits))
+        per_light = sampler.pdf(points, flat, hits)  # [P, S, L]
+        weights = torch.stack([techniques[number].light_weights(points) for number in members], dim=-1)  # [P, L, n]
+        combined = torch.bmm(per_light, weights.to(per_light.dtype))  # [P, S, n]: sum_l w_l(x) p_l(w)
+        for position, number in enumerate(members):
+            columns[number] = combined[..., position]
+    return torch.stack([column.reshape(points_count, iterations, samples) for column in columns], dim=-1)
 
 
 def sample_direct_illumination(scene, points: ShadingPoints, techniques, counts: Sequence[int], iterations: int,

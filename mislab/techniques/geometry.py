@@ -140,6 +140,35 @@ class LightHits:
     v: Tensor
 
 
+EDGE_TOLERANCE = 16.0
+"""Half-width of the tolerance band of the parallelogram tests, in units of the dtype's machine epsilon
+times the ray length (see :func:`parallelogram_tolerance`)."""
+
+
+def parallelogram_tolerance(distance: Tensor, edge_length: Tensor) -> Tensor:
+    """Tolerance on (u, v) of a ray/parallelogram hit: ``EDGE_TOLERANCE * eps * distance / edge_length``.
+
+    A light sample aims at a point y of the light, but in float32 the direction w = normalize(y - x) is
+    rounded, so the ray x + t w reaches the light plane up to ~ a few eps * |y - x| away from y. The pdfs
+    accept hits within that band around the light's edges (u, v in [-tol, 1 + tol]); the band has a
+    relative area ~ 1e-5 (float32) / 1e-14 (float64) of the light for lights seen from 10x their size,
+    and it keeps a sample drawn on the light from getting pdf 0 for its own technique. distance [...],
+    edge_length broadcastable; returns [...] in (u, v) units.
+    """
+    return (EDGE_TOLERANCE * torch.finfo(distance.dtype).eps) * distance / edge_length
+
+
+def _light_frames(lights: QuadLights) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Per-light constants of the ray test: matrix [3, 3L] = (e_u x e_v | grad_u | grad_v) columns,
+    cross_sq [L], edge lengths |e_u| [L], |e_v| [L]."""
+    cross = torch.linalg.cross(lights.edge_u, lights.edge_v)  # [L, 3], |cross| = area
+    cross_sq = (cross * cross).sum(-1)  # [L]
+    grad_u = torch.linalg.cross(lights.edge_v, cross) / cross_sq[:, None]  # u = (y - corner) . grad_u
+    grad_v = torch.linalg.cross(cross, lights.edge_u) / cross_sq[:, None]
+    matrix = torch.cat([cross, grad_u, grad_v], dim=0).T.contiguous()  # [3, 3L]
+    return matrix, cross_sq, lights.edge_u.norm(dim=-1), lights.edge_v.norm(dim=-1)
+
+
 def intersect_lights(position: Tensor, directions: Tensor, lights: QuadLights) -> LightHits:
     """Analytic ray/parallelogram intersection of every ray with every light.
 
@@ -147,28 +176,40 @@ def intersect_lights(position: Tensor, directions: Tensor, lights: QuadLights) -
     directions: [P, S, 3] unit ray directions.
     lights:     L parallelogram lights.
     Returns :class:`LightHits` with [P, S, L] fields. Only front-side hits count (one-sided emitters).
-    Cost: einsums of [P, S, 3] with [L, 3]; no [P, S, L, 3] temporaries.
+    The (u, v) test accepts a band of :func:`parallelogram_tolerance` around the light's edges, taken
+    at the farthest point of the light (|corner - x| + |e_u| + |e_v|), so float32 light samples aimed
+    at the light hit it.
+    Cost: three matmuls [P*S, 3] x [3, L] for the dot products, then [P, S, L] element-wise work; no
+    [P, S, L, 3] temporaries. The direct-illumination assembly computes this once per sample set
+    and passes it to every light technique (``pdf(..., hits=)``).
     """
     if position.ndim != 2 or position.shape[-1] != 3:
         raise ValueError(f"position must be [P, 3], got {tuple(position.shape)}")
     if directions.ndim != 3 or directions.shape[-1] != 3 or directions.shape[0] != position.shape[0]:
         raise ValueError(f"directions must be [P, S, 3] with P = {position.shape[0]}, got {tuple(directions.shape)}")
-    cross = torch.linalg.cross(lights.edge_u, lights.edge_v)  # [L, 3], |cross| = area
-    cross_sq = (cross * cross).sum(-1)  # [L]
-    grad_u = torch.linalg.cross(lights.edge_v, cross) / cross_sq[:, None]  # u = (y - corner) . grad_u
-    grad_v = torch.linalg.cross(cross, lights.edge_u) / cross_sq[:, None]
+    light_count = lights.count
+    matrix, cross_sq, length_u, length_v = _light_frames(lights)
     offset = lights.corner[None, :, :] - position[:, None, :]  # [P, L, 3] corner - x
-    denom = torch.einsum("psc,lc->psl", directions, cross)  # w . (e_u x e_v)
-    numer = (offset * cross[None]).sum(-1)[:, None, :]  # [P, 1, L]
+    projected = torch.bmm(offset, matrix[None].expand(offset.shape[0], 3, 3 * light_count))  # [P, L, 3L]
+    index = torch.arange(light_count)
+    numer = projected[:, index, index][:, None, :]  # [P, 1, L] (corner - x) . cross
+    offset_u = projected[:, index, light_count + index][:, None, :]  # (corner - x) . grad_u
+    offset_v = projected[:, index, 2 * light_count + index][:, None, :]
+    # w . cross, w . grad_u, w . grad_v: three contiguous [P, S, L] (faster element-wise work than views)
+    denom, direction_u, direction_v = (torch.matmul(directions, part) for part in matrix.split(light_count, dim=1))
     front = denom < 0
-    safe_denom = torch.where(front, denom, -torch.ones_like(denom))
-    distance = numer / safe_denom
+    distance = numer / torch.where(front, denom, -torch.ones_like(denom))
     # (y - corner) = t w - (corner - x)
-    u = distance * torch.einsum("psc,lc->psl", directions, grad_u) - (offset * grad_u[None]).sum(-1)[:, None, :]
-    v = distance * torch.einsum("psc,lc->psl", directions, grad_v) - (offset * grad_v[None]).sum(-1)[:, None, :]
-    hit = front & (distance > 0) & (u >= 0) & (u <= 1) & (v >= 0) & (v <= 1) & torch.isfinite(distance)
-    one = torch.ones_like(distance)
-    cos_light = torch.where(hit, -denom / cross_sq.sqrt(), one)
+    u = torch.addcmul(-offset_u, distance, direction_u)
+    v = torch.addcmul(-offset_v, distance, direction_v)
+    # edge band: parallelogram_tolerance at the largest distance of a hit, |corner - x| + |e_u| + |e_v|
+    # (a [P, 1, L] bound, so the band costs no extra [P, S, L] work)
+    reach = (offset.norm(dim=-1) + length_u + length_v)[:, None, :]
+    tol_u, tol_v = parallelogram_tolerance(reach, length_u), parallelogram_tolerance(reach, length_v)
+    hit = front & (distance > 0) & torch.isfinite(distance) \
+        & (u >= -tol_u) & (u <= 1 + tol_u) & (v >= -tol_v) & (v <= 1 + tol_v)
+    one = torch.ones((), dtype=distance.dtype)
+    cos_light = torch.where(hit, denom * (-1 / cross_sq.sqrt()), one)
     return LightHits(hit, torch.where(hit, distance, one), cos_light, u, v)
 
 
@@ -179,6 +220,7 @@ def intersect_parallelogram(
 
     position, directions (unit), corner, edge_u, edge_v: [..., 3] (broadcastable).
     Returns (hit [...] bool, distance [...], cos_light [...]); distance and cos_light are 1 where not hit.
+    The (u, v) test has the same edge tolerance as :func:`intersect_lights`.
     """
     cross = torch.linalg.cross(*torch.broadcast_tensors(edge_u, edge_v))
     cross_sq = (cross * cross).sum(-1)
@@ -192,7 +234,10 @@ def intersect_parallelogram(
     grad_v = torch.linalg.cross(*torch.broadcast_tensors(cross, edge_u))
     u = (relative * grad_u).sum(-1) / cross_sq
     v = (relative * grad_v).sum(-1) / cross_sq
-    hit = front & (distance > 0) & (u >= 0) & (u <= 1) & (v >= 0) & (v <= 1) & torch.isfinite(distance)
+    tol_u = parallelogram_tolerance(distance, edge_u.norm(dim=-1))
+    tol_v = parallelogram_tolerance(distance, edge_v.norm(dim=-1))
+    hit = front & (distance > 0) & (u >= -tol_u) & (u <= 1 + tol_u) & (v >= -tol_v) & (v <= 1 + tol_v) \
+        & torch.isfinite(distance)
     one = torch.ones_like(distance)
     cos_light = torch.where(hit, -denom / cross_sq.sqrt(), one)
     return hit, torch.where(hit, distance, one), cos_light

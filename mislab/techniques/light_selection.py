@@ -36,7 +36,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from mislab.techniques.geometry import QuadLights, ShadingPoints, intersect_lights
+from mislab.techniques.geometry import LightHits, QuadLights, ShadingPoints, intersect_lights
 from mislab.techniques.light_points import LightPointSampler
 
 __all__ = [
@@ -318,13 +318,24 @@ class LightTechnique:
         able = (probabilities.sum(-1) > 0)[:, None, None]
         return torch.where(able, directions, points.normal[:, None].expand_as(directions))
 
-    def pdf(self, points: ShadingPoints, directions: Tensor) -> Tensor:
-        """[P, S] solid-angle density at any directions [P, S, 3]."""
+    def light_weights(self, points: ShadingPoints) -> Tensor:
+        """[P, L] weights w_l(x) with pdf(w) = sum_l w_l(x) p_l(w): here P_eff (see :meth:`pdf`).
+
+        Lets the direct-illumination assembly evaluate ``point_sampler.pdf`` ONCE for all techniques
+        sharing an equivalent point sampler and combine them with one batched matmul."""
+        return self.effective_probabilities(points)
+
+    def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
+        """[P, S] solid-angle density at any directions [P, S, 3].
+
+        hits: optional precomputed ``intersect_lights(points.position, directions, lights)`` ([P, S, L]
+        fields) shared among techniques over the same lights; computed here when None."""
         _check_points_directions(points, directions)
-        probabilities = self.effective_probabilities(points)
-        hits = intersect_lights(points.position, directions, self.point_sampler.lights_for(points))
+        probabilities = self.light_weights(points)
+        if hits is None:
+            hits = intersect_lights(points.position, directions, self.point_sampler.lights_for(points))
         per_light = self.point_sampler.pdf(points, directions, hits)  # [P, S, L]
-        return (per_light * probabilities[:, None, :]).sum(-1)
+        return torch.bmm(per_light, probabilities[:, :, None]).squeeze(-1)  # sum_l P_eff(l|x) p_l(w)
 
 
 class SingleLightTechnique:
@@ -351,11 +362,23 @@ class SingleLightTechnique:
         able = self.point_sampler.can_sample(points)[:, self.light_index][:, None, None]
         return torch.where(able, directions, points.normal[:, None].expand_as(directions))
 
-    def pdf(self, points: ShadingPoints, directions: Tensor) -> Tensor:
-        """[P, S] solid-angle density of light ``light_index`` only (hits of other lights ignored)."""
+    def light_weights(self, points: ShadingPoints) -> Tensor:
+        """[P, L] weights with pdf(w) = sum_l w_l(x) p_l(w): 1 for light ``light_index`` where x can
+        sample it, else 0 (see :meth:`LightTechnique.light_weights`)."""
+        able = self.point_sampler.can_sample(points)[:, self.light_index]
+        dtype = points.position.dtype
+        weights = torch.zeros(points.count, self.point_sampler.lights.count, dtype=dtype)
+        weights[:, self.light_index] = able.to(dtype)
+        return weights
+
+    def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
+        """[P, S] solid-angle density of light ``light_index`` only (hits of other lights ignored).
+
+        hits: optional precomputed ``intersect_lights`` result ([P, S, L] fields), as in LightTechnique."""
         _check_points_directions(points, directions)
-        lights = self.point_sampler.lights_for(points)
-        hits = intersect_lights(points.position, directions, lights)
+        if hits is None:
+            lights = self.point_sampler.lights_for(points)
+            hits = intersect_lights(points.position, directions, lights)
         density = self.point_sampler.pdf(points, directions, hits)[..., self.light_index]
         able = self.point_sampler.can_sample(points)[:, self.light_index][:, None]
         return torch.where(able, density, torch.zeros_like(density))
