@@ -77,7 +77,7 @@ def check_sample_arrays(
             f"f: {f.dim()} dimensions, expected {pdf.dim() - 1} ([*batch, K, M]) or {pdf.dim()} "
             f"([*batch, K, M, C]) to match pdf of shape {tuple(pdf.shape)}"
         )
-    if check_values and not bool(torch.isfinite(f).all()):
+    if check_values and f.numel() and not _all_finite(f):
         raise ValueError("f: contains NaN or Inf")
     return f_channels, has_channels, counts
 
@@ -101,13 +101,20 @@ def check_pdf(pdf: Tensor, counts: Sequence[int] | Tensor, *, check_values: bool
         )
     if pdf.shape[-3] < 1:
         raise ValueError(f"{name}: needs at least one iteration (K >= 1), got shape {tuple(pdf.shape)}")
-    if check_values:
-        # NaN fails both comparisons, so this one pass catches NaN, +Inf and negative values.
-        if not bool(((pdf >= 0) & (pdf < float("inf"))).all()):
+    if check_values and pdf.numel():
+        # one fused min/max pass; NaN propagates into both and fails the comparisons
+        lowest, highest = torch.aminmax(pdf.detach())
+        if not (bool(lowest >= 0) and bool(highest < float("inf"))):
             if not bool(torch.isfinite(pdf).all()):
                 raise ValueError(f"{name}: contains NaN or Inf")
             raise ValueError(f"{name}: contains negative densities")
     return pdf
+
+
+def _all_finite(values: Tensor) -> bool:
+    """True if no NaN/Inf, by one fused min/max pass (NaN propagates into both)."""
+    lowest, highest = torch.aminmax(values.detach())
+    return bool(lowest > float("-inf")) and bool(highest < float("inf"))
 
 
 def check_options(method: str, options: Mapping[str, Any], allowed: Iterable[str]) -> None:
