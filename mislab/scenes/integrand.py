@@ -147,7 +147,8 @@ def _all_pdfs(techniques: Sequence[Any], points: ShadingPoints, directions: Tens
 
 
 def sample_direct_illumination(scene, points: ShadingPoints, techniques, counts: Sequence[int], iterations: int,
-                               generator: torch.Generator, per_light: bool = False):
+                               generator: torch.Generator, per_light: bool = False, block_samples: int = 32768,
+                               workers: int | None = None):
     """Draw samples and assemble ``(f, pdf, counts)`` for the estimators (DESIGN.md contract).
 
     scene:      :class:`mislab.scenes.scene.Scene` (rays are traced in it).
@@ -169,6 +170,19 @@ def sample_direct_illumination(scene, points: ShadingPoints, techniques, counts:
     then n_2 of technique 2, ...). Every technique's pdf is evaluated at every sample.
     Samples with f = 0 (occluded, BSDF misses, below the horizon) are kept.
 
+    block_samples: the pixels are processed in blocks of about this many samples (P_block * K * M,
+                at least one pixel): the [P, S, L] temporaries of a block stay cache-sized, which is
+                much faster in eager torch than one big batch. With more than one block, block b draws
+                from its own generator seeded by ``generator`` (one draw per block), so the result
+                depends on P, K, M, block_samples and the seed -- NOT on ``workers``. A call with one
+                block uses ``generator`` directly.
+    workers:    blocks processed at once by this many threads (default ``scene.tracer.workers``).
+                With workers > 1 each thread runs the WHOLE pipeline (sampling, pdfs, rays, f) on its
+                own blocks, with torch intra-op threading set to 1 during the call (torch kernels
+                release the GIL; torch's own OpenMP threads measured 2-20x slower on the shared
+                2-core machine), and traces its rays on its own embree helper process
+                (:meth:`RayTracer.concurrent`), so no thread holds the GIL inside embree.
+
     Memory: about P * K * M * (3 + 3 + N + a few) numbers of the points' dtype (times L with
     per_light), plus the techniques' temporaries (light techniques build [P, K*M, L] intersection
     tensors). Chunk pixels so that P * K * M stays near 1-4 million: e.g. P = 4096 pixels for
@@ -179,23 +193,69 @@ def sample_direct_illumination(scene, points: ShadingPoints, techniques, counts:
         raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")
     if not isinstance(generator, torch.Generator):
         raise ValueError(f"generator: expected a torch.Generator, got {type(generator).__name__}")
+    if not isinstance(block_samples, int) or block_samples < 1:
+        raise ValueError(f"block_samples: expected an integer >= 1, got {block_samples!r}")
+    tracer = getattr(scene, "tracer", None)
+    if workers is None:
+        workers = getattr(tracer, "workers", 1)
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
     if not per_light:
         techniques = list(techniques)
         counts = _check_counts(counts, len(techniques))
+    else:
+        techniques = [list(group) for group in techniques]
+        if len(techniques) != scene.lights.count:
+            raise ValueError(f"techniques: per_light needs one technique list per light "
+                             f"({scene.lights.count}), got {len(techniques)}")
+        technique_count = len(techniques[0])
+        if any(len(group) != technique_count for group in techniques):
+            raise ValueError("techniques: every light needs the same number of techniques")
+        counts = _check_counts(counts, technique_count)
+    samples_per_pixel = iterations * sum(counts) * (scene.lights.count if per_light else 1)
+    block_pixels = max(1, block_samples // samples_per_pixel)
+    starts = list(range(0, points.count, block_pixels))
+    if len(starts) <= 1:
+        f, pdf = _sample_block(scene, points, techniques, counts, iterations, generator, per_light)
+        return f, pdf, counts
+    seeds = torch.randint(0, 2**62, (len(starts),), generator=generator).tolist()
+
+    def run(block: int):
+        sub = points.index(slice(starts[block], starts[block] + block_pixels))
+        return _sample_block(scene, sub, techniques, counts, iterations, torch.Generator().manual_seed(seeds[block]),
+                             per_light)
+
+    workers = min(workers, len(starts))
+    if workers == 1:
+        results = [run(block) for block in range(len(starts))]
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        if tracer is not None and hasattr(tracer, "concurrent"):
+            tracer.concurrent()
+        previous_threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                results = list(pool.map(run, range(len(starts))))
+        finally:
+            torch.set_num_threads(previous_threads)
+    f = torch.cat([result[0] for result in results])
+    pdf = torch.cat([result[1] for result in results])
+    return f, pdf, counts
+
+
+def _sample_block(scene, points: ShadingPoints, techniques, counts: list[int], iterations: int,
+                  generator: torch.Generator, per_light: bool) -> tuple[Tensor, Tensor]:
+    """(f, pdf) of :func:`sample_direct_illumination` for one block of pixels (arguments validated)."""
+    if not per_light:
         directions = _draw(techniques, points, counts, iterations, generator)  # [P, K, M, 3]
         pdf = _all_pdfs(techniques, points, directions)
         flat = directions.reshape(points.count, -1, 3)
         f = evaluate_direct_integrand(scene, points, flat).reshape(*directions.shape[:3], 3)
-        return f, pdf, counts
+        return f, pdf
 
-    per_light_techniques = [list(group) for group in techniques]
-    if len(per_light_techniques) != scene.lights.count:
-        raise ValueError(f"techniques: per_light needs one technique list per light "
-                         f"({scene.lights.count}), got {len(per_light_techniques)}")
-    technique_count = len(per_light_techniques[0])
-    if any(len(group) != technique_count for group in per_light_techniques):
-        raise ValueError("techniques: every light needs the same number of techniques")
-    counts = _check_counts(counts, technique_count)
+    per_light_techniques = techniques
     f_blocks, pdf_blocks = [], []
     for light_number, group in enumerate(per_light_techniques):
         directions = _draw(group, points, counts, iterations, generator)
@@ -205,7 +265,7 @@ def sample_direct_illumination(scene, points: ShadingPoints, techniques, counts:
         light = torch.where(light == light_number, light, torch.full_like(light, -1))  # restrict to light l
         f = _integrand_from_hits(scene, points, flat, light, per_light=False)
         f_blocks.append(f.reshape(*directions.shape[:3], 3))
-    return torch.stack(f_blocks, dim=1), torch.stack(pdf_blocks, dim=1), counts
+    return torch.stack(f_blocks, dim=1), torch.stack(pdf_blocks, dim=1)
 
 
 def make_scene_techniques(scene, specs: Sequence[dict], generator: torch.Generator | None = None,

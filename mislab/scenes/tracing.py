@@ -15,9 +15,11 @@ units of the direction's length), but they are unit in all mislab callers.
 
 from __future__ import annotations
 
+import queue
 import select
 import subprocess
 import sys
+import threading
 import weakref
 from multiprocessing import shared_memory
 
@@ -145,6 +147,12 @@ class RayTracer:
         self._scene = _build_embree(triangles)
         self._helpers: list[_Helper] = []
         self._finalizer = weakref.finalize(self, _close_helpers, self._helpers)
+        # Concurrent callers (the integrand's pipeline threads): each single-chunk query borrows one
+        # helper "lane" from this pool; whole-pool round-robin queries hold _round_robin.
+        self._lanes: queue.LifoQueue = queue.LifoQueue()
+        self._lane_count = 0
+        self._lock = threading.Lock()
+        self._round_robin = threading.Lock()
 
     # -- lifecycle -------------------------------------------------------------------------
     def close(self) -> None:
@@ -152,18 +160,44 @@ class RayTracer:
         _close_helpers(self._helpers)
 
     def set_workers(self, workers: int) -> None:
-        """Change the number of tracing processes (stops helpers no longer needed)."""
+        """Change the number of tracing processes (stops helpers no longer needed). Not to be called
+        while other threads are tracing."""
         if not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
-        while len(self._helpers) > workers - 1:
-            self._helpers.pop().close()
-        self.workers = workers
+        with self._lock:
+            keep = workers if self._lane_count else workers - 1
+            while len(self._helpers) > keep:
+                self._helpers.pop().close()
+            self._lanes = queue.LifoQueue()
+            self._lane_count = 0
+            self.workers = workers
 
-    def _ensure_helpers(self) -> None:
-        if len(self._helpers) >= self.workers - 1:
+    def _ensure_helpers(self, count: int | None = None) -> None:
+        with self._lock:
+            count = self.workers - 1 if count is None else count
+            while len(self._helpers) < count:
+                self._helpers.append(_Helper(self.triangles, self.chunk_rays))
+
+    def _ensure_lanes(self) -> None:
+        """One helper process per worker for concurrent callers (W helpers, so no caller thread holds
+        the GIL inside embree while the other runs torch code)."""
+        if self._lane_count >= self.workers:
             return
-        while len(self._helpers) < self.workers - 1:
-            self._helpers.append(_Helper(self.triangles, self.chunk_rays))
+        self._ensure_helpers(self.workers)
+        with self._lock:
+            while self._lane_count < self.workers:
+                self._lanes.put(self._helpers[self._lane_count])
+                self._lane_count += 1
+
+    def concurrent(self) -> "RayTracer":
+        """Prepare for queries from up to ``workers`` threads at once (starts ``workers`` helpers).
+
+        After this, a query of at most ``chunk_rays`` rays borrows one helper for its whole batch
+        (the waiting thread releases the GIL), so ``workers`` threads trace at once; larger queries
+        still use the round-robin over the caller and the helpers. Returns self."""
+        if self.workers > 1:
+            self._ensure_lanes()
+        return self
 
     # -- queries ---------------------------------------------------------------------------
     def first_hit(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
@@ -197,13 +231,55 @@ class RayTracer:
         if count == 0:
             return out_index, out_distance
         chunk = self.chunk_rays
+        if self._lane_count and count <= chunk:
+            return self._trace_on_lane(query, origins, directions, max_distance, out_index, out_distance)
+        with self._round_robin:
+            return self._round_robin_dispatch(query, origins, directions, max_distance, out_index, out_distance)
+
+    def _trace_on_lane(self, query, origins, directions, max_distance, out_index, out_distance):
+        """Whole (single-chunk) batch on one borrowed helper process (see :meth:`concurrent`)."""
+        helper = self._lanes.get()
+        try:
+            n = origins.shape[0]
+            helper.rays[:n, 0:3] = origins
+            helper.rays[:n, 3:6] = directions
+            if max_distance is not None:
+                helper.rays[:n, 6] = max_distance
+            helper.send(query, n)
+            helper.receive()
+            out_index[:] = helper.out_index[:n]
+            if query == "hit_distance":
+                out_distance[:] = helper.out_distance[:n]
+        finally:
+            self._lanes.put(helper)
+        return out_index, out_distance
+
+    def _round_robin_dispatch(self, query, origins, directions, max_distance, out_index, out_distance):
+        count = origins.shape[0]
+        chunk = self.chunk_rays
         if self.workers > 1 and count >= 2 * _MIN_SPLIT:
             # Split so every worker gets a share (a batch smaller than chunk_rays would run serially).
             chunk = min(chunk, max(_MIN_SPLIT, -(-count // self.workers)))
         starts = list(range(0, count, chunk))
         if self.workers > 1 and len(starts) > 1:
             self._ensure_helpers()
-        helpers = self._helpers[: self.workers - 1] if len(starts) > 1 else []
+        borrowed: list[_Helper] = []
+        if len(starts) > 1 and self._lane_count:  # helpers are shared with concurrent callers: borrow them
+            borrowed = [self._lanes.get() for _ in range(self.workers - 1)]
+            helpers = borrowed
+        else:
+            helpers = self._helpers[: self.workers - 1] if len(starts) > 1 else []
+        try:
+            self._round_robin_chunks(query, origins, directions, max_distance, out_index, out_distance,
+                                     chunk, starts, helpers)
+        finally:
+            for helper in borrowed:
+                self._lanes.put(helper)
+        return out_index, out_distance
+
+    def _round_robin_chunks(self, query, origins, directions, max_distance, out_index, out_distance,
+                            chunk, starts, helpers):
+        count = origins.shape[0]
 
         def slot(start):
             return slice(start, min(start + chunk, count))
@@ -216,11 +292,11 @@ class RayTracer:
 
         # Round-robin: helpers get a chunk each, the caller traces one, then collect and refill.
         pending: dict[int, int] = {}
-        queue = list(starts)
-        while queue or pending:
+        waiting = list(starts)
+        while waiting or pending:
             for helper_number, helper in enumerate(helpers):
-                if helper_number not in pending and queue:
-                    start = queue.pop()
+                if helper_number not in pending and waiting:
+                    start = waiting.pop()
                     part = slot(start)
                     n = part.stop - part.start
                     helper.rays[:n, 0:3] = origins[part]
@@ -229,18 +305,17 @@ class RayTracer:
                         helper.rays[:n, 6] = max_distance[part]
                     helper.send(query, n)
                     pending[helper_number] = start
-            if queue:
-                local(queue.pop())
+            if waiting:
+                local(waiting.pop())
             for helper_number in list(pending):
                 helper = helpers[helper_number]
-                if queue and not _readable(helper):
+                if waiting and not _readable(helper):
                     continue
                 n = helper.receive()
                 part = slot(pending.pop(helper_number))
                 out_index[part] = helper.out_index[:n]
                 if query == "hit_distance":
                     out_distance[part] = helper.out_distance[:n]
-        return out_index, out_distance
 
     def __getstate__(self):
         raise TypeError("RayTracer holds an embree scene and worker processes; it cannot be pickled")
