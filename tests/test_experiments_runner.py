@@ -128,22 +128,18 @@ def test_run_writes_parsable_outputs_and_report(fake_backend, tmp_path):
     assert (out / "config.resolved.yaml").is_file()
     info = json.loads((out / "run_info.json").read_text())
     assert info["mislab_version"] and info["git_commit"]
-    # reproducible: same seed, same numbers
-    again = json.loads(Path(run_config(_config(), tmp_path / "again")).read_text())
+    # 3x^2 is not in the span of {1, 2x}, but alpha_1 + alpha_2 2x fits it much better than the power
+    # heuristic's combination: over 316 independent pixels Direct's MSE is lower by > 5 standard errors.
+    power, direct = data["methods"]["power"], data["methods"]["direct"]
+    assert power["mse"] - direct["mse"] > 5 * (power["mse_stderr"] ** 2 + direct["mse_stderr"] ** 2) ** 0.5
+    # reproducible: same seed, same numbers (main pass only)
+    again = json.loads(Path(run_config(_config() | {"budget": {"samples_per_technique": 8, "equal_time": False}},
+                                       tmp_path / "again")).read_text())
     assert again["methods"]["direct"]["mse"] == data["methods"]["direct"]["mse"]
     report = write_report([out], tmp_path / "report")
     text = report.read_text()
     assert "Table 1 analogue" in text and "direct vs power" in text and "What the weight maps show" in text
     assert (tmp_path / "report" / "synthetic" / "images" / "direct.png").is_file()
-
-
-def test_optimal_weights_beat_power_on_the_synthetic_problem(fake_backend, tmp_path):
-    """3x^2 is not in the span of {1, 2x}, but alpha_1 + alpha_2 2x fits it much better than the power
-    heuristic's combination: over 316 independent pixels the Direct MSE is lower by > 5 standard errors."""
-    data = json.loads(Path(run_config(_config() | {"budget": {"samples_per_technique": 8, "equal_time": False}},
-                                      tmp_path / "r")).read_text())
-    power, direct = data["methods"]["power"], data["methods"]["direct"]
-    assert power["mse"] - direct["mse"] > 5 * (power["mse_stderr"] ** 2 + direct["mse_stderr"] ** 2) ** 0.5
 
 
 def test_invalid_config_fails_before_any_work(fake_backend, tmp_path):
