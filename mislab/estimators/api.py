@@ -12,7 +12,7 @@ from torch import Tensor
 from . import heuristics, optimal
 from .fan import default_batch_size, fan2006_estimate
 from .solve import SOLVERS
-from .validate import check_options, check_pdf, check_sample_arrays
+from .validate import check_counts, check_options, check_pdf, check_sample_arrays
 
 SOLVER_OPTIONS = ("solver", "rcond", "regularization")
 METHOD_OPTIONS: dict[str, tuple[str, ...]] = {
@@ -237,10 +237,7 @@ def weights(
     allowed = {"balance": (), "power": ("beta",), "maximum": (), "cutoff": ("cutoff",), "technique": ("index",),
                "optimal": SOLVER_OPTIONS}[method]
     check_options(method, options, allowed)
-    counts = tuple(counts) if not isinstance(counts, Tensor) else counts
     check_pdf(pdf, counts, check_values=validate)
-    from .validate import check_counts
-
     counts = check_counts(counts, pdf.shape[-1])
     if method == "balance":
         return heuristics.balance_weights(pdf, counts)

@@ -30,7 +30,7 @@ from torch import Tensor
 from .accumulate import _sums, per_iteration_sums, scaled_pdfs
 from .heuristics import counts_tensor, pooled_density_reciprocal
 from .solve import solve_alpha
-from .validate import check_counts, check_pdf, check_sample_arrays
+from .validate import check_counts, check_sample_arrays
 
 
 def optimal_weights(pdf: Tensor, counts: Sequence[int], f: Tensor, alpha: Tensor) -> Tensor:
