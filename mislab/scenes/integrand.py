@@ -16,10 +16,11 @@ from __future__ import annotations
 
 from typing import Any, Callable, Sequence
 
+import numpy as np
 import torch
 from torch import Tensor
 
-from mislab.techniques.bsdf import evaluate_brdf
+from mislab.techniques.bsdf import brdf_lobe
 from mislab.techniques.geometry import ShadingPoints
 
 __all__ = ["evaluate_direct_integrand", "sample_direct_illumination", "make_scene_techniques"]
@@ -45,20 +46,47 @@ def evaluate_direct_integrand(scene, points: ShadingPoints, directions: Tensor,
     """
     if directions.ndim != 3 or directions.shape[0] != points.count or directions.shape[-1] != 3:
         raise ValueError(f"directions: expected [P={points.count}, S, 3], got {tuple(directions.shape)}")
-    light = scene.first_hit_light(points.position, points.normal, directions)  # [P, S]
+    light = _first_hit_light(scene, points, directions)  # [P, S]
     return _integrand_from_hits(scene, points, directions, light, per_light)
+
+
+def _first_hit_light(scene, points: ShadingPoints, directions: Tensor) -> Tensor:
+    """Same result as ``scene.first_hit_light(points.position, points.normal, directions)`` ([P, S] long,
+    -1: no light's emitting side seen), without compacting the traced rays: every ray is traced
+    (rays below the horizon, a few percent, are traced and then discarded; non-finite directions are
+    replaced by the normal first) so no boolean indexing of [P, S, 3] tensors is needed. Falls back to
+    the scene's method for scene objects without an embree tracer."""
+    tracer = getattr(scene, "tracer", None)
+    triangle_light = getattr(scene, "_triangle_light_padded", None)
+    light_normals = getattr(scene, "_light_normals_f32", None)
+    if tracer is None or triangle_light is None or light_normals is None:
+        return scene.first_hit_light(points.position, points.normal, directions)
+    points_count, sample_count = directions.shape[:2]
+    directions32 = directions.to(torch.float32)
+    normal32 = points.normal.to(torch.float32)
+    traced = (torch.bmm(directions, points.normal[:, :, None].to(directions.dtype)).squeeze(-1) > 0)  # NaN: False
+    ray_directions = torch.where(traced[..., None], directions32, normal32[:, None, :]).reshape(-1, 3).numpy()
+    origins = points.position.to(torch.float32)[:, None, :].expand(points_count, sample_count, 3).reshape(-1, 3)
+    triangle = tracer.first_hit(origins.numpy(), ray_directions)
+    light = torch.from_numpy(triangle_light[triangle].astype(np.int64, copy=False)).reshape(points_count, sample_count)
+    seen = light >= 0
+    # emitting side only: w . n_light < 0 (float32, as the scene's method)
+    facing = (directions32 * torch.from_numpy(light_normals)[light.clamp(min=0)]).sum(-1) < 0
+    return torch.where(traced & seen & facing, light, torch.full((), -1, dtype=torch.int64))
 
 
 def _integrand_from_hits(scene, points: ShadingPoints, directions: Tensor, light: Tensor, per_light: bool) -> Tensor:
     dtype = directions.dtype
-    radiance = scene.lights.radiance.to(dtype)
     seen = light >= 0
-    emitted = torch.where(seen[..., None], radiance[light.clamp(min=0)], torch.zeros((), dtype=dtype))
-    safe_directions = torch.where(torch.isfinite(directions), directions, torch.zeros((), dtype=dtype))
-    cosine = (safe_directions * points.normal[:, None, :]).sum(-1).clamp(min=0)
-    brdf = evaluate_brdf(points, safe_directions)
-    f = emitted * brdf * cosine[..., None]
-    f = torch.where(seen[..., None], f, torch.zeros((), dtype=dtype))
+    # Le of the closest-hit light, 0 for misses: row L of the padded table is the zero radiance
+    radiance = torch.cat([scene.lights.radiance.to(dtype), torch.zeros(1, 3, dtype=dtype)])
+    emitted = radiance[torch.where(seen, light, scene.lights.count)]  # [P, S, 3]
+    # scalar part brdf * cos (the BRDF is a scalar lobe times the RGB albedo); directions that were not
+    # traced (n . w <= 0 or not finite) have light -1, so the torch.where drops any NaN from them
+    cosine = torch.bmm(directions, points.normal[:, :, None]).squeeze(-1)  # [P, S]
+    lobe = brdf_lobe(points, directions, cosine)
+    scalar = torch.where(seen & (cosine > 0), lobe * cosine, torch.zeros((), dtype=dtype))
+    f = emitted * scalar[..., None] * points.albedo[:, None, :].to(dtype)
     if not per_light:
         return f
     light_ids = torch.arange(scene.lights.count)[None, :, None]  # [1, L, 1]
@@ -261,7 +289,7 @@ def _sample_block(scene, points: ShadingPoints, techniques, counts: list[int], i
         directions = _draw(group, points, counts, iterations, generator)
         pdf_blocks.append(_all_pdfs(group, points, directions))
         flat = directions.reshape(points.count, -1, 3)
-        light = scene.first_hit_light(points.position, points.normal, flat)
+        light = _first_hit_light(scene, points, flat)
         light = torch.where(light == light_number, light, torch.full_like(light, -1))  # restrict to light l
         f = _integrand_from_hits(scene, points, flat, light, per_light=False)
         f_blocks.append(f.reshape(*directions.shape[:3], 3))

@@ -26,7 +26,7 @@ from torch import Tensor
 
 from mislab.techniques.geometry import ShadingPoints, orthonormal_basis, safe_normalize
 
-__all__ = ["reflect", "evaluate_brdf", "bsdf_pdf", "sample_bsdf", "BSDFTechnique"]
+__all__ = ["reflect", "evaluate_brdf", "brdf_lobe", "bsdf_pdf", "sample_bsdf", "BSDFTechnique"]
 
 
 def reflect(wo: Tensor, normal: Tensor) -> Tensor:
@@ -71,6 +71,28 @@ def evaluate_brdf(points: ShadingPoints, directions: Tensor) -> Tensor:
     value = torch.where(exponent > 0, glossy_value, torch.full_like(glossy_value, 1 / math.pi))
     value = torch.where(above, value, torch.zeros_like(value))
     return value[..., None] * points.albedo[:, None, :]
+
+
+def brdf_lobe(points: ShadingPoints, directions: Tensor, cosine: Tensor | None = None) -> Tensor:
+    """Scalar factor of :func:`evaluate_brdf` (the BRDF is ``brdf_lobe[..., None] * albedo``): [P, S] [1/sr].
+
+    1/pi (Lambertian) or (e+2)/(2 pi) max(0, r . w)^e (Phong), 0 where n . w <= 0. ``cosine`` [P, S]
+    optionally passes n . w if the caller has it. Batches of Lambertian points only skip the lobe.
+    """
+    _check_points(points)
+    _check_directions(points, directions)
+    dtype = directions.dtype
+    if cosine is None:
+        cosine = torch.bmm(directions, points.normal[:, :, None].to(dtype)).squeeze(-1)
+    above = cosine > 0
+    if not bool((points.exponent > 0).any()):
+        return torch.where(above, torch.full((), 1 / math.pi, dtype=dtype), torch.zeros((), dtype=dtype))
+    exponent = points.exponent[:, None]
+    mirror = safe_normalize(reflect(points.wo, points.normal), points.normal)
+    cos_alpha = torch.bmm(directions, mirror[:, :, None].to(dtype)).squeeze(-1).clamp(min=0)
+    glossy_value = (exponent + 2) / (2 * math.pi) * cos_alpha**exponent
+    value = torch.where(exponent > 0, glossy_value, torch.full_like(glossy_value, 1 / math.pi))
+    return torch.where(above, value, torch.zeros_like(value))
 
 
 def bsdf_pdf(points: ShadingPoints, directions: Tensor) -> Tensor:

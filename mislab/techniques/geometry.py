@@ -198,6 +198,8 @@ def intersect_lights(position: Tensor, directions: Tensor, lights: QuadLights) -
     # w . cross, w . grad_u, w . grad_v: three contiguous [P, S, L] (faster element-wise work than views)
     denom, direction_u, direction_v = (torch.matmul(directions, part) for part in matrix.split(light_count, dim=1))
     front = denom < 0
+    # t > 0 <=> (corner - x) . cross < 0 on front hits: a [P, 1, L] test instead of a [P, S, L] one
+    front_ahead = front & (numer < 0)
     distance = numer / torch.where(front, denom, -torch.ones_like(denom))
     # (y - corner) = t w - (corner - x)
     u = torch.addcmul(-offset_u, distance, direction_u)
@@ -206,8 +208,8 @@ def intersect_lights(position: Tensor, directions: Tensor, lights: QuadLights) -
     # (a [P, 1, L] bound, so the band costs no extra [P, S, L] work)
     reach = (offset.norm(dim=-1) + length_u + length_v)[:, None, :]
     tol_u, tol_v = parallelogram_tolerance(reach, length_u), parallelogram_tolerance(reach, length_v)
-    hit = front & (distance > 0) & torch.isfinite(distance) \
-        & (u >= -tol_u) & (u <= 1 + tol_u) & (v >= -tol_v) & (v <= 1 + tol_v)
+    # (a non-finite t gives a non-finite u or v, which fails the range tests)
+    hit = front_ahead & (u >= -tol_u) & (u <= 1 + tol_u) & (v >= -tol_v) & (v <= 1 + tol_v)
     one = torch.ones((), dtype=distance.dtype)
     cos_light = torch.where(hit, denom * (-1 / cross_sq.sqrt()), one)
     return LightHits(hit, torch.where(hit, distance, one), cos_light, u, v)

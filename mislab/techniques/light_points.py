@@ -46,6 +46,8 @@ design module): :func:`projected_light_polygon`, :func:`sample_plane_projection`
 from __future__ import annotations
 
 import math
+import threading
+import weakref
 
 import torch
 from torch import Tensor
@@ -235,6 +237,59 @@ def _sample_spherical_rectangle(setup: dict, u: Tensor) -> Tensor:
             + z0[..., None] * setup["axis_z"])
 
 
+def _sample_spherical_rectangle_local(x0: Tensor, x1: Tensor, y0: Tensor, y1: Tensor, z0: Tensor, b0: Tensor,
+                                      b1: Tensor, angle_low: Tensor, angle_high: Tensor, u: Tensor) -> Tensor:
+    """:func:`_sample_spherical_rectangle` in the rectangle's local frame, from per-sample set-up scalars
+    [...] (float64; angle_low = g0 + g1 - 2 pi, angle_high = g2 + g3): local coordinates (xu, yv) of the
+    sampled point y - x = (xu, yv, z0)."""
+    u = u.to(torch.float64)
+    u0, u1 = u[..., 0], u[..., 1]
+    au = u0 * angle_low + (u0 - 1) * angle_high
+    fu = (torch.cos(au) * b0 - b1) / torch.sin(au)
+    cu = torch.copysign(torch.rsqrt(fu * fu + b0 * b0), fu).clamp(-1 + 1e-15, 1 - 1e-15)
+    xu = -(cu * z0) * torch.rsqrt((1 - cu * cu).clamp(min=1e-300))
+    xu = torch.minimum(torch.maximum(xu, x0), x1)
+    dd_sq = xu * xu + z0 * z0
+    dd = torch.sqrt(dd_sq)
+    h0 = y0 * torch.rsqrt(dd_sq + y0 * y0)
+    h1 = y1 * torch.rsqrt(dd_sq + y1 * y1)
+    hv = h0 + u1 * (h1 - h0)
+    hv2 = hv * hv
+    yv = torch.where(hv2 < 1 - 1e-14, hv * dd * torch.rsqrt((1 - hv2).clamp(min=1e-300)), y1)
+    yv = torch.minimum(torch.maximum(yv, y0), y1)
+    return xu, yv
+
+
+_SETUP_CACHE = threading.local()
+_SETUP_CACHE_SIZE = 4
+
+
+def _per_light_setup(position: Tensor, lights: QuadLights) -> dict:
+    """:func:`_spherical_rectangle_setup` of every (point, light) pair ([P, L] fields), memoized.
+
+    position [P, 3]. Sampling and the pdf of every Spherical technique over the same lights need the
+    same set-up for the same points (3x per block of the direct-illumination assembly, ~90 ns per
+    sample each): the last few results are kept per thread, keyed by the IDENTITY and version
+    counter of the tensors (an in-place change or a new tensor recomputes), never when a tensor
+    requires grad."""
+    tensors = (position, lights.corner, lights.edge_u, lights.edge_v)
+    if any(t.requires_grad for t in tensors):
+        return _spherical_rectangle_setup(position[:, None], lights.corner[None], lights.edge_u[None],
+                                          lights.edge_v[None])
+    entries = getattr(_SETUP_CACHE, "entries", None)
+    if entries is None:
+        entries = _SETUP_CACHE.entries = []
+    key = tuple((id(t), t._version) for t in tensors)  # noqa: SLF001
+    for entry_key, references, setup in entries:
+        if entry_key == key and all(reference() is t for reference, t in zip(references, tensors)):
+            return setup
+    setup = _spherical_rectangle_setup(position[:, None], lights.corner[None], lights.edge_u[None],
+                                       lights.edge_v[None])
+    entries.insert(0, (key, tuple(weakref.ref(t) for t in tensors), setup))
+    del entries[_SETUP_CACHE_SIZE:]
+    return setup
+
+
 class SphericalSampler(LightPointSampler):
     """*Spherical*: w uniform in the solid angle of a rectangular light, ``p(w) = 1 / Omega_l(x)``.
 
@@ -259,32 +314,37 @@ class SphericalSampler(LightPointSampler):
 
     def solid_angle(self, points: ShadingPoints) -> Tensor:
         """[P, L] solid angle [sr] of every light seen from every point (0 behind the light), float64."""
-        lights = self.lights
-        return spherical_rectangle_solid_angle(points.position[:, None].to(torch.float64), lights.corner[None],
-                                               lights.edge_u[None], lights.edge_v[None])
+        return _per_light_setup(points.position, self.lights)["solid_angle"]
 
     def sample(self, points: ShadingPoints, light_index: Tensor, u: Tensor) -> Tensor:
         """Unit directions [P, S, 3] uniform in the solid angle of light ``light_index`` [P, S]; u [P, S, 2]."""
         lights = self.lights_for(points)
         _check_sample_args(points, light_index, u, lights.count)
-        corner, edge_u, edge_v = _gather_lights(lights, light_index)
         position = points.position[:, None]
-        # frame and angles once per (point, light) [P, L], gathered per sample [P, S]
-        per_light = _spherical_rectangle_setup(position, lights.corner[None], lights.edge_u[None],
-                                               lights.edge_v[None])
-        setup = {"position": position.to(torch.float64)}
-        for key, value in per_light.items():
-            if key == "position":
-                continue
-            if value.ndim == 3:
-                setup[key] = torch.gather(value, 1, light_index[..., None].expand(*light_index.shape, 3))
-            else:
-                setup[key] = torch.gather(value, 1, light_index)
-        target = _sample_spherical_rectangle(setup, u).to(position.dtype)
-        spherical_dirs = safe_normalize(target - position, points.normal[:, None])
+        # frame and angles once per (point, light) [P, L] in float64, packed into one [P, L, 18] table
+        # and gathered per sample with ONE gather; the per-sample arithmetic stays float64 (the
+        # azimuth is a difference of angles ~ pi: float32 would lose small lights entirely).
+        setup = _per_light_setup(points.position, self.lights)
+        use = (setup["solid_angle"] >= self.min_solid_angle) & (setup["solid_angle"] > 0)  # [P, L]
+        table = torch.cat([
+            torch.stack([setup[key] for key in ("x0", "x1", "y0", "y1", "z0")], dim=-1),
+            setup["n0"][..., 2:3], setup["n2"][..., 2:3],
+            (setup["g0"] + setup["g1"] - 2 * math.pi)[..., None], (setup["g2"] + setup["g3"])[..., None],
+            use.to(torch.float64)[..., None], setup["axis_x"], setup["axis_y"], setup["axis_z"]], dim=-1)
+        # columns-first [18, P * L] so that the gathered per-sample fields are contiguous [P, S] rows
+        flat_index = (light_index + lights.count * torch.arange(points.count)[:, None]).reshape(-1)
+        picked = table.reshape(-1, table.shape[-1]).T.contiguous().index_select(1, flat_index)
+        picked = picked.reshape(table.shape[-1], *light_index.shape)
+        x0, x1, y0, y1, z0, b0, b1, angle_low, angle_high, use_sample = picked[:10]
+        xu, yv = _sample_spherical_rectangle_local(x0, x1, y0, y1, z0, b0, b1, angle_low, angle_high, u)
+        frame = picked[10:]  # axis_x (3 rows), axis_y, axis_z
+        offset = torch.stack([xu * frame[c] + yv * frame[3 + c] + z0 * frame[6 + c] for c in range(3)], dim=-1)
+        spherical_dirs = safe_normalize(offset.to(position.dtype), points.normal[:, None])
+        use_spherical = (use_sample > 0) & torch.isfinite(spherical_dirs).all(-1)
+        if bool(use_spherical.all()):
+            return spherical_dirs
+        corner, edge_u, edge_v = _gather_lights(lights, light_index)
         area_dirs = _uniform_area_directions(position, corner, edge_u, edge_v, u, points.normal[:, None])
-        use_spherical = (setup["solid_angle"] >= self.min_solid_angle) & (setup["solid_angle"] > 0)
-        use_spherical = use_spherical & torch.isfinite(spherical_dirs).all(-1)
         return torch.where(use_spherical[..., None], spherical_dirs, area_dirs)
 
     def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
