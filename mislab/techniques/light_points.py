@@ -34,9 +34,12 @@ not 1, there. :class:`~mislab.techniques.light_selection.LightTechnique` exclude
 the selection, so its pdf integrates to one wherever at least one light can be sampled.
 
 Precision: the spherical-rectangle arithmetic is float64 internally; the ray tests of the pdfs run
-in the input dtype. In float32 a sample within rounding distance of a light's edge can miss that
-light in the pdf's ray test and get pdf 0 (a random-configuration stress test measured 3 such
-samples in ~94,000; none in float64) -- the integrand assembly treats pdf-0 samples as f = 0.
+in the input dtype. Without care, in float32 a sample within rounding distance of a light's edge
+missed that light in the pdf's ray test and got pdf 0 (3 in ~94,000 samples of a random stress
+test). The ray tests (:func:`~mislab.techniques.geometry.intersect_lights`) therefore accept a band of
+16 eps x (distance to the light's far end) around the light's edges (``parallelogram_tolerance``):
+light samples always hit their own light (tests/test_render_performance_paths.py), at the price of
+pdfs > 0 on a band of relative width ~1e-5 (float32) / ~1e-14 (float64) just outside the light.
 
 Plane projection (general form of Parallel, differentiable w.r.t. the plane normal, reused by the
 design module): :func:`projected_light_polygon`, :func:`sample_plane_projection`,
