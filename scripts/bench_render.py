@@ -1,23 +1,28 @@
 """Render benchmark on staircase-2: raw embreex throughput vs the end-to-end sampling path.
 
 Usage:
-    .venv/bin/python scripts/bench_render.py [--pixels 4096] [--iterations 16] [--repeats 3] [--json out.json]
+    .venv/bin/python scripts/bench_render.py [--pixels 4096] [--iterations 16] [--rounds 5]
+                                             [--dtype float64] [--block-samples 32768] [--json out.json]
 
-For 1 and 2 workers (torch intra-op threads = ray-tracing processes = workers) it measures, on
-the SAME rays (the samples of one run of Trained + Uniform spherical light sampling, one sample
-per technique per iteration):
+On the SAME rays (the samples of one run of Trained + Uniform spherical light sampling, one sample
+per technique per iteration, 6 lights) it measures, for 1 and 2 workers:
   * raw embreex occlusion throughput (``RayTracer.occluded`` on the sample rays, rays/s),
   * raw embreex closest-hit throughput (``RayTracer.first_hit``, what the integrand uses),
   * end-to-end ``sample_direct_illumination`` (light selection + point sampling + every pdf +
-    rays + f) in samples/s, and its breakdown (sampling, pdfs, integrand incl. rays).
-Prints a table and a JSON document. Best of ``--repeats`` (the machine may be shared: ratios
-within one run are what count).
+    closest-hit rays + f) in samples/s; workers = pipeline threads = embree helper processes
+    (``sample_direct_illumination(..., workers=W)``, torch intra-op threads 1),
+and, on 1 worker, the split by stage over the same pixel blocks as the pipeline (ns per sample,
+process CPU time): sampling, pdfs, closest-hit rays (with their conversions), f.
+Each round measures everything once (1 worker, then 2), so the ratios within a round are
+comparable; ``--rounds`` rounds give the best and the spread (min..max). The load average is
+printed: on a shared machine only the ratios within a round mean something.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -32,85 +37,119 @@ from mislab.scenes import build_scene, make_scene_techniques, sample_direct_illu
 from mislab.scenes import integrand as integrand_module  # noqa: E402
 
 
-def best_time(function, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return min(times)
+def wall(function) -> float:
+    start = time.perf_counter()
+    function()
+    return time.perf_counter() - start
+
+
+def stage_split(scene, points, techniques, counts, iterations, block_samples, generator) -> dict:
+    """CPU seconds per stage, summed over the pipeline's pixel blocks (1 worker)."""
+    block_pixels = max(1, block_samples // (iterations * sum(counts)))
+    seconds = {"sampling": 0.0, "pdfs": 0.0, "rays": 0.0, "f": 0.0}
+    for start in range(0, points.count, block_pixels):
+        sub = points.index(slice(start, start + block_pixels))
+        t0 = time.process_time()
+        directions = integrand_module._draw(techniques, sub, counts, iterations, generator)
+        t1 = time.process_time()
+        integrand_module._all_pdfs(techniques, sub, directions)
+        t2 = time.process_time()
+        flat = directions.reshape(sub.count, -1, 3)
+        light = integrand_module._first_hit_light(scene, sub, flat)
+        t3 = time.process_time()
+        integrand_module._integrand_from_hits(scene, sub, flat, light, False)
+        t4 = time.process_time()
+        for key, value in zip(seconds, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+            seconds[key] += value
+    return seconds
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--pixels", type=int, default=4096)
     parser.add_argument("--iterations", type=int, default=16)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    parser.add_argument("--block-samples", type=int, default=32768)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
+    dtype = getattr(torch, args.dtype)
+    torch.set_num_threads(1)
 
     scene = build_scene({"type": "staircase-2"}, workers=2)
-    hits = scene.shading_points(torch.float64)
+    hits = scene.shading_points(dtype)
     generator = torch.Generator().manual_seed(0)
     specs = [{"type": "light", "selection": "trained", "point": "spherical", "seed": 1},
              {"type": "light", "selection": "uniform", "point": "spherical"}]
-    techniques = make_scene_techniques(scene, specs, generator)
+    techniques = make_scene_techniques(scene, specs, generator, dtype=dtype)
     selection = torch.randperm(hits.points.count, generator=generator)[: args.pixels]
     points = hits.points.index(selection)
     counts = [1, 1]
     samples = points.count * args.iterations * sum(counts)
 
     # The rays of one run (same directions for the raw embree timings).
-    directions = integrand_module._draw(techniques, points, counts, args.iterations, generator).reshape(points.count, -1, 3)
-    cosine = (directions * points.normal[:, None]).sum(-1)
-    traced = cosine > 0
+    directions = integrand_module._draw(techniques, points, counts, args.iterations, generator).reshape(
+        points.count, -1, 3)
+    traced = (directions * points.normal[:, None]).sum(-1) > 0
     origins = points.position[:, None].expand_as(directions)[traced].to(torch.float32).numpy()
     ray_directions = directions[traced].to(torch.float32).numpy()
     far = np.full(len(origins), 1e3, dtype=np.float32)
 
-    rows = []
-    for workers in (1, 2):
-        torch.set_num_threads(workers)
+    def end_to_end(workers):
+        return sample_direct_illumination(scene, points, techniques, counts, args.iterations,
+                                          torch.Generator().manual_seed(1), block_samples=args.block_samples,
+                                          workers=workers)
+
+    for workers in (1, 2):  # warm-up: helpers started, caches and allocator warm
         scene.tracer.set_workers(workers)
-        scene.tracer.occluded(origins[:1000], ray_directions[:1000], far[:1000])  # warm up helpers
-        scene.tracer.first_hit(origins, ray_directions)
-        occluded_time = best_time(lambda: scene.tracer.occluded(origins, ray_directions, far), args.repeats)
-        hit_time = best_time(lambda: scene.tracer.first_hit(origins, ray_directions), args.repeats)
-        run_generator = torch.Generator().manual_seed(1)
-        end_to_end = best_time(lambda: sample_direct_illumination(scene, points, techniques, counts, args.iterations,
-                                                                  run_generator), args.repeats)
-        draw = best_time(lambda: integrand_module._draw(techniques, points, counts, args.iterations, run_generator),
-                         args.repeats)
-        drawn = integrand_module._draw(techniques, points, counts, args.iterations, run_generator)
-        pdfs = best_time(lambda: integrand_module._all_pdfs(techniques, points, drawn), args.repeats)
-        flat = drawn.reshape(points.count, -1, 3)
-        f_time = best_time(lambda: integrand_module.evaluate_direct_integrand(scene, points, flat), args.repeats)
-        rows.append({
-            "workers": workers,
-            "rays": int(len(origins)),
-            "samples": samples,
-            "raw_occluded_rays_per_s": len(origins) / occluded_time,
-            "raw_first_hit_rays_per_s": len(origins) / hit_time,
-            "end_to_end_samples_per_s": samples / end_to_end,
-            "seconds": {"end_to_end": end_to_end, "sampling": draw, "pdfs": pdfs, "integrand_with_rays": f_time,
-                        "raw_occluded": occluded_time, "raw_first_hit": hit_time},
-        })
+        scene.tracer.occluded(origins, ray_directions, far)
+        end_to_end(workers)
+    rounds = []
+    for _ in range(args.rounds):
+        row = {"load_average_1min": os.getloadavg()[0]}
+        for workers in (1, 2):
+            scene.tracer.set_workers(workers)
+            scene.tracer.occluded(origins[:20000], ray_directions[:20000], far[:20000])  # (re)start helpers
+            row[f"raw_occluded_rays_per_s_{workers}"] = len(origins) / wall(
+                lambda: scene.tracer.occluded(origins, ray_directions, far))
+            row[f"raw_first_hit_rays_per_s_{workers}"] = len(origins) / wall(
+                lambda: scene.tracer.first_hit(origins, ray_directions))
+            row[f"end_to_end_samples_per_s_{workers}"] = samples / wall(lambda: end_to_end(workers))
+        scene.tracer.set_workers(1)
+        split = stage_split(scene, points, techniques, counts, args.iterations, args.block_samples,
+                            torch.Generator().manual_seed(2))
+        row["ns_per_sample_1"] = {key: value / samples * 1e9 for key, value in split.items()}
+        for workers in (1, 2):
+            row[f"end_to_end_over_raw_occluded_{workers}"] = (row[f"end_to_end_samples_per_s_{workers}"]
+                                                              / row[f"raw_occluded_rays_per_s_{workers}"])
+        for name in ("raw_occluded_rays_per_s", "raw_first_hit_rays_per_s", "end_to_end_samples_per_s"):
+            row[f"speedup_2_over_1_{name}"] = row[f"{name}_2"] / row[f"{name}_1"]
+        rounds.append(row)
     scene.close()
-    for row in rows:
-        row["end_to_end_over_raw_occluded"] = row["end_to_end_samples_per_s"] / row["raw_occluded_rays_per_s"]
-    speedup = {key: rows[1][key] / rows[0][key] for key in
-               ("raw_occluded_rays_per_s", "raw_first_hit_rays_per_s", "end_to_end_samples_per_s")}
-    result = {"scene": "staircase-2", "pixels": points.count, "iterations": args.iterations, "rows": rows,
-              "speedup_2_over_1": speedup}
-    print(f"staircase-2, {points.count} pixels x {args.iterations} iterations x 2 techniques = {samples} samples "
-          f"({rows[0]['rays']} rays above the horizon)")
-    print("workers  raw occluded/s  raw first-hit/s  end-to-end samples/s  e2e/raw   (sampling, pdfs, f+rays) s")
-    for row in rows:
-        s = row["seconds"]
-        print(f"{row['workers']:7d}  {row['raw_occluded_rays_per_s']:14.3e}  {row['raw_first_hit_rays_per_s']:15.3e}"
-              f"  {row['end_to_end_samples_per_s']:20.3e}  {row['end_to_end_over_raw_occluded']:7.3f}"
-              f"   ({s['sampling']:.3f}, {s['pdfs']:.3f}, {s['integrand_with_rays']:.3f})")
-    print("speedup 2/1: " + ", ".join(f"{k} {v:.2f}x" for k, v in speedup.items()))
+
+    scalar_keys = [key for key in rounds[0] if not isinstance(rounds[0][key], dict)]
+    summary = {key: {"best": (min if key == "load_average_1min" else max)(r[key] for r in rounds),
+                     "min": min(r[key] for r in rounds), "max": max(r[key] for r in rounds)}
+               for key in scalar_keys}
+    stage_keys = list(rounds[0]["ns_per_sample_1"])
+    summary["ns_per_sample_1"] = {key: {"best": min(r["ns_per_sample_1"][key] for r in rounds),
+                                        "max": max(r["ns_per_sample_1"][key] for r in rounds)} for key in stage_keys}
+    result = {"scene": "staircase-2", "dtype": args.dtype, "pixels": points.count, "iterations": args.iterations,
+              "samples": samples, "rays_above_horizon": int(len(origins)), "block_samples": args.block_samples,
+              "cpu_count": os.cpu_count(), "rounds": rounds, "summary": summary}
+
+    print(f"staircase-2 ({scene.lights.count} lights), {args.dtype}, {points.count} pixels x {args.iterations} "
+          f"iterations x 2 techniques = {samples} samples ({len(origins)} rays above the horizon), "
+          f"{args.rounds} rounds; load average (1 min) during the rounds "
+          f"{summary['load_average_1min']['min']:.2f}..{summary['load_average_1min']['max']:.2f} "
+          f"on {os.cpu_count()} CPUs")
+    print("quantity                              best        spread (min..max over rounds)")
+    for key in scalar_keys[1:]:
+        s = summary[key]
+        print(f"{key:40s} {s['best']:10.3g}   {s['min']:.3g}..{s['max']:.3g}")
+    print("1-worker split, ns/sample (best..worst): " + ", ".join(
+        f"{key} {summary['ns_per_sample_1'][key]['best']:.0f}..{summary['ns_per_sample_1'][key]['max']:.0f}"
+        for key in stage_keys))
     print(json.dumps(result, indent=2))
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))

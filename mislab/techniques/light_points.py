@@ -336,8 +336,8 @@ class SphericalSampler(LightPointSampler):
             use.to(torch.float64)[..., None], setup["axis_x"], setup["axis_y"], setup["axis_z"]], dim=-1)
         # columns-first [18, P * L] so that the gathered per-sample fields are contiguous [P, S] rows
         flat_index = (light_index + lights.count * torch.arange(points.count)[:, None]).reshape(-1)
-        picked = table.reshape(-1, table.shape[-1]).T.contiguous().index_select(1, flat_index)
-        picked = picked.reshape(table.shape[-1], *light_index.shape)
+        columns = table.reshape(-1, table.shape[-1]).T.contiguous()  # [18, P * L], small
+        picked = [column.index_select(0, flat_index).view(light_index.shape) for column in columns]
         x0, x1, y0, y1, z0, b0, b1, angle_low, angle_high, use_sample = picked[:10]
         xu, yv = _sample_spherical_rectangle_local(x0, x1, y0, y1, z0, b0, b1, angle_low, angle_high, u)
         frame = picked[10:]  # axis_x (3 rows), axis_y, axis_z

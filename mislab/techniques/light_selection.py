@@ -315,8 +315,10 @@ class LightTechnique:
         light_index = choose_lights(probabilities, torch.rand(points.count, count, generator=generator, dtype=dtype))
         uniforms = torch.rand(points.count, count, 2, generator=generator, dtype=dtype)
         directions = self.point_sampler.sample(points, light_index, uniforms)
-        able = (probabilities.sum(-1) > 0)[:, None, None]
-        return torch.where(able, directions, points.normal[:, None].expand_as(directions))
+        able = probabilities.sum(-1) > 0
+        if bool(able.all()):
+            return directions
+        return torch.where(able[:, None, None], directions, points.normal[:, None].expand_as(directions))
 
     def light_weights(self, points: ShadingPoints) -> Tensor:
         """[P, L] weights w_l(x) with pdf(w) = sum_l w_l(x) p_l(w): here P_eff (see :meth:`pdf`).
