@@ -17,6 +17,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(PY) -m mislab run configs/default.yaml --out runs/demo
+	$(PY) -m mislab report runs/demo --out runs/demo/report
 
 test: $(STAMP)
 	$(PY) -m pytest

@@ -1,29 +1,21 @@
-# `make demo`: a quick (< 1 min) 1-D lab run on our Sec. 4.3 problem (see configs/1d/sec4-row2.yaml):
-# every weighting strategy and the optimal estimators on the same samples, against exact theory.
-# Look at runs/demo/summary.txt, metrics.json and the PNG charts (problem, difference, variances,
-# convergence). The optimal weights beat the balance heuristic by ~4x and go below Veach's bound.
-name: demo-sec4-row2
-description: Sec. 4.3 analogue -- optimal MIS weights below Veach's non-negative-weight floor
-problem:
-  domain: [0.0, 1.0]
-  integrand:
-    terms:
-      - {type: gaussian, loc: 0.5, scale: 0.06}
-    integral: 0.866
-  techniques:
-    - {name: p1, type: truncated_normal, loc: 0.25, scale: 0.11, low: 0.0, high: 1.0}
-    - {name: p2, type: truncated_normal, loc: 0.5, scale: 0.3, low: 0.0, high: 1.0}
-    - {name: p3, type: truncated_normal, loc: 0.75, scale: 0.11, low: 0.0, high: 1.0}
-  counts: [1, 1, 1]
+# A small rendering experiment (a couple of minutes at most on 2 cores): Staircase I at 96x72,
+# Trained + Uniform light selection, 8 samples per technique per pixel; power, balance, Direct and
+# Progressive U=2 on the same samples, equal-time comparison and a small ladder for the charts.
+# (Not a Table-1 cell: the paper's figures are at 20 samples per technique, see configs/table1.)
+name: demo
+description: Staircase I at low resolution; optimal weights (Direct) against the power heuristic.
+scene: {type: staircase-1, width: 96, height: 72}
+seed: 1
+budget: {samples_per_technique: 8, ladder: [2, 4, 8], equal_time: true, equal_time_stride: 2}
+x-techniques:
+  train+uni: &train_uni
+    - {type: light, selection: trained, grid: 32, point: spherical}
+    - {type: light, selection: uniform, point: spherical}
 methods:
-  - {method: balance}
-  - {method: power, options: {beta: 2}}
-  - {method: technique, label: p2 alone, options: {index: 1}}
-  - {method: optimal}
-  - {method: direct}
-  - {method: progressive, options: {update_step: 2}}
-  - {method: direct-uncorrelated}
-iterations: [1, 4, 16, 64, 256]
-replicas: 2000
-seed: 0
-dtype: float64
+  - {label: power Train+Uni, techniques: *train_uni, weighting: {method: power, beta: 2}}
+  - {label: balance Train+Uni, techniques: *train_uni, weighting: {method: balance}}
+  - {label: Direct Train+Uni, techniques: *train_uni, weighting: {method: direct}}
+  - {label: Progressive U=2 Train+Uni, techniques: *train_uni, weighting: {method: progressive, update_step: 2}}
+comparisons:
+  - {name: Direct vs power Train+Uni, method: Direct Train+Uni, baseline: power Train+Uni}
+  - {name: Progressive U=2 vs power Train+Uni, method: Progressive U=2 Train+Uni, baseline: power Train+Uni}

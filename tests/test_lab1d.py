@@ -117,7 +117,7 @@ def test_float32_run_and_cli(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("name", ["1d/sec4-row1.yaml", "1d/sec4-row2.yaml", "1d/fig5-row1.yaml", "1d/fig5-row2.yaml",
-                                  "default.yaml"])
+                                  "1d/demo.yaml"])
 def test_shipped_configs_validate(name):
     config = parse_config(yaml.safe_load((CONFIGS / name).read_text()))
     assert config.problem.counts == [1, 1, 1]

@@ -1,5 +1,8 @@
 # Table 1, Staircase I (paper Fig. 1, Sec. 8.3): exactly two small lights, Trained + Uniform light
 # selection, 20 samples per technique per pixel (n_i = 1, K = 20). Baseline: power heuristic.
+# Trained uses a 32^3 grid: pbrt-v3's SpatialLightDistribution (the paper's Trained) uses up to 64 voxels
+# along the longest axis. Measured on staircase-2 at 96x72, 20 spp: grid 8 -> Direct Train+NoMax 1.9x over
+# power Train+Uni, grid 32 -> 3.5x, grid 64 -> 3.2x (and 3x slower training).
 name: staircase-1
 description: >
   Staircase I: two small area lights; Trained + Uniform light selection (spherical point sampling),
@@ -13,7 +16,7 @@ budget:
                    Progressive U=2 Train+Uni, Progressive U=4 Train+Uni]
 x-techniques:
   train+uni: &train_uni
-    - {type: light, selection: trained, grid: 8, point: spherical}
+    - {type: light, selection: trained, grid: 32, point: spherical}
     - {type: light, selection: uniform, point: spherical}
 methods:
   - {label: power Train+Uni, techniques: *train_uni, weighting: {method: power, beta: 2}}
@@ -23,7 +26,7 @@ methods:
   - {label: Progressive U=2 Train+Uni, techniques: *train_uni, weighting: {method: progressive, update_step: 2}}
   - {label: Progressive U=4 Train+Uni, techniques: *train_uni, weighting: {method: progressive, update_step: 4}}
   - label: Trained alone
-    techniques: [{type: light, selection: trained, grid: 8, point: spherical}]
+    techniques: [{type: light, selection: trained, grid: 32, point: spherical}]
     samples_per_technique: 40
     weighting: {method: technique, index: 0}
 comparisons:

@@ -2,6 +2,9 @@
 # Trained + NoMax light selection, 20 samples per technique per pixel. Baselines: power Train+Uni and
 # power Train+NoMax. The ladder (2..64 samples per technique) reproduces Fig. 10: Direct vs
 # Progressive U = 1, 2, 4 and Fan et al. 2006 (batch 8) with either technique skipped.
+# Trained uses a 32^3 grid: pbrt-v3's SpatialLightDistribution (the paper's Trained) uses up to 64 voxels
+# along the longest axis. Measured on staircase-2 at 96x72, 20 spp: grid 8 -> Direct Train+NoMax 1.9x over
+# power Train+Uni, grid 32 -> 3.5x, grid 64 -> 3.2x (and 3x slower training).
 name: staircase-2
 description: >
   Staircase II: several small area lights; Trained + Uniform and Trained + NoMax light selection
@@ -15,11 +18,11 @@ budget:
                    Progressive U=4 Train+Uni, fan2006 skip Uni, fan2006 skip Train, power Train+Uni]
 x-techniques:
   train+uni: &train_uni
-    - {type: light, selection: trained, grid: 8, point: spherical}
+    - {type: light, selection: trained, grid: 32, point: spherical}
     - {type: light, selection: uniform, point: spherical}
   train+nomax: &train_nomax
-    - {type: light, selection: trained, grid: 8, point: spherical}
-    - {type: light, selection: nomax, grid: 8, point: spherical}
+    - {type: light, selection: trained, grid: 32, point: spherical}
+    - {type: light, selection: nomax, grid: 32, point: spherical}
 methods:
   - {label: power Train+Uni, techniques: *train_uni, weighting: {method: power, beta: 2}}
   - {label: balance Train+Uni, techniques: *train_uni, weighting: {method: balance}}
@@ -36,11 +39,11 @@ methods:
   - {label: Progressive U=2 Train+NoMax, techniques: *train_nomax, weighting: {method: progressive, update_step: 2}}
   - {label: Progressive U=4 Train+NoMax, techniques: *train_nomax, weighting: {method: progressive, update_step: 4}}
   - label: Trained alone
-    techniques: [{type: light, selection: trained, grid: 8, point: spherical}]
+    techniques: [{type: light, selection: trained, grid: 32, point: spherical}]
     samples_per_technique: 40
     weighting: {method: technique, index: 0}
   - label: NoMax alone
-    techniques: [{type: light, selection: nomax, grid: 8, point: spherical}]
+    techniques: [{type: light, selection: nomax, grid: 32, point: spherical}]
     samples_per_technique: 40
     weighting: {method: technique, index: 0}
 comparisons:

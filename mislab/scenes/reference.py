@@ -93,7 +93,7 @@ def default_reference_settings(scene_type: str) -> ReferenceSettings:
     """Sample budgets sized so the reference standard error is <= 5% of the RMSE of a
     40-samples-per-pixel balance render (measured by scripts/make_references.py)."""
     return {
-        "staircase-1": ReferenceSettings(light_samples=64, batches=8),
+        "staircase-1": ReferenceSettings(light_samples=256, batches=8),
         "staircase-2": ReferenceSettings(light_samples=64, batches=8),
         "dining-room": ReferenceSettings(light_samples=256, batches=8),
         "veach-mis": ReferenceSettings(light_samples=64, bsdf_samples=64, batches=8, glossy_batches=32),
