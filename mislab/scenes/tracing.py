@@ -160,14 +160,12 @@ class RayTracer:
         _close_helpers(self._helpers)
 
     def set_workers(self, workers: int) -> None:
-        """Change the number of tracing processes (stops helpers no longer needed). Not to be called
-        while other threads are tracing."""
+        """Change the number of tracing processes. Helpers already started stay alive but idle (a
+        later increase reuses them instead of paying the process start and BVH build again); ``close``
+        stops them. Ends :meth:`concurrent` mode. Not to be called while other threads are tracing."""
         if not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
         with self._lock:
-            keep = workers if self._lane_count else workers - 1
-            while len(self._helpers) > keep:
-                self._helpers.pop().close()
             self._lanes = queue.LifoQueue()
             self._lane_count = 0
             self.workers = workers
