@@ -35,29 +35,40 @@ def _mc_terms(integrand, fixed, learned, samples, seed, counts):
     return f, pdf, q
 
 
+def _replicate_z(values: torch.Tensor, exact) -> torch.Tensor:
+    """|mean over replicas - exact| in standard errors of that mean (replicas on dim 0)."""
+    replicas = values.shape[0]
+    return (values.mean(0) - exact).abs() / (values.std(0) / math.sqrt(replicas))
+
+
 def test_objective_matches_exact_optimal_variance():
+    """Every importance-weighted estimate of the objective module against the exact theory.
+
+    R = 32 independent replica problems (the batch dim) of S = 8192 uniform training samples each;
+    the mean over replicas must lie within 5 standard errors (t with 31 dof: two-sided p ~ 2e-5 per
+    quantity, ~23 quantities) of the exact value. The nonlinear estimates (alpha solved from the
+    same samples, squared means) carry an O(1/S) bias, measured below 0.3 of that standard error.
+    """
     integrand, fixed, learned = _problem()
     counts = [1, 2, 1]
     exact = theory.IntervalProblem(lambda x: integrand(x)[0], fixed + [learned.to_technique()], counts,
                                    0.0, 1.0, integrand.breakpoints().tolist())
-    samples = 1 << 16
-    f, pdf, q = _mc_terms(integrand, fixed, learned, samples, 3, counts)
+    replicas, samples = 32, 1 << 13
+    generator = torch.Generator().manual_seed(3)
+    x = torch.rand(replicas, samples, generator=generator, dtype=DT)
+    f = integrand(x.reshape(-1))[0].reshape(replicas, samples)                   # [R, S]
+    pdf = torch.stack([t.pdf(x) for t in fixed] + [learned.pdf(x)], -1)          # [R, S, N]
+    q = torch.ones_like(f)
     with torch.no_grad():
-        estimate, alpha = optimal_variance(f, pdf, q, counts, return_alpha=True)
-        mix = (pdf * torch.tensor(counts, dtype=DT)).sum(-1)
-        terms = (f - (pdf * alpha.unsqueeze(-2)).sum(-1)) ** 2 / mix / q
-        stderr = float(terms.std() / math.sqrt(samples))
-        exact_value = exact.optimal_variance()
-        assert abs(float(estimate) - exact_value) < 5 * stderr, (float(estimate), exact_value, stderr)
-        # Eq. 18: optimal = balance - V[G^b]; both balance forms agree with the exact theory too
-        balance = float(balance_variance(f, pdf, q, counts))
-        balance_terms = f ** 2 / mix / q
-        assert abs(balance - exact.variance("balance")) < 5 * float(balance_terms.std() / math.sqrt(samples)) * 2
-        power = float(power_variance(f, pdf, q, counts))
-        assert abs(power - exact.variance("power")) < 0.05 * exact.variance("power")
+        for name, values, exact_value in (
+                ("optimal", optimal_variance(f, pdf, q, counts), exact.optimal_variance()),
+                ("balance", balance_variance(f, pdf, q, counts), exact.variance("balance")),
+                ("power", power_variance(f, pdf, q, counts), exact.variance("power"))):
+            assert values.shape == (replicas,)
+            assert float(_replicate_z(values, exact_value)) < 5.0, (name, float(values.mean()), exact_value)
         matrix, vector, _ = importance_weighted_system(f, pdf, q, counts)
-        assert torch.allclose(matrix[0], exact.technique_matrix(), rtol=0.05, atol=1e-3)
-        assert torch.allclose(vector[0], exact.contribution_vector(), rtol=0.05, atol=1e-4)
+        assert float(_replicate_z(matrix, exact.technique_matrix()).max()) < 5.0
+        assert float(_replicate_z(vector, exact.contribution_vector()).max()) < 5.0
 
 
 def test_objective_gradient_matches_finite_differences():
