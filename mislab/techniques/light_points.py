@@ -358,6 +358,9 @@ class SphericalSampler(LightPointSampler):
         solid_angle = self.solid_angle(points)  # [P, L] float64
         use_spherical = ((solid_angle >= self.min_solid_angle) & (solid_angle > 0))[:, None, :]
         inverse = torch.where(solid_angle > 0, 1 / solid_angle.clamp(min=1e-300), torch.zeros_like(solid_angle))
+        # no uniform-area fallback at any (point, light) that can be hit from the front: 1/Omega on the hits
+        if bool((use_spherical[:, 0] | ~in_front_of_lights(points.position, lights)).all()):
+            return hits.hit.to(directions.dtype) * inverse.to(directions.dtype)[:, None, :]
         spherical_density = inverse.to(directions.dtype)[:, None, :].expand_as(hits.distance)
         area_density = hits.distance**2 / (lights.area * hits.cos_light)
         density = torch.where(use_spherical, spherical_density, area_density)
