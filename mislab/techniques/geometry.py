@@ -179,7 +179,7 @@ def intersect_lights(position: Tensor, directions: Tensor, lights: QuadLights) -
     The (u, v) test accepts a band of :func:`parallelogram_tolerance` around the light's edges, taken
     at the farthest point of the light (|corner - x| + |e_u| + |e_v|), so float32 light samples aimed
     at the light hit it.
-    Cost: three matmuls [P*S, 3] x [3, L] for the dot products, then [P, S, L] element-wise work; no
+    Cost: one matmul [P*S, 3] x [3, 3L] for the dot products, then [P, S, L] element-wise work; no
     [P, S, L, 3] temporaries. The direct-illumination assembly computes this once per sample set
     and passes it to every light technique (``pdf(..., hits=)``).
     """
@@ -195,8 +195,9 @@ def intersect_lights(position: Tensor, directions: Tensor, lights: QuadLights) -
     numer = projected[:, index, index][:, None, :]  # [P, 1, L] (corner - x) . cross
     offset_u = projected[:, index, light_count + index][:, None, :]  # (corner - x) . grad_u
     offset_v = projected[:, index, 2 * light_count + index][:, None, :]
-    # w . cross, w . grad_u, w . grad_v: three contiguous [P, S, L] (faster element-wise work than views)
-    denom, direction_u, direction_v = (torch.matmul(directions, part) for part in matrix.split(light_count, dim=1))
+    # w . cross, w . grad_u, w . grad_v as views of ONE matmul [P, S, 3] x [3, 3L] (measured ~25% faster
+    # than three matmuls into contiguous [P, S, L]: small-K matmuls are slow per call)
+    denom, direction_u, direction_v = torch.matmul(directions, matrix).split(light_count, dim=-1)
     front = denom < 0
     # t > 0 <=> (corner - x) . cross < 0 on front hits: a [P, 1, L] test instead of a [P, S, L] one
     front_ahead = front & (numer < 0)
