@@ -194,7 +194,8 @@ def weighted_contributions(method: str, f_values: Tensor, pdf_values: Tensor, co
 
     - ``balance``: ``w_i = q_i / sum_k q_k`` (Eq. 5, beta = 1);
     - ``power`` (option ``beta``, default 2): ``w_i = q_i^beta / sum_k q_k^beta`` (Eq. 5);
-    - ``maximum``: unit weight to the largest ``q_i`` (ties share equally) [Veach 1997];
+    - ``maximum``: unit weight to the largest ``q_i`` (ties: the first such technique, as in
+      :mod:`mislab.estimators`) [Veach 1997];
     - ``cutoff`` (option ``alpha`` in [0, 1], default 0.1): ``w_i = q_i / sum_{q_k >= alpha q_max} q_k``
       if ``q_i >= alpha q_max`` else 0 [Veach 1997];
     - ``technique`` (option ``index``): unit weight to one technique (the best-technique heuristic);
@@ -218,9 +219,11 @@ def weighted_contributions(method: str, f_values: Tensor, pdf_values: Tensor, co
         powered = q ** beta
         weights = powered * _safe_inverse(powered.sum(-1))[:, None]
     elif method == "maximum":
+        # ties go to the FIRST largest technique, as in mislab.estimators (a duplicated technique
+        # ties everywhere; sharing ties would be a different, lower-variance strategy)
         largest = q.max(-1, keepdim=True).values
-        is_max = ((q == largest) & (largest > 0)).double()
-        weights = is_max * _safe_inverse(is_max.sum(-1))[:, None]
+        first = torch.nn.functional.one_hot(q.argmax(-1), n_techniques).double()
+        weights = first * (largest > 0).double()
     elif method == "cutoff":
         threshold = float(options.get("alpha", 0.1))
         if not 0.0 <= threshold <= 1.0:

@@ -195,3 +195,17 @@ def test_weight_functions_agree_with_the_estimator_package():
         ours = (ours / nodes_f[:usable, None]).reshape(-1, 1, 3, 3)
         theirs = weights(method, pdf, problem.counts, f=f, **theirs_options)
         assert torch.allclose(ours, theirs, atol=1e-9, rtol=1e-9), method
+
+
+def test_maximum_heuristic_ties_follow_the_estimators():
+    """A duplicated technique ties everywhere: the maximum heuristic gives unit weight to the first
+    one (mislab.estimators' convention), so its variance is that of technique 0 alone: 9/5 - 1."""
+    from mislab.estimators import weights
+
+    uniform = Uniform(0.0, 1.0, dtype=torch.float64)
+    problem = IntervalProblem(lambda x: 3 * x ** 2, [uniform, uniform], [1, 1])
+    assert abs(problem.variance("maximum") - 0.8) < 1e-12
+    ours = problem.weighted_contributions("maximum") / problem.f_values[:, None]
+    pdf = problem.pdf_values[: (problem.nodes.numel() // 2) * 2].reshape(-1, 1, 2, 2)
+    theirs = weights("maximum", pdf, [1, 1]).reshape(-1, 2)
+    assert torch.equal(ours[: theirs.shape[0]], theirs)
