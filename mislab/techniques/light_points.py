@@ -329,26 +329,33 @@ class SphericalSampler(LightPointSampler):
         # azimuth is a difference of angles ~ pi: float32 would lose small lights entirely).
         setup = _per_light_setup(points.position, self.lights)
         use = (setup["solid_angle"] >= self.min_solid_angle) & (setup["solid_angle"] > 0)  # [P, L]
-        table = torch.cat([
-            torch.stack([setup[key] for key in ("x0", "x1", "y0", "y1", "z0")], dim=-1),
-            setup["n0"][..., 2:3], setup["n2"][..., 2:3],
-            (setup["g0"] + setup["g1"] - 2 * math.pi)[..., None], (setup["g2"] + setup["g3"])[..., None],
-            use.to(torch.float64)[..., None], setup["axis_x"], setup["axis_y"], setup["axis_z"]], dim=-1)
-        # columns-first [18, P * L] so that the gathered per-sample fields are contiguous [P, S] rows
+        columns = setup.get(("columns", self.min_solid_angle))
+        if columns is None:  # [19, P * L] per-light fields, rows contiguous (memoized with the set-up)
+            columns = torch.cat([
+                torch.stack([setup["x0"], setup["x1"], setup["y0"], setup["y1"], setup["z0"],
+                             setup["n0"][..., 2], setup["n2"][..., 2], setup["g0"] + setup["g1"] - 2 * math.pi,
+                             setup["g2"] + setup["g3"], use.to(torch.float64)]),
+                setup["axis_x"].movedim(-1, 0), setup["axis_y"].movedim(-1, 0), setup["axis_z"].movedim(-1, 0)],
+            ).reshape(19, -1)
+            setup[("columns", self.min_solid_angle)] = columns
         flat_index = (light_index + lights.count * torch.arange(points.count)[:, None]).reshape(-1)
-        columns = table.reshape(-1, table.shape[-1]).T.contiguous()  # [18, P * L], small
         picked = [column.index_select(0, flat_index).view(light_index.shape) for column in columns]
         x0, x1, y0, y1, z0, b0, b1, angle_low, angle_high, use_sample = picked[:10]
         xu, yv = _sample_spherical_rectangle_local(x0, x1, y0, y1, z0, b0, b1, angle_low, angle_high, u)
         frame = picked[10:]  # axis_x (3 rows), axis_y, axis_z
         offset = torch.stack([xu * frame[c] + yv * frame[3 + c] + z0 * frame[6 + c] for c in range(3)], dim=-1)
         spherical_dirs = safe_normalize(offset.to(position.dtype), points.normal[:, None])
-        use_spherical = (use_sample > 0) & torch.isfinite(spherical_dirs).all(-1)
-        if bool(use_spherical.all()):
+        fallback = (use_sample <= 0) | ~torch.isfinite(spherical_dirs).all(-1)
+        if not bool(fallback.any()):
             return spherical_dirs
-        corner, edge_u, edge_v = _gather_lights(lights, light_index)
-        area_dirs = _uniform_area_directions(position, corner, edge_u, edge_v, u, points.normal[:, None])
-        return torch.where(use_spherical[..., None], spherical_dirs, area_dirs)
+        # uniform-area fallback only for the samples that need it (Omega < min_solid_angle: tiny lights)
+        rows, cols = fallback.nonzero(as_tuple=True)
+        chosen = light_index[rows, cols]
+        area_dirs = _uniform_area_directions(points.position[rows], lights.corner[chosen], lights.edge_u[chosen],
+                                             lights.edge_v[chosen], u[rows, cols], points.normal[rows])
+        directions = spherical_dirs.clone()
+        directions[rows, cols] = area_dirs
+        return directions
 
     def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
         """[P, S, L] solid-angle density 1/Omega_l(x) where w hits light l's front (fallback: uniform area)."""
