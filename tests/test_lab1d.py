@@ -57,6 +57,13 @@ def _with(path, value):
     (("dtype",), "float16", "dtype"),
     (("problem", "integrand", "terms"), [{"type": "gaussian", "loc": 0.5, "scale": -1}], "problem.integrand.terms.0"),
     (("problem", "integrand", "terms"), [{"type": "wave"}], "problem.integrand.terms.0"),
+    (("problem", "integrand", "integral"), float("nan"), "problem.integrand.integral"),
+    # method options are dry-run at config time (before any work), at every K
+    (("methods",), [{"method": "progressive", "options": {"update_step": 0}}], "methods.0.options"),
+    (("methods",), [{"method": "balance"}, {"method": "power", "options": {"beta": -1}}], "methods.1.options"),
+    (("methods",), [{"method": "fan2006", "options": {"batch_size": 5}}], "methods.0.options"),
+    (("methods",), [{"method": "control-variate", "options": {"alpha": [1.0]}}], "methods.0.options"),
+    (("methods",), [{"method": "balance", "options": {"beta": 2}}], "methods.0.options"),
 ])
 def test_config_errors_name_the_key(path, value, key):
     with pytest.raises(ConfigError, match=f"'{key}"):

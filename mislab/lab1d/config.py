@@ -47,7 +47,8 @@ LAB_METHODS = ("optimal",)
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # NaN / inf numbers are rejected everywhere (the key is named), not found later as a NaN integrand
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class GaussianTerm(_Strict):
@@ -182,6 +183,31 @@ def parse_config(raw: dict[str, Any], source: str = "config") -> LabConfig:
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: the top level must be a mapping")
     try:
-        return LabConfig.model_validate(raw)
+        config = LabConfig.model_validate(raw)
     except ValidationError as error:
         raise validation_error(error, source) from error
+    _check_method_options(config, source)
+    return config
+
+
+def _check_method_options(config: LabConfig, source: str) -> None:
+    """Dry-run every method with its options at every K on a tiny synthetic input (2 replicas,
+    all pdfs 1), so that a bad option (``update_step: 0``, a fan2006 ``batch_size`` that does not
+    divide K * M, an ``alpha`` of the wrong length, an unknown option) is a ConfigError naming
+    ``methods.<i>.options`` before any work is done, not a ValueError in the middle of the run."""
+    import torch
+
+    from mislab.lab1d.run import _call_estimator
+
+    counts = list(config.problem.counts)
+    samples, size = sum(counts), len(counts)
+    alpha = torch.zeros(size, dtype=torch.float64)
+    for index, method in enumerate(config.methods):
+        for iterations in config.iterations:
+            pdf = torch.ones(2, iterations, samples, size, dtype=torch.float64)
+            f = torch.ones(2, iterations, samples, dtype=torch.float64)
+            try:
+                _call_estimator(method, f, pdf, counts, alpha, pdf)
+            except (ValueError, TypeError) as error:
+                raise ConfigError(f"{source}: key 'methods.{index}.options' (method {method.method!r}, "
+                                  f"K = {iterations}): {error}") from error
