@@ -211,11 +211,15 @@ def sample_direct_illumination(scene, points: ShadingPoints, techniques, counts:
                 2-core machine), and traces its rays on its own embree helper process
                 (:meth:`RayTracer.concurrent`), so no thread holds the GIL inside embree.
 
-    Memory: about P * K * M * (3 + 3 + N + a few) numbers of the points' dtype (times L with
-    per_light), plus the techniques' temporaries (light techniques build [P, K*M, L] intersection
-    tensors). Chunk pixels so that P * K * M stays near 1-4 million: e.g. P = 4096 pixels for
-    K = 20 iterations of M = 2 samples (164k samples, well under 1 GB in float64), P = 1024 for
-    per_light with L = 4 lights and K * M = 20 * 2.
+    Memory: the outputs, P * K * M * (3 + N) numbers of the points' dtype (times L with per_light),
+    plus per worker the temporaries of one block (~block_samples * (L + a few) * 3 numbers: the
+    [block, L] intersection fields). Chunk pixels so that P * K * M stays near 1-4 million: e.g.
+    P = 4096 pixels for K = 20 iterations of M = 2 samples, P = 1024 for per_light with L = 4
+    lights and K * M = 20 * 2.
+
+    Cost (staircase-2, 6 lights, float64, 1 worker, measured by scripts/bench_render.py on a loaded
+    machine): ~1 us per sample -- sampling ~0.4, all pdfs ~0.3-0.5 (one shared ray/light
+    intersection + one bmm), closest-hit rays ~0.2 (embree itself ~0.12), f ~0.04.
     """
     if not isinstance(iterations, int) or iterations < 1:
         raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")

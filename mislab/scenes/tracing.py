@@ -8,6 +8,12 @@ and ``W - 1`` helper processes (started once, each holding its own copy of the B
 rest; rays and results travel through per-helper shared-memory buffers, so nothing is pickled
 per call. Memory is bounded by ``chunk_rays`` per buffer, independent of the batch size.
 
+Concurrent callers: :meth:`RayTracer.concurrent` (called by the direct-illumination assembly when it
+runs its pixel blocks on ``workers`` threads) starts ``workers`` helpers; from then on a query of at
+most ``chunk_rays`` rays borrows ONE helper for its whole batch, so each pipeline thread traces on its
+own process while the others run torch code (embree in the calling process would hold the GIL).
+Larger queries keep the round-robin over the caller and the helpers.
+
 All queries take float32 numpy arrays (embree is single precision): ``origins``/``directions``
 ``[R, 3]``; ``directions`` need not be unit length for ``first_hit`` (the distance is then in
 units of the direction's length), but they are unit in all mislab callers.
