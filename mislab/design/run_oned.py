@@ -33,7 +33,7 @@ from mislab.design.train import fit, plot_history
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # NaN/inf numbers: error naming the key
 
 
 class IntegrandsConfig(_Strict):

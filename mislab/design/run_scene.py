@@ -41,7 +41,7 @@ __all__ = ["LightSelectionDesignConfig", "PlaneDesignConfig", "run_scene_design"
 
 # ---------------------------------------------------------------------------------------------- config
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # NaN/inf numbers: error naming the key
 
 
 class TrainingConfig(_Strict):

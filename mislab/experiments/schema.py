@@ -34,7 +34,7 @@ WEIGHTING_METHODS = ("balance", "power", "maximum", "cutoff", "technique", "dire
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # NaN/inf numbers: error naming the key
 
 
 class Weighting(_Strict):

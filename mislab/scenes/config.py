@@ -36,7 +36,7 @@ RGB = tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)], Annota
 class CameraOverrides(BaseModel):
     """Optional changes to a scene's default camera."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # NaN/inf numbers: error naming the key
     position: Vector3 | None = None
     look_at: Vector3 | None = None
     up: Vector3 | None = None
@@ -44,7 +44,7 @@ class CameraOverrides(BaseModel):
 
 
 class _SceneBase(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # NaN/inf numbers: error naming the key
     width: Annotated[int, Field(ge=1, le=4096)] = 160
     height: Annotated[int, Field(ge=1, le=4096)] = 120
     seed: int = 0

@@ -42,7 +42,7 @@ PointName = Literal["uniform-area", "spherical", "parallel"]
 
 
 class _Spec(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # NaN/inf numbers: error naming the key
     name: str | None = None
 
 
