@@ -9,10 +9,11 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["write_exr", "read_exr", "write_png", "tonemap_srgb"]
+__all__ = ["atomic_write", "write_exr", "read_exr", "write_png", "tonemap_srgb"]
 
 
 def _as_image(image, name: str = "image") -> np.ndarray:
@@ -28,11 +29,26 @@ def _as_image(image, name: str = "image") -> np.ndarray:
     return array
 
 
-def _atomic_target(path: Path, suffix: str):
+def atomic_write(path: str | os.PathLike, writer: Callable[[Path], Any]) -> Path:
+    """Call ``writer(temporary_path)``, then move the file onto ``path`` with ``os.replace``.
+
+    The one atomic writer of the package (run outputs, charts, references, images): a reader never
+    sees a half-written file. The temporary file is unique (``tempfile.mkstemp``, so concurrent
+    writers of the same path do not collide), lies next to ``path`` and keeps its suffix (writers
+    that pick the format from the suffix work). Parent directories are created. Returns ``path``.
+    """
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    handle, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
     os.close(handle)
-    return Path(temporary)
+    temporary = Path(name)
+    try:
+        writer(temporary)
+        os.replace(temporary, path)
+    finally:
+        if temporary.exists():
+            temporary.unlink()
+    return path
 
 
 def write_exr(path: str | os.PathLike, image, comment: str | None = None) -> Path:
@@ -48,15 +64,11 @@ def write_exr(path: str | os.PathLike, image, comment: str | None = None) -> Pat
     if comment:
         header["comment"] = comment
     channels = {"RGB": array} if array.shape[2] == 3 else {"Y": np.ascontiguousarray(array[..., 0])}
-    temporary = _atomic_target(path, ".exr")
-    try:
+    def writer(temporary: Path) -> None:
         with OpenEXR.File(header, channels) as output:
             output.write(str(temporary))
-        os.replace(temporary, path)
-    finally:
-        if temporary.exists():
-            temporary.unlink()
-    return path
+
+    return atomic_write(path, writer)
 
 
 def read_exr(path: str | os.PathLike) -> np.ndarray:
@@ -105,11 +117,4 @@ def write_png(path: str | os.PathLike, image, exposure: float | None = None, ton
         pixels = np.asarray(image.detach().cpu().numpy() if hasattr(image, "detach") else image)
         if pixels.dtype != np.uint8:
             pixels = np.round(np.clip(pixels, 0, 1) * 255).astype(np.uint8)
-    temporary = _atomic_target(path, ".png")
-    try:
-        Image.fromarray(pixels).save(temporary, format="PNG")
-        os.replace(temporary, path)
-    finally:
-        if temporary.exists():
-            temporary.unlink()
-    return path
+    return atomic_write(path, lambda temporary: Image.fromarray(pixels).save(temporary, format="PNG"))

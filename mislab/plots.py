@@ -11,7 +11,6 @@ experiments can all use them.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Sequence
 
@@ -25,17 +24,13 @@ from matplotlib.colors import LogNorm, TwoSlopeNorm  # noqa: E402
 
 
 def _save(figure, path: Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.png")
+    from mislab.imageio import atomic_write
+
     try:
-        figure.savefig(tmp, dpi=110, bbox_inches="tight")
-        os.replace(tmp, path)
+        return atomic_write(path, lambda temporary: figure.savefig(temporary, format="png", dpi=110,
+                                                                   bbox_inches="tight"))
     finally:
         plt.close(figure)
-        if tmp.exists():
-            tmp.unlink()
-    return path
 
 
 def line_chart(path: Path, series: Sequence[dict], xlabel: str, ylabel: str, title: str = "",

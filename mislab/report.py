@@ -17,7 +17,6 @@ Every sentence states a number read from metrics.json; nothing is claimed that w
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from pathlib import Path
@@ -291,11 +290,9 @@ def write_report(runs: list[Path], out: Path) -> Path:
             name = _unique(data["name"], names)
             lines += _scene_section(run_dir, data, out, name)
     text = "\n".join(lines) + "\n"
-    path = out / "report.md"
-    tmp = out / f".report.tmp{os.getpid()}.md"
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
+    from mislab.imageio import atomic_write
+
+    return atomic_write(out / "report.md", lambda temporary: temporary.write_text(text))
 
 
 def _unique(name: str, seen: dict[str, int]) -> str:

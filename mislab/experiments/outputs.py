@@ -1,33 +1,17 @@
-"""Atomic output writers of a run directory (tmp file + ``os.replace``)."""
+"""Atomic output writers of a run directory (via :func:`mislab.imageio.atomic_write`)."""
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import yaml
 
-
-def atomic_write(path: Path, writer: Callable[[Path], None]) -> Path:
-    """Call ``writer(tmp_path)`` then move the file into ``path`` atomically; returns ``path``.
-
-    The temporary file keeps the final suffix (image writers choose the format by it).
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
-    try:
-        writer(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+from mislab.imageio import atomic_write
 
 
 def _clean(value: Any) -> Any:

@@ -21,8 +21,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -32,6 +30,7 @@ import yaml
 from tqdm import tqdm
 
 from mislab.config import ConfigError
+from mislab.imageio import atomic_write
 from mislab.lab1d.config import LabConfig, Method, parse_config
 from mislab.lab1d.problem import LabProblem, build_problem, draw
 
@@ -41,19 +40,9 @@ _THEORY_METHODS = {"balance", "power", "maximum", "cutoff", "technique"}
 
 
 def write_atomic(path: Path, data: bytes | str) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same directory and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write ``data`` (text is UTF-8 encoded) to ``path`` atomically (:func:`mislab.imageio.atomic_write`)."""
     payload = data.encode() if isinstance(data, str) else data
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            stream.write(payload)
-        os.replace(temporary, path)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
-        raise
+    atomic_write(path, lambda temporary: temporary.write_bytes(payload))
 
 
 def _json_ready(value: Any) -> Any:

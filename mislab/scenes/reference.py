@@ -286,21 +286,19 @@ def load_reference(directory: str | os.PathLike, scene_config=None, settings: Re
 
 def save_reference(reference: Reference, directory: str | os.PathLike) -> Path:
     """Write reference.exr, stderr.exr, reference.png, reference.npz and meta.json (atomic writes)."""
-    from mislab.imageio import write_exr, write_png
+    from mislab.imageio import atomic_write, write_exr, write_png
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     write_exr(directory / "reference.exr", reference.image, comment=json.dumps(reference.meta["settings"]))
     write_exr(directory / "stderr.exr", reference.standard_error)
     write_png(directory / "reference.png", reference.image)
-    temporary = directory / ".reference.tmp.npz"
-    np.savez(temporary, image=reference.image.numpy(), standard_error=reference.standard_error.numpy(),
-             shading_mask=reference.shading_mask.numpy(), emitter_mask=reference.emitter_mask.numpy())
-    os.replace(temporary, directory / "reference.npz")
+    arrays = dict(image=reference.image.numpy(), standard_error=reference.standard_error.numpy(),
+                  shading_mask=reference.shading_mask.numpy(), emitter_mask=reference.emitter_mask.numpy())
+    atomic_write(directory / "reference.npz", lambda temporary: np.savez(temporary, **arrays))
     meta = dict(reference.meta, seconds=reference.seconds)
-    temporary = directory / ".meta.tmp.json"
-    temporary.write_text(json.dumps(meta, indent=2, sort_keys=True))
-    os.replace(temporary, directory / "meta.json")  # written last: marks the entry complete
+    text = json.dumps(meta, indent=2, sort_keys=True)
+    atomic_write(directory / "meta.json", lambda temporary: temporary.write_text(text))  # last: entry complete
     reference.directory = directory
     return directory
 
