@@ -283,7 +283,7 @@ def _sample_block(scene, points: ShadingPoints, techniques, counts: list[int], i
     if not per_light:
         directions = _draw(techniques, points, counts, iterations, generator)  # [P, K, M, 3]
         pdf = _all_pdfs(techniques, points, directions)
-        flat = directions.reshape(points.count, -1, 3)
+        flat = directions.reshape(points.count, directions.shape[1] * directions.shape[2], 3)
         f = evaluate_direct_integrand(scene, points, flat).reshape(*directions.shape[:3], 3)
         return f, pdf
 
@@ -292,7 +292,7 @@ def _sample_block(scene, points: ShadingPoints, techniques, counts: list[int], i
     for light_number, group in enumerate(per_light_techniques):
         directions = _draw(group, points, counts, iterations, generator)
         pdf_blocks.append(_all_pdfs(group, points, directions))
-        flat = directions.reshape(points.count, -1, 3)
+        flat = directions.reshape(points.count, directions.shape[1] * directions.shape[2], 3)
         light = _first_hit_light(scene, points, flat)
         light = torch.where(light == light_number, light, torch.full_like(light, -1))  # restrict to light l
         f = _integrand_from_hits(scene, points, flat, light, per_light=False)
