@@ -123,7 +123,7 @@ class Experiment:
             key = json.dumps(spec, sort_keys=True)
             if key not in self._techniques:
                 start = time.perf_counter()
-                generator = torch.Generator().manual_seed(_derive_seed(self.config.seed, "technique", key))
+                generator = torch.Generator().manual_seed(technique_seed(self.config.seed, spec))
                 made = backend.make_techniques([spec], self.scene, generator, per_light=self.config.per_light,
                                                dtype=self.dtype)
                 self._techniques[key] = [group[0] for group in made] if self.config.per_light else made[0]
@@ -328,6 +328,21 @@ def _block_size(block: int, batch_iterations: list[int]) -> int:
     for value in batch_iterations:
         multiple = multiple * value // math.gcd(multiple, value)
     return max(multiple, int(math.ceil(block / multiple)) * multiple)
+
+
+def technique_seed(seed: int, spec: dict[str, Any]) -> int:
+    """Seed of the generator that builds (trains) the technique of ``spec`` in a run with ``seed``.
+
+    Derived from the spec, except that a NoMax spec takes the seed of the same spec with
+    ``selection: trained``: NoMax is the Trained technique with its strongest light removed
+    (paper Sec. 8.3), so both must come from ONE training run. With independent seeds the NoMax
+    table was NoMax of a differently trained table and, in cells where two lights are close, gave
+    the paired Trained technique's strongest light a high probability (measured: 13 of 512 cells
+    of staircase-2 at grid 8, up to 0.87), breaking the complementary span of Train + NoMax.
+    """
+    if spec.get("type") == "light" and spec.get("selection") == "nomax":
+        spec = dict(spec, selection="trained")
+    return _derive_seed(seed, "technique", json.dumps(spec, sort_keys=True))
 
 
 def _derive_seed(seed: int, *parts: Any) -> int:
