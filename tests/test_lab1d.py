@@ -144,3 +144,14 @@ def test_sec4_problems_show_the_paper_relations():
                          torch.float64).theory.summary()
     assert row2["variance"]["optimal"] < row2["veach_nonnegative_floor"] < row2["variance"]["balance"]
     assert min(row2["alpha"]) < 0
+
+
+def test_fan2006_gets_no_asymptotic_reference(tmp_path):
+    """Fan et al. average fixed-size batch estimates: not consistent, so no V_opt / K reference."""
+    raw = _with(("methods",), [{"method": "direct"}, {"method": "fan2006"}])
+    raw["charts"] = False
+    run_config(raw, tmp_path / "run")
+    methods = json.loads((tmp_path / "run" / "metrics.json").read_text())["methods"]
+    assert methods["direct"]["exact_variance_kind"] == "asymptotic"
+    assert methods["fan2006"]["exact_variance_kind"] == "none"
+    assert all(row["exact_variance"] is None for row in methods["fan2006"]["by_iterations"])

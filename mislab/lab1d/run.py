@@ -11,7 +11,8 @@ Per method and K, ``metrics.json`` records: mean estimate, empirical MSE against
 (the paper's footnote-5 "bias"), sample variance, the exact variance ``V/K`` where theory
 knows it (heuristics, known-alpha optimum; for Direct/Progressive ``V_opt/K`` is the asymptotic
 reference, flagged ``exact_variance_kind = "asymptotic"``; for Direct-uncorrelated it is
-``2 V_bal - V_opt``, see :func:`mislab.theory.direct_asymptotic_variance`), and wall time of the estimator call
+``2 V_bal - V_opt``, see :func:`mislab.theory.direct_asymptotic_variance`; fan2006 has none, it
+is not consistent), and wall time of the estimator call
 (noisy on a shared machine). The ``theory`` block holds A, b, alpha, every strategy's exact
 variance, Eq. 18 check and Veach's bound.
 """
@@ -75,8 +76,11 @@ def exact_variance(problem: LabProblem, method: Method) -> tuple[float | None, s
     if name == "direct-uncorrelated":
         from mislab.theory import direct_asymptotic_variance
         return direct_asymptotic_variance(theory.variance("balance"), theory.optimal_variance(), False), "asymptotic"
-    if name in ("direct", "progressive", "progressive-uncorrelated", "fan2006"):
+    if name in ("direct", "progressive", "progressive-uncorrelated"):
         return theory.optimal_variance(), "asymptotic"
+    # fan2006 has none: the mean of fixed-size batch estimates is not consistent (its batch bias does
+    # not shrink with K, paper Sec. 8.4), so V_opt / K is no limit of its MSE (measured on the sec4-row2
+    # problem, 8-sample batches: bias -0.165 at K = 6, 60 and 600, MSE / (V_opt / K) = 2.1, 6.8, 55)
     return None, "none"
 
 
