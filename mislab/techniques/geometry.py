@@ -121,7 +121,6 @@ def orthonormal_basis(axis: Tensor) -> tuple[Tensor, Tensor]:
     return tangent, bitangent
 
 
-@dataclass(frozen=True)
 class LightHits:
     """Where the rays ``x + t w`` (t > 0) hit the EMITTING side of each light (all [P, S, L]).
 
@@ -131,13 +130,39 @@ class LightHits:
     u, v:      parallelogram coordinates of the hit point y = corner + u edge_u + v edge_v
                (meaningful only where ``hit``).
     The placeholder values 1 keep every density formula finite where there is no hit.
+
+    ``LightHits(hit, distance, cos_light, u, v)`` as before; :func:`intersect_lights` fills
+    ``distance`` and ``cos_light`` lazily on first access (the Spherical pdf needs only ``hit``: two
+    [P, S, L] blends saved). Treat as read-only.
     """
 
-    hit: Tensor
-    distance: Tensor
-    cos_light: Tensor
-    u: Tensor
-    v: Tensor
+    __slots__ = ("hit", "u", "v", "_distance", "_cos_light", "_raw")
+
+    def __init__(self, hit: Tensor, distance: Tensor | None, cos_light: Tensor | None, u: Tensor, v: Tensor,
+                 _raw: tuple | None = None):
+        self.hit, self.u, self.v = hit, u, v
+        self._distance, self._cos_light, self._raw = distance, cos_light, _raw
+
+    def _placeholder_weights(self) -> tuple[Tensor, Tensor]:
+        hit_weight = self.hit.to(self._raw[0].dtype)
+        return hit_weight, 1 - hit_weight
+
+    @property
+    def distance(self) -> Tensor:
+        if self._distance is None:
+            # placeholder 1 where not hit, by multiply-add (torch.where on [P, S, L] measured ~7x slower);
+            # finite for finite inputs (safe denominator)
+            hit_weight, miss_weight = self._placeholder_weights()
+            self._distance = torch.addcmul(miss_weight, self._raw[0], hit_weight)
+        return self._distance
+
+    @property
+    def cos_light(self) -> Tensor:
+        if self._cos_light is None:
+            hit_weight, miss_weight = self._placeholder_weights()
+            denom, inverse_area = self._raw[1], self._raw[2]
+            self._cos_light = torch.addcmul(miss_weight, denom * (-inverse_area), hit_weight)
+        return self._cos_light
 
 
 EDGE_TOLERANCE = 16.0
@@ -211,12 +236,8 @@ def intersect_lights(position: Tensor, directions: Tensor, lights: QuadLights) -
     tol_u, tol_v = parallelogram_tolerance(reach, length_u), parallelogram_tolerance(reach, length_v)
     # (a non-finite t gives a non-finite u or v, which fails the range tests)
     hit = front_ahead & (u >= -tol_u) & (u <= 1 + tol_u) & (v >= -tol_v) & (v <= 1 + tol_v)
-    # placeholders 1 where not hit, as arithmetic blends (torch.where on [P, S, L] measured ~7x slower
-    # than a multiply-add here); distance and cos are finite for finite inputs (safe denominator)
-    hit_weight = hit.to(distance.dtype)
-    miss_weight = 1 - hit_weight
-    cos_light = torch.addcmul(miss_weight, denom * (-1 / cross_sq.sqrt()), hit_weight)
-    return LightHits(hit, torch.addcmul(miss_weight, distance, hit_weight), cos_light, u, v)
+    # distance and cos_light (placeholders 1 where not hit) are filled on first access
+    return LightHits(hit, None, None, u, v, _raw=(distance, denom, 1 / cross_sq.sqrt()))
 
 
 def intersect_parallelogram(
