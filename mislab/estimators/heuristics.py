@@ -91,7 +91,8 @@ def cutoff_weights(pdf: Tensor, counts: Sequence[int], alpha: float = 0.1) -> Te
     """Cutoff heuristic (Veach 1997, Sec. 9.2.3): techniques with ``n_i p_i < alpha max_k n_k p_k`` get
     weight 0, the others share balance-style: ``w_i = n_i p_i / sum_{k kept} n_k p_k``.
 
-    ``alpha`` in [0, 1]: 0 is the balance heuristic, 1 the maximum heuristic with ties shared.
+    ``alpha`` in [0, 1]: 0 is the balance heuristic; 1 keeps only the techniques tied at the maximum and
+    shares among them (unlike ``maximum_weights``, which gives a tie to the first technique).
     ``[*batch, K, M, N]``.
     """
     weighted = pdf * counts_tensor(counts, pdf)
