@@ -22,13 +22,7 @@ from test_techniques_helpers import make_points  # noqa: E402
 from mislab.techniques import BSDFTechnique, ShadingPoints, bsdf_pdf, evaluate_brdf, make_technique  # noqa: E402
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    """These tensors are small: one intra-op thread avoids oversubscription on the shared 2-core box."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("single_torch_thread")  # tests/conftest.py
 
 
 def sphere_rule(z_order: int, phi_order: int, z_range=(-1.0, 1.0), phi_range=(0.0, 2 * math.pi)):
