@@ -94,6 +94,12 @@ def _sums(
     return matrix, contributions, scaled.sum((-3, -2)), f_scaled.sum((-3, -2))
 
 
+def per_iteration_technique_matrix(pdf: Tensor, counts: Sequence[int]) -> Tensor:
+    """Eq. 21 (left) per iteration, ``sum_s W_s W_s^T``: ``pdf [*, K, M, N] -> [*, K, N, N]``."""
+    scaled, _ = scaled_pdfs(pdf, counts)
+    return torch.einsum("...kmi,...kmj->...kij", scaled, scaled)
+
+
 def per_iteration_sums(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Per-iteration sums: ``A_k [*,K,N,N]``, ``b_k [*,K,N,C]``, ``g_k = sum_s W_s [*,K,N]``,
     ``F^b_k = sum_s f S [*,K,C]`` (the balance estimate of iteration k). ``f`` has a channel dim."""
@@ -129,8 +135,7 @@ def technique_matrix(pdf: Tensor, counts: Sequence[int], *, validate: bool = Tru
     """``<A>`` alone (it does not depend on f): ``pdf [*batch, K, M, N] -> [*batch, N, N]``, mean over K."""
     counts = check_counts(counts)
     check_pdf(pdf, counts, check_values=validate)
-    scaled, _ = scaled_pdfs(pdf, counts)
-    return torch.einsum("...kmi,...kmj->...ij", scaled, scaled) / pdf.shape[-3]
+    return per_iteration_technique_matrix(pdf, counts).mean(-3)
 
 
 def _add_state(state: Tensor | None, batch_index: Any, value: Tensor) -> Tensor:

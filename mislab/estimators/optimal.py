@@ -27,7 +27,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .accumulate import _sums, per_iteration_sums, scaled_pdfs
+from .accumulate import _sums, per_iteration_sums, per_iteration_technique_matrix, scaled_pdfs, technique_matrix
 from .heuristics import counts_tensor, pooled_density_reciprocal
 from .solve import solve_alpha
 from .validate import check_counts, check_sample_arrays
@@ -232,8 +232,7 @@ def direct_uncorrelated_estimate(
 ) -> Tensor:
     """Uncorrelated Direct estimator (Sec. 7.4): ``<A>`` from ``matrix_pdf [*batch, K2, M, N]`` (an
     independent sample set), ``<b>`` from ``(f, pdf)``; ``sum(alpha)``. ``-> [*batch, C]``."""
-    scaled_matrix, _ = scaled_pdfs(matrix_pdf, counts)
-    matrix = torch.einsum("...kmi,...kmj->...ij", scaled_matrix, scaled_matrix) / matrix_pdf.shape[-3]
+    matrix = technique_matrix(matrix_pdf, counts, validate=False)
     _, contributions, _, _ = _sums(f, pdf, counts, with_vectors=False)
     alpha = solve_alpha(matrix, contributions / pdf.shape[-3], **solver_options)
     return alpha.sum(-2)
@@ -249,8 +248,7 @@ def progressive_uncorrelated_estimates(
     consumed in lockstep). alpha is independent of iteration t's samples, so the estimate is unbiased.
     """
     iterations = pdf.shape[-3]
-    scaled_matrix, _ = scaled_pdfs(matrix_pdf, counts)
-    matrix_k_all = torch.einsum("...kmi,...kmj->...kij", scaled_matrix, scaled_matrix)  # [*, K2, N, N]
+    matrix_k_all = per_iteration_technique_matrix(matrix_pdf, counts)  # [*, K2, N, N]
     _, contributions_k, scaled_sum_k, balance_k = per_iteration_sums(f, pdf, counts)
     # lockstep: state "before t" holds matrix iterations 0..t  ->  before = matrix[0], increment t = matrix[t+1]
     matrix_before = matrix_k_all[..., 0, :, :]
