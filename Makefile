@@ -4,14 +4,20 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 TORCH_VERSION := 2.13.0
+# Where pip finds the torch wheel. Empty (default): pip's configured index, which on the lab machine
+# serves the CPU build from disk. On an ordinary machine whose pip reaches only PyPI, plain PyPI gives
+# the multi-GB CUDA build; set TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu for the CPU one:
+#   make test TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
+TORCH_INDEX_URL ?=
+TORCH_PIP_ARGS := $(if $(strip $(TORCH_INDEX_URL)),--index-url $(TORCH_INDEX_URL),)
 
 .PHONY: demo test bench clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip
-	# torch first, pinned: this machine holds a CPU build of 2.13.0 on disk.
-	$(PY) -m pip install torch==$(TORCH_VERSION)
+	# torch first, pinned (CPU build; see TORCH_INDEX_URL above), then the project.
+	$(PY) -m pip install torch==$(TORCH_VERSION) $(TORCH_PIP_ARGS)
 	$(PY) -m pip install -e '.[test]'
 	touch $(STAMP)
 
