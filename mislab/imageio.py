@@ -7,7 +7,7 @@ into place with ``os.replace``, so a reader never sees a half-written image.
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
 from pathlib import Path
 from typing import Any, Callable
 
@@ -33,15 +33,21 @@ def atomic_write(path: str | os.PathLike, writer: Callable[[Path], Any]) -> Path
     """Call ``writer(temporary_path)``, then move the file onto ``path`` with ``os.replace``.
 
     The one atomic writer of the package (run outputs, charts, references, images): a reader never
-    sees a half-written file. The temporary file is unique (``tempfile.mkstemp``, so concurrent
-    writers of the same path do not collide), lies next to ``path`` and keeps its suffix (writers
-    that pick the format from the suffix work). Parent directories are created. Returns ``path``.
+    sees a half-written file. The temporary file is unique (random name, created exclusively, so
+    concurrent writers of the same path do not collide; the last one to finish wins), lies next to
+    ``path`` and keeps its suffix (writers that pick the format from the suffix work). It is created
+    with mode 0666 minus the umask (0644 with umask 022), like any ordinary file; it is deleted if
+    ``writer`` fails. Parent directories are created. Returns ``path``.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
-    os.close(handle)
-    temporary = Path(name)
+    while True:
+        temporary = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp{path.suffix}"
+        try:
+            os.close(os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))  # umask applies
+            break
+        except FileExistsError:
+            continue
     try:
         writer(temporary)
         os.replace(temporary, path)
