@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m mislab run configs/default.yaml --out runs/demo
+	$(PY) -m mislab run configs/default.yaml --out runs/demo --overwrite
 	$(PY) -m mislab report runs/demo --out runs/demo/report
 
 test: $(STAMP)

@@ -3,11 +3,18 @@
 ``run`` dispatches on the config: a config with a top-level ``problem`` key is a 1-D lab
 experiment (:mod:`mislab.lab1d`), one with a ``scene`` key a rendering experiment
 (:mod:`mislab.experiments`).
+
+Run folders are all or nothing (:mod:`mislab.runs`): a non-empty ``--out`` is refused unless
+``--overwrite`` (replace it once the new run is complete) or ``--resume`` (keep a complete run of
+the same config, redo an incomplete one). Errors are one line on stderr with exit code 2; an
+interrupt (SIGINT, SIGTERM) leaves ``--out`` as it was and exits with 130 / 143.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
+import signal
 import sys
 from pathlib import Path
 
@@ -21,6 +28,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, default=None, help="run directory (default runs/<config name>)")
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
                      help="override a config value (YAML-parsed), e.g. --set seed=3")
+    _folder_options(run)
 
     report = sub.add_parser("report", help="write a Markdown report from run directories")
     report.add_argument("runs", type=Path, nargs="+")
@@ -30,12 +38,64 @@ def _parser() -> argparse.ArgumentParser:
     design.add_argument("config", type=Path)
     design.add_argument("--out", type=Path, default=None)
     design.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
+    _folder_options(design)
     return parser
+
+
+def _folder_options(command: argparse.ArgumentParser) -> None:
+    choice = command.add_mutually_exclusive_group()
+    choice.add_argument("--overwrite", action="store_true",
+                        help="replace a run in --out (the old run stays intact until the new one is complete)")
+    choice.add_argument("--resume", action="store_true",
+                        help="keep a complete run of the same config in --out; redo an incomplete one")
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)   # unwinds like an exception: the staging folder is deleted
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to the current ``sys.stderr`` (looked up at each message, not at creation)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value) -> None:
+        pass
+
+
+def _log_to_stderr() -> None:
+    """One-line messages of the package (kept runs, healed cache entries) as ``mislab: ...``."""
+    logger = logging.getLogger("mislab")
+    if not any(isinstance(handler, _StderrHandler) for handler in logger.handlers):
+        handler = _StderrHandler()
+        handler.setFormatter(logging.Formatter("mislab: %(message)s"))
+        logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    _log_to_stderr()
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:   # not the main thread
+        previous = None
+    try:
+        return _main(args)
+    except KeyboardInterrupt:
+        print("mislab: interrupted; --out was left as it was", file=sys.stderr)
+        return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(args: argparse.Namespace) -> int:
     from mislab.config import ConfigError, load_config
+    from mislab.runs import RunFolderError
 
     try:
         if args.command == "run":
@@ -47,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                 from mislab.experiments import run_config
             else:
                 raise ConfigError("config: needs a top-level 'problem' (1-D lab) or 'scene' (rendering) key")
-            result = run_config(raw, out)
+            result = run_config(raw, out, overwrite=args.overwrite, resume=args.resume)
             print(f"run written to {out}" if result is None else str(result))
         elif args.command == "report":
             from mislab.report import write_report
@@ -59,9 +119,12 @@ def main(argv: list[str] | None = None) -> int:
             out = args.out or Path("runs") / ("design-" + args.config.stem)
             from mislab.design.run import run_config as run_design
 
-            run_design(raw, out)
+            run_design(raw, out, overwrite=args.overwrite, resume=args.resume)
             print(f"design run written to {out}")
     except ConfigError as error:
         print(f"mislab: invalid config: {error}", file=sys.stderr)
+        return 2
+    except RunFolderError as error:
+        print(f"mislab: {error}", file=sys.stderr)
         return 2
     return 0

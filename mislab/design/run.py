@@ -11,6 +11,7 @@ The top-level key ``design`` selects the problem:
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +22,14 @@ from mislab.config import ConfigError, validation_error
 KINDS = ("oned", "light_selection", "plane_orientation")
 
 
-def run_config(raw: dict[str, Any], out: Path) -> dict:
-    """Validate ``raw`` (a parsed YAML mapping), run the design, write outputs into ``out``; returns metrics."""
+def run_config(raw: dict[str, Any], out: Path, overwrite: bool = False, resume: bool = False) -> dict:
+    """Validate ``raw`` (a parsed YAML mapping), run the design, write outputs into ``out``; returns metrics.
+
+    The folder is all or nothing (:func:`mislab.runs.staged_run`, run kind ``design/<design>``,
+    completion marker ``run.complete.json`` written last); a non-empty ``out`` raises
+    :class:`mislab.runs.RunFolderError` unless ``overwrite`` or ``resume`` (a complete run of the
+    same config is kept and its metrics returned). Config errors are raised before ``out`` is touched.
+    """
     if not isinstance(raw, dict):
         raise ConfigError("config: the top level must be a mapping")
     kind = raw.get("design")
@@ -30,18 +37,21 @@ def run_config(raw: dict[str, Any], out: Path) -> dict:
         raise ConfigError(f"config: key 'design': expected one of {list(KINDS)}, got {kind!r}")
     out = Path(out)
     if kind == "oned":
-        from mislab.design.run_oned import OneDDesignConfig, run_oned
+        from mislab.design.run_oned import OneDDesignConfig, run_oned as run
 
-        try:
-            config = OneDDesignConfig.model_validate(raw)
-        except ValidationError as error:
-            raise validation_error(error) from error
-        return run_oned(config, out)
-    from mislab.design import run_scene
+        model = OneDDesignConfig
+    else:
+        from mislab.design.run_scene import LightSelectionDesignConfig, PlaneDesignConfig, run_scene_design as run
 
-    model = run_scene.LightSelectionDesignConfig if kind == "light_selection" else run_scene.PlaneDesignConfig
+        model = LightSelectionDesignConfig if kind == "light_selection" else PlaneDesignConfig
     try:
         config = model.model_validate(raw)
     except ValidationError as error:
         raise validation_error(error) from error
-    return run_scene.run_scene_design(config, out)
+    from mislab.runs import staged_run
+
+    with staged_run(out, f"design/{kind}", config.model_dump(mode="json"), overwrite=overwrite,
+                    resume=resume) as staged:
+        if staged.kept:
+            return json.loads((out / "metrics.json").read_text())
+        return run(config, staged.path)

@@ -352,29 +352,47 @@ def _derive_seed(seed: int, *parts: Any) -> int:
 
 
 # ==================================================================== the run
-def run_config(raw: dict[str, Any], out: Path) -> Path:
+RUN_KIND = "rendering"
+"""Run kind of a rendering run in its completion marker (:mod:`mislab.runs`)."""
+
+
+def run_config(raw: dict[str, Any], out: Path, overwrite: bool = False, resume: bool = False) -> Path:
     """Validate ``raw``, run the experiment and write the run directory ``out``; returns metrics.json.
 
     Files: config.resolved.yaml, run_info.json, metrics.json (schema: docs/metrics-schema.md),
-    images/<method>.exr|.png, errors/<method>_relerr.png, weights/<method>.png|.npz, charts/*.png.
+    images/<method>.exr|.png, errors/<method>_relerr.png, weights/<method>.png|.npz, charts/*.png,
+    and last the completion marker run.complete.json. The folder is all or nothing
+    (:func:`mislab.runs.staged_run`): it is written into a staging folder next to ``out`` and moved
+    into place when complete. A non-empty ``out`` raises :class:`mislab.runs.RunFolderError` unless
+    ``overwrite`` (replace it once the new run is complete) or ``resume`` (keep a complete run of
+    the same config and return its metrics.json; redo an incomplete one).
     """
+    from mislab.runs import staged_run
+
     config = parse_config(raw)
-    previous_threads = torch.get_num_threads()
-    torch.set_num_threads(config.threads)
-    try:
-        return _run(config, Path(out))
-    finally:
-        torch.set_num_threads(previous_threads)
+    out = Path(out)
+    if config.name is None:   # the run's name is its folder's, not the staging folder's
+        config = config.model_copy(update={"name": out.name})
+    with staged_run(out, RUN_KIND, config.model_dump(mode="json"), overwrite=overwrite, resume=resume) as run:
+        if run.kept:
+            return out / "metrics.json"
+        previous_threads = torch.get_num_threads()
+        torch.set_num_threads(config.threads)
+        try:
+            _run(config, run.path, run.run_id)
+        finally:
+            torch.set_num_threads(previous_threads)
+    return out / "metrics.json"
 
 
-def _run(config: ExperimentConfig, out: Path) -> Path:
-    """The body of :func:`run_config` (threads already set)."""
+def _run(config: ExperimentConfig, out: Path, run_id: str | None = None) -> Path:
+    """The body of :func:`run_config` (threads already set), writing into the folder ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()
     write_yaml(out / "config.resolved.yaml", config.model_dump(mode="json"))
     info = {"mislab_version": mislab.__version__, "git_commit": git_commit(), "torch_version": torch.__version__,
             "torch_threads": torch.get_num_threads(), "python": platform.python_version(),
-            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started))}
+            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started)), "run_id": run_id}
     write_json(out / "run_info.json", info)
 
     experiment = Experiment(config)

@@ -206,21 +206,35 @@ def _summary_text(metrics: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run_config(raw: dict[str, Any], out: Path | str) -> str:
+RUN_KIND = "lab1d"
+"""Run kind of a 1-D lab run in its completion marker (:mod:`mislab.runs`)."""
+
+
+def run_config(raw: dict[str, Any], out: Path | str, overwrite: bool = False, resume: bool = False) -> str:
     """Validate ``raw`` (a 1-D lab config with a top-level ``problem`` key), run it, and write to ``out``:
-    ``config.yaml`` (the resolved config), ``metrics.json`` and PNG charts. Returns a short text summary.
-    Raises :class:`mislab.config.ConfigError` naming the key for an invalid config."""
+    ``config.yaml`` (the resolved config), ``metrics.json``, PNG charts, ``summary.txt`` and last the
+    completion marker ``run.complete.json``. Returns a short text summary.
+
+    The folder is all or nothing (:func:`mislab.runs.staged_run`); a non-empty ``out`` raises
+    :class:`mislab.runs.RunFolderError` unless ``overwrite`` or ``resume`` (a complete run of the same
+    config is kept and its summary returned). Raises :class:`mislab.config.ConfigError` naming the
+    key for an invalid config (before the folder is touched)."""
+    from mislab.runs import staged_run
+
     config = parse_config(raw)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_atomic(out / "config.yaml", yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))
-    metrics = run_experiment(config)
-    problem = metrics.pop("_problem")
-    if config.charts:
-        from mislab.lab1d.plots import write_charts
+    with staged_run(out, RUN_KIND, config.model_dump(mode="json"), overwrite=overwrite, resume=resume) as run:
+        if run.kept:
+            return (out / "summary.txt").read_text().rstrip("\n")
+        folder = run.path
+        write_atomic(folder / "config.yaml", yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))
+        metrics = run_experiment(config)
+        problem = metrics.pop("_problem")
+        if config.charts:
+            from mislab.lab1d.plots import write_charts
 
-        metrics["charts"] = write_charts(metrics, problem, out)
-    write_atomic(out / "metrics.json", json.dumps(_json_ready(metrics), indent=2))
-    summary = _summary_text(metrics)
-    write_atomic(out / "summary.txt", summary + "\n")
+            metrics["charts"] = write_charts(metrics, problem, folder)
+        write_atomic(folder / "metrics.json", json.dumps(_json_ready(metrics), indent=2))
+        summary = _summary_text(metrics)
+        write_atomic(folder / "summary.txt", summary + "\n")
     return summary
