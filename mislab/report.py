@@ -1,4 +1,4 @@
-"""Markdown report over rendering runs: ``mislab report RUN_DIR... --out DIR``.
+"""Markdown report over rendering and scene-design runs: ``mislab report RUN_DIR... --out DIR``.
 
 :func:`write_report` reads each run's ``metrics.json`` (schema: docs/metrics-schema.md), copies
 its images and charts under ``DIR/<run name>/`` and writes ``DIR/report.md`` with
@@ -9,7 +9,14 @@ its images and charts under ``DIR/<run name>/`` and writes ``DIR/report.md`` wit
 2. per scene: the method table, images, relative-error and weight maps, charts and a paragraph of
    computed facts about the weight maps (fraction of negative weights, mean weights in pixels whose
    samples are mostly zero vs mostly non-zero);
-3. a stability section for runs marked ``stress`` (MSE, bias, non-finite pixels per method).
+3. per scene-design run (``mislab design`` of kind ``light_selection`` / ``plane_orientation``):
+   the held-out method table, the training figures and the run's charts;
+4. a stability section for runs marked ``stress`` (MSE, bias, non-finite pixels per method).
+
+Only complete runs are read (the completion marker of :mod:`mislab.runs`); a missing folder, a
+folder without a run, an incomplete or interrupted run and a run kind the report cannot table
+(1-D lab runs, 1-D design runs) are refused with one line naming the folder and the reason
+(:class:`mislab.runs.RunFolderError`). The report folder is written all or nothing.
 
 Every sentence states a number read from metrics.json; nothing is claimed that was not measured.
 """
@@ -22,20 +29,58 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["write_report", "load_run"]
+from mislab.runs import MARKER, RunFolderError, is_staging_folder, read_marker, staged_folder
+
+__all__ = ["write_report", "load_run", "REPORTED_KINDS"]
+
+REPORTED_KINDS = ("rendering", "design/light_selection", "design/plane_orientation")
+"""Run kinds (completion marker ``kind``) the report tables."""
+
+_UNREPORTED = {"lab1d": "a 1-D lab run (exact theory, no images or Table-1 cells); read its summary.txt",
+               "design/oned": "a 1-D design run (exact variances, no Table-1 cells); read its summary.md"}
+_RUN_FILES = ("metrics.json", "config.resolved.yaml", "config.yaml", "run_info.json", "summary.md", "summary.txt")
 
 
 def load_run(run_dir: Path) -> dict[str, Any]:
-    """The parsed metrics.json of a run directory (ValueError naming the path if missing/invalid)."""
-    path = Path(run_dir) / "metrics.json"
-    if not path.is_file():
-        raise ValueError(f"runs: {str(run_dir)!r} has no metrics.json (not a finished rendering run)")
+    """The parsed metrics.json of a complete rendering or scene-design run, with its marker's
+    ``kind`` under the key ``run_kind``. Raises :class:`RunFolderError` (a ValueError) with one
+    line naming the folder and the reason otherwise."""
+    run_dir = Path(run_dir)
+
+    def refuse(reason: str) -> RunFolderError:
+        return RunFolderError(f"cannot report {str(run_dir)!r}: {reason}")
+
+    if not run_dir.exists():
+        raise refuse("no such folder")
+    if not run_dir.is_dir():
+        raise refuse("a file, not a run folder")
+    if is_staging_folder(run_dir):
+        raise refuse("the staging folder of an unfinished (interrupted) run, not a run")
+    marker = read_marker(run_dir)
+    if marker is None:
+        if any((run_dir / name).exists() for name in _RUN_FILES + (MARKER,)):
+            raise refuse(f"an incomplete run (no valid {MARKER}: interrupted, still running, or written before "
+                         "run markers); run it again")
+        raise refuse(f"holds no run (no {MARKER}, no metrics.json)")
+    kind = marker["kind"]
+    if kind in _UNREPORTED:
+        raise refuse(_UNREPORTED[kind] + "; the report tables rendering and scene-design runs")
+    if kind not in REPORTED_KINDS:
+        raise refuse(f"a run of kind {kind!r}, which the report cannot table")
+    path = run_dir / "metrics.json"
     try:
         data = json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise ValueError(f"runs: {str(path)!r} is not valid JSON: {error}") from error
-    if "methods" not in data:
-        raise ValueError(f"runs: {str(path)!r} has no 'methods' (not a rendering run's metrics.json)")
+    except OSError as error:
+        raise refuse(f"metrics.json cannot be read ({error.strerror or error})") from error
+    except ValueError as error:
+        raise refuse(f"metrics.json is not valid JSON ({error})") from error
+    if not isinstance(data, dict):
+        raise refuse("metrics.json is not a JSON object")
+    needed = ("name", "methods", "comparisons") + (("scene",) if kind == "rendering" else ("design",))
+    missing = [key for key in needed if key not in data]
+    if missing:
+        raise refuse(f"metrics.json of a {kind} run lacks {', '.join(repr(k) for k in missing)}")
+    data["run_kind"] = kind
     return data
 
 
@@ -126,6 +171,10 @@ def _table1(runs: list[tuple[Path, dict[str, Any]]]) -> list[str]:
             continue
         for comparison in data.get("comparisons", []):
             interval = comparison.get("equal_sample_improvement_ci95")
+            stderr = comparison.get("equal_sample_improvement_stderr")
+            if not interval and stderr is not None and comparison.get("equal_sample_improvement") is not None:
+                ratio = comparison["equal_sample_improvement"]      # design runs: ratio +- 1.96 standard errors
+                interval = [max(ratio - 1.96 * stderr, 0.0), ratio + 1.96 * stderr]
             interval_text = f"{_fmt(interval[0])}-{_fmt(interval[1])}" if interval else "n/a"
             lines.append(
                 f"| {data['name']} | {comparison['name']} | {_times(comparison.get('equal_sample_improvement'))} | "
@@ -256,13 +305,58 @@ def _stability(runs: list[tuple[Path, dict[str, Any]]]) -> list[str]:
     return lines
 
 
+def _design_section(run_dir: Path, data: dict[str, Any], out: Path, name: str) -> list[str]:
+    """A scene-design run (``mislab design``, light_selection / plane_orientation): held-out methods,
+    training figures, charts."""
+    pixels = data.get("pixels") or {}
+    training = data.get("training") or {}
+    scene = data.get("scene") or {}
+    lines = [f"## {data['name']} (design: {data.get('design')})", "",
+             f"Scene `{scene.get('type')}`; {pixels.get('training')} training and {pixels.get('held_out')} held-out "
+             f"pixels; objective {training.get('objective')}, {training.get('steps')} steps: "
+             f"{_fmt(training.get('first'))} -> {_fmt(training.get('last'))}; reference noise MSE "
+             f"{_fmt(data.get('reference_noise_mse'))}; total run time {_fmt(data.get('total_time_s'))} s.", "",
+             "| method | estimator | counts | K per technique | repeats | MSE (held-out pixels) | std. error | "
+             "MSE - reference noise | time per render [s] |", "|---|---|---|---|---|---|---|---|---|"]
+    for label, entry in data["methods"].items():
+        lines.append(f"| {label} | {entry.get('estimator')} | {entry.get('counts')} | {entry.get('iterations')} | "
+                     f"{entry.get('repeats')} | {_fmt(entry.get('mse'))} | {_fmt(entry.get('mse_stderr'))} | "
+                     f"{_fmt(entry.get('mse_minus_reference_noise'))} | {_fmt(entry.get('time_s'))} |")
+    lines.append("")
+    for chart in sorted(Path(run_dir).glob("*.png")):
+        path = _copy(run_dir, chart.name, out, name)
+        if path:
+            lines += [f"![{chart.stem}]({path})", ""]
+    return lines
+
+
+def _prepare_report_folder(out: Path) -> None:
+    """Refuse a report ``out`` that is a file, a run folder, or a folder with other files."""
+    if out.exists() and not out.is_dir():
+        raise RunFolderError(f"report --out {str(out)!r}: is an existing file, not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if read_marker(out) is not None or (out / "metrics.json").exists():
+            raise RunFolderError(f"report --out {str(out)!r}: is a run folder; write the report elsewhere "
+                                 "(e.g. a 'report' folder inside it)")
+        if not (out / "report.md").is_file():
+            raise RunFolderError(f"report --out {str(out)!r}: is not empty and holds no report; not replaced")
+
+
 def write_report(runs: list[Path], out: Path) -> Path:
-    """Write ``out/report.md`` (plus copied images/charts) from rendering run directories; returns its path."""
+    """Write ``out/report.md`` (plus copied images/charts) from complete rendering and scene-design
+    run directories; returns its path. Every run is checked before anything is written
+    (:func:`load_run`); the report folder replaces an earlier report as a whole."""
     if not runs:
-        raise ValueError("runs: at least one run directory is needed")
+        raise RunFolderError("runs: at least one run directory is needed")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     loaded = [(Path(run_dir), load_run(Path(run_dir))) for run_dir in runs]
+    _prepare_report_folder(out)
+    with staged_folder(out, replace=True) as folder:
+        _write_report(loaded, folder)
+    return out / "report.md"
+
+
+def _write_report(loaded: list[tuple[Path, dict[str, Any]]], out: Path) -> Path:
     names: dict[str, int] = {}
     lines = ["# mislab rendering report", "",
              f"Generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} from {len(loaded)} run(s): "
@@ -274,18 +368,26 @@ def write_report(runs: list[Path], out: Path) -> Path:
     lines += ["### Run times", "", "| run | total [s] | of which setup (scene, reference, techniques) [s] | pixels | "
               "non-finite pixels (all methods) | own-pdf-zero samples |", "|---|---|---|---|---|---|"]
     for _, data in loaded:
+        if data["run_kind"] != "rendering":
+            pixels = (data.get("pixels") or {}).get("held_out")
+            lines.append(f"| {data['name']} | {_fmt(data.get('total_time_s'))} | n/a | {pixels} (held out) | n/a | n/a |")
+            continue
         timing = data.get("timing") or {}
         nonfinite = sum(entry.get("nonfinite_pixels") or 0 for entry in data["methods"].values())
         lines.append(f"| {data['name']} | {_fmt(timing.get('total_s'))} | {_fmt(timing.get('setup_s'))} | "
                      f"{data.get('pixels_evaluated')} | {nonfinite} | {data.get('own_pdf_zero_samples', 'n/a')} |")
     lines.append("")
-    for run_dir, data in loaded:
+    rendering = [(run_dir, data) for run_dir, data in loaded if data["run_kind"] == "rendering"]
+    for run_dir, data in rendering:
         if data.get("stress"):
             continue
         name = _unique(data["name"], names)
         lines += _scene_section(run_dir, data, out, name)
-    lines += _stability(loaded)
     for run_dir, data in loaded:
+        if data["run_kind"] != "rendering":
+            lines += _design_section(run_dir, data, out, _unique(data["name"], names))
+    lines += _stability(rendering)
+    for run_dir, data in rendering:
         if data.get("stress"):
             name = _unique(data["name"], names)
             lines += _scene_section(run_dir, data, out, name)

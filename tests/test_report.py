@@ -6,7 +6,15 @@ import json
 
 import pytest
 
+from mislab.cli import main
 from mislab.report import load_run, weight_paragraph, write_report
+from mislab.runs import MARKER, RunFolderError
+
+
+def _complete(run, kind="rendering"):
+    """Mark a hand-made run folder complete (the marker mislab.runs writes last)."""
+    (run / MARKER).write_text(json.dumps({"marker_version": 1, "kind": kind}))
+    return run
 
 
 def _metrics(name, improvement, paper, stress=None):
@@ -31,10 +39,11 @@ def test_table_and_misses(tmp_path):
         run = tmp_path / name
         run.mkdir()
         (run / "metrics.json").write_text(json.dumps(_metrics(name, improvement, 9.56)))
-        runs.append(run)
+        runs.append(_complete(run))
     stress = tmp_path / "stress"
     stress.mkdir()
     (stress / "metrics.json").write_text(json.dumps(_metrics("s", 1.0, 1.0, stress="duplicate")))
+    _complete(stress)
     text = write_report(runs + [stress], tmp_path / "out").read_text()
     assert "| good | Direct vs power | 12x | 9.56x |" in text
     assert "| short | Direct vs power | 2x | 9.56x |" in text
@@ -55,10 +64,117 @@ def test_weight_paragraph_states_the_measured_numbers():
 
 
 def test_load_run_names_the_problem(tmp_path):
-    with pytest.raises(ValueError, match="no metrics.json"):
+    with pytest.raises(RunFolderError, match="holds no run"):
         load_run(tmp_path)
     (tmp_path / "metrics.json").write_text("{not json")
-    with pytest.raises(ValueError, match="not valid JSON"):
+    with pytest.raises(RunFolderError, match="incomplete run"):
         load_run(tmp_path)
-    with pytest.raises(ValueError, match="runs"):
+    _complete(tmp_path)
+    with pytest.raises(RunFolderError, match="not valid JSON"):
+        load_run(tmp_path)
+    (tmp_path / "metrics.json").write_text(json.dumps({"name": "x", "methods": {}, "comparisons": []}))
+    with pytest.raises(RunFolderError, match="lacks 'scene'"):
+        load_run(tmp_path)
+    with pytest.raises(RunFolderError, match="runs"):
         write_report([], tmp_path / "out")
+
+
+def _case(tmp_path, name):
+    """A folder that `mislab report` must refuse, and the reason it must give."""
+    folder = tmp_path / name
+    if name == "missing":
+        return folder, "no such folder"
+    if name == "file":
+        folder.write_text("x")
+        return folder, "a file"
+    folder.mkdir()
+    if name == "empty":
+        return folder, "holds no run"
+    if name == "other-files":
+        (folder / "notes.txt").write_text("x")
+        return folder, "holds no run"
+    (folder / "metrics.json").write_text(json.dumps(_metrics(name, 2.0, 1.0)))
+    if name == "incomplete":                         # killed before its marker: a half-written run
+        return folder, "incomplete run"
+    if name == "marker-garbled":
+        (folder / MARKER).write_text("{")
+        return folder, "incomplete run"
+    if name == "lab1d":
+        _complete(folder, "lab1d")
+        return folder, "1-D lab run"
+    if name == "design-oned":
+        _complete(folder, "design/oned")
+        return folder, "1-D design run"
+    if name == "unknown-kind":
+        _complete(folder, "sweep")
+        return folder, "kind 'sweep'"
+    if name == "staging":
+        staged = tmp_path / ".run.staging.host.123.abc"
+        folder.rename(staged)
+        _complete(staged)
+        return staged, "staging folder"
+    raise AssertionError(name)
+
+
+@pytest.mark.parametrize("name", ["missing", "file", "empty", "other-files", "incomplete", "marker-garbled", "lab1d",
+                                  "design-oned", "unknown-kind", "staging"])
+def test_report_refuses_with_one_line(tmp_path, capsys, name):
+    """Before: KeyError / ValueError tracebacks, or a report from a half-written folder."""
+    good = tmp_path / "good"
+    good.mkdir()
+    (good / "metrics.json").write_text(json.dumps(_metrics("good", 2.0, 1.0)))
+    _complete(good)
+    folder, reason = _case(tmp_path, name)
+    out = tmp_path / "report"
+    assert main(["report", str(good), str(folder), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert str(folder) in lines[0] and reason in lines[0], lines[0]
+    assert not out.exists()
+
+
+def test_report_out_must_be_a_report_folder(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.json").write_text(json.dumps(_metrics("run", 2.0, 1.0)))
+    _complete(run)
+    target = tmp_path / "file.md"
+    target.write_text("mine")
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    for out, reason in ((target, "existing file"), (run, "is a run folder"), (other, "holds no report")):
+        assert main(["report", str(run), "--out", str(out)]) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and reason in lines[0], lines
+    assert target.read_text() == "mine" and (other / "notes.txt").read_text() == "mine"
+    report = tmp_path / "report"
+    assert main(["report", str(run), "--out", str(report)]) == 0
+    first = (report / "report.md").read_text()
+    assert main(["report", str(run), "--out", str(report)]) == 0       # an earlier report is replaced whole
+    assert (report / "report.md").read_text().splitlines()[4:] == first.splitlines()[4:]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file.md", "other", "report", "run"]
+
+
+def test_report_tables_a_scene_design_run(tmp_path):
+    run = tmp_path / "design"
+    run.mkdir()
+    methods = {"Direct Train+Uni": {"mse": 2.0, "mse_stderr": 0.1, "mse_minus_reference_noise": 1.9, "time_s": 1.5,
+                                    "estimator": "direct", "counts": [1, 1], "iterations": 20, "repeats": 1},
+               "Direct Train+NoMax": {"mse": 0.5, "mse_stderr": 0.05, "mse_minus_reference_noise": 0.4,
+                                      "time_s": 1.6, "estimator": "direct", "counts": [1, 1], "iterations": 20,
+                                      "repeats": 1}}
+    metrics = {"design": "light_selection", "name": "nomax-design", "scene": {"type": "staircase-2"},
+               "methods": methods, "reference_noise_mse": 0.1, "pixels": {"training": 10, "held_out": 12},
+               "training": {"objective": "optimal", "steps": 3, "first": 2.0, "last": 1.0}, "total_time_s": 9.0,
+               "comparisons": [{"name": "nomax-vs-uniform", "method": "Direct Train+NoMax",
+                                "baseline": "Direct Train+Uni", "equal_sample_improvement": 4.0,
+                                "equal_sample_improvement_stderr": 0.5, "equal_time_speedup": 3.75,
+                                "overhead": 0.0667, "paper": 3.7}]}
+    (run / "metrics.json").write_text(json.dumps(metrics))
+    _complete(run, "design/light_selection")
+    text = write_report([run], tmp_path / "out").read_text()
+    assert "| nomax-design | nomax-vs-uniform | 4x | 3.7x | 3.02-4.98 | 3.75x |" in text     # 4 +- 1.96 * 0.5
+    assert "## nomax-design (design: light_selection)" in text
+    assert "| Direct Train+NoMax | direct | [1, 1] | 20 | 1 | 0.5 | 0.05 | 0.4 | 1.6 |" in text
