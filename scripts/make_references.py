@@ -2,9 +2,10 @@
 
 Usage:
     .venv/bin/python scripts/make_references.py [configs/scenes/*.yaml ...] [--force] [--workers 2]
-        [--check-samples 20] [--root references]
+        [--check-samples 20] [--root FOLDER]
 
-For every scene it prints and writes to ``<root>/<type>-<hash>/check.json``:
+For every scene it prints and writes to ``<cache entry>/check.json`` (the entry is
+``reference_root() / <type>-<scene hash>-r<settings hash>``, the cache every run uses):
   * the reference time and sample settings,
   * ``rmse_40spp``: RMSE over shading pixels (all channels) of an equal-sample balance-heuristic
     render (``--check-samples`` per technique per pixel with the scene's paper technique pair:
@@ -92,7 +93,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("configs", nargs="*", type=Path,
                         default=sorted((ROOT / "configs" / "scenes").glob("*.yaml")))
-    parser.add_argument("--root", type=Path, default=ROOT / "references")
+    parser.add_argument("--root", type=lambda text: Path(text).absolute(), default=None,
+                        help="reference cache folder (default: the one runs use, mislab.scenes.reference.reference_root)")
     parser.add_argument("--force", action="store_true", help="re-render even if a matching cache exists")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--check-samples", type=int, default=20)

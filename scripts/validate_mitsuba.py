@@ -2,7 +2,7 @@
 
 Usage:
     .venv/bin/python scripts/validate_mitsuba.py [configs/scenes/X.yaml ...] [--spp 256] [--out runs/mitsuba]
-        [--root references] [--set width=80 --set height=60]
+        [--root FOLDER] [--set width=80 --set height=60]
 
 Per scene: the triangle soup is exported as PLY meshes (one per material), the lights as Mitsuba
 ``rectangle`` shapes with one-sided ``area`` emitters (black BSDF, as in mislab), the same pinhole
@@ -159,7 +159,8 @@ def main(argv=None) -> int:
     parser.add_argument("configs", nargs="*", type=Path, default=default)
     parser.add_argument("--spp", type=int, default=256)
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "mitsuba")
-    parser.add_argument("--root", type=Path, default=ROOT / "references")
+    parser.add_argument("--root", type=lambda text: Path(text).absolute(), default=None,
+                        help="reference cache folder (default: the one runs use, mislab.scenes.reference.reference_root)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args(argv)

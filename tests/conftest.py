@@ -13,3 +13,13 @@ def single_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def private_cache_folder(tmp_path_factory):
+    """Every test (and every subprocess it starts) caches references under a temporary folder,
+    never in the user's ``~/.cache/mislab``: ``MISLAB_CACHE_DIR`` points there for the session."""
+    folder = tmp_path_factory.mktemp("mislab-cache")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("MISLAB_CACHE_DIR", str(folder))
+        yield folder

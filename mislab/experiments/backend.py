@@ -57,7 +57,7 @@ def view(scene, dtype: torch.dtype) -> View:
 
 
 def reference(scene_config: dict[str, Any], reference_config: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """(reference [H, W, 3], per-pixel standard error [H, W, 3]), cached under references/.
+    """(reference [H, W, 3], per-pixel standard error [H, W, 3]), cached (mislab.scenes.reference.reference_root).
 
     reference_config: optional ``light_samples``, ``bsdf_samples``, ``batches``, ``seed`` (the
     reference estimator's budget; default per scene type) and ``root`` (cache folder).
@@ -65,7 +65,7 @@ def reference(scene_config: dict[str, Any], reference_config: dict[str, Any]) ->
     from mislab.scenes.reference import ReferenceSettings, load_or_make_reference
 
     options = dict(reference_config)
-    root = options.pop("root", "references")
+    root = options.pop("root", None)
     settings = ReferenceSettings(**options) if options else None
     result = load_or_make_reference(scene_config, settings, root=root, progress=True)
     return (result.image.numpy().astype(np.float64), result.standard_error.numpy().astype(np.float64))

@@ -15,15 +15,28 @@ BRDF definition ``evaluate_brdf`` and the ray tracer are shared):
   standard error their standard deviation / sqrt(batches) (stratified samples are not iid, so
   the error is estimated across replicas).
 
-Files (``references/<type>-<config hash>/``): ``reference.exr`` (radiance; emitters show their
-emission), ``stderr.exr``, ``reference.npz`` (float64 image, stderr, masks) and ``meta.json``
-(scene config, its hash, sample counts, seed, code version). :func:`load_or_make_reference`
-re-uses a cache entry only when all of these match, and otherwise renders it again.
+Cache (:func:`load_or_make_reference`): one folder per scene config AND reference settings,
+``<root>/<type>-<scene hash>-r<settings hash>/`` (two configs of one scene with different reference
+budgets no longer evict each other), holding ``reference.exr`` (radiance; emitters show their
+emission), ``stderr.exr``, ``reference.png``, ``reference.npz`` (float64 image, stderr, masks) and
+``meta.json`` (scene config, its hash, settings, code version, size and the SHA-256 of the npz
+arrays). An entry is written as a whole (a staging folder moved into place, :mod:`mislab.runs`), so
+concurrent writers never mix two entries; the last one wins. Loading checks the parameters, the
+checksum, the shapes and that every value is finite; an entry that fails (stale, truncated,
+emptied, garbled, edited, wrong shape, NaN/inf) is rendered again with a one-line warning. A freshly
+rendered reference with non-finite values is an error and is not cached.
+
+Cache root (:func:`reference_root`): ``reference.root`` of the config if given (absolute, or
+relative to the cache folder), else ``<cache folder>/references``; the cache folder is
+``$MISLAB_CACHE_DIR``, else ``$XDG_CACHE_HOME/mislab``, else ``~/.cache/mislab`` -- never the
+working directory.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 import math
 import os
 import time
@@ -40,7 +53,10 @@ from mislab.techniques.bsdf import evaluate_brdf
 from mislab.techniques.geometry import ShadingPoints
 
 __all__ = ["Reference", "ReferenceSettings", "render_reference", "load_or_make_reference", "load_reference",
-           "default_reference_settings", "REFERENCE_CODE_VERSION"]
+           "save_reference", "default_reference_settings", "reference_root", "cache_folder", "entry_name",
+           "ReferenceCacheError", "NonFiniteReferenceError", "REFERENCE_CODE_VERSION"]
+
+_log = logging.getLogger(__name__)
 
 REFERENCE_CODE_VERSION = "1"
 """Bump when the reference estimator changes; cached references of another version are re-made."""
@@ -252,6 +268,58 @@ def render_reference(scene, settings: ReferenceSettings | None = None, chunk_ray
 
 
 # ------------------------------------------------------------------------------------ cache
+class ReferenceCacheError(ValueError):
+    """A cache entry that cannot be used (missing, stale, damaged); the message names the reason."""
+
+
+class NonFiniteReferenceError(ValueError):
+    """A reference with NaN/inf values: never cached, never used."""
+
+
+_ARRAYS = ("image", "standard_error", "shading_mask", "emitter_mask")
+
+
+def cache_folder() -> Path:
+    """mislab's cache folder: ``$MISLAB_CACHE_DIR``, else ``$XDG_CACHE_HOME/mislab``, else ``~/.cache/mislab``."""
+    if os.environ.get("MISLAB_CACHE_DIR"):
+        return Path(os.environ["MISLAB_CACHE_DIR"]).expanduser()
+    if os.environ.get("XDG_CACHE_HOME"):
+        return Path(os.environ["XDG_CACHE_HOME"]).expanduser() / "mislab"
+    return Path.home() / ".cache" / "mislab"
+
+
+def reference_root(root: str | os.PathLike | None = None) -> Path:
+    """The folder of cached references: ``root`` when absolute (``~`` expanded), ``cache_folder() / root``
+    when relative, ``cache_folder() / "references"`` when None. Never relative to the working directory,
+    so one config finds the same cache from any folder and never writes into a source tree."""
+    if root is None:
+        return cache_folder() / "references"
+    path = Path(root).expanduser()
+    return path if path.is_absolute() else cache_folder() / path
+
+
+def settings_hash(settings: ReferenceSettings) -> str:
+    """8-hex-digit hash of the reference settings (part of the cache folder name)."""
+    return hashlib.sha256(json.dumps(settings.as_dict(), sort_keys=True).encode()).hexdigest()[:8]
+
+
+def entry_name(scene_config, settings: ReferenceSettings | None = None) -> str:
+    """Cache folder name of a scene config and reference settings: ``<type>-<scene hash>-r<settings hash>``."""
+    model = parse_scene_config(scene_config)
+    settings = settings or default_reference_settings(model.type)
+    return f"{model.type}-{scene_config_hash(model)}-r{settings_hash(settings)}"
+
+
+def arrays_sha256(arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 over the named arrays (name, dtype, shape and C-order bytes, names sorted)."""
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        array = np.ascontiguousarray(arrays[name])
+        digest.update(f"{name}|{array.dtype.str}|{array.shape}|".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
 def _expected_meta(scene_config, settings: ReferenceSettings) -> dict[str, Any]:
     model = parse_scene_config(scene_config)
     return {"scene_hash": scene_config_hash(model), "settings": settings.as_dict(),
@@ -263,65 +331,146 @@ def _mismatches(meta: dict[str, Any], expected: dict[str, Any]) -> list[str]:
             if meta.get(key) != value]
 
 
+def _nonfinite_count(image: np.ndarray, standard_error: np.ndarray) -> int:
+    return int((~np.isfinite(image)).any(-1).sum() + (~np.isfinite(standard_error)).any(-1).sum())
+
+
+def _parse_entry(read) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """meta.json and the npz arrays from ``read(file name) -> bytes``."""
+    import io
+
+    meta = json.loads(read("meta.json").decode())
+    if not isinstance(meta, dict):
+        raise ValueError("meta.json is not a JSON object")
+    with np.load(io.BytesIO(read("reference.npz")), allow_pickle=False) as data:
+        arrays = {name: np.asarray(data[name]) for name in _ARRAYS}
+    return meta, arrays
+
+
+def _read_entry(directory: Path, attempts: int = 3) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """meta.json and the npz arrays, both read through ONE open folder descriptor, so a concurrent
+    writer that swaps the entry cannot mix two versions; if it deleted the old copy mid-read, the new
+    one is read (up to ``attempts`` times). Raises ReferenceCacheError on any read or parse error."""
+    for attempt in range(attempts):
+        folder = None
+        try:
+            if os.open not in os.supports_dir_fd or not hasattr(os, "O_DIRECTORY"):
+                return _parse_entry(lambda name: (directory / name).read_bytes())
+            folder = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
+
+            def read(name: str) -> bytes:
+                with open(name, "rb", opener=lambda path, flags: os.open(path, flags, dir_fd=folder)) as handle:
+                    return handle.read()
+
+            return _parse_entry(read)
+        except Exception as error:   # noqa: BLE001 -- any failure to parse the files means a damaged entry
+            if isinstance(error, FileNotFoundError) and folder is not None and attempt + 1 < attempts \
+                    and _replaced(directory, folder):
+                continue
+            reason = f"{type(error).__name__}: {error}".splitlines()[0]
+            raise ReferenceCacheError(f"unreadable ({reason})") from error
+        finally:
+            if folder is not None:
+                os.close(folder)
+    raise AssertionError("unreachable")
+
+
+def _replaced(directory: Path, folder: int) -> bool:
+    """Whether ``directory`` now names another folder than the open descriptor ``folder``."""
+    try:
+        return os.stat(directory).st_ino != os.fstat(folder).st_ino
+    except OSError:
+        return False
+
+
 def load_reference(directory: str | os.PathLike, scene_config=None, settings: ReferenceSettings | None = None,
                    ) -> Reference:
-    """Load a cached reference. With ``scene_config`` (and ``settings``, default for its type), raise
-    ValueError listing every parameter that does not match (scene hash, sample counts, seed, code version)."""
+    """Load and verify a cached reference; raise :class:`ReferenceCacheError` (a ValueError) naming the
+    reason when it cannot be used: missing files, read/parse errors (truncated, emptied, garbled), a
+    checksum that does not match the arrays (edited values), shapes that do not match its size (or the
+    scene's), non-finite values, negative standard errors, and -- with ``scene_config`` (and ``settings``,
+    default for its type) -- every parameter that does not match (scene hash, settings, code version)."""
     directory = Path(directory)
-    meta_path, data_path = directory / "meta.json", directory / "reference.npz"
-    if not meta_path.is_file() or not data_path.is_file():
-        raise ValueError(f"directory: {str(directory)!r} holds no reference (meta.json / reference.npz missing)")
-    meta = json.loads(meta_path.read_text())
+    if not (directory / "meta.json").is_file() or not (directory / "reference.npz").is_file():
+        raise ReferenceCacheError(f"directory: {str(directory)!r} holds no reference (meta.json / reference.npz missing)")
+    meta, arrays = _read_entry(directory)
     if scene_config is not None:
         model = parse_scene_config(scene_config)
         settings = settings or default_reference_settings(model.type)
         problems = _mismatches(meta, _expected_meta(model, settings))
         if problems:
-            raise ValueError(f"reference {str(directory)!r} does not match: " + "; ".join(problems))
-    with np.load(data_path) as data:
-        return Reference(torch.from_numpy(data["image"]), torch.from_numpy(data["standard_error"]),
-                         torch.from_numpy(data["shading_mask"]), torch.from_numpy(data["emitter_mask"]), meta,
-                         directory)
+            raise ReferenceCacheError(f"reference {str(directory)!r} does not match: " + "; ".join(problems))
+    if "arrays_sha256" not in meta:
+        raise ReferenceCacheError("meta.json has no checksum of the arrays (written by an older mislab)")
+    if meta["arrays_sha256"] != arrays_sha256(arrays):
+        raise ReferenceCacheError("checksum of the arrays does not match meta.json (edited or damaged)")
+    height, width = meta.get("height"), meta.get("width")
+    if scene_config is not None:
+        height, width = getattr(model, "height", height), getattr(model, "width", width)
+    shapes = {"image": (height, width, 3), "standard_error": (height, width, 3), "shading_mask": (height, width),
+              "emitter_mask": (height, width)}
+    wrong = [f"{name} {arrays[name].shape} != {shape}" for name, shape in shapes.items() if arrays[name].shape != shape]
+    if wrong:
+        raise ReferenceCacheError("wrong shape: " + ", ".join(wrong))
+    nonfinite = _nonfinite_count(arrays["image"], arrays["standard_error"])
+    if nonfinite:
+        raise ReferenceCacheError(f"{nonfinite} pixels hold NaN/inf")
+    if (arrays["standard_error"] < 0).any():
+        raise ReferenceCacheError("negative standard errors")
+    return Reference(torch.from_numpy(arrays["image"]), torch.from_numpy(arrays["standard_error"]),
+                     torch.from_numpy(arrays["shading_mask"]), torch.from_numpy(arrays["emitter_mask"]), meta,
+                     directory)
 
 
 def save_reference(reference: Reference, directory: str | os.PathLike) -> Path:
-    """Write reference.exr, stderr.exr, reference.png, reference.npz and meta.json (atomic writes)."""
+    """Write reference.exr, stderr.exr, reference.png, reference.npz and meta.json (with the arrays'
+    SHA-256) as ONE entry: into a staging folder moved onto ``directory`` when complete (the last of
+    concurrent writers wins, with a complete entry). Raises :class:`NonFiniteReferenceError` (nothing
+    written) when the image or standard error holds NaN/inf."""
     from mislab.imageio import atomic_write, write_exr, write_png
+    from mislab.runs import staged_folder
 
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    write_exr(directory / "reference.exr", reference.image, comment=json.dumps(reference.meta["settings"]))
-    write_exr(directory / "stderr.exr", reference.standard_error)
-    write_png(directory / "reference.png", reference.image)
     arrays = dict(image=reference.image.numpy(), standard_error=reference.standard_error.numpy(),
                   shading_mask=reference.shading_mask.numpy(), emitter_mask=reference.emitter_mask.numpy())
-    atomic_write(directory / "reference.npz", lambda temporary: np.savez(temporary, **arrays))
-    meta = dict(reference.meta, seconds=reference.seconds)
-    text = json.dumps(meta, indent=2, sort_keys=True)
-    atomic_write(directory / "meta.json", lambda temporary: temporary.write_text(text))  # last: entry complete
+    nonfinite = _nonfinite_count(arrays["image"], arrays["standard_error"])
+    if nonfinite:
+        scene = (reference.meta.get("scene") or {}).get("type", "scene")
+        raise NonFiniteReferenceError(f"reference of {scene}: {nonfinite} pixels hold NaN/inf; not cached")
+    meta = dict(reference.meta, seconds=reference.seconds, arrays_sha256=arrays_sha256(arrays))
+    with staged_folder(directory, replace=True) as folder:
+        write_exr(folder / "reference.exr", reference.image, comment=json.dumps(reference.meta["settings"]))
+        write_exr(folder / "stderr.exr", reference.standard_error)
+        write_png(folder / "reference.png", reference.image)
+        atomic_write(folder / "reference.npz", lambda temporary: np.savez(temporary, **arrays))
+        text = json.dumps(meta, indent=2, sort_keys=True)
+        atomic_write(folder / "meta.json", lambda temporary: temporary.write_text(text))
+    reference.meta = meta
     reference.directory = directory
     return directory
 
 
 def load_or_make_reference(scene_config, settings: ReferenceSettings | None = None,
-                           root: str | os.PathLike = "references", force: bool = False, progress: bool = False,
+                           root: str | os.PathLike | None = None, force: bool = False, progress: bool = False,
                            workers: int | None = None) -> Reference:
-    """The reference of ``scene_config`` from ``root/<type>-<hash>/``, rendered (and cached) when
-    missing, when its parameters (scene hash, settings, code version) differ, or with ``force``.
+    """The reference of ``scene_config`` from ``reference_root(root) / entry_name(...)``, rendered (and
+    cached) when missing, when it fails :func:`load_reference` (stale parameters or a damaged entry:
+    one-line warning), or with ``force``.
 
-    settings: default :func:`default_reference_settings` of the scene type. workers: ray-tracing
-    processes (default: the scene default, 2).
+    settings: default :func:`default_reference_settings` of the scene type. root: see
+    :func:`reference_root`. workers: ray-tracing processes (default: the scene default, 2).
+    Raises :class:`NonFiniteReferenceError` when the rendered reference holds NaN/inf.
     """
     from mislab.scenes.scene import DEFAULT_WORKERS, build_scene
 
     model = parse_scene_config(scene_config)
     settings = settings or default_reference_settings(model.type)
-    directory = Path(root) / f"{model.type}-{scene_config_hash(model)}"
-    if not force and (directory / "meta.json").is_file():
+    directory = reference_root(root) / entry_name(model, settings)
+    if not force and directory.exists():
         try:
             return load_reference(directory, model, settings)
-        except ValueError:
-            pass  # stale or different parameters: render again below
+        except ReferenceCacheError as error:
+            _log.warning("reference cache %s: %s; rendering it again", directory, str(error).splitlines()[0])
     scene = build_scene(model, workers=workers or DEFAULT_WORKERS)
     try:
         reference = render_reference(scene, settings, progress=progress)
