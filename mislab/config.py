@@ -1,30 +1,171 @@
 """YAML loading, ``--set key.path=value`` overrides and the shared config error type.
 
+Every config text the lab reads (a config file, the value of a ``--set``) goes through
+:func:`load_yaml`, the one YAML loader of the package:
+
+* scalars resolve by the YAML 1.2 **core schema**, not PyYAML's YAML 1.1 rules: ``010`` is the
+  integer 10 (not octal 8; write ``0o10`` for octal, ``0x1f`` for hex), ``1e-3`` is a float (1.1:
+  a string), ``true``/``false`` (any case variant of the spec) are booleans while ``yes``, ``no``,
+  ``on``, ``off``, ``y``, ``n`` are plain STRINGS (a key that expects a boolean rejects them),
+  ``null``/``~``/empty is null, ``.inf``/``.nan`` are floats (the schemas then reject them), and
+  dates or sexagesimal numbers (``1:20``) stay strings;
+* a mapping that repeats a key is an error naming the key and both lines (PyYAML silently keeps the
+  last value); a key that a merge (``<<: *anchor``) brings in may be overridden, that is what merges
+  are for;
+* every error is one line naming the file (or the ``--set``), the line and the column.
+
+Overrides (``--set KEY.PATH=VALUE``): dot-separated keys; a part that is an integer indexes a list
+(``methods.0.label=x``); missing mapping levels are created; VALUE is read by :func:`load_yaml`.
+(A later change may move this grammar to OmegaConf's dot-list; keep it in this module.)
+
 Each experiment kind validates its own schema with pydantic; :func:`validation_error`
 turns a pydantic error into a :class:`ConfigError` whose message names the key path.
 """
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
 import yaml
+from yaml.constructor import ConstructorError
+from yaml.nodes import MappingNode, ScalarNode, SequenceNode
+
+__all__ = ["ConfigError", "load_config", "load_yaml", "apply_override", "validation_error"]
 
 
 class ConfigError(ValueError):
     """An invalid experiment config; the message names the offending key."""
 
 
+# ------------------------------------------------------------------------------------- YAML 1.2 core
+_NULL = "tag:yaml.org,2002:null"
+_BOOL = "tag:yaml.org,2002:bool"
+_INT = "tag:yaml.org,2002:int"
+_FLOAT = "tag:yaml.org,2002:float"
+_MERGE = "tag:yaml.org,2002:merge"
+_YAML11_TAGS = {_NULL, _BOOL, _INT, _FLOAT, "tag:yaml.org,2002:timestamp", "tag:yaml.org,2002:value"}
+
+# YAML 1.2.2, Sec. 10.3.2 (core schema tag resolution)
+_CORE_RESOLVERS = [
+    (_NULL, r"^(?:~|null|Null|NULL|)$", ["~", "n", "N", ""]),
+    (_BOOL, r"^(?:true|True|TRUE|false|False|FALSE)$", list("tTfF")),
+    (_INT, r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$", list("-+0123456789")),
+    (_FLOAT, r"^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?"
+             r"|[-+]?(?:\.inf|\.Inf|\.INF)|\.nan|\.NaN|\.NAN)$", list("-+.0123456789")),
+]
+
+
+class _CoreSchemaLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2 core-schema scalars and duplicate keys rejected."""
+
+    def construct_document(self, node):
+        _check_duplicate_keys(self, node)
+        return super().construct_document(node)
+
+
+_CoreSchemaLoader.yaml_implicit_resolvers = {
+    first: [(tag, regexp) for tag, regexp in resolvers if tag not in _YAML11_TAGS]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+for _tag, _pattern, _first in _CORE_RESOLVERS:
+    _CoreSchemaLoader.add_implicit_resolver(_tag, re.compile(_pattern), _first)
+
+
+def _construct_int(loader: yaml.SafeLoader, node: ScalarNode) -> int:
+    text = loader.construct_scalar(node)
+    try:
+        if text.startswith("0o"):
+            return int(text[2:], 8)
+        if text.startswith("0x"):
+            return int(text[2:], 16)
+        return int(text, 10)  # leading zeros are decimal (YAML 1.2): 010 == 10
+    except ValueError:
+        raise ConstructorError(None, None, f"cannot read {text!r} as an integer", node.start_mark) from None
+
+
+def _construct_float(loader: yaml.SafeLoader, node: ScalarNode) -> float:
+    text = loader.construct_scalar(node)
+    special = text.lower().lstrip("+-")
+    try:
+        if special in (".inf", ".nan"):
+            return float(("-" if text.startswith("-") else "") + special[1:])
+        return float(text)
+    except ValueError:
+        raise ConstructorError(None, None, f"cannot read {text!r} as a number", node.start_mark) from None
+
+
+_CoreSchemaLoader.add_constructor(_INT, _construct_int)
+_CoreSchemaLoader.add_constructor(_FLOAT, _construct_float)
+
+
+def _check_duplicate_keys(loader: yaml.SafeLoader, root) -> None:
+    """Raise ConstructorError at the second occurrence of a key in any mapping of the node graph
+    (checked on the composed nodes, before merges are flattened; merged-in keys may be overridden)."""
+    pending, visited = [root], set()
+    while pending:
+        node = pending.pop()
+        if id(node) in visited:
+            continue
+        visited.add(id(node))
+        if isinstance(node, SequenceNode):
+            pending.extend(node.value)
+        elif isinstance(node, MappingNode):
+            first_line: dict[Any, int] = {}
+            for key_node, value_node in node.value:
+                pending.append(value_node)
+                if key_node.tag == _MERGE or not isinstance(key_node, ScalarNode):
+                    continue
+                key = loader.construct_object(key_node)
+                try:
+                    seen = first_line.get(key)
+                except TypeError:  # unhashable key: PyYAML reports it itself
+                    continue
+                if seen is not None:
+                    raise ConstructorError(None, None, f"duplicate key {key!r} (first on line {seen}); a mapping must "
+                                           "not repeat a key", key_node.start_mark)
+                first_line[key] = key_node.start_mark.line + 1
+
+
+def _one_line(error: yaml.YAMLError) -> str:
+    if isinstance(error, yaml.MarkedYAMLError):
+        mark = error.problem_mark or error.context_mark
+        problem = ", ".join(part for part in (error.context, error.problem) if part) or "not valid YAML"
+        if isinstance(error, (yaml.scanner.ScannerError, yaml.parser.ParserError, yaml.composer.ComposerError)):
+            problem = f"not valid YAML: {problem}"
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        return where + " ".join(str(problem).split())
+    return "not valid YAML: " + " ".join(str(error).split())
+
+
+def load_yaml(text: str, source: str = "config") -> Any:
+    """Parse one YAML document by the rules in the module docstring; ConfigError (one line, naming
+    ``source``, line and column) on a syntax error or a duplicate key."""
+    try:
+        return yaml.load(text, Loader=_CoreSchemaLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{source}: {_one_line(error)}") from None
+
+
 def load_config(path: Path | str, overrides: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
-    """Read a YAML mapping from ``path`` and apply ``key.path=value`` overrides (values YAML-parsed)."""
+    """Read a YAML mapping from ``path`` (UTF-8) and apply ``key.path=value`` overrides."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"config file {str(path)!r} is a directory, not a YAML file")
     if not path.is_file():
         raise ConfigError(f"config file {str(path)!r} does not exist")
     try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as error:
-        raise ConfigError(f"{path}: not valid YAML: {error}") from error
+        data = path.read_bytes()
+    except OSError as error:
+        raise ConfigError(f"config file {str(path)!r}: cannot be read ({error.strerror})") from None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as error:
+        line = data[:error.start].count(b"\n") + 1
+        raise ConfigError(f"{path}: line {line}: not UTF-8 text (byte 0x{data[error.start]:02x} at offset "
+                          f"{error.start}); save the file as UTF-8") from None
+    raw = load_yaml(text, str(path))
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: the top level must be a mapping, got {type(raw).__name__}")
     for override in overrides:
@@ -33,28 +174,61 @@ def load_config(path: Path | str, overrides: list[str] | tuple[str, ...] = ()) -
 
 
 def apply_override(raw: dict[str, Any], override: str) -> None:
-    """Set ``raw[a][b][c] = value`` from the string ``"a.b.c=value"`` (in place)."""
+    """Set ``raw[a][b][c] = value`` from the string ``"a.b.c=value"`` (in place; see the module docstring)."""
+    source = f"--set {override!r}"
     if "=" not in override:
-        raise ConfigError(f"--set {override!r}: expected KEY.PATH=VALUE")
+        raise ConfigError(f"{source}: expected KEY.PATH=VALUE")
     key_path, value_text = override.split("=", 1)
-    keys = key_path.strip().split(".")
+    keys = [key.strip() for key in key_path.split(".")]
     if not all(keys):
-        raise ConfigError(f"--set {override!r}: empty key in {key_path!r}")
-    node = raw
-    for depth, key in enumerate(keys[:-1]):
-        child = node.get(key)
-        if child is None:
-            child = node[key] = {}
-        if not isinstance(child, dict):
-            raise ConfigError(f"--set {override!r}: {'.'.join(keys[:depth + 1])!r} is not a mapping")
-        node = child
-    node[keys[-1]] = yaml.safe_load(value_text)
+        raise ConfigError(f"{source}: empty key in {key_path.strip()!r} (expected e.g. scene.width=64)")
+    value = load_yaml(value_text, source)
+    node: Any = raw
+    for depth, key in enumerate(keys):
+        where = ".".join(keys[:depth + 1])
+        last = depth == len(keys) - 1
+        if isinstance(node, list):
+            if not re.fullmatch(r"[0-9]+", key):
+                raise ConfigError(f"{source}: {'.'.join(keys[:depth]) or 'the config'!r} is a list; "
+                                  f"{key!r} is not an index")
+            index = int(key)
+            if index >= len(node):
+                raise ConfigError(f"{source}: {where!r}: index {index} out of range (the list has {len(node)} "
+                                  "entries)")
+            if last:
+                node[index] = value
+            else:
+                node = node[index]
+            continue
+        if not isinstance(node, dict):
+            raise ConfigError(f"{source}: {'.'.join(keys[:depth])!r} holds {node!r}, not a mapping")
+        if last:
+            node[key] = value
+        else:
+            if node.get(key) is None:
+                node[key] = {}
+            node = node[key]
+
+
+_FIELD_MESSAGE = re.compile(r"([A-Za-z0-9_][A-Za-z0-9_-]*(?:\.[A-Za-z0-9_-]+)*): (.+)", re.DOTALL)
 
 
 def validation_error(error: Any, source: str = "config") -> ConfigError:
-    """Turn a ``pydantic.ValidationError`` into a ConfigError naming each failing key path."""
+    """Turn a ``pydantic.ValidationError`` into a ConfigError naming each failing key path.
+
+    A validator of the schemas reports a problem of a sub-key by starting its ValueError message
+    with that key (``"counts: must be positive"`` raised by the validator of ``methods.0`` becomes
+    ``key 'methods.0.counts': must be positive``)."""
     lines = []
     for item in error.errors():
-        where = ".".join(str(part) for part in item.get("loc", ())) or "(top level)"
-        lines.append(f"{source}: key '{where}': {item.get('msg')}")
+        location = [str(part) for part in item.get("loc", ())]
+        message = str(item.get("msg", ""))
+        if message.startswith("Value error, "):
+            message = message[len("Value error, "):]
+            field = _FIELD_MESSAGE.fullmatch(message)
+            if field:
+                location += field.group(1).split(".")
+                message = field.group(2)
+        where = ".".join(location) or "(top level)"
+        lines.append(f"{source}: key '{where}': {message}")
     return ConfigError("; ".join(lines))

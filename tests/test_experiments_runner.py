@@ -35,7 +35,7 @@ class _Points:
         return _Points(self.amplitude[selection])
 
 
-def _fake_sample(scene, points, techniques, counts, iterations, generator, per_light):
+def _fake_sample(scene, points, techniques, counts, iterations, generator, per_light, block_samples=32768):
     """'light' specs sample x uniformly (pdf 1), 'bsdf' specs linearly (pdf 2x)."""
     count = points.count
     draws = []
@@ -153,7 +153,7 @@ def test_invalid_config_fails_before_any_work(fake_backend, tmp_path):
 def test_per_light_problems_are_summed(fake_backend, monkeypatch, tmp_path):
     """Veach-style runs: problems [P, L] (here L = 2 copies of the 1-D problem with half the
     amplitude each) are estimated separately and summed; weight maps sum over lights."""
-    def per_light_sample(scene, points, techniques, counts, iterations, generator, per_light):
+    def per_light_sample(scene, points, techniques, counts, iterations, generator, per_light, block_samples=32768):
         assert per_light and len(techniques) == 2 and all(len(group) == 2 for group in techniques)
         blocks = [_fake_sample(scene, points, group, counts, iterations, generator, False) for group in techniques]
         return torch.stack([b[0] for b in blocks], dim=1) / 2, torch.stack([b[1] for b in blocks], dim=1)

@@ -44,4 +44,6 @@ def run_config(raw: dict[str, Any], out: Path) -> dict:
         config = model.model_validate(raw)
     except ValidationError as error:
         raise validation_error(error) from error
+    config.scene_model()                    # the scene block (keys, camera frame): ConfigError naming the key
+    run_scene.design_ray_workers(config)    # an invalid $MISLAB_RAY_WORKERS: ConfigError naming it
     return run_scene.run_scene_design(config, out)

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Literal
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
 
 from mislab.design.objective import variance_objective
 from mislab.design.oned import BumpIntegrands, LearnedTruncatedNormalMixture
@@ -55,11 +55,11 @@ class IntegrandsConfig(_Strict):
     def _shapes(self):
         if self.type == "bumps":
             if len(self.widths) != len(self.centres) or any(w <= 0 for w in self.widths):
-                raise ValueError("widths needs one positive width per centre")
+                raise ValueError("widths: needs one positive width per centre")
             if not self.heights or any(len(row) != len(self.centres) for row in self.heights):
-                raise ValueError("heights needs one row per integrand with one height per centre")
+                raise ValueError("heights: needs one row per integrand with one height per centre")
             if any(h < 0 for row in self.heights for h in row):
-                raise ValueError("heights must be non-negative")
+                raise ValueError("heights: must be non-negative")
         return self
 
     def build(self, low: float, high: float, dtype: torch.dtype) -> BumpIntegrands:
@@ -78,7 +78,7 @@ class LearnedConfig(_Strict):
     @model_validator(mode="after")
     def _same_length(self):
         if len(self.loc) != len(self.scale):
-            raise ValueError("loc and scale need the same number of components")
+            raise ValueError(f"scale: needs one width per component of loc ({len(self.loc)}), got {len(self.scale)}")
         return self
 
 
@@ -100,17 +100,36 @@ class OneDDesignConfig(_Strict):
     counts: list[int] = Field(default_factory=lambda: [1, 1])
     objectives: list[Literal["optimal", "balance", "power"]] = Field(default_factory=lambda: ["optimal"], min_length=1)
     training: TrainingConfig = TrainingConfig()
-    show_progress: bool = True
+    show_progress: StrictBool = True
     threads: int | None = Field(None, ge=1)
 
     @model_validator(mode="after")
     def _check(self):
+        """Cross-key checks, before any work (messages start with the key path they are about)."""
+        from mislab.techniques.oned import make_technique
+
         if not self.high > self.low:
-            raise ValueError("high must be greater than low")
+            raise ValueError(f"high: must be greater than low = {self.low}, got {self.high}")
         if len(self.counts) != len(self.fixed) + 1:
-            raise ValueError(f"counts needs {len(self.fixed) + 1} entries (fixed techniques, then the learned one)")
+            raise ValueError(f"counts: needs {len(self.fixed) + 1} entries (fixed techniques, then the learned one), "
+                             f"got {len(self.counts)}")
         if any(n < 1 for n in self.counts):
-            raise ValueError("counts must be positive")
+            raise ValueError(f"counts: must be integers >= 1, got {self.counts}")
+        learned = self.learned
+        if any(not self.low < loc < self.high for loc in learned.loc):
+            raise ValueError(f"learned.loc: every mean must lie strictly inside the domain ({self.low}, {self.high}), "
+                             f"got {learned.loc}")
+        if any(not scale > learned.min_scale for scale in learned.scale):
+            raise ValueError(f"learned.scale: every width must exceed learned.min_scale = {learned.min_scale}, "
+                             f"got {learned.scale}")
+        for index, spec in enumerate(self.fixed):
+            try:
+                technique = make_technique(dict(spec), dtype=torch.float64)
+            except ValueError as error:
+                raise ValueError(f"fixed.{index}: {error}") from None
+            low, high = (float(end) for end in technique.support)
+            if low < self.low - 1e-12 or high > self.high + 1e-12:
+                raise ValueError(f"fixed.{index}: support [{low}, {high}] leaves the domain [{self.low}, {self.high}]")
         return self
 
 
@@ -218,8 +237,11 @@ def run_oned(config: OneDDesignConfig, out: Path) -> dict:
         lines.append(f"| fixed + learned (objective {name}) | {entry['exact']['optimal']:.6g} | "
                      f"{entry['exact']['balance']:.6g} |")
     if "optimal" in results["trained"]:
-        ratio = results["fixed_plus_initial"]["optimal"] / results["trained"]["optimal"]["exact"]["optimal"]
-        lines += ["", f"Exact optimal-weight variance reduction by training (initial / learned): {ratio:.3g}x."]
+        learned_variance = results["trained"]["optimal"]["exact"]["optimal"]
+        # f = 0 (or an exactly representable f) gives variance 0: the ratio is then undefined, not an error
+        ratio = (f"{results['fixed_plus_initial']['optimal'] / learned_variance:.3g}x" if learned_variance > 0
+                 else "n/a (the learned set's variance is 0)")
+        lines += ["", f"Exact optimal-weight variance reduction by training (initial / learned): {ratio}."]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     return metrics
 

@@ -29,12 +29,13 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator
 from torch import Tensor
 
 from mislab.design.objective import reduce_channels, variance_objective
 from mislab.design.scene_techniques import LearnedGridSelection, LearnedPlaneSampler, effective_selection
 from mislab.design.train import fit, plot_history
+from mislab.techniques.registry import GridResolution
 
 __all__ = ["LightSelectionDesignConfig", "PlaneDesignConfig", "run_scene_design"]
 
@@ -59,41 +60,55 @@ class TrainingConfig(_Strict):
 
 class EvaluationConfig(_Strict):
     """samples_per_technique: iterations K (one sample per technique per iteration, Sec. 8.1);
-    repeats: independent renders (fresh samples) per method, MSE averaged over them; max_pixels: cap on held-out pixels; reference_samples_per_technique: iterations of the reference;
-    chunk_pixels: pixels per chunk (bounds memory)."""
+    repeats: independent renders (fresh samples) per method, MSE averaged over them; max_pixels: cap
+    on held-out pixels (>= 2, for the standard errors); reference_samples_per_technique: iterations
+    of the reference; chunk_pixels: pixels per chunk (bounds memory); block_samples: samples per
+    pixel block of a chunk, the unit of work of one ray worker
+    (``mislab.scenes.sample_direct_illumination``)."""
 
     samples_per_technique: int = Field(20, ge=1)
     repeats: int = Field(1, ge=1)
-    max_pixels: int = Field(8192, ge=1)
+    max_pixels: int = Field(8192, ge=2)
     reference_samples_per_technique: int = Field(512, ge=2)
     chunk_pixels: int = Field(1024, ge=1)
+    block_samples: int = Field(32768, ge=1)
 
 
 class TrainedConfig(_Strict):
     """The Trained light selection (pbrt-style grid, see mislab.techniques.light_selection)."""
 
-    grid: int | list[int] = 8
+    grid: GridResolution = 8
     training_samples: int = Field(64, ge=1)
     floor: float = Field(1e-3, ge=0)
     seed: int | None = None
 
 
 class _SceneDesign(_Strict):
+    """Keys shared by the scene designs. ray_workers: ray-tracing processes, also the threads that
+    render a chunk's pixel blocks (default: ``$MISLAB_RAY_WORKERS``, else 2); results do not depend on it."""
+
     name: str = "design"
     seed: int = 1
     dtype: Literal["float32", "float64"] = "float64"
     scene: dict[str, Any]
     threads: int | None = Field(None, ge=1)
+    ray_workers: int | None = Field(None, ge=1)
     training: TrainingConfig = TrainingConfig()
     evaluation: EvaluationConfig = EvaluationConfig()
-    show_progress: bool = True
+    show_progress: StrictBool = True
 
     @field_validator("scene")
     @classmethod
     def _scene_type(cls, value: dict[str, Any]) -> dict[str, Any]:
         if "type" not in value:
-            raise ValueError("the scene needs a 'type' key (e.g. staircase-2, dining-room)")
+            raise ValueError("type: the scene needs a 'type' key (e.g. staircase-2, dining-room)")
         return value
+
+    def scene_model(self):
+        """The validated scene config model (:mod:`mislab.scenes.config`; ConfigError ``scene: key ...``)."""
+        from mislab.scenes.config import parse_scene_config
+
+        return parse_scene_config(self.scene)
 
 
 class LearnedSelectionConfig(_Strict):
@@ -101,7 +116,7 @@ class LearnedSelectionConfig(_Strict):
     keep NoMax in the fixed set too (Trained + NoMax + learned, past the paper)."""
 
     init: Literal["uniform", "trained"] = "uniform"
-    third_technique: bool = False
+    third_technique: StrictBool = False
 
 
 class LightSelectionDesignConfig(_SceneDesign):
@@ -122,7 +137,7 @@ class LearnedPlaneConfig(_Strict):
 
     initial_fraction: float = 0.0
     regions: int | list[int] | None = None
-    third_technique: bool = False
+    third_technique: StrictBool = False
     scan: list[float] = Field(default_factory=list)
 
     @field_validator("regions")
@@ -179,8 +194,12 @@ def _sample_training_set(scene, points, proposal: list, samples_per_pixel: int, 
 
 
 def _render_method(scene, points, techniques: list, counts: list[int], iterations: int, method: str,
-                   generator: torch.Generator, chunk: int, options: dict | None = None) -> tuple[Tensor, float]:
-    """[P, 3] estimates with fresh samples (mislab.scenes.integrand + mislab.estimators.estimate); seconds."""
+                   generator: torch.Generator, chunk: int, options: dict | None = None,
+                   block_samples: int = 32768) -> tuple[Tensor, float]:
+    """[P, 3] estimates with fresh samples (mislab.scenes.integrand + mislab.estimators.estimate); seconds.
+
+    Chunks of ``chunk`` pixels; each is drawn in pixel blocks of ~``block_samples`` samples on the
+    scene's ray workers (threads that keep this function's ``no_grad``)."""
     from mislab.estimators.api import estimate
     from mislab.scenes.integrand import sample_direct_illumination
 
@@ -189,13 +208,14 @@ def _render_method(scene, points, techniques: list, counts: list[int], iteration
     with torch.no_grad():
         for block in _chunks(points.count, chunk):
             sub = points.index(block)
-            f, pdf, used_counts = sample_direct_illumination(scene, sub, techniques, counts, iterations, generator)
+            f, pdf, used_counts = sample_direct_illumination(scene, sub, techniques, counts, iterations, generator,
+                                                             block_samples=block_samples)
             results.append(estimate(method, f, pdf, list(used_counts), **(options or {})))
     return torch.cat(results, 0), time.perf_counter() - start
 
 
 def _reference(scene, points, techniques: list, iterations: int, generator: torch.Generator,
-               chunk: int) -> tuple[Tensor, float]:
+               chunk: int, block_samples: int = 32768) -> tuple[Tensor, float]:
     """Reference [P, 3] from fresh, independent samples: the Direct estimator (Alg. 2) of ``techniques``
     (one sample each per iteration) in two independent halves, and its noise MSE estimate.
 
@@ -204,8 +224,10 @@ def _reference(scene, points, techniques: list, iterations: int, generator: torc
     """
     half = max(1, iterations // 2)
     counts = [1] * len(techniques)
-    first, _ = _render_method(scene, points, techniques, counts, half, "direct", generator, chunk)
-    second, _ = _render_method(scene, points, techniques, counts, half, "direct", generator, chunk)
+    first, _ = _render_method(scene, points, techniques, counts, half, "direct", generator, chunk,
+                              block_samples=block_samples)
+    second, _ = _render_method(scene, points, techniques, counts, half, "direct", generator, chunk,
+                               block_samples=block_samples)
     noise = float(((first - second) ** 2).mean() / 4)
     return 0.5 * (first + second), noise
 
@@ -271,7 +293,7 @@ def _comparison_lines(comparisons: list[dict]) -> list[str]:
         paper = f" (paper, its own scene: {c['paper']}x)" if c["paper"] is not None else ""
         stderr = c.get("equal_sample_improvement_stderr")
         spread = f" +- {stderr:.2g}" if stderr is not None else ""
-        lines.append(f"- {c['name']}: equal-sample MSE improvement {c['equal_sample_improvement']:.3g}x{spread} "
+        lines.append(f"- {c['name']}: equal-sample MSE improvement {_fmt(c['equal_sample_improvement'])}x{spread} "
                      f"({c['method']} vs {c['baseline']}){paper}")
     return lines
 
@@ -289,10 +311,15 @@ def run_scene_design(config, out: Path) -> dict:
         torch.set_num_threads(config.threads)
     started = time.perf_counter()
     PHASES.clear()
-    scene = build_scene(dict(config.scene))
-    points = _shading(scene, dtype)
-    train_index, test_index = _split(points.count, config.training.pixel_fraction, config.training.max_pixels,
-                                     config.evaluation.max_pixels, generator)
+    scene = build_scene(dict(config.scene), workers=design_ray_workers(config))
+    try:
+        points = _shading(scene, dtype)
+        train_index, test_index = _split(points.count, config.training.pixel_fraction, config.training.max_pixels,
+                                         config.evaluation.max_pixels, generator)
+        _check_split(points.count, train_index.numel(), test_index.numel(), config)
+    except BaseException:
+        scene.close()
+        raise
     train_points, test_points = points.index(train_index), points.index(test_index)
     try:
         if isinstance(config, LightSelectionDesignConfig):
@@ -311,6 +338,27 @@ def run_scene_design(config, out: Path) -> dict:
     summary.append(f"Total run time {metrics['total_time_s']:.0f} s (2 shared CPU cores; timings are noisy).")
     _write_outputs(out, config, metrics, summary)
     return metrics
+
+
+def design_ray_workers(config) -> int:
+    """Ray-tracing processes of a scene design: ``ray_workers``, else ``$MISLAB_RAY_WORKERS``, else 2."""
+    from mislab.scenes.scene import default_ray_workers
+
+    return config.ray_workers if config.ray_workers is not None else default_ray_workers()
+
+
+def _check_split(shading: int, training: int, held_out: int, config) -> None:
+    """ConfigError before training when the image has too few shading points for both pixel sets."""
+    from mislab.config import ConfigError
+
+    if shading == 0:
+        raise ConfigError("config: key 'scene.camera': no primary ray hits a shading surface (the camera sees "
+                          "only lights or the background); point the camera at the scene")
+    if training < 1 or held_out < 2:
+        raise ConfigError(f"config: key 'training.pixel_fraction': the {shading} shading points of the "
+                          f"{config.scene.get('width', 'default')}x{config.scene.get('height', 'default')} image "
+                          f"split into {training} training and {held_out} held-out pixels; the design needs >= 1 "
+                          "and >= 2 (a larger image or a pixel_fraction nearer 0.5)")
 
 
 def _train(config, objective_fn, parameters, out: Path, label: str) -> tuple[list[float], float]:
@@ -332,20 +380,21 @@ def _evaluate(config, scene, test_points, methods: dict[str, tuple[list, list[in
     ev = config.evaluation
     start = time.perf_counter()
     reference, noise = _reference(scene, test_points, reference_techniques, ev.reference_samples_per_technique,
-                                  generator, ev.chunk_pixels)
+                                  generator, ev.chunk_pixels, ev.block_samples)
     PHASES["reference_s"] = time.perf_counter() - start
     results = {}
     PER_PIXEL.clear()
     warm = test_points.index(slice(0, min(64, test_points.count)))
     for techniques, counts in methods.values():   # warm-up (tracer helpers, caches) so timings compare
-        _render_method(scene, warm, techniques, counts, 1, "balance", generator, ev.chunk_pixels)
+        _render_method(scene, warm, techniques, counts, 1, "balance", generator, ev.chunk_pixels,
+                       block_samples=ev.block_samples)
     start = time.perf_counter()
     for label, (techniques, counts) in methods.items():
         method = "power" if label.startswith("power") else ("balance" if len(techniques) == 1 else "direct")
         squared, seconds = [], 0.0
         for _ in range(ev.repeats):
             estimate, elapsed = _render_method(scene, test_points, techniques, counts, ev.samples_per_technique,
-                                               method, generator, ev.chunk_pixels)
+                                               method, generator, ev.chunk_pixels, block_samples=ev.block_samples)
             squared.append(((estimate - reference) ** 2).mean(-1))                          # [P] channel mean
             seconds += elapsed
         per_pixel = torch.stack(squared).mean(0)                                            # [P]

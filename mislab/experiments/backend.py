@@ -34,18 +34,19 @@ class View:
     width: int
 
 
-def build_scene(scene_config: dict[str, Any], workers: int = 2):
-    """Build the scene from its config block (``mislab.scenes.build_scene``); ``workers`` ray-tracing processes."""
+def build_scene(scene_config: dict[str, Any], workers: int | None = None):
+    """Build the scene from its config block (``mislab.scenes.build_scene``); ``workers`` ray-tracing
+    processes (default ``$MISLAB_RAY_WORKERS`` or 2)."""
     from mislab.scenes import build_scene as _build
 
     return _build(scene_config, workers=workers)
 
 
-def validate_scene_config(scene_config: dict[str, Any]) -> None:
-    """Validate the scene block without building it (ConfigError naming the key)."""
+def validate_scene_config(scene_config: dict[str, Any]) -> int:
+    """Validate the scene block without building it (ConfigError naming the key); returns its light count."""
     from mislab.scenes import parse_scene_config
 
-    parse_scene_config(scene_config)
+    return parse_scene_config(scene_config).count_lights()
 
 
 def view(scene, dtype: torch.dtype) -> View:
@@ -72,17 +73,29 @@ def reference(scene_config: dict[str, Any], reference_config: dict[str, Any]) ->
 
 
 def validate_reference_config(reference_config: dict[str, Any]) -> None:
-    """Check the reference block (ValueError naming the key)."""
+    """Check the reference block (ConfigError naming the key ``reference.<key>``)."""
+    import dataclasses
+
+    from mislab.config import ConfigError
     from mislab.scenes.reference import ReferenceSettings
 
     options = dict(reference_config)
     root = options.pop("root", None)
     if root is not None and not isinstance(root, str):
-        raise ValueError(f"root: expected a folder name, got {root!r}")
+        raise ConfigError(f"config: key 'reference.root': expected a folder name, got {root!r}")
+    known = [field.name for field in dataclasses.fields(ReferenceSettings)]
+    for key, value in options.items():
+        if key not in known:
+            raise ConfigError(f"config: key 'reference.{key}': unknown key; known: root, {', '.join(known)}")
+        if value is None and key == "glossy_batches":
+            continue
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"config: key 'reference.{key}': expected an integer, got {value!r}")
     try:
         ReferenceSettings(**options)
-    except TypeError as error:
-        raise ValueError(f"unknown key ({error})") from error
+    except ValueError as error:  # messages start with the field name
+        key, _, message = str(error).partition(": ")
+        raise ConfigError(f"config: key 'reference.{key}': {message}") from None
 
 
 def make_techniques(specs: list[dict[str, Any]], scene, generator: torch.Generator, per_light: bool = False,
@@ -98,12 +111,14 @@ def make_techniques(specs: list[dict[str, Any]], scene, generator: torch.Generat
 
 
 def sample(scene, points, techniques: list[Any], counts: list[int], iterations: int, generator: torch.Generator,
-           per_light: bool) -> tuple[Tensor, Tensor]:
-    """Draw ``iterations`` iterations at the points -> (f [P(, L), k, M, 3], pdf [P(, L), k, M, N])."""
+           per_light: bool, block_samples: int = 32768) -> tuple[Tensor, Tensor]:
+    """Draw ``iterations`` iterations at the points -> (f [P(, L), k, M, 3], pdf [P(, L), k, M, N]).
+
+    The pixels are drawn in blocks of about ``block_samples`` samples, on ``scene.tracer.workers`` threads."""
     from mislab.scenes.integrand import sample_direct_illumination
 
     f, pdf, _ = sample_direct_illumination(scene, points, techniques, counts, iterations, generator,
-                                           per_light=per_light)
+                                           per_light=per_light, block_samples=block_samples)
     return f, pdf
 
 
@@ -127,10 +142,11 @@ def exposure_of(image: np.ndarray) -> float:
     return 1.0 / level if level > 0 else 1.0
 
 
-def validate_technique_spec(spec: dict[str, Any]) -> None:
-    """Check one technique spec without a scene, if the registry offers a validator (ValueError)."""
-    try:
-        import mislab.techniques.registry as registry
-    except ImportError:
-        return
-    registry.parse_technique_spec(dict(spec))
+def validate_technique_spec(spec: dict[str, Any], light_count: int | None = None, source: str = "technique") -> None:
+    """Check one technique spec without building the scene (ConfigError naming ``source``): its keys,
+    and with ``light_count`` (the scene config's lights) a ``single-light`` spec's light index."""
+    import mislab.techniques.registry as registry
+
+    registry.parse_technique_spec(dict(spec), source)
+    if light_count is not None:
+        registry.check_light_index(dict(spec), light_count, source)

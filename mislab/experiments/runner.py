@@ -7,8 +7,9 @@ pixels, draw blocks of iterations and stream them through each method's :class:`
 
 Timing: a method's ``time_s`` is its group's sampling time (drawing samples and evaluating all
 pdfs, paid in full by every method of the group, as if it ran alone) plus the time of its own
-combiner calls, on the configured clock (default: CPU time of this process with one torch thread
-and in-process ray tracing; wall time is recorded too). Technique construction (e.g. training the
+combiner calls, on the configured clock (default: CPU time of this process and its ray-tracing
+helpers, one torch thread, in-process ray tracing unless ``ray_workers`` says otherwise; wall time is
+recorded too). Technique construction (e.g. training the
 Trained grid) and the replay pass that computes weight maps are not timed into any method. An
 untimed warm-up render precedes the timed passes. Ratios within one run are what count.
 """
@@ -53,22 +54,38 @@ def parse_config(raw: dict[str, Any]) -> ExperimentConfig:
     if problems:
         raise ConfigError("; ".join(f"config: key '{key}': {message}" for key, message in problems))
     try:
-        backend.validate_scene_config(config.scene)
+        light_count = backend.validate_scene_config(config.scene)
     except ConfigError:
         raise
     except ValueError as error:
         raise ConfigError(f"config: key 'scene': {error}") from error
     try:
         backend.validate_reference_config(config.reference)
+    except ConfigError:
+        raise
     except ValueError as error:
         raise ConfigError(f"config: key 'reference': {error}") from error
     for index, method in enumerate(config.methods):
         for position, spec in enumerate(method.techniques):
+            source = f"config: key 'methods.{index}.techniques.{position}'"
             try:
-                backend.validate_technique_spec(spec)
+                backend.validate_technique_spec(spec, light_count, source)
+            except ConfigError:
+                raise
             except ValueError as error:
-                raise ConfigError(f"config: key 'methods.{index}.techniques.{position}': {error}") from error
+                raise ConfigError(f"{source}: {error}") from error
+    ray_workers(config)  # an invalid MISLAB_RAY_WORKERS is an error now, not after the scene is built
     return config
+
+
+def ray_workers(config: ExperimentConfig) -> int:
+    """Ray-tracing processes (= pixel-block threads) of a run: the config's ``ray_workers``, else
+    ``$MISLAB_RAY_WORKERS``, else 1 with ``clock: cpu`` and 2 with ``clock: wall`` (schema docstring)."""
+    if config.ray_workers is not None:
+        return config.ray_workers
+    from mislab.scenes.scene import default_ray_workers
+
+    return default_ray_workers(fallback=1 if config.clock == "cpu" else 2)
 
 
 @dataclass
@@ -103,9 +120,11 @@ class Experiment:
     def __post_init__(self) -> None:
         start = time.perf_counter()
         self.dtype = getattr(torch, self.config.dtype)
-        # With the CPU clock all ray tracing must run in this process to be counted (workers=1).
-        self.scene = backend.build_scene(self.config.scene, workers=1 if self.config.clock == "cpu" else 2)
+        self.scene = backend.build_scene(self.config.scene, workers=ray_workers(self.config))
         self.view = backend.view(self.scene, self.dtype)
+        if self.view.points.count == 0:  # before the reference is rendered
+            raise ConfigError("config: key 'scene.camera': no primary ray hits a shading surface (the camera sees "
+                              "only lights or the background); point the camera at the scene")
         self.reference, self.reference_stderr = backend.reference(self.config.scene, self.config.reference)
         expected = (self.view.height, self.view.width)
         if self.reference.shape[:2] != expected:
@@ -169,10 +188,11 @@ class Experiment:
             rendered.pixel_fraction = fraction
         return results
 
-    @staticmethod
-    def clock() -> np.ndarray:
-        """(wall, cpu) time stamps in seconds: perf_counter and this process's CPU time (all threads)."""
-        return np.array([time.perf_counter(), time.process_time()])
+    def clock(self) -> np.ndarray:
+        """(wall, cpu) time stamps in seconds: perf_counter, and the CPU time of this process (all
+        threads) plus that of the scene's ray-tracing helper processes (``ray_workers`` > 1)."""
+        helpers = getattr(getattr(self.scene, "tracer", None), "helper_cpu_time", None)
+        return np.array([time.perf_counter(), time.process_time() + (helpers() if helpers is not None else 0.0)])
 
     def warm_up(self, methods: list[MethodConfig]) -> None:
         """Untimed tiny render of every method (first calls pay lazy initialisation: kernels, tracer)."""
@@ -224,7 +244,8 @@ class Experiment:
             while remaining > 0:
                 iterations = min(block, remaining)
                 tick = self.clock()
-                f, pdf = backend.sample(self.scene, chunk_points, techniques, counts, iterations, generator, per_light)
+                f, pdf = backend.sample(self.scene, chunk_points, techniques, counts, iterations, generator, per_light,
+                                        block_samples=config.block_samples)
                 sampling_time += self.clock() - tick
                 for label, combiner in combiners.items():
                     tick = self.clock()
@@ -289,7 +310,8 @@ class Experiment:
         remaining = samples
         while remaining > 0:
             iterations = min(block, remaining)
-            f, pdf = backend.sample(self.scene, chunk_points, techniques, counts, iterations, generator, per_light)
+            f, pdf = backend.sample(self.scene, chunk_points, techniques, counts, iterations, generator, per_light,
+                                    block_samples=self.config.block_samples)
             for accumulator in accumulators.values():
                 accumulator.update(f, pdf)
             is_zero = (f.mean(dim=-1) == 0).to(torch.float64)          # [P(, L), k, M]

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator, model_validator
 
 WEIGHTING_METHODS = ("balance", "power", "maximum", "cutoff", "technique", "direct", "progressive", "fan2006")
 
@@ -87,14 +87,14 @@ class MethodConfig(_Strict):
     counts: list[int] | None = None
     weighting: Weighting
     samples_per_technique: int | None = Field(None, ge=1)
-    weight_map: bool = True
+    weight_map: StrictBool = True
 
     @field_validator("techniques")
     @classmethod
     def _technique_types(cls, techniques: list[dict[str, Any]]) -> list[dict[str, Any]]:
         for index, spec in enumerate(techniques):
             if not isinstance(spec.get("type"), str):
-                raise ValueError(f"technique {index} needs a string 'type' key, got {spec!r}")
+                raise ValueError(f"{index}.type: every technique needs a string 'type' key, got {spec!r}")
         return techniques
 
     @model_validator(mode="after")
@@ -103,13 +103,15 @@ class MethodConfig(_Strict):
         if self.counts is None:
             self.counts = [1] * count
         if len(self.counts) != count:
-            raise ValueError(f"counts has {len(self.counts)} entries for {count} techniques")
+            raise ValueError(f"counts: {len(self.counts)} entries for {count} techniques (one count per technique)")
         if any(c < 1 for c in self.counts):
-            raise ValueError(f"counts must be positive integers, got {self.counts}")
+            raise ValueError(f"counts: samples per technique per iteration must be integers >= 1, got {self.counts}")
         if self.weighting.method == "technique" and self.weighting.index >= count:
-            raise ValueError(f"weighting.index {self.weighting.index} >= number of techniques {count}")
+            raise ValueError(f"weighting.index: {self.weighting.index} is not a technique index (there are {count} "
+                             "techniques)")
         if self.weighting.method == "fan2006" and self.weighting.skip >= count:
-            raise ValueError(f"weighting.skip {self.weighting.skip} >= number of techniques {count}")
+            raise ValueError(f"weighting.skip: {self.weighting.skip} is not a technique index (there are {count} "
+                             "techniques)")
         return self
 
 
@@ -136,7 +138,7 @@ class Budget(_Strict):
     samples_per_technique: int = Field(ge=1)
     ladder: list[int] = Field(default_factory=list)
     ladder_methods: list[str] | None = None
-    equal_time: bool = True
+    equal_time: StrictBool = True
     ladder_stride: int = Field(1, ge=1)
     equal_time_stride: int = Field(1, ge=1)
 
@@ -144,18 +146,24 @@ class Budget(_Strict):
     @classmethod
     def _positive(cls, ladder: list[int]) -> list[int]:
         if any(k < 1 for k in ladder):
-            raise ValueError(f"every ladder entry must be >= 1, got {ladder}")
+            raise ValueError(f"every ladder entry (samples per technique) must be >= 1, got {ladder}")
         return sorted(set(ladder))
 
 
 class ExperimentConfig(_Strict):
     """A rendering experiment (see module docstring).
 
-    clock: what ``time_s`` measures -- ``cpu`` (default): this process's CPU time over all threads,
-    with ray tracing kept in-process so it is counted; robust when other jobs share the machine.
-    ``wall``: wall-clock time (2 ray-tracing processes). Both are always recorded.
+    clock: what ``time_s`` measures -- ``cpu`` (default): the CPU time of this process over all
+    threads plus that of its ray-tracing helper processes; robust when other jobs share the machine.
+    ``wall``: wall-clock time. Both are always recorded.
     threads: torch intra-op threads during the run (default 1: on the shared 2-core machine two
     OpenMP threads were measured 2-20x slower than one, and their CPU time is inflated by spin-waits).
+    ray_workers: ray-tracing processes, which are also the threads that render the pixel blocks of a
+    chunk at once (``mislab.scenes.sample_direct_illumination``). Default (null): the environment
+    variable ``MISLAB_RAY_WORKERS`` if set, else 1 with ``clock: cpu`` (all work in one process) and
+    2 with ``clock: wall``. Results do not depend on it (same seed: same images).
+    block_samples: samples per pixel block (P_block * K_block * M; default 32768, cache-sized):
+    the unit of work of one ray worker. Results depend on it (a block draws from its own generator).
     """
 
     name: str | None = None
@@ -166,9 +174,11 @@ class ExperimentConfig(_Strict):
     dtype: Literal["float32", "float64"] = "float32"
     chunk_pixels: int = Field(8192, ge=1)
     iteration_block: int = Field(8, ge=1)
-    per_light: bool = False
+    per_light: StrictBool = False
     clock: Literal["cpu", "wall"] = "cpu"
     threads: int = Field(1, ge=1)
+    ray_workers: int | None = Field(None, ge=1)
+    block_samples: int = Field(32768, ge=1)
     budget: Budget
     methods: list[MethodConfig] = Field(min_length=1)
     comparisons: list[Comparison] = Field(default_factory=list)

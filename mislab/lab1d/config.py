@@ -33,7 +33,8 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
+from pydantic import (BaseModel, ConfigDict, Field, StrictBool, ValidationError, ValidationInfo, field_validator,
+                      model_validator)
 
 from mislab.config import ConfigError, validation_error
 
@@ -72,7 +73,7 @@ class StepTerm(_Strict):
     @model_validator(mode="after")
     def _ordered(self):
         if not self.high > self.low:
-            raise ValueError("high must be greater than low")
+            raise ValueError(f"high: must be greater than low = {self.low}, got {self.high}")
         return self
 
 
@@ -122,9 +123,9 @@ class Problem(_Strict):
     @field_validator("techniques")
     @classmethod
     def _technique_types(cls, value):
-        for spec in value:
+        for index, spec in enumerate(value):
             if not isinstance(spec.get("type"), str):
-                raise ValueError("every technique needs a string 'type'")
+                raise ValueError(f"{index}.type: every technique needs a string 'type', got {spec!r}")
         return value
 
 
@@ -158,7 +159,7 @@ class LabConfig(_Strict):
     replicas: int = Field(1000, ge=2, le=10_000_000)
     seed: int = 0
     dtype: Literal["float32", "float64"] = "float64"
-    charts: bool = True
+    charts: StrictBool = True
     max_batch_elements: int = Field(1 << 23, ge=1 << 10)
 
     @field_validator("iterations")

@@ -14,6 +14,7 @@ _EXPORTS = {
     "Scene": "mislab.scenes.scene",
     "PrimaryHits": "mislab.scenes.scene",
     "build_scene": "mislab.scenes.scene",
+    "default_ray_workers": "mislab.scenes.scene",
     "parse_scene_config": "mislab.scenes.config",
     "scene_config_hash": "mislab.scenes.config",
     "SCENE_TYPES": "mislab.scenes.config",

@@ -2,7 +2,9 @@
 
 Each builder returns a :class:`SceneDescription`: a triangle soup with a material per triangle,
 the rectangular lights (which :class:`mislab.scenes.scene.Scene` also adds as geometry, so
-emitters block rays) and a default camera. Units: metres, y is up.
+emitters block rays) and the default camera. The config model of the scene type
+(:mod:`mislab.scenes.config`) owns the default camera and the number of lights
+(``count_lights``), so both are known without building. Units: metres, y is up.
 """
 
 from __future__ import annotations
@@ -148,7 +150,7 @@ def _staircase(config, light_count: int) -> SceneDescription:
         center, normal, tint = _STAIR_LIGHT_SLOTS[slot]
         radiance = np.asarray(tint) * config.light_radiance * factors[slot]
         scene.add_light(center, normal, config.light_size, config.light_size, radiance)
-    scene.camera = dict(position=(0.4, 1.6, 3.9), look_at=(0.0, 1.0, -1.5), up=(0, 1, 0), vertical_fov=62.0)
+    scene.camera = config.default_camera()
     return scene
 
 
@@ -207,7 +209,7 @@ def build_dining_room(config) -> SceneDescription:
     scene.add_light((0.0, config.light_height, -0.475), (0, -1, 0), config.light_width, config.light_depth,
                     (config.light_radiance, 0.93 * config.light_radiance, 0.82 * config.light_radiance),
                     up_hint=(0, 0, -1))
-    scene.camera = dict(position=(0.9, 1.75, 2.8), look_at=(-0.1, 0.6, -0.6), up=(0, 1, 0), vertical_fov=58.0)
+    scene.camera = config.default_camera()
     return scene
 
 
@@ -218,7 +220,7 @@ def build_veach_mis(config) -> SceneDescription:
     wall = scene.material((0.3, 0.3, 0.32))
     scene.add_rectangle((-8, 0, -6), (0, 0, 14), (16, 0, 0), floor)
     scene.add_rectangle((-8, 0, -6), (16, 0, 0), (0, 8, 0), wall)
-    camera_position = np.array([0.0, 2.2, 7.5])
+    camera_position = np.array(config.default_camera()["position"], dtype=float)  # the default, not an override
     light_row = np.array([0.0, 3.2, -2.5])
     # Plates front (roughest) to back (smoothest) like steps; each tilted so the camera sees the
     # light row in its mirror direction (normal = half vector of the directions to camera and lights).
@@ -239,7 +241,7 @@ def build_veach_mis(config) -> SceneDescription:
         # Equal power: radiance inversely proportional to area, as in Veach's figure.
         radiance = np.asarray(tint) * config.light_power / (size * size)
         scene.add_light(centre, target - centre, size, size, radiance)
-    scene.camera = dict(position=tuple(camera_position), look_at=(0.0, 1.1, 0.0), up=(0, 1, 0), vertical_fov=38.0)
+    scene.camera = config.default_camera()
     return scene
 
 
@@ -254,7 +256,7 @@ def build_quad_over_floor(config) -> SceneDescription:
     edge_v = rotation @ np.array([0.0, 0.0, config.light_depth])  # edge_u x edge_v points down at tilt 0
     centre = np.array([0.0, config.light_height, 0.0])
     scene.lights.append(Light(centre - edge_u / 2 - edge_v / 2, edge_u, edge_v, tuple(config.light_radiance)))
-    scene.camera = dict(position=(0.0, 2.4, 3.4), look_at=(0.0, 0.0, -0.2), up=(0, 1, 0), vertical_fov=60.0)
+    scene.camera = config.default_camera()
     return scene
 
 

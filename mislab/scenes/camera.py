@@ -27,15 +27,25 @@ class PinholeCamera:
     height: int
 
     def __post_init__(self) -> None:
+        """Checks every field (ValueError whose message starts with the field name)."""
+        for name in ("position", "look_at", "up"):
+            value = np.asarray(getattr(self, name), dtype=np.float64)
+            if value.shape != (3,) or not np.isfinite(value).all():
+                raise ValueError(f"{name}: expected 3 finite numbers, got {getattr(self, name)!r}")
         if not (0.0 < self.vertical_fov < 180.0):
             raise ValueError(f"vertical_fov: expected degrees in (0, 180), got {self.vertical_fov}")
         if self.width < 1 or self.height < 1:
             raise ValueError(f"width/height: expected >= 1, got {self.width}x{self.height}")
-        forward = np.subtract(self.look_at, self.position)
+        forward = np.subtract(self.look_at, self.position).astype(np.float64)
+        up = np.asarray(self.up, dtype=np.float64)
         if np.linalg.norm(forward) == 0:
-            raise ValueError("look_at: must differ from position")
-        if np.linalg.norm(np.cross(forward, self.up)) < 1e-9 * np.linalg.norm(forward) * np.linalg.norm(self.up):
-            raise ValueError("up: must not be parallel to the viewing direction")
+            raise ValueError(f"look_at: must differ from position (both {tuple(self.position)})")
+        if np.linalg.norm(up) == 0:
+            raise ValueError("up: must not be the zero vector")
+        # sine of the angle between up and the view direction; below 1e-6 the image frame is undefined
+        if np.linalg.norm(np.cross(forward, up)) <= 1e-6 * np.linalg.norm(forward) * np.linalg.norm(up):
+            raise ValueError(f"up: {tuple(self.up)} is parallel to the viewing direction look_at - position = "
+                             f"{tuple(float(x) for x in forward)}")
 
     def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(forward, right, true_up) orthonormal float64 3-vectors of the camera frame."""

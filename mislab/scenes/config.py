@@ -8,13 +8,18 @@ A scene config is a plain mapping with a ``type`` key, e.g.::
 :func:`parse_scene_config` validates it and raises :class:`mislab.config.ConfigError` naming the
 failing key (``scene: key 'light_size': ...``). Lengths are metres, angles degrees, radiance
 W/(m^2 sr) per RGB channel (the scale is arbitrary but consistent).
+
+Every scene model also answers, without building any geometry, what other config parts need to
+check before expensive work: :meth:`count_lights` (e.g. a ``single-light`` technique's index) and
+:meth:`camera_settings` (the default camera of the scene type with the ``camera`` overrides
+applied; validated here, so a zero or view-parallel ``up`` or ``position == look_at`` is a
+``scene: key 'camera.up'`` error at config time).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import re
 from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
@@ -50,6 +55,36 @@ class _SceneBase(BaseModel):
     seed: int = 0
     camera: CameraOverrides = CameraOverrides()
 
+    def count_lights(self) -> int:
+        """Number of area lights the scene will have (the builder's lights, known from the config)."""
+        raise NotImplementedError
+
+    def default_camera(self) -> dict[str, Any]:
+        """The scene type's camera: position, look_at, up (3-tuples, metres), vertical_fov (degrees)."""
+        raise NotImplementedError
+
+    def camera_settings(self) -> dict[str, Any]:
+        """Keyword arguments of :class:`mislab.scenes.camera.PinholeCamera`: the default camera with
+        the ``camera`` overrides applied, plus the image size."""
+        settings = dict(self.default_camera())
+        for key, value in self.camera.model_dump().items():
+            if value is not None:
+                settings[key] = tuple(value) if isinstance(value, (list, tuple)) else value
+        return dict(settings, width=self.width, height=self.height)
+
+    @model_validator(mode="after")
+    def _camera_frame(self) -> "_SceneBase":
+        from mislab.scenes.camera import PinholeCamera
+
+        try:
+            PinholeCamera(**self.camera_settings())
+        except ValueError as error:  # message "up: ..." -> key 'camera.up'
+            raise ValueError(f"camera.{error}") from None
+        return self
+
+
+_STAIRCASE_CAMERA = dict(position=(0.4, 1.6, 3.9), look_at=(0.0, 1.0, -1.5), up=(0.0, 1.0, 0.0), vertical_fov=62.0)
+
 
 class StaircaseOneConfig(_SceneBase):
     """A floating-slab staircase along the back wall of a room, exactly two small area lights."""
@@ -57,6 +92,12 @@ class StaircaseOneConfig(_SceneBase):
     type: Literal["staircase-1"]
     light_size: Annotated[float, Field(gt=0, le=1.0)] = 0.3
     light_radiance: Annotated[float, Field(gt=0)] = 30.0
+
+    def count_lights(self) -> int:
+        return 2
+
+    def default_camera(self) -> dict[str, Any]:
+        return dict(_STAIRCASE_CAMERA)
 
 
 class StaircaseTwoConfig(_SceneBase):
@@ -66,6 +107,12 @@ class StaircaseTwoConfig(_SceneBase):
     light_count: Annotated[int, Field(ge=2, le=8)] = 6
     light_size: Annotated[float, Field(gt=0, le=1.0)] = 0.25
     light_radiance: Annotated[float, Field(gt=0)] = 30.0
+
+    def count_lights(self) -> int:
+        return self.light_count
+
+    def default_camera(self) -> dict[str, Any]:
+        return dict(_STAIRCASE_CAMERA)
 
 
 class DiningRoomConfig(_SceneBase):
@@ -77,6 +124,12 @@ class DiningRoomConfig(_SceneBase):
     light_height: Annotated[float, Field(gt=1.2, le=2.9)] = 2.3
     light_radiance: Annotated[float, Field(gt=0)] = 4.0
 
+    def count_lights(self) -> int:
+        return 1
+
+    def default_camera(self) -> dict[str, Any]:
+        return dict(position=(0.9, 1.75, 2.8), look_at=(-0.1, 0.6, -0.6), up=(0.0, 1.0, 0.0), vertical_fov=58.0)
+
 
 class VeachMisConfig(_SceneBase):
     """Veach's MIS scene: four plates of increasing glossiness, four lights of increasing size."""
@@ -86,6 +139,13 @@ class VeachMisConfig(_SceneBase):
     light_sizes: tuple[Annotated[float, Field(gt=0, le=2.0)], ...] = (0.05, 0.15, 0.45, 1.2)
     light_power: Annotated[float, Field(gt=0)] = 1.5
     plate_albedo: RGB = (0.6, 0.6, 0.6)
+
+    def count_lights(self) -> int:
+        return len(self.light_sizes)
+
+    def default_camera(self) -> dict[str, Any]:
+        # the plates are tilted towards THIS position (builders.build_veach_mis), whatever camera renders
+        return dict(position=(0.0, 2.2, 7.5), look_at=(0.0, 1.1, 0.0), up=(0.0, 1.0, 0.0), vertical_fov=38.0)
 
     @model_validator(mode="after")
     def _four(self) -> "VeachMisConfig":
@@ -113,6 +173,12 @@ class QuadOverFloorConfig(_SceneBase):
     light_radiance: RGB = (5.0, 5.0, 5.0)
     floor_albedo: RGB = (0.7, 0.7, 0.7)
     floor_size: Annotated[float, Field(gt=0)] = 6.0
+
+    def count_lights(self) -> int:
+        return 1
+
+    def default_camera(self) -> dict[str, Any]:
+        return dict(position=(0.0, 2.4, 3.4), look_at=(0.0, 0.0, -0.2), up=(0.0, 1.0, 0.0), vertical_fov=60.0)
 
     @model_validator(mode="after")
     def _above_floor(self) -> "QuadOverFloorConfig":
@@ -154,9 +220,8 @@ def parse_scene_config(config: dict[str, Any] | BaseModel, source: str = "scene"
 
 def _strip_tag(error: ConfigError, tag: str) -> ConfigError:
     # pydantic prefixes discriminated-union locations with the tag ("staircase-1.width"); drop it.
-    # Cross-field (model) validators report at the tag; their messages start with "field: ...".
-    text = str(error).replace(f"key '{tag}.", "key '")
-    text = re.sub(rf"key '{re.escape(tag)}': Value error, (\w+): ", r"key '\1': ", text)
+    # (Cross-field validators name their field first, "camera.up: ...": validation_error appends it.)
+    text = str(error).replace(f"key '{tag}.", "key '").replace(f"key '{tag}'", "key '(top level)'")
     return ConfigError(text)
 
 

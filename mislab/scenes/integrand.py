@@ -65,9 +65,11 @@ def _first_hit_light(scene, points: ShadingPoints, directions: Tensor) -> Tensor
     directions32 = directions.to(torch.float32)
     normal32 = points.normal.to(torch.float32)
     traced = (torch.bmm(directions, points.normal[:, :, None].to(directions.dtype)).squeeze(-1) > 0)  # NaN: False
-    ray_directions = torch.where(traced[..., None], directions32, normal32[:, None, :]).reshape(-1, 3).numpy()
+    # ray directions and origins are data for embree (no gradient flows through a hit index): detached,
+    # so tracing works under any grad mode (directions from learned techniques require grad)
+    ray_directions = torch.where(traced[..., None], directions32, normal32[:, None, :]).reshape(-1, 3).detach().numpy()
     origins = points.position.to(torch.float32)[:, None, :].expand(points_count, sample_count, 3).reshape(-1, 3)
-    triangle = tracer.first_hit(origins.numpy(), ray_directions)
+    triangle = tracer.first_hit(origins.detach().numpy(), ray_directions)
     light = torch.from_numpy(triangle_light[triangle].astype(np.int64, copy=False)).reshape(points_count, sample_count)
     seen = light >= 0
     # emitting side only: w . n_light < 0 (float32, as the scene's method)
@@ -206,7 +208,8 @@ def sample_direct_illumination(scene, points: ShadingPoints, techniques, counts:
                 block uses ``generator`` directly.
     workers:    blocks processed at once by this many threads (default ``scene.tracer.workers``).
                 With workers > 1 each thread runs the WHOLE pipeline (sampling, pdfs, rays, f) on its
-                own blocks, with torch intra-op threading set to 1 during the call (torch kernels
+                own blocks under the caller's grad / inference mode (:func:`mislab.parallel.map_in_threads`),
+                with torch intra-op threading set to 1 during the call (torch kernels
                 release the GIL; torch's own OpenMP threads measured 2-20x slower on the shared
                 2-core machine), and traces its rays on its own embree helper process
                 (:meth:`RayTracer.concurrent`), so no thread holds the GIL inside embree.
@@ -261,17 +264,12 @@ def sample_direct_illumination(scene, points: ShadingPoints, techniques, counts:
     if workers == 1:
         results = [run(block) for block in range(len(starts))]
     else:
-        from concurrent.futures import ThreadPoolExecutor
+        from mislab.parallel import map_in_threads
 
         if tracer is not None and hasattr(tracer, "concurrent"):
             tracer.concurrent()
-        previous_threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
-            with ThreadPoolExecutor(max_workers=workers) as pool:
-                results = list(pool.map(run, range(len(starts))))
-        finally:
-            torch.set_num_threads(previous_threads)
+        # the caller's grad / inference mode carries into the threads (a caller's no_grad must hold there)
+        results = map_in_threads(run, range(len(starts)), workers, torch_threads=1)
     f = torch.cat([result[0] for result in results])
     pdf = torch.cat([result[1] for result in results])
     return f, pdf, counts

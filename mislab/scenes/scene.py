@@ -22,10 +22,35 @@ from mislab.scenes.config import parse_scene_config
 from mislab.scenes.tracing import MISS, RayTracer
 from mislab.techniques.geometry import QuadLights, ShadingPoints
 
-__all__ = ["Scene", "PrimaryHits", "build_scene", "DEFAULT_WORKERS"]
+__all__ = ["Scene", "PrimaryHits", "build_scene", "default_ray_workers", "RAY_WORKERS_VARIABLE", "DEFAULT_WORKERS"]
 
-DEFAULT_WORKERS = int(os.environ.get("MISLAB_RAY_WORKERS", "2"))
-"""Ray-tracing processes per scene (the lab machine has 2 cores); environment MISLAB_RAY_WORKERS overrides."""
+RAY_WORKERS_VARIABLE = "MISLAB_RAY_WORKERS"
+"""Environment variable: ray-tracing processes per scene when the caller does not say (default 2)."""
+
+
+def default_ray_workers(fallback: int = 2) -> int:
+    """Ray-tracing processes per scene: ``$MISLAB_RAY_WORKERS`` if set, else ``fallback`` (the lab
+    machine has 2 cores). Read at every call (not at import); an invalid value is a
+    :class:`mislab.config.ConfigError` naming the variable."""
+    text = os.environ.get(RAY_WORKERS_VARIABLE)
+    if text is None or not text.strip():
+        return fallback
+    try:
+        value = int(text.strip(), 10)
+    except ValueError:
+        value = 0
+    if value < 1:
+        from mislab.config import ConfigError
+
+        raise ConfigError(f"environment variable {RAY_WORKERS_VARIABLE}={text!r}: expected an integer >= 1 "
+                          "(ray-tracing processes per scene)")
+    return value
+
+
+def __getattr__(name: str):
+    if name == "DEFAULT_WORKERS":  # kept for callers of the old constant: now read from the environment
+        return default_ray_workers()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 RAY_OFFSET_SCALE = 2e-5
 """Shading points sit RAY_OFFSET_SCALE * |scene diagonal| above their surface (against self-hits)."""
@@ -92,7 +117,7 @@ class Scene:
     """
 
     def __init__(self, description: SceneDescription, camera: PinholeCamera, config: BaseModel | None = None,
-                 workers: int = DEFAULT_WORKERS, chunk_rays: int = 1 << 17) -> None:
+                 workers: int | None = None, chunk_rays: int = 1 << 17) -> None:
         if not description.lights:
             raise ValueError("description: a scene needs at least one light")
         surface_triangles = np.concatenate(description.triangles, axis=0)
@@ -130,6 +155,7 @@ class Scene:
         self.camera = camera
         self.config = config
         self.description = description
+        workers = default_ray_workers() if workers is None else workers
         self.tracer = RayTracer(self.triangles.astype(np.float32), workers=workers, chunk_rays=chunk_rays)
         self._triangle_light_padded = np.append(self.triangle_light, -1)  # index -1 (a miss) -> -1
         self._light_normals_f32 = self.lights.normal.numpy().astype(np.float32)
@@ -152,8 +178,9 @@ class Scene:
             return result
         origin = position + offset * normal if offset else position
         point_number = traced.nonzero(as_tuple=True)[0]
-        ray_directions = directions[traced].to(torch.float32).numpy()
-        origins = origin.to(torch.float32).numpy()[point_number.numpy()]
+        # rays are data for embree (a hit index carries no gradient): detached, so any grad mode works
+        ray_directions = directions[traced].detach().to(torch.float32).numpy()
+        origins = origin.detach().to(torch.float32).numpy()[point_number.numpy()]
         triangle = self.tracer.first_hit(origins, ray_directions)
         # MISS (-1) indexes the appended sentinel entry -1 of triangle_light_padded.
         light = self._triangle_light_padded[triangle]
@@ -213,16 +240,16 @@ class Scene:
         self.tracer.close()
 
 
-def build_scene(config: dict[str, Any] | BaseModel, workers: int = DEFAULT_WORKERS) -> Scene:
+def build_scene(config: dict[str, Any] | BaseModel, workers: int | None = None) -> Scene:
     """Scene from a scene config (see :mod:`mislab.scenes.config`); ConfigError names a bad key.
 
-    workers: ray-tracing processes (1 = trace in the calling process only).
+    workers: ray-tracing processes (1 = trace in the calling process only; default
+    :func:`default_ray_workers`, i.e. ``$MISLAB_RAY_WORKERS`` or 2).
     """
     model = parse_scene_config(config)
     description = BUILDERS[model.type](model)
-    camera_settings = dict(description.camera)
-    for key, value in model.camera.model_dump().items():
-        if value is not None:
-            camera_settings[key] = tuple(value) if isinstance(value, (list, tuple)) else value
-    camera = PinholeCamera(width=model.width, height=model.height, **camera_settings)
+    if len(description.lights) != model.count_lights():  # the config model must know its lights
+        raise RuntimeError(f"scene {model.type!r}: built {len(description.lights)} lights, its config model "
+                           f"reports {model.count_lights()}")
+    camera = PinholeCamera(**model.camera_settings())
     return Scene(description, camera, config=model, workers=workers)

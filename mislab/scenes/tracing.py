@@ -38,6 +38,12 @@ MISS = -1
 
 _QUERIES = ("first_hit", "hit_distance", "occluded")
 _MIN_SPLIT = 4096  # batches below 2 * _MIN_SPLIT rays are traced by the caller alone
+try:
+    import os as _os
+
+    _CLOCK_TICKS = float(_os.sysconf("SC_CLK_TCK"))
+except (AttributeError, ValueError, OSError):  # pragma: no cover - not POSIX
+    _CLOCK_TICKS = 100.0
 
 
 def _build_embree(triangles: np.ndarray):
@@ -202,6 +208,21 @@ class RayTracer:
         if self.workers > 1:
             self._ensure_lanes()
         return self
+
+    def helper_cpu_time(self) -> float:
+        """CPU seconds (user + system) used so far by the running helper processes (0 with workers = 1).
+
+        Read from ``/proc/<pid>/stat`` (Linux; elsewhere 0.0), resolution one clock tick (10 ms):
+        a CPU clock adds this to ``time.process_time()`` so ray tracing in helpers is counted."""
+        ticks = 0
+        for helper in list(self._helpers):
+            try:
+                with open(f"/proc/{helper.process.pid}/stat", "rb") as handle:
+                    fields = handle.read().rsplit(b")", 1)[1].split()
+                ticks += int(fields[11]) + int(fields[12])  # utime, stime (fields 14, 15 of proc(5))
+            except (OSError, IndexError, ValueError):
+                continue
+        return ticks / _CLOCK_TICKS
 
     # -- queries ---------------------------------------------------------------------------
     def first_hit(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:

@@ -36,7 +36,8 @@ from mislab.techniques.light_selection import (
     trained_selection,
 )
 
-__all__ = ["LightSpec", "SingleLightSpec", "BSDFSpec", "TechniqueSpec", "parse_technique_spec", "make_technique"]
+__all__ = ["LightSpec", "SingleLightSpec", "BSDFSpec", "TechniqueSpec", "TECHNIQUE_TYPES", "parse_technique_spec",
+           "check_light_index", "check_grid", "make_technique"]
 
 PointName = Literal["uniform-area", "spherical", "parallel"]
 
@@ -59,13 +60,24 @@ class _PointOptions(_Spec):
         return {}
 
 
+def check_grid(value: Any) -> int | tuple[int, int, int]:
+    """A Trained / NoMax grid resolution: an int >= 1 (cells per axis) or 3 ints >= 1 (ValueError)."""
+    sizes = [value] if not isinstance(value, (list, tuple)) else list(value)
+    if (len(sizes) not in (1, 3) or not isinstance(value, (int, list, tuple))
+            or any(isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in sizes)):
+        raise ValueError(f"expected an integer >= 1 or a list of 3 integers >= 1 (cells per axis), got {value!r}")
+    return sizes[0] if len(sizes) == 1 and not isinstance(value, (list, tuple)) else tuple(sizes)
+
+
+GridResolution = Annotated[Any, pydantic.AfterValidator(check_grid)]
+
+
 class LightSpec(_PointOptions):
     """Light selection + point sampling (:class:`LightTechnique`)."""
 
     type: Literal["light"]
     selection: Literal["uniform", "power", "trained", "nomax"] = "uniform"
-    grid: Annotated[int, Field(ge=1)] | tuple[Annotated[int, Field(ge=1)], Annotated[int, Field(ge=1)],
-                                             Annotated[int, Field(ge=1)]] = 8
+    grid: GridResolution = 8
     training_samples: int = Field(64, ge=1)
     floor: float = Field(1e-3, ge=0)
     seed: int | None = None
@@ -88,16 +100,49 @@ TechniqueSpec = Annotated[Union[LightSpec, SingleLightSpec, BSDFSpec], Field(dis
 _ADAPTER = pydantic.TypeAdapter(TechniqueSpec)
 
 
+TECHNIQUE_TYPES = ("light", "single-light", "bsdf")
+
+
 def parse_technique_spec(spec: dict[str, Any] | BaseModel, source: str = "technique") -> BaseModel:
-    """Validate a spec dict into a LightSpec / SingleLightSpec / BSDFSpec; ConfigError names the key."""
+    """Validate a spec dict into a LightSpec / SingleLightSpec / BSDFSpec; ConfigError names the key
+    (``source`` is the spec's key path, e.g. ``config: key 'methods.0.techniques.1'``)."""
     if isinstance(spec, (LightSpec, SingleLightSpec, BSDFSpec)):
         return spec
     if not isinstance(spec, dict):
         raise ConfigError(f"{source}: a technique spec must be a mapping with a 'type' key, got {type(spec).__name__}")
+    kind = spec.get("type")
+    if kind not in TECHNIQUE_TYPES:
+        problem = "missing" if kind is None else f"unknown technique {kind!r}"
+        raise ConfigError(f"{_key(source, 'type')}: {problem}; one of {', '.join(TECHNIQUE_TYPES)}")
     try:
         return _ADAPTER.validate_python(spec)
     except pydantic.ValidationError as error:
-        raise validation_error(error, source) from error
+        # drop pydantic's union tag from the locations ("light.grid" -> "grid")
+        text = str(validation_error(error, source)).replace(f"key '{kind}.", "key '")
+        raise ConfigError(_nest(text, source)) from None
+
+
+def _key(source: str, key: str) -> str:
+    """``config: key 'methods.0.techniques.1'`` + ``light`` -> ``config: key 'methods.0.techniques.1.light'``."""
+    if source.endswith("'") and "key '" in source:
+        return f"{source[:-1]}.{key}'"
+    return f"{source}: key '{key}'"
+
+
+def _nest(text: str, source: str) -> str:
+    # validation_error wrote "<source>: key 'grid': ..."; with a key-path source write one path
+    if source.endswith("'") and "key '" in source:
+        return text.replace(f"{source}: key '", f"{source[:-1]}.")
+    return text
+
+
+def check_light_index(spec: dict[str, Any] | BaseModel, light_count: int, source: str = "technique") -> None:
+    """ConfigError naming ``<source>.light`` when a ``single-light`` spec's index is not one of the
+    scene's ``light_count`` lights (the count comes from the scene config, no scene needs building)."""
+    parsed = parse_technique_spec(spec, source)
+    if isinstance(parsed, SingleLightSpec) and parsed.light >= light_count:
+        raise ConfigError(f"{_key(source, 'light')}: light index {parsed.light} out of range: the scene has "
+                          f"{light_count} light{'s' if light_count != 1 else ''} (indices 0..{light_count - 1})")
 
 
 def make_technique(spec: dict[str, Any] | BaseModel, lights: QuadLights, bounds: Tensor | None = None,
@@ -111,8 +156,7 @@ def make_technique(spec: dict[str, Any] | BaseModel, lights: QuadLights, bounds:
     if isinstance(parsed, BSDFSpec):
         return BSDFTechnique(name=parsed.name or "bsdf")
     if isinstance(parsed, SingleLightSpec):
-        if parsed.light >= lights.count:
-            raise ConfigError(f"{source}: key 'light': index {parsed.light} but the scene has {lights.count} lights")
+        check_light_index(parsed, lights.count, source)
         sampler = make_point_sampler(parsed.point, lights, **parsed.point_options())
         return SingleLightTechnique(sampler, parsed.light, name=parsed.name)
     sampler = make_point_sampler(parsed.point, lights, **parsed.point_options())

@@ -1,0 +1,157 @@
+"""Guard: every YAML under configs/ runs end to end through the CLI, AS SHIPPED apart from sizes.
+
+Discovery is by file (``configs/**/*.yaml``) and the override set is chosen by the config's KIND,
+read from its top-level keys, never by its name, so a new config file is covered without editing
+this module:
+
+* ``problem``  -> a 1-D lab run (``mislab run``): fewer replicas, K values capped at 16;
+* ``scene``    -> a rendering experiment (``mislab run``): a tiny image, a tiny reference in a
+  temporary cache, the shipped K with a short ladder, small pixel blocks, Trained / NoMax tables
+  trained on 4 samples per cell;
+* ``design``   -> ``mislab design``: tiny image / sample sets, two training steps;
+* ``type``     -> a scene block (configs/scenes): run inside a small rendering experiment.
+
+Every scene run uses TWO ray workers (``MISLAB_RAY_WORKERS=2``, the setting every kind reads when
+the config does not set ``ray_workers``) and pixel blocks small enough that each chunk has several
+of them: the combination that crashed ``configs/design/parallel*.yaml`` on main (grad mode not
+carried into the block threads). Checked: the CLI exits 0, the kind's outputs exist and every
+number in ``metrics.json`` (and every EXR image) is finite.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from mislab.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = sorted((ROOT / "configs").rglob("*.yaml"))
+
+pytestmark = pytest.mark.usefixtures("single_torch_thread")
+
+TINY_IMAGE = ["scene.width=20", "scene.height=15"]
+BLOCK_SAMPLES = 512     # a 20x15 chunk of 8 iterations x 2 samples (~4800 samples) -> ~9 pixel blocks
+
+
+def kind_of(raw: dict) -> str:
+    for key, kind in (("problem", "lab1d"), ("design", "design"), ("scene", "render"), ("type", "scene-block")):
+        if key in raw:
+            return kind
+    raise AssertionError(f"unknown config kind, top-level keys {sorted(raw)}: teach this guard the new kind")
+
+
+def _render_overrides(raw: dict, reference_root: Path) -> list[str]:
+    budget = raw.get("budget", {})
+    ladder = [k for k in budget.get("ladder", []) if k <= 4] or budget.get("ladder", [])[:1]
+    overrides = TINY_IMAGE + [
+        f"reference.root={reference_root}", "reference.light_samples=4", "reference.batches=2",
+        f"budget.ladder={json.dumps(ladder)}", f"block_samples={BLOCK_SAMPLES}",
+    ]
+    for i, method in enumerate(raw.get("methods", [])):   # Trained / NoMax tables: a short training
+        for j, spec in enumerate(method.get("techniques", [])):
+            if isinstance(spec, dict) and spec.get("selection") in ("trained", "nomax"):
+                overrides.append(f"methods.{i}.techniques.{j}.training_samples=4")
+    return overrides
+
+
+def _design_overrides(raw: dict) -> list[str]:
+    if raw["design"] == "oned":
+        return ["training.samples=64", "training.steps=2", "show_progress=false"]
+    overrides = TINY_IMAGE + [
+        "training.steps=2", "training.max_pixels=64", "training.samples_per_pixel=6",
+        "evaluation.samples_per_technique=4", "evaluation.repeats=1", "evaluation.max_pixels=160",
+        "evaluation.reference_samples_per_technique=8", "evaluation.chunk_pixels=160",
+        "evaluation.block_samples=160",   # 160 pixels x 8 samples -> 8 blocks; the reference: 12 blocks
+        "show_progress=false",
+    ]
+    if raw["design"] == "light_selection":
+        overrides.append("trained.training_samples=4")
+    return overrides
+
+
+def _lab1d_overrides(raw: dict) -> list[str]:
+    shipped = raw.get("iterations", 1)
+    shipped = [shipped] if isinstance(shipped, int) else list(shipped)
+    iterations = [k for k in shipped if k <= 16] or [min(shipped)]
+    return [f"iterations={json.dumps(iterations)}", "replicas=40"]
+
+
+def _scene_block_experiment(block: dict, path: Path, reference_root: Path) -> Path:
+    """A small rendering experiment around a scene block (every scene type has lights and a BSDF)."""
+    techniques = [{"type": "light", "selection": "uniform", "point": "spherical"}, {"type": "bsdf"}]
+    config = {
+        "name": f"scene-block-{block['type']}", "scene": dict(block), "seed": 1,
+        "budget": {"samples_per_technique": 4, "ladder": [2], "equal_time": False},
+        "methods": [{"label": "balance", "techniques": techniques, "weighting": {"method": "balance"}},
+                    {"label": "Direct", "techniques": techniques, "weighting": {"method": "direct"}}],
+        "comparisons": [{"name": "Direct vs balance", "method": "Direct", "baseline": "balance"}],
+    }
+    path.write_text(yaml.safe_dump(config))
+    return path
+
+
+def _numbers(value, where="metrics"):
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return
+    if isinstance(value, (int, float)):
+        yield where, float(value)
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            yield from _numbers(item, f"{where}.{key}")
+    elif isinstance(value, list):
+        for index, item in enumerate(value):
+            yield from _numbers(item, f"{where}[{index}]")
+
+
+def _check_outputs(out: Path, kind: str) -> None:
+    metrics_path = out / "metrics.json"
+    assert metrics_path.is_file(), f"{out}: no metrics.json"
+    data = json.loads(metrics_path.read_text())
+    bad = [(where, number) for where, number in _numbers(data) if not math.isfinite(number)]
+    assert not bad, f"non-finite numbers in {metrics_path}: {bad[:5]}"
+    if kind in ("render", "scene-block"):
+        from mislab.imageio import read_exr
+
+        images = sorted((out / "images").glob("*.exr"))
+        assert images and any(p.stem == "reference" for p in images), f"{out}: images missing"
+        for image in images:
+            assert np.isfinite(read_exr(image)).all(), f"{image}: non-finite pixels"
+        assert data["methods"] and all(entry.get("mse") is not None for entry in data["methods"].values())
+    elif kind == "design":
+        assert (out / "summary.md").is_file()
+        if data.get("design") != "oned":
+            assert (out / "learned.pt").is_file() and data["methods"]
+            assert all(math.isfinite(entry["mse"]) for entry in data["methods"].values())
+    elif kind == "lab1d":
+        assert data, f"{metrics_path}: empty"
+
+
+@pytest.mark.parametrize("config_path", CONFIGS, ids=[str(p.relative_to(ROOT / "configs")) for p in CONFIGS])
+def test_shipped_config_runs_end_to_end(config_path, tmp_path, monkeypatch, capsys):
+    from mislab.config import load_config
+
+    raw = load_config(config_path)   # the shipped file itself, through the package's loader
+    kind = kind_of(raw)
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("MISLAB_CACHE_DIR", str(cache))
+    monkeypatch.setenv("MISLAB_RAY_WORKERS", "2")
+    monkeypatch.chdir(tmp_path)          # any relative default (runs/, references/) lands in the tmp dir
+    out = tmp_path / "run"
+    if kind == "lab1d":
+        argv = ["run", str(config_path), *sum((["--set", s] for s in _lab1d_overrides(raw)), [])]
+    elif kind == "render":
+        argv = ["run", str(config_path), *sum((["--set", s] for s in _render_overrides(raw, cache)), [])]
+    elif kind == "design":
+        argv = ["design", str(config_path), *sum((["--set", s] for s in _design_overrides(raw)), [])]
+    else:
+        experiment = _scene_block_experiment(raw, tmp_path / "experiment.yaml", cache)
+        argv = ["run", str(experiment), *sum((["--set", s] for s in _render_overrides({}, cache)), [])]
+    status = main(argv + ["--out", str(out)])
+    assert status == 0, f"{config_path}: exit {status}: {capsys.readouterr().err[-2000:]}"
+    _check_outputs(out, kind)
