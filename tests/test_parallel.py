@@ -1,0 +1,113 @@
+"""Thread pools carry torch's thread-local state (mislab.parallel.map_in_threads), and the pixel-block
+threads of sample_direct_illumination honour the caller's no_grad (the crash of
+configs/design/parallel*.yaml on main: ``Can't call numpy() on Tensor that requires grad``)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from mislab.parallel import map_in_threads
+
+pytestmark = pytest.mark.usefixtures("single_torch_thread")
+
+
+def _modes(_):
+    return torch.is_grad_enabled(), torch.is_inference_mode_enabled(), torch.get_num_threads()
+
+
+def test_worker_threads_take_the_callers_grad_and_inference_mode():
+    with torch.no_grad():
+        assert {m[0] for m in map_in_threads(_modes, range(4), workers=2)} == {False}
+    assert {m[0] for m in map_in_threads(_modes, range(4), workers=2)} == {True}
+    with torch.inference_mode():
+        assert {m[:2] for m in map_in_threads(_modes, range(4), workers=2)} == {(False, True)}
+
+
+def test_worker_threads_use_the_requested_torch_threads_and_the_caller_keeps_its_own():
+    previous = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        assert {m[2] for m in map_in_threads(_modes, range(4), workers=2, torch_threads=1)} == {1}
+        assert torch.get_num_threads() == 2
+        assert {m[2] for m in map_in_threads(_modes, range(4), workers=2)} == {2}   # default: the caller's
+    finally:
+        torch.set_num_threads(previous)
+
+
+def test_results_keep_item_order_and_errors_reach_the_caller():
+    assert map_in_threads(lambda x: x * x, range(7), workers=3) == [x * x for x in range(7)]
+
+    def fail(x):
+        raise KeyError(x)
+
+    with pytest.raises(KeyError):
+        map_in_threads(fail, range(3), workers=2)
+    with pytest.raises(ValueError, match="workers"):
+        map_in_threads(_modes, range(3), workers=0)
+
+
+@pytest.fixture(scope="module")
+def dining_room():
+    from mislab.scenes import build_scene
+
+    scene = build_scene({"type": "dining-room", "width": 16, "height": 12}, workers=2)
+    yield scene
+    scene.close()
+
+
+def _learned_plane_techniques(scene):
+    from mislab.design.scene_techniques import LearnedPlaneSampler
+    from mislab.techniques.light_points import make_point_sampler
+    from mislab.techniques.light_selection import LightTechnique, UniformSelection
+
+    selection = UniformSelection(scene.lights.count)
+    learned = LightTechnique(selection, LearnedPlaneSampler(scene.lights, 0.5), name="learned")   # requires grad
+    spherical = LightTechnique(selection, make_point_sampler("spherical", scene.lights), name="spherical")
+    return [spherical, learned]
+
+
+def test_pixel_blocks_on_two_workers_keep_the_callers_no_grad(dining_room):
+    """Several pixel blocks on 2 ray workers with a technique whose parameters require grad: under
+    the caller's no_grad nothing requires grad (on main the block threads ran with grad enabled and
+    the ray directions could not be handed to embree); identical to one worker."""
+    from mislab.scenes.integrand import sample_direct_illumination
+
+    points = dining_room.shading_points().points
+    techniques = _learned_plane_techniques(dining_room)
+    results = {}
+    for workers in (2, 1):
+        with torch.no_grad():
+            f, pdf, _ = sample_direct_illumination(dining_room, points, techniques, [1, 1], 4,
+                                                   torch.Generator().manual_seed(3), block_samples=256, workers=workers)
+        assert not f.requires_grad and not pdf.requires_grad
+        results[workers] = (f, pdf)
+    assert points.count * 8 > 4 * 256          # more than 4 blocks
+    assert torch.equal(results[1][0], results[2][0]) and torch.equal(results[1][1], results[2][1])
+
+
+def test_pixel_blocks_with_grad_enabled_trace_rays_and_keep_the_pdf_gradient(dining_room):
+    from mislab.scenes.integrand import sample_direct_illumination
+
+    points = dining_room.shading_points().points
+    techniques = _learned_plane_techniques(dining_room)
+    f, pdf, _ = sample_direct_illumination(dining_room, points, techniques, [1, 1], 2,
+                                           torch.Generator().manual_seed(4), block_samples=256, workers=2)
+    assert pdf.requires_grad and torch.isfinite(f).all()
+    pdf[..., 1].sum().backward()
+    fraction = techniques[1].point_sampler.fraction
+    assert fraction.grad is not None and torch.isfinite(fraction.grad).all()
+
+
+def test_helper_cpu_time_counts_the_ray_tracing_processes(dining_room):
+    """With ray workers the tracing runs in helper processes; a CPU clock adds their time."""
+    from mislab.scenes.integrand import sample_direct_illumination
+    from mislab.scenes.integrand import make_scene_techniques
+
+    techniques = make_scene_techniques(dining_room, [{"type": "light", "point": "spherical"}, {"type": "bsdf"}])
+    points = dining_room.shading_points().points
+    before = dining_room.tracer.helper_cpu_time()
+    for _ in range(20):
+        sample_direct_illumination(dining_room, points, techniques, [1, 1], 64, torch.Generator().manual_seed(5),
+                                   block_samples=2048, workers=2)
+    assert dining_room.tracer.helper_cpu_time() > before
