@@ -41,12 +41,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "run":
             raw = load_config(args.config, args.overrides)
             out = args.out or Path("runs") / args.config.stem
+            if "design" in raw:
+                raise ConfigError("config: key 'design': a technique-design config; run it with `mislab design`")
             if "problem" in raw:
                 from mislab.lab1d import run_config
             elif "scene" in raw:
                 from mislab.experiments import run_config
             else:
-                raise ConfigError("config: needs a top-level 'problem' (1-D lab) or 'scene' (rendering) key")
+                hint = " (this looks like a scene block: put it under 'scene:')" if "type" in raw else ""
+                raise ConfigError(f"config: needs a top-level 'problem' (1-D lab) or 'scene' (rendering) key{hint}")
             result = run_config(raw, out)
             print(f"run written to {out}" if result is None else str(result))
         elif args.command == "report":

@@ -166,6 +166,8 @@ def load_config(path: Path | str, overrides: list[str] | tuple[str, ...] = ()) -
         raise ConfigError(f"{path}: line {line}: not UTF-8 text (byte 0x{data[error.start]:02x} at offset "
                           f"{error.start}); save the file as UTF-8") from None
     raw = load_yaml(text, str(path))
+    if raw is None:
+        raise ConfigError(f"{path}: the file is empty (expected a mapping of config keys)")
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: the top level must be a mapping, got {type(raw).__name__}")
     for override in overrides:
@@ -210,6 +212,7 @@ def apply_override(raw: dict[str, Any], override: str) -> None:
             node = node[key]
 
 
+_UNION_LABEL = re.compile(r"(?:int|float|str|bool|none|list|dict|tuple|set|constrained-\w+|function-\w+)(?:\[.*\])?")
 _FIELD_MESSAGE = re.compile(r"([A-Za-z0-9_][A-Za-z0-9_-]*(?:\.[A-Za-z0-9_-]+)*): (.+)", re.DOTALL)
 
 
@@ -219,9 +222,10 @@ def validation_error(error: Any, source: str = "config") -> ConfigError:
     A validator of the schemas reports a problem of a sub-key by starting its ValueError message
     with that key (``"counts: must be positive"`` raised by the validator of ``methods.0`` becomes
     ``key 'methods.0.counts': must be positive``)."""
-    lines = []
+    lines: dict[str, list[str]] = {}
     for item in error.errors():
-        location = [str(part) for part in item.get("loc", ())]
+        # drop pydantic's union-member labels ("iterations.list[int]", "grid.constrained-int")
+        location = [str(part) for part in item.get("loc", ()) if not _UNION_LABEL.fullmatch(str(part))]
         message = str(item.get("msg", ""))
         if message.startswith("Value error, "):
             message = message[len("Value error, "):]
@@ -230,5 +234,7 @@ def validation_error(error: Any, source: str = "config") -> ConfigError:
                 location += field.group(1).split(".")
                 message = field.group(2)
         where = ".".join(location) or "(top level)"
-        lines.append(f"{source}: key '{where}': {message}")
-    return ConfigError("; ".join(lines))
+        if message not in lines.setdefault(where, []):
+            lines[where].append(message)
+    return ConfigError("; ".join(f"{source}: key '{where}': {', or '.join(messages)}"
+                                 for where, messages in lines.items()))

@@ -261,3 +261,18 @@ def test_the_cli_prints_one_line_and_exits_2(tmp_path, monkeypatch, capsys, no_s
     status = main([command, str(path), "--out", str(tmp_path / "out"), *sum((["--set", o] for o in overrides), [])])
     error = capsys.readouterr().err.strip()
     assert status == 2 and error.startswith("mislab: invalid config: ") and "\n" not in error, error
+
+
+@pytest.mark.parametrize("command, config, message", [
+    ("run", "configs/design/parallel.yaml", "a technique-design config; run it with `mislab design`"),
+    ("design", "configs/default.yaml", "this is an experiment config, run it with `mislab run`"),
+    ("run", "configs/scenes/dining-room.yaml", "this looks like a scene block"),
+])
+def test_the_wrong_command_for_a_config_says_which_one(tmp_path, capsys, command, config, message):
+    from pathlib import Path
+
+    from mislab.cli import main
+
+    path = Path(__file__).resolve().parents[1] / config
+    assert main([command, str(path), "--out", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err

@@ -60,6 +60,10 @@ def test_config_file_checks(tmp_path):
     listed.write_text("- 1\n")
     with pytest.raises(ConfigError, match="top level must be a mapping"):
         load_config(listed)
+    empty = tmp_path / "empty.yaml"
+    empty.write_text("# nothing\n")
+    with pytest.raises(ConfigError, match="the file is empty"):
+        load_config(empty)
     with_bom = tmp_path / "bom.yaml"
     with_bom.write_bytes("\ufeffseed: 010\n".encode())
     assert load_config(with_bom) == {"seed": 10}
@@ -90,3 +94,13 @@ def test_malformed_overrides_are_one_line_errors(override, message):
     with pytest.raises(ConfigError, match=message) as error:
         apply_override(raw, override)
     assert "\n" not in str(error.value)
+
+
+def test_union_alternatives_are_reported_at_the_key_itself():
+    from mislab.lab1d.config import parse_config
+
+    raw = {"problem": {"domain": [0, 1], "integrand": {"terms": [{"type": "gaussian", "loc": 0.5, "scale": 0.1}]},
+                       "techniques": [{"type": "uniform"}], "counts": [1]},
+           "methods": [{"method": "balance"}], "iterations": "many"}
+    with pytest.raises(ConfigError, match=r"^config: key 'iterations': Input should be a valid list, or Input should"):
+        parse_config(raw)

@@ -26,6 +26,8 @@ def run_config(raw: dict[str, Any], out: Path) -> dict:
     if not isinstance(raw, dict):
         raise ConfigError("config: the top level must be a mapping")
     kind = raw.get("design")
+    if kind is None and ("problem" in raw or "scene" in raw):
+        raise ConfigError("config: key 'design': missing; this is an experiment config, run it with `mislab run`")
     if kind not in KINDS:
         raise ConfigError(f"config: key 'design': expected one of {list(KINDS)}, got {kind!r}")
     out = Path(out)
