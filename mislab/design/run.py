@@ -33,6 +33,8 @@ def run_config(raw: dict[str, Any], out: Path, overwrite: bool = False, resume: 
     if not isinstance(raw, dict):
         raise ConfigError("config: the top level must be a mapping")
     kind = raw.get("design")
+    if kind is None and ("problem" in raw or "scene" in raw):
+        raise ConfigError("config: key 'design': missing; this is an experiment config, run it with `mislab run`")
     if kind not in KINDS:
         raise ConfigError(f"config: key 'design': expected one of {list(KINDS)}, got {kind!r}")
     out = Path(out)
@@ -48,6 +50,11 @@ def run_config(raw: dict[str, Any], out: Path, overwrite: bool = False, resume: 
         config = model.model_validate(raw)
     except ValidationError as error:
         raise validation_error(error) from error
+    if kind != "oned":
+        from mislab.design import run_scene
+
+        config.scene_model()                    # the scene block (keys, camera frame): ConfigError naming the key
+        run_scene.design_ray_workers(config)    # an invalid $MISLAB_RAY_WORKERS: ConfigError naming it
     from mislab.runs import staged_run
 
     with staged_run(out, f"design/{kind}", config.model_dump(mode="json"), overwrite=overwrite,
