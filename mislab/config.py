@@ -216,8 +216,9 @@ _UNION_LABEL = re.compile(r"(?:int|float|str|bool|none|list|dict|tuple|set|const
 _FIELD_MESSAGE = re.compile(r"([A-Za-z0-9_][A-Za-z0-9_-]*(?:\.[A-Za-z0-9_-]+)*): (.+)", re.DOTALL)
 
 
-def validation_error(error: Any, source: str = "config") -> ConfigError:
-    """Turn a ``pydantic.ValidationError`` into a ConfigError naming each failing key path.
+def validation_error(error: Any, source: str = "config", prefix: str = "") -> ConfigError:
+    """Turn a ``pydantic.ValidationError`` into a ConfigError naming each failing key path
+    (``prefix`` -- the path of the validated value inside a larger config -- is put in front).
 
     A validator of the schemas reports a problem of a sub-key by starting its ValueError message
     with that key (``"counts: must be positive"`` raised by the validator of ``methods.0`` becomes
@@ -233,7 +234,7 @@ def validation_error(error: Any, source: str = "config") -> ConfigError:
             if field:
                 location += field.group(1).split(".")
                 message = field.group(2)
-        where = ".".join(location) or "(top level)"
+        where = ".".join(([prefix] if prefix else []) + location) or "(top level)"
         if message not in lines.setdefault(where, []):
             lines[where].append(message)
     return ConfigError("; ".join(f"{source}: key '{where}': {', or '.join(messages)}"
