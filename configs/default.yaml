@@ -9,7 +9,7 @@ seed: 1
 budget: {samples_per_technique: 8, ladder: [2, 4, 8], equal_time: true, equal_time_stride: 2}
 x-techniques:
   train+uni: &train_uni
-    - {type: light, selection: trained, grid: 32, point: spherical}
+    - {type: light, selection: {type: trained, grid: 32}, point: spherical}
     - {type: light, selection: uniform, point: spherical}
 methods:
   - {label: power Train+Uni, techniques: *train_uni, weighting: {method: power, beta: 2}}

@@ -14,7 +14,7 @@ from PIL import Image
 from mislab.cli import main
 from mislab.imageio import read_exr
 
-TECHNIQUES = [{"type": "light", "selection": "trained", "grid": 4, "point": "spherical"},
+TECHNIQUES = [{"type": "light", "selection": {"type": "trained", "grid": 4}, "point": "spherical"},
               {"type": "light", "selection": "uniform", "point": "spherical"}]
 
 

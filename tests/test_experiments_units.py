@@ -157,18 +157,18 @@ def test_invalid_configs_name_the_key(changes, key):
 
 def test_nomax_is_the_paired_trained_table_without_its_strongest_light():
     """NoMax (Sec. 8.3) is built from the SAME training run as the Trained technique it is paired with."""
-    from mislab.experiments import backend
     from mislab.experiments.runner import technique_seed
-    from mislab.scenes import build_scene
+    from mislab.scenes import build_scene, make_scene_techniques
     from mislab.techniques.light_selection import nomax_table
 
     scene = build_scene({"type": "staircase-2", "width": 8, "height": 6}, workers=1)
     try:
         tables = []
         for selection in ("trained", "nomax"):
-            spec = {"type": "light", "selection": selection, "grid": 4, "training_samples": 16, "point": "spherical"}
+            spec = {"type": "light", "selection": {"type": selection, "grid": 4, "training_samples": 16},
+                    "point": "spherical"}
             generator = torch.Generator().manual_seed(technique_seed(5, spec))
-            tables.append(backend.make_techniques([spec], scene, generator)[0].selection.table)
+            tables.append(make_scene_techniques(scene, [spec], generator)[0].selection.table)
         assert torch.equal(tables[1], nomax_table(tables[0]))
         # other specs keep their own seeds
         uniform = {"type": "light", "selection": "uniform"}

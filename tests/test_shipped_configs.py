@@ -55,8 +55,11 @@ def _render_overrides(raw: dict, reference_root: Path) -> list[str]:
     ]
     for i, method in enumerate(raw.get("methods", [])):   # Trained / NoMax tables: a short training
         for j, spec in enumerate(method.get("techniques", [])):
-            if isinstance(spec, dict) and spec.get("selection") in ("trained", "nomax"):
-                overrides.append(f"methods.{i}.techniques.{j}.training_samples=4")
+            selection = spec.get("selection") if isinstance(spec, dict) else None
+            if isinstance(selection, dict) and selection.get("type") in ("trained", "nomax"):
+                overrides.append(f"methods.{i}.techniques.{j}.selection.training_samples=4")
+            elif selection in ("trained", "nomax"):
+                overrides.append(f"methods.{i}.techniques.{j}.selection={{type: {selection}, training_samples: 4}}")
     return overrides
 
 

@@ -7,8 +7,8 @@ seed: 12
 budget: {samples_per_technique: 8, ladder: [2, 8, 16], equal_time: false}
 x-techniques:
   train+train: &train_train
-    - {type: light, selection: trained, grid: 32, point: spherical}
-    - {type: light, selection: trained, grid: 32, point: spherical}
+    - {type: light, selection: {type: trained, grid: 32}, point: spherical}
+    - {type: light, selection: {type: trained, grid: 32}, point: spherical}
 methods:
   - {label: balance, techniques: *train_train, weighting: {method: balance}}
   - {label: power, techniques: *train_train, weighting: {method: power, beta: 2}}

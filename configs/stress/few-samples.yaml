@@ -7,7 +7,7 @@ seed: 11
 budget: {samples_per_technique: 1, ladder: [1, 2, 3, 4], equal_time: false}
 x-techniques:
   train+uni: &train_uni
-    - {type: light, selection: trained, grid: 32, point: spherical}
+    - {type: light, selection: {type: trained, grid: 32}, point: spherical}
     - {type: light, selection: uniform, point: spherical}
 methods:
   - {label: balance, techniques: *train_uni, weighting: {method: balance}}

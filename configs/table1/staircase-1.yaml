@@ -16,7 +16,7 @@ budget:
                    Progressive U=2 Train+Uni, Progressive U=4 Train+Uni]
 x-techniques:
   train+uni: &train_uni
-    - {type: light, selection: trained, grid: 32, point: spherical}
+    - {type: light, selection: {type: trained, grid: 32}, point: spherical}
     - {type: light, selection: uniform, point: spherical}
 methods:
   - {label: power Train+Uni, techniques: *train_uni, weighting: {method: power, beta: 2}}
@@ -26,7 +26,7 @@ methods:
   - {label: Progressive U=2 Train+Uni, techniques: *train_uni, weighting: {method: progressive, update_step: 2}}
   - {label: Progressive U=4 Train+Uni, techniques: *train_uni, weighting: {method: progressive, update_step: 4}}
   - label: Trained alone
-    techniques: [{type: light, selection: trained, grid: 32, point: spherical}]
+    techniques: [{type: light, selection: {type: trained, grid: 32}, point: spherical}]
     samples_per_technique: 40
     weighting: {method: technique, index: 0}
 comparisons:

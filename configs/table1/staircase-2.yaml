@@ -18,11 +18,11 @@ budget:
                    Progressive U=4 Train+Uni, fan2006 skip Uni, fan2006 skip Train, power Train+Uni]
 x-techniques:
   train+uni: &train_uni
-    - {type: light, selection: trained, grid: 32, point: spherical}
+    - {type: light, selection: {type: trained, grid: 32}, point: spherical}
     - {type: light, selection: uniform, point: spherical}
   train+nomax: &train_nomax
-    - {type: light, selection: trained, grid: 32, point: spherical}
-    - {type: light, selection: nomax, grid: 32, point: spherical}
+    - {type: light, selection: {type: trained, grid: 32}, point: spherical}
+    - {type: light, selection: {type: nomax, grid: 32}, point: spherical}
 methods:
   - {label: power Train+Uni, techniques: *train_uni, weighting: {method: power, beta: 2}}
   - {label: balance Train+Uni, techniques: *train_uni, weighting: {method: balance}}
@@ -39,11 +39,11 @@ methods:
   - {label: Progressive U=2 Train+NoMax, techniques: *train_nomax, weighting: {method: progressive, update_step: 2}}
   - {label: Progressive U=4 Train+NoMax, techniques: *train_nomax, weighting: {method: progressive, update_step: 4}}
   - label: Trained alone
-    techniques: [{type: light, selection: trained, grid: 32, point: spherical}]
+    techniques: [{type: light, selection: {type: trained, grid: 32}, point: spherical}]
     samples_per_technique: 40
     weighting: {method: technique, index: 0}
   - label: NoMax alone
-    techniques: [{type: light, selection: nomax, grid: 32, point: spherical}]
+    techniques: [{type: light, selection: {type: nomax, grid: 32}, point: spherical}]
     samples_per_technique: 40
     weighting: {method: technique, index: 0}
 comparisons:

@@ -9,7 +9,7 @@ seed. Example (see ``configs/table1/*.yaml``)::
     budget: {samples_per_technique: 20, ladder: [2, 4, 8, 16, 32, 64], equal_time: true}
     methods:
       - label: power Train+Uni
-        techniques: [{type: light, selection: trained, grid: 8, point: spherical},
+        techniques: [{type: light, selection: {type: trained, grid: 8}, point: spherical},
                      {type: light, selection: uniform, point: spherical}]
         weighting: {method: power, beta: 2}
       - label: Direct Train+Uni
@@ -29,6 +29,8 @@ from __future__ import annotations
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator, model_validator
+
+from mislab.techniques.registry import TECHNIQUES
 
 WEIGHTING_METHODS = ("balance", "power", "maximum", "cutoff", "technique", "direct", "progressive", "fan2006")
 
@@ -76,26 +78,19 @@ class Weighting(_Strict):
 
 
 class MethodConfig(_Strict):
-    """One compared method: techniques (registry specs), samples per technique per iteration, weighting.
+    """One compared method: techniques (``mislab.techniques.registry.TECHNIQUES`` specs, validated into
+    :class:`~mislab.registry.Spec` s), samples per technique per iteration, weighting.
 
     samples_per_technique overrides the budget's K for this method (e.g. 40 for a technique used
     alone against 20 + 20 for a pair: same total sample count).
     """
 
     label: str = Field(min_length=1)
-    techniques: list[dict[str, Any]] = Field(min_length=1)
+    techniques: list[TECHNIQUES.field()] = Field(min_length=1)
     counts: list[int] | None = None
     weighting: Weighting
     samples_per_technique: int | None = Field(None, ge=1)
     weight_map: StrictBool = True
-
-    @field_validator("techniques")
-    @classmethod
-    def _technique_types(cls, techniques: list[dict[str, Any]]) -> list[dict[str, Any]]:
-        for index, spec in enumerate(techniques):
-            if not isinstance(spec.get("type"), str):
-                raise ValueError(f"{index}.type: every technique needs a string 'type' key, got {spec!r}")
-        return techniques
 
     @model_validator(mode="after")
     def _consistent(self) -> "MethodConfig":

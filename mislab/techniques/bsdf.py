@@ -22,9 +22,11 @@ from __future__ import annotations
 import math
 
 import torch
+from pydantic import Field
 from torch import Tensor
 
 from mislab.techniques.geometry import ShadingPoints, orthonormal_basis, safe_normalize
+from mislab.techniques.registry import TECHNIQUES, BuildContext, DirectionTechniqueEntry, TechniqueOptions
 
 __all__ = ["reflect", "evaluate_brdf", "brdf_lobe", "bsdf_pdf", "sample_bsdf", "BSDFTechnique"]
 
@@ -138,3 +140,16 @@ class BSDFTechnique:
     def pdf(self, points: ShadingPoints, directions: Tensor) -> Tensor:
         """[P, S] solid-angle density at directions [P, S, 3]."""
         return bsdf_pdf(points, directions)
+
+
+class BSDFOptions(TechniqueOptions):
+    name: str | None = Field(None, description="display name (default 'bsdf')")
+
+
+def _build_bsdf(options: BSDFOptions, context: BuildContext) -> BSDFTechnique:
+    return BSDFTechnique(name=options.name or "bsdf")
+
+
+TECHNIQUES.register(DirectionTechniqueEntry(
+    name="bsdf", options=BSDFOptions, summary="a direction from the BRDF lobe (cosine or normalized Phong)",
+    build=_build_bsdf))

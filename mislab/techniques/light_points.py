@@ -22,8 +22,15 @@ Interface of a sampler (``P`` points, ``S`` samples, ``L`` lights)::
     can_sample(points)                    -> [P, L] bool   light l can be sampled from x
     sample(points, light_index, u)        -> [P, S, 3]     unit directions; light_index [P, S] long,
                                                              u [P, S, 2] uniforms in [0, 1)
-    pdf(points, directions, hits=None)    -> [P, S, L]     solid-angle density of sampling light l
+    pdf_per_light(points, directions, hits=None)
+                                          -> [P, S, L]     solid-angle density of sampling light l
                                                              in direction w (0 where w misses l)
+    group_key                             hashable: samplers with equal keys over equal lights give
+                                                             identical pdf_per_light values
+
+Registered point samplers (``POINT_SAMPLERS``, :mod:`mislab.techniques.registry`) are declared at the
+end of this module; :func:`make_point_sampler` builds one from a spec (``spherical`` or
+``{type: parallel, clip_epsilon: 0.05}``) and gives it the group key of its spec.
 
 ``can_sample`` is False where x is not strictly in front of the light (a one-sided emitter gives
 no light there, and every pdf of this module counts front-side hits only), or where the Parallel
@@ -55,6 +62,10 @@ import weakref
 import torch
 from torch import Tensor
 
+import json
+
+from pydantic import Field
+
 from mislab.techniques.geometry import (
     LightHits,
     QuadLights,
@@ -64,6 +75,7 @@ from mislab.techniques.geometry import (
     intersect_parallelogram,
     safe_normalize,
 )
+from mislab.techniques.registry import POINT_SAMPLERS, PointSamplerEntry, TechniqueOptions
 
 __all__ = [
     "LightPointSampler",
@@ -96,7 +108,13 @@ def _check_sample_args(points: ShadingPoints, light_index: Tensor, u: Tensor, li
 
 
 class LightPointSampler:
-    """Base class: one point-sampling strategy applied to each of ``lights`` (see the module docstring)."""
+    """Base class: one point-sampling strategy applied to each of ``lights`` (see the module docstring).
+
+    ``group_key``: samplers with equal group keys over equal lights are taken to give identical
+    ``pdf_per_light`` values (the integrand assembly then evaluates one of them for all). A sampler
+    built from a spec by :func:`make_point_sampler` has the key of its spec; any other instance
+    only equals itself (e.g. a subclass with learned parameters).
+    """
 
     name: str = "abstract"
 
@@ -108,6 +126,7 @@ class LightPointSampler:
         if not bool((lights.area > 0).all()):
             raise ValueError("lights: every light must have a positive area (edge_u x edge_v != 0)")
         self.lights = lights
+        self.group_key: tuple = ("instance", id(self))
 
     def lights_for(self, points: ShadingPoints) -> QuadLights:
         """The sampler's lights in the dtype of ``points``."""
@@ -122,8 +141,14 @@ class LightPointSampler:
     def sample(self, points: ShadingPoints, light_index: Tensor, u: Tensor) -> Tensor:  # pragma: no cover
         raise NotImplementedError
 
-    def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
+    def pdf_per_light(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
+        """[P, S, L] solid-angle density of sampling light l in direction w; ``hits``: optional
+        precomputed ``intersect_lights(points.position, directions, self.lights_for(points))``."""
         raise NotImplementedError  # pragma: no cover
+
+    def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
+        """(Older name of :meth:`pdf_per_light`.)"""
+        return self.pdf_per_light(points, directions, hits)
 
 
 # ------------------------------------------------------------------------------------ uniform area
@@ -148,7 +173,7 @@ class UniformAreaSampler(LightPointSampler):
         corner, edge_u, edge_v = _gather_lights(lights, light_index)
         return _uniform_area_directions(points.position[:, None], corner, edge_u, edge_v, u, points.normal[:, None])
 
-    def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
+    def pdf_per_light(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
         """[P, S, L] solid-angle density dist^2 / (area |cos_l|) where w hits light l's front, else 0."""
         lights = self.lights_for(points)
         if hits is None:
@@ -357,7 +382,7 @@ class SphericalSampler(LightPointSampler):
         directions[rows, cols] = area_dirs
         return directions
 
-    def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
+    def pdf_per_light(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
         """[P, S, L] solid-angle density 1/Omega_l(x) where w hits light l's front (fallback: uniform area)."""
         lights = self.lights_for(points)
         if hits is None:
@@ -566,7 +591,7 @@ class ParallelSampler(LightPointSampler):
         directions, _ = sample_projected_polygon(vertices, triangle_areas, plane_normal[:, None], u)
         return directions
 
-    def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
+    def pdf_per_light(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
         """[P, S, L] solid-angle density 1 / (A_proj (n . w)^3) where w hits the clipped light's front."""
         lights = self.lights_for(points)
         if hits is None:
@@ -579,11 +604,49 @@ class ParallelSampler(LightPointSampler):
         return torch.where(valid, 1 / denominator, torch.zeros_like(hits.distance))
 
 
-POINT_SAMPLERS = {"uniform-area": UniformAreaSampler, "spherical": SphericalSampler, "parallel": ParallelSampler}
+# ------------------------------------------------------------------------------------ registry
 
 
-def make_point_sampler(name: str, lights: QuadLights, **options) -> LightPointSampler:
-    """Point sampler by name: 'uniform-area', 'spherical' (option min_solid_angle), 'parallel' (clip_epsilon)."""
-    if name not in POINT_SAMPLERS:
-        raise ValueError(f"point sampler must be one of {sorted(POINT_SAMPLERS)}, got {name!r}")
-    return POINT_SAMPLERS[name](lights, **options)
+class UniformAreaOptions(TechniqueOptions):
+    """*Uniform area* has no options."""
+
+
+class SphericalOptions(TechniqueOptions):
+    min_solid_angle: float = Field(1e-5, ge=0, description="[sr] below this solid angle of a light, sample its "
+                                   "area uniformly instead (and report that pdf)")
+
+
+class ParallelOptions(TechniqueOptions):
+    clip_epsilon: float = Field(1e-3, gt=0, description="[scene units] the light is clipped to (y - x) . n >= "
+                                "clip_epsilon before it is projected")
+
+
+POINT_SAMPLERS.register(PointSamplerEntry(
+    name="uniform-area", options=UniformAreaOptions, summary="a point uniform on the light's area (Uniform area)",
+    build=lambda options, lights: UniformAreaSampler(lights)))
+POINT_SAMPLERS.register(PointSamplerEntry(
+    name="spherical", options=SphericalOptions,
+    summary="a direction uniform in the light's solid angle (Spherical; Urena et al. 2013)",
+    build=lambda options, lights: SphericalSampler(lights, min_solid_angle=options.min_solid_angle)))
+POINT_SAMPLERS.register(PointSamplerEntry(
+    name="parallel", options=ParallelOptions,
+    summary="uniform on the light's projection onto the plane parallel to the surface (Parallel, Sec. 8.3)",
+    build=lambda options, lights: ParallelSampler(lights, clip_epsilon=options.clip_epsilon)))
+
+
+def make_point_sampler(spec, lights: QuadLights, path: str = "", **options) -> LightPointSampler:
+    """Point sampler from a spec of ``POINT_SAMPLERS`` (a name, ``{type: parallel, clip_epsilon: 0.05}``
+    or a validated Spec; ``options`` add to a name: ``make_point_sampler("parallel", lights,
+    clip_epsilon=0.05)``). ConfigError naming ``path.<key>`` on a bad spec.
+
+    The sampler's ``group_key`` is its spec (type and every option): an entry's build must give
+    identical ``pdf_per_light`` values for equal specs over equal lights.
+    """
+    if isinstance(spec, str) and options:
+        spec = {POINT_SAMPLERS.key: spec, **options}
+    elif options:
+        raise TypeError("make_point_sampler: extra options only with a sampler name")
+    parsed = POINT_SAMPLERS.parse(spec, path)
+    sampler = parsed.entry.build(parsed.options, lights)
+    sampler.group_key = ("point sampler", json.dumps(parsed.dump(), sort_keys=True))
+    return sampler

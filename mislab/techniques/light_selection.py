@@ -34,10 +34,24 @@ import math
 from collections.abc import Sequence
 
 import torch
+from pydantic import Field
 from torch import Tensor
 
+from mislab.config import ConfigError
 from mislab.techniques.geometry import LightHits, QuadLights, ShadingPoints, intersect_lights
-from mislab.techniques.light_points import LightPointSampler
+from mislab.techniques.light_points import LightPointSampler, make_point_sampler
+from mislab.techniques.protocols import LightMixtureTechnique, check_points_directions
+from mislab.techniques.registry import (
+    LIGHT_SELECTIONS,
+    POINT_SAMPLERS,
+    TECHNIQUES,
+    BuildContext,
+    DirectionTechniqueEntry,
+    GridResolution,
+    LightSelectionEntry,
+    TechniqueOptions,
+    spec_path,
+)
 
 __all__ = [
     "LightSelection",
@@ -274,9 +288,7 @@ def choose_lights(probabilities: Tensor, uniforms: Tensor) -> Tensor:
     return torch.minimum(index, last_positive[:, None])
 
 
-def _check_points_directions(points: ShadingPoints, directions: Tensor) -> None:
-    if directions.ndim != 3 or directions.shape[0] != points.count or directions.shape[-1] != 3:
-        raise ValueError(f"directions must be [P, S, 3] with P = {points.count}, got {tuple(directions.shape)}")
+_check_points_directions = check_points_directions  # (older private name)
 
 
 def _check_count(count: int) -> None:
@@ -284,7 +296,7 @@ def _check_count(count: int) -> None:
         raise ValueError(f"count must be >= 1, got {count}")
 
 
-class LightTechnique:
+class LightTechnique(LightMixtureTechnique):
     """Light selection followed by a point sampler: pdf(w) = sum_l P_eff(l|x) p_l(w) (module docstring).
 
     selection:     a :class:`LightSelection` (probabilities [P, L]).
@@ -336,11 +348,11 @@ class LightTechnique:
         probabilities = self.light_weights(points)
         if hits is None:
             hits = intersect_lights(points.position, directions, self.point_sampler.lights_for(points))
-        per_light = self.point_sampler.pdf(points, directions, hits)  # [P, S, L]
+        per_light = self.point_sampler.pdf_per_light(points, directions, hits)  # [P, S, L]
         return torch.bmm(per_light, probabilities[:, :, None]).squeeze(-1)  # sum_l P_eff(l|x) p_l(w)
 
 
-class SingleLightTechnique:
+class SingleLightTechnique(LightMixtureTechnique):
     """One fixed light, sampled by ``point_sampler`` (the Veach scene's per-light problems).
 
     pdf(w) = p_l(w) where x can sample light l, else 0 (then ``sample`` returns the shading normal).
@@ -381,6 +393,114 @@ class SingleLightTechnique:
         if hits is None:
             lights = self.point_sampler.lights_for(points)
             hits = intersect_lights(points.position, directions, lights)
-        density = self.point_sampler.pdf(points, directions, hits)[..., self.light_index]
+        density = self.point_sampler.pdf_per_light(points, directions, hits)[..., self.light_index]
         able = self.point_sampler.can_sample(points)[:, self.light_index][:, None]
         return torch.where(able, density, torch.zeros_like(density))
+
+
+# ------------------------------------------------------------------------------------ registry
+
+
+class UniformSelectionOptions(TechniqueOptions):
+    """*Uniform* has no options."""
+
+
+class PowerSelectionOptions(TechniqueOptions):
+    """*Power* has no options."""
+
+
+class TrainedSelectionOptions(TechniqueOptions):
+    grid: GridResolution = Field(8, description="cells per axis of the grid over the scene bounds (an int, "
+                                 "or 3 ints)")
+    training_samples: int = Field(64, ge=1, description="uniform random training points per cell")
+    floor: float = Field(1e-3, ge=0, description="every light's estimate is raised to at least floor x the "
+                         "cell's mean (0: off)")
+    seed: int | None = Field(None, description="training seed (null: the generator of the run, seeded per "
+                             "technique)")
+
+
+def _trained_builder(build):
+    def make(options: TrainedSelectionOptions, context: BuildContext) -> GridLightSelection:
+        lights = context.require_lights()
+        where = f"config: key '{context.path}'" if context.path else "selection"
+        if context.bounds is None:
+            raise ConfigError(f"{where}: a grid selection needs the scene bounds")
+        generator = context.generator
+        if options.seed is not None:
+            generator = torch.Generator().manual_seed(options.seed)
+        if generator is None:
+            raise ConfigError(f"config: key '{spec_path(context.path, 'seed')}': a trained selection needs a "
+                              "seed or a generator")
+        return build(lights, context.bounds, options.grid, options.training_samples, generator, options.floor)
+    return make
+
+
+_TRAINED_EXAMPLE = {"grid": 2, "training_samples": 32, "seed": 7}
+
+LIGHT_SELECTIONS.register(LightSelectionEntry(
+    name="uniform", options=UniformSelectionOptions, summary="every light with probability 1 / L (Uniform)",
+    build=lambda options, context: UniformSelection(context.require_lights().count)))
+LIGHT_SELECTIONS.register(LightSelectionEntry(
+    name="power", options=PowerSelectionOptions, summary="probability proportional to emitted power (Power)",
+    build=lambda options, context: PowerSelection(context.require_lights())))
+LIGHT_SELECTIONS.register(LightSelectionEntry(
+    name="trained", options=TrainedSelectionOptions,
+    summary="per-cell table of estimated unoccluded contributions (Trained; pbrt-v3 SpatialLightDistribution)",
+    examples=(_TRAINED_EXAMPLE,), build=_trained_builder(trained_selection)))
+LIGHT_SELECTIONS.register(LightSelectionEntry(
+    name="nomax", options=TrainedSelectionOptions,
+    summary="the Trained table with each cell's strongest light at 0 (NoMax, Sec. 8.3)",
+    examples=(_TRAINED_EXAMPLE,), build=_trained_builder(nomax_selection), shares_training_with="trained"))
+
+
+class LightOptions(TechniqueOptions):
+    parts = {"selection": LIGHT_SELECTIONS, "point": POINT_SAMPLERS}
+
+    selection: LIGHT_SELECTIONS.field() = Field("uniform", description="how a light is chosen at each shading "
+                                                "point (a light selection: name or {type: ..., options})")
+    point: POINT_SAMPLERS.field() = Field("spherical", description="how a direction towards the chosen light is "
+                                          "sampled (a point sampler: name or {type: ..., options})")
+    name: str | None = Field(None, description="display name (default '<selection>+<point>')")
+
+
+class SingleLightOptions(TechniqueOptions):
+    parts = {"point": POINT_SAMPLERS}
+
+    light: int = Field(ge=0, description="index of the light, in the scene's light order")
+    point: POINT_SAMPLERS.field() = Field("spherical", description="how a direction towards the light is sampled "
+                                          "(a point sampler: name or {type: ..., options})")
+    name: str | None = Field(None, description="display name (default 'light<index>+<point>')")
+
+
+def _build_light(options: LightOptions, context: BuildContext) -> LightTechnique:
+    sampler = make_point_sampler(options.point, context.require_lights(), path=spec_path(context.path, "point"))
+    selection = options.selection.entry.build(options.selection.options, context.part("selection"))
+    return LightTechnique(selection, sampler, name=options.name)
+
+
+def _build_single_light(options: SingleLightOptions, context: BuildContext) -> SingleLightTechnique:
+    sampler = make_point_sampler(options.point, context.require_lights(), path=spec_path(context.path, "point"))
+    return SingleLightTechnique(sampler, options.light, name=options.name)
+
+
+def _single_light_of(options: LightOptions, light: int):
+    """Light ``light``'s problem of a per-light scene: one light, so the selection is meaningless."""
+    return TECHNIQUES.parse({"type": "single-light", "light": light, "point": options.point, "name": options.name})
+
+
+def _check_light_index(options: SingleLightOptions, light_count: int, path: str) -> None:
+    if options.light >= light_count:
+        raise ConfigError(f"config: key '{spec_path(path, 'light')}': light index {options.light} out of range: the "
+                          f"scene has {light_count} light{'s' if light_count != 1 else ''} (indices 0.."
+                          f"{light_count - 1})")
+
+
+TECHNIQUES.register(DirectionTechniqueEntry(
+    name="light", options=LightOptions,
+    summary="a light by a light selection, then a direction towards it by a point sampler "
+            "(pdf sum_l P(l|x) p_l(w))",
+    build=_build_light, per_light=_single_light_of))
+TECHNIQUES.register(DirectionTechniqueEntry(
+    name="single-light", options=SingleLightOptions,
+    summary="one fixed light, by a point sampler (the per-light problems of Veach's scene)",
+    examples=({"light": 0},), build=_build_single_light, check_lights=_check_light_index))

@@ -20,15 +20,26 @@ Common interface (``Technique1D``)
 Parameters may be Python numbers or tensors (broadcast against each other). ``dtype`` is
 inferred from tensor parameters, else ``torch.get_default_dtype()``; float32 and float64 work.
 Invalid parameters raise ``ValueError`` naming the argument.
+
+Specs (``TECHNIQUES_1D``, :mod:`mislab.techniques.registry`; entries at the end of this module):
+``{type: uniform, low: 0, high: 1}``, ``{type: truncated_normal, loc: 0.5, scale: 0.1}``,
+``{type: piecewise_constant, edges: [...], values: [...]}``, ``{type: linear_ramp, start: 0, end: 1}``,
+``{type: mixture, components: [spec, ...], weights: [...]}``; :func:`make_technique` builds one.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Any, Sequence
+
+import re
 
 import torch
+from pydantic import Field, ValidationError, model_validator
 from torch import Tensor
+
+from mislab.config import ConfigError, validation_error
+from mislab.techniques.registry import TECHNIQUES_1D, Technique1DEntry, TechniqueOptions
 
 __all__ = [
     "Technique1D",
@@ -374,30 +385,124 @@ class Mixture(Technique1D):
         return torch.unique(torch.cat([c.breakpoints() for c in self.components]))
 
 
-def make_technique(spec: dict, dtype: torch.dtype | None = None) -> Technique1D:
-    """Build a technique from a plain dict with a ``type`` key (Mitsuba-style), e.g.
-    ``{"type": "truncated_normal", "loc": 0.5, "scale": 0.1, "low": 0, "high": 1}``.
-    Types: uniform, truncated_normal, piecewise_constant, linear_ramp, mixture
-    (``components: [spec, ...]``, ``weights: [...]``). Unknown keys raise ValueError."""
-    if not isinstance(spec, dict) or "type" not in spec:
-        raise ValueError(f"spec: expected a mapping with a 'type' key, got {spec!r}")
-    kind = spec["type"]
-    params = {k: v for k, v in spec.items() if k not in ("type", "name")}
-    builders = {"uniform": Uniform, "truncated_normal": TruncatedNormal, "piecewise_constant": PiecewiseConstant,
-                "linear_ramp": LinearRamp}
-    if kind == "mixture":
-        components = params.pop("components", None)
-        weights = params.pop("weights", None)
-        if params:
-            raise ValueError(f"spec: unknown keys for mixture: {sorted(params)}")
-        if not components:
-            raise ValueError("components: a mixture needs a non-empty list of component specs")
-        if weights is None:
-            weights = [1.0] * len(components)
-        return Mixture([make_technique(c, dtype) for c in components], weights, dtype=dtype)
-    if kind not in builders:
-        raise ValueError(f"type: unknown technique type {kind!r}; expected one of {sorted(builders) + ['mixture']}")
+# ------------------------------------------------------------------------------------ registry
+
+
+class _IntervalOptions(TechniqueOptions):
+    low: float = Field(0.0, description="left end of the interval")
+    high: float = Field(1.0, description="right end of the interval (> low)")
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if not self.high > self.low:
+            raise ValueError(f"high: must be greater than low = {self.low}, got {self.high}")
+        return self
+
+
+class UniformOptions(_IntervalOptions):
+    pass
+
+
+class TruncatedNormalOptions(_IntervalOptions):
+    loc: float = Field(description="mean of the normal before truncation")
+    scale: float = Field(gt=0, description="standard deviation of the normal before truncation")
+
+
+class PiecewiseConstantOptions(TechniqueOptions):
+    edges: list[float] = Field(min_length=2, description="bin edges, strictly increasing")
+    values: list[float] = Field(min_length=1, description="unnormalised density of each bin (>= 0, one fewer "
+                                "than edges, positive total mass)")
+
+    @model_validator(mode="after")
+    def _bins(self):
+        if len(self.values) != len(self.edges) - 1:
+            raise ValueError(f"values: expected {len(self.edges) - 1} bins (one fewer than edges), got "
+                             f"{len(self.values)}")
+        if any(b <= a for a, b in zip(self.edges, self.edges[1:])):
+            raise ValueError("edges: must be strictly increasing")
+        if any(v < 0 for v in self.values):
+            raise ValueError("values: must be non-negative")
+        if sum(v * (b - a) for v, a, b in zip(self.values, self.edges, self.edges[1:])) <= 0:
+            raise ValueError("values: must have a positive total mass")
+        return self
+
+
+class LinearRampOptions(_IntervalOptions):
+    start: float = Field(0.0, ge=0, description="unnormalised density at low")
+    end: float = Field(1.0, ge=0, description="unnormalised density at high (start and end not both 0)")
+
+    @model_validator(mode="after")
+    def _not_zero(self):
+        if self.start + self.end <= 0:
+            raise ValueError("start: start and end must not both be zero")
+        return self
+
+
+class MixtureOptions(TechniqueOptions):
+    components: list[TECHNIQUES_1D.field()] = Field(min_length=1, description="the mixed techniques (1-D "
+                                                    "technique specs)")
+    weights: list[float] | None = Field(None, description="non-negative weights, one per component, positive "
+                                        "sum (normalised; default equal)")
+
+    @model_validator(mode="after")
+    def _weights(self):
+        if self.weights is not None:
+            if len(self.weights) != len(self.components):
+                raise ValueError(f"weights: expected {len(self.components)} weights (one per component), got "
+                                 f"{len(self.weights)}")
+            if any(w < 0 for w in self.weights) or sum(self.weights) <= 0:
+                raise ValueError("weights: must be non-negative with a positive sum")
+        return self
+
+
+def _build_mixture(options: MixtureOptions, dtype: torch.dtype | None) -> Mixture:
+    components = [component.entry.build(component.options, dtype) for component in options.components]
+    weights = options.weights if options.weights is not None else [1.0] * len(components)
+    return Mixture(components, weights, dtype=dtype)
+
+
+TECHNIQUES_1D.register(Technique1DEntry(
+    name="uniform", options=UniformOptions, summary="uniform density 1 / (high - low) on [low, high]",
+    examples=({"low": -1.0, "high": 2.0},),
+    build=lambda options, dtype: Uniform(options.low, options.high, dtype=dtype)))
+TECHNIQUES_1D.register(Technique1DEntry(
+    name="truncated_normal", options=TruncatedNormalOptions,
+    summary="normal N(loc, scale^2) restricted to [low, high] and renormalised",
+    examples=({"loc": 0.3, "scale": 0.1}, {"loc": -0.5, "scale": 0.3}),
+    build=lambda options, dtype: TruncatedNormal(options.loc, options.scale, options.low, options.high, dtype=dtype)))
+TECHNIQUES_1D.register(Technique1DEntry(
+    name="piecewise_constant", options=PiecewiseConstantOptions, summary="histogram density on bins [edges]",
+    examples=({"edges": [0.0, 0.2, 0.5, 0.6, 1.0], "values": [1.0, 0.0, 3.0, 0.5]},),
+    build=lambda options, dtype: PiecewiseConstant(options.edges, options.values, dtype=dtype)))
+TECHNIQUES_1D.register(Technique1DEntry(
+    name="linear_ramp", options=LinearRampOptions,
+    summary="linear density on [low, high] from start (at low) to end (at high), normalised",
+    examples=({"low": 0.0, "high": 2.0, "start": 0.0, "end": 1.0}, {"start": 3.0, "end": 0.5},
+              {"start": 1.0, "end": 1.0}),
+    build=lambda options, dtype: LinearRamp(options.low, options.high, options.start, options.end, dtype=dtype)))
+TECHNIQUES_1D.register(Technique1DEntry(
+    name="mixture", options=MixtureOptions, summary="convex mixture of 1-D techniques",
+    examples=({"components": [{"type": "uniform"}, {"type": "truncated_normal", "loc": 0.7, "scale": 0.05}],
+               "weights": [0.3, 0.7]},),
+    build=_build_mixture))
+
+
+def make_technique(spec: Any, dtype: torch.dtype | None = None, path: str = "") -> Technique1D:
+    """Build a 1-D technique from a spec of ``TECHNIQUES_1D`` (a mapping with a ``type`` key, a name,
+    or a validated Spec), e.g. ``{"type": "truncated_normal", "loc": 0.5, "scale": 0.1}``. A top-level
+    ``name`` key (the 1-D lab's label) is ignored. A bad spec is a ConfigError (a ValueError) listing
+    the valid choices: ``config: key '<path>.<key>': ...`` with a ``path``, else ``<key>: ...`` (for
+    callers that put their own key path in front)."""
+    if isinstance(spec, dict) and "name" in spec:
+        spec = {key: value for key, value in spec.items() if key != "name"}
     try:
-        return builders[kind](**params, dtype=dtype)
-    except TypeError as error:
-        raise ValueError(f"spec: bad parameters for {kind!r}: {error}") from error
+        parsed = TECHNIQUES_1D.validate(spec)
+    except ValidationError as error:
+        text = str(validation_error(error, source="config", prefix=path))
+        raise ConfigError(text if path else re.sub(r"config: key '([^']*)': ", r"\1: ", text)) from None
+    try:
+        return parsed.entry.build(parsed.options, dtype)
+    except ConfigError:
+        raise
+    except ValueError as error:
+        raise ConfigError(f"config: key '{path}': {error}" if path else str(error)) from None

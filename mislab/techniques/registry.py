@@ -1,63 +1,113 @@
-"""Build direction techniques from plain config dicts (Mitsuba style: a ``type`` key plus options).
+"""The technique registries: direction techniques, light selections, point samplers, 1-D techniques.
 
-Specs (validated by the pydantic models below; a bad key raises :class:`mislab.config.ConfigError`,
-a ValueError, whose message names the key path)::
+Each entry is declared NEXT TO its code (``light_selection.py``, ``light_points.py``, ``bsdf.py``,
+``oned.py``) with its options model, a one-line summary, examples for the contract tests
+(:mod:`mislab.testing.techniques`) and its build callable; adding a technique, a light selection
+or a point sampler is one file (a plugin module works the same way: define, then ``register``).
 
-    {type: light, selection: uniform|power|trained|nomax, point: uniform-area|spherical|parallel,
-     grid: 8 | [8, 8, 8], training_samples: 64, floor: 0.001, seed: null,
-     min_solid_angle: 1e-5, clip_epsilon: 0.001, name: null}
-    {type: single-light, light: 2, point: spherical, min_solid_angle: 1e-5, clip_epsilon: 0.001}
+==================  =================  ===============================================================
+registry            key                entries (built in)
+==================  =================  ===============================================================
+``TECHNIQUES``      ``type``           ``light``, ``single-light``, ``bsdf`` (direction techniques)
+``LIGHT_SELECTIONS`` ``type``          ``uniform``, ``power``, ``trained``, ``nomax``
+``POINT_SAMPLERS``  ``type``           ``uniform-area``, ``spherical``, ``parallel``
+``TECHNIQUES_1D``   ``type``           ``uniform``, ``truncated_normal``, ``piecewise_constant``,
+                                       ``linear_ramp``, ``mixture``
+==================  =================  ===============================================================
+
+Specs nest where an option belongs to a part (Mitsuba style), with the string shorthand for all
+defaults::
+
+    {type: light, selection: {type: trained, grid: 32}, point: spherical}
+    {type: light, selection: uniform, point: {type: parallel, clip_epsilon: 0.05}}
+    {type: single-light, light: 2, point: spherical}
     {type: bsdf}
 
-``grid``, ``training_samples``, ``floor``, ``seed`` only matter for trained / nomax selection;
-training draws from ``torch.Generator().manual_seed(seed)`` when ``seed`` is given, else from the
-``generator`` passed to :func:`make_technique` (required then).
+An option an entry does not have is an error naming the full key path and listing the entry's
+options; an option written at the wrong level (``grid`` next to ``type: light``) says where it
+belongs. Errors are :class:`mislab.config.ConfigError` (a ValueError).
+
+Seeds. A run derives the seed that builds (trains) a technique, and the seed of every sample group,
+from the spec's :func:`seed_form`: the pre-nesting flat form (``{type: light, selection: trained,
+grid: 32, point: spherical}``) holding the type, the name of every part, and the options that differ
+from their defaults. For every spec that names its parts and states no option at its default value
+-- every shipped config -- this is exactly the dict the specs were written as before nesting, so
+seeds and numbers are unchanged; equivalent specs (an option written at its default or left out)
+now get one seed. :func:`training_form` additionally maps a selection that shares its training run
+with another (``nomax`` -> ``trained``, :attr:`LightSelectionEntry.shares_training_with`) to that
+one, so NoMax is built from the same training as the Trained technique it is paired with.
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, Union
+import dataclasses
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar
 
 import pydantic
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import model_validator
+from pydantic_core import to_jsonable_python
 from torch import Tensor
 
-from mislab.config import ConfigError, validation_error
-from mislab.techniques.bsdf import BSDFTechnique
+from mislab.config import ConfigError
+from mislab.registry import Entry, Options, Registry, Spec
 from mislab.techniques.geometry import QuadLights
-from mislab.techniques.light_points import make_point_sampler
-from mislab.techniques.light_selection import (
-    LightTechnique,
-    PowerSelection,
-    SingleLightTechnique,
-    UniformSelection,
-    nomax_selection,
-    trained_selection,
-)
 
-__all__ = ["LightSpec", "SingleLightSpec", "BSDFSpec", "TechniqueSpec", "TECHNIQUE_TYPES", "parse_technique_spec",
-           "check_light_index", "check_grid", "make_technique"]
+if TYPE_CHECKING:  # typing only (the code modules import this one)
+    from mislab.techniques.light_points import LightPointSampler
+    from mislab.techniques.light_selection import LightSelection
+    from mislab.techniques.oned import Technique1D
+    from mislab.techniques.protocols import DirectionTechnique
 
-PointName = Literal["uniform-area", "spherical", "parallel"]
-
-
-class _Spec(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # NaN/inf numbers: error naming the key
-    name: str | None = None
+__all__ = [
+    "TechniqueOptions", "BuildContext",
+    "DirectionTechniqueEntry", "LightSelectionEntry", "PointSamplerEntry", "Technique1DEntry",
+    "TECHNIQUES", "LIGHT_SELECTIONS", "POINT_SAMPLERS", "TECHNIQUES_1D",
+    "GridResolution", "check_grid",
+    "parse_technique_spec", "make_technique", "check_light_index", "check_technique_for_scene",
+    "per_light_spec", "seed_form", "training_form", "spec_path",
+]
 
 
-class _PointOptions(_Spec):
-    point: PointName = "spherical"
-    min_solid_angle: float = Field(1e-5, ge=0)
-    clip_epsilon: float = Field(1e-3, gt=0)
+# ------------------------------------------------------------------------------------------ options
 
-    def point_options(self) -> dict[str, float]:
-        if self.point == "spherical":
-            return {"min_solid_angle": self.min_solid_angle}
-        if self.point == "parallel":
-            return {"clip_epsilon": self.clip_epsilon}
-        return {}
+
+def spec_path(path: str, key: str) -> str:
+    """``methods.0.techniques.1`` + ``selection`` -> ``methods.0.techniques.1.selection``."""
+    return f"{path}.{key}" if path else key
+
+
+class TechniqueOptions(Options):
+    """Base of the technique options models.
+
+    An unknown key is an error naming it and listing the valid options; a key that is an option of
+    a nested part (``parts``: option name -> registry, e.g. ``{"selection": LIGHT_SELECTIONS}``)
+    says where it belongs (``grid`` -> ``selection: {type: trained, grid: ...}``).
+    """
+
+    parts: ClassVar[Mapping[str, Registry[Any]]] = {}
+
+    @model_validator(mode="before")
+    @classmethod
+    def _known_keys(cls, values: Any) -> Any:
+        if not isinstance(values, Mapping):
+            return values
+        for key in values:
+            if key in cls.model_fields:
+                continue
+            options = ", ".join(cls.model_fields) or "none"
+            for part, registry in cls.parts.items():
+                owners = [entry.name for entry in registry if key in entry.options.model_fields]
+                if owners:
+                    chosen = values.get(part)
+                    chosen = chosen.get(registry.key) if isinstance(chosen, Mapping) else chosen
+                    owner = chosen if chosen in owners else owners[0]
+                    raise ValueError(f"{key}: not an option here (options: {options}); it is an option of the "
+                                     f"{registry.concept} {', '.join(map(repr, owners))}: write "
+                                     f"{part}: {{{registry.key}: {owner}, {key}: ...}}")
+            raise ValueError(f"{key}: unknown option; valid options: {options}")
+        return values
 
 
 def check_grid(value: Any) -> int | tuple[int, int, int]:
@@ -70,107 +120,185 @@ def check_grid(value: Any) -> int | tuple[int, int, int]:
 
 
 GridResolution = Annotated[Any, pydantic.AfterValidator(check_grid)]
+"""Option type of a grid resolution (see :func:`check_grid`)."""
 
 
-class LightSpec(_PointOptions):
-    """Light selection + point sampling (:class:`LightTechnique`)."""
-
-    type: Literal["light"]
-    selection: Literal["uniform", "power", "trained", "nomax"] = "uniform"
-    grid: GridResolution = 8
-    training_samples: int = Field(64, ge=1)
-    floor: float = Field(1e-3, ge=0)
-    seed: int | None = None
+# ------------------------------------------------------------------------------------------ entries
 
 
-class SingleLightSpec(_PointOptions):
-    """One fixed light (:class:`SingleLightTechnique`)."""
+@dataclasses.dataclass(frozen=True)
+class BuildContext:
+    """What building a direction technique may need besides its options.
 
-    type: Literal["single-light"]
-    light: int = Field(ge=0)
-
-
-class BSDFSpec(_Spec):
-    """BRDF lobe sampling (:class:`BSDFTechnique`)."""
-
-    type: Literal["bsdf"]
-
-
-TechniqueSpec = Annotated[Union[LightSpec, SingleLightSpec, BSDFSpec], Field(discriminator="type")]
-_ADAPTER = pydantic.TypeAdapter(TechniqueSpec)
-
-
-TECHNIQUE_TYPES = ("light", "single-light", "bsdf")
-
-
-def parse_technique_spec(spec: dict[str, Any] | BaseModel, source: str = "technique") -> BaseModel:
-    """Validate a spec dict into a LightSpec / SingleLightSpec / BSDFSpec; ConfigError names the key
-    (``source`` is the spec's key path, e.g. ``config: key 'methods.0.techniques.1'``)."""
-    if isinstance(spec, (LightSpec, SingleLightSpec, BSDFSpec)):
-        return spec
-    if not isinstance(spec, dict):
-        raise ConfigError(f"{source}: a technique spec must be a mapping with a 'type' key, got {type(spec).__name__}")
-    kind = spec.get("type")
-    if kind not in TECHNIQUE_TYPES:
-        problem = "missing" if kind is None else f"unknown technique {kind!r}"
-        raise ConfigError(f"{_key(source, 'type')}: {problem}; one of {', '.join(TECHNIQUE_TYPES)}")
-    try:
-        return _ADAPTER.validate_python(spec)
-    except pydantic.ValidationError as error:
-        # drop pydantic's union tag from the locations ("light.grid" -> "grid")
-        text = str(validation_error(error, source)).replace(f"key '{kind}.", "key '")
-        raise ConfigError(_nest(text, source)) from None
-
-
-def _key(source: str, key: str) -> str:
-    """``config: key 'methods.0.techniques.1'`` + ``light`` -> ``config: key 'methods.0.techniques.1.light'``."""
-    if source.endswith("'") and "key '" in source:
-        return f"{source[:-1]}.{key}'"
-    return f"{source}: key '{key}'"
-
-
-def _nest(text: str, source: str) -> str:
-    # validation_error wrote "<source>: key 'grid': ..."; with a key-path source write one path
-    if source.endswith("'") and "key '" in source:
-        return text.replace(f"{source}: key '", f"{source[:-1]}.")
-    return text
-
-
-def check_light_index(spec: dict[str, Any] | BaseModel, light_count: int, source: str = "technique") -> None:
-    """ConfigError naming ``<source>.light`` when a ``single-light`` spec's index is not one of the
-    scene's ``light_count`` lights (the count comes from the scene config, no scene needs building)."""
-    parsed = parse_technique_spec(spec, source)
-    if isinstance(parsed, SingleLightSpec) and parsed.light >= light_count:
-        raise ConfigError(f"{_key(source, 'light')}: light index {parsed.light} out of range: the scene has "
-                          f"{light_count} light{'s' if light_count != 1 else ''} (indices 0..{light_count - 1})")
-
-
-def make_technique(spec: dict[str, Any] | BaseModel, lights: QuadLights, bounds: Tensor | None = None,
-                   generator: torch.Generator | None = None, source: str = "technique"):
-    """DirectionTechnique from a spec (see the module docstring).
-
-    lights: the scene's QuadLights; bounds: [2, 3] scene box (needed by trained / nomax);
-    generator: training randomness for trained / nomax when the spec has no ``seed``.
+    lights: the scene's QuadLights (None for techniques that need none, e.g. ``bsdf``);
+    bounds: [2, 3] scene box (trained selections); generator: training randomness when the spec
+    has no ``seed``; path: the spec's key path, for error messages (``methods.0.techniques.1``).
     """
-    parsed = parse_technique_spec(spec, source)
-    if isinstance(parsed, BSDFSpec):
-        return BSDFTechnique(name=parsed.name or "bsdf")
-    if isinstance(parsed, SingleLightSpec):
-        check_light_index(parsed, lights.count, source)
-        sampler = make_point_sampler(parsed.point, lights, **parsed.point_options())
-        return SingleLightTechnique(sampler, parsed.light, name=parsed.name)
-    sampler = make_point_sampler(parsed.point, lights, **parsed.point_options())
-    if parsed.selection == "uniform":
-        selection = UniformSelection(lights.count)
-    elif parsed.selection == "power":
-        selection = PowerSelection(lights)
-    else:
-        if bounds is None:
-            raise ConfigError(f"{source}: key 'selection': {parsed.selection!r} needs the scene bounds")
-        if parsed.seed is not None:
-            generator = torch.Generator().manual_seed(parsed.seed)
-        if generator is None:
-            raise ConfigError(f"{source}: key 'seed': {parsed.selection!r} selection needs a seed or a generator")
-        build = trained_selection if parsed.selection == "trained" else nomax_selection
-        selection = build(lights, bounds, parsed.grid, parsed.training_samples, generator, parsed.floor)
-    return LightTechnique(selection, sampler, name=parsed.name)
+
+    lights: QuadLights | None = None
+    bounds: Tensor | None = None
+    generator: torch.Generator | None = None
+    path: str = ""
+
+    def part(self, key: str) -> "BuildContext":
+        """The context of the nested part ``key`` (its key path extended)."""
+        return dataclasses.replace(self, path=spec_path(self.path, key))
+
+    def require_lights(self) -> QuadLights:
+        if self.lights is None:
+            raise ConfigError(f"{_where(self.path)}this technique samples the scene's lights: pass lights")
+        return self.lights
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class DirectionTechniqueEntry(Entry):
+    """A direction technique (``sample`` / ``pdf`` in solid angle, :class:`~mislab.techniques.DirectionTechnique`).
+
+    build(options, context) -> the technique.
+    per_light(options, light) -> the spec used in light ``light``'s problem when a scene's lights are
+        estimated separately (Veach, ``per_light: true``); None: the spec is used as given.
+    check_lights(options, light_count, path) -> raise ConfigError naming the key when the spec does
+        not fit a scene of ``light_count`` lights (checked from the config, before building); or None.
+    """
+
+    build: Callable[[Options, BuildContext], "DirectionTechnique"]
+    per_light: Callable[[Options, int], Spec[Any]] | None = None
+    check_lights: Callable[[Options, int, str], None] | None = None
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class LightSelectionEntry(Entry):
+    """A light selection (probabilities [P, L] per shading point).
+
+    build(options, context) -> a :class:`~mislab.techniques.light_selection.LightSelection`.
+    shares_training_with: the selection whose training run this one reuses (NoMax: ``trained``); the
+        two then get ONE training seed (:func:`training_form`). None: its own.
+    """
+
+    build: Callable[[Options, BuildContext], "LightSelection"]
+    shares_training_with: str | None = None
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PointSamplerEntry(Entry):
+    """A light point sampler: build(options, lights) -> a :class:`~mislab.techniques.light_points.LightPointSampler`."""
+
+    build: Callable[[Options, QuadLights], "LightPointSampler"]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Technique1DEntry(Entry):
+    """A 1-D technique (density on an interval, :class:`~mislab.techniques.oned.Technique1D`).
+
+    build(options, dtype) -> the technique (dtype None: ``torch.get_default_dtype()``).
+    """
+
+    build: Callable[[Options, "torch.dtype | None"], "Technique1D"]
+
+
+TECHNIQUES: Registry[DirectionTechniqueEntry] = Registry("technique", entry_type=DirectionTechniqueEntry)
+LIGHT_SELECTIONS: Registry[LightSelectionEntry] = Registry("light selection", entry_type=LightSelectionEntry)
+POINT_SAMPLERS: Registry[PointSamplerEntry] = Registry("point sampler", entry_type=PointSamplerEntry)
+TECHNIQUES_1D: Registry[Technique1DEntry] = Registry("1-D technique", entry_type=Technique1DEntry)
+
+
+# ------------------------------------------------------------------------------------------ building
+
+
+def _where(path: str) -> str:
+    return f"config: key '{path}': " if path else ""
+
+
+def parse_technique_spec(spec: Any, path: str = "") -> Spec[DirectionTechniqueEntry]:
+    """Validate a direction-technique spec (a mapping, a name, or a Spec) into a :class:`Spec`;
+    ConfigError naming ``path.<key>`` and listing the valid choices."""
+    return TECHNIQUES.parse(spec, path)
+
+
+def make_technique(spec: Any, lights: QuadLights | None = None, bounds: Tensor | None = None,
+                   generator: torch.Generator | None = None, path: str = ""):
+    """The direction technique of ``spec`` (see the module docstring).
+
+    lights: the scene's QuadLights; bounds: [2, 3] scene box (trained / nomax selections);
+    generator: training randomness for trained / nomax selections whose spec has no ``seed``;
+    path: the spec's key path for error messages.
+    """
+    parsed = parse_technique_spec(spec, path)
+    context = BuildContext(lights=lights, bounds=bounds, generator=generator, path=path)
+    if lights is not None and parsed.entry.check_lights is not None:
+        parsed.entry.check_lights(parsed.options, lights.count, path)
+    return parsed.entry.build(parsed.options, context)
+
+
+def check_technique_for_scene(spec: Any, light_count: int, path: str = "") -> Spec[DirectionTechniqueEntry]:
+    """Validate ``spec`` and check it against a scene of ``light_count`` lights (e.g. a
+    ``single-light`` index), from the config alone; returns the Spec. ConfigError naming the key."""
+    parsed = parse_technique_spec(spec, path)
+    if parsed.entry.check_lights is not None:
+        parsed.entry.check_lights(parsed.options, light_count, path)
+    return parsed
+
+
+check_light_index = check_technique_for_scene  # (older name)
+
+
+def per_light_spec(spec: Any, light: int, path: str = "") -> Spec[DirectionTechniqueEntry]:
+    """The spec of ``spec``'s technique in light ``light``'s problem (``light`` -> ``single-light``;
+    techniques without a per-light form are used as given)."""
+    parsed = parse_technique_spec(spec, path)
+    if parsed.entry.per_light is None:
+        return parsed
+    return parsed.entry.per_light(parsed.options, light)
+
+
+# ------------------------------------------------------------------------------------------ seeds
+
+
+def _differs_from_default(options: Options, name: str, value: Any) -> bool:
+    """Is the JSON value of option ``name`` not its default (required options always count)?"""
+    field = type(options).model_fields[name]
+    if field.is_required():
+        return True
+    return value != to_jsonable_python(field.get_default(call_default_factory=True))
+
+
+def seed_form(spec: Any) -> dict[str, Any]:
+    """The flat pre-nesting form of a spec, for seeds and sample-group keys (module docstring).
+
+    ``{type: light, selection: {type: trained, grid: 32}, point: spherical}`` ->
+    ``{type: light, selection: trained, grid: 32, point: spherical}``: the type, every part by its
+    name, and every option (of the spec and of its parts) that differs from its default, JSON values.
+    A part option whose name is already taken is written ``<part>.<option>``.
+    """
+    parsed = spec if isinstance(spec, Spec) else parse_technique_spec(spec)
+    form: dict[str, Any] = {parsed.key: parsed.name}
+    nested: list[tuple[str, Spec[Any]]] = []
+    dumped = parsed.options.model_dump(mode="json")
+    for name in type(parsed.options).model_fields:
+        value = getattr(parsed.options, name)
+        if isinstance(value, Spec):
+            form[name] = value.name
+            nested.append((name, value))
+        elif _differs_from_default(parsed.options, name, dumped[name]):
+            form[name] = dumped[name]
+    for part, value in nested:
+        part_dumped = value.options.model_dump(mode="json")
+        for name in type(value.options).model_fields:
+            if isinstance(getattr(value.options, name), Spec):
+                raise ValueError(f"{part}.{name}: seed_form supports one level of nested parts")
+            if _differs_from_default(value.options, name, part_dumped[name]):
+                form[name if name not in form else f"{part}.{name}"] = part_dumped[name]
+    return form
+
+
+def training_form(spec: Any) -> dict[str, Any]:
+    """:func:`seed_form` with every light selection that shares another's training run named as
+    that one (``nomax`` -> ``trained``): the key of the seed that builds (trains) the technique."""
+    parsed = spec if isinstance(spec, Spec) else parse_technique_spec(spec)
+    form = seed_form(parsed)
+    for name in type(parsed.options).model_fields:
+        value = getattr(parsed.options, name)
+        if isinstance(value, Spec) and isinstance(value.entry, LightSelectionEntry) \
+                and value.entry.shares_training_with is not None:
+            form[name] = value.entry.shares_training_with
+    return form
