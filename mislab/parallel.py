@@ -1,20 +1,23 @@
-"""Thread pools that carry torch's thread-local state into their worker threads.
+"""Thread pools that carry torch's thread-local state into their worker threads, and block scheduling.
 
 torch keeps grad mode (``torch.no_grad``), inference mode and the intra-op thread count per thread:
 a ``ThreadPoolExecutor`` worker starts with grad ENABLED whatever its caller set, so a caller's
 ``torch.no_grad()`` silently stops at the pool (tensors built there from parameters then require
 grad, and e.g. ``.numpy()`` fails). Every thread pool of the package goes through
 :func:`map_in_threads`, which re-enters the caller's modes in each worker.
+
+:func:`map_blocks` splits a batch (e.g. the pixels of a chunk) into blocks with one generator each
+and runs them on threads; the maths functions it calls stay free of thread and seed handling.
 """
 
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from typing import Callable, Iterable, TypeVar
+from typing import Callable, Iterable, Sequence, TypeVar
 
 import torch
 
-__all__ = ["map_in_threads"]
+__all__ = ["map_in_threads", "map_blocks", "block_starts"]
 
 Item = TypeVar("Item")
 Result = TypeVar("Result")
@@ -57,3 +60,48 @@ def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item], wo
     finally:
         # torch.set_num_threads in a worker also changes the process-wide default: restore the caller's
         torch.set_num_threads(caller_threads)
+
+
+def block_starts(total: int, block: int) -> list[int]:
+    """First item of every block when ``total`` items are cut into consecutive blocks of ``block``."""
+    if not isinstance(block, int) or block < 1:
+        raise ValueError(f"block: expected an integer >= 1, got {block!r}")
+    return list(range(0, total, block))
+
+
+def map_blocks(function: Callable[[slice, torch.Generator], Result], total: int, block: int,
+               generator: torch.Generator, workers: int = 1, torch_threads: int = 1,
+               before_threads: Callable[[], None] | None = None) -> Sequence[Result]:
+    """``[function(items of block b, generator of block b)]`` over the blocks of ``range(total)``.
+
+    The items are cut into consecutive blocks of ``block`` (the last may be shorter); ``function``
+    gets the block's ``slice`` and a ``torch.Generator``. With at most one block it is called once
+    with ``slice(0, total)`` and ``generator`` itself. With more, one seed per block is drawn from
+    ``generator`` (``torch.randint(0, 2**62, (blocks,))``, one draw) and block b uses
+    ``torch.Generator().manual_seed(seed_b)``: the results depend on ``total``, ``block`` and the
+    generator's state, NOT on ``workers``.
+
+    workers: blocks computed at once by this many threads (:func:`map_in_threads`: the caller's grad
+    and inference mode, torch intra-op threads ``torch_threads`` in each -- default 1: torch kernels
+    release the GIL, and torch's own OpenMP threads were measured 2-20x slower on a shared 2-core
+    machine); 1 computes them in the calling thread, torch settings untouched.
+    before_threads: called once before the threads start (e.g. to prepare one ray-tracing helper
+    per thread); not called when the blocks run in the calling thread.
+    Results in block order.
+    """
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+    starts = block_starts(total, block)
+    if len(starts) <= 1:
+        return [function(slice(0, total), generator)]
+    seeds = torch.randint(0, 2**62, (len(starts),), generator=generator).tolist()
+
+    def run(number: int) -> Result:
+        return function(slice(starts[number], starts[number] + block), torch.Generator().manual_seed(seeds[number]))
+
+    workers = min(workers, len(starts))
+    if workers == 1:
+        return [run(number) for number in range(len(starts))]
+    if before_threads is not None:
+        before_threads()
+    return map_in_threads(run, range(len(starts)), workers, torch_threads=torch_threads)

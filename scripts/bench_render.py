@@ -55,9 +55,9 @@ def stage_split(scene, points, techniques, counts, iterations, block_samples, ge
         integrand_module._all_pdfs(techniques, sub, directions)
         t2 = time.process_time()
         flat = directions.reshape(sub.count, -1, 3)
-        light = integrand_module._first_hit_light(scene, sub, flat)
+        light = scene.first_hit_light(sub.position, sub.normal, flat)
         t3 = time.process_time()
-        integrand_module._integrand_from_hits(scene, sub, flat, light, False)
+        integrand_module._integrand_from_hits(scene, sub, flat, light)
         t4 = time.process_time()
         for key, value in zip(seconds, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
             seconds[key] += value
@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     scene = build_scene({"type": "staircase-2"}, workers=2)
     hits = scene.shading_points(dtype)
     generator = torch.Generator().manual_seed(0)
-    specs = [{"type": "light", "selection": "trained", "point": "spherical", "seed": 1},
+    specs = [{"type": "light", "selection": {"type": "trained", "seed": 1}, "point": "spherical"},
              {"type": "light", "selection": "uniform", "point": "spherical"}]
     techniques = make_scene_techniques(scene, specs, generator, dtype=dtype)
     selection = torch.randperm(hits.points.count, generator=generator)[: args.pixels]

@@ -30,13 +30,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mislab.config import load_config  # noqa: E402
-from mislab.scenes import build_scene, make_scene_techniques, sample_direct_illumination  # noqa: E402
+from mislab.scenes import (build_scene, make_per_light_techniques, make_scene_techniques,  # noqa: E402
+                           sample_direct_illumination, sample_per_light_problems)
 from mislab.scenes.reference import default_reference_settings, load_or_make_reference  # noqa: E402
 
 CHECK_TECHNIQUES = {
-    "staircase-1": ([{"type": "light", "selection": "trained", "point": "spherical", "seed": 1},
+    "staircase-1": ([{"type": "light", "selection": {"type": "trained", "seed": 1}, "point": "spherical"},
                      {"type": "light", "selection": "uniform", "point": "spherical"}], False),
-    "staircase-2": ([{"type": "light", "selection": "trained", "point": "spherical", "seed": 1},
+    "staircase-2": ([{"type": "light", "selection": {"type": "trained", "seed": 1}, "point": "spherical"},
                      {"type": "light", "selection": "uniform", "point": "spherical"}], False),
     "dining-room": ([{"type": "light", "selection": "uniform", "point": "spherical"},
                      {"type": "light", "selection": "uniform", "point": "parallel"}], False),
@@ -52,12 +53,13 @@ def balance_render(scene, hits, scene_type: str, samples: int, seed: int = 7, ch
 
     specs, per_light = CHECK_TECHNIQUES[scene_type]
     generator = torch.Generator().manual_seed(seed)
-    techniques = make_scene_techniques(scene, specs, generator, per_light=per_light)
+    make = make_per_light_techniques if per_light else make_scene_techniques
+    techniques = make(scene, specs, generator)
     values = []
     for first in range(0, hits.points.count, chunk):
         points = hits.points.index(slice(first, first + chunk))
-        f, pdf, counts = sample_direct_illumination(scene, points, techniques, [1, 1], samples, generator,
-                                                    per_light=per_light)
+        sample = sample_per_light_problems if per_light else sample_direct_illumination
+        f, pdf, counts = sample(scene, points, techniques, [1, 1], samples, generator)
         result = estimate("balance", f, pdf, counts)  # [P, 3] or [P, L, 3]
         values.append(result.sum(1) if per_light else result)
     return torch.cat(values)

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from mislab.config import ConfigError
-from mislab.experiments import backend
+from mislab.experiments import runner
 from mislab.experiments.runner import parse_config, ray_workers, run_config
 
 TECHNIQUES = [{"type": "light", "selection": "uniform", "point": "spherical"}, {"type": "bsdf"}]
@@ -32,8 +32,8 @@ def no_scene(monkeypatch):
     def forbidden(*args, **kwargs):
         raise AssertionError("expensive work started before the config error")
 
-    monkeypatch.setattr(backend, "build_scene", forbidden)
-    monkeypatch.setattr(backend, "reference", forbidden)
+    monkeypatch.setattr(runner, "build_scene", forbidden)
+    monkeypatch.setattr(runner, "load_reference", forbidden)
 
 
 @pytest.mark.parametrize("camera, key, message", [
@@ -80,7 +80,7 @@ def test_a_camera_that_sees_no_shading_point_fails_before_the_reference(monkeypa
     def forbidden(*args, **kwargs):
         raise AssertionError("the reference was rendered")
 
-    monkeypatch.setattr(backend, "reference", forbidden)
+    monkeypatch.setattr(runner, "load_reference", forbidden)
     with pytest.raises(ConfigError, match=r"key 'scene.camera': no primary ray hits a shading surface"):
         run_config(render_config(camera={"look_at": [0, 5, 10]}), tmp_path / "run")
 
@@ -104,8 +104,19 @@ def test_reference_keys_are_named(no_scene, key, value, message):
      r"key 'methods.0.counts': samples per technique per iteration must be integers >= 1"),
     ({"methods": [{"label": "b", "techniques": [{"type": "laser"}], "weighting": {"method": "balance"}}]},
      r"key 'methods.0.techniques.0.type': unknown technique 'laser'"),
-    ({"methods": [{"label": "b", "techniques": [{"type": "light", "selection": "trained", "grid": 0}],
-                   "weighting": {"method": "balance"}}]}, r"key 'methods.0.techniques.0.grid': expected an integer >= 1"),
+    ({"methods": [{"label": "b", "techniques": [{"type": "light", "selection": {"type": "trained", "grid": 0}}],
+                   "weighting": {"method": "balance"}}]},
+     r"key 'methods.0.techniques.0.selection.grid': expected an integer >= 1"),
+    ({"methods": [{"label": "b", "techniques": [{"type": "light", "selection": "trained", "grid": 8}],
+                   "weighting": {"method": "balance"}}]},
+     r"key 'methods.0.techniques.0.grid': not an option here .* write selection: \{type: trained, grid: ...\}"),
+    ({"methods": [{"label": "b", "techniques": [{"type": "light", "selection": {"type": "uniform", "floor": 0}}],
+                   "weighting": {"method": "balance"}}]},
+     r"key 'methods.0.techniques.0.selection.floor': unknown option; valid options: none"),
+    ({"methods": [{"label": "b", "techniques": [{"type": "light", "point": "cosine"}],
+                   "weighting": {"method": "balance"}}]},
+     r"key 'methods.0.techniques.0.point.type': unknown point sampler 'cosine'; choose one of \['uniform-area', "
+     r"'spherical', 'parallel'\]"),
     ({"ray_workers": 0}, r"key 'ray_workers'"),
     ({"block_samples": 0}, r"key 'block_samples'"),
 ])
@@ -142,7 +153,7 @@ def test_ray_workers_setting(monkeypatch, environment, clock, setting, expected)
         built.append(workers)
         raise RuntimeError("stop")
 
-    monkeypatch.setattr(backend, "build_scene", build)
+    monkeypatch.setattr(runner, "build_scene", build)
     from mislab.experiments.runner import Experiment
 
     with pytest.raises(RuntimeError, match="stop"):
@@ -165,7 +176,7 @@ def test_scenes_read_the_ray_workers_variable_at_build_time(monkeypatch):
 
 def test_block_samples_reaches_the_sampler(monkeypatch):
     seen = []
-    monkeypatch.setattr(backend, "sample", lambda *args, **kwargs: seen.append(kwargs) or (_ for _ in ()).throw(
+    monkeypatch.setattr(runner, "draw_samples", lambda *args, **kwargs: seen.append(kwargs) or (_ for _ in ()).throw(
         RuntimeError("stop")))
     from mislab.experiments.runner import Experiment
 
@@ -192,7 +203,7 @@ DESIGN_ONED = {"design": "oned", "show_progress": False, "training": {"samples":
     (DESIGN_ONED, {"learned": {"min_scale": 50}}, r"key 'learned.scale': every width must exceed learned.min_scale"),
     (DESIGN_ONED, {"learned": {"loc": [3.0, 0.7]}}, r"key 'learned.loc': every mean must lie strictly inside"),
     (DESIGN_ONED, {"fixed": [{"type": "uniform", "low": 2, "high": 3}]}, r"key 'fixed.0': support \[2.0, 3.0\] leaves"),
-    (DESIGN_ONED, {"fixed": [{"type": "laser"}]}, r"key 'fixed.0': type: unknown technique type 'laser'"),
+    (DESIGN_ONED, {"fixed": [{"type": "laser"}]}, r"key 'fixed.0': type: unknown 1-D technique 'laser'; choose one of \['uniform', 'truncated_normal'"),
     (dict(DESIGN_SCENE, design="light_selection"), {"trained": {"grid": 0}}, r"key 'trained.grid': expected an integer"),
     (dict(DESIGN_SCENE, design="light_selection"), {"trained": {"grid": [8, 8]}}, r"key 'trained.grid'"),
     (DESIGN_SCENE, {"show_progress": "no"}, r"key 'show_progress': Input should be a valid boolean"),

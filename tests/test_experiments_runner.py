@@ -1,4 +1,4 @@
-"""The runner and report end to end on a synthetic 1-D 'scene' (backend replaced, no ray tracing).
+"""The runner and report end to end on a synthetic 1-D 'scene' (its scene/technique calls replaced, no ray tracing).
 
 Every pixel p integrates f_p(x) = a_p 3 x^2 over [0, 1] (integral a_p, known exactly) with two
 techniques: uniform (pdf 1) and linear (pdf 2x, x = sqrt(u)). This exercises grouping, shared
@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from mislab.config import ConfigError
-from mislab.experiments import backend, run_config
+from mislab.experiments import run_config, runner
 from mislab.report import write_report
 
 HEIGHT, WIDTH = 16, 20
@@ -41,9 +41,9 @@ def _fake_sample(scene, points, techniques, counts, iterations, generator, per_l
     draws = []
     for spec, n in zip(techniques, counts):
         u = torch.rand(count, iterations, n, generator=generator, dtype=torch.float64)
-        draws.append(u if spec["type"] == "light" else u.sqrt())
+        draws.append(u if spec.name == "light" else u.sqrt())
     x = torch.cat(draws, dim=-1)                                       # [P, k, M] technique by technique
-    pdf = torch.stack([torch.ones_like(x) if spec["type"] == "light" else 2 * x for spec in techniques], dim=-1)
+    pdf = torch.stack([torch.ones_like(x) if spec.name == "light" else 2 * x for spec in techniques], dim=-1)
     f = (points.amplitude[:, None, None, None] * 3 * x[..., None] ** 2).expand(-1, -1, -1, 3).clone()
     return f, pdf
 
@@ -65,23 +65,13 @@ def fake_backend(monkeypatch):
         built.append(config)
         return scene
 
-    monkeypatch.setattr(backend, "build_scene", lambda config, workers=2: build(config))
-    monkeypatch.setattr(backend, "validate_scene_config", lambda config: None)
-    monkeypatch.setattr(backend, "validate_reference_config", lambda config: None)
-    monkeypatch.setattr(backend, "view", lambda s, dtype: backend.View(_Points(amplitude), pixel_index, emitter, valid,
-                                                                       HEIGHT, WIDTH))
-    monkeypatch.setattr(backend, "reference", lambda s, r: (reference.numpy(), np.zeros((HEIGHT, WIDTH, 3))))
-    monkeypatch.setattr(backend, "make_techniques", lambda specs, s, g, per_light=False, dtype=None: list(specs))
-    monkeypatch.setattr(backend, "sample", _fake_sample)
-    try:
-        import mislab.imageio  # noqa: F401  (the real EXR/PNG writers, once present)
-    except ImportError:
-        def write(path, image):
-            with open(path, "wb") as handle:
-                np.save(handle, image)
-
-        monkeypatch.setattr(backend, "write_exr", write)
-        monkeypatch.setattr(backend, "write_png", write)
+    monkeypatch.setattr(runner, "build_scene", lambda config, workers=2: build(config))
+    monkeypatch.setattr(runner, "scene_light_count", lambda config: None)
+    monkeypatch.setattr(runner, "primary_view", lambda s, dtype: runner.View(_Points(amplitude), pixel_index, emitter,
+                                                                             valid, HEIGHT, WIDTH))
+    monkeypatch.setattr(runner, "load_reference", lambda s, r: (reference.numpy(), np.zeros((HEIGHT, WIDTH, 3))))
+    monkeypatch.setattr(runner, "make_techniques", lambda specs, s, g, per_light=False, dtype=None: list(specs))
+    monkeypatch.setattr(runner, "draw_samples", _fake_sample)
     return built
 
 
@@ -158,11 +148,10 @@ def test_per_light_problems_are_summed(fake_backend, monkeypatch, tmp_path):
         blocks = [_fake_sample(scene, points, group, counts, iterations, generator, False) for group in techniques]
         return torch.stack([b[0] for b in blocks], dim=1) / 2, torch.stack([b[1] for b in blocks], dim=1)
 
-    monkeypatch.setattr(backend, "sample", per_light_sample)
-    monkeypatch.setattr(backend, "make_techniques",
+    monkeypatch.setattr(runner, "draw_samples", per_light_sample)
+    monkeypatch.setattr(runner, "make_techniques",
                         lambda specs, s, g, per_light=False, dtype=None: [list(specs), list(specs)])
-    import mislab.experiments.runner as runner
-    monkeypatch.setattr(runner.backend, "build_scene",
+    monkeypatch.setattr(runner, "build_scene",
                         lambda config, workers=2: SimpleNamespace(lights=SimpleNamespace(count=2)))
     raw = _config()
     raw["methods"] = raw["methods"][:3]

@@ -28,9 +28,9 @@ def staircase():
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_shared_intersections_equal_separate_pdfs(staircase, dtype):
-    specs = [{"type": "light", "selection": "trained", "point": "spherical", "seed": 1},
+    specs = [{"type": "light", "selection": {"type": "trained", "seed": 1}, "point": "spherical"},
              {"type": "light", "selection": "uniform", "point": "spherical"},
-             {"type": "light", "selection": "nomax", "point": "uniform-area", "seed": 1},
+             {"type": "light", "selection": {"type": "nomax", "seed": 1}, "point": "uniform-area"},
              {"type": "single-light", "light": 2, "point": "spherical"},
              {"type": "bsdf"}]
     generator = torch.Generator().manual_seed(3)
@@ -46,7 +46,7 @@ def test_shared_intersections_equal_separate_pdfs(staircase, dtype):
 
 
 def test_blocks_and_workers_give_identical_results(staircase):
-    specs = [{"type": "light", "selection": "trained", "point": "spherical", "seed": 1},
+    specs = [{"type": "light", "selection": {"type": "trained", "seed": 1}, "point": "spherical"},
              {"type": "light", "selection": "uniform", "point": "uniform-area"}]
     techniques = make_scene_techniques(staircase, specs, torch.Generator().manual_seed(1))
     points = staircase.shading_points(torch.float64).points.index(slice(0, 500))

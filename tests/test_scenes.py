@@ -10,7 +10,8 @@ import torch
 
 from mislab.config import ConfigError
 from mislab.imageio import read_exr, write_exr, write_png
-from mislab.scenes import build_scene, make_scene_techniques, sample_direct_illumination
+from mislab.scenes import (build_scene, make_per_light_techniques, make_scene_techniques, sample_direct_illumination,
+                           sample_per_light_problems)
 from mislab.scenes.closed_form import polygon_cosine_solid_angle, quad_over_floor_radiance
 from mislab.scenes.config import parse_scene_config
 from mislab.scenes.integrand import evaluate_direct_integrand
@@ -316,10 +317,10 @@ def test_per_light_shapes_and_restriction():
     scene = build_scene({"type": "veach-mis", "width": 10, "height": 8}, workers=1)
     points = scene.shading_points().points
     generator = torch.Generator().manual_seed(0)
-    groups = make_scene_techniques(scene, [{"type": "light", "point": "spherical"}, {"type": "bsdf"}], generator,
-                                   per_light=True)
+    groups = make_per_light_techniques(scene, [{"type": "light", "point": "spherical"}, {"type": "bsdf"}], generator)
     assert len(groups) == 4 and all(len(group) == 2 for group in groups)
-    f, pdf, counts = sample_direct_illumination(scene, points, groups, [1, 1], 3, generator, per_light=True)
+    assert [group[0].name for group in groups] == [f"light{light}+spherical" for light in range(4)]
+    f, pdf, counts = sample_per_light_problems(scene, points, groups, [1, 1], 3, generator)
     assert f.shape == (points.count, 4, 3, 2, 3) and pdf.shape == (points.count, 4, 3, 2, 2)
     # Light samples of light l (sample index 0) are never credited to another light: where f > 0 the
     # light-l technique's pdf is positive (its sample lies on light l).

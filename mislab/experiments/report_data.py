@@ -10,9 +10,10 @@ from typing import Any
 
 import numpy as np
 
-from mislab import plots
-from mislab.experiments import backend, metrics
+from mislab import imageio, plots
+from mislab.experiments import metrics
 from mislab.experiments.outputs import atomic_write, slug, write_npz
+from mislab.techniques.registry import seed_form
 
 #: A pixel is "mostly zero" when more than this fraction of its samples have f = 0 (shadowed,
 #: or BSDF samples missing the lights), "mostly non-zero" below ``NONZERO_FRACTION``.
@@ -20,11 +21,27 @@ MOSTLY_ZERO_FRACTION = 0.5
 NONZERO_FRACTION = 0.1
 
 
-def technique_name(spec: dict[str, Any]) -> str:
-    """Short human name of a technique spec, e.g. 'light trained/spherical'."""
-    parts = [str(spec.get("type"))]
-    details = [str(spec[key]) for key in ("selection", "light", "point") if key in spec]
-    return parts[0] + (" " + "/".join(details) if details else "")
+def technique_name(spec: Any) -> str:
+    """Short human name of a technique spec, e.g. 'light trained/spherical' (from its flat seed form)."""
+    flat = seed_form(spec)
+    details = [str(flat[key]) for key in ("selection", "light", "point") if key in flat]
+    return str(flat["type"]) + (" " + "/".join(details) if details else "")
+
+
+def _write_exr(path: Path, image: np.ndarray) -> None:
+    imageio.write_exr(path, np.asarray(image, dtype=np.float32))
+
+
+def _write_png(path: Path, image: np.ndarray, exposure: float | None = None) -> None:
+    """PNG preview; pass the reference's ``exposure`` so all images of a run share one tone mapping."""
+    imageio.write_png(path, np.asarray(image, dtype=np.float32), exposure=exposure)
+
+
+def exposure_of(image: np.ndarray) -> float:
+    """Exposure mapping the 99th percentile of the positive pixels to 1 (imageio's default rule)."""
+    positive = np.asarray(image)[np.asarray(image) > 0]
+    level = float(np.percentile(positive, 99)) if positive.size else 1.0
+    return 1.0 / level if level > 0 else 1.0
 
 
 def weight_statistics(maps: np.ndarray, valid: np.ndarray, zero_fraction: np.ndarray, emitters_valid: np.ndarray,
@@ -57,8 +74,8 @@ def weight_statistics(maps: np.ndarray, valid: np.ndarray, zero_fraction: np.nda
 def _write_image_pair(out: Path, stem: str, image: np.ndarray, exposure: float) -> dict[str, str]:
     exr = Path("images") / f"{stem}.exr"
     png = Path("images") / f"{stem}.png"
-    atomic_write(out / exr, lambda tmp: backend.write_exr(tmp, image))
-    atomic_write(out / png, lambda tmp: backend.write_png(tmp, image, exposure=exposure))
+    atomic_write(out / exr, lambda tmp: _write_exr(tmp, image))
+    atomic_write(out / png, lambda tmp: _write_png(tmp, image, exposure=exposure))
     return {"exr": str(exr), "png": str(png)}
 
 
@@ -66,7 +83,7 @@ def method_entries(experiment, main: dict, out: Path) -> dict[str, Any]:
     """metrics.json ``methods``: figures of every method at its main budget; writes its files."""
     config = experiment.config
     valid = experiment.view.valid.numpy()
-    exposure = backend.exposure_of(experiment.reference)       # one tone mapping for all PNGs of the run
+    exposure = exposure_of(experiment.reference)       # one tone mapping for all PNGs of the run
     _write_image_pair(out, "reference", experiment.reference, exposure)
     light_factor = int(experiment.scene.lights.count) if config.per_light else 1
     entries = {}
@@ -78,7 +95,7 @@ def method_entries(experiment, main: dict, out: Path) -> dict[str, Any]:
             "counts": list(method.counts),
             "total_samples_per_pixel": samples * sum(method.counts) * light_factor,
             "techniques": [technique_name(spec) for spec in method.techniques],
-            "technique_specs": method.techniques,
+            "technique_specs": [spec.dump() for spec in method.techniques],
             "weighting": method.weighting.model_dump(),
         }
         if rendered.skipped:
@@ -97,7 +114,7 @@ def method_entries(experiment, main: dict, out: Path) -> dict[str, Any]:
                          title=f"{method.label}: per-pixel relative squared error")
         files["relative_error_exr"] = str(Path("errors") / f"{stem}_relerr.exr")
         atomic_write(out / files["relative_error_exr"],
-                     lambda tmp: backend.write_exr(tmp, np.repeat(error_map[..., None], 3, axis=-1)))
+                     lambda tmp: _write_exr(tmp, np.repeat(error_map[..., None], 3, axis=-1)))
         if rendered.weight_maps is not None:
             names = entry["techniques"]
             files["weights_png"] = str(Path("weights") / f"{stem}.png")

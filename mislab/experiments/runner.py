@@ -27,23 +27,32 @@ from typing import Any
 
 import numpy as np
 import torch
+from pydantic import ValidationError
 from tqdm import tqdm
 
 import mislab
 from mislab.config import ConfigError, validation_error
-from mislab.experiments import backend, metrics
-from mislab.experiments.backend import View
+from mislab.experiments import metrics, report_data
 from mislab.experiments.combine import Combiner, WeightMapAccumulator
 from mislab.experiments.outputs import git_commit, slug, write_json, write_npz, write_yaml
 from mislab.experiments.schema import ExperimentConfig, MethodConfig, cross_reference_errors
+from mislab.runs import staged_run
+from mislab.scenes.config import parse_scene_config
+from mislab.scenes.integrand import (
+    make_per_light_techniques,
+    make_scene_techniques,
+    sample_direct_illumination,
+    sample_per_light_problems,
+)
+from mislab.scenes.reference import load_or_make_reference, reference_settings_from_config
+from mislab.scenes.scene import build_scene, default_ray_workers
+from mislab.techniques.registry import check_technique_for_scene, seed_form, training_form
 
 METRICS_SCHEMA_VERSION = 1
 
 
 def parse_config(raw: dict[str, Any]) -> ExperimentConfig:
     """Validate a raw config dict; raises ConfigError naming the failing key (before any work)."""
-    from pydantic import ValidationError
-
     # Top-level keys starting with 'x-' only hold YAML anchors (e.g. shared technique lists).
     raw = {key: value for key, value in raw.items() if not str(key).startswith("x-")}
     try:
@@ -54,26 +63,16 @@ def parse_config(raw: dict[str, Any]) -> ExperimentConfig:
     if problems:
         raise ConfigError("; ".join(f"config: key '{key}': {message}" for key, message in problems))
     try:
-        light_count = backend.validate_scene_config(config.scene)
+        light_count = scene_light_count(config.scene)
     except ConfigError:
         raise
     except ValueError as error:
         raise ConfigError(f"config: key 'scene': {error}") from error
-    try:
-        backend.validate_reference_config(config.reference)
-    except ConfigError:
-        raise
-    except ValueError as error:
-        raise ConfigError(f"config: key 'reference': {error}") from error
-    for index, method in enumerate(config.methods):
-        for position, spec in enumerate(method.techniques):
-            source = f"config: key 'methods.{index}.techniques.{position}'"
-            try:
-                backend.validate_technique_spec(spec, light_count, source)
-            except ConfigError:
-                raise
-            except ValueError as error:
-                raise ConfigError(f"{source}: {error}") from error
+    reference_settings_from_config(config.reference)
+    if light_count is not None:
+        for index, method in enumerate(config.methods):
+            for position, spec in enumerate(method.techniques):
+                check_technique_for_scene(spec, light_count, f"methods.{index}.techniques.{position}")
     ray_workers(config)  # an invalid MISLAB_RAY_WORKERS is an error now, not after the scene is built
     return config
 
@@ -83,9 +82,68 @@ def ray_workers(config: ExperimentConfig) -> int:
     ``$MISLAB_RAY_WORKERS``, else 1 with ``clock: cpu`` and 2 with ``clock: wall`` (schema docstring)."""
     if config.ray_workers is not None:
         return config.ray_workers
-    from mislab.scenes.scene import default_ray_workers
-
     return default_ray_workers(fallback=1 if config.clock == "cpu" else 2)
+
+
+# ==================================================================== scenes and techniques
+# The runner's calls into mislab.scenes and mislab.techniques (module functions, so tests can swap
+# them for a synthetic scene). Shapes: P shading points, H x W image, K iterations, M = sum(counts)
+# samples per iteration, N techniques, L lights (per-light problems, Veach scene).
+
+
+@dataclass
+class View:
+    """Everything the runner needs from a scene's camera pass.
+
+    points: the ShadingPoints of the P evaluated pixels; pixel_index: [P] flat indices into H*W;
+    emitter: [H, W, 3] radiance seen directly (emitters, background), added to every estimate;
+    valid: [H, W] bool, the pixels entering the error metrics (shading points, not emitters).
+    """
+
+    points: Any
+    pixel_index: torch.Tensor
+    emitter: torch.Tensor
+    valid: torch.Tensor
+    height: int
+    width: int
+
+
+def scene_light_count(scene_config: dict[str, Any]) -> int | None:
+    """Validate the scene block without building it (ConfigError naming the key); its light count."""
+    return parse_scene_config(scene_config).count_lights()
+
+
+def primary_view(scene, dtype: torch.dtype) -> View:
+    """Primary rays through the pixel centres -> shading points (``Scene.shading_points``)."""
+    hits = scene.shading_points(dtype=dtype)
+    return View(points=hits.points, pixel_index=torch.as_tensor(hits.pixel_index).long(),
+                emitter=torch.as_tensor(hits.emission, dtype=torch.float64),
+                valid=torch.as_tensor(hits.shading_mask).bool(), height=int(hits.height), width=int(hits.width))
+
+
+def load_reference(scene_config: dict[str, Any], reference_config: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """(reference [H, W, 3], per-pixel standard error [H, W, 3]) of the scene, from the reference cache
+    (:func:`mislab.scenes.reference.load_or_make_reference`; the ``reference`` block: budget and root)."""
+    settings, root = reference_settings_from_config(reference_config)
+    result = load_or_make_reference(scene_config, settings, root=root, progress=True)
+    return result.image.numpy().astype(np.float64), result.standard_error.numpy().astype(np.float64)
+
+
+def make_techniques(specs: list[Any], scene, generator: torch.Generator, per_light: bool,
+                    dtype: torch.dtype) -> list[Any]:
+    """N techniques for the specs, or with ``per_light`` L lists of N (light l's problem)."""
+    if per_light:
+        return make_per_light_techniques(scene, specs, generator, dtype=dtype)
+    return make_scene_techniques(scene, specs, generator, dtype=dtype)
+
+
+def draw_samples(scene, points, techniques: list[Any], counts: list[int], iterations: int,
+                 generator: torch.Generator, per_light: bool, block_samples: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(f [P(, L), K, M, 3], pdf [P(, L), K, M, N]) of ``iterations`` iterations at the points, in
+    pixel blocks of about ``block_samples`` samples on ``scene.ray_workers`` threads."""
+    sample = sample_per_light_problems if per_light else sample_direct_illumination
+    f, pdf, _ = sample(scene, points, techniques, counts, iterations, generator, block_samples=block_samples)
+    return f, pdf
 
 
 @dataclass
@@ -120,31 +178,29 @@ class Experiment:
     def __post_init__(self) -> None:
         start = time.perf_counter()
         self.dtype = getattr(torch, self.config.dtype)
-        self.scene = backend.build_scene(self.config.scene, workers=ray_workers(self.config))
-        self.view = backend.view(self.scene, self.dtype)
+        self.scene = build_scene(self.config.scene, workers=ray_workers(self.config))
+        self.view = primary_view(self.scene, self.dtype)
         if self.view.points.count == 0:  # before the reference is rendered
             raise ConfigError("config: key 'scene.camera': no primary ray hits a shading surface (the camera sees "
                               "only lights or the background); point the camera at the scene")
-        self.reference, self.reference_stderr = backend.reference(self.config.scene, self.config.reference)
+        self.reference, self.reference_stderr = load_reference(self.config.scene, self.config.reference)
         expected = (self.view.height, self.view.width)
         if self.reference.shape[:2] != expected:
             raise ValueError(f"reference: shape {self.reference.shape} does not match the view {expected}")
         self.setup_time_s = time.perf_counter() - start
 
     # ---------------------------------------------------------------- techniques
-    def techniques(self, specs: list[dict[str, Any]]) -> list[Any]:
-        """Technique instances for the specs; one instance per distinct spec, shared by all methods.
-
-        Returns N techniques, or for per-light problems L lists of N (``backend.make_techniques``).
-        """
+    def techniques(self, specs: list[Any]) -> list[Any]:
+        """Technique instances for the specs; one instance per distinct spec (:func:`seed_form`),
+        shared by all methods. Returns N techniques, or for per-light problems L lists of N."""
         per_spec = []
         for spec in specs:
-            key = json.dumps(spec, sort_keys=True)
+            key = json.dumps(seed_form(spec), sort_keys=True)
             if key not in self._techniques:
                 start = time.perf_counter()
                 generator = torch.Generator().manual_seed(technique_seed(self.config.seed, spec))
-                made = backend.make_techniques([spec], self.scene, generator, per_light=self.config.per_light,
-                                               dtype=self.dtype)
+                made = make_techniques([spec], self.scene, generator, per_light=self.config.per_light,
+                                       dtype=self.dtype)
                 self._techniques[key] = [group[0] for group in made] if self.config.per_light else made[0]
                 self.setup_time_s += time.perf_counter() - start
             per_spec.append(self._techniques[key])
@@ -163,7 +219,7 @@ class Experiment:
         """
         groups: dict[str, list[tuple[MethodConfig, int]]] = {}
         for method, samples in jobs:
-            key = json.dumps([method.techniques, method.counts, samples], sort_keys=True)
+            key = sample_group_key(method, samples)
             groups.setdefault(key, []).append((method, samples))
         full_view = self.view
         valid = None
@@ -244,8 +300,8 @@ class Experiment:
             while remaining > 0:
                 iterations = min(block, remaining)
                 tick = self.clock()
-                f, pdf = backend.sample(self.scene, chunk_points, techniques, counts, iterations, generator, per_light,
-                                        block_samples=config.block_samples)
+                f, pdf = draw_samples(self.scene, chunk_points, techniques, counts, iterations, generator, per_light,
+                                      block_samples=config.block_samples)
                 sampling_time += self.clock() - tick
                 for label, combiner in combiners.items():
                     tick = self.clock()
@@ -310,8 +366,8 @@ class Experiment:
         remaining = samples
         while remaining > 0:
             iterations = min(block, remaining)
-            f, pdf = backend.sample(self.scene, chunk_points, techniques, counts, iterations, generator, per_light,
-                                    block_samples=self.config.block_samples)
+            f, pdf = draw_samples(self.scene, chunk_points, techniques, counts, iterations, generator, per_light,
+                                  block_samples=self.config.block_samples)
             for accumulator in accumulators.values():
                 accumulator.update(f, pdf)
             is_zero = (f.mean(dim=-1) == 0).to(torch.float64)          # [P(, L), k, M]
@@ -352,19 +408,25 @@ def _block_size(block: int, batch_iterations: list[int]) -> int:
     return max(multiple, int(math.ceil(block / multiple)) * multiple)
 
 
-def technique_seed(seed: int, spec: dict[str, Any]) -> int:
+def sample_group_key(method: MethodConfig, samples: int) -> str:
+    """Key of a sample group (methods with the same techniques, counts and K share their samples);
+    it also seeds the group's chunks. Built from each spec's :func:`seed_form` (the pre-nesting flat
+    form: the same key, hence the same samples, as before specs were nested)."""
+    return json.dumps([[seed_form(spec) for spec in method.techniques], method.counts, samples], sort_keys=True)
+
+
+def technique_seed(seed: int, spec: Any) -> int:
     """Seed of the generator that builds (trains) the technique of ``spec`` in a run with ``seed``.
 
-    Derived from the spec, except that a NoMax spec takes the seed of the same spec with
-    ``selection: trained``: NoMax is the Trained technique with its strongest light removed
-    (paper Sec. 8.3), so both must come from ONE training run. With independent seeds the NoMax
+    Derived from the spec's :func:`~mislab.techniques.registry.training_form`: its flat seed form with
+    a selection that shares another's training named as that one, so a NoMax spec takes the seed of
+    the same spec with a Trained selection: NoMax is the Trained technique with its strongest light
+    removed (paper Sec. 8.3), so both must come from ONE training run. With independent seeds the NoMax
     table was NoMax of a differently trained table and, in cells where two lights are close, gave
     the paired Trained technique's strongest light a high probability (measured: 13 of 512 cells
     of staircase-2 at grid 8, up to 0.87), breaking the complementary span of Train + NoMax.
     """
-    if spec.get("type") == "light" and spec.get("selection") == "nomax":
-        spec = dict(spec, selection="trained")
-    return _derive_seed(seed, "technique", json.dumps(spec, sort_keys=True))
+    return _derive_seed(seed, "technique", json.dumps(training_form(spec), sort_keys=True))
 
 
 def _derive_seed(seed: int, *parts: Any) -> int:
@@ -389,8 +451,6 @@ def run_config(raw: dict[str, Any], out: Path, overwrite: bool = False, resume: 
     ``overwrite`` (replace it once the new run is complete) or ``resume`` (keep a complete run of
     the same config and return its metrics.json; redo an incomplete one).
     """
-    from mislab.runs import staged_run
-
     config = parse_config(raw)
     out = Path(out)
     if config.name is None:   # the run's name is its folder's, not the staging folder's
@@ -421,8 +481,6 @@ def _run(config: ExperimentConfig, out: Path, run_id: str | None = None) -> Path
     experiment.warm_up(config.methods)
     main_jobs = [(method, config.samples_of(method)) for method in config.methods]
     main = experiment.render(main_jobs, "equal-sample", weight_maps=True)
-
-    from mislab.experiments import report_data
 
     methods = report_data.method_entries(experiment, main, out)
     comparisons = report_data.comparisons(experiment, main, methods)

@@ -40,6 +40,7 @@ import logging
 import math
 import os
 import time
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,13 +49,14 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from mislab.config import ConfigError
 from mislab.scenes.config import parse_scene_config, scene_config_hash
 from mislab.techniques.bsdf import evaluate_brdf
 from mislab.techniques.geometry import ShadingPoints
 
 __all__ = ["Reference", "ReferenceSettings", "render_reference", "load_or_make_reference", "load_reference",
            "save_reference", "default_reference_settings", "reference_root", "cache_folder", "entry_name",
-           "ReferenceCacheError", "NonFiniteReferenceError", "REFERENCE_CODE_VERSION"]
+           "ReferenceCacheError", "NonFiniteReferenceError", "REFERENCE_CODE_VERSION", "reference_settings_from_config"]
 
 _log = logging.getLogger(__name__)
 
@@ -103,6 +105,34 @@ class ReferenceSettings:
             return ReferenceSettings(self.light_samples, self.bsdf_samples, self.glossy_batches or self.batches,
                                      self.seed)
         return ReferenceSettings(self.light_samples, 0, self.batches, self.seed)
+
+
+def reference_settings_from_config(block: dict[str, Any], path: str = "reference"
+                                   ) -> tuple[ReferenceSettings | None, str | None]:
+    """``(settings, root)`` of the ``reference`` block of an experiment config.
+
+    Keys: optional ``light_samples``, ``bsdf_samples``, ``batches``, ``glossy_batches``, ``seed``
+    (:class:`ReferenceSettings`; None when no key is given: the scene type's default) and ``root``
+    (the cache folder, :func:`reference_root`). ConfigError naming ``<path>.<key>`` otherwise.
+    """
+    options = dict(block)
+    root = options.pop("root", None)
+    if root is not None and not isinstance(root, str):
+        raise ConfigError(f"config: key '{path}.root': expected a folder name, got {root!r}")
+    known = [item.name for item in dataclasses.fields(ReferenceSettings)]
+    for key, value in options.items():
+        if key not in known:
+            raise ConfigError(f"config: key '{path}.{key}': unknown key; known: root, {', '.join(known)}")
+        if value is None and key == "glossy_batches":
+            continue
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"config: key '{path}.{key}': expected an integer, got {value!r}")
+    try:
+        settings = ReferenceSettings(**options) if options else None
+    except ValueError as error:  # messages start with the field name
+        key, _, message = str(error).partition(": ")
+        raise ConfigError(f"config: key '{path}.{key}': {message}") from None
+    return settings, root
 
 
 def default_reference_settings(scene_type: str) -> ReferenceSettings:

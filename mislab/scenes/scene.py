@@ -158,38 +158,48 @@ class Scene:
         workers = default_ray_workers() if workers is None else workers
         self.tracer = RayTracer(self.triangles.astype(np.float32), workers=workers, chunk_rays=chunk_rays)
         self._triangle_light_padded = np.append(self.triangle_light, -1)  # index -1 (a miss) -> -1
-        self._light_normals_f32 = self.lights.normal.numpy().astype(np.float32)
+        self._light_normals_f32 = self.lights.normal.to(torch.float32)
 
     # -------------------------------------------------------------------------------- tracing
+    @property
+    def ray_workers(self) -> int:
+        """Ray-tracing processes of the scene (the default number of pixel-block threads)."""
+        return self.tracer.workers
+
+    def prepare_concurrent_queries(self) -> None:
+        """Get ready for up to ``ray_workers`` threads querying at once (one helper process each,
+        :meth:`RayTracer.concurrent`)."""
+        self.tracer.concurrent()
+
     def first_hit_light(self, position: Tensor, normal: Tensor, directions: Tensor, offset: float = 0.0) -> Tensor:
         """Which light the ray from each point first hits ON ITS EMITTING SIDE, or -1.
 
         position, normal: [P, 3] (normal: unit, facing the side the rays leave from);
         directions: [P, S, 3] unit. Rays start at position + offset * normal (metres); points from
-        :meth:`shading_points` are already lifted off their surface, so the default offset is 0. Returns [P, S] int64. Rays with n . w <= 0 or non-finite
-        directions are not traced and return -1 (their cosine factor is 0 anyway). The closest
-        hit decides: a light behind another surface (or behind another light) is not seen.
+        :meth:`shading_points` are already lifted off their surface, so the default offset is 0.
+        Returns [P, S] int64. Rays with n . w <= 0 or non-finite directions return -1 (their cosine
+        factor is 0 anyway). The closest hit decides: a light behind another surface (or behind
+        another light) is not seen.
+
+        Every ray is traced, without compaction (rays with n . w <= 0, a few percent, are traced along
+        the normal and discarded), so no boolean indexing of [P, S, 3] tensors is needed.
         """
         points_count, sample_count = directions.shape[:2]
-        cosine = (directions * normal[:, None, :]).sum(-1)
-        traced = cosine > 0  # False for NaN directions too
-        result = torch.full((points_count, sample_count), -1, dtype=torch.int64)
-        if not bool(traced.any()):
-            return result
+        directions32 = directions.to(torch.float32)
+        normal32 = normal.to(torch.float32)
+        traced = torch.bmm(directions, normal[:, :, None].to(directions.dtype)).squeeze(-1) > 0  # NaN: False
         origin = position + offset * normal if offset else position
-        point_number = traced.nonzero(as_tuple=True)[0]
         # rays are data for embree (a hit index carries no gradient): detached, so any grad mode works
-        ray_directions = directions[traced].detach().to(torch.float32).numpy()
-        origins = origin.detach().to(torch.float32).numpy()[point_number.numpy()]
-        triangle = self.tracer.first_hit(origins, ray_directions)
-        # MISS (-1) indexes the appended sentinel entry -1 of triangle_light_padded.
-        light = self._triangle_light_padded[triangle]
-        is_light = light >= 0
-        # Emitting side only: w . n_light < 0.
-        facing = np.einsum("rc,rc->r", ray_directions[is_light], self._light_normals_f32[light[is_light]]) < 0
-        light[np.flatnonzero(is_light)[~facing]] = -1
-        result[traced] = torch.from_numpy(light)
-        return result
+        ray_directions = torch.where(traced[..., None], directions32, normal32[:, None, :]).reshape(-1, 3).detach()
+        origins = origin.to(torch.float32)[:, None, :].expand(points_count, sample_count, 3).reshape(-1, 3)
+        triangle = self.tracer.first_hit(origins.detach().numpy(), ray_directions.numpy())
+        # MISS (-1) indexes the appended sentinel entry -1 of the padded table
+        light = torch.from_numpy(self._triangle_light_padded[triangle].astype(np.int64, copy=False))
+        light = light.reshape(points_count, sample_count)
+        seen = light >= 0
+        # emitting side only: w . n_light < 0 (float32)
+        facing = (directions32 * self._light_normals_f32[light.clamp(min=0)]).sum(-1) < 0
+        return torch.where(traced & seen & facing, light, torch.full((), -1, dtype=torch.int64))
 
     # ---------------------------------------------------------------------------- primary rays
     def shading_points(self, dtype: torch.dtype = torch.float64) -> PrimaryHits:
