@@ -8,18 +8,14 @@ errors. Chi-square: bins in world (z, phi), expected masses by per-bin Gauss rul
 from __future__ import annotations
 
 import math
-import os
-import sys
 
 import numpy as np
 import pytest
 import scipy.stats
 import torch
 
-sys.path.insert(0, os.path.dirname(__file__))
-from test_techniques_helpers import make_points  # noqa: E402
-
-from mislab.techniques import BSDFTechnique, ShadingPoints, bsdf_pdf, evaluate_brdf, make_technique  # noqa: E402
+from mislab.techniques import BSDFTechnique, ShadingPoints, bsdf_pdf, evaluate_brdf, make_technique
+from mislab.testing.techniques import fixture_points as make_points
 
 
 pytestmark = pytest.mark.usefixtures("single_torch_thread")  # tests/conftest.py

@@ -1,36 +1,27 @@
 """Light-sampling techniques: normalization, sampler/pdf agreement, Jacobians, selection tables.
 
-Fixed shading points and lights (tests/test_techniques_helpers.py): a ceiling light, a tilted light,
+Fixed shading points and lights (mislab.testing.techniques): a ceiling light, a tilted light,
 a tiny light (spherical falls back to uniform area), a point whose tangent plane cuts the ceiling light
 (Parallel clips it), a point with every light behind its tangent plane (Parallel cannot sample).
 Tolerances: quadrature checks use 10 x the difference between the order-n and order-n/2 Gauss rules;
 Monte Carlo checks use 5 standard errors; chi-square tests reject at p < 1e-4.
+
+The contract of every registered technique (normalization, chi-square, own-sample pdf, float32 and
+float64) is tests/test_technique_contracts.py (generated from the registries); this module checks
+what the contract's fixture leaves out -- the point whose tangent plane cuts a light, rules split at
+Parallel's clip line, other lights -- and the pieces (Jacobians, tables, cell lookup, errors).
 """
 
 from __future__ import annotations
 
 import math
-import os
-import sys
 
 import numpy as np
 import pytest
-import scipy.stats
 import torch
 
-sys.path.insert(0, os.path.dirname(__file__))
-from test_techniques_helpers import (  # noqa: E402
-    integrate_boxes,
-    integrate_over_light,
-    light_arrays,
-    make_lights,
-    make_points,
-    point_pdf_fn,
-    quadrature_tolerance,
-)
-
-from mislab.config import ConfigError  # noqa: E402
-from mislab.techniques import (  # noqa: E402
+from mislab.config import ConfigError
+from mislab.techniques import (
     DirectionTechnique,
     GridLightSelection,
     LightTechnique,
@@ -50,8 +41,18 @@ from mislab.techniques import (  # noqa: E402
     sample_plane_projection,
     train_light_table,
 )
-from mislab.techniques.geometry import intersect_parallelogram  # noqa: E402
-from mislab.techniques.light_points import spherical_rectangle_solid_angle  # noqa: E402
+from mislab.techniques.geometry import intersect_parallelogram
+from mislab.techniques.light_points import spherical_rectangle_solid_angle
+from mislab.testing.techniques import (
+    clip_square,
+    integrate_over_light,
+    light_arrays,
+    light_chi_square_pvalue,
+    point_pdf_fn,
+    quadrature_tolerance,
+)
+from mislab.testing.techniques import contract_lights as make_lights
+from mislab.testing.techniques import fixture_points as make_points
 
 CLIP = 0.05  # Parallel clip distance in these tests: keeps 1/cos^3 bounded (<= (d/0.05)^3) for quadrature
 BOUNDS = torch.tensor([[-1.0, -1.0, -0.5], [2.0, 1.5, 2.6]], dtype=torch.float64)
@@ -113,19 +114,27 @@ def test_cases_are_as_designed():
     assert bool(UniformAreaSampler(lights).can_sample(points)[3].all())
 
 
+def light_spec(selection, point, **point_options):
+    """A nested ``light`` spec; trained / nomax selections with a small fixed training."""
+    if selection in ("trained", "nomax"):
+        selection = {"type": selection, "grid": 2, "training_samples": 32, "seed": 7}
+    if point == "parallel":
+        point_options.setdefault("clip_epsilon", CLIP)
+    return {"type": "light", "selection": selection, "point": {"type": point, **point_options}}
+
+
 @pytest.mark.parametrize("selection", ["uniform", "power", "trained", "nomax"])
 @pytest.mark.parametrize("point", ["uniform-area", "spherical", "parallel"])
 def test_light_technique_pdf_integrates_to_one(selection, point):
-    """sum_l P_eff(l|x) p_l integrates to 1 where some light can be sampled, else the pdf is 0.
-    (The fixture's lights do not overlap in direction from these points, so the sphere integral is the
-    sum of the per-light integrals.)"""
+    """sum_l P_eff(l|x) p_l integrates to 1 where some light can be sampled, else the pdf is 0, at the
+    point whose tangent plane cuts light 0 (Parallel's rules split at its clip line; the other points
+    are the contract's, tests/test_technique_contracts.py). The fixture's lights do not overlap in
+    direction, so the sphere integral is the sum of the per-light integrals."""
     lights, points = make_lights(), make_points()
-    spec = {"type": "light", "selection": selection, "point": point, "grid": 2, "training_samples": 32,
-            "seed": 7, "clip_epsilon": CLIP}
-    technique = make_technique(spec, lights, BOUNDS)
+    technique = make_technique(light_spec(selection, point), lights, BOUNDS)
     assert isinstance(technique, DirectionTechnique)
     able = technique.effective_probabilities(points).sum(-1) > 0
-    for index in range(points.count):
+    for index in (2,):
         total_high = total_low = 0.0
         for light in range(lights.count):
             high, low = integrate_over_light(point_pdf_fn(technique, points, index), points.position[index].numpy(),
@@ -138,62 +147,23 @@ def test_light_technique_pdf_integrates_to_one(selection, point):
 # ---------------------------------------------------------------------------------- samples follow the pdf
 
 
-def chi_square_pvalue(technique, points, index, lights, clip, count=30000, bins=5, seed=0):
-    """Binned test of samples against the pdf: bins = (light, u-bin, v-bin) of the hit point, plus
-    'no light hit'; expected probabilities by Gauss quadrature of the pdf over each bin; bins with
-    expected count < 5 are pooled."""
-    one = points.index(slice(index, index + 1))
-    generator = torch.Generator().manual_seed(seed)
-    directions = technique.sample(one, count, generator)
-    hits = intersect_lights(one.position, directions, lights.to(directions.dtype))
-    observed, expected = [], []
-    hit_any = hits.hit[0].any(-1)
-    for light in range(lights.count):
-        hit = hits.hit[0, :, light]
-        u = hits.u[0, :, light][hit].clamp(0, 1 - 1e-12).numpy()
-        v = hits.v[0, :, light][hit].clamp(0, 1 - 1e-12).numpy()
-        counts, _, _ = np.histogram2d(u, v, bins=bins, range=[[0, 1], [0, 1]])
-        boxes = [(a / bins, (a + 1) / bins, b / bins, (b + 1) / bins) for a in range(bins) for b in range(bins)]
-        mass = integrate_boxes(point_pdf_fn(technique, points, index), points.position[index].numpy(),
-                               light_arrays(lights, light), boxes, clip=clip, order=24)
-        observed.extend(counts.reshape(-1).tolist())
-        expected.extend((mass * count).tolist())
-    observed.append(float((~hit_any).sum()))
-    expected.append(max(count - sum(expected), 0.0))
-    observed, expected = np.array(observed), np.array(expected)
-    assert observed.sum() == count
-    small = expected < 5
-    if small.any():
-        observed = np.append(observed[~small], observed[small].sum())
-        expected = np.append(expected[~small], expected[small].sum())
-    keep = expected > 0
-    assert observed[~keep].sum() == 0, "samples in a region of zero probability"
-    observed, expected = observed[keep], expected[keep]
-    statistic = ((observed - expected) ** 2 / expected).sum()
-    return scipy.stats.chi2.sf(statistic, len(observed) - 1)
+def chi_square_pvalue(technique, points, index, lights, clip, count=30000, seed=0):
+    """Binned test of samples against the pdf (mislab.testing.techniques.light_chi_square_pvalue):
+    bins = (light, u-bin, v-bin) of the hit point, plus 'no light hit'; expected probabilities by
+    Gauss quadrature of the pdf over each bin (split at ``clip``); pooled below 5 expected samples."""
+    return light_chi_square_pvalue(technique, points, index, lights, count=count, seed=seed, clip=clip)
 
 
 @pytest.mark.parametrize("point", ["uniform-area", "spherical", "parallel"])
-@pytest.mark.parametrize("index", [0, 1, 2])
+@pytest.mark.parametrize("index", [1, 2])
 def test_single_light_samples_follow_pdf(point, index):
+    """The tilted light 1 (point 1) and the light cut by the tangent plane (point 2); light 0 at the
+    contract's points is tests/test_technique_contracts.py."""
     lights, points = make_lights(), make_points()
     light = 0 if index != 1 else 1
     technique = SingleLightTechnique(samplers(lights)[point], light)
     pvalue = chi_square_pvalue(technique, points, index, lights, clip_for(point, points, index))
     assert pvalue > 1e-4, pvalue
-
-
-@pytest.mark.parametrize("spec", [
-    {"selection": "power", "point": "spherical"},
-    {"selection": "uniform", "point": "uniform-area"},
-    {"selection": "trained", "point": "parallel"},
-])
-def test_mixture_samples_follow_pdf(spec):
-    lights, points = make_lights(), make_points()
-    technique = make_technique({"type": "light", "grid": 2, "seed": 3, "clip_epsilon": CLIP, **spec}, lights, BOUNDS)
-    for index in (0, 1):
-        pvalue = chi_square_pvalue(technique, points, index, lights, clip_for(spec["point"], points, index))
-        assert pvalue > 1e-4, (index, pvalue)
 
 
 @pytest.mark.parametrize("point", ["uniform-area", "spherical", "parallel"])
@@ -400,7 +370,8 @@ def test_grid_cell_lookup():
 def test_selection_probabilities_sum_to_one():
     lights, points = make_lights(), make_points()
     for selection in ("uniform", "power", "trained", "nomax"):
-        technique = make_technique({"type": "light", "selection": selection, "grid": 4, "seed": 1}, lights, BOUNDS)
+        options = {"grid": 4, "seed": 1} if selection in ("trained", "nomax") else {}
+        technique = make_technique({"type": "light", "selection": {"type": selection, **options}}, lights, BOUNDS)
         probabilities = technique.selection.probabilities(points)
         assert torch.allclose(probabilities.sum(-1), torch.ones(points.count, dtype=torch.float64))
     power = PowerSelection(lights).probabilities(points)[0]
@@ -414,7 +385,7 @@ def test_float32_matches_float64():
     lights64, points64 = make_lights(), make_points()
     lights32, points32 = make_lights(torch.float32), make_points(torch.float32)
     for point in ("uniform-area", "spherical", "parallel"):
-        spec = {"type": "light", "selection": "trained", "point": point, "grid": 2, "seed": 2}
+        spec = {"type": "light", "selection": {"type": "trained", "grid": 2, "seed": 2}, "point": point}
         t64 = make_technique(spec, lights64, BOUNDS)
         t32 = make_technique(spec, lights32, BOUNDS.float())
         directions = t64.sample(points64, 2000, torch.Generator().manual_seed(0))
@@ -429,22 +400,49 @@ def test_float32_matches_float64():
 
 def test_registry_errors_name_the_key():
     lights = make_lights()
-    with pytest.raises(ConfigError, match="point"):
+    with pytest.raises(ConfigError, match=r"key 'point.type'.*'uniform-area', 'spherical', 'parallel'"):
         make_technique({"type": "light", "point": "cosine"}, lights, BOUNDS)
-    with pytest.raises(ConfigError, match="selection"):
+    with pytest.raises(ConfigError, match=r"key 'selection.type'.*'uniform', 'power', 'trained', 'nomax'"):
         make_technique({"type": "light", "selection": "best"}, lights, BOUNDS)
-    with pytest.raises(ConfigError, match="light"):
+    with pytest.raises(ConfigError, match="key 'light'"):
         make_technique({"type": "single-light", "light": 7}, lights, BOUNDS)
-    with pytest.raises(ConfigError, match="grid"):
-        make_technique({"type": "light", "selection": "trained", "grid": 0, "seed": 1}, lights, BOUNDS)
-    with pytest.raises(ConfigError, match="seed"):
+    with pytest.raises(ConfigError, match="key 'selection.grid'"):
+        make_technique({"type": "light", "selection": {"type": "trained", "grid": 0, "seed": 1}}, lights, BOUNDS)
+    with pytest.raises(ConfigError, match="key 'selection.seed'"):
         make_technique({"type": "light", "selection": "trained"}, lights, BOUNDS)
-    with pytest.raises(ConfigError, match="colour"):
+    with pytest.raises(ConfigError, match="key 'colour': unknown option; valid options: name"):
         make_technique({"type": "bsdf", "colour": 1}, lights, BOUNDS)
-    with pytest.raises(ConfigError, match="type"):
+    with pytest.raises(ConfigError, match=r"key 'type': unknown technique 'magic'; choose one of \['bsdf', 'light', "
+                                          r"'single-light'\]"):
         make_technique({"type": "magic"}, lights, BOUNDS)
     single = make_technique({"type": "single-light", "light": 1, "point": "uniform-area"}, lights)
     assert single.name == "light1+uniform-area"
+
+
+def test_options_of_a_part_are_errors_at_the_wrong_level():
+    """The pre-nesting flat form is an error naming the key and saying where the option belongs;
+    trained-only options are not options of other selections."""
+    lights = make_lights()
+    with pytest.raises(ConfigError, match=r"key 'methods.0.techniques.1.grid': not an option here .*selection: "
+                                          r"\{type: trained, grid: ...\}"):
+        make_technique({"type": "light", "selection": "trained", "grid": 32}, lights, BOUNDS,
+                       path="methods.0.techniques.1")
+    with pytest.raises(ConfigError, match=r"key 'clip_epsilon': .*point: \{type: parallel, clip_epsilon"):
+        make_technique({"type": "light", "point": "parallel", "clip_epsilon": 0.1}, lights, BOUNDS)
+    with pytest.raises(ConfigError, match=r"key 'selection.grid': unknown option; valid options: none"):
+        make_technique({"type": "light", "selection": {"type": "uniform", "grid": 8}}, lights, BOUNDS)
+    with pytest.raises(ConfigError, match=r"key 'point.min_solid_angle'"):
+        make_technique({"type": "light", "point": {"type": "parallel", "min_solid_angle": 1e-4}}, lights, BOUNDS)
+
+
+def test_string_shorthand_equals_the_mapping_with_defaults():
+    from mislab.techniques.registry import parse_technique_spec, seed_form
+
+    short = parse_technique_spec({"type": "light", "selection": "power", "point": "parallel"})
+    long = parse_technique_spec({"type": "light", "selection": {"type": "power"},
+                                 "point": {"type": "parallel", "clip_epsilon": 1e-3}})
+    assert short.dump() == long.dump()
+    assert seed_form(short) == seed_form(long) == {"type": "light", "selection": "power", "point": "parallel"}
 
 
 def test_spherical_rejects_non_rectangles():
@@ -539,7 +537,6 @@ def lambert_polygon_integral(position, normal, vertices):
 
 def clipped_light_vertices(position, normal, light, eps):
     """3-D vertices of the part of the light with (y - x) . n >= eps (clipped in (u, v), independent code)."""
-    from test_techniques_helpers import clip_square
     corner, edge_u, edge_v = light
     polygon = clip_square(float((corner - position) @ normal - eps), float(edge_u @ normal), float(edge_v @ normal))
     return [corner + u * edge_u + v * edge_v for u, v in polygon]
@@ -548,8 +545,9 @@ def clipped_light_vertices(position, normal, light, eps):
 @pytest.mark.parametrize("spec", [
     {"type": "light", "selection": "uniform", "point": "uniform-area"},
     {"type": "light", "selection": "power", "point": "spherical"},
-    {"type": "light", "selection": "trained", "point": "parallel", "grid": 2, "seed": 4, "clip_epsilon": CLIP},
-    {"type": "single-light", "light": 0, "point": "parallel", "clip_epsilon": CLIP},
+    {"type": "light", "selection": {"type": "trained", "grid": 2, "seed": 4},
+     "point": {"type": "parallel", "clip_epsilon": CLIP}},
+    {"type": "single-light", "light": 0, "point": {"type": "parallel", "clip_epsilon": CLIP}},
     {"type": "bsdf"},
 ])
 def test_unbiased_irradiance_against_lambert_formula(spec):
@@ -573,7 +571,8 @@ def test_unbiased_irradiance_against_lambert_formula(spec):
     estimate, error = ratio.mean(-1), ratio.std(-1) / math.sqrt(count)
     for index in range(points.count):
         x, n = points.position[index].numpy(), points.normal[index].numpy()
-        eps = CLIP if spec.get("point") == "parallel" else 0.0
+        point = spec.get("point")
+        eps = CLIP if isinstance(point, dict) and point["type"] == "parallel" else 0.0
         used = [spec["light"]] if spec["type"] == "single-light" else range(lights.count)
         exact = 0.0
         for light in used:

@@ -1,0 +1,121 @@
+"""Contract tests GENERATED from the technique registries (mislab.testing.techniques).
+
+Every example of every registered direction technique -- a ``light`` technique for every light
+selection example x point sampler example -- and of every 1-D technique is checked in float32 and
+float64: the pdf integrates to 1 (0 where the technique cannot sample), the samples follow the pdf
+(chi-square), the pdf is > 0 at own samples. An entry added to a registry (in mislab or by a
+plugin imported before collection) is tested here without editing this file. The last tests check
+that the checks can fail: broken techniques must be rejected with a message naming the check.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+from pydantic import Field
+
+from mislab.registry import Registry
+from mislab.techniques import TECHNIQUES, LightTechnique, SphericalSampler, UniformAreaSampler, UniformSelection
+from mislab.techniques.oned import Uniform
+from mislab.techniques.registry import DirectionTechniqueEntry, TechniqueOptions
+from mislab.testing import (
+    check_direction_technique,
+    check_technique_1d,
+    contract_lights,
+    direction_technique_examples,
+    technique_1d_examples,
+)
+
+pytestmark = pytest.mark.usefixtures("single_torch_thread")  # tests/conftest.py
+
+DTYPES = pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+DIRECTION = direction_technique_examples()
+ONE_D = technique_1d_examples()
+
+
+@DTYPES
+@pytest.mark.parametrize("spec", [spec for _, spec in DIRECTION], ids=[label for label, _ in DIRECTION])
+def test_direction_technique_contract(spec, dtype):
+    check_direction_technique(spec, dtype=dtype)
+
+
+@DTYPES
+@pytest.mark.parametrize("spec", [spec for _, spec in ONE_D], ids=[label for label, _ in ONE_D])
+def test_technique_1d_contract(spec, dtype):
+    check_technique_1d(spec, dtype=dtype)
+
+
+def test_every_entry_and_combination_is_generated():
+    names = {spec["type"] for _, spec in DIRECTION}
+    assert names == set(TECHNIQUES.names())
+    combinations = {(spec["selection"]["type"], spec["point"]["type"]) for _, spec in DIRECTION if spec["type"] == "light"}
+    assert len(combinations) == 4 * 3  # every light selection x every point sampler
+    assert {spec["type"] for _, spec in ONE_D} == {"uniform", "truncated_normal", "piecewise_constant", "linear_ramp",
+                                                  "mixture"}
+
+
+def test_a_new_entry_is_expanded_over_its_parts():
+    """A registry's entry with a point-sampler part and two examples: one spec per example x sampler."""
+    from mislab.techniques.registry import POINT_SAMPLERS
+
+    class Options(TechniqueOptions):
+        parts = {"point": POINT_SAMPLERS}
+        light: int = Field(0, ge=0, description="the light")
+        point: POINT_SAMPLERS.field() = Field("spherical", description="the sampler")
+
+    registry = Registry("contract-test technique", entry_type=DirectionTechniqueEntry)
+    entry = TECHNIQUES.entry("single-light")
+    registry.register(dataclasses.replace(entry, name="one-light", options=Options, origin="",
+                                          examples=({"light": 0}, {"light": 1, "point": "parallel"})))
+    specs = [spec for _, spec in direction_technique_examples(registry)]
+    assert len(specs) == len(POINT_SAMPLERS) + 1
+    assert {"type": "one-light", "light": 1, "point": "parallel"} in specs
+
+
+# ------------------------------------------------------------------------------------------ the checks fail
+
+
+class _ScaledPdf(LightTechnique):
+    """pdf() reports twice the density the sampler draws from."""
+
+    def pdf(self, points, directions, hits=None):
+        return 2 * super().pdf(points, directions, hits)
+
+
+class _SampleOtherPdf(LightTechnique):
+    """Samples by uniform-area sampling but reports the (normalized) Spherical pdf."""
+
+    def __init__(self, lights):
+        super().__init__(UniformSelection(lights.count), SphericalSampler(lights), name="mismatched")
+        self.area = LightTechnique(UniformSelection(lights.count), UniformAreaSampler(lights))
+
+    def sample(self, points, count, generator):
+        return self.area.sample(points, count, generator)
+
+
+def test_direction_checks_reject_broken_techniques():
+    lights = contract_lights()
+    scaled = _ScaledPdf(UniformSelection(lights.count), SphericalSampler(lights), name="scaled")
+    with pytest.raises(AssertionError, match=r"point 0: the pdf integrates to 2\.0000"):
+        check_direction_technique(scaled)
+    with pytest.raises(AssertionError, match="samples do not follow the pdf"):
+        check_direction_technique(_SampleOtherPdf(lights))
+
+
+class _ScaledUniform(Uniform):
+    def _pdf(self, x):
+        return 2 * super()._pdf(x)
+
+
+class _ShiftedSampler(Uniform):
+    def _icdf(self, u):
+        return super()._icdf(u * u)
+
+
+def test_1d_checks_reject_broken_techniques():
+    with pytest.raises(AssertionError, match="integrates to 2"):
+        check_technique_1d(_ScaledUniform(0.0, 1.0, dtype=torch.float64))
+    with pytest.raises(AssertionError, match="samples do not follow the cdf"):
+        check_technique_1d(_ShiftedSampler(0.0, 1.0, dtype=torch.float64))
