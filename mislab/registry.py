@@ -93,7 +93,10 @@ class Spec(Generic[E]):
         return {self.key: self.entry.name, **self.options.model_dump(mode="json")}
 
     def __reduce__(self):  # picklable by name (entries hold callables; processes re-import the registry)
-        return (_spec_by_name, (self.entry.__class__.__module__, self.key, self.entry.name, self.dump()))
+        concept = next((concept for concept, registry in _REGISTRIES.items()
+                        if self.entry.name in registry and registry.entry(self.entry.name) is self.entry), None)
+        module = self.entry.origin or self.entry.__class__.__module__
+        return (_spec_by_name, (module, self.key, self.entry.name, self.dump(), concept))
 
 
 _REGISTRIES: dict[str, "Registry[Any]"] = {}
@@ -104,10 +107,14 @@ def registries() -> dict[str, "Registry[Any]"]:
     return dict(_REGISTRIES)
 
 
-def _spec_by_name(module: str, key: str, name: str, dumped: dict[str, Any]) -> Spec[Any]:
+def _spec_by_name(module: str, key: str, name: str, dumped: dict[str, Any], concept: str | None = None) -> Spec[Any]:
+    """Unpickle a Spec: import the module that registered its entry, then parse it with the registry of
+    ``concept`` (several registries may hold an entry of the same name, e.g. ``uniform``)."""
     import importlib
 
     importlib.import_module(module)
+    if concept is not None and concept in _REGISTRIES:
+        return _REGISTRIES[concept].parse(dumped)
     for registry in _REGISTRIES.values():
         if registry.key == key and name in registry and registry.entry(name).__class__.__module__ == module:
             return registry.parse(dumped)

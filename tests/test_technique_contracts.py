@@ -11,6 +11,7 @@ that the checks can fail: broken techniques must be rejected with a message nami
 from __future__ import annotations
 
 import dataclasses
+import pickle
 
 import pytest
 import torch
@@ -45,6 +46,17 @@ def test_direction_technique_contract(spec, dtype):
 @pytest.mark.parametrize("spec", [spec for _, spec in ONE_D], ids=[label for label, _ in ONE_D])
 def test_technique_1d_contract(spec, dtype):
     check_technique_1d(spec, dtype=dtype)
+
+
+def test_every_example_spec_pickles_to_itself():
+    """Specs cross process boundaries by name; ``uniform`` is a light selection AND a 1-D technique
+    (before the fix a pickled 1-D ``uniform`` came back as a light selection and failed)."""
+    from mislab.techniques.registry import TECHNIQUES_1D
+
+    for registry, examples in ((TECHNIQUES, DIRECTION), (TECHNIQUES_1D, ONE_D)):
+        for _, raw in examples:
+            spec = registry.parse(raw)
+            assert pickle.loads(pickle.dumps(spec)) == spec
 
 
 def test_every_entry_and_combination_is_generated():
