@@ -131,3 +131,81 @@ def test_1d_checks_reject_broken_techniques():
         check_technique_1d(_ScaledUniform(0.0, 1.0, dtype=torch.float64))
     with pytest.raises(AssertionError, match="samples do not follow the cdf"):
         check_technique_1d(_ShiftedSampler(0.0, 1.0, dtype=torch.float64))
+
+
+# ------------------------------------------------------------------------------------------ one file
+
+_PLUGIN = '''
+"""A new point sampler in ONE file: its class, its options, its registration."""
+from pydantic import Field
+
+from mislab.techniques.light_points import UniformAreaSampler
+from mislab.techniques.registry import POINT_SAMPLERS, PointSamplerEntry, TechniqueOptions
+
+
+class SwappedOptions(TechniqueOptions):
+    swap: bool = Field(True, description="draw (u, v) as (v, u)")
+
+
+class SwappedAreaSampler(UniformAreaSampler):
+    """Uniform area sampling with the two uniforms swapped (the same density)."""
+
+    name = "swapped-area"
+
+    def __init__(self, lights, swap=True):
+        super().__init__(lights)
+        self.swap = swap
+
+    def sample(self, points, light_index, u):
+        return super().sample(points, light_index, u.flip(-1) if self.swap else u)
+
+
+POINT_SAMPLERS.register(PointSamplerEntry(name="swapped-area", options=SwappedOptions,
+                                          summary="uniform area sampling, uniforms swapped",
+                                          build=lambda options, lights: SwappedAreaSampler(lights, options.swap)))
+'''
+
+_USE = '''
+import sys
+sys.path.insert(0, sys.argv[1])
+import swapped_plugin  # noqa: F401  (registers the sampler)
+from mislab.experiments.runner import parse_config
+from mislab.testing import check_direction_technique, direction_technique_examples
+
+specs = [s for _, s in direction_technique_examples() if s.get("point", {}).get("type") == "swapped-area"]
+assert len(specs) == 5, specs            # one per light selection, and single-light: generated
+for spec in specs:
+    check_direction_technique(spec)
+config = parse_config({"scene": {"type": "quad-over-floor"}, "budget": {"samples_per_technique": 1},
+                       "methods": [{"label": "a", "techniques": [{"type": "light", "point": {"type": "swapped-area"}},
+                                                                 {"type": "single-light", "light": 0,
+                                                                  "point": "swapped-area"}],
+                                    "weighting": {"method": "balance"}}]})
+try:
+    parse_config({"scene": {"type": "quad-over-floor"}, "budget": {"samples_per_technique": 1},
+                  "methods": [{"label": "a", "techniques": [{"type": "light", "point": {"type": "swapped-area",
+                                                                                      "swop": True}}],
+                               "weighting": {"method": "balance"}}]})
+except ValueError as error:
+    assert "methods.0.techniques.0.point.swop': unknown option; valid options: swap" in str(error), error
+else:
+    raise AssertionError("the misspelt option was accepted")
+print("ok", len(specs))
+'''
+
+
+def test_a_point_sampler_in_one_file_is_configurable_and_contract_checked(tmp_path):
+    """Registering a point sampler is one file: configs accept it (nested form, errors naming the key),
+    every light selection and single-light are combined with it and checked by the generated contract
+    (in a fresh interpreter, so the registries of this test session stay as shipped)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    (tmp_path / "swapped_plugin.py").write_text(_PLUGIN)
+    root = Path(__file__).resolve().parents[1]
+    result = subprocess.run([sys.executable, "-c", _USE, str(tmp_path)], capture_output=True, text=True, timeout=300,
+                            env=dict(os.environ, PYTHONPATH=str(root)), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.stdout.strip() == "ok 5"

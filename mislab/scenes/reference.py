@@ -107,34 +107,6 @@ class ReferenceSettings:
         return ReferenceSettings(self.light_samples, 0, self.batches, self.seed)
 
 
-def reference_settings_from_config(block: dict[str, Any], path: str = "reference"
-                                   ) -> tuple[ReferenceSettings | None, str | None]:
-    """``(settings, root)`` of the ``reference`` block of an experiment config.
-
-    Keys: optional ``light_samples``, ``bsdf_samples``, ``batches``, ``glossy_batches``, ``seed``
-    (:class:`ReferenceSettings`; None when no key is given: the scene type's default) and ``root``
-    (the cache folder, :func:`reference_root`). ConfigError naming ``<path>.<key>`` otherwise.
-    """
-    options = dict(block)
-    root = options.pop("root", None)
-    if root is not None and not isinstance(root, str):
-        raise ConfigError(f"config: key '{path}.root': expected a folder name, got {root!r}")
-    known = [item.name for item in dataclasses.fields(ReferenceSettings)]
-    for key, value in options.items():
-        if key not in known:
-            raise ConfigError(f"config: key '{path}.{key}': unknown key; known: root, {', '.join(known)}")
-        if value is None and key == "glossy_batches":
-            continue
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"config: key '{path}.{key}': expected an integer, got {value!r}")
-    try:
-        settings = ReferenceSettings(**options) if options else None
-    except ValueError as error:  # messages start with the field name
-        key, _, message = str(error).partition(": ")
-        raise ConfigError(f"config: key '{path}.{key}': {message}") from None
-    return settings, root
-
-
 def default_reference_settings(scene_type: str) -> ReferenceSettings:
     """Sample budgets sized so the reference standard error is <= 5% of the RMSE of a
     40-samples-per-pixel balance render (measured by scripts/make_references.py)."""
@@ -508,3 +480,31 @@ def load_or_make_reference(scene_config, settings: ReferenceSettings | None = No
         scene.close()
     save_reference(reference, directory)
     return reference
+
+
+def reference_settings_from_config(block: dict[str, Any], path: str = "reference"
+                                   ) -> tuple[ReferenceSettings | None, str | None]:
+    """``(settings, root)`` of the ``reference`` block of an experiment config.
+
+    Keys: optional ``light_samples``, ``bsdf_samples``, ``batches``, ``glossy_batches``, ``seed``
+    (:class:`ReferenceSettings`; None when no key is given: the scene type's default) and ``root``
+    (the cache folder, :func:`reference_root`). ConfigError naming ``<path>.<key>`` otherwise.
+    """
+    options = dict(block)
+    root = options.pop("root", None)
+    if root is not None and not isinstance(root, str):
+        raise ConfigError(f"config: key '{path}.root': expected a folder name, got {root!r}")
+    known = [item.name for item in dataclasses.fields(ReferenceSettings)]
+    for key, value in options.items():
+        if key not in known:
+            raise ConfigError(f"config: key '{path}.{key}': unknown key; known: root, {', '.join(known)}")
+        if value is None and key == "glossy_batches":
+            continue
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"config: key '{path}.{key}': expected an integer, got {value!r}")
+    try:
+        settings = ReferenceSettings(**options) if options else None
+    except ValueError as error:  # messages start with the field name
+        key, _, message = str(error).partition(": ")
+        raise ConfigError(f"config: key '{path}.{key}': {message}") from None
+    return settings, root

@@ -28,6 +28,7 @@ built-in entry (each is declared beside its code).
 
 from __future__ import annotations
 
+from mislab.techniques import oned  # noqa: F401  (registers the 1-D techniques)
 from mislab.techniques.bsdf import BSDFTechnique, bsdf_pdf, evaluate_brdf, reflect, sample_bsdf
 from mislab.techniques.geometry import LightHits, QuadLights, ShadingPoints, intersect_lights
 from mislab.techniques.light_points import (
@@ -50,7 +51,6 @@ from mislab.techniques.light_selection import (
     train_light_table,
     trained_selection,
 )
-from mislab.techniques import oned  # noqa: F401  (registers the 1-D techniques)
 from mislab.techniques.protocols import DirectionTechnique, LightMixtureTechnique
 from mislab.techniques.registry import (
     LIGHT_SELECTIONS,

@@ -65,7 +65,7 @@ __all__ = [
     "DirectionTechniqueEntry", "LightSelectionEntry", "PointSamplerEntry", "Technique1DEntry",
     "TECHNIQUES", "LIGHT_SELECTIONS", "POINT_SAMPLERS", "TECHNIQUES_1D",
     "GridResolution", "check_grid",
-    "parse_technique_spec", "make_technique", "check_light_index", "check_technique_for_scene",
+    "parse_technique_spec", "make_technique", "check_technique_for_scene",
     "per_light_spec", "seed_form", "training_form", "spec_path",
 ]
 
@@ -238,8 +238,6 @@ def check_technique_for_scene(spec: Any, light_count: int, path: str = "") -> Sp
         parsed.entry.check_lights(parsed.options, light_count, path)
     return parsed
 
-
-check_light_index = check_technique_for_scene  # (older name)
 
 
 def per_light_spec(spec: Any, light: int, path: str = "") -> Spec[DirectionTechniqueEntry]:
