@@ -193,7 +193,10 @@ class Registry(Generic[E]):
             raise _error((self.key,), "unknown_entry",
                          f"unknown {self.concept} {name!r}; choose one of {list(self._entries)}", value)
         entry = self._entries[name]
-        options = entry.options.model_validate({k: v for k, v in value.items() if k != self.key})
+        try:
+            options = entry.options.model_validate({k: v for k, v in value.items() if k != self.key})
+        except ValidationError as error:
+            raise _name_option_choices(error, entry.options, f"{self.concept} {name!r}") from None
         return Spec(entry, options, self.key)
 
     def parse(self, value: Any, path: str = "") -> Spec[E]:
@@ -241,6 +244,32 @@ def _error(loc: tuple[Any, ...], kind: str, message: str, value: Any) -> Validat
     return ValidationError.from_exception_data(
         "spec", [InitErrorDetails(type=PydanticCustomError(kind, message.replace("{", "{{").replace("}", "}}")),
                                   loc=loc, input=value)])
+
+
+def _name_option_choices(error: ValidationError, model: type[BaseModel], owner: str) -> ValidationError:
+    """``error`` with every unknown-key message replaced by one listing the valid keys of the model
+    that holds it (``unknown option of technique 'light'; choose one of ['selection', 'point']``)."""
+    details = []
+    for item in error.errors():
+        location, message = tuple(item["loc"]), item["msg"]
+        if item["type"] == "extra_forbidden":
+            holder, label = model, owner
+            for part in location[:-1]:   # walk nested option models (e.g. a scene's camera)
+                field = holder.model_fields.get(part) if isinstance(part, str) else None
+                annotation = field.annotation if field is not None else None
+                if not (isinstance(annotation, type) and issubclass(annotation, BaseModel)):
+                    holder = None
+                    break
+                holder, label = annotation, f"{label}, key {part!r}"
+            if holder is not None:
+                message = f"unknown option of {label}; choose one of {list(holder.model_fields)}"
+        details.append(InitErrorDetails(type=PydanticCustomError(item["type"], _escape(message)), loc=location,
+                                        input=item.get("input")))
+    return ValidationError.from_exception_data(error.title, details)
+
+
+def _escape(message: str) -> str:
+    return message.replace("{", "{{").replace("}", "}}")
 
 
 def _caller_module() -> str:

@@ -43,7 +43,7 @@ def no_scene(monkeypatch):
     ({"position": [1, 1, 1], "look_at": [1, 1, 1]}, "camera.look_at", "must differ from position"),
 ])
 def test_a_degenerate_camera_frame_is_an_error_at_validation(no_scene, camera, key, message):
-    with pytest.raises(ConfigError, match=rf"scene: key '{key}': .*{message}"):
+    with pytest.raises(ConfigError, match=rf"config: key 'scene.{key}': .*{message}"):
         parse_config(render_config(camera=camera))
 
 
@@ -198,8 +198,8 @@ DESIGN_ONED = {"design": "oned", "show_progress": False, "training": {"samples":
     (DESIGN_SCENE, {"show_progress": "no"}, r"key 'show_progress': Input should be a valid boolean"),
     (DESIGN_SCENE, {"evaluation": {"max_pixels": 1}}, r"key 'evaluation.max_pixels'"),
     (DESIGN_SCENE, {"ray_workers": 0}, r"key 'ray_workers'"),
-    (DESIGN_SCENE, {"scene": {"type": "dining-room", "camera": {"up": [0, 0, 0]}}}, r"scene: key 'camera.up'"),
-    (DESIGN_SCENE, {"scene": {"type": "kitchen"}}, r"scene: key 'type': unknown scene 'kitchen'"),
+    (DESIGN_SCENE, {"scene": {"type": "dining-room", "camera": {"up": [0, 0, 0]}}}, r"config: key 'scene.camera.up'"),
+    (DESIGN_SCENE, {"scene": {"type": "kitchen"}}, r"config: key 'scene.type': unknown scene 'kitchen'; choose one of \['staircase-1', "),
 ])
 def test_design_options_are_checked_before_any_work(monkeypatch, tmp_path, base, change, message):
     from mislab.design import run_scene

@@ -36,7 +36,7 @@ ALL_SCENES = ("staircase-1", "staircase-2", "dining-room", "veach-mis", "quad-ov
     ],
 )
 def test_scene_config_errors_name_the_key(config, key):
-    with pytest.raises(ConfigError, match=f"key '{key}"):
+    with pytest.raises(ConfigError, match=f"^config: key 'scene.{key}'"):
         parse_scene_config(config)
 
 

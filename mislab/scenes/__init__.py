@@ -1,7 +1,9 @@
 """Procedural direct-illumination scenes (paper Sec. 8): geometry, embree ray queries, camera,
 the integrand assembly and references.
 
-Main entry points (imported lazily so the ray-tracing helper processes stay light)::
+Scene types are registered in :data:`SCENES` (:mod:`mislab.scenes.registry`); the built-ins live in
+:mod:`mislab.scenes.procedural`, one module per scene. Main entry points (imported lazily so the
+ray-tracing helper processes stay light)::
 
     from mislab.scenes import build_scene, sample_direct_illumination, load_or_make_reference
 """
@@ -15,6 +17,12 @@ _EXPORTS = {
     "PrimaryHits": "mislab.scenes.scene",
     "build_scene": "mislab.scenes.scene",
     "default_ray_workers": "mislab.scenes.scene",
+    "SCENES": "mislab.scenes.config",          # via config: the registry with the built-ins registered
+    "SceneConfig": "mislab.scenes.config",
+    "SceneType": "mislab.scenes.registry",
+    "SceneOptions": "mislab.scenes.registry",
+    "ReferenceSettings": "mislab.scenes.registry",
+    "SceneDescription": "mislab.scenes.description",
     "parse_scene_config": "mislab.scenes.config",
     "scene_config_hash": "mislab.scenes.config",
     "SCENE_TYPES": "mislab.scenes.config",

@@ -48,7 +48,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from mislab.scenes.config import parse_scene_config, scene_config_hash
+from mislab.scenes.config import SCENES, parse_scene_config, scene_config_hash
+from mislab.scenes.registry import ReferenceSettings
 from mislab.techniques.bsdf import evaluate_brdf
 from mislab.techniques.geometry import ShadingPoints
 
@@ -62,59 +63,11 @@ REFERENCE_CODE_VERSION = "1"
 """Bump when the reference estimator changes; cached references of another version are re-made."""
 
 
-@dataclass(frozen=True)
-class ReferenceSettings:
-    """light_samples: stratified area samples per light per batch (a perfect square);
-    bsdf_samples: stratified lobe samples per light per batch at GLOSSY (Phong) points (a perfect
-    square or 0; Lambertian points use light samples only, where cosine samples do not help);
-    batches: independent replicas (>= 2, for the standard error) at Lambertian points;
-    glossy_batches: replicas at glossy points (default = batches; more where variance concentrates);
-    seed: torch generator seed."""
-
-    light_samples: int = 64
-    bsdf_samples: int = 0
-    batches: int = 8
-    seed: int = 12345
-    glossy_batches: int | None = None
-
-    def __post_init__(self) -> None:
-        for name in ("light_samples", "bsdf_samples"):
-            value = getattr(self, name)
-            root = math.isqrt(max(value, 0))
-            if value < 0 or root * root != value:
-                raise ValueError(f"{name}: expected a perfect square >= 0 (stratified grid), got {value}")
-        if self.light_samples == 0:
-            raise ValueError("light_samples: must be positive")
-        if self.batches < 2:
-            raise ValueError(f"batches: expected >= 2 (for the standard error), got {self.batches}")
-        if self.glossy_batches is not None and self.glossy_batches < 2:
-            raise ValueError(f"glossy_batches: expected >= 2 (for the standard error), got {self.glossy_batches}")
-
-    def as_dict(self) -> dict[str, int]:
-        settings = dict(light_samples=self.light_samples, bsdf_samples=self.bsdf_samples, batches=self.batches,
-                        seed=self.seed)
-        if self.glossy_batches is not None:
-            settings["glossy_batches"] = self.glossy_batches
-        return settings
-
-    def for_points(self, glossy: bool) -> "ReferenceSettings":
-        """The settings used for the Lambertian (glossy=False) or the Phong (glossy=True) points."""
-        if glossy:
-            return ReferenceSettings(self.light_samples, self.bsdf_samples, self.glossy_batches or self.batches,
-                                     self.seed)
-        return ReferenceSettings(self.light_samples, 0, self.batches, self.seed)
-
-
 def default_reference_settings(scene_type: str) -> ReferenceSettings:
-    """Sample budgets sized so the reference standard error is <= 5% of the RMSE of a
-    40-samples-per-pixel balance render (measured by scripts/make_references.py)."""
-    return {
-        "staircase-1": ReferenceSettings(light_samples=256, batches=8),
-        "staircase-2": ReferenceSettings(light_samples=64, batches=8),
-        "dining-room": ReferenceSettings(light_samples=256, batches=8),
-        "veach-mis": ReferenceSettings(light_samples=64, bsdf_samples=64, batches=8, glossy_batches=32),
-        "quad-over-floor": ReferenceSettings(light_samples=256, batches=8),
-    }.get(scene_type, ReferenceSettings())
+    """The default reference settings of a registered scene type (its entry's ``reference``; for the
+    built-ins sized so the reference standard error is <= 5% of the RMSE of a 40-samples-per-pixel
+    balance render, measured by scripts/make_references.py); ``ReferenceSettings()`` for another name."""
+    return SCENES.entry(scene_type).reference if scene_type in SCENES else ReferenceSettings()
 
 
 @dataclass
@@ -256,7 +209,7 @@ def render_reference(scene, settings: ReferenceSettings | None = None, chunk_ray
     image = hits.to_image(values, add_emission=True)
     error_image = hits.to_image(stderr)
     meta = {
-        "scene": scene.config.model_dump(mode="json") if scene.config is not None else None,
+        "scene": scene.config.dump() if scene.config is not None else None,
         "scene_hash": scene_config_hash(scene.config) if scene.config is not None else None,
         "settings": settings.as_dict(),
         "code_version": REFERENCE_CODE_VERSION,
@@ -406,7 +359,7 @@ def load_reference(directory: str | os.PathLike, scene_config=None, settings: Re
         raise ReferenceCacheError("checksum of the arrays does not match meta.json (edited or damaged)")
     height, width = meta.get("height"), meta.get("width")
     if scene_config is not None:
-        height, width = getattr(model, "height", height), getattr(model, "width", width)
+        height, width = model.options.height, model.options.width
     shapes = {"image": (height, width, 3), "standard_error": (height, width, 3), "shading_mask": (height, width),
               "emitter_mask": (height, width)}
     wrong = [f"{name} {arrays[name].shape} != {shape}" for name, shape in shapes.items() if arrays[name].shape != shape]

@@ -9,16 +9,16 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 import torch
-from pydantic import BaseModel
 from torch import Tensor
 
-from mislab.scenes.builders import BUILDERS, SceneDescription
 from mislab.scenes.camera import PinholeCamera
-from mislab.scenes.config import parse_scene_config
+from mislab.scenes.config import SceneConfig, parse_scene_config
+from mislab.scenes.description import SceneDescription
 from mislab.scenes.tracing import MISS, RayTracer
 from mislab.techniques.geometry import QuadLights, ShadingPoints
 
@@ -116,7 +116,7 @@ class Scene:
                      (secondary rays start there).
     """
 
-    def __init__(self, description: SceneDescription, camera: PinholeCamera, config: BaseModel | None = None,
+    def __init__(self, description: SceneDescription, camera: PinholeCamera, config: SceneConfig | None = None,
                  workers: int | None = None, chunk_rays: int = 1 << 17) -> None:
         if not description.lights:
             raise ValueError("description: a scene needs at least one light")
@@ -240,16 +240,17 @@ class Scene:
         self.tracer.close()
 
 
-def build_scene(config: dict[str, Any] | BaseModel, workers: int | None = None) -> Scene:
-    """Scene from a scene config (see :mod:`mislab.scenes.config`); ConfigError names a bad key.
+def build_scene(config: Mapping[str, Any] | str | SceneConfig, workers: int | None = None) -> Scene:
+    """Scene from a scene config (see :mod:`mislab.scenes.config`; any registered scene type, plugins
+    included); ConfigError names a bad key.
 
     workers: ray-tracing processes (1 = trace in the calling process only; default
     :func:`default_ray_workers`, i.e. ``$MISLAB_RAY_WORKERS`` or 2).
     """
     model = parse_scene_config(config)
-    description = BUILDERS[model.type](model)
-    if len(description.lights) != model.count_lights():  # the config model must know its lights
-        raise RuntimeError(f"scene {model.type!r}: built {len(description.lights)} lights, its config model "
+    description = model.entry.build(model.options)
+    if len(description.lights) != model.count_lights():  # the options model must know its lights
+        raise RuntimeError(f"scene {model.type!r}: built {len(description.lights)} lights, its options model "
                            f"reports {model.count_lights()}")
     camera = PinholeCamera(**model.camera_settings())
     return Scene(description, camera, config=model, workers=workers)
