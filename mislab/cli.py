@@ -1,4 +1,5 @@
-"""Command line: ``mislab run CONFIG``, ``mislab report RUN_DIR...``, ``mislab design CONFIG``.
+"""Command line: ``mislab run CONFIG``, ``mislab report RUN_DIR...``, ``mislab design CONFIG``,
+``mislab list [TOPIC] [--json]``.
 
 ``run`` dispatches on the config: a config with a top-level ``problem`` key is a 1-D lab
 experiment (:mod:`mislab.lab1d`), one with a ``scene`` key a rendering experiment
@@ -8,6 +9,10 @@ Run folders are all or nothing (:mod:`mislab.runs`): a non-empty ``--out`` is re
 ``--overwrite`` (replace it once the new run is complete) or ``--resume`` (keep a complete run of
 the same config, redo an incomplete one). Errors are one line on stderr with exit code 2; an
 interrupt (SIGINT, SIGTERM) leaves ``--out`` as it was and exits with 130 / 143.
+
+``list`` prints every registered weighting method, technique and scene with its options, defaults,
+constraints and docs (:mod:`mislab.listing`), after loading the installed plugins
+(:mod:`mislab.plugins`); ``--plugin MODULE`` imports more first (what a config's ``plugins:`` would).
 """
 
 from __future__ import annotations
@@ -39,6 +44,14 @@ def _parser() -> argparse.ArgumentParser:
     design.add_argument("--out", type=Path, default=None)
     design.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
     _folder_options(design)
+
+    listing = sub.add_parser("list", help="list the registered weighting methods, techniques and scenes")
+    listing.add_argument("topic", nargs="?", default=None,
+                         help="what to list: methods, techniques, scenes, or any concept or package name "
+                              "(default: everything)")
+    listing.add_argument("--json", action="store_true", help="one JSON document (with the options' JSON schemas)")
+    listing.add_argument("--plugin", dest="plugins", action="append", default=[], metavar="MODULE",
+                         help="import this plugin module first (repeatable)")
     return parser
 
 
@@ -95,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(args: argparse.Namespace) -> int:
     from mislab.config import ConfigError, load_config
+    from mislab.plugins import PluginError
     from mislab.runs import RunFolderError
 
     try:
@@ -124,6 +138,23 @@ def _main(args: argparse.Namespace) -> int:
 
             run_design(raw, out, overwrite=args.overwrite, resume=args.resume)
             print(f"design run written to {out}")
+        elif args.command == "list":
+            from mislab.listing import listing
+            from mislab.plugins import import_plugin
+
+            for name in args.plugins:
+                import_plugin(name, where="", source="--plugin")
+            try:
+                text = listing(args.topic, as_json=args.json)
+            except ValueError as error:
+                if isinstance(error, ConfigError):
+                    raise
+                print(f"mislab list: {error}", file=sys.stderr)
+                return 2
+            sys.stdout.write(text)
+    except PluginError as error:
+        print(f"mislab: {error}", file=sys.stderr)
+        return 2
     except ConfigError as error:
         print(f"mislab: invalid config: {error}", file=sys.stderr)
         return 2

@@ -43,11 +43,16 @@ from pydantic import BaseModel, Field, model_serializer, model_validator
 
 from mislab.config import ConfigError
 
-__all__ = ["ENTRY_POINT_GROUP", "Plugin", "PluginError", "PluginsKey", "import_plugin", "import_plugins",
-           "load_entry_points", "load_entry_point_plugins", "plugin_records"]
+__all__ = ["ENTRY_POINT_GROUP", "BUILTIN_ENTRY_MODULES", "Plugin", "PluginError", "PluginsKey", "import_plugin",
+           "import_plugins", "load_builtin_entries", "load_entry_points", "load_entry_point_plugins", "load_all_entries",
+           "plugin_records"]
 
 ENTRY_POINT_GROUP = "mislab.plugins"
 """The entry-point group mislab loads plugins from."""
+
+BUILTIN_ENTRY_MODULES = ("mislab.estimators", "mislab.techniques", "mislab.scenes.procedural")
+"""The packages whose import registers mislab's own entries (weighting methods, techniques, scenes);
+:func:`load_all_entries` imports them so that every registry is complete (``mislab list``)."""
 
 
 class PluginError(ConfigError):
@@ -95,10 +100,18 @@ def _describe(module: Any, route: str, distribution: str | None = None) -> Plugi
     return Plugin(module.__name__, _version(module, distribution), str(file) if file else None, route)
 
 
+def load_builtin_entries() -> None:
+    """Import :data:`BUILTIN_ENTRY_MODULES` (mislab's own entries). Done before any plugin is imported,
+    so a plugin that reuses a built-in name is the one that fails ("registered already")."""
+    for name in BUILTIN_ENTRY_MODULES:
+        importlib.import_module(name)
+
+
 def _import(name: Any) -> Plugin:
     """Import a plugin module; ValueError with a one-line reason (no key) when that fails."""
     if not isinstance(name, str) or not name.strip() or name != name.strip():
         raise ValueError(f"expected a module name (e.g. my_lab.scenes), got {name!r}")
+    load_builtin_entries()
     try:
         module = importlib.import_module(name)
     except ModuleNotFoundError as error:
@@ -118,13 +131,14 @@ def _module_list(modules: Any) -> Sequence[Any]:
     return modules
 
 
-def import_plugin(name: Any, where: str = "plugins.0") -> Plugin:
+def import_plugin(name: Any, where: str = "plugins.0", source: str = "config") -> Plugin:
     """Import the plugin module ``name``; :class:`PluginError` naming ``where`` (``config: key
-    'plugins.0': ...``) when it is not a module name, is missing, or fails while importing."""
+    'plugins.0': ...``; without ``where`` just ``<source>: ...``) when it is not a module name, is
+    missing, or fails while importing."""
     try:
         return _import(name)
     except ValueError as error:
-        raise PluginError(f"config: key '{where}': {error}") from None
+        raise PluginError(f"{source}: key '{where}': {error}" if where else f"{source}: {error}") from None
 
 
 def import_plugins(modules: Sequence[Any], path: str = "plugins") -> tuple[Plugin, ...]:
@@ -140,7 +154,9 @@ def load_entry_points(entry_points: Iterable[importlib.metadata.EntryPoint]) -> 
     """Load the given entry points (see the module docstring): import each module, call the named
     object if the entry point names one. :class:`PluginError` (one line, naming the entry point and
     its distribution) when one fails. Use :func:`load_entry_point_plugins` for the installed ones."""
-    loaded = []
+    loaded, entry_points = [], list(entry_points)
+    if entry_points:
+        load_builtin_entries()
     for point in entry_points:
         distribution = getattr(point, "dist", None)
         label = f"entry point {point.name!r} = {point.value!r} (group {ENTRY_POINT_GROUP}" + (
@@ -161,6 +177,13 @@ def load_entry_point_plugins() -> tuple[Plugin, ...]:
     """Load the installed ``mislab.plugins`` entry points, once per process (the result is kept; a
     failure is not, so it is reported again next time). Returns what was loaded."""
     return load_entry_points(importlib.metadata.entry_points(group=ENTRY_POINT_GROUP))
+
+
+def load_all_entries() -> tuple[Plugin, ...]:
+    """Fill every registry: import :data:`BUILTIN_ENTRY_MODULES`, then load the installed entry-point
+    plugins (returned)."""
+    load_builtin_entries()
+    return load_entry_point_plugins()
 
 
 def plugin_records(modules: Sequence[str] = ()) -> list[dict[str, Any]]:

@@ -19,7 +19,8 @@ its owner process (host and pid in its name) is gone -- a folder of a live proce
 host, is never touched.
 
 Reusable pieces: :func:`staged_run` (a run folder with marker, ``overwrite`` / ``resume``),
-:func:`staged_folder` (any folder, replaced as a whole), :func:`is_complete`, :func:`read_marker`.
+:func:`staged_folder` (any folder, replaced as a whole), :func:`is_complete`, :func:`read_marker`,
+:func:`run_info` (what every run kind writes to ``run_info.json``: versions, commit, plugins).
 """
 
 from __future__ import annotations
@@ -33,7 +34,9 @@ import os
 import re
 import secrets
 import shutil
+import platform
 import socket
+import subprocess
 import sys
 import time
 from contextlib import contextmanager
@@ -41,8 +44,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
+from mislab.plugins import plugin_records
+
 __all__ = ["MARKER", "RunFolderError", "StagedRun", "staged_run", "staged_folder", "is_complete", "read_marker",
-           "config_sha256", "is_staging_folder", "remove_stale_staging"]
+           "config_sha256", "is_staging_folder", "remove_stale_staging", "run_info", "git_commit"]
 
 MARKER = "run.complete.json"
 """Completion marker of a run folder, written last (``marker_version``, ``kind``, ``config_sha256``,
@@ -320,6 +325,28 @@ def staged_run(out: str | os.PathLike, kind: str, config: Any = None, overwrite:
         text = json.dumps(marker, indent=2) + "\n"
         atomic_write(staging / MARKER, lambda temporary: temporary.write_text(text))   # last file of the run
         run.marker = marker
+
+
+def git_commit(directory: Path | None = None) -> str:
+    """``git rev-parse HEAD`` of the source tree, or 'unknown'."""
+    try:
+        result = subprocess.run(["git", "rev-parse", "HEAD"], cwd=directory or Path(__file__).resolve().parent,
+                                capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return result.stdout.strip() if result.returncode == 0 and result.stdout.strip() else "unknown"
+
+
+def run_info(run_id: str | None, plugins: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
+    """Provenance every run kind writes to ``run_info.json``: ``mislab_version``, ``git_commit``,
+    ``torch_version``, ``python``, ``started_utc``, ``run_id`` and ``plugins`` -- the plugins loaded
+    (:func:`mislab.plugins.plugin_records`: the installed entry points and the config's ``plugins``,
+    each with module, version, file and route)."""
+    import torch  # every run has it loaded; kept out of this module's import (reports do not need it)
+
+    return {"mislab_version": _version(), "git_commit": git_commit(), "torch_version": torch.__version__,
+            "python": platform.python_version(), "started_utc": _utc(), "run_id": run_id,
+            "plugins": plugin_records(plugins)}
 
 
 def _version() -> str:

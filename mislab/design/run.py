@@ -26,7 +26,8 @@ def run_config(raw: dict[str, Any], out: Path, overwrite: bool = False, resume: 
     """Validate ``raw`` (a parsed YAML mapping), run the design, write outputs into ``out``; returns metrics.
 
     The folder is all or nothing (:func:`mislab.runs.staged_run`, run kind ``design/<design>``,
-    completion marker ``run.complete.json`` written last); a non-empty ``out`` raises
+    ``run_info.json`` first (:func:`mislab.runs.run_info`: versions, commit, plugins), completion
+    marker ``run.complete.json`` written last); a non-empty ``out`` raises
     :class:`mislab.runs.RunFolderError` unless ``overwrite`` or ``resume`` (a complete run of the
     same config is kept and its metrics returned). Config errors are raised before ``out`` is touched.
     """
@@ -55,10 +56,13 @@ def run_config(raw: dict[str, Any], out: Path, overwrite: bool = False, resume: 
 
         config.scene_model()                    # the scene block (keys, camera frame): ConfigError naming the key
         run_scene.design_ray_workers(config)    # an invalid $MISLAB_RAY_WORKERS: ConfigError naming it
-    from mislab.runs import staged_run
+    from mislab.imageio import atomic_write
+    from mislab.runs import run_info, staged_run
 
     with staged_run(out, f"design/{kind}", config.model_dump(mode="json"), overwrite=overwrite,
                     resume=resume) as staged:
         if staged.kept:
             return json.loads((out / "metrics.json").read_text())
+        text = json.dumps(run_info(staged.run_id, config.plugins), indent=2) + "\n"
+        atomic_write(staged.path / "run_info.json", lambda temporary: temporary.write_text(text))
         return run(config, staged.path)

@@ -30,6 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
 from mislab.design.objective import variance_objective
 from mislab.design.oned import BumpIntegrands, LearnedTruncatedNormalMixture
 from mislab.design.train import fit, plot_history
+from mislab.plugins import PluginsKey
 
 
 class _Strict(BaseModel):
@@ -88,7 +89,7 @@ class TrainingConfig(_Strict):
     learning_rate: float = Field(0.05, gt=0)
 
 
-class OneDDesignConfig(_Strict):
+class OneDDesignConfig(PluginsKey, _Strict):
     design: Literal["oned"]
     name: str = "design-oned"
     seed: int = 1

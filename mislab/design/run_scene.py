@@ -35,6 +35,7 @@ from torch import Tensor
 from mislab.design.objective import reduce_channels, variance_objective
 from mislab.design.scene_techniques import LearnedGridSelection, LearnedPlaneSampler, effective_selection
 from mislab.design.train import fit, plot_history
+from mislab.plugins import PluginsKey
 from mislab.techniques.registry import GridResolution
 
 __all__ = ["LightSelectionDesignConfig", "PlaneDesignConfig", "run_scene_design"]
@@ -83,7 +84,7 @@ class TrainedConfig(_Strict):
     seed: int | None = None
 
 
-class _SceneDesign(_Strict):
+class _SceneDesign(PluginsKey, _Strict):
     """Keys shared by the scene designs. ray_workers: ray-tracing processes, also the threads that
     render a chunk's pixel blocks (default: ``$MISLAB_RAY_WORKERS``, else 2); results do not depend on it."""
 

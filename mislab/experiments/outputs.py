@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +11,7 @@ import numpy as np
 import yaml
 
 from mislab.imageio import atomic_write
+from mislab.runs import git_commit  # noqa: F401  (moved to mislab.runs; kept importable here)
 
 
 def _clean(value: Any) -> Any:
@@ -47,16 +47,6 @@ def write_npz(path: Path, **arrays: np.ndarray) -> Path:
             np.savez_compressed(handle, **arrays)
 
     return atomic_write(path, writer)
-
-
-def git_commit(directory: Path | None = None) -> str:
-    """``git rev-parse HEAD`` of the source tree, or 'unknown'."""
-    try:
-        result = subprocess.run(["git", "rev-parse", "HEAD"], cwd=directory or Path(__file__).resolve().parent,
-                                capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return result.stdout.strip() if result.returncode == 0 and result.stdout.strip() else "unknown"
 
 
 def slug(label: str) -> str:

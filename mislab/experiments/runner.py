@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import platform
 import time
 import zlib
 from dataclasses import dataclass, field
@@ -29,13 +28,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-import mislab
 from mislab.config import ConfigError, validation_error
 from mislab.experiments import backend, metrics
 from mislab.experiments.backend import View
 from mislab.experiments.combine import Combiner, WeightMapAccumulator
-from mislab.experiments.outputs import git_commit, slug, write_json, write_npz, write_yaml
+from mislab.experiments.outputs import slug, write_json, write_npz, write_yaml
 from mislab.experiments.schema import ExperimentConfig, MethodConfig, cross_reference_errors
+from mislab.runs import run_info
 
 METRICS_SCHEMA_VERSION = 1
 
@@ -412,9 +411,7 @@ def _run(config: ExperimentConfig, out: Path, run_id: str | None = None) -> Path
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()
     write_yaml(out / "config.resolved.yaml", config.model_dump(mode="json"))
-    info = {"mislab_version": mislab.__version__, "git_commit": git_commit(), "torch_version": torch.__version__,
-            "torch_threads": torch.get_num_threads(), "python": platform.python_version(),
-            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started)), "run_id": run_id}
+    info = dict(run_info(run_id, config.plugins), torch_threads=torch.get_num_threads())
     write_json(out / "run_info.json", info)
 
     experiment = Experiment(config)

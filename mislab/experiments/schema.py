@@ -30,6 +30,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator, model_validator
 
+from mislab.plugins import PluginsKey
+
 WEIGHTING_METHODS = ("balance", "power", "maximum", "cutoff", "technique", "direct", "progressive", "fan2006")
 
 
@@ -150,7 +152,7 @@ class Budget(_Strict):
         return sorted(set(ladder))
 
 
-class ExperimentConfig(_Strict):
+class ExperimentConfig(PluginsKey, _Strict):
     """A rendering experiment (see module docstring).
 
     clock: what ``time_s`` measures -- ``cpu`` (default): the CPU time of this process over all

@@ -37,6 +37,7 @@ from pydantic import (BaseModel, ConfigDict, Field, StrictBool, ValidationError,
                       model_validator)
 
 from mislab.config import ConfigError, validation_error
+from mislab.plugins import PluginsKey
 
 __all__ = ["LabConfig", "parse_config", "ESTIMATOR_METHODS", "LAB_METHODS"]
 
@@ -150,7 +151,7 @@ class Method(_Strict):
         return self.method + "(" + ",".join(f"{k}={v}" for k, v in sorted(self.options.items())) + ")"
 
 
-class LabConfig(_Strict):
+class LabConfig(PluginsKey, _Strict):
     name: str = "lab1d"
     description: str = ""
     problem: Problem

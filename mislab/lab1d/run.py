@@ -212,14 +212,15 @@ RUN_KIND = "lab1d"
 
 def run_config(raw: dict[str, Any], out: Path | str, overwrite: bool = False, resume: bool = False) -> str:
     """Validate ``raw`` (a 1-D lab config with a top-level ``problem`` key), run it, and write to ``out``:
-    ``config.yaml`` (the resolved config), ``metrics.json``, PNG charts, ``summary.txt`` and last the
+    ``config.yaml`` (the resolved config), ``run_info.json`` (:func:`mislab.runs.run_info`: versions,
+    commit, plugins), ``metrics.json``, PNG charts, ``summary.txt`` and last the
     completion marker ``run.complete.json``. Returns a short text summary.
 
     The folder is all or nothing (:func:`mislab.runs.staged_run`); a non-empty ``out`` raises
     :class:`mislab.runs.RunFolderError` unless ``overwrite`` or ``resume`` (a complete run of the same
     config is kept and its summary returned). Raises :class:`mislab.config.ConfigError` naming the
     key for an invalid config (before the folder is touched)."""
-    from mislab.runs import staged_run
+    from mislab.runs import run_info, staged_run
 
     config = parse_config(raw)
     out = Path(out)
@@ -228,6 +229,7 @@ def run_config(raw: dict[str, Any], out: Path | str, overwrite: bool = False, re
             return (out / "summary.txt").read_text().rstrip("\n")
         folder = run.path
         write_atomic(folder / "config.yaml", yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))
+        write_atomic(folder / "run_info.json", json.dumps(run_info(run.run_id, config.plugins), indent=2) + "\n")
         metrics = run_experiment(config)
         problem = metrics.pop("_problem")
         if config.charts:
