@@ -28,16 +28,9 @@ PLUGIN = "mislab_test_plugin"
 
 pytestmark = pytest.mark.usefixtures("single_torch_thread")
 
-RENDER = {
-    "name": "plugin-box",
-    "scene": {"type": "plugin-box", "width": 12, "height": 9},
-    "seed": 1,
-    "reference": {"light_samples": 4, "batches": 2},
-    "budget": {"samples_per_technique": 2, "equal_time": False},
-    "methods": [{"label": "balance", "techniques": [{"type": "light", "selection": "uniform", "point": "spherical"},
-                                                    {"type": "bsdf"}],
-                 "weighting": {"method": "balance"}}],
-}
+PLUGIN_CONFIG = PLUGIN_DIR / "plugin-render.yaml"
+"""The rendering config that uses the plugin's entries (its ``plugins:`` key names the plugin)."""
+RENDER = {key: value for key, value in load_config(PLUGIN_CONFIG).items() if key != "plugins"}
 
 
 @pytest.fixture()
@@ -60,9 +53,8 @@ def _plugin_record(info: dict) -> dict:
 
 # ------------------------------------------------------------------------ route 1: the config key
 def test_a_rendering_config_naming_a_plugin_runs_end_to_end(plugin_path, tmp_path, capsys):
-    config = _write(tmp_path / "box.yaml", {"plugins": [PLUGIN], **RENDER})
     out = tmp_path / "run"
-    assert main(["run", str(config), "--out", str(out)]) == 0, capsys.readouterr().err
+    assert main(["run", str(PLUGIN_CONFIG), "--out", str(out)]) == 0, capsys.readouterr().err
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["scene"]["type"] == "plugin-box" and metrics["pixels_evaluated"] > 0
     assert metrics["methods"]["balance"]["mse"] > 0
@@ -262,3 +254,11 @@ def test_type_text_reads_constraints_and_nested_specs():
     assert type_text(Literal["float32", "float64"]) == "one of 'float32', 'float64'"
     assert type_text(list[int] | int) == "list of int or int"
     assert type_text(tuple[Annotated[float, Field(gt=0)], ...]) == "tuple of float > 0"
+
+
+def test_a_plugin_author_checks_a_scene_type_with_one_call(plugin_path):
+    import mislab_test_plugin  # noqa: F401  (registers plugin-box)
+
+    from mislab.testing.scenes import check_scene_type
+
+    check_scene_type("plugin-box")

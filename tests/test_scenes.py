@@ -12,7 +12,7 @@ from mislab.config import ConfigError
 from mislab.imageio import read_exr, write_exr, write_png
 from mislab.scenes import build_scene, make_scene_techniques, sample_direct_illumination
 from mislab.scenes.closed_form import polygon_cosine_solid_angle, quad_over_floor_radiance
-from mislab.scenes.config import parse_scene_config
+from mislab.scenes.config import parse_scene_config, scene_config_hash
 from mislab.scenes.integrand import evaluate_direct_integrand
 from mislab.scenes.tracing import RayTracer
 from mislab.techniques.geometry import ShadingPoints
@@ -38,6 +38,39 @@ ALL_SCENES = ("staircase-1", "staircase-2", "dining-room", "veach-mis", "quad-ov
 def test_scene_config_errors_name_the_key(config, key):
     with pytest.raises(ConfigError, match=f"^config: key 'scene.{key}'"):
         parse_scene_config(config)
+
+
+@pytest.mark.parametrize("config, expected", [
+    ({"type": "staircase-1"}, "920166f929abfc80"),
+    ({"type": "staircase-2"}, "fed63bc8e2747bf1"),
+    ({"type": "dining-room"}, "a0f1c94e127b6358"),
+    ({"type": "veach-mis"}, "ef89ae1a6cffa831"),
+    ({"type": "quad-over-floor"}, "a37df58dcdeceb10"),
+    ({"type": "staircase-2", "light_count": 3, "seed": 2, "camera": {"vertical_fov": 45}}, "96136b8fa5042f1f"),
+])
+def test_scene_hashes_stay_what_they_were(config, expected):
+    """The hash keys the reference cache and seeds: these values are those of the pre-registry
+    configs (commit 69caa9e); a change re-renders every cached reference."""
+    assert scene_config_hash(config) == expected
+    assert scene_config_hash(config["type"] if len(config) == 1 else config) == expected   # string shorthand
+
+
+def test_a_scene_field_validates_into_a_scene_config_with_full_key_paths():
+    from pydantic import ValidationError
+
+    from mislab.registry import Options
+    from mislab.scenes.config import SceneConfig, SceneField
+
+    class Holder(Options):
+        scene: SceneField = "quad-over-floor"
+
+    holder = Holder.model_validate({"scene": {"type": "staircase-2", "light_count": 3}})
+    assert isinstance(holder.scene, SceneConfig) and holder.scene.count_lights() == 3
+    assert holder.model_dump()["scene"] == parse_scene_config({"type": "staircase-2", "light_count": 3}).dump()
+    assert Holder().scene.type == "quad-over-floor"
+    with pytest.raises(ValidationError) as error:
+        Holder.model_validate({"scene": {"type": "staircase-2", "light_count": 1}})
+    assert error.value.errors()[0]["loc"] == ("scene", "light_count")
 
 
 @pytest.mark.parametrize("scene_type", ALL_SCENES)
