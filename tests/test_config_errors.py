@@ -199,7 +199,7 @@ DESIGN_ONED = {"design": "oned", "show_progress": False, "training": {"samples":
     (DESIGN_SCENE, {"evaluation": {"max_pixels": 1}}, r"key 'evaluation.max_pixels'"),
     (DESIGN_SCENE, {"ray_workers": 0}, r"key 'ray_workers'"),
     (DESIGN_SCENE, {"scene": {"type": "dining-room", "camera": {"up": [0, 0, 0]}}}, r"config: key 'scene.camera.up'"),
-    (DESIGN_SCENE, {"scene": {"type": "kitchen"}}, r"config: key 'scene.type': unknown scene 'kitchen'; choose one of \['staircase-1', "),
+    (DESIGN_SCENE, {"scene": {"type": "kitchen"}}, r"config: key 'scene.type': unknown scene 'kitchen'; choose one of \[.*'staircase-1'"),
 ])
 def test_design_options_are_checked_before_any_work(monkeypatch, tmp_path, base, change, message):
     from mislab.design import run_scene

@@ -1,15 +1,17 @@
-"""mislab's built-in procedural scenes, one module per scene (two staircases share one).
+"""mislab's built-in procedural scenes, one module per scene (the two staircases share one).
 
-Importing this package registers them in :data:`mislab.scenes.registry.SCENES`, in this order:
-staircase-1, staircase-2 (:mod:`.staircase`), dining-room (:mod:`.dining_room`), veach-mis
-(:mod:`.veach_mis`), quad-over-floor (:mod:`.quad_over_floor`). A new scene is one more module here
-(and one import line below), or a plugin module of your own (:mod:`mislab.plugins`).
+Importing this package imports every module in it, and each registers its scene types in
+:data:`mislab.scenes.registry.SCENES` (modules in alphabetical order): dining-room
+(:mod:`.dining_room`), quad-over-floor (:mod:`.quad_over_floor`), staircase-1 and staircase-2
+(:mod:`.staircase`), veach-mis (:mod:`.veach_mis`). A new built-in scene is one more module here and
+nothing else; a scene of your own can also live in a plugin module (:mod:`mislab.plugins`).
 """
 
-# Registration order = listing order (mislab list, error messages): the paper's scenes, then the test scene.
-from mislab.scenes.procedural import staircase  # noqa: F401  (registers staircase-1, staircase-2)
-from mislab.scenes.procedural import dining_room  # noqa: F401,I001
-from mislab.scenes.procedural import veach_mis  # noqa: F401,I001
-from mislab.scenes.procedural import quad_over_floor  # noqa: F401,I001
+import importlib
+import pkgutil
 
-__all__ = ["staircase", "dining_room", "veach_mis", "quad_over_floor"]
+__all__ = sorted(module.name for module in pkgutil.iter_modules(__path__) if not module.name.startswith("_"))
+
+for _name in __all__:
+    importlib.import_module(f"{__name__}.{_name}")
+del _name
