@@ -249,6 +249,8 @@ def _error(loc: tuple[Any, ...], kind: str, message: str, value: Any) -> Validat
 def _name_option_choices(error: ValidationError, model: type[BaseModel], owner: str) -> ValidationError:
     """``error`` with every unknown-key message replaced by one listing the valid keys of the model
     that holds it (``unknown option of technique 'light'; choose one of ['selection', 'point']``)."""
+    if not any(item["type"] == "extra_forbidden" for item in error.errors()):
+        return error
     details = []
     for item in error.errors():
         location, message = tuple(item["loc"]), item["msg"]

@@ -40,6 +40,17 @@ def test_scene_config_errors_name_the_key(config, key):
         parse_scene_config(config)
 
 
+def test_an_unknown_option_lists_the_valid_ones_at_its_full_key_path():
+    with pytest.raises(ConfigError, match=r"^config: key 'scene.bogus': unknown option of scene 'quad-over-floor'; "
+                                          r"choose one of \['width', 'height', 'seed', 'camera', 'light_width'"):
+        parse_scene_config({"type": "quad-over-floor", "bogus": 1})
+    with pytest.raises(ConfigError, match=r"key 'scene.camera.fov': unknown option of scene 'dining-room', key "
+                                          r"'camera'; choose one of \['position', 'look_at', 'up', 'vertical_fov'\]"):
+        parse_scene_config({"type": "dining-room", "camera": {"fov": 30}})
+    with pytest.raises(ConfigError, match=r"key 'design.scene.light_count': Input should be less than or equal to 8"):
+        parse_scene_config({"type": "staircase-2", "light_count": 9}, path="design.scene")
+
+
 @pytest.mark.parametrize("config, expected", [
     ({"type": "staircase-1"}, "920166f929abfc80"),
     ({"type": "staircase-2"}, "fed63bc8e2747bf1"),
