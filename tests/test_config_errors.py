@@ -43,7 +43,7 @@ def no_scene(monkeypatch):
     ({"position": [1, 1, 1], "look_at": [1, 1, 1]}, "camera.look_at", "must differ from position"),
 ])
 def test_a_degenerate_camera_frame_is_an_error_at_validation(no_scene, camera, key, message):
-    with pytest.raises(ConfigError, match=rf"scene: key '{key}': .*{message}"):
+    with pytest.raises(ConfigError, match=rf"config: key 'scene.{key}': .*{message}"):
         parse_config(render_config(camera=camera))
 
 
@@ -112,11 +112,11 @@ def test_reference_keys_are_named(no_scene, key, value, message):
      r"key 'methods.0.techniques.0.grid': not an option here .* write selection: \{type: trained, grid: ...\}"),
     ({"methods": [{"label": "b", "techniques": [{"type": "light", "selection": {"type": "uniform", "floor": 0}}],
                    "weighting": {"method": "balance"}}]},
-     r"key 'methods.0.techniques.0.selection.floor': unknown option; valid options: none"),
+     r"key 'methods.0.techniques.0.selection.floor': unknown option of light selection 'uniform'; choose one of \[\]"),
     ({"methods": [{"label": "b", "techniques": [{"type": "light", "point": "cosine"}],
                    "weighting": {"method": "balance"}}]},
      r"key 'methods.0.techniques.0.point.type': unknown point sampler 'cosine'; choose one of \['uniform-area', "
-     r"'spherical', 'parallel'\]"),
+     r"'spherical', 'parallel'"),
     ({"ray_workers": 0}, r"key 'ray_workers'"),
     ({"block_samples": 0}, r"key 'block_samples'"),
 ])
@@ -209,8 +209,8 @@ DESIGN_ONED = {"design": "oned", "show_progress": False, "training": {"samples":
     (DESIGN_SCENE, {"show_progress": "no"}, r"key 'show_progress': Input should be a valid boolean"),
     (DESIGN_SCENE, {"evaluation": {"max_pixels": 1}}, r"key 'evaluation.max_pixels'"),
     (DESIGN_SCENE, {"ray_workers": 0}, r"key 'ray_workers'"),
-    (DESIGN_SCENE, {"scene": {"type": "dining-room", "camera": {"up": [0, 0, 0]}}}, r"scene: key 'camera.up'"),
-    (DESIGN_SCENE, {"scene": {"type": "kitchen"}}, r"scene: key 'type': unknown scene 'kitchen'"),
+    (DESIGN_SCENE, {"scene": {"type": "dining-room", "camera": {"up": [0, 0, 0]}}}, r"config: key 'scene.camera.up'"),
+    (DESIGN_SCENE, {"scene": {"type": "kitchen"}}, r"config: key 'scene.type': unknown scene 'kitchen'; choose one of \[.*'staircase-1'"),
 ])
 def test_design_options_are_checked_before_any_work(monkeypatch, tmp_path, base, change, message):
     from mislab.design import run_scene

@@ -46,7 +46,7 @@ def test_float32_pdf_dtype():
     (lambda: LinearRamp(0.0, 1.0, 0.0, 0.0), "start"),
     (lambda: Mixture([Uniform(0.0, 1.0)], [1.0, 2.0]), "weights"),
     (lambda: make_technique({"type": "gamma"}), "type"),
-    (lambda: make_technique({"type": "uniform", "width": 2}), "^width: unknown option; valid options: low, high"),
+    (lambda: make_technique({"type": "uniform", "width": 2}), r"^width: unknown option of 1-D technique 'uniform'; choose one of \['low', 'high'\]"),
     (lambda: make_technique({"type": "uniform", "low": 2.0}), "^high: must be greater than low"),
     (lambda: make_technique({"type": "mixture", "components": [{"type": "uniform", "hi": 1}]}, path="fixed.1"),
      r"key 'fixed\.1\.components\.0\.hi'"),

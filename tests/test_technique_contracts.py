@@ -135,76 +135,34 @@ def test_1d_checks_reject_broken_techniques():
 
 # ------------------------------------------------------------------------------------------ one file
 
-_PLUGIN = '''
-"""A new point sampler in ONE file: its class, its options, its registration."""
-from pydantic import Field
 
-from mislab.techniques.light_points import UniformAreaSampler
-from mislab.techniques.registry import POINT_SAMPLERS, PointSamplerEntry, TechniqueOptions
-
-
-class SwappedOptions(TechniqueOptions):
-    swap: bool = Field(True, description="draw (u, v) as (v, u)")
-
-
-class SwappedAreaSampler(UniformAreaSampler):
-    """Uniform area sampling with the two uniforms swapped (the same density)."""
-
-    name = "swapped-area"
-
-    def __init__(self, lights, swap=True):
-        super().__init__(lights)
-        self.swap = swap
-
-    def sample(self, points, light_index, u):
-        return super().sample(points, light_index, u.flip(-1) if self.swap else u)
-
-
-POINT_SAMPLERS.register(PointSamplerEntry(name="swapped-area", options=SwappedOptions,
-                                          summary="uniform area sampling, uniforms swapped",
-                                          build=lambda options, lights: SwappedAreaSampler(lights, options.swap)))
-'''
-
-_USE = '''
-import sys
-sys.path.insert(0, sys.argv[1])
-import swapped_plugin  # noqa: F401  (registers the sampler)
-from mislab.experiments.runner import parse_config
-from mislab.testing import check_direction_technique, direction_technique_examples
-
-specs = [s for _, s in direction_technique_examples() if s.get("point", {}).get("type") == "swapped-area"]
-assert len(specs) == 5, specs            # one per light selection, and single-light: generated
-check_direction_technique(specs[0])      # (the others as every generated spec: costs time, proves no more)
-config = parse_config({"scene": {"type": "quad-over-floor"}, "budget": {"samples_per_technique": 1},
-                       "methods": [{"label": "a", "techniques": [{"type": "light", "point": {"type": "swapped-area"}},
-                                                                 {"type": "single-light", "light": 0,
-                                                                  "point": "swapped-area"}],
-                                    "weighting": {"method": "balance"}}]})
-try:
-    parse_config({"scene": {"type": "quad-over-floor"}, "budget": {"samples_per_technique": 1},
-                  "methods": [{"label": "a", "techniques": [{"type": "light", "point": {"type": "swapped-area",
-                                                                                      "swop": True}}],
-                               "weighting": {"method": "balance"}}]})
-except ValueError as error:
-    assert "methods.0.techniques.0.point.swop': unknown option; valid options: swap" in str(error), error
-else:
-    raise AssertionError("the misspelt option was accepted")
-print("ok", len(specs))
-'''
-
-
-def test_a_point_sampler_in_one_file_is_configurable_and_contract_checked(tmp_path):
-    """Registering a point sampler is one file: configs accept it (nested form, errors naming the key),
-    every light selection and single-light are combined with it and checked by the generated contract
-    (in a fresh interpreter, so the registries of this test session stay as shipped)."""
-    import os
-    import subprocess
-    import sys
+def test_a_point_sampler_in_one_file_is_configurable_generated_and_checked_in_one_call(monkeypatch):
+    """The test plugin's point sampler (tests/plugins/mislab_test_plugin/technique.py: class, options,
+    registration in one file): configs accept it in the nested form with errors naming the key, the
+    contract generator combines it with every light selection and single-light, and its author checks
+    it in one call (float32 here)."""
     from pathlib import Path
 
-    (tmp_path / "swapped_plugin.py").write_text(_PLUGIN)
-    root = Path(__file__).resolve().parents[1]
-    result = subprocess.run([sys.executable, "-c", _USE, str(tmp_path)], capture_output=True, text=True, timeout=300,
-                            env=dict(os.environ, PYTHONPATH=str(root)), cwd=tmp_path)
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert result.stdout.strip() == "ok 5"
+    from mislab.experiments.runner import parse_config
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parent / "plugins"))
+    import mislab_test_plugin  # noqa: F401  (registers plugin-swapped-area)
+
+    specs = [spec for _, spec in direction_technique_examples() if spec.get("point", {}).get("type")
+             == "plugin-swapped-area"]
+    assert len(specs) == 5, specs  # one per light selection, and single-light
+    report = check_direction_technique({"type": "light", "selection": "power", "point": "plugin-swapped-area"},
+                                       dtype=torch.float32)
+    assert report.name == "power+plugin-swapped-area" and len(report.pvalues) == 3
+
+    def config(point):
+        return {"scene": {"type": "quad-over-floor"}, "budget": {"samples_per_technique": 1},
+                "methods": [{"label": "a", "techniques": [{"type": "light", "point": point},
+                                                          {"type": "single-light", "light": 0, "point": point}],
+                             "weighting": {"method": "balance"}}]}
+
+    parsed = parse_config(config({"type": "plugin-swapped-area", "swap": False}))
+    assert parsed.methods[0].techniques[1].options.point.options.swap is False
+    with pytest.raises(ValueError, match=r"key 'methods.0.techniques.0.point.swop': unknown option of point sampler "
+                                         r"'plugin-swapped-area'; choose one of \['swap'\]"):
+        parse_config(config({"type": "plugin-swapped-area", "swop": True}))

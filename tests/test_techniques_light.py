@@ -410,7 +410,7 @@ def test_registry_errors_name_the_key():
         make_technique({"type": "light", "selection": {"type": "trained", "grid": 0, "seed": 1}}, lights, BOUNDS)
     with pytest.raises(ConfigError, match="key 'selection.seed'"):
         make_technique({"type": "light", "selection": "trained"}, lights, BOUNDS)
-    with pytest.raises(ConfigError, match="key 'colour': unknown option; valid options: name"):
+    with pytest.raises(ConfigError, match=r"key 'colour': unknown option of technique 'bsdf'; choose one of \['name'\]"):
         make_technique({"type": "bsdf", "colour": 1}, lights, BOUNDS)
     with pytest.raises(ConfigError, match=r"key 'type': unknown technique 'magic'; choose one of \['bsdf', 'light', "
                                           r"'single-light'\]"):
@@ -423,13 +423,14 @@ def test_options_of_a_part_are_errors_at_the_wrong_level():
     """The pre-nesting flat form is an error naming the key and saying where the option belongs;
     trained-only options are not options of other selections."""
     lights = make_lights()
-    with pytest.raises(ConfigError, match=r"key 'methods.0.techniques.1.grid': not an option here .*selection: "
+    with pytest.raises(ConfigError, match=r"key 'methods.0.techniques.1.grid': not an option here \(choose one of "
+                                          r"\['selection', 'point', 'name'\]\).*selection: "
                                           r"\{type: trained, grid: ...\}"):
         make_technique({"type": "light", "selection": "trained", "grid": 32}, lights, BOUNDS,
                        path="methods.0.techniques.1")
     with pytest.raises(ConfigError, match=r"key 'clip_epsilon': .*point: \{type: parallel, clip_epsilon"):
         make_technique({"type": "light", "point": "parallel", "clip_epsilon": 0.1}, lights, BOUNDS)
-    with pytest.raises(ConfigError, match=r"key 'selection.grid': unknown option; valid options: none"):
+    with pytest.raises(ConfigError, match=r"key 'selection.grid': unknown option of light selection 'uniform'; choose one of \[\]"):
         make_technique({"type": "light", "selection": {"type": "uniform", "grid": 8}}, lights, BOUNDS)
     with pytest.raises(ConfigError, match=r"key 'point.min_solid_angle'"):
         make_technique({"type": "light", "point": {"type": "parallel", "min_solid_angle": 1e-4}}, lights, BOUNDS)

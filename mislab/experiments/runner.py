@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import platform
 import time
 import zlib
 from dataclasses import dataclass, field
@@ -30,13 +29,12 @@ import torch
 from pydantic import ValidationError
 from tqdm import tqdm
 
-import mislab
 from mislab.config import ConfigError, validation_error
 from mislab.experiments import metrics, report_data
 from mislab.experiments.combine import Combiner, WeightMapAccumulator
-from mislab.experiments.outputs import git_commit, slug, write_json, write_npz, write_yaml
+from mislab.experiments.outputs import slug, write_json, write_npz, write_yaml
 from mislab.experiments.schema import ExperimentConfig, MethodConfig, cross_reference_errors
-from mislab.runs import staged_run
+from mislab.runs import run_info, staged_run
 from mislab.scenes.config import parse_scene_config
 from mislab.scenes.integrand import (
     make_per_light_techniques,
@@ -472,9 +470,7 @@ def _run(config: ExperimentConfig, out: Path, run_id: str | None = None) -> Path
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()
     write_yaml(out / "config.resolved.yaml", config.model_dump(mode="json"))
-    info = {"mislab_version": mislab.__version__, "git_commit": git_commit(), "torch_version": torch.__version__,
-            "torch_threads": torch.get_num_threads(), "python": platform.python_version(),
-            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started)), "run_id": run_id}
+    info = dict(run_info(run_id, config.plugins), torch_threads=torch.get_num_threads())
     write_json(out / "run_info.json", info)
 
     experiment = Experiment(config)

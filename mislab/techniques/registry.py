@@ -81,32 +81,31 @@ def spec_path(path: str, key: str) -> str:
 class TechniqueOptions(Options):
     """Base of the technique options models.
 
-    An unknown key is an error naming it and listing the valid options; a key that is an option of
-    a nested part (``parts``: option name -> registry, e.g. ``{"selection": LIGHT_SELECTIONS}``)
-    says where it belongs (``grid`` -> ``selection: {type: trained, grid: ...}``).
+    A key that is not an option here but an option of a nested part (``parts``: option name ->
+    registry, e.g. ``{"selection": LIGHT_SELECTIONS}``) is an error saying where it belongs
+    (``grid`` -> ``selection: {type: trained, grid: ...}``); any other unknown key is the registry's
+    error listing the valid options.
     """
 
     parts: ClassVar[Mapping[str, Registry[Any]]] = {}
 
     @model_validator(mode="before")
     @classmethod
-    def _known_keys(cls, values: Any) -> Any:
+    def _options_of_parts(cls, values: Any) -> Any:
         if not isinstance(values, Mapping):
             return values
         for key in values:
             if key in cls.model_fields:
                 continue
-            options = ", ".join(cls.model_fields) or "none"
             for part, registry in cls.parts.items():
                 owners = [entry.name for entry in registry if key in entry.options.model_fields]
                 if owners:
                     chosen = values.get(part)
                     chosen = chosen.get(registry.key) if isinstance(chosen, Mapping) else chosen
                     owner = chosen if chosen in owners else owners[0]
-                    raise ValueError(f"{key}: not an option here (options: {options}); it is an option of the "
-                                     f"{registry.concept} {', '.join(map(repr, owners))}: write "
+                    raise ValueError(f"{key}: not an option here (choose one of {list(cls.model_fields)}); it is an "
+                                     f"option of the {registry.concept} {', '.join(map(repr, owners))}: write "
                                      f"{part}: {{{registry.key}: {owner}, {key}: ...}}")
-            raise ValueError(f"{key}: unknown option; valid options: {options}")
         return values
 
 
@@ -119,7 +118,7 @@ def check_grid(value: Any) -> int | tuple[int, int, int]:
     return sizes[0] if len(sizes) == 1 and not isinstance(value, (list, tuple)) else tuple(sizes)
 
 
-GridResolution = Annotated[Any, pydantic.AfterValidator(check_grid)]
+GridResolution = Annotated[int | tuple[int, int, int], pydantic.BeforeValidator(check_grid)]
 """Option type of a grid resolution (see :func:`check_grid`)."""
 
 

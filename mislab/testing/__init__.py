@@ -1,19 +1,21 @@
-"""Contract checks for extension authors: the checks mislab's own generated tests run on every entry
-of its registries, callable on a new technique, weighting or scene in one line (no pytest needed)::
+"""Contract checks generated from the registries, public so that a plugin author runs them on a new
+entry with one call (no pytest needed; an AssertionError says what is wrong). One module per concept:
 
-    from mislab.testing import check_direction_technique
-    check_direction_technique({"type": "light", "selection": "my-selection"})   # AssertionError on failure
+* :mod:`mislab.testing.techniques` -- direction and 1-D techniques
+  (:func:`~mislab.testing.techniques.check_direction_technique`,
+  :func:`~mislab.testing.techniques.check_technique_1d`);
+* :mod:`mislab.testing.scenes` -- scene types (:func:`~mislab.testing.scenes.check_scene_type`);
+* :mod:`mislab.testing.weighting` -- weighting methods, where present.
 
-Submodules: :mod:`mislab.testing.techniques` (direction and 1-D techniques); the weighting and scene
-checks live in :mod:`mislab.testing.weighting` and :mod:`mislab.testing.scenes` when present. Every
-public name of every present submodule is re-exported here.
+Every public name of every present submodule is also available here
+(``from mislab.testing import check_direction_technique``).
 """
 
 from __future__ import annotations
 
 import importlib
 
-_SUBMODULES = ("techniques", "weighting", "scenes")
+_SUBMODULES = ("techniques", "scenes", "weighting")
 
 __all__: list[str] = []
 for _name in _SUBMODULES:
@@ -23,7 +25,10 @@ for _name in _SUBMODULES:
         if _error.name != f"{__name__}.{_name}":
             raise
         continue
+    __all__.append(_name)
     for _public in getattr(_module, "__all__", ()):
+        if _public in globals() and globals()[_public] is not getattr(_module, _public):
+            raise ImportError(f"mislab.testing.{_name} exports {_public!r}, which another submodule exports too")
         globals()[_public] = getattr(_module, _public)
         __all__.append(_public)
 del _name
