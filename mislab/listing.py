@@ -26,7 +26,7 @@ import typing
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from pydantic import BaseModel
+from pydantic import AfterValidator, BaseModel, BeforeValidator, PlainValidator, WrapValidator
 from pydantic_core import to_jsonable_python
 
 from mislab.plugins import load_all_entries, load_entry_point_plugins
@@ -82,10 +82,15 @@ _BOUNDS = {"gt": ">", "ge": ">=", "lt": "<", "le": "<=", "multiple_of": "multipl
            "min_length": "length >=", "max_length": "length <="}
 
 
+_VALIDATORS = (AfterValidator, BeforeValidator, PlainValidator, WrapValidator)
+
+
 def _constraint_text(item: Any) -> str | None:
     registry = getattr(item, "registry", None)
     if isinstance(registry, Registry):
         return None   # a registry field: its type says it
+    if isinstance(item, _VALIDATORS):
+        return None   # a custom check: the option's help line says what it accepts
     for attribute, symbol in _BOUNDS.items():
         value = getattr(item, attribute, None)
         if value is not None and not callable(value):

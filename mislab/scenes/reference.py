@@ -34,6 +34,7 @@ working directory.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -48,6 +49,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from mislab.config import ConfigError
 from mislab.scenes.config import SCENES, parse_scene_config, scene_config_hash
 from mislab.scenes.registry import ReferenceSettings
 from mislab.techniques.bsdf import evaluate_brdf
@@ -55,7 +57,7 @@ from mislab.techniques.geometry import ShadingPoints
 
 __all__ = ["Reference", "ReferenceSettings", "render_reference", "load_or_make_reference", "load_reference",
            "save_reference", "default_reference_settings", "reference_root", "cache_folder", "entry_name",
-           "ReferenceCacheError", "NonFiniteReferenceError", "REFERENCE_CODE_VERSION"]
+           "ReferenceCacheError", "NonFiniteReferenceError", "REFERENCE_CODE_VERSION", "reference_settings_from_config"]
 
 _log = logging.getLogger(__name__)
 
@@ -431,3 +433,31 @@ def load_or_make_reference(scene_config, settings: ReferenceSettings | None = No
         scene.close()
     save_reference(reference, directory)
     return reference
+
+
+def reference_settings_from_config(block: dict[str, Any], path: str = "reference"
+                                   ) -> tuple[ReferenceSettings | None, str | None]:
+    """``(settings, root)`` of the ``reference`` block of an experiment config.
+
+    Keys: optional ``light_samples``, ``bsdf_samples``, ``batches``, ``glossy_batches``, ``seed``
+    (:class:`ReferenceSettings`; None when no key is given: the scene type's default) and ``root``
+    (the cache folder, :func:`reference_root`). ConfigError naming ``<path>.<key>`` otherwise.
+    """
+    options = dict(block)
+    root = options.pop("root", None)
+    if root is not None and not isinstance(root, str):
+        raise ConfigError(f"config: key '{path}.root': expected a folder name, got {root!r}")
+    known = [item.name for item in dataclasses.fields(ReferenceSettings)]
+    for key, value in options.items():
+        if key not in known:
+            raise ConfigError(f"config: key '{path}.{key}': unknown key; known: root, {', '.join(known)}")
+        if value is None and key == "glossy_batches":
+            continue
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"config: key '{path}.{key}': expected an integer, got {value!r}")
+    try:
+        settings = ReferenceSettings(**options) if options else None
+    except ValueError as error:  # messages start with the field name
+        key, _, message = str(error).partition(": ")
+        raise ConfigError(f"config: key '{path}.{key}': {message}") from None
+    return settings, root

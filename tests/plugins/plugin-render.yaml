@@ -9,6 +9,6 @@ budget: {samples_per_technique: 2, equal_time: false}
 methods:
   - label: balance
     techniques:
-      - {type: light, selection: uniform, point: spherical}
+      - {type: light, selection: uniform, point: plugin-swapped-area}
       - {type: bsdf}
     weighting: {method: balance}
