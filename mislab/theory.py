@@ -120,9 +120,11 @@ def _check_rule(pdf_values: Tensor, quadrature_weights: Tensor) -> None:
         raise ValueError("pdf_values: densities must be non-negative")
 
 
-def _safe_inverse(values: Tensor) -> Tensor:
-    """1/values where values > 0, else 0 (the 0/0 := 0 convention)."""
-    return torch.where(values > 0, 1.0 / torch.where(values > 0, values, 1.0), torch.zeros((), dtype=values.dtype))
+def _safe_ratio(numerator: Tensor, denominator: Tensor) -> Tensor:
+    """numerator / denominator where denominator > 0, else 0 -- by division, so a subnormal denominator
+    (a narrow density far from its centre) does not turn ``0 * (1/denominator) = 0 * inf`` into NaN."""
+    positive = denominator > 0
+    return torch.where(positive, numerator / torch.where(positive, denominator, 1.0), torch.zeros((), dtype=numerator.dtype))
 
 
 def mixture_density(pdf_values: Tensor, counts: Sequence[int] | Tensor) -> Tensor:
@@ -140,8 +142,8 @@ def technique_matrix(pdf_values: Tensor, counts: Sequence[int] | Tensor, quadrat
     pdf_values = pdf_values.double()
     quadrature_weights = quadrature_weights.double()
     _check_rule(pdf_values, quadrature_weights)
-    scale = quadrature_weights * _safe_inverse(mixture_density(pdf_values, counts))   # [Q]
-    matrix = pdf_values.T @ (pdf_values * scale[:, None])
+    scaled = _safe_ratio(pdf_values, mixture_density(pdf_values, counts)[:, None])     # p_k / sum n p, [Q, N]
+    matrix = pdf_values.T @ (scaled * quadrature_weights[:, None])
     return 0.5 * (matrix + matrix.T)
 
 
@@ -157,8 +159,7 @@ def contribution_vector(f_values: Tensor, pdf_values: Tensor, counts: Sequence[i
     _check_rule(pdf_values, quadrature_weights)
     if f_values.shape[0] != pdf_values.shape[0] or f_values.dim() > 2:
         raise ValueError(f"f_values: expected shape [Q] or [Q, C] with Q={pdf_values.shape[0]}, got {tuple(f_values.shape)}")
-    scale = quadrature_weights.double() * _safe_inverse(mixture_density(pdf_values, counts))
-    weighted = pdf_values * scale[:, None]                                                # [Q, N]
+    weighted = _safe_ratio(pdf_values, mixture_density(pdf_values, counts)[:, None]) * quadrature_weights.double()[:, None]
     return weighted.T @ f_values
 
 
@@ -211,13 +212,13 @@ def weighted_contributions(method: str, f_values: Tensor, pdf_values: Tensor, co
         raise ValueError(f"f_values: expected shape [{pdf_values.shape[0]}] (scalar integrand), got {tuple(f_values.shape)}")
     q = pdf_values * counts_t                                                           # [Q, N]
     if method == "balance":
-        weights = q * _safe_inverse(q.sum(-1))[:, None]
+        weights = _safe_ratio(q, q.sum(-1)[:, None])
     elif method == "power":
         beta = float(options.get("beta", 2.0))
         if not beta > 0:
             raise ValueError(f"beta: must be positive, got {beta}")
-        powered = q ** beta
-        weights = powered * _safe_inverse(powered.sum(-1))[:, None]
+        powered = _safe_ratio(q, q.max(-1, keepdim=True).values) ** beta   # (q_i / q_max)^beta: no underflow
+        weights = _safe_ratio(powered, powered.sum(-1)[:, None])
     elif method == "maximum":
         # ties go to the FIRST largest technique, as in mislab.estimators (a duplicated technique
         # ties everywhere; sharing ties would be a different, lower-variance strategy)
@@ -230,7 +231,7 @@ def weighted_contributions(method: str, f_values: Tensor, pdf_values: Tensor, co
             raise ValueError(f"alpha: the cutoff threshold must lie in [0, 1], got {threshold}")
         largest = q.max(-1, keepdim=True).values
         kept = torch.where((q >= threshold * largest) & (q > 0), q, torch.zeros((), dtype=q.dtype))
-        weights = kept * _safe_inverse(kept.sum(-1))[:, None]
+        weights = _safe_ratio(kept, kept.sum(-1)[:, None])
     elif method == "technique":
         index = options.get("index")
         if not isinstance(index, int) or not 0 <= index < n_techniques:
@@ -245,7 +246,7 @@ def weighted_contributions(method: str, f_values: Tensor, pdf_values: Tensor, co
         if alpha.numel() != n_techniques:
             raise ValueError(f"alpha: expected {n_techniques} values, got {alpha.numel()}")
         control = pdf_values @ alpha                                                     # g(x)
-        balance = q * _safe_inverse(q.sum(-1))[:, None]
+        balance = _safe_ratio(q, q.sum(-1)[:, None])
         return alpha * pdf_values + balance * (f_values - control)[:, None]               # Eq. 13 times f
     else:
         raise ValueError(f"method: unknown strategy {method!r}; expected one of {STRATEGIES}")
@@ -267,7 +268,7 @@ def mis_variance(weighted: Tensor, pdf_values: Tensor, counts: Sequence[int] | T
         raise ValueError(f"weighted: expected shape {tuple(pdf_values.shape)}, got {tuple(weighted.shape)}")
     if bool(((pdf_values == 0) & (weighted != 0)).any()):
         return math.inf
-    first = (weighted ** 2 * _safe_inverse(pdf_values * counts_t)).T @ quadrature_weights.double()   # [N]
+    first = (weighted * _safe_ratio(weighted, pdf_values * counts_t)).T @ quadrature_weights.double()   # [N]
     second = (weighted.T @ quadrature_weights.double()) ** 2 / counts_t                              # [N]
     return float(first.sum() - second.sum())
 
@@ -284,9 +285,9 @@ def optimal_variance(f_values: Tensor, pdf_values: Tensor, counts: Sequence[int]
     counts_t = _counts_tensor(counts, pdf_values.shape[-1])
     pdf_values = pdf_values.double()
     residual = f_values.double() - pdf_values @ alpha.double()
-    inverse_mixture = _safe_inverse(pdf_values @ counts_t)
-    first = float((residual ** 2 * inverse_mixture) @ quadrature_weights.double())
-    per_technique = (pdf_values * (residual * inverse_mixture * quadrature_weights.double())[:, None]).sum(0)
+    mixture = pdf_values @ counts_t
+    first = float((residual * _safe_ratio(residual, mixture)) @ quadrature_weights.double())
+    per_technique = (_safe_ratio(pdf_values, mixture[:, None]) * (residual * quadrature_weights.double())[:, None]).sum(0)
     return first - float((counts_t * per_technique ** 2).sum())
 
 
@@ -335,7 +336,7 @@ def single_technique_variance(f_values: Tensor, pdf_values: Tensor, counts: Sequ
     if bool(((pdf_i == 0) & (f_values != 0)).any()):
         return math.inf
     integral = float(f_values @ quadrature_weights.double())
-    second_moment = float((f_values ** 2 * _safe_inverse(pdf_i)) @ quadrature_weights.double())
+    second_moment = float((f_values * _safe_ratio(f_values, pdf_i)) @ quadrature_weights.double())
     return (second_moment - integral ** 2) / n_samples
 
 
@@ -365,7 +366,7 @@ def one_sample_variance(weighted: Tensor, pdf_values: Tensor, selection_probabil
     if bool(((scaled == 0) & (weighted != 0)).any()):
         return math.inf
     integral = float(weighted.sum(-1) @ quadrature_weights.double())
-    second = float((weighted ** 2 * _safe_inverse(scaled)).sum(-1) @ quadrature_weights.double())
+    second = float((weighted * _safe_ratio(weighted, scaled)).sum(-1) @ quadrature_weights.double())
     return second - integral ** 2
 
 
