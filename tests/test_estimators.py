@@ -161,19 +161,44 @@ def test_direct_equals_eq16_with_its_own_alpha_and_sum_of_alpha():
 
 
 def test_progressive_by_explicit_loop():
+    """Alg. 1 with the documented safe solve (mislab.estimators.progressive), written out literally."""
     counts = (1, 2)
     f, pdf = ramp_problem(counts, (1, 2), batch=(3,), iterations=9, seed=6)
+    samples_per_iteration = sum(counts)
+
+    def one(method, it, **options):  # estimate of iteration `it` alone
+        return estimate(method, f[:, it : it + 1], pdf[:, it : it + 1], counts, **options)
+
+    branches = set()
+    grid = [2, 3, 4, 6, 8, 12, 16]  # decisions: the first update at or after each grid point
     for update_step in (1, 2, 4):
         expected = torch.zeros(3, dtype=DTYPE)
         alpha = torch.zeros(3, 2, dtype=DTYPE)
-        for it in range(9):  # Alg. 1, literally
+        plain = torch.zeros(3, dtype=torch.bool)  # before the first decision: the ridge solve
+        for it in range(9):
             if it >= 1 and it % update_step == 0:
                 matrix, contributions = technique_matrix_and_contributions(f[:, :it], pdf[:, :it], counts)
-                alpha = torch.linalg.solve(matrix, contributions)
-            expected += estimate("control-variate", f[:, it : it + 1], pdf[:, it : it + 1], counts, alpha=alpha)
+                if any(it - update_step < point <= it for point in grid):
+                    folds = [list(range(0, it, 2)), list(range(1, it, 2))]
+                    excess = torch.zeros(3, dtype=DTYPE)
+                    for fit, held_out in ((folds[0], folds[1]), (folds[1], folds[0])):
+                        a, b = technique_matrix_and_contributions(f[:, fit], pdf[:, fit], counts)
+                        fold_alpha = torch.linalg.solve(a, b)
+                        balance_mean = torch.stack([one("balance", j) for j in fit]).mean(0)
+                        for j in held_out:  # D_j = Eq. 16 - balance on iteration j
+                            deviation = one("control-variate", j, alpha=fold_alpha) - one("balance", j)
+                            excess += deviation**2 + 2 * deviation * (one("balance", j) - balance_mean)
+                    plain = excess < 0
+                    branches.update(plain.tolist())
+                n = torch.tensor(counts, dtype=DTYPE)
+                ridge = (matrix.diagonal(dim1=-2, dim2=-1) @ n) / (n.sum() * it * samples_per_iteration)  # all live
+                ridge = torch.where(plain, 0.0, ridge)
+                alpha = torch.linalg.solve(matrix + torch.diag_embed(ridge[:, None] / n), contributions)
+            expected += one("control-variate", it, alpha=alpha)
         expected /= 9
         actual = estimate("progressive", f, pdf, counts, update_step=update_step)
         torch.testing.assert_close(actual, expected, rtol=1e-10, atol=1e-12)
+    assert branches == {True, False}  # both the plain and the ridge solve were exercised
     # iteration 0 alone is the balance heuristic
     torch.testing.assert_close(
         estimate("progressive", f[:, :1], pdf[:, :1], counts), estimate("balance", f[:, :1], pdf[:, :1], counts)

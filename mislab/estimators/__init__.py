@@ -10,8 +10,12 @@ API
 * ``counts``: ``(n_1, ..., n_N)`` samples per technique per iteration, ``M = sum(counts)``; within an
   iteration the samples are ordered technique by technique (first ``n_1`` from technique 1, ...).
 * returns ``[*batch]`` or ``[*batch, C]``: the estimate of the integral (mean over the K iterations).
-* option ``validate=True`` checks values (NaN/Inf, negative pdf); shapes, counts and options are
-  always checked. Bad input raises ``ValueError`` naming the argument.
+* option ``validate=True`` checks values (NaN/Inf, negative pdf; NaN/Inf in a given ``alpha``); shapes,
+  counts, dtypes and options are always checked. Bad input raises ``ValueError`` naming the argument.
+* dtypes: float32 or float64 only, and the same for ``f``, ``pdf``, ``alpha``, ``matrix_pdf`` (and the
+  streaming accumulators' state). float16 / bfloat16 (and integer tensors) raise ``ValueError``
+  naming the argument: half precision cannot resolve Eq. 21-22 and the solve (the README example gave
+  Direct 0.2511 in float16, 0.0000 in bfloat16, truth 0.3333) -- convert with ``.float()``.
 
 =============================  ==========================================================================
 method (options)               paper
@@ -26,7 +30,10 @@ method (options)               paper
                                Eq. (12), ``sum(alpha)`` (Eq. 24). Biased, consistent (~1/K)
 ``progressive`` (update_step)  Alg. 1: alpha = 0 (balance) at iteration 0, re-solved at ``it >= 1``,
                                ``it % U == 0`` from the previous iterations' ``<A>, <b>``; Eq. (16) per
-                               iteration, averaged. Unbiased. Vectorized: one batched solve.
+                               iteration, averaged. Unbiased. Safe early solves: the plain solve only
+                               where it beats balance out of sample (two parity folds), else a ridge
+                               toward alpha = 0 that vanishes as 1/samples
+                               (:mod:`mislab.estimators.progressive`). Vectorized: one batched solve.
 ``direct-uncorrelated``        Sec. 7.4: ``<A>`` from an independent sample set -- option ``matrix_pdf``
                                ``[*batch, K2, M, N]`` -- else even iterations -> ``<A>``, odd -> ``<b>``
                                (needs K >= 2; then only the odd iterations' f is used)
@@ -48,6 +55,20 @@ Conventions
 * Pooled density: ``S = 1 / sum_k n_k p_k(x)`` (Eq. 21-22), ``W = S p(x)``. A sample where every pdf
   is 0 contributes nothing (``0/0 := 0``): its weights and its W vector are 0. Samples with
   ``f = 0`` are kept (Sec. 7.3): they contribute to ``<A>`` and, under Eq. (16), to the estimate.
+* Undrawable sample (its own technique's pdf is 0 there while f != 0 -- an inconsistency between
+  ``sample()`` and ``pdf()``): every method treats its f as 0 (Veach's ``w_t = 0`` where ``p_t = 0``;
+  renderers drop such samples). It still counts as a drawn sample: like any ``f = 0`` sample it
+  enters ``<A>`` and, under Eq. 16, the estimate; ``weights("optimal")`` gives it the balance weights.
+  So balance, power at every beta (continuous at beta = 1), maximum, cutoff, technique,
+  control-variate, direct, progressive, the uncorrelated variants and fan2006 all agree with the same
+  input where that f is set to 0.
+* Scale safety: finite input gives a finite answer whenever the answer is representable. Weights
+  and per-sample factors use ``n_k p_k / max_j n_j p_j`` and divisions (never a reciprocal that
+  overflows), so subnormal pdfs (one technique at 1e-320; all of f and pdf at 1e-310) and pooled
+  densities that overflow (pdfs near 1e308) give the ordinary answer; where a result overflows in
+  intermediate sums (f near the dtype's maximum) it is recomputed with f divided by a per-problem
+  power of two (exact), and the accumulators keep their f-proportional state so divided. Ordinary
+  inputs take the unchanged fast path (a few cheap reductions decide).
 * Normalization: ``<A> = (1/K) sum_iterations sum_samples W W^T``, ``<b> = (1/K) sum f S W``, so
   ``A alpha = b`` is Eq. (12) for the per-iteration counts ``n_i`` and ``counts . <b>`` is the
   balance estimate of F.
@@ -66,7 +87,9 @@ Other entry points
 * ``technique_matrix_and_contributions(f, pdf, counts)`` (Eq. 21-22), ``technique_matrix(pdf, counts)``,
   ``solve_alpha(A, b, ...)``.
 * Streaming: ``OptimalMISAccumulator`` (Direct; state A, b per problem; pixel chunks via
-  ``batch_index``), ``ProgressiveMISAccumulator`` (Alg. 1 across iteration chunks, honours U).
+  ``batch_index``), ``ProgressiveMISAccumulator`` (Alg. 1 across iteration chunks, honours U; equal to
+  ``progressive_estimates`` for any chunking). dtype, batch shape and channels are fixed by the
+  construction or the first update; a chunk that differs raises ``ValueError`` naming the argument.
 * ``set_fused_accumulation(True)``: opt-in ``torch.compile`` fusion of Eq. 21-22 (no-grad inputs only).
 * ``progressive_estimates`` / ``direct_running_estimates``: per-iteration / per-prefix values
   ``[*batch, K, C]`` for convergence plots.

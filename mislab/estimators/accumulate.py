@@ -6,6 +6,9 @@ Per sample ``X`` (every technique's pdf ``p(X) = (p_1..p_N)`` known):
 * ``W = S p(X)`` (Eq. 22), an N-vector,
 * ``<A> += W W^T``, ``<b> += f(X) S W`` (Eq. 21).
 
+``W`` and ``f S`` come from :func:`mislab.estimators.pooled.pooled_terms` (scale-safe; ``f`` of an
+undrawable sample -- own technique's pdf 0 -- is treated as 0, the sample still enters ``<A>``).
+
 Normalization: the functions here return the *mean over iterations*,
 ``<A> = (1/K) sum_iterations sum_samples W W^T`` and ``<b> = (1/K) sum f S W``, so that
 ``E<A> = A`` and ``E<b> = b`` of Definition 5.1 with the per-iteration counts ``n_i``
@@ -27,15 +30,9 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .heuristics import counts_tensor, pooled_density_reciprocal
+from .pooled import counts_tensor, f_over_pooled, large_value_scale, pooled_terms, technique_of_sample
 from .solve import solve_alpha
-from .validate import check_counts, check_pdf, check_sample_arrays
-
-
-def scaled_pdfs(pdf: Tensor, counts: Sequence[int]) -> tuple[Tensor, Tensor]:
-    """Return ``(W, S)``: ``W = S p`` (Eq. 22) ``[*batch, K, M, N]`` and ``S`` ``[*batch, K, M]``."""
-    sample_density_reciprocal = pooled_density_reciprocal(pdf, counts)
-    return pdf * sample_density_reciprocal[..., None], sample_density_reciprocal
+from .validate import check_chunk_against_state, check_counts, check_estimator_dtype, check_pdf, check_sample_arrays
 
 
 _fused_accumulation: dict[str, Any] = {"enabled": False, "function": None}
@@ -54,14 +51,22 @@ def set_fused_accumulation(enabled: bool = True) -> None:
         _fused_accumulation["function"] = torch.compile(_fusable_sums)
 
 
-def _fusable_sums(f: Tensor, pdf: Tensor, counts_vector: Tensor) -> tuple[Tensor, Tensor]:
+def _fusable_sums(f: Tensor, pdf: Tensor, counts_vector: Tensor, own_one_hot: Tensor) -> tuple[Tensor, Tensor]:
     """Eq. 21-22 written as broadcast-and-reduce, for torch.compile to fuse (eager it would materialize
-    ``[*, K, M, N, N]``; it is only ever run compiled)."""
-    pooled = pdf @ counts_vector
-    reciprocal = torch.where(pooled > 0, pooled.reciprocal(), 0.0)
-    scaled = pdf * reciprocal[..., None]
+    ``[*, K, M, N, N]``; it is only ever run compiled). Always the scale-safe ratio form of
+    :func:`mislab.estimators.pooled.pooled_terms` (fused, the extra divisions cost nothing);
+    ``own_one_hot [M, N]`` marks each sample's own technique (undrawable samples: ``f`` := 0)."""
+    largest = (pdf * counts_vector).amax(-1, keepdim=True)
+    positive = largest > 0
+    safe_largest = torch.where(positive, largest, 1.0)
+    ratios = torch.where(positive, pdf / safe_largest, 0.0)
+    ratio_sum = ratios @ counts_vector
+    reciprocal = torch.where(ratio_sum > 0, ratio_sum.reciprocal(), 0.0)
+    scaled = ratios * reciprocal[..., None]
+    own = (pdf * own_one_hot).sum(-1)
+    f_scaled = torch.where((own > 0)[..., None], f / safe_largest * reciprocal[..., None], 0.0)
     matrix = (scaled[..., :, None] * scaled[..., None, :]).sum((-4, -3))
-    contributions = (scaled[..., :, None] * (f * reciprocal[..., None])[..., None, :]).sum((-4, -3))
+    contributions = (scaled[..., :, None] * f_scaled[..., None, :]).sum((-4, -3))
     return matrix, contributions
 
 
@@ -76,13 +81,15 @@ def _sums(
         and not (f.requires_grad or pdf.requires_grad)
     ):
         try:
-            matrix, contributions = _fused_accumulation["function"](f, pdf, counts_tensor(counts, pdf))
+            own_one_hot = torch.nn.functional.one_hot(technique_of_sample(counts, pdf.device), len(counts)).to(pdf.dtype)
+            matrix, contributions = _fused_accumulation["function"](f, pdf, counts_tensor(counts, pdf), own_one_hot)
             return matrix, contributions, None, None
         except Exception as error:  # noqa: BLE001 - any compile/toolchain failure falls back to eager
             warnings.warn(f"fused accumulation disabled (torch.compile failed: {error!r:.200})", RuntimeWarning)
             _fused_accumulation["enabled"] = False
-    scaled, sample_density_reciprocal = scaled_pdfs(pdf, counts)
-    f_scaled = f * sample_density_reciprocal[..., None]  # f S, [*, K, M, C]
+    terms = pooled_terms(pdf, counts)
+    scaled = terms.scaled  # W, [*, K, M, N]
+    f_scaled = f_over_pooled(f, terms)  # f S, [*, K, M, C]
     # Eq. 21 as two batched matrix products over the K*M samples of each problem (no [.., M, N, N])
     samples = pdf.shape[-3] * pdf.shape[-2]
     scaled_rows = scaled.reshape(*scaled.shape[:-3], samples, scaled.shape[-1])
@@ -96,15 +103,16 @@ def _sums(
 
 def per_iteration_technique_matrix(pdf: Tensor, counts: Sequence[int]) -> Tensor:
     """Eq. 21 (left) per iteration, ``sum_s W_s W_s^T``: ``pdf [*, K, M, N] -> [*, K, N, N]``."""
-    scaled, _ = scaled_pdfs(pdf, counts)
+    scaled = pooled_terms(pdf, counts, with_f=False).scaled
     return torch.einsum("...kmi,...kmj->...kij", scaled, scaled)
 
 
 def per_iteration_sums(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Per-iteration sums: ``A_k [*,K,N,N]``, ``b_k [*,K,N,C]``, ``g_k = sum_s W_s [*,K,N]``,
     ``F^b_k = sum_s f S [*,K,C]`` (the balance estimate of iteration k). ``f`` has a channel dim."""
-    scaled, sample_density_reciprocal = scaled_pdfs(pdf, counts)
-    f_scaled = f * sample_density_reciprocal[..., None]
+    terms = pooled_terms(pdf, counts)
+    scaled = terms.scaled
+    f_scaled = f_over_pooled(f, terms)
     matrix = torch.einsum("...kmi,...kmj->...kij", scaled, scaled)
     contributions = torch.einsum("...kmi,...kmc->...kic", scaled, f_scaled)
     return matrix, contributions, scaled.sum(-2), f_scaled.sum(-2)
@@ -167,7 +175,10 @@ class OptimalMISAccumulator:
 
     State: ``matrix_sum [*batch, N, N]``, ``contribution_sum [*batch, N, C]``,
     ``balance_sum [*batch, C]`` (sum of ``f S``: the balance-heuristic estimate comes for free),
-    ``iteration_count [*batch]``.
+    ``iteration_count [*batch]``, ``f_scale [*batch]`` (a power of two, 1 unless f comes near the
+    dtype's maximum; the f-proportional sums are kept divided by it, which is exact). dtype, device,
+    batch shape and channels are fixed by the construction or the first update; a chunk that
+    differs raises ValueError naming the argument.
     """
 
     def __init__(
@@ -180,6 +191,10 @@ class OptimalMISAccumulator:
         device: torch.device | str | None = None,
         validate: bool = True,
     ) -> None:
+        if dtype is not None:
+            check_estimator_dtype(dtype, "dtype")
+        if channels is not None and (isinstance(channels, bool) or not isinstance(channels, int) or channels < 1):
+            raise ValueError(f"channels: must be an int >= 1, got {channels!r}")
         self.counts = check_counts(counts)
         self.validate = validate
         self.has_channels = channels is not None
@@ -187,6 +202,7 @@ class OptimalMISAccumulator:
         self.contribution_sum: Tensor | None = None
         self.balance_sum: Tensor | None = None
         self.iteration_count: Tensor | None = None
+        self.f_scale: Tensor | None = None
         if batch_shape is not None:
             dtype = dtype or torch.get_default_dtype()
             self._allocate(tuple(batch_shape), channels if channels is not None else 1, dtype, device)
@@ -197,17 +213,39 @@ class OptimalMISAccumulator:
         self.contribution_sum = torch.zeros(*batch_shape, size, channels, dtype=dtype, device=device)
         self.balance_sum = torch.zeros(*batch_shape, channels, dtype=dtype, device=device)
         self.iteration_count = torch.zeros(batch_shape, dtype=dtype, device=device)
+        self.f_scale = torch.ones(batch_shape, dtype=dtype, device=device)
 
-    def _prepare(self, f: Tensor, pdf: Tensor) -> Tensor:
+    def _prepare(self, f: Tensor, pdf: Tensor, batch_index: Any) -> Tensor:
         f_channels, has_channels, _ = check_sample_arrays(f, pdf, self.counts, check_values=self.validate)
         if self.matrix_sum is None:
             self.has_channels = has_channels
             self._allocate(tuple(pdf.shape[:-3]), f_channels.shape[-1], pdf.dtype, pdf.device)
-        elif has_channels != self.has_channels:
-            raise ValueError(
-                f"f: {'has' if has_channels else 'has no'} channel dimension, unlike the accumulator's state"
-            )
+        check_chunk_against_state(f_channels, pdf, has_channels, self.has_channels, self.balance_sum, batch_index)
         return f_channels
+
+    def _rescale(self, f: Tensor, batch_index: Any) -> Tensor:
+        """Divide ``f`` by the per-problem power-of-two scale (raising it, and shrinking the f-proportional
+        sums, where this chunk's f is near the dtype's maximum); exact. Returns the scaled f."""
+        chunk_scale = large_value_scale(f)
+        if bool((chunk_scale == 1).all()) and bool((self.f_scale == 1).all()):  # type: ignore[union-attr]
+            return f
+        old = self.f_scale if batch_index is None else self.f_scale[batch_index]  # type: ignore[index]
+        new = torch.maximum(old, chunk_scale)
+        shrink = old / new
+        for name, extra in (("contribution_sum", 2), ("balance_sum", 1)):
+            state = getattr(self, name)
+            factor = shrink.reshape(*shrink.shape, *([1] * extra))
+            if batch_index is None:
+                setattr(self, name, state * factor)
+            else:
+                state = state.clone() if state.requires_grad else state
+                state[batch_index] = state[batch_index] * factor
+                setattr(self, name, state)
+        if batch_index is None:
+            self.f_scale = new
+        else:
+            self.f_scale[batch_index] = new  # type: ignore[index]
+        return f / new[..., None, None, None]
 
     def update(self, f: Tensor, pdf: Tensor, batch_index: Any = None) -> None:
         """Add a chunk of iterations: ``f [*b, k, M(, C)]``, ``pdf [*b, k, M, N]`` (Eq. 21, Alg. 2 lines 11-12).
@@ -215,7 +253,7 @@ class OptimalMISAccumulator:
         ``batch_index``: optional index into the state's batch dims (a pixel chunk); ``*b`` is then
         the indexed shape.
         """
-        f_channels = self._prepare(f, pdf)
+        f_channels = self._rescale(self._prepare(f, pdf, batch_index), batch_index)
         matrix, contributions, _, balance = _sums(f_channels, pdf, self.counts)
         self.matrix_sum = _add_state(self.matrix_sum, batch_index, matrix)
         self.contribution_sum = _add_state(self.contribution_sum, batch_index, contributions)
@@ -238,11 +276,16 @@ class OptimalMISAccumulator:
         """``<b> = (1/K) sum f S W``, ``[*batch, N]`` or ``[*batch, N, C]``."""
         count = self._require()
         value = self.contribution_sum / count[..., None, None]  # type: ignore[operator]
+        value = value * self.f_scale[..., None, None]  # type: ignore[index]
         return value if self.has_channels else value.squeeze(-1)
 
     def solve(self, **solver_options: Any) -> Tensor:
         """``alpha`` solving ``<A> alpha = <b>`` (Eq. 12) with :func:`solve_alpha`; ``[*batch, N(, C)]``."""
-        return solve_alpha(self.technique_matrix(), self.contributions(), **solver_options)
+        count = self._require()
+        scaled_contributions = self.contribution_sum / count[..., None, None]  # type: ignore[operator]
+        alpha = solve_alpha(self.technique_matrix(), scaled_contributions, **solver_options)
+        alpha = alpha * self.f_scale[..., None, None]  # type: ignore[index]
+        return alpha if self.has_channels else alpha.squeeze(-1)
 
     def estimate(self, **solver_options: Any) -> Tensor:
         """Direct estimate ``sum_i alpha_i`` (Alg. 2 line 15, Eq. 24): ``[*batch]`` or ``[*batch, C]``."""
@@ -251,5 +294,5 @@ class OptimalMISAccumulator:
     def balance_estimate(self) -> Tensor:
         """Balance-heuristic estimate from the same samples (``(1/K) sum f S``): ``[*batch(, C)]``."""
         count = self._require()
-        value = self.balance_sum / count[..., None]  # type: ignore[operator]
+        value = self.balance_sum / count[..., None] * self.f_scale[..., None]  # type: ignore[operator, index]
         return value if self.has_channels else value.squeeze(-1)

@@ -12,7 +12,8 @@ from torch import Tensor
 from . import heuristics, optimal
 from .fan import default_batch_size, fan2006_estimate
 from .solve import SOLVERS
-from .validate import check_counts, check_options, check_pdf, check_sample_arrays
+from .pooled import power_of_two_scale
+from .validate import check_counts, check_estimator_dtype, check_options, check_pdf, check_sample_arrays
 
 SOLVER_OPTIONS = ("solver", "rcond", "regularization")
 METHOD_OPTIONS: dict[str, tuple[str, ...]] = {
@@ -73,19 +74,29 @@ def _solver_options(options: dict[str, Any], *, allow_regularization: bool = Tru
     return result
 
 
-def _channel_alpha(alpha: Any, batch: tuple[int, ...], size: int, channels: int, has_channels: bool, like: Tensor) -> Tensor:
-    """Check a user alpha ``[*batch, N]`` or ``[*batch, N, C]`` and return ``[*batch, N, C]``."""
+def _channel_alpha(alpha: Any, batch: tuple[int, ...], size: int, channels: int, has_channels: bool, like: Tensor,
+                   validate: bool = True) -> Tensor:
+    """Check a user alpha ``[*batch, N]`` or ``[*batch, N, C]`` (dtype float32/float64 equal to pdf's,
+    finite when ``validate``) and return ``[*batch, N, C]``."""
     if not isinstance(alpha, Tensor):
-        alpha = torch.as_tensor(alpha, dtype=like.dtype, device=like.device)
+        try:
+            alpha = torch.as_tensor(alpha, dtype=like.dtype, device=like.device)
+        except (TypeError, ValueError, RuntimeError) as error:
+            raise ValueError(f"alpha: expected a tensor [*batch, N] or [*batch, N, C], got {type(alpha).__name__}") from error
+    check_estimator_dtype(alpha, "alpha")
     if alpha.dtype != like.dtype:
         raise ValueError(f"alpha: dtype {alpha.dtype} differs from pdf dtype {like.dtype}")
     shape = tuple(alpha.shape)
     if shape == batch + (size,):
-        return alpha[..., None].expand(*batch, size, channels)
-    if has_channels and shape == batch + (size, channels):
-        return alpha
-    expected = f"{batch + (size,)}" + (f" or {batch + (size, channels)}" if has_channels else "")
-    raise ValueError(f"alpha: shape {shape}, expected [*batch, N] = {expected}")
+        result = alpha[..., None].expand(*batch, size, channels)
+    elif has_channels and shape == batch + (size, channels):
+        result = alpha
+    else:
+        expected = f"{batch + (size,)}" + (f" or {batch + (size, channels)}" if has_channels else "")
+        raise ValueError(f"alpha: shape {shape}, expected [*batch, N] = {expected}")
+    if validate and alpha.numel() and not bool(torch.isfinite(alpha.detach()).all()):
+        raise ValueError("alpha: contains NaN or Inf")
+    return result
 
 
 def estimate(method: str, f: Tensor, pdf: Tensor, counts: Sequence[int], **options: Any) -> Tensor:
@@ -117,42 +128,65 @@ def estimate(method: str, f: Tensor, pdf: Tensor, counts: Sequence[int], **optio
     size = pdf.shape[-1]
     batch = tuple(pdf.shape[:-3])
     iterations = pdf.shape[-3]
+    given_alpha: Tensor | None = None  # control-variate: scales with f
     if method == "balance":
-        result = heuristics.balance_estimate(f_channels, pdf, counts)
+        def compute(f_: Tensor, alpha_: Tensor | None) -> Tensor:
+            return heuristics.balance_estimate(f_, pdf, counts)
     elif method == "power":
         beta = _real("beta", options.get("beta", 2.0), low=0.0, strict_low=True)
-        result = heuristics.power_estimate(f_channels, pdf, counts, beta)
+
+        def compute(f_: Tensor, alpha_: Tensor | None) -> Tensor:
+            return heuristics.power_estimate(f_, pdf, counts, beta)
     elif method == "maximum":
-        result = heuristics.maximum_estimate(f_channels, pdf, counts)
+        def compute(f_: Tensor, alpha_: Tensor | None) -> Tensor:
+            return heuristics.maximum_estimate(f_, pdf, counts)
     elif method == "cutoff":
-        alpha = _real("alpha", options.get("alpha", 0.1), low=0.0, high=1.0)
-        result = heuristics.cutoff_estimate(f_channels, pdf, counts, alpha)
+        threshold = _real("alpha", options.get("alpha", 0.1), low=0.0, high=1.0)
+
+        def compute(f_: Tensor, alpha_: Tensor | None) -> Tensor:
+            return heuristics.cutoff_estimate(f_, pdf, counts, threshold)
     elif method == "technique":
         if "index" not in options:
             raise ValueError("index: method 'technique' needs option index (which technique to use alone)")
         index = _integer("index", options["index"], low=0, high=size - 1)
-        result = heuristics.single_technique_estimate(f_channels, pdf, counts, index)
+
+        def compute(f_: Tensor, alpha_: Tensor | None) -> Tensor:
+            return heuristics.single_technique_estimate(f_, pdf, counts, index)
     elif method == "control-variate":
         if "alpha" not in options:
             raise ValueError("alpha: method 'control-variate' needs option alpha ([*batch, N] or [*batch, N, C])")
-        alpha = _channel_alpha(options["alpha"], batch, size, f_channels.shape[-1], has_channels, pdf)
-        result = optimal.control_variate_estimate(f_channels, pdf, counts, alpha)
+        given_alpha = _channel_alpha(options["alpha"], batch, size, f_channels.shape[-1], has_channels, pdf, validate)
+
+        def compute(f_: Tensor, alpha_: Tensor | None) -> Tensor:
+            return optimal.control_variate_estimate(f_, pdf, counts, alpha_)
     elif method == "direct":
-        result = optimal.direct_estimate(f_channels, pdf, counts, **_solver_options(options))
+        solver = _solver_options(options)
+
+        def compute(f_: Tensor, alpha_: Tensor | None) -> Tensor:
+            return optimal.direct_estimate(f_, pdf, counts, **solver)
     elif method in ("progressive", "progressive-uncorrelated"):
         update_step = _integer("update_step", options.get("update_step", 1), low=1)
         solver = _solver_options(options)
         if method == "progressive":
-            per_iteration = optimal.progressive_estimates(f_channels, pdf, counts, update_step=update_step, **solver)
+            def compute(f_: Tensor, alpha_: Tensor | None) -> Tensor:
+                return optimal.progressive_estimates(f_, pdf, counts, update_step=update_step, **solver).mean(-2)
         else:
-            matrix_pdf, f_main, pdf_main = _uncorrelated_sets(options, f_channels, pdf, counts, validate)
-            per_iteration = optimal.progressive_uncorrelated_estimates(
-                f_main, pdf_main, counts, matrix_pdf, update_step=update_step, **solver
-            )
-        result = per_iteration.mean(-2)
+            matrix_pdf, _, pdf_main = _uncorrelated_sets(options, f_channels, pdf, counts, validate)
+            split = options.get("matrix_pdf") is None
+
+            def compute(f_: Tensor, alpha_: Tensor | None) -> Tensor:
+                f_main = f_[..., 1::2, :, :] if split else f_
+                return optimal.progressive_uncorrelated_estimates(
+                    f_main, pdf_main, counts, matrix_pdf, update_step=update_step, **solver
+                ).mean(-2)
     elif method == "direct-uncorrelated":
-        matrix_pdf, f_main, pdf_main = _uncorrelated_sets(options, f_channels, pdf, counts, validate)
-        result = optimal.direct_uncorrelated_estimate(f_main, pdf_main, counts, matrix_pdf, **_solver_options(options))
+        matrix_pdf, _, pdf_main = _uncorrelated_sets(options, f_channels, pdf, counts, validate)
+        split = options.get("matrix_pdf") is None
+        solver = _solver_options(options)
+
+        def compute(f_: Tensor, alpha_: Tensor | None) -> Tensor:
+            f_main = f_[..., 1::2, :, :] if split else f_
+            return optimal.direct_uncorrelated_estimate(f_main, pdf_main, counts, matrix_pdf, **solver)
     elif method == "fan2006":
         skip = _integer("skip", options.get("skip", size - 1), low=0, high=size - 1)
         total = sum(counts)
@@ -168,18 +202,32 @@ def estimate(method: str, f: Tensor, pdf: Tensor, counts: Sequence[int], **optio
                 f"batch_size: {batch_size} samples per batch does not divide the K * M = {iterations * total} samples"
             )
         regularization = _real("regularization", options.get("regularization", 0.0), low=0.0)
-        result = fan2006_estimate(
-            f_channels,
-            pdf,
-            counts,
-            skip=skip,
-            batch_size=batch_size,
-            regularization=regularization,
-            **_solver_options(options, allow_regularization=False),
-        )
+        solver = _solver_options(options, allow_regularization=False)
+
+        def compute(f_: Tensor, alpha_: Tensor | None) -> Tensor:
+            return fan2006_estimate(f_, pdf, counts, skip=skip, batch_size=batch_size,
+                                    regularization=regularization, **solver)
     else:  # pragma: no cover - METHODS and the branches agree
         raise AssertionError(method)
+    result = _overflow_safe(compute, f_channels, given_alpha)
     return result if has_channels else result.squeeze(-1)
+
+
+def _overflow_safe(compute: Any, f: Tensor, alpha: Tensor | None) -> Tensor:
+    """``compute(f, alpha) -> [*batch, C]``, recomputed with ``f`` (and ``alpha``) divided by a per-problem power
+    of two where the first result is not finite: every estimator is linear in ``(f, alpha)``, so for
+    finite input this only removes overflow in intermediate sums (``f`` near the dtype's maximum); the
+    rescaling is exact. Ordinary inputs take the first result unchanged (one cheap check)."""
+    result = compute(f, alpha)
+    finite = torch.isfinite(result.detach()).all(-1)  # [*batch]
+    if bool(finite.all()):
+        return result
+    scale = power_of_two_scale(f, 3)  # [*batch], 1 where max |f| < 2
+    if bool((scale[~finite] == 1).all()):
+        return result  # nothing to rescale (non-finite input with validate=False, or a true overflow)
+    scaled_alpha = None if alpha is None else alpha / scale[..., None, None]
+    rescaled = compute(f / scale[..., None, None, None], scaled_alpha) * scale[..., None]
+    return torch.where(finite[..., None], result, rescaled)
 
 
 def _uncorrelated_sets(
@@ -256,9 +304,14 @@ def weights(
     f_channels, has_channels, counts = check_sample_arrays(f, pdf, counts, check_values=validate)
     batch = tuple(pdf.shape[:-3])
     if alpha is None:
-        _, alpha_channels = optimal.direct_estimate(f_channels, pdf, counts, return_alpha=True, **_solver_options(options))
+        solver = _solver_options(options)
+        # the Direct alpha [*batch, N, C], computed like estimate("direct") (rescaled where f overflows)
+        alpha_channels = _overflow_safe(
+            lambda f_, _: optimal.direct_estimate(f_, pdf, counts, return_alpha=True, **solver)[1].flatten(-2),
+            f_channels, None,
+        ).unflatten(-1, (pdf.shape[-1], f_channels.shape[-1]))
     else:
-        alpha_channels = _channel_alpha(alpha, batch, pdf.shape[-1], f_channels.shape[-1], has_channels, pdf)
+        alpha_channels = _channel_alpha(alpha, batch, pdf.shape[-1], f_channels.shape[-1], has_channels, pdf, validate)
     result = optimal.optimal_weights(pdf, counts, f_channels, alpha_channels)
     return result if has_channels else result.squeeze(-1)
 

@@ -5,12 +5,15 @@ density at every sample, one measure), ``f`` is ``[*batch, K, M, C]`` (channel d
 present here; the public API adds/removes it), ``counts`` are ``n_1..n_N`` with ``M = sum(counts)``
 and the samples of one iteration ordered technique by technique.
 
-Conventions (documented in the package docstring):
+Conventions (documented in the package docstring; see :mod:`mislab.estimators.pooled`):
 
 * ``n_i p_i(x)`` is the weighted density; ``q(x) = sum_k n_k p_k(x)`` the pooled density, and
   ``S = 1/q`` (Eq. 21-22) with ``0/0 := 0``: a sample where every pdf is 0 contributes nothing.
-* A sample whose own technique has pdf 0 there (it could not have been drawn; only possible in
-  hand-made data) contributes 0 to every heuristic estimate.
+* A sample whose own technique has pdf 0 there (it could not have been drawn: an inconsistency
+  between ``sample()`` and ``pdf()``) has its ``f`` treated as 0 by every estimate: it contributes 0.
+* Scale safety: weights and per-sample factors are computed from ``r_k = n_k p_k / max_j n_j p_j``
+  (in [0, 1]) and divisions by the largest weighted density, never from a reciprocal that can
+  overflow, so finite pdfs (subnormal ones included) give finite weights and estimates.
 """
 
 from __future__ import annotations
@@ -20,38 +23,23 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-
-def technique_of_sample(counts: Sequence[int], device: torch.device | None = None) -> Tensor:
-    """Index of the technique that drew each sample of an iteration: ``[M]`` long tensor ``(0,..,0,1,..)``."""
-    return torch.repeat_interleave(
-        torch.arange(len(counts), device=device), torch.tensor(list(counts), device=device)
-    )
-
-
-def counts_tensor(counts: Sequence[int], like: Tensor) -> Tensor:
-    """``counts`` as a float tensor ``[N]`` with the dtype/device of ``like``."""
-    return torch.tensor(list(counts), dtype=like.dtype, device=like.device)
+from .pooled import (  # noqa: F401 - re-exported: part of this module's interface
+    balance_sum,
+    counts_tensor,
+    own_values,
+    pooled_terms,
+    safe_divide,
+    safe_reciprocal,
+    technique_of_sample,
+)
 
 
-def safe_reciprocal(value: Tensor) -> Tensor:
-    """``1/value`` where ``value > 0``, else 0 (the ``0/0 := 0`` convention; gradient-safe)."""
-    positive = value > 0
-    if not value.requires_grad:  # fast path: inf from 1/0 is masked, no gradient to poison
-        return torch.where(positive, value.reciprocal(), 0.0)
-    return torch.where(positive, 1.0 / torch.where(positive, value, torch.ones_like(value)), torch.zeros_like(value))
-
-
-def pooled_density_reciprocal(pdf: Tensor, counts: Sequence[int]) -> Tensor:
-    """``S = 1 / sum_k n_k p_k(x)`` at every sample (Eq. 21), ``[*batch, K, M]``; 0 where all pdfs are 0."""
-    weighted = pdf @ counts_tensor(counts, pdf)  # [*batch, K, M]
-    return safe_reciprocal(weighted)
-
-
-def own_weighted_density(pdf: Tensor, counts: Sequence[int]) -> Tensor:
-    """``n_t p_t(X)`` for the technique ``t`` that drew each sample: ``[*batch, K, M]``."""
-    techniques = technique_of_sample(counts, pdf.device)
-    own_pdf = pdf[..., torch.arange(pdf.shape[-2], device=pdf.device), techniques]
-    return own_pdf * counts_tensor(counts, pdf)[techniques]
+def weighted_ratios(pdf: Tensor, counts: Sequence[int]) -> tuple[Tensor, Tensor]:
+    """``(r, l)``: ``r_k = n_k p_k / l`` in [0, 1] ``[*batch, K, M, N]`` and ``l = max_k n_k p_k`` ``[*batch, K, M]``
+    (``r = 0`` where every pdf is 0)."""
+    weighted = pdf * counts_tensor(counts, pdf)
+    largest = weighted.amax(-1)
+    return safe_divide(weighted, largest[..., None]), largest
 
 
 # --------------------------------------------------------------------------------------------
@@ -62,15 +50,11 @@ def power_weights(pdf: Tensor, counts: Sequence[int], beta: float = 2.0) -> Tens
     """Power heuristic, Eq. (5): ``w_i = (n_i p_i)^beta / sum_k (n_k p_k)^beta``; beta=1 is the balance heuristic.
 
     ``pdf [*batch, K, M, N] -> [*batch, K, M, N]``; all-zero rows get weights 0. Computed on
-    ``n_i p_i / max_k n_k p_k`` so large ``beta`` does not overflow.
+    ``r_i = n_i p_i / max_k n_k p_k`` so that neither large ``beta`` nor subnormal pdfs overflow.
     """
-    weighted = pdf * counts_tensor(counts, pdf)
-    if beta == 1:
-        return weighted * safe_reciprocal(weighted.sum(-1))[..., None]
-    largest = weighted.amax(-1, keepdim=True)
-    ratio = weighted * safe_reciprocal(largest)
-    powered = ratio**beta
-    return powered * safe_reciprocal(powered.sum(-1))[..., None]
+    ratios, _ = weighted_ratios(pdf, counts)
+    powered = ratios if beta == 1 else ratios**beta
+    return safe_divide(powered, powered.sum(-1, keepdim=True))
 
 
 def balance_weights(pdf: Tensor, counts: Sequence[int]) -> Tensor:
@@ -95,10 +79,16 @@ def cutoff_weights(pdf: Tensor, counts: Sequence[int], alpha: float = 0.1) -> Te
     shares among them (unlike ``maximum_weights``, which gives a tie to the first technique).
     ``[*batch, K, M, N]``.
     """
+    kept_ratios = _kept_ratios(pdf, counts, alpha)
+    return safe_divide(kept_ratios, kept_ratios.sum(-1, keepdim=True))
+
+
+def _kept_ratios(pdf: Tensor, counts: Sequence[int], alpha: float) -> Tensor:
+    """``r_k`` where ``n_k p_k >= alpha max_j n_j p_j``, else 0: ``[*batch, K, M, N]``."""
     weighted = pdf * counts_tensor(counts, pdf)
-    kept = weighted >= alpha * weighted.amax(-1, keepdim=True)
-    kept_weighted = weighted * kept
-    return kept_weighted * safe_reciprocal(kept_weighted.sum(-1))[..., None]
+    largest = weighted.amax(-1, keepdim=True)
+    kept = weighted >= alpha * largest
+    return safe_divide(weighted * kept, largest)
 
 
 def single_technique_weights(pdf: Tensor, counts: Sequence[int], index: int) -> Tensor:
@@ -112,53 +102,88 @@ def single_technique_weights(pdf: Tensor, counts: Sequence[int], index: int) -> 
 # estimates, Eq. (1): sum_i sum_j w_i(X_ij) f(X_ij) / (n_i p_i(X_ij)), averaged over K iterations
 # --------------------------------------------------------------------------------------------
 
+def _factor_sum(f: Tensor, factor: Tensor, divisor: Tensor) -> Tensor:
+    """``sum_{K, M} f * factor / divisor`` ``[*batch, C]`` (``factor, divisor [*batch, K, M]``, divisor > 0).
+
+    Fast path: one contraction with ``factor / divisor``; when that ratio overflows (a subnormal
+    divisor), ``f * factor`` is divided by the divisor per sample instead (finite whenever each
+    sample's term is)."""
+    combined = factor / divisor
+    if combined.numel() == 0 or bool(combined.detach().abs().amax() < float("inf")):
+        return torch.einsum("...km,...kmc->...c", combined, f)
+    return ((f * factor[..., None]) / divisor[..., None]).sum((-3, -2))
+
+
 def balance_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> Tensor:
     """Balance-heuristic MIS estimate (Eq. 1 + Eq. 5, beta = 1), averaged over K iterations.
 
-    Each sample contributes ``f S = f / sum_k n_k p_k`` (Eq. 17, ``<F>^b``).
+    Each sample contributes ``f S = f / sum_k n_k p_k`` (Eq. 17, ``<F>^b``); 0 where its own pdf is 0.
     ``f [*batch, K, M, C], pdf [*batch, K, M, N] -> [*batch, C]``.
     """
-    sample_density_reciprocal = pooled_density_reciprocal(pdf, counts)
-    iterations = pdf.shape[-3]
-    # sum over K and M of f*S, as one contraction: [*batch, C]
-    return torch.einsum("...km,...kmc->...c", sample_density_reciprocal, f) / iterations
+    return balance_sum(f, pooled_terms(pdf, counts, with_scaled=False)) / pdf.shape[-3]
+
+
+def _own_factor_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], own_factor: Tensor, largest: Tensor) -> Tensor:
+    """Eq. (1) from ``own_factor = w_t l / (n_t p_t)`` of the drawing technique t ``[*batch, K, M]``
+    (0 for undrawable samples) and ``l = max_k n_k p_k``: each sample contributes ``f own_factor / l``."""
+    divisor = torch.where(largest > 0, largest, torch.ones((), dtype=pdf.dtype, device=pdf.device))
+    return _factor_sum(f, own_factor, divisor) / pdf.shape[-3]
 
 
 def weighted_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], weights: Tensor) -> Tensor:
     """Multi-sample MIS estimate Eq. (1) for given weights ``[*batch, K, M, N]`` (of the drawing technique
     at each sample), averaged over K iterations. ``-> [*batch, C]``. Samples whose own ``n_t p_t`` is 0
     contribute 0."""
-    techniques = technique_of_sample(counts, pdf.device)
-    own_weight = weights[..., torch.arange(pdf.shape[-2], device=pdf.device), techniques]
-    factor = own_weight * safe_reciprocal(own_weighted_density(pdf, counts))  # w_t / (n_t p_t)
-    return torch.einsum("...km,...kmc->...c", factor, f) / pdf.shape[-3]
+    ratios, largest = weighted_ratios(pdf, counts)
+    own_factor = safe_divide(own_values(weights, counts), own_values(ratios, counts))  # w_t / r_t
+    return _own_factor_estimate(f, pdf, counts, own_factor, largest)
 
 
 def power_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], beta: float = 2.0) -> Tensor:
-    """Power-heuristic estimate (Eq. 1 + Eq. 5). ``-> [*batch, C]``."""
+    """Power-heuristic estimate (Eq. 1 + Eq. 5). ``-> [*batch, C]``.
+
+    Per sample ``w_t / (n_t p_t) = r_t^(beta - 1) / (l sum_k r_k^beta)`` with ``r_k = n_k p_k / l``: continuous
+    in beta (beta = 1 is :func:`balance_estimate`), 0 for undrawable samples at every beta."""
     if beta == 1:
         return balance_estimate(f, pdf, counts)
-    return weighted_estimate(f, pdf, counts, power_weights(pdf, counts, beta))
+    ratios, largest = weighted_ratios(pdf, counts)
+    total = (ratios**beta).sum(-1)  # >= 1 where l > 0
+    own = own_values(ratios, counts)
+    positive = own > 0
+    own_safe = torch.where(positive, own, torch.ones_like(own))
+    own_factor = torch.where(positive, own_safe ** (beta - 1.0) / torch.where(positive, total, torch.ones_like(total)),
+                             torch.zeros((), dtype=pdf.dtype, device=pdf.device))
+    return _own_factor_estimate(f, pdf, counts, own_factor, largest)
 
 
 def maximum_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> Tensor:
-    """Maximum-heuristic estimate. ``-> [*batch, C]``."""
-    return weighted_estimate(f, pdf, counts, maximum_weights(pdf, counts))
+    """Maximum-heuristic estimate: a sample counts ``f / (n_t p_t)`` if its own technique t has the largest
+    ``n_k p_k`` (ties: the first), else 0. ``-> [*batch, C]``."""
+    weighted = pdf * counts_tensor(counts, pdf)
+    largest = weighted.amax(-1)
+    techniques = technique_of_sample(counts, pdf.device)
+    own_wins = (weighted.argmax(-1) == techniques) & (largest > 0)
+    return _own_factor_estimate(f, pdf, counts, own_wins.to(pdf.dtype), largest)
 
 
 def cutoff_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], alpha: float = 0.1) -> Tensor:
-    """Cutoff-heuristic estimate. ``-> [*batch, C]``."""
-    return weighted_estimate(f, pdf, counts, cutoff_weights(pdf, counts, alpha))
+    """Cutoff-heuristic estimate: a sample whose own technique is kept counts ``f / sum_{k kept} n_k p_k``.
+    ``-> [*batch, C]``."""
+    kept_ratios = _kept_ratios(pdf, counts, alpha)
+    largest = (pdf * counts_tensor(counts, pdf)).amax(-1)
+    own_kept = own_values(kept_ratios, counts) > 0  # kept and p_t > 0 (undrawable samples drop out)
+    own_factor = safe_divide(own_kept.to(pdf.dtype), kept_ratios.sum(-1))  # l / sum_kept n_k p_k
+    return _own_factor_estimate(f, pdf, counts, own_factor, largest)
 
 
 def single_technique_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], index: int) -> Tensor:
     """Technique ``index`` alone: ``(1/K) sum_k (1/n_i) sum_j f(X_ij)/p_i(X_ij)`` over its own samples only.
 
     ``-> [*batch, C]``. The other techniques' samples are ignored (their weight for technique
-    ``index`` is irrelevant since only the drawing technique's weight enters Eq. 1).
+    ``index`` is irrelevant since only the drawing technique's weight enters Eq. 1); own samples with
+    ``p_i = 0`` contribute 0.
     """
     start = sum(counts[:index])
     stop = start + counts[index]
-    own_pdf = pdf[..., start:stop, index]  # [*batch, K, n_i]
-    factor = safe_reciprocal(own_pdf * counts[index])
-    return torch.einsum("...km,...kmc->...c", factor, f[..., start:stop, :]) / pdf.shape[-3]
+    own_density = pdf[..., start:stop, index] * counts[index]  # [*batch, K, n_i]
+    return safe_divide(f[..., start:stop, :], own_density[..., None]).sum((-3, -2)) / pdf.shape[-3]

@@ -5,11 +5,11 @@
   ``alpha`` is the exact solution of Eq. 12).
 * :func:`direct_estimate` -- Alg. 2: ``<A>, <b>`` from all iterations (Eq. 21-22), one solve,
   ``sum(alpha)`` (Eq. 24). Biased, consistent (bias ~ 1/K, Sec. 7.4).
-* :func:`progressive_estimates` -- Alg. 1, vectorized: per-iteration ``A_k, b_k``, cumulative
-  sums over iterations, one batched solve at all update iterations, Eq. (16) per iteration.
+* :func:`progressive_estimates` -- Alg. 1, vectorized, with safe early solves (in
+  :mod:`mislab.estimators.progressive`, re-exported here).
 * :func:`direct_uncorrelated_estimate`, :func:`progressive_uncorrelated_estimates` -- Sec. 7.4's
   *uncorrelated* variants: ``<A>`` from a sample set independent of the one for ``<b>``.
-* :class:`ProgressiveMISAccumulator` -- Alg. 1 in streaming form over iteration chunks.
+* :class:`ProgressiveMISAccumulator` -- Alg. 1 in streaming form over iteration chunks (same module).
 
 Inside this module ``f`` always carries a channel dim ``[*batch, K, M, C]`` and ``alpha`` is
 ``[*batch, N, C]``; the public :func:`mislab.estimators.estimate` adds/removes it.
@@ -27,8 +27,10 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .accumulate import _sums, per_iteration_sums, per_iteration_technique_matrix, scaled_pdfs, technique_matrix
-from .heuristics import counts_tensor, pooled_density_reciprocal
+from .accumulate import _sums, per_iteration_sums, per_iteration_technique_matrix, technique_matrix
+from .heuristics import balance_weights
+from .pooled import balance_sum, drawable, pooled_terms
+from .progressive import ProgressiveMISAccumulator, progressive_estimate, progressive_estimates  # noqa: F401 (Alg. 1)
 from .solve import solve_alpha
 from .validate import check_counts, check_sample_arrays
 
@@ -45,13 +47,16 @@ def optimal_weights(pdf: Tensor, counts: Sequence[int], f: Tensor, alpha: Tensor
         Convention where ``f = 0`` (Eq. 13 divides by f): the weights are set to the balance
         weights ``n_i p_i S`` there. (The estimator Eq. 16 never needs this: its per-sample term
         ``w_i f / (n_i p_i)`` is finite and is generally non-zero at ``f = 0``, Sec. 7.3.)
-        Where all pdfs are 0, every weight is 0.
+        An undrawable sample (own technique's pdf 0) has f treated as 0, so it gets the balance
+        weights too. Where all pdfs are 0, every weight is 0.
     """
-    sample_density_reciprocal = pooled_density_reciprocal(pdf, counts)  # S [*, K, M]
-    balance = (pdf * counts_tensor(counts, pdf) * sample_density_reciprocal[..., None])[..., None]  # [*,K,M,N,1]
+    balance = balance_weights(pdf, counts)[..., None]  # n_i p_i S, [*, K, M, N, 1]
     # alpha_i p_i at every sample: [*, K, M, N, C]
     alpha_pdf = pdf[..., None] * alpha[..., None, None, :, :]
     nonzero = f != 0
+    mask = drawable(pdf, counts)
+    if mask is not None:
+        nonzero = nonzero & mask[..., None]
     f_safe = torch.where(nonzero, f, torch.ones_like(f))[..., None, :]  # [*, K, M, 1, C]
     control = alpha_pdf.sum(-2, keepdim=True)  # sum_j alpha_j p_j, [*, K, M, 1, C]
     optimal = alpha_pdf / f_safe + balance * (1.0 - control / f_safe)
@@ -67,12 +72,12 @@ def control_variate_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], alph
 
     ``f [*batch, K, M, C]``, ``pdf [*batch, K, M, N]``, ``alpha [*batch, N, C]`` -> ``[*batch, C]``.
     """
-    scaled, sample_density_reciprocal = scaled_pdfs(pdf, counts)
-    scaled_sum = scaled.sum((-3, -2))  # sum W, [*, N]
-    balance_sum = torch.einsum("...km,...kmc->...c", sample_density_reciprocal, f)  # sum f S, [*, C]
+    terms = pooled_terms(pdf, counts)
+    scaled_sum = terms.scaled.sum((-3, -2))  # sum W, [*, N]
     iterations = pdf.shape[-3]
     mean_scaled = scaled_sum / iterations  # (1/K) sum W, [*, N]
-    return balance_sum / iterations + torch.einsum("...ic,...i->...c", alpha, 1.0 - mean_scaled)
+    # sum f S (0 at undrawable samples): [*, C]
+    return balance_sum(f, terms) / iterations + torch.einsum("...ic,...i->...c", alpha, 1.0 - mean_scaled)
 
 
 def direct_estimate(
@@ -178,43 +183,6 @@ def _progressive_chunk(
     )
 
 
-def progressive_estimates(
-    f: Tensor, pdf: Tensor, counts: Sequence[int], *, update_step: int = 1, **solver_options: Any
-) -> Tensor:
-    """Per-iteration estimates of the Progressive estimator, Alg. 1: ``[*batch, K, C]``.
-
-    Iteration 0 uses ``alpha = 0`` (balance heuristic); at iterations ``it >= 1`` with
-    ``it % update_step == 0``, alpha is re-solved from ``<A>, <b>`` of iterations ``< it``. The
-    Progressive estimate is the mean over K; the mean of the first k entries is the Progressive
-    estimate with k iterations (alpha never looks ahead).
-    """
-    matrix_k, contributions_k, scaled_sum_k, balance_k = per_iteration_sums(f, pdf, counts)
-    batch = pdf.shape[:-3]
-    size, channels = pdf.shape[-1], f.shape[-1]
-    estimates, *_ = _progressive_chunk(
-        matrix_k,
-        contributions_k,
-        scaled_sum_k,
-        balance_k,
-        start=0,
-        update_step=update_step,
-        matrix_before=pdf.new_zeros(*batch, size, size),
-        contributions_before=pdf.new_zeros(*batch, size, channels),
-        matrix_count_before=0.0,
-        contribution_count_before=0.0,
-        alpha_before=pdf.new_zeros(*batch, size, channels),
-        solver_options=solver_options,
-    )
-    return estimates
-
-
-def progressive_estimate(
-    f: Tensor, pdf: Tensor, counts: Sequence[int], *, update_step: int = 1, **solver_options: Any
-) -> Tensor:
-    """Progressive estimator, Alg. 1 (mean of :func:`progressive_estimates` over K): ``[*batch, C]``."""
-    return progressive_estimates(f, pdf, counts, update_step=update_step, **solver_options).mean(-2)
-
-
 def split_iterations(f: Tensor, pdf: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """Split for the uncorrelated variants: even iterations -> ``matrix_pdf`` (for <A>),
     odd iterations -> ``(f, pdf)`` (for <b> and the estimate). Needs K >= 2."""
@@ -276,129 +244,3 @@ def progressive_uncorrelated_estimates(
         solver_options=solver_options,
     )
     return estimates
-
-
-class ProgressiveMISAccumulator:
-    """Streaming Progressive estimator (Alg. 1) over chunks of iterations, honouring the update step U.
-
-    Keeps per problem ``<A>`` sums ``[*batch, N, N]``, ``<b>`` sums ``[*batch, N, C]``, the current
-    ``alpha [*batch, N, C]``, the running sum of per-iteration estimates ``[*batch, C]`` and the
-    iteration count ``[*batch]``. The global iteration index of each problem decides when alpha is
-    re-solved, so any chunking gives the same result as :func:`progressive_estimate` on all
-    iterations at once (up to float rounding).
-
-    ``update(f_chunk [*b, k, M(, C)], pdf_chunk [*b, k, M, N], batch_index=None)`` returns the chunk's
-    per-iteration estimates; ``estimate()`` -> ``[*batch(, C)]``. For pixel chunks give
-    ``batch_shape`` (and ``channels``) at construction and pass ``batch_index`` (indexing the
-    leading batch dims); all problems of one chunk must have done the same number of iterations.
-    """
-
-    def __init__(
-        self,
-        counts: Sequence[int],
-        *,
-        update_step: int = 1,
-        batch_shape: Sequence[int] | None = None,
-        channels: int | None = None,
-        dtype: torch.dtype | None = None,
-        device: torch.device | str | None = None,
-        validate: bool = True,
-        **solver_options: Any,
-    ):
-        if isinstance(update_step, bool) or not isinstance(update_step, int) or update_step < 1:
-            raise ValueError(f"update_step: must be an int >= 1, got {update_step!r}")
-        self.counts = check_counts(counts)
-        self.update_step = update_step
-        self.validate = validate
-        self.solver_options = solver_options
-        self.has_channels = channels is not None
-        self.matrix_sum: Tensor | None = None
-        self.contribution_sum: Tensor | None = None
-        self.alpha: Tensor | None = None
-        self.estimate_sum: Tensor | None = None
-        self.iteration_count: Tensor | None = None
-        if batch_shape is not None:
-            self._allocate(tuple(batch_shape), channels or 1, dtype or torch.get_default_dtype(), device)
-
-    def _allocate(self, batch: tuple[int, ...], channels: int, dtype: torch.dtype, device: Any) -> None:
-        size = len(self.counts)
-        self.matrix_sum = torch.zeros(*batch, size, size, dtype=dtype, device=device)
-        self.contribution_sum = torch.zeros(*batch, size, channels, dtype=dtype, device=device)
-        self.alpha = torch.zeros(*batch, size, channels, dtype=dtype, device=device)
-        self.estimate_sum = torch.zeros(*batch, channels, dtype=dtype, device=device)
-        self.iteration_count = torch.zeros(batch, dtype=torch.long, device=device)
-
-    @property
-    def iterations(self) -> int:
-        """Iterations done (all problems must agree; raises otherwise)."""
-        if self.iteration_count is None:
-            return 0
-        low, high = int(self.iteration_count.min()), int(self.iteration_count.max())
-        if low != high:
-            raise ValueError(f"accumulator: problems have done different numbers of iterations ({low}..{high})")
-        return low
-
-    def update(self, f: Tensor, pdf: Tensor, batch_index: Any = None) -> Tensor:
-        """Process a chunk of k iterations; returns that chunk's per-iteration estimates ``[*b, k(, C)]``."""
-        f_channels, has_channels, _ = check_sample_arrays(f, pdf, self.counts, check_values=self.validate)
-        if self.matrix_sum is None:
-            self.has_channels = has_channels
-            self._allocate(tuple(pdf.shape[:-3]), f_channels.shape[-1], pdf.dtype, pdf.device)
-        elif has_channels != self.has_channels:
-            raise ValueError("f: channel dimension differs from the accumulator's state")
-
-        def part(state: Tensor) -> Tensor:
-            return state if batch_index is None else state[batch_index]
-
-        counts_done = part(self.iteration_count)  # type: ignore[arg-type]
-        if tuple(counts_done.shape) != tuple(pdf.shape[:-3]):
-            raise ValueError(
-                f"pdf: chunk batch shape {tuple(pdf.shape[:-3])} does not match the state's "
-                f"{tuple(counts_done.shape)} (selected by batch_index)"
-            )
-        start = int(counts_done.min()) if counts_done.numel() else 0
-        if counts_done.numel() and int(counts_done.max()) != start:
-            raise ValueError("batch_index: the selected problems have done different numbers of iterations")
-        matrix_k, contributions_k, scaled_sum_k, balance_k = per_iteration_sums(f_channels, pdf, self.counts)
-        estimates, matrix_sum, contribution_sum, _, _, alpha = _progressive_chunk(
-            matrix_k,
-            contributions_k,
-            scaled_sum_k,
-            balance_k,
-            start=start,
-            update_step=self.update_step,
-            matrix_before=part(self.matrix_sum),
-            contributions_before=part(self.contribution_sum),  # type: ignore[arg-type]
-            matrix_count_before=float(start),
-            contribution_count_before=float(start),
-            alpha_before=part(self.alpha),  # type: ignore[arg-type]
-            solver_options=self.solver_options,
-        )
-        estimate_sum = part(self.estimate_sum) + estimates.sum(-2)  # type: ignore[arg-type]
-        if batch_index is None:
-            self.matrix_sum, self.contribution_sum, self.alpha = matrix_sum, contribution_sum, alpha
-            self.estimate_sum = estimate_sum
-            self.iteration_count = self.iteration_count + pdf.shape[-3]  # type: ignore[operator]
-        else:
-            for name, value in (("matrix_sum", matrix_sum), ("contribution_sum", contribution_sum),
-                                ("alpha", alpha), ("estimate_sum", estimate_sum)):
-                state = getattr(self, name)
-                if state.requires_grad or value.requires_grad:
-                    state = state.clone()
-                state[batch_index] = value
-                setattr(self, name, state)
-            self.iteration_count[batch_index] = start + pdf.shape[-3]  # type: ignore[index]
-        return estimates if has_channels else estimates.squeeze(-1)
-
-    def estimate(self) -> Tensor:
-        """Progressive estimate so far: mean of the per-iteration Eq. (16) estimates, ``[*batch(, C)]``."""
-        if self.estimate_sum is None or not bool((self.iteration_count > 0).all()):  # type: ignore[operator]
-            raise ValueError("accumulator: some problems have no iterations yet (call update first)")
-        value = self.estimate_sum / self.iteration_count[..., None].to(self.estimate_sum.dtype)  # type: ignore[index]
-        return value if self.has_channels else value.squeeze(-1)
-
-    def current_alpha(self) -> Tensor:
-        """alpha used by the most recent iteration, ``[*batch, N(, C)]`` (zeros before the first update)."""
-        if self.alpha is None:
-            raise ValueError("accumulator: no iterations recorded yet (call update first)")
-        return self.alpha if self.has_channels else self.alpha.squeeze(-1)

@@ -14,6 +14,22 @@ from typing import Any
 import torch
 from torch import Tensor
 
+ESTIMATOR_DTYPES = (torch.float32, torch.float64)
+
+
+def check_estimator_dtype(value: Tensor | torch.dtype, name: str) -> None:
+    """Raise ValueError naming ``name`` unless the tensor (or dtype) is float32 or float64.
+
+    Half precision (float16, bfloat16) is rejected rather than computed silently wrong: its
+    8-11 bit mantissa cannot resolve the Eq. 21 sums and the solve of Eq. 12 (the README example
+    gave Direct 0.2511 in float16 and 0.0000 in bfloat16 for a true 0.3333)."""
+    dtype = value if isinstance(value, torch.dtype) else value.dtype
+    if dtype not in ESTIMATOR_DTYPES:
+        raise ValueError(
+            f"{name}: dtype {dtype} is not supported; the estimators compute in float32 or float64 "
+            f"(convert with .float() or .double())"
+        )
+
 
 def check_counts(counts: Sequence[int] | Tensor, num_techniques: int | None = None) -> tuple[int, ...]:
     """Return ``counts`` as a tuple of positive Python ints (``n_1..n_N``, samples per technique per iteration)."""
@@ -55,6 +71,7 @@ def check_sample_arrays(
     counts = check_counts(counts, pdf.shape[-1])
     if not f.is_floating_point():
         raise ValueError(f"f: expected a floating-point tensor, got dtype {f.dtype}")
+    check_estimator_dtype(f, "f")
     if f.dtype != pdf.dtype:
         raise ValueError(f"f: dtype {f.dtype} differs from pdf dtype {pdf.dtype}")
     leading = tuple(pdf.shape[:-1])  # [*batch, K, M]
@@ -88,6 +105,7 @@ def check_pdf(pdf: Tensor, counts: Sequence[int] | Tensor, *, check_values: bool
         raise ValueError(f"{name}: expected a torch.Tensor, got {type(pdf).__name__}")
     if not pdf.is_floating_point():
         raise ValueError(f"{name}: expected a floating-point tensor, got dtype {pdf.dtype}")
+    check_estimator_dtype(pdf, name)
     if pdf.dim() < 3:
         raise ValueError(f"{name}: expected shape [*batch, K, M, N] (at least 3 dims), got {tuple(pdf.shape)}")
     counts = check_counts(counts)
@@ -125,3 +143,28 @@ def check_options(method: str, options: Mapping[str, Any], allowed: Iterable[str
         raise ValueError(
             f"options: unknown option(s) {unknown} for method {method!r}; allowed: {sorted(allowed)}"
         )
+
+
+def check_chunk_against_state(f_channels: Tensor, pdf: Tensor, has_channels: bool, state_has_channels: bool,
+                              state: Tensor | None, batch_index: Any) -> None:
+    """ValueError naming the argument when a chunk's dtype, device, channels or batch shape differ from an
+    accumulator's state (``state [*batch, C]``, any per-problem state with a channel dim)."""
+    assert state is not None
+    if pdf.dtype != state.dtype:
+        raise ValueError(f"pdf: dtype {pdf.dtype} differs from the accumulator's dtype {state.dtype} "
+                         f"(fixed by the construction or the first update)")
+    if pdf.device != state.device:
+        raise ValueError(f"pdf: device {pdf.device} differs from the accumulator's device {state.device}")
+    if has_channels != state_has_channels:
+        raise ValueError(f"f: {'has' if has_channels else 'has no'} channel dimension, unlike the accumulator's state")
+    if f_channels.shape[-1] != state.shape[-1]:
+        raise ValueError(f"f: {f_channels.shape[-1]} channels, but the accumulator's state has {state.shape[-1]}")
+    try:
+        expected = tuple(state[..., 0].shape if batch_index is None else state[..., 0][batch_index].shape)
+    except (IndexError, TypeError, RuntimeError) as error:
+        raise ValueError(f"batch_index: {batch_index!r} does not index the accumulator's batch shape "
+                         f"{tuple(state.shape[:-1])}: {error}") from error
+    if tuple(pdf.shape[:-3]) != expected:
+        where = "" if batch_index is None else " (selected by batch_index)"
+        raise ValueError(f"pdf: chunk batch shape {tuple(pdf.shape[:-3])} does not match the accumulator's "
+                         f"{expected}{where}")

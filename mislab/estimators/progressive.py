@@ -1,0 +1,454 @@
+"""The Progressive estimator (Alg. 1) with safe early solves: batch form and streaming accumulator.
+
+Alg. 1 estimates iteration ``t`` by Eq. (16), ``F^b_t + alpha_t . (1 - g_t)`` (``g_t = sum_s W``,
+``F^b_t = sum_s f S``), with ``alpha_t`` solved from the ``<A>, <b>`` of iterations ``< t`` at the
+update iterations (``t >= 1``, ``t % U == 0``; ``alpha_0 = 0`` is the balance heuristic). It is
+unbiased for *any* rule that computes ``alpha_t`` from iterations ``< t`` only.
+
+Why the plain solve is not enough. ``<A> alpha = <b>`` is the least-squares fit of ``f S`` by
+``alpha . W`` over the samples so far. After one iteration of one sample per technique it
+*interpolates* N points, and with near-duplicate techniques or very different scales ``<A>`` is
+nearly singular: ``alpha`` becomes huge and the next iteration's error explodes (measured on
+three-technique 1-D problems at K = 16: MSE up to 3e6 x V_opt/K with U = 1, 300x with U = 2,
+largest errors 1e3-1e4 times the balance heuristic's). The MSE of a Progressive estimate is
+then dominated by rare replicas, while its median looks fine.
+
+The rule used here (documented, deterministic given iterations ``< t``, hence unbiased):
+
+* The iterations are split by parity into two folds; per fold the accumulator keeps ``<A>``,
+  ``<b>`` and the iteration statistics ``sum (1-g)(1-g)^T``, ``sum (1-g) F^b`` (fixed size, so
+  streaming memory stays ``O(N^2 + N C)`` per problem).
+* At a decision update (the first update at or after t = 2, 3, 4, 6, 8, 12, 16, 24, ...: each time
+  the data has grown by 4/3 to 3/2; the last decision is kept in between), the plain solve of each fold (the *aggressive* candidate) is evaluated on the other
+  fold by an unbiased estimate of its excess squared error over the balance heuristic (per channel),
+  ``sum_j D_j^2 + 2 D_j (F^b_j - F_other)`` with ``D_j = alpha . (1 - g_j)`` (``E[1 - g_j] = 0`` and
+  ``alpha`` is independent of iteration j, so ``F`` cancels; ``F_other`` is the fitting fold's balance
+  mean, a variance reduction). Summed over both folds; decided per channel (RGB = per channel).
+* If that cross-fitted excess is negative (the plain solve beats balance out of sample), ``alpha_t``
+  is the plain solve of all iterations ``< t``; otherwise (or while a fold is empty, i.e. at t = 1)
+  it is the ridge solve ``(<A> + lambda diag(1/n_k)) alpha = <b>`` with
+  ``lambda = sum_k n_k <A>_kk / (sum_live n_k m)``, m the number of samples in ``<A>`` with some
+  pdf > 0 and the live techniques those with ``<A>_kk > 0`` (for
+  counts 1: ``lambda I`` with ``lambda = mean(diag <A>) / m``, one average sample's worth of
+  diagonal). The ridge shrinks alpha toward 0, i.e. toward the balance heuristic, vanishes as
+  ``1/m``, and gives the same estimate when a technique is split into duplicates or a technique
+  with pdf 0 everywhere is added.
+
+Cost: two extra (fold) solves per decision (about 2 log2 K of them), one more solve per update
+with several channels (plain and ridge, chosen per channel), and per iteration a second
+``[N, N + C]`` product and a lag-two cumulative sum.
+Measured (20,000 replicas, K = 16, exact V_opt from :mod:`mislab.theory`): the tails disappear
+(largest errors at or below the balance heuristic's on every test problem) and the MSE is at or
+below the plain solve's on every problem where the plain solve had no tail; see
+``tests/test_progressive_safeguard.py`` and ``scripts/progressive_tails.py``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import torch
+from torch import Tensor
+
+from .pooled import counts_tensor, f_over_pooled, large_value_scale, pooled_terms
+from .solve import solve_alpha
+from .validate import check_chunk_against_state, check_counts, check_estimator_dtype, check_sample_arrays
+
+
+class FoldSums(NamedTuple):
+    """Sums over the iterations of one parity fold (or both), per problem; views of the packed state.
+
+    ``matrix [..., N, N]`` (sum of ``A_j = sum_s W W^T``), ``contributions [..., N, C]`` (sum of
+    ``b_j = sum_s f S W``), ``deviation_outer [..., N, N]`` (sum of ``(1-g_j)(1-g_j)^T``) and
+    ``deviation_balance [..., N, C]`` (sum of ``(1-g_j) F^b_j``). The other sums the rule needs follow
+    exactly: ``A_j n = g_j`` and ``n . b_j = F^b_j`` (``n . W = 1`` at every sample with some pdf > 0),
+    and ``n^T A n`` counts those samples.
+    """
+
+    matrix: Tensor
+    contributions: Tensor
+    deviation_outer: Tensor
+    deviation_balance: Tensor
+
+
+class FoldLayout:
+    """The packed state: ``[..., 2, D]`` with ``D = 2 N (N + C)``: per fold ``[A | b]`` and ``[Q | r]``."""
+
+    def __init__(self, size: int, channels: int):
+        self.size, self.channels = size, channels
+        self.width = 2 * size * (size + channels)
+
+    def pack(self, fields: Sequence[Tensor]) -> Tensor:
+        """:class:`FoldSums` fields ``[..., N, N]`` / ``[..., N, C]`` -> ``[..., D]`` (inverse of :meth:`unpack`)."""
+        matrix, contributions, outer, deviation_balance = fields
+        pair = torch.stack([torch.cat([matrix, contributions], -1), torch.cat([outer, deviation_balance], -1)], -3)
+        return pair.flatten(-3)
+
+    def unpack(self, flat: Tensor) -> FoldSums:
+        """``[..., D]`` -> :class:`FoldSums` of views ``[..., N, N]`` / ``[..., N, C]``."""
+        size = self.size
+        pair = flat.unflatten(-1, (2, size, size + self.channels))
+        return FoldSums(pair[..., 0, :, :size], pair[..., 0, :, size:], pair[..., 1, :, :size], pair[..., 1, :, size:])
+
+    def f_proportional(self, like: Tensor) -> Tensor:
+        """Mask ``[D]``: the entries that scale with f (the b and r columns)."""
+        columns = torch.arange(self.size + self.channels, device=like.device) >= self.size
+        return columns.expand(2, self.size, -1).flatten()
+
+
+def _chunk_statistics(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> tuple[FoldSums, Tensor, Tensor]:
+    """Per-iteration :class:`FoldSums` fields of a chunk (``[*, k, N, N]`` / ``[*, k, N, C]``), plus
+    ``g_k [*, k, N]`` and ``F^b_k [*, k, C]``."""
+    terms = pooled_terms(pdf, counts)
+    scaled = terms.scaled  # W, [*, k, M, N]
+    f_scaled = f_over_pooled(f, terms)  # f S, [*, k, M, C]
+    scaled_sum, balance = scaled.sum(-2), f_scaled.sum(-2)  # g, F^b
+    deviation = 1.0 - scaled_sum  # 1 - g, [*, k, N]
+    fields = FoldSums(
+        torch.einsum("...kmi,...kmj->...kij", scaled, scaled),
+        torch.einsum("...kmi,...kmc->...kic", scaled, f_scaled),
+        deviation[..., :, None] * deviation[..., None, :],
+        deviation[..., :, None] * balance[..., None, :],
+    )
+    return fields, scaled_sum, balance
+
+
+def _cross_fitted_excess(alpha_folds: Tensor, sums: FoldSums, fold_iterations: Tensor, counts: Sequence[int]) -> Tensor:
+    """Unbiased estimate, per channel and up to a positive factor, of the summed excess squared error over
+    balance of each fold's plain-solve alpha on the other fold. ``alpha_folds [*, 2, N, C]``, fold sums
+    ``[*, 2, ...]``, ``fold_iterations [..., 2]`` (> 0, broadcasting against ``*``) -> ``[*, C]``."""
+    counts_vector = counts_tensor(counts, alpha_folds)
+    # only the sign is used: divide alpha and the f-proportional sums by max |alpha| (per channel) so that
+    # the quadratic neither overflows (f near the dtype's maximum) nor underflows (f S near the smallest
+    # normal number); alpha and those sums both scale with f, so their ratio is bounded
+    scale = alpha_folds.detach().abs().amax((-3, -2))  # [*, C]
+    scale = torch.where(scale > 0, scale, torch.ones_like(scale))
+    alpha_folds = alpha_folds / scale[..., None, None, :]
+    contributions = sums.contributions / scale[..., None, None, :]
+    deviation_balance = sums.deviation_balance / scale[..., None, None, :]
+    # per fold: sum (1 - g) (A_j n = g_j) and the balance mean (n . b_j = F^b_j)
+    deviation = fold_iterations[..., None] - sums.matrix @ counts_vector  # [*, 2, N]
+    balance_mean = (counts_vector @ contributions) / fold_iterations[..., None]  # [*, 2, C]
+
+    def excess(alpha: Tensor, fit: int, held_out: int) -> Tensor:
+        # sum_j D_j^2 + 2 D_j (F^b_j - F_fit) over the held-out fold, D_j = alpha . (1 - g_j)
+        centred = (deviation_balance.select(-3, held_out)
+                   - deviation.select(-2, held_out)[..., :, None] * balance_mean.select(-2, fit)[..., None, :])
+        quadratic = (alpha * (sums.deviation_outer.select(-3, held_out) @ alpha)).sum(-2)
+        return quadratic + 2.0 * (alpha * centred).sum(-2)
+
+    return excess(alpha_folds.select(-3, 0), 0, 1) + excess(alpha_folds.select(-3, 1), 1, 0)  # [*, C]
+
+
+def decision_iterations(iterations: Sequence[int], update_step: int) -> list[bool]:
+    """Which update iterations re-decide between the plain and the ridge solve: those ``t >= 2`` that are
+    the first update at or after a point of the grid 2, 3, 4, 6, 8, 12, 16, 24, ... (``2^j`` and
+    ``3 2^(j-1)``), i.e. whenever the data has grown by a factor 4/3 to 3/2 since the last decision.
+    In between, the last decision is kept (the fold solves cost two extra solves per decision)."""
+    decisions = []
+    for t in iterations:
+        if t < 2:
+            decisions.append(False)
+            continue
+        power = 1 << (t.bit_length() - 1)  # largest 2^e <= t
+        grid = 3 * power // 2 if 3 * power // 2 <= t else power  # largest grid point <= t
+        decisions.append(grid > t - update_step)
+    return decisions
+
+
+def _ridge(matrix: Tensor, counts: Sequence[int]) -> Tensor:
+    """``lambda = sum_k n_k <A>_kk / (sum_live n_k m)`` ``[*]`` for ``matrix [*, N, N]`` (module docstring;
+    ``m = n^T <A> n`` samples with some pdf > 0, live: techniques with ``<A>_kk > 0``)."""
+    counts_vector = counts_tensor(counts, matrix)
+    diagonal = matrix.diagonal(dim1=-2, dim2=-1)
+    samples = (matrix * (counts_vector[:, None] * counts_vector)).sum((-2, -1))
+    live_counts = ((diagonal > 0) * counts_vector).sum(-1)
+    return (diagonal * counts_vector).sum(-1) / (live_counts.clamp(min=1.0) * samples.clamp(min=1.0))
+
+
+def _with_ridge(matrix: Tensor, ridge: Tensor, counts: Sequence[int]) -> Tensor:
+    """``matrix + ridge diag(1/n_k)`` (penalty ``ridge sum_k alpha_k^2 / n_k``: for counts 1 ``mean(diag <A>) / m``
+    times ``|alpha|^2``; unchanged when a technique is split into duplicates or one with pdf 0 everywhere
+    is added)."""
+    regularized = matrix.clone()
+    regularized.diagonal(dim1=-2, dim2=-1).add_(ridge[..., None] / counts_tensor(counts, matrix))
+    return regularized
+
+
+def _decide(sums: FoldSums, iteration: Tensor, counts: Sequence[int], solver_options: dict[str, Any]) -> Tensor:
+    """Per channel: does the plain solve beat balance out of sample (two-fold cross-fit, module docstring)?
+    Fold sums ``[*, D, 2, ...]`` at decision iterations ``iteration [D]`` (all >= 2) -> ``[*, D, C]`` bool."""
+    fold_iterations = torch.stack([(iteration + 1) // 2, iteration // 2], -1).to(sums.matrix.dtype)  # [D, 2]
+    alpha_folds = solve_alpha(sums.matrix, sums.contributions, **solver_options)  # [*, D, 2, N, C]
+    return _cross_fitted_excess(alpha_folds, sums, fold_iterations, counts) < 0
+
+
+def _update_alpha(matrix: Tensor, contributions: Tensor, plain: Tensor, counts: Sequence[int],
+                  solver_options: dict[str, Any]) -> Tensor:
+    """alpha at updates from the full sums ``matrix [*, U, N, N]``, ``contributions [*, U, N, C]``: per
+    channel the plain solve where ``plain [*, U, C]``, else the ridge solve. ``-> [*, U, N, C]``."""
+    ridge = _ridge(matrix, counts)
+    if contributions.shape[-1] == 1:  # one channel: one system per update, ridge 0 for the plain solve
+        chosen = torch.where(plain[..., 0], torch.zeros_like(ridge), ridge)
+        return solve_alpha(_with_ridge(matrix, chosen, counts), contributions, **solver_options)
+    systems = torch.stack([matrix, _with_ridge(matrix, ridge, counts)], -3)  # [*, U, 2, N, N]
+    both = solve_alpha(systems, contributions[..., None, :, :].expand(*contributions.shape[:-2], 2, *contributions.shape[-2:]),
+                       **solver_options)  # [*, U, 2, N, C]
+    return torch.where(plain[..., None, :], both[..., 0, :, :], both[..., 1, :, :])
+
+
+def _lag_two_cumsum(values: Tensor) -> Tensor:
+    """``out[..., 2j + q, :, :] = sum_{j' <= j} values[..., 2j' + q, :, :]`` over dim -3 (padded to an even
+    length): for each parity of the position, the running sum up to each position."""
+    if values.shape[-3] % 2:
+        values = torch.cat([values, torch.zeros_like(values[..., :1, :, :])], -3)
+    paired = values.unflatten(-3, (values.shape[-3] // 2, 2))
+    return paired.cumsum(-4).flatten(-4, -3)
+
+
+def _parity_totals(values: Tensor) -> Tensor:
+    """Sums over the even and the odd positions of dim -3: ``[*, k, a, b] -> [*, 2, a, b]``."""
+    if values.shape[-3] % 2:
+        values = torch.cat([values, torch.zeros_like(values[..., :1, :, :])], -3)
+    return values.unflatten(-3, (values.shape[-3] // 2, 2)).sum(-4)
+
+
+def _before(running: Tensor, parity: int, at: Tensor) -> Tensor:
+    """From a lag-two running sum ``[*, k, a, b]``: the sum over the positions of ``parity`` before each
+    position in ``at [P]``: ``[*, P, a, b]``."""
+    done = torch.div(at - parity + 1, 2, rounding_mode="floor")  # such positions before p
+    gathered = running.index_select(-3, (2 * (done - 1) + parity).clamp(min=0))
+    if bool((done <= 0).any()):
+        gathered = torch.where((done <= 0)[:, None, None], 0.0, gathered)
+    return gathered
+
+
+def progressive_chunk(
+    f: Tensor,
+    pdf: Tensor,
+    counts: Sequence[int],
+    *,
+    start: int,
+    update_step: int,
+    sums_before: Tensor,
+    alpha_before: Tensor,
+    plain_before: Tensor,
+    solver_options: dict[str, Any],
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Alg. 1 with the safe solve over a chunk of k iterations starting at global iteration ``start``.
+
+    ``f [*, k, M, C]``, ``pdf [*, k, M, N]``; state before the chunk: ``sums_before [*, 2, D]`` (fold sums
+    packed by :class:`FoldLayout`), ``alpha_before [*, N, C]``, ``plain_before [*, C]`` (the last decision).
+    Returns ``(estimates [*, k, C], sums after, alpha after, plain after)``. Vectorized: lag-two
+    cumulative sums over the chunk give the folds' sums before every update, one batched solve for all
+    the chunk's updates.
+    """
+    layout = FoldLayout(pdf.shape[-1], f.shape[-1])
+    fields, scaled_sum_k, balance_k = _chunk_statistics(f, pdf, counts)  # [*, k, N, N | C]
+    before = layout.unpack(sums_before)  # [*, 2, N, N | C]
+    chunk = pdf.shape[-3]
+    device = pdf.device
+    parity = [(fold - start) % 2 for fold in (0, 1)]  # chunk-position parity of each (global-parity) fold
+    sums_after = layout.pack([state + _parity_totals(field)[..., parity, :, :] for state, field in zip(before, fields)])
+    updates = [p for p in range(chunk) if start + p >= 1 and (start + p) % update_step == 0]  # chunk positions
+    if not updates:
+        alpha_per_iteration = alpha_before[..., None, :, :].expand(*alpha_before.shape[:-2], chunk, *alpha_before.shape[-2:])
+        estimates = balance_k + torch.einsum("...kic,...ki->...kc", alpha_per_iteration, 1.0 - scaled_sum_k)
+        return estimates, sums_after, alpha_before, plain_before
+    positions = torch.tensor(updates, dtype=torch.long, device=device)
+    running = {index: _lag_two_cumsum(fields[index]) for index in (0, 1)}  # <A>, <b>: needed at every update
+
+    def full_before(index: int, at: Tensor) -> Tensor:
+        """Both folds' sum of field ``index`` (0: <A>, 1: <b>) before each position in ``at``: ``[*, P, ...]``."""
+        return (before[index].sum(-3, keepdim=True) + _before(running[index], 0, at) + _before(running[index], 1, at))
+
+    matrix, contributions = full_before(0, positions), full_before(1, positions)  # [*, U, N, N | C]
+    decisions = decision_iterations([start + p for p in updates], update_step)
+    plain_table = plain_before[..., None, :]  # [*, 1 + decisions, C]
+    if any(decisions):
+        chosen = positions[torch.tensor([j for j, d in enumerate(decisions) if d], dtype=torch.long, device=device)]
+        running.update({index: _lag_two_cumsum(fields[index]) for index in (2, 3)})
+        folds_at = FoldSums(*[  # [*, decisions, 2, N, N | C]
+            torch.stack([before[index][..., None, fold, :, :] + _before(running[index], parity[fold], chosen)
+                         for fold in (0, 1)], -3)
+            for index in range(4)
+        ])
+        decided = _decide(folds_at, start + chosen, counts, solver_options)  # [*, decisions, C]
+        plain_table = torch.cat([plain_table, decided], -2)
+    which = torch.tensor(decisions, dtype=torch.long, device=device).cumsum(0)  # latest decision per update
+    plain = plain_table.index_select(-2, which)  # [*, U, C]
+    alpha_updates = _update_alpha(matrix, contributions, plain, counts, solver_options)  # [*, U, N, C]
+    alpha_table = torch.cat([alpha_before[..., None, :, :], alpha_updates], dim=-3)
+    is_update = torch.zeros(chunk, dtype=torch.long, device=device)
+    is_update[positions] = 1
+    alpha_per_iteration = alpha_table.index_select(-3, is_update.cumsum(0))  # [*, k, N, C]
+    # Eq. (16) per iteration: F^b + alpha . (1 - g)
+    estimates = balance_k + torch.einsum("...kic,...ki->...kc", alpha_per_iteration, 1.0 - scaled_sum_k)
+    return estimates, sums_after, alpha_table[..., -1, :, :], plain_table[..., -1, :]
+
+
+def progressive_estimates(
+    f: Tensor, pdf: Tensor, counts: Sequence[int], *, update_step: int = 1, **solver_options: Any
+) -> Tensor:
+    """Per-iteration estimates of the Progressive estimator, Alg. 1 with the safe solve: ``[*batch, K, C]``.
+
+    Iteration 0 uses ``alpha = 0`` (balance heuristic); at iterations ``it >= 1`` with
+    ``it % update_step == 0``, alpha is re-solved from iterations ``< it`` by the rule of the module
+    docstring. The Progressive estimate is the mean over K; the mean of the first k entries is the
+    Progressive estimate with k iterations (alpha never looks ahead). ``f [*batch, K, M, C]``.
+    """
+    batch = tuple(pdf.shape[:-3])
+    size, channels = pdf.shape[-1], f.shape[-1]
+    estimates, _, _, _ = progressive_chunk(
+        f, pdf, counts, start=0, update_step=update_step,
+        sums_before=pdf.new_zeros(*batch, 2, FoldLayout(size, channels).width),
+        alpha_before=pdf.new_zeros(*batch, size, channels),
+        plain_before=torch.zeros(*batch, channels, dtype=torch.bool, device=pdf.device), solver_options=solver_options,
+    )
+    return estimates
+
+
+def progressive_estimate(
+    f: Tensor, pdf: Tensor, counts: Sequence[int], *, update_step: int = 1, **solver_options: Any
+) -> Tensor:
+    """Progressive estimator, Alg. 1 (mean of :func:`progressive_estimates` over K): ``[*batch, C]``."""
+    return progressive_estimates(f, pdf, counts, update_step=update_step, **solver_options).mean(-2)
+
+
+class ProgressiveMISAccumulator:
+    """Streaming Progressive estimator (Alg. 1 with the safe solve) over chunks of iterations, honouring U.
+
+    Keeps per problem the :class:`FoldSums` (``<A>``, ``<b>`` and the iteration statistics of each parity
+    fold, packed by :class:`FoldLayout` into ``[*batch, 2, D]``), the current ``alpha [*batch, N, C]``, the running sum of
+    per-iteration estimates ``[*batch, C]``, the iteration count ``[*batch]`` and a per-problem
+    power-of-two scale of f (1 unless f comes near the dtype's maximum; the f-proportional state is
+    kept divided by it, which is exact). The global iteration index of each problem decides folds
+    and updates, so any chunking gives the same result as :func:`progressive_estimates` on all
+    iterations at once (up to float rounding).
+
+    ``update(f_chunk [*b, k, M(, C)], pdf_chunk [*b, k, M, N], batch_index=None)`` returns the chunk's
+    per-iteration estimates; ``estimate()`` -> ``[*batch(, C)]``. For pixel chunks give
+    ``batch_shape`` (and ``channels``) at construction and pass ``batch_index`` (indexing the
+    leading batch dims); all problems of one chunk must have done the same number of iterations.
+    dtype, batch shape and channels are fixed by the construction or the first update; a chunk
+    that differs raises ValueError naming the argument.
+    """
+
+    def __init__(
+        self,
+        counts: Sequence[int],
+        *,
+        update_step: int = 1,
+        batch_shape: Sequence[int] | None = None,
+        channels: int | None = None,
+        dtype: torch.dtype | None = None,
+        device: torch.device | str | None = None,
+        validate: bool = True,
+        **solver_options: Any,
+    ):
+        if isinstance(update_step, bool) or not isinstance(update_step, int) or update_step < 1:
+            raise ValueError(f"update_step: must be an int >= 1, got {update_step!r}")
+        if dtype is not None:
+            check_estimator_dtype(dtype, "dtype")
+        if channels is not None and (isinstance(channels, bool) or not isinstance(channels, int) or channels < 1):
+            raise ValueError(f"channels: must be an int >= 1, got {channels!r}")
+        self.counts = check_counts(counts)
+        self.update_step = update_step
+        self.validate = validate
+        self.solver_options = solver_options
+        self.has_channels = channels is not None
+        self.sums: Tensor | None = None  # [*batch, 2, D], FoldLayout(N, C)
+        self.alpha: Tensor | None = None
+        self.plain: Tensor | None = None
+        self.estimate_sum: Tensor | None = None
+        self.iteration_count: Tensor | None = None
+        self.f_scale: Tensor | None = None
+        if batch_shape is not None:
+            self._allocate(tuple(batch_shape), channels or 1, dtype or torch.get_default_dtype(), device)
+
+    def _allocate(self, batch: tuple[int, ...], channels: int, dtype: torch.dtype, device: Any) -> None:
+        size = len(self.counts)
+        self.layout = FoldLayout(size, channels)
+        self.sums = torch.zeros(*batch, 2, self.layout.width, dtype=dtype, device=device)
+        self.alpha = torch.zeros(*batch, size, channels, dtype=dtype, device=device)
+        self.plain = torch.zeros(*batch, channels, dtype=torch.bool, device=device)  # the last decision
+        self.estimate_sum = torch.zeros(*batch, channels, dtype=dtype, device=device)
+        self.iteration_count = torch.zeros(batch, dtype=torch.long, device=device)
+        self.f_scale = torch.ones(batch, dtype=dtype, device=device)
+
+    @property
+    def iterations(self) -> int:
+        """Iterations done (all problems must agree; raises otherwise)."""
+        if self.iteration_count is None:
+            return 0
+        low, high = int(self.iteration_count.min()), int(self.iteration_count.max())
+        if low != high:
+            raise ValueError(f"accumulator: problems have done different numbers of iterations ({low}..{high})")
+        return low
+
+    def update(self, f: Tensor, pdf: Tensor, batch_index: Any = None) -> Tensor:
+        """Process a chunk of k iterations; returns that chunk's per-iteration estimates ``[*b, k(, C)]``."""
+        f_channels, has_channels, _ = check_sample_arrays(f, pdf, self.counts, check_values=self.validate)
+        if self.sums is None:
+            self.has_channels = has_channels
+            self._allocate(tuple(pdf.shape[:-3]), f_channels.shape[-1], pdf.dtype, pdf.device)
+        check_chunk_against_state(f_channels, pdf, has_channels, self.has_channels, self.estimate_sum, batch_index)
+
+        def part(state: Tensor) -> Tensor:
+            return state if batch_index is None else state[batch_index]
+
+        counts_done = part(self.iteration_count)  # type: ignore[arg-type]
+        start = int(counts_done.min()) if counts_done.numel() else 0
+        if counts_done.numel() and int(counts_done.max()) != start:
+            raise ValueError("batch_index: the selected problems have done different numbers of iterations")
+        # per-problem power-of-two scale of f (exact); the f-proportional state follows it
+        old_scale = part(self.f_scale)  # type: ignore[arg-type]
+        new_scale = torch.maximum(old_scale, large_value_scale(f_channels))
+        shrink = old_scale / new_scale  # powers of two <= 1
+        shrink_sums = torch.where(self.layout.f_proportional(pdf), shrink[..., None, None], torch.ones((), dtype=pdf.dtype))
+        sums_before = part(self.sums) * shrink_sums  # type: ignore[arg-type]
+        alpha_before = part(self.alpha) * shrink[..., None, None]  # type: ignore[arg-type]
+        estimate_before = part(self.estimate_sum) * shrink[..., None]  # type: ignore[arg-type]
+        estimates, sums_after, alpha, plain = progressive_chunk(
+            f_channels / new_scale[..., None, None, None], pdf, self.counts, start=start,
+            update_step=self.update_step, sums_before=sums_before, alpha_before=alpha_before,
+            plain_before=part(self.plain), solver_options=self.solver_options,
+        )
+        estimate_sum = estimate_before + estimates.sum(-2)
+        if batch_index is None:
+            self.sums, self.alpha, self.estimate_sum, self.f_scale = sums_after, alpha, estimate_sum, new_scale
+            self.plain = plain
+            self.iteration_count = self.iteration_count + pdf.shape[-3]  # type: ignore[operator]
+        else:
+            self.sums = _put(self.sums, batch_index, sums_after)  # type: ignore[arg-type]
+            self.alpha = _put(self.alpha, batch_index, alpha)
+            self.plain = _put(self.plain, batch_index, plain)
+            self.estimate_sum = _put(self.estimate_sum, batch_index, estimate_sum)
+            self.f_scale = _put(self.f_scale, batch_index, new_scale)
+            self.iteration_count[batch_index] = start + pdf.shape[-3]  # type: ignore[index]
+        estimates = estimates * new_scale[..., None, None]
+        return estimates if has_channels else estimates.squeeze(-1)
+
+    def estimate(self) -> Tensor:
+        """Progressive estimate so far: mean of the per-iteration Eq. (16) estimates, ``[*batch(, C)]``."""
+        if self.estimate_sum is None or not bool((self.iteration_count > 0).all()):  # type: ignore[operator]
+            raise ValueError("accumulator: some problems have no iterations yet (call update first)")
+        count = self.iteration_count[..., None].to(self.estimate_sum.dtype)  # type: ignore[index]
+        value = self.estimate_sum / count * self.f_scale[..., None]  # type: ignore[index]
+        return value if self.has_channels else value.squeeze(-1)
+
+    def current_alpha(self) -> Tensor:
+        """alpha used by the most recent iteration, ``[*batch, N(, C)]`` (zeros before the first update)."""
+        if self.alpha is None:
+            raise ValueError("accumulator: no iterations recorded yet (call update first)")
+        alpha = self.alpha * self.f_scale[..., None, None]  # type: ignore[index]
+        return alpha if self.has_channels else alpha.squeeze(-1)
+
+
+def _put(state: Tensor, batch_index: Any, value: Tensor) -> Tensor:
+    """``state[batch_index] = value`` (on a copy when autograd is involved)."""
+    if state.requires_grad or value.requires_grad:
+        state = state.clone()
+    state[batch_index] = value
+    return state
