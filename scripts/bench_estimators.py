@@ -1,4 +1,4 @@
-"""Benchmark the estimator hot path: balance vs Direct (accumulate + solve) vs Progressive (U = 1, 4).
+"""Benchmark the estimator hot path: balance, power vs Direct (accumulate + solve) vs Progressive (U = 1, 4).
 
 Default: 2^18 problems, K = 16 iterations, one sample per technique per iteration (M = N),
 N in {2, 4, 8, 16}, float32 and float64. The batch is processed in chunks so peak memory stays
@@ -31,10 +31,15 @@ from mislab.estimators.accumulate import _sums
 from mislab.estimators.validate import check_sample_arrays
 
 
-def synthetic_chunk(problems: int, iterations: int, techniques: int, dtype: torch.dtype, seed: int = 0):
-    """Random positive pdfs and integrand values with the package's shapes (M = N, counts all 1)."""
+def synthetic_chunk(problems: int, iterations: int, techniques: int, dtype: torch.dtype, seed: int = 0,
+                    zero_pdfs: bool = False):
+    """Random positive pdfs and integrand values with the package's shapes (M = N, counts all 1).
+    ``zero_pdfs``: a quarter of the other techniques' pdfs set to 0 (own pdfs stay positive)."""
     generator = torch.Generator().manual_seed(seed)
     pdf = 0.1 + torch.rand(problems, iterations, techniques, techniques, generator=generator, dtype=dtype)
+    if zero_pdfs:
+        other = ~torch.eye(techniques, dtype=torch.bool)
+        pdf = torch.where(other & (torch.rand(pdf.shape, generator=generator, dtype=dtype) < 0.25), 0.0, pdf)
     f = torch.rand(problems, iterations, techniques, generator=generator, dtype=dtype)
     return f, pdf
 
@@ -59,7 +64,7 @@ def run(args: argparse.Namespace) -> list[dict]:
             chunk = min(problems, max(1, int(args.chunk_mb * 2**20 // pdf_bytes_per_problem)))
             chunk = 2 ** (chunk.bit_length() - 1)  # a power of two dividing the batch
             chunks = problems // chunk
-            f, pdf = synthetic_chunk(chunk, args.iterations, techniques, dtype)
+            f, pdf = synthetic_chunk(chunk, args.iterations, techniques, dtype, zero_pdfs=args.zero_pdfs)
 
             def over_batch(function):
                 def whole():
@@ -97,6 +102,7 @@ def run(args: argparse.Namespace) -> list[dict]:
                 compiled["direct (fused accumulation)"] = fused_direct
             methods = {
                 "balance": lambda: estimate("balance", f, pdf, counts, validate=False),
+                "power": lambda: estimate("power", f, pdf, counts, validate=False),
                 "direct": lambda: estimate("direct", f, pdf, counts, validate=False),
                 "direct:accumulate": accumulate_only,
                 "direct:solve": lambda: solve_alpha(matrix, contributions),
@@ -154,6 +160,8 @@ def main() -> None:
     parser.add_argument("--compile", type=int, nargs="*", default=[], metavar="N",
                         help="also time a torch.compile-fused accumulation for these N (opt-in experiment)")
     parser.add_argument("--output", type=Path, default=Path("runs/bench/estimators.json"))
+    parser.add_argument("--zero-pdfs", action="store_true",
+                        help="set a quarter of the pdfs to 0 (as in renderers: a BSDF sample that misses the light)")
     parser.add_argument("--quick", action="store_true", help="smoke run: 2^12 problems, N in {2, 4}, 1 repeat")
     args = parser.parse_args()
     if args.quick:
