@@ -205,6 +205,8 @@ def test_undrawable_sample_counts_as_f_zero_in_every_method():
     optimal = weights("optimal", pdf, COUNTS, f=f)
     torch.testing.assert_close(optimal[:, ::2, 0], weights("balance", pdf, COUNTS)[:, ::2, 0], rtol=1e-12, atol=1e-14)
     torch.testing.assert_close(optimal, weights("optimal", pdf, COUNTS, f=f_zeroed), rtol=1e-12, atol=1e-14)
+    # validate=False trusts the input (documented): the convention is part of the value checks
+    assert not torch.allclose(estimate("balance", f, pdf, COUNTS, validate=False), estimate("balance", f, pdf, COUNTS))
 
 
 def test_power_heuristic_is_continuous_in_beta_at_one_with_undrawable_samples():
@@ -298,15 +300,14 @@ def test_theory_is_finite_with_subnormal_densities():
 
 def test_fused_accumulation_formula_follows_the_same_rules():
     """The opt-in torch.compile path (run eagerly here: same formula) gives the eager Eq. 21-22 sums,
-    undrawable samples and subnormal pdfs included."""
+    subnormal pdfs included."""
     from mislab.estimators import accumulate
-    from mislab.estimators.pooled import counts_tensor, technique_of_sample
+    from mislab.estimators.pooled import counts_tensor
 
-    f, f_zeroed, pdf = undrawable_problem()
+    f, _, pdf = undrawable_problem()
     for factor in (1.0, 1e-310):
         scaled_pdf = pdf * factor
-        own = torch.nn.functional.one_hot(technique_of_sample(COUNTS), 3).to(pdf.dtype)
-        fused = accumulate._fusable_sums(f[..., None] * factor, scaled_pdf, counts_tensor(COUNTS, pdf), own)
-        eager = accumulate._sums(f_zeroed[..., None] * factor, scaled_pdf, COUNTS, with_vectors=False)[:2]
+        fused = accumulate._fusable_sums(f[..., None] * factor, scaled_pdf, counts_tensor(COUNTS, pdf))
+        eager = accumulate._sums(f[..., None] * factor, scaled_pdf, COUNTS, with_vectors=False)[:2]
         for fused_value, eager_value in zip(fused, eager):
             torch.testing.assert_close(fused_value, eager_value, rtol=1e-9, atol=1e-12)

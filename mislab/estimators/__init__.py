@@ -10,8 +10,10 @@ API
 * ``counts``: ``(n_1, ..., n_N)`` samples per technique per iteration, ``M = sum(counts)``; within an
   iteration the samples are ordered technique by technique (first ``n_1`` from technique 1, ...).
 * returns ``[*batch]`` or ``[*batch, C]``: the estimate of the integral (mean over the K iterations).
-* option ``validate=True`` checks values (NaN/Inf, negative pdf; NaN/Inf in a given ``alpha``); shapes,
-  counts, dtypes and options are always checked. Bad input raises ``ValueError`` naming the argument.
+* option ``validate=True`` checks values (NaN/Inf, negative pdf; NaN/Inf in a given ``alpha``) and
+  applies the undrawable-sample convention below; shapes, counts, dtypes and options are always
+  checked. Bad input raises ``ValueError`` naming the argument. ``validate=False`` (a hot path whose
+  inputs are known good) trusts the input to be consistent and skips both.
 * dtypes: float32 or float64 only, and the same for ``f``, ``pdf``, ``alpha``, ``matrix_pdf`` (and the
   streaming accumulators' state). float16 / bfloat16 (and integer tensors) raise ``ValueError``
   naming the argument: half precision cannot resolve Eq. 21-22 and the solve (the README example gave
@@ -57,7 +59,8 @@ Conventions
   ``f = 0`` are kept (Sec. 7.3): they contribute to ``<A>`` and, under Eq. (16), to the estimate.
 * Undrawable sample (its own technique's pdf is 0 there while f != 0 -- an inconsistency between
   ``sample()`` and ``pdf()``): every method treats its f as 0 (Veach's ``w_t = 0`` where ``p_t = 0``;
-  renderers drop such samples). It still counts as a drawn sample: like any ``f = 0`` sample it
+  renderers drop such samples; applied with the value checks, i.e. unless ``validate=False``). It
+  still counts as a drawn sample: like any ``f = 0`` sample it
   enters ``<A>`` and, under Eq. 16, the estimate; ``weights("optimal")`` gives it the balance weights.
   So balance, power at every beta (continuous at beta = 1), maximum, cutoff, technique,
   control-variate, direct, progressive, the uncorrelated variants and fan2006 all agree with the same

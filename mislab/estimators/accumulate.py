@@ -6,8 +6,9 @@ Per sample ``X`` (every technique's pdf ``p(X) = (p_1..p_N)`` known):
 * ``W = S p(X)`` (Eq. 22), an N-vector,
 * ``<A> += W W^T``, ``<b> += f(X) S W`` (Eq. 21).
 
-``W`` and ``f S`` come from :func:`mislab.estimators.pooled.pooled_terms` (scale-safe; ``f`` of an
-undrawable sample -- own technique's pdf 0 -- is treated as 0, the sample still enters ``<A>``).
+``W`` and ``f S`` come from :func:`mislab.estimators.pooled.pooled_terms` (scale-safe). The public
+functions and the accumulators set ``f`` of an undrawable sample (own technique's pdf 0) to 0 when
+validating; the sample still enters ``<A>``.
 
 Normalization: the functions here return the *mean over iterations*,
 ``<A> = (1/K) sum_iterations sum_samples W W^T`` and ``<b> = (1/K) sum f S W``, so that
@@ -30,7 +31,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .pooled import counts_tensor, f_over_pooled, large_value_scale, pooled_terms, technique_of_sample
+from .pooled import counts_tensor, f_over_pooled, large_value_scale, pooled_terms, zero_undrawable
 from .solve import solve_alpha
 from .validate import check_chunk_against_state, check_counts, check_estimator_dtype, check_pdf, check_sample_arrays
 
@@ -51,11 +52,10 @@ def set_fused_accumulation(enabled: bool = True) -> None:
         _fused_accumulation["function"] = torch.compile(_fusable_sums)
 
 
-def _fusable_sums(f: Tensor, pdf: Tensor, counts_vector: Tensor, own_one_hot: Tensor) -> tuple[Tensor, Tensor]:
+def _fusable_sums(f: Tensor, pdf: Tensor, counts_vector: Tensor) -> tuple[Tensor, Tensor]:
     """Eq. 21-22 written as broadcast-and-reduce, for torch.compile to fuse (eager it would materialize
     ``[*, K, M, N, N]``; it is only ever run compiled). Always the scale-safe ratio form of
-    :func:`mislab.estimators.pooled.pooled_terms` (fused, the extra divisions cost nothing);
-    ``own_one_hot [M, N]`` marks each sample's own technique (undrawable samples: ``f`` := 0)."""
+    :func:`mislab.estimators.pooled.pooled_terms` (fused, the extra divisions cost nothing)."""
     largest = (pdf * counts_vector).amax(-1, keepdim=True)
     positive = largest > 0
     safe_largest = torch.where(positive, largest, 1.0)
@@ -63,8 +63,7 @@ def _fusable_sums(f: Tensor, pdf: Tensor, counts_vector: Tensor, own_one_hot: Te
     ratio_sum = ratios @ counts_vector
     reciprocal = torch.where(ratio_sum > 0, ratio_sum.reciprocal(), 0.0)
     scaled = ratios * reciprocal[..., None]
-    own = (pdf * own_one_hot).sum(-1)
-    f_scaled = torch.where((own > 0)[..., None], f / safe_largest * reciprocal[..., None], 0.0)
+    f_scaled = f / safe_largest * reciprocal[..., None]
     matrix = (scaled[..., :, None] * scaled[..., None, :]).sum((-4, -3))
     contributions = (scaled[..., :, None] * f_scaled[..., None, :]).sum((-4, -3))
     return matrix, contributions
@@ -81,8 +80,7 @@ def _sums(
         and not (f.requires_grad or pdf.requires_grad)
     ):
         try:
-            own_one_hot = torch.nn.functional.one_hot(technique_of_sample(counts, pdf.device), len(counts)).to(pdf.dtype)
-            matrix, contributions = _fused_accumulation["function"](f, pdf, counts_tensor(counts, pdf), own_one_hot)
+            matrix, contributions = _fused_accumulation["function"](f, pdf, counts_tensor(counts, pdf))
             return matrix, contributions, None, None
         except Exception as error:  # noqa: BLE001 - any compile/toolchain failure falls back to eager
             warnings.warn(f"fused accumulation disabled (torch.compile failed: {error!r:.200})", RuntimeWarning)
@@ -103,7 +101,7 @@ def _sums(
 
 def per_iteration_technique_matrix(pdf: Tensor, counts: Sequence[int]) -> Tensor:
     """Eq. 21 (left) per iteration, ``sum_s W_s W_s^T``: ``pdf [*, K, M, N] -> [*, K, N, N]``."""
-    scaled = pooled_terms(pdf, counts, with_f=False).scaled
+    scaled = pooled_terms(pdf, counts).scaled
     return torch.einsum("...kmi,...kmj->...kij", scaled, scaled)
 
 
@@ -133,6 +131,8 @@ def technique_matrix_and_contributions(
         both ``(1/K) sum`` over the iterations (unbiased for A, b of Definition 5.1).
     """
     f_channels, has_channels, counts = check_sample_arrays(f, pdf, counts, check_values=validate)
+    if validate:
+        f_channels = zero_undrawable(f_channels, pdf, counts)
     matrix, contributions, _, _ = _sums(f_channels, pdf, counts, with_vectors=False)
     iterations = pdf.shape[-3]
     contributions = contributions / iterations
@@ -221,7 +221,7 @@ class OptimalMISAccumulator:
             self.has_channels = has_channels
             self._allocate(tuple(pdf.shape[:-3]), f_channels.shape[-1], pdf.dtype, pdf.device)
         check_chunk_against_state(f_channels, pdf, has_channels, self.has_channels, self.balance_sum, batch_index)
-        return f_channels
+        return zero_undrawable(f_channels, pdf, self.counts) if self.validate else f_channels
 
     def _rescale(self, f: Tensor, batch_index: Any) -> Tensor:
         """Divide ``f`` by the per-problem power-of-two scale (raising it, and shrinking the f-proportional

@@ -12,7 +12,7 @@ from torch import Tensor
 from . import heuristics, optimal
 from .fan import default_batch_size, fan2006_estimate
 from .solve import SOLVERS
-from .pooled import power_of_two_scale
+from .pooled import power_of_two_scale, zero_undrawable
 from .validate import check_counts, check_estimator_dtype, check_options, check_pdf, check_sample_arrays
 
 SOLVER_OPTIONS = ("solver", "rcond", "regularization")
@@ -113,7 +113,9 @@ def estimate(method: str, f: Tensor, pdf: Tensor, counts: Sequence[int], **optio
         pdf: ``[*batch, K, M, N]``, every technique's pdf at every sample, all in one measure.
         counts: ``n_1..n_N`` samples per technique per iteration, ``sum(counts) == M``; within an
             iteration the samples are ordered technique by technique.
-        validate: (option, default True) check f and pdf values for NaN/Inf/negative pdfs.
+        validate: (option, default True) check f and pdf values for NaN/Inf/negative pdfs (and a given
+            alpha for NaN/Inf), and count undrawable samples (own technique's pdf 0) with f = 0.
+            ``validate=False`` trusts the input to be consistent and skips both.
 
     Returns:
         ``[*batch]`` or ``[*batch, C]``: the estimate of the integral (mean over the K iterations).
@@ -125,6 +127,8 @@ def estimate(method: str, f: Tensor, pdf: Tensor, counts: Sequence[int], **optio
     validate = bool(options.pop("validate", True))
     check_options(method, options, METHOD_OPTIONS[method])
     f_channels, has_channels, counts = check_sample_arrays(f, pdf, counts, check_values=validate)
+    if validate:  # an undrawable sample (own technique's pdf 0) counts with f = 0 (package docstring)
+        f_channels = zero_undrawable(f_channels, pdf, counts)
     size = pdf.shape[-1]
     batch = tuple(pdf.shape[:-3])
     iterations = pdf.shape[-3]
@@ -302,6 +306,8 @@ def weights(
     if f is None:
         raise ValueError("f: method 'optimal' needs the integrand values f")
     f_channels, has_channels, counts = check_sample_arrays(f, pdf, counts, check_values=validate)
+    if validate:
+        f_channels = zero_undrawable(f_channels, pdf, counts)
     batch = tuple(pdf.shape[:-3])
     if alpha is None:
         solver = _solver_options(options)

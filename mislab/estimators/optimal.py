@@ -29,7 +29,7 @@ from torch import Tensor
 
 from .accumulate import _sums, per_iteration_sums, per_iteration_technique_matrix, technique_matrix
 from .heuristics import balance_weights
-from .pooled import balance_sum, drawable, pooled_terms
+from .pooled import balance_sum, pooled_terms
 from .progressive import ProgressiveMISAccumulator, progressive_estimate, progressive_estimates  # noqa: F401 (Alg. 1)
 from .solve import solve_alpha
 from .validate import check_counts, check_sample_arrays
@@ -47,16 +47,13 @@ def optimal_weights(pdf: Tensor, counts: Sequence[int], f: Tensor, alpha: Tensor
         Convention where ``f = 0`` (Eq. 13 divides by f): the weights are set to the balance
         weights ``n_i p_i S`` there. (The estimator Eq. 16 never needs this: its per-sample term
         ``w_i f / (n_i p_i)`` is finite and is generally non-zero at ``f = 0``, Sec. 7.3.)
-        An undrawable sample (own technique's pdf 0) has f treated as 0, so it gets the balance
-        weights too. Where all pdfs are 0, every weight is 0.
+        (:func:`mislab.estimators.weights` sets f of an undrawable sample -- own technique's pdf 0 --
+        to 0 first, so it gets the balance weights too.) Where all pdfs are 0, every weight is 0.
     """
     balance = balance_weights(pdf, counts)[..., None]  # n_i p_i S, [*, K, M, N, 1]
     # alpha_i p_i at every sample: [*, K, M, N, C]
     alpha_pdf = pdf[..., None] * alpha[..., None, None, :, :]
     nonzero = f != 0
-    mask = drawable(pdf, counts)
-    if mask is not None:
-        nonzero = nonzero & mask[..., None]
     f_safe = torch.where(nonzero, f, torch.ones_like(f))[..., None, :]  # [*, K, M, 1, C]
     control = alpha_pdf.sum(-2, keepdim=True)  # sum_j alpha_j p_j, [*, K, M, 1, C]
     optimal = alpha_pdf / f_safe + balance * (1.0 - control / f_safe)
@@ -76,7 +73,7 @@ def control_variate_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], alph
     scaled_sum = terms.scaled.sum((-3, -2))  # sum W, [*, N]
     iterations = pdf.shape[-3]
     mean_scaled = scaled_sum / iterations  # (1/K) sum W, [*, N]
-    # sum f S (0 at undrawable samples): [*, C]
+    # sum f S: [*, C]
     return balance_sum(f, terms) / iterations + torch.einsum("...ic,...i->...c", alpha, 1.0 - mean_scaled)
 
 

@@ -9,7 +9,10 @@ For a sample ``X`` with every technique's pdf ``p(X) = (p_1..p_N)`` (``[*batch, 
   grazes a light's edge, a hand-made input). Every estimator treats its ``f`` as 0 (Veach's
   condition ``w_t = 0`` where ``p_t = 0``, under which its Eq. 1 term ``w_t f / (n_t p_t)`` is 0/0 := 0;
   renderers drop such samples the same way). It still counts as a drawn sample: its ``W`` enters
-  ``<A>`` and, under Eq. 16, the estimate, exactly like a sample with ``f = 0`` (Sec. 7.3).
+  ``<A>`` and, under Eq. 16, the estimate, exactly like a sample with ``f = 0`` (Sec. 7.3). The
+  public entry points apply this once to their input (:func:`zero_undrawable`, part of the value
+  checks: skipped with ``validate=False``, which trusts the input to be consistent); the per-sample
+  code below never needs the mask.
 
 Scale safety. ``W`` and ``f S`` are computed as ``p / q`` and ``f / q`` in a form that stays finite
 for any finite non-negative pdfs: the fast path (``S = 1/q``, one reciprocal per sample) is used
@@ -51,11 +54,18 @@ def own_values(values: Tensor, counts: Sequence[int]) -> Tensor:
 
 
 def drawable(pdf: Tensor, counts: Sequence[int]) -> Tensor | None:
-    """Mask ``[*batch, K, M]``: the sample's own technique has pdf > 0 there; None when every pdf is > 0
-    (then every sample is drawable; one cheap min-reduction decides)."""
+    """Mask ``[*batch, K, M]``: the sample's own technique has pdf > 0 there; None when every sample is
+    drawable (a min-reduction over pdf decides first; the own pdfs are read only if some pdf is 0)."""
     if pdf.numel() == 0 or bool(pdf.detach().amin() > 0):
         return None
-    return own_values(pdf, counts) > 0
+    mask = own_values(pdf.detach(), counts) > 0
+    return None if bool(mask.all()) else mask
+
+
+def zero_undrawable(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> Tensor:
+    """``f [*batch, K, M, C]`` with the values of undrawable samples (own technique's pdf 0) set to 0."""
+    mask = drawable(pdf, counts)
+    return f if mask is None else torch.where(mask[..., None], f, torch.zeros((), dtype=f.dtype, device=f.device))
 
 
 def safe_reciprocal(value: Tensor) -> Tensor:
@@ -79,7 +89,7 @@ class PooledTerms(NamedTuple):
     ``scaled``: ``W = p / sum_k n_k p_k`` ``[*batch, K, M, N]``. ``f S`` at every sample is
     ``f * reciprocal / divisor`` (see :func:`f_over_pooled`): ``reciprocal [*batch, K, M]`` is
     ``1/q`` on the fast path (``divisor`` None) or ``1 / sum_k n_k (p_k / l)`` with ``divisor = l =
-    max_k n_k p_k`` on the safe path; it is 0 at undrawable samples and where every pdf is 0.
+    max_k n_k p_k`` on the safe path; it is 0 where every pdf is 0.
     """
 
     scaled: Tensor | None
@@ -87,19 +97,15 @@ class PooledTerms(NamedTuple):
     divisor: Tensor | None
 
 
-def pooled_terms(pdf: Tensor, counts: Sequence[int], *, with_f: bool = True, with_scaled: bool = True) -> PooledTerms:
-    """:class:`PooledTerms` of ``pdf [*batch, K, M, N]`` (scale-safe, undrawable samples masked when ``with_f``;
-    ``scaled`` is None unless ``with_scaled``: the balance heuristic needs only ``f S``)."""
+def pooled_terms(pdf: Tensor, counts: Sequence[int], *, with_scaled: bool = True) -> PooledTerms:
+    """:class:`PooledTerms` of ``pdf [*batch, K, M, N]`` (scale-safe; ``scaled`` is None unless
+    ``with_scaled``: the balance heuristic needs only ``f S``)."""
     counts_vector = counts_tensor(counts, pdf)
     pooled = pdf @ counts_vector  # q, [*batch, K, M]
     reciprocal = _fast_reciprocal(pooled)
     if reciprocal is None:
-        return _safe_pooled_terms(pdf, counts, counts_vector, with_f)
+        return _safe_pooled_terms(pdf, counts_vector)
     scaled = pdf * reciprocal[..., None] if with_scaled else None
-    if with_f:
-        mask = drawable(pdf, counts)
-        if mask is not None:
-            reciprocal = torch.where(mask, reciprocal, torch.zeros((), dtype=pdf.dtype, device=pdf.device))
     return PooledTerms(scaled, reciprocal, None)
 
 
@@ -118,23 +124,19 @@ def _fast_reciprocal(pooled: Tensor) -> Tensor | None:
     return reciprocal if bool(reciprocal.detach().amax() < float("inf")) else None
 
 
-def _safe_pooled_terms(pdf: Tensor, counts: Sequence[int], counts_vector: Tensor, with_f: bool) -> PooledTerms:
+def _safe_pooled_terms(pdf: Tensor, counts_vector: Tensor) -> PooledTerms:
     """Ratio form of :func:`pooled_terms`: pdfs divided by ``l = max_k n_k p_k`` per sample first."""
     largest = (pdf * counts_vector).amax(-1)  # l, [*batch, K, M]
     ratios = safe_divide(pdf, largest[..., None])  # p_k / l, [*batch, K, M, N]
     ratio_sum = ratios @ counts_vector  # sum_k n_k p_k / l, in [1, sum n] where l > 0
     reciprocal = safe_reciprocal(ratio_sum)
     scaled = ratios * reciprocal[..., None]
-    if with_f:
-        mask = drawable(pdf, counts)
-        if mask is not None:
-            reciprocal = torch.where(mask, reciprocal, torch.zeros((), dtype=pdf.dtype, device=pdf.device))
     divisor = torch.where(largest > 0, largest, torch.ones((), dtype=pdf.dtype, device=pdf.device))
     return PooledTerms(scaled, reciprocal, divisor)
 
 
 def f_over_pooled(f: Tensor, terms: PooledTerms) -> Tensor:
-    """``f S = f / sum_k n_k p_k`` ``[*batch, K, M, C]`` for ``f [*batch, K, M, C]`` (0 at undrawable samples)."""
+    """``f S = f / sum_k n_k p_k`` ``[*batch, K, M, C]`` for ``f [*batch, K, M, C]``."""
     if terms.divisor is None:
         return f * terms.reciprocal[..., None]
     return (f / terms.divisor[..., None]) * terms.reciprocal[..., None]

@@ -36,7 +36,9 @@ The rule used here (documented, deterministic given iterations ``< t``, hence un
 
 Cost: two extra (fold) solves per decision (about 2 log2 K of them), one more solve per update
 with several channels (plain and ridge, chosen per channel), and per iteration a second
-``[N, N + C]`` product and a lag-two cumulative sum.
+``[N, N + C]`` product and lag-two cumulative sums: measured by ``scripts/bench_estimators.py``
+(2^16 problems, K = 16, one thread, CPU time, interleaved with the plain-solve version on a shared
+machine) 2.0-3.0x the plain-solve Progressive's time for N = 2-8, U = 1 and 4.
 Measured (20,000 replicas, K = 16, exact V_opt from :mod:`mislab.theory`): the tails disappear
 (largest errors at or below the balance heuristic's on every test problem) and the MSE is at or
 below the plain solve's on every problem where the plain solve had no tail; see
@@ -51,7 +53,7 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
-from .pooled import counts_tensor, f_over_pooled, large_value_scale, pooled_terms
+from .pooled import counts_tensor, f_over_pooled, large_value_scale, pooled_terms, zero_undrawable
 from .solve import solve_alpha
 from .validate import check_chunk_against_state, check_counts, check_estimator_dtype, check_sample_arrays
 
@@ -394,6 +396,8 @@ class ProgressiveMISAccumulator:
             self.has_channels = has_channels
             self._allocate(tuple(pdf.shape[:-3]), f_channels.shape[-1], pdf.dtype, pdf.device)
         check_chunk_against_state(f_channels, pdf, has_channels, self.has_channels, self.estimate_sum, batch_index)
+        if self.validate:
+            f_channels = zero_undrawable(f_channels, pdf, self.counts)
 
         def part(state: Tensor) -> Tensor:
             return state if batch_index is None else state[batch_index]
@@ -405,13 +409,16 @@ class ProgressiveMISAccumulator:
         # per-problem power-of-two scale of f (exact); the f-proportional state follows it
         old_scale = part(self.f_scale)  # type: ignore[arg-type]
         new_scale = torch.maximum(old_scale, large_value_scale(f_channels))
-        shrink = old_scale / new_scale  # powers of two <= 1
-        shrink_sums = torch.where(self.layout.f_proportional(pdf), shrink[..., None, None], torch.ones((), dtype=pdf.dtype))
-        sums_before = part(self.sums) * shrink_sums  # type: ignore[arg-type]
-        alpha_before = part(self.alpha) * shrink[..., None, None]  # type: ignore[arg-type]
-        estimate_before = part(self.estimate_sum) * shrink[..., None]  # type: ignore[arg-type]
+        sums_before, alpha_before, estimate_before = part(self.sums), part(self.alpha), part(self.estimate_sum)  # type: ignore[arg-type]
+        if not bool((new_scale == 1).all()):  # f near the dtype's maximum somewhere: rescale (exact)
+            shrink = old_scale / new_scale  # powers of two <= 1
+            sums_before = sums_before * torch.where(self.layout.f_proportional(pdf), shrink[..., None, None],
+                                                    torch.ones((), dtype=pdf.dtype))
+            alpha_before = alpha_before * shrink[..., None, None]
+            estimate_before = estimate_before * shrink[..., None]
+            f_channels = f_channels / new_scale[..., None, None, None]
         estimates, sums_after, alpha, plain = progressive_chunk(
-            f_channels / new_scale[..., None, None, None], pdf, self.counts, start=start,
+            f_channels, pdf, self.counts, start=start,
             update_step=self.update_step, sums_before=sums_before, alpha_before=alpha_before,
             plain_before=part(self.plain), solver_options=self.solver_options,
         )
