@@ -30,6 +30,7 @@ import torch
 from torch import Tensor
 
 from mislab.parallel import map_blocks
+from mislab.scenes.compiled import CompiledPlan, compiled_plan
 from mislab.techniques.bsdf import brdf_lobe
 from mislab.techniques.geometry import LightHits, QuadLights, ShadingPoints, intersect_lights
 from mislab.techniques.protocols import LightMixtureTechnique, check_points_directions
@@ -166,9 +167,13 @@ def _all_pdfs(techniques: Sequence[Any], points: ShadingPoints, directions: Tens
 
 
 def _sample_block(scene: IntegrandScene, points: ShadingPoints, techniques: Sequence[Any], counts: list[int],
-                  iterations: int, generator: torch.Generator, light: int | None = None) -> tuple[Tensor, Tensor]:
+                  iterations: int, generator: torch.Generator, light: int | None = None,
+                  plan: CompiledPlan | None = None) -> tuple[Tensor, Tensor]:
     """(f [P, K, M, 3], pdf [P, K, M, N]) of one block of pixels (arguments validated); ``light``:
-    light ``light``'s problem (f restricted to it)."""
+    light ``light``'s problem (f restricted to it); ``plan``: the compiled path for these techniques
+    (:func:`mislab.scenes.compiled.compiled_plan`), None: the torch path."""
+    if plan is not None:
+        return plan.sample_block(points, counts, iterations, generator, light)
     directions = _draw(techniques, points, counts, iterations, generator)  # [P, K, M, 3]
     pdf = _all_pdfs(techniques, points, directions)
     flat = directions.reshape(points.count, directions.shape[1] * directions.shape[2], 3)
@@ -192,13 +197,16 @@ def _check_run(iterations: int, generator: torch.Generator, block_samples: int, 
 
 
 def _in_blocks(scene: IntegrandScene, points: ShadingPoints, block_function, samples_per_pixel: int,
-               generator: torch.Generator, block_samples: int, workers: int) -> tuple[Tensor, Tensor]:
+               generator: torch.Generator, block_samples: int, workers: int,
+               compiled: bool = False) -> tuple[Tensor, Tensor]:
     """Run ``block_function(points of a block, generator) -> (f, pdf)`` over pixel blocks of about
-    ``block_samples`` samples (at least one pixel) on ``workers`` threads; concatenated results."""
+    ``block_samples`` samples (at least one pixel) on ``workers`` threads; concatenated results.
+    ``compiled``: every block takes the compiled path (it traces in the calling thread, GIL released:
+    no ray-tracing helper processes are started)."""
     block_pixels = max(1, block_samples // samples_per_pixel)
     results = map_blocks(lambda rows, block_generator: block_function(points.index(rows), block_generator),
                          points.count, block_pixels, generator, workers=workers, torch_threads=1,
-                         before_threads=scene.prepare_concurrent_queries)
+                         before_threads=None if compiled else scene.prepare_concurrent_queries)
     if len(results) == 1:
         return results[0]
     return torch.cat([result[0] for result in results]), torch.cat([result[1] for result in results])
@@ -242,11 +250,13 @@ def sample_direct_illumination(scene: IntegrandScene, points: ShadingPoints, tec
     workers = _check_run(iterations, generator, block_samples, workers, scene)
     techniques = list(techniques)
     counts = _check_counts(counts, len(techniques))
+    plan = compiled_plan(scene, techniques)
 
     def block(sub: ShadingPoints, block_generator: torch.Generator) -> tuple[Tensor, Tensor]:
-        return _sample_block(scene, sub, techniques, counts, iterations, block_generator)
+        return _sample_block(scene, sub, techniques, counts, iterations, block_generator, plan=plan)
 
-    f, pdf = _in_blocks(scene, points, block, iterations * sum(counts), generator, block_samples, workers)
+    f, pdf = _in_blocks(scene, points, block, iterations * sum(counts), generator, block_samples, workers,
+                        compiled=plan is not None)
     return f, pdf, counts
 
 
@@ -271,14 +281,16 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
     if any(len(group) != technique_count for group in groups):
         raise ValueError("techniques_per_light: every light needs the same number of techniques")
     counts = _check_counts(counts, technique_count)
+    plans = [compiled_plan(scene, group) for group in groups]
 
     def block(sub: ShadingPoints, block_generator: torch.Generator) -> tuple[Tensor, Tensor]:
-        results = [_sample_block(scene, sub, group, counts, iterations, block_generator, light=light)
-                   for light, group in enumerate(groups)]
+        results = [_sample_block(scene, sub, group, counts, iterations, block_generator, light=light, plan=plan)
+                   for light, (group, plan) in enumerate(zip(groups, plans))]
         return torch.stack([r[0] for r in results], dim=1), torch.stack([r[1] for r in results], dim=1)
 
     samples_per_pixel = iterations * sum(counts) * len(groups)
-    f, pdf = _in_blocks(scene, points, block, samples_per_pixel, generator, block_samples, workers)
+    f, pdf = _in_blocks(scene, points, block, samples_per_pixel, generator, block_samples, workers,
+                        compiled=all(plan is not None for plan in plans))
     return f, pdf, counts
 
 

@@ -8,6 +8,7 @@ integration problems as :class:`mislab.techniques.geometry.ShadingPoints`.
 from __future__ import annotations
 
 import os
+import threading
 from dataclasses import dataclass
 from collections.abc import Mapping
 from typing import Any
@@ -159,6 +160,8 @@ class Scene:
         self.tracer = RayTracer(self.triangles.astype(np.float32), workers=workers, chunk_rays=chunk_rays)
         self._triangle_light_padded = np.append(self.triangle_light, -1)  # index -1 (a miss) -> -1
         self._light_normals_f32 = self.lights.normal.to(torch.float32)
+        self._kernel_scene = None
+        self._kernel_lock = threading.Lock()
 
     # -------------------------------------------------------------------------------- tracing
     @property
@@ -170,6 +173,24 @@ class Scene:
         """Get ready for up to ``ray_workers`` threads querying at once (one helper process each,
         :meth:`RayTracer.concurrent`)."""
         self.tracer.concurrent()
+
+    def kernel_scene(self):
+        """The :class:`mislab.scenes.compiled.KernelScene` of the compiled render path (its own embree scene
+        of the same triangles, built on first use; identical hits to :attr:`tracer`), or None when the
+        embree library cannot be loaded for compiled kernels."""
+        with self._kernel_lock:
+            if self._kernel_scene is None:
+                from mislab.scenes import embree
+                from mislab.scenes.compiled import KernelScene
+
+                if not embree.available():
+                    return None
+                self._kernel_scene = KernelScene(
+                    embree=embree.EmbreeTriangles(self.triangles.astype(np.float32)),
+                    triangle_light=np.ascontiguousarray(self.triangle_light, dtype=np.int64),
+                    lights=self.lights,
+                    emitter_normal32=np.ascontiguousarray(self._light_normals_f32.numpy()))
+            return self._kernel_scene
 
     def first_hit_light(self, position: Tensor, normal: Tensor, directions: Tensor, offset: float = 0.0) -> Tensor:
         """Which light the ray from each point first hits ON ITS EMITTING SIDE, or -1.
@@ -246,8 +267,12 @@ class Scene:
         )
 
     def close(self) -> None:
-        """Stop the ray-tracing helper processes."""
+        """Stop the ray-tracing helper processes and release the compiled path's embree scene."""
         self.tracer.close()
+        with self._kernel_lock:
+            if self._kernel_scene is not None:
+                self._kernel_scene.embree.close()
+                self._kernel_scene = None
 
 
 def build_scene(config: Mapping[str, Any] | str | SceneConfig, workers: int | None = None) -> Scene:

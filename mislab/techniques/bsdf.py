@@ -26,6 +26,7 @@ from pydantic import Field
 from torch import Tensor
 
 from mislab.techniques.geometry import ShadingPoints, orthonormal_basis, safe_normalize
+from mislab.techniques.kernel_forms import TECHNIQUE_BSDF, KernelForm
 from mislab.techniques.registry import TECHNIQUES, BuildContext, DirectionTechniqueEntry, TechniqueOptions
 
 __all__ = ["reflect", "evaluate_brdf", "brdf_lobe", "bsdf_pdf", "sample_bsdf", "BSDFTechnique"]
@@ -130,12 +131,20 @@ class BSDFTechnique:
     def __init__(self, name: str = "bsdf"):
         self.name = name
 
-    def sample(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
-        """[P, count, 3] unit directions from each point's BRDF lobe."""
+    def kernel_uniforms(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
+        """[P, count, 3] the uniforms of :meth:`sample` (word 0 unused: 0; words 1, 2: the lobe's)."""
         if int(count) < 1:
             raise ValueError(f"count must be >= 1, got {count}")
         u = torch.rand(points.count, count, 2, generator=generator, dtype=points.position.dtype)
-        return sample_bsdf(points, u)
+        return torch.cat([torch.zeros_like(u[..., :1]), u], dim=-1)
+
+    def kernel_form(self) -> KernelForm | None:
+        """TECHNIQUE_BSDF for this class (a subclass keeps its own torch code)."""
+        return KernelForm(TECHNIQUE_BSDF) if type(self) is BSDFTechnique else None
+
+    def sample(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
+        """[P, count, 3] unit directions from each point's BRDF lobe."""
+        return sample_bsdf(points, self.kernel_uniforms(points, count, generator)[..., 1:])
 
     def pdf(self, points: ShadingPoints, directions: Tensor) -> Tensor:
         """[P, S] solid-angle density at directions [P, S, 3]."""

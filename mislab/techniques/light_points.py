@@ -75,6 +75,7 @@ from mislab.techniques.geometry import (
     intersect_parallelogram,
     safe_normalize,
 )
+from mislab.techniques.kernel_forms import TECHNIQUE_PARALLEL, TECHNIQUE_SPHERICAL, TECHNIQUE_UNIFORM_AREA, KernelForm
 from mislab.techniques.registry import POINT_SAMPLERS, PointSamplerEntry, TechniqueOptions
 
 __all__ = [
@@ -150,6 +151,22 @@ class LightPointSampler:
         """(Older name of :meth:`pdf_per_light`.)"""
         return self.pdf_per_light(points, directions, hits)
 
+    def kernel_form(self) -> KernelForm | None:
+        """The compiled implementation of this sampler (:mod:`mislab.techniques.protocols`); None: none."""
+        return None
+
+    def kernel_plane_normal(self, points: ShadingPoints) -> Tensor:
+        """[P, 3] projection-plane normals for a compiled Parallel-type sampler (zeros: not one)."""
+        return torch.zeros(points.count, 3, dtype=points.position.dtype)
+
+
+def _own_methods(sampler: LightPointSampler, base: type, names: tuple[str, ...]) -> bool:
+    """True when ``sampler``'s class inherits ``names`` from ``base`` unchanged (its compiled form holds)."""
+    return isinstance(sampler, base) and all(getattr(type(sampler), name) is getattr(base, name) for name in names)
+
+
+_SAMPLER_METHODS = ("sample", "pdf_per_light", "pdf", "can_sample", "lights_for")
+
 
 # ------------------------------------------------------------------------------------ uniform area
 
@@ -172,6 +189,10 @@ class UniformAreaSampler(LightPointSampler):
         _check_sample_args(points, light_index, u, lights.count)
         corner, edge_u, edge_v = _gather_lights(lights, light_index)
         return _uniform_area_directions(points.position[:, None], corner, edge_u, edge_v, u, points.normal[:, None])
+
+    def kernel_form(self) -> KernelForm | None:
+        """TECHNIQUE_UNIFORM_AREA for this class and subclasses that change none of its maths."""
+        return KernelForm(TECHNIQUE_UNIFORM_AREA) if _own_methods(self, UniformAreaSampler, _SAMPLER_METHODS) else None
 
     def pdf_per_light(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
         """[P, S, L] solid-angle density dist^2 / (area |cos_l|) where w hits light l's front, else 0."""
@@ -339,6 +360,13 @@ class SphericalSampler(LightPointSampler):
         if not (min_solid_angle >= 0 and math.isfinite(min_solid_angle)):
             raise ValueError(f"min_solid_angle must be a finite number >= 0, got {min_solid_angle}")
         self.min_solid_angle = float(min_solid_angle)
+
+    def kernel_form(self) -> KernelForm | None:
+        """TECHNIQUE_SPHERICAL (parameter min_solid_angle) for this class and subclasses that change none of
+        its maths."""
+        if not _own_methods(self, SphericalSampler, _SAMPLER_METHODS + ("solid_angle",)):
+            return None
+        return KernelForm(TECHNIQUE_SPHERICAL, self.min_solid_angle)
 
     def solid_angle(self, points: ShadingPoints) -> Tensor:
         """[P, L] solid angle [sr] of every light seen from every point (0 behind the light), float64."""
@@ -564,6 +592,17 @@ class ParallelSampler(LightPointSampler):
     def plane_normal(self, points: ShadingPoints) -> Tensor:
         """[P, 3] normal m of the projection plane at each point (here: the shading normal)."""
         return points.normal
+
+    def kernel_form(self) -> KernelForm | None:
+        """TECHNIQUE_PARALLEL (parameter clip_epsilon) for this class and subclasses that change at most
+        :meth:`plane_normal` (the compiled path reads it through :meth:`kernel_plane_normal`)."""
+        if not _own_methods(self, ParallelSampler, _SAMPLER_METHODS + ("projected_area",)):
+            return None
+        return KernelForm(TECHNIQUE_PARALLEL, self.clip_epsilon)
+
+    def kernel_plane_normal(self, points: ShadingPoints) -> Tensor:
+        """[P, 3] :meth:`plane_normal` (detached: the compiled path computes no gradients)."""
+        return self.plane_normal(points).detach()
 
     def projected_area(self, points: ShadingPoints) -> Tensor:
         """[P, L] area A_proj of each light's clipped projection (0: cannot sample)."""

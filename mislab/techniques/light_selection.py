@@ -39,6 +39,7 @@ from torch import Tensor
 
 from mislab.config import ConfigError
 from mislab.techniques.geometry import LightHits, QuadLights, ShadingPoints, intersect_lights
+from mislab.techniques.kernel_forms import KernelForm
 from mislab.techniques.light_points import LightPointSampler, make_point_sampler
 from mislab.techniques.protocols import LightMixtureTechnique, check_points_directions
 from mislab.techniques.registry import (
@@ -319,14 +320,26 @@ class LightTechnique(LightMixtureTechnique):
         safe_total = torch.where(total > 0, total, torch.ones_like(total))
         return torch.where(total > 0, probabilities / safe_total, torch.zeros_like(probabilities))
 
-    def sample(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
-        """[P, count, 3] unit directions: light by P_eff, then a direction by the point sampler."""
+    def kernel_uniforms(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
+        """[P, count, 3] the uniforms of :meth:`sample`: the light choice (word 0), then the point's (1, 2)."""
         _check_count(count)
         dtype = points.position.dtype
+        choice = torch.rand(points.count, count, generator=generator, dtype=dtype)
+        point = torch.rand(points.count, count, 2, generator=generator, dtype=dtype)
+        return torch.cat([choice[..., None], point], dim=-1)
+
+    def kernel_form(self) -> KernelForm | None:
+        """The point sampler's compiled form, for this class (a subclass keeps its own torch code)."""
+        if type(self) is not LightTechnique:
+            return None
+        return self.point_sampler.kernel_form()
+
+    def sample(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
+        """[P, count, 3] unit directions: light by P_eff, then a direction by the point sampler."""
+        uniforms = self.kernel_uniforms(points, count, generator)
         probabilities = self.effective_probabilities(points)
-        light_index = choose_lights(probabilities, torch.rand(points.count, count, generator=generator, dtype=dtype))
-        uniforms = torch.rand(points.count, count, 2, generator=generator, dtype=dtype)
-        directions = self.point_sampler.sample(points, light_index, uniforms)
+        light_index = choose_lights(probabilities, uniforms[..., 0])
+        directions = self.point_sampler.sample(points, light_index, uniforms[..., 1:])
         able = probabilities.sum(-1) > 0
         if bool(able.all()):
             return directions
@@ -366,12 +379,23 @@ class SingleLightTechnique(LightMixtureTechnique):
         self.light_index = int(light_index)
         self.name = name or f"light{self.light_index}+{point_sampler.name}"
 
+    def kernel_uniforms(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
+        """[P, count, 3] the uniforms of :meth:`sample`: word 0 is 0 (no light choice), then the point's."""
+        _check_count(count)
+        point = torch.rand(points.count, count, 2, generator=generator, dtype=points.position.dtype)
+        return torch.cat([torch.zeros_like(point[..., :1]), point], dim=-1)
+
+    def kernel_form(self) -> KernelForm | None:
+        """The point sampler's compiled form, for this class: its light weights are one-hot, so the
+        compiled inverse-CDF choice always picks ``light_index``."""
+        if type(self) is not SingleLightTechnique:
+            return None
+        return self.point_sampler.kernel_form()
+
     def sample(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
         """[P, count, 3] unit directions towards light ``light_index``."""
-        _check_count(count)
-        dtype = points.position.dtype
+        uniforms = self.kernel_uniforms(points, count, generator)[..., 1:]
         light_index = torch.full((points.count, count), self.light_index, dtype=torch.long)
-        uniforms = torch.rand(points.count, count, 2, generator=generator, dtype=dtype)
         directions = self.point_sampler.sample(points, light_index, uniforms)
         able = self.point_sampler.can_sample(points)[:, self.light_index][:, None, None]
         return torch.where(able, directions, points.normal[:, None].expand_as(directions))

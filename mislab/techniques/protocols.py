@@ -21,6 +21,18 @@ sampler derives from) declare::
     can_sample(points) -> [P, L] bool
     sample(points, light_index [P, S], u [P, S, 2]) -> [P, S, 3]
     pdf_per_light(points, directions [P, S, 3], hits: LightHits | None) -> [P, S, L]
+    kernel_form() -> KernelForm | None       the compiled implementation of this sampler, if any
+    kernel_plane_normal(points) -> [P, 3]    (Parallel-type samplers) the projection-plane normals
+
+The compiled render path (:mod:`mislab.scenes.kernel`, maths in :mod:`mislab.techniques.kernels`) is
+a second implementation of the built-in techniques. A technique takes it when it declares
+:class:`CompiledTechnique`: ``kernel_form()`` says which compiled technique it is (None: use the torch
+path), ``kernel_uniforms(points, count, generator)`` draws the uniforms its ``sample`` draws, in the
+same order from the same generator, so both paths give the same samples for the same seed. A
+light-mixture technique's light choice is the inverse CDF of its ``light_weights`` (computed in
+torch, so a selection needs no compiled code). Built-in classes return a form only for their own
+class: a subclass that changes ``sample`` or ``pdf`` is evaluated by its own torch code unless it
+overrides ``kernel_form`` too.
 """
 
 from __future__ import annotations
@@ -32,9 +44,10 @@ import torch
 from torch import Tensor
 
 from mislab.techniques.geometry import LightHits, ShadingPoints, intersect_lights
+from mislab.techniques.kernel_forms import KernelForm
 from mislab.techniques.light_points import LightPointSampler
 
-__all__ = ["DirectionTechnique", "LightMixtureTechnique", "check_points_directions"]
+__all__ = ["DirectionTechnique", "LightMixtureTechnique", "CompiledTechnique", "KernelForm", "check_points_directions"]
 
 
 @runtime_checkable
@@ -52,6 +65,18 @@ class DirectionTechnique(Protocol):
 
     def pdf(self, points: ShadingPoints, directions: Tensor) -> Tensor:
         """directions [P, S, 3] -> [P, S] solid-angle density."""
+
+
+@runtime_checkable
+class CompiledTechnique(Protocol):
+    """A direction technique with a compiled implementation (see the module docstring)."""
+
+    def kernel_form(self) -> KernelForm | None:
+        """The compiled technique that implements this one exactly, or None (the torch path)."""
+
+    def kernel_uniforms(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
+        """[P, count, 3] the uniforms ``sample(points, count, generator)`` draws (word 0: the light-choice
+        uniform of a light-mixture technique, 0 if it draws none; words 1, 2: the point's or lobe's)."""
 
 
 def check_points_directions(points: ShadingPoints, directions: Tensor) -> None:
@@ -77,6 +102,10 @@ class LightMixtureTechnique(abc.ABC):
     @abc.abstractmethod
     def sample(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
         """[P, count, 3] unit directions."""
+
+    def kernel_form(self) -> KernelForm | None:
+        """The compiled form (:class:`CompiledTechnique`); None here: the torch path."""
+        return None
 
     def pdf(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
         """[P, S] solid-angle density (*) at directions [P, S, 3]; ``hits``: an optional precomputed

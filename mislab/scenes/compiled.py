@@ -1,0 +1,165 @@
+"""The Python side of the compiled render path: which blocks take it, and the tables it needs.
+
+:func:`compiled_plan` decides once per call of the assembly (:mod:`mislab.scenes.integrand`) whether a
+technique list takes the compiled path (:mod:`mislab.scenes.kernel`): the scene offers a
+:class:`KernelScene` (``Scene.kernel_scene()``), every technique declares a
+:class:`~mislab.techniques.protocols.CompiledTechnique` form, and every light-mixture technique samples
+the scene's lights. Otherwise the torch path runs, with the same results. ``MISLAB_RENDER_PATH=torch``
+forces the torch path (benchmarks, debugging).
+
+:meth:`CompiledPlan.sample_block` is the compiled ``_sample_block``: the techniques draw their
+uniforms from the block's generator (``kernel_uniforms``, the same draws as their ``sample``), the
+light-mixture techniques give their light weights (``light_weights``, torch, [P, L] per technique),
+and one kernel call, with the GIL released, does the rest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from mislab.techniques.geometry import QuadLights, ShadingPoints
+from mislab.techniques.kernel_forms import TECHNIQUE_BSDF, TECHNIQUE_PARALLEL, KernelForm
+from mislab.techniques.protocols import LightMixtureTechnique
+
+__all__ = ["KernelScene", "CompiledPlan", "compiled_plan", "RENDER_PATH_VARIABLE", "render_path"]
+
+RENDER_PATH_VARIABLE = "MISLAB_RENDER_PATH"
+"""Environment variable: ``compiled`` (default) or ``torch`` (the reference path everywhere)."""
+
+
+def render_path() -> str:
+    """``compiled`` or ``torch``, from ``$MISLAB_RENDER_PATH`` (read at every call); ValueError naming
+    the variable otherwise."""
+    value = os.environ.get(RENDER_PATH_VARIABLE, "compiled").strip() or "compiled"
+    if value not in ("compiled", "torch"):
+        raise ValueError(f"environment variable {RENDER_PATH_VARIABLE}={value!r}: expected 'compiled' or 'torch'")
+    return value
+
+
+@dataclasses.dataclass(frozen=True)
+class KernelScene:
+    """What the kernel needs of a scene (built once per scene by ``Scene.kernel_scene()``).
+
+    embree: :class:`mislab.scenes.embree.EmbreeTriangles` of the scene's triangles;
+    triangle_light [T] int64: the light of a triangle, -1 for a surface;
+    lights: the emitters (QuadLights, float64); emitter_normal32 [L, 3] float32 (the facing test).
+    """
+
+    embree: Any
+    triangle_light: np.ndarray
+    lights: QuadLights
+    emitter_normal32: np.ndarray
+
+
+def _same_lights(a: QuadLights, b: QuadLights) -> bool:
+    return a is b or (a.count == b.count and all(
+        torch.equal(x.double(), y.double()) for x, y in ((a.corner, b.corner), (a.edge_u, b.edge_u),
+                                                          (a.edge_v, b.edge_v))))
+
+
+class CompiledPlan:
+    """The compiled ``_sample_block`` for one technique list (see the module docstring)."""
+
+    def __init__(self, kernel_scene: KernelScene, techniques: Sequence[Any], forms: Sequence[KernelForm],
+                 emitter_lights: QuadLights) -> None:
+        from mislab.techniques.kernels import emitter_table
+
+        self.scene = kernel_scene
+        self.techniques = list(techniques)
+        self.codes = np.asarray([form.code for form in forms], dtype=np.int64)
+        self.parameters = np.asarray([form.parameter for form in forms], dtype=np.float64)
+        self.emitter_kind, self.emitter, _ = emitter_table(emitter_lights)
+        self.radiance = np.ascontiguousarray(kernel_scene.lights.radiance.double().numpy())
+
+    def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int,
+                     generator: torch.Generator, light: int | None = None,
+                     keep_directions: bool = False) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
+        """(f [P, K, M, 3], pdf [P, K, M, N]) of one block, as integrand._sample_block; with
+        ``keep_directions`` also the directions [P, K, M, 3]."""
+        from mislab.scenes.kernel import render_block
+        from mislab.techniques.kernels import band_epsilon
+
+        dtype = points.position.dtype
+        count_points = points.count
+        samples_per_iteration = sum(counts)
+        technique_count = len(self.techniques)
+        light_count = self.emitter.shape[0]
+        blocks, slots = [], []
+        for number, (technique, count) in enumerate(zip(self.techniques, counts)):
+            if count == 0:
+                continue
+            drawn = technique.kernel_uniforms(points, count * iterations, generator)
+            if drawn.shape != (count_points, count * iterations, 3):
+                raise ValueError(f"techniques: {getattr(technique, 'name', technique)!r}.kernel_uniforms returned "
+                                 f"shape {tuple(drawn.shape)}, expected {(count_points, count * iterations, 3)}")
+            blocks.append(drawn.reshape(count_points, iterations, count, 3))
+            slots += [number] * count
+        uniforms = torch.cat(blocks, dim=2).reshape(count_points, iterations * samples_per_iteration, 3)
+        weights = np.zeros((technique_count, count_points, light_count))
+        plane_normal = np.zeros((technique_count, count_points, 3))
+        for number, technique in enumerate(self.techniques):
+            if self.codes[number] == TECHNIQUE_BSDF:
+                continue
+            weights[number] = technique.light_weights(points).detach().double().numpy()
+            if self.codes[number] == TECHNIQUE_PARALLEL:
+                plane_normal[number] = technique.point_sampler.kernel_plane_normal(points).double().numpy()
+
+        def array(tensor: Tensor) -> np.ndarray:
+            return np.ascontiguousarray(tensor.detach().double().numpy())
+
+        f = torch.empty(count_points, iterations, samples_per_iteration, 3, dtype=dtype)
+        pdf = torch.empty(count_points, iterations, samples_per_iteration, technique_count, dtype=dtype)
+        directions = torch.empty((count_points if keep_directions else 0), iterations, samples_per_iteration, 3,
+                                 dtype=dtype)
+        render_block(array(points.position), array(points.normal), array(points.wo), array(points.albedo),
+                     array(points.exponent), np.ascontiguousarray(uniforms.double().numpy()),
+                     np.asarray(slots, dtype=np.int64), self.codes, self.parameters, weights, plane_normal,
+                     self.emitter_kind, self.emitter, self.radiance, self.scene.emitter_normal32,
+                     np.uint64(self.scene.embree.handle), self.scene.triangle_light,
+                     band_epsilon(torch.finfo(dtype).eps), dtype == torch.float32, -1 if light is None else int(light),
+                     True, f.numpy().reshape(count_points, -1, 3),
+                     pdf.numpy().reshape(count_points, -1, technique_count),
+                     directions.numpy().reshape(directions.shape[0], iterations * samples_per_iteration, 3))
+        if keep_directions:
+            return f, pdf, directions
+        return f, pdf
+
+
+def compiled_plan(scene: Any, techniques: Sequence[Any]) -> CompiledPlan | None:
+    """A :class:`CompiledPlan` for the techniques in the scene, or None (the torch path; see the
+    module docstring for when)."""
+    if render_path() != "compiled" or not techniques:
+        return None
+    make_kernel_scene = getattr(scene, "kernel_scene", None)
+    if make_kernel_scene is None:
+        return None
+    forms = []
+    emitter_lights = None
+    for technique in techniques:
+        form_of = getattr(technique, "kernel_form", None)
+        form = form_of() if callable(form_of) else None
+        if form is None or not callable(getattr(technique, "kernel_uniforms", None)):
+            return None
+        if form.code != TECHNIQUE_BSDF:
+            if not isinstance(technique, LightMixtureTechnique):
+                return None
+            lights = technique.point_sampler.lights
+            if emitter_lights is None:
+                emitter_lights = lights
+            elif not _same_lights(emitter_lights, lights):
+                return None
+        forms.append(form)
+    kernel_scene = make_kernel_scene()
+    if kernel_scene is None:
+        return None
+    if emitter_lights is None:
+        emitter_lights = kernel_scene.lights
+    elif not _same_lights(emitter_lights, kernel_scene.lights.to(emitter_lights.corner.dtype)):
+        return None
+    return CompiledPlan(kernel_scene, techniques, forms, emitter_lights)

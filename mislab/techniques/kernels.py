@@ -1,0 +1,443 @@
+"""Compiled (numba) implementations of the direction techniques, one sample at a time.
+
+The torch code of :mod:`.bsdf`, :mod:`.light_points` and :mod:`.light_selection` is the REFERENCE
+implementation of every technique (batched, differentiable, used by the contract tests and the
+design module). This module is a second implementation of the same maths as scalar functions for
+compiled loops: the render fast path (:mod:`mislab.scenes.kernel`) draws every technique's samples and
+evaluates every technique's pdf at every sample in one pass over a pixel's samples, without [P, S, L]
+temporaries. tests/test_render_kernels.py checks both implementations against each other (the same
+uniforms give the same directions, and the pdfs agree to rounding at any direction).
+
+Emitters are one table (:func:`emitter_table`): a kind per emitter and a row of float64 constants.
+Kind :data:`EMITTER_QUAD` is the parallelogram of :class:`~mislab.techniques.geometry.QuadLights`;
+another kind (triangles) adds its row layout, its branch in :func:`emitter_hit` and in each
+sampler's set-up / sample functions, and nothing else changes.
+
+Row layout of an emitter (float64 words)::
+
+    0:3 corner   3:6 edge_u   6:9 edge_v   9:12 cross = edge_u x edge_v   12:15 grad_u   15:18 grad_v
+    18 |cross|^2   19 |edge_u|   20 |edge_v|   21 area   22:25 unit normal   25 1 / |cross|
+
+Technique codes (:data:`TECHNIQUE_BSDF`, ...): a technique declares its code through
+``kernel_form()`` (see :mod:`mislab.techniques.protocols`); the code of a light-mixture technique is
+that of its point sampler. All arithmetic is float64; the caller rounds directions to the output
+dtype before pdfs are evaluated (so a float32 sample is evaluated where it really points, as in the
+torch path). Per (point, emitter) set-ups (the spherical rectangle's frame and angles, the clipped
+Parallel polygon) are computed lazily into caches that the caller resets per point.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numba
+from numba import njit
+
+from mislab.techniques.geometry import EDGE_TOLERANCE, QuadLights
+from mislab.techniques.kernel_forms import (TECHNIQUE_BSDF, TECHNIQUE_PARALLEL, TECHNIQUE_SPHERICAL,
+                                            TECHNIQUE_UNIFORM_AREA)
+
+__all__ = ["EMITTER_QUAD", "EMITTER_COLUMNS", "TECHNIQUE_BSDF", "TECHNIQUE_UNIFORM_AREA", "TECHNIQUE_SPHERICAL",
+           "TECHNIQUE_PARALLEL", "CACHE_COLUMNS", "emitter_table", "band_epsilon"]
+
+EMITTER_QUAD = 0
+EMITTER_COLUMNS = 26
+
+
+CACHE_COLUMNS = 40
+"""Width of a per (technique, emitter) set-up cache row (spherical: 19 words, parallel: 8 x 3 + 6 + 1)."""
+
+_TWO_PI = 2.0 * math.pi
+_INV_PI = 1.0 / math.pi
+_TINY = 1e-12  # torch.nn.functional.normalize's eps
+
+
+def emitter_table(lights: QuadLights) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(kinds [L] int64, rows [L, EMITTER_COLUMNS] float64, radiance [L, 3] float64) of the lights."""
+    corner, edge_u, edge_v = (t.detach().to("cpu").double().numpy() for t in (lights.corner, lights.edge_u,
+                                                                             lights.edge_v))
+    cross = np.cross(edge_u, edge_v)
+    cross_sq = (cross * cross).sum(-1)
+    grad_u = np.cross(edge_v, cross) / cross_sq[:, None]
+    grad_v = np.cross(cross, edge_u) / cross_sq[:, None]
+    length = np.sqrt(cross_sq)
+    rows = np.concatenate([corner, edge_u, edge_v, cross, grad_u, grad_v, cross_sq[:, None],
+                           np.linalg.norm(edge_u, axis=1)[:, None], np.linalg.norm(edge_v, axis=1)[:, None],
+                           length[:, None], cross / length[:, None], (1.0 / length)[:, None]], axis=1)
+    kinds = np.full(corner.shape[0], EMITTER_QUAD, dtype=np.int64)
+    radiance = lights.radiance.detach().double().numpy().copy()
+    return kinds, np.ascontiguousarray(rows), np.ascontiguousarray(radiance)
+
+
+def band_epsilon(dtype_eps: float) -> float:
+    """EDGE_TOLERANCE * eps of the output dtype: the edge band of the ray/emitter tests
+    (:func:`mislab.techniques.geometry.parallelogram_tolerance`)."""
+    return EDGE_TOLERANCE * dtype_eps
+
+
+# ------------------------------------------------------------------------------------ small vector maths
+
+
+@njit(cache=True, error_model="numpy")
+def _dot(ax, ay, az, bx, by, bz):
+    return ax * bx + ay * by + az * bz
+
+
+@njit(cache=True, error_model="numpy")
+def safe_normalize(x, y, z, fx, fy, fz):
+    """x / |x|, or the fallback where |x| is 0 or not finite (geometry.safe_normalize)."""
+    length = math.sqrt(x * x + y * y + z * z)
+    if length > 2.2250738585072014e-308 and math.isfinite(length):
+        return x / length, y / length, z / length
+    return fx, fy, fz
+
+
+@njit(cache=True, error_model="numpy")
+def _normalize(x, y, z):
+    """torch.nn.functional.normalize: x / max(|x|, 1e-12)."""
+    length = max(math.sqrt(x * x + y * y + z * z), _TINY)
+    return x / length, y / length, z / length
+
+
+# ------------------------------------------------------------------------------------ emitters
+
+
+@njit(cache=True, error_model="numpy")
+def emitter_hit(kind, table, e, px, py, pz, wx, wy, wz, band):
+    """Front-side hit of the ray x + t w (t > 0) with one emitter (geometry.intersect_lights per light).
+
+    Returns (hit, distance t, |cos theta_light|); the edge band is ``band`` * reach / edge length
+    with reach = |corner - x| + |edge_u| + |edge_v| (geometry.parallelogram_tolerance)."""
+    ox = table[e, 0] - px
+    oy = table[e, 1] - py
+    oz = table[e, 2] - pz
+    denom = _dot(wx, wy, wz, table[e, 9], table[e, 10], table[e, 11])
+    if not denom < 0.0:
+        return False, 1.0, 1.0
+    numer = _dot(ox, oy, oz, table[e, 9], table[e, 10], table[e, 11])
+    if not numer < 0.0:
+        return False, 1.0, 1.0
+    distance = numer / denom
+    u = distance * _dot(wx, wy, wz, table[e, 12], table[e, 13], table[e, 14]) - _dot(ox, oy, oz, table[e, 12], table[e, 13], table[e, 14])
+    v = distance * _dot(wx, wy, wz, table[e, 15], table[e, 16], table[e, 17]) - _dot(ox, oy, oz, table[e, 15], table[e, 16], table[e, 17])
+    reach = math.sqrt(ox * ox + oy * oy + oz * oz) + table[e, 19] + table[e, 20]
+    tol_u = band * reach / table[e, 19]
+    tol_v = band * reach / table[e, 20]
+    if kind == EMITTER_QUAD:
+        inside = (u >= -tol_u) and (u <= 1.0 + tol_u) and (v >= -tol_v) and (v <= 1.0 + tol_v)
+    else:  # pragma: no cover - no other kind yet
+        inside = False
+    if not inside:
+        return False, 1.0, 1.0
+    return True, distance, -denom * table[e, 25]
+
+
+@njit(cache=True, error_model="numpy")
+def in_front(table, e, px, py, pz):
+    """x strictly on the emitting side of the emitter's plane (geometry.in_front_of_lights)."""
+    return _dot(px - table[e, 0], py - table[e, 1], pz - table[e, 2], table[e, 9], table[e, 10], table[e, 11]) > 0.0
+
+
+# ------------------------------------------------------------------------------------ uniform area
+
+
+@njit(cache=True, error_model="numpy")
+def sample_uniform_area(kind, table, e, px, py, pz, nx, ny, nz, u0, u1):
+    """Direction to y = corner + u0 edge_u + u1 edge_v (light_points._uniform_area_directions)."""
+    tx = table[e, 0] + u0 * table[e, 3] + u1 * table[e, 6] - px
+    ty = table[e, 1] + u0 * table[e, 4] + u1 * table[e, 7] - py
+    tz = table[e, 2] + u0 * table[e, 5] + u1 * table[e, 8] - pz
+    return safe_normalize(tx, ty, tz, nx, ny, nz)
+
+
+@njit(cache=True, error_model="numpy")
+def uniform_area_pdf(table, e, distance, cos_light):
+    """dist^2 / (area |cos_l|) at a front hit (UniformAreaSampler.pdf_per_light)."""
+    return distance * distance / (table[e, 21] * cos_light)
+
+
+# ------------------------------------------------------------------------------------ spherical
+
+
+@njit(cache=True, error_model="numpy")
+def _angle_between(ax, ay, az, bx, by, bz):
+    """light_points._angle_between (pbrt-v4 AngleBetween)."""
+    if _dot(ax, ay, az, bx, by, bz) < 0.0:
+        sx, sy, sz = ax + bx, ay + by, az + bz
+        return math.pi - 2.0 * math.asin(min(math.sqrt(sx * sx + sy * sy + sz * sz) / 2.0, 1.0))
+    dx, dy, dz = bx - ax, by - ay, bz - az
+    return 2.0 * math.asin(min(math.sqrt(dx * dx + dy * dy + dz * dz) / 2.0, 1.0))
+
+
+@njit(cache=True, error_model="numpy")
+def _cross(ax, ay, az, bx, by, bz):
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
+@njit(cache=True, error_model="numpy")
+def spherical_setup(kind, table, e, px, py, pz, out, t, light):
+    """Urena et al. 2013 set-up of one (point, rectangle) pair (light_points._spherical_rectangle_setup)
+    into out[t, light, 0:19]: x0 x1 y0 y1 z0 b0 b1 angle_low angle_high solid_angle, axis_x, axis_y, axis_z."""
+    lu = table[e, 19]
+    lv = table[e, 20]
+    axx, axy, axz = table[e, 3] / lu, table[e, 4] / lu, table[e, 5] / lu
+    ayx, ayy, ayz = table[e, 6] / lv, table[e, 7] / lv, table[e, 8] / lv
+    azx, azy, azz = _cross(axx, axy, axz, ayx, ayy, ayz)
+    ox, oy, oz = table[e, 0] - px, table[e, 1] - py, table[e, 2] - pz
+    x0 = _dot(ox, oy, oz, axx, axy, axz)
+    y0 = _dot(ox, oy, oz, ayx, ayy, ayz)
+    z0 = _dot(ox, oy, oz, azx, azy, azz)
+    front = z0 < 0.0
+    if z0 > 0.0:
+        azx, azy, azz = -azx, -azy, -azz
+        z0 = -z0
+    x1 = x0 + lu
+    y1 = y0 + lv
+    cx, cy, cz = _cross(x0, y0, z0, x1, y0, z0)
+    n0x, n0y, n0z = _normalize(cx, cy, cz)
+    cx, cy, cz = _cross(x1, y0, z0, x1, y1, z0)
+    n1x, n1y, n1z = _normalize(cx, cy, cz)
+    cx, cy, cz = _cross(x1, y1, z0, x0, y1, z0)
+    n2x, n2y, n2z = _normalize(cx, cy, cz)
+    cx, cy, cz = _cross(x0, y1, z0, x0, y0, z0)
+    n3x, n3y, n3z = _normalize(cx, cy, cz)
+    g0 = _angle_between(-n0x, -n0y, -n0z, n1x, n1y, n1z)
+    g1 = _angle_between(-n1x, -n1y, -n1z, n2x, n2y, n2z)
+    g2 = _angle_between(-n2x, -n2y, -n2z, n3x, n3y, n3z)
+    g3 = _angle_between(-n3x, -n3y, -n3z, n0x, n0y, n0z)
+    solid_angle = max(g0 + g1 + g2 + g3 - _TWO_PI, 0.0)
+    if not (front and z0 < 0.0):
+        solid_angle = 0.0
+    out[t, light, 0] = x0
+    out[t, light, 1] = x1
+    out[t, light, 2] = y0
+    out[t, light, 3] = y1
+    out[t, light, 4] = z0
+    out[t, light, 5] = n0z
+    out[t, light, 6] = n2z
+    out[t, light, 7] = g0 + g1 - _TWO_PI
+    out[t, light, 8] = g2 + g3
+    out[t, light, 9] = solid_angle
+    out[t, light, 10], out[t, light, 11], out[t, light, 12] = axx, axy, axz
+    out[t, light, 13], out[t, light, 14], out[t, light, 15] = ayx, ayy, ayz
+    out[t, light, 16], out[t, light, 17], out[t, light, 18] = azx, azy, azz
+
+
+@njit(cache=True, error_model="numpy")
+def sample_spherical(kind, table, e, setup, t, light, min_solid_angle, px, py, pz, nx, ny, nz, u0, u1):
+    """A direction uniform in the solid angle of the rectangle (SphericalSampler.sample): Urena et al.
+    2013, Algorithm 1 from the set-up; uniform area sampling where the solid angle is below
+    ``min_solid_angle`` (or the result is not finite)."""
+    solid_angle = setup[t, light, 9]
+    if solid_angle >= min_solid_angle and solid_angle > 0.0:
+        x0, x1, y0, y1, z0 = setup[t, light, 0], setup[t, light, 1], setup[t, light, 2], setup[t, light, 3], setup[t, light, 4]
+        b0, b1 = setup[t, light, 5], setup[t, light, 6]
+        au = u0 * setup[t, light, 7] + (u0 - 1.0) * setup[t, light, 8]
+        fu = (math.cos(au) * b0 - b1) / math.sin(au)
+        cu = math.copysign(1.0 / math.sqrt(fu * fu + b0 * b0), fu)
+        cu = min(max(cu, -1.0 + 1e-15), 1.0 - 1e-15)
+        xu = -(cu * z0) / math.sqrt(max(1.0 - cu * cu, 1e-300))
+        xu = min(max(xu, x0), x1)
+        dd_sq = xu * xu + z0 * z0
+        dd = math.sqrt(dd_sq)
+        h0 = y0 / math.sqrt(dd_sq + y0 * y0)
+        h1 = y1 / math.sqrt(dd_sq + y1 * y1)
+        hv = h0 + u1 * (h1 - h0)
+        hv2 = hv * hv
+        yv = hv * dd / math.sqrt(max(1.0 - hv2, 1e-300)) if hv2 < 1.0 - 1e-14 else y1
+        yv = min(max(yv, y0), y1)
+        ox = xu * setup[t, light, 10] + yv * setup[t, light, 13] + z0 * setup[t, light, 16]
+        oy = xu * setup[t, light, 11] + yv * setup[t, light, 14] + z0 * setup[t, light, 17]
+        oz = xu * setup[t, light, 12] + yv * setup[t, light, 15] + z0 * setup[t, light, 18]
+        wx, wy, wz = safe_normalize(ox, oy, oz, nx, ny, nz)
+        if math.isfinite(wx) and math.isfinite(wy) and math.isfinite(wz):
+            return wx, wy, wz
+    return sample_uniform_area(kind, table, e, px, py, pz, nx, ny, nz, u0, u1)
+
+
+@njit(cache=True, error_model="numpy")
+def spherical_pdf(table, e, setup, t, light, min_solid_angle, distance, cos_light):
+    """1 / Omega at a front hit, or the uniform-area pdf below ``min_solid_angle`` (SphericalSampler)."""
+    solid_angle = setup[t, light, 9]
+    if solid_angle >= min_solid_angle and solid_angle > 0.0:
+        return 1.0 / max(solid_angle, 1e-300)
+    return uniform_area_pdf(table, e, distance, cos_light)
+
+
+# ------------------------------------------------------------------------------------ parallel
+
+
+@njit(cache=True, error_model="numpy")
+def parallel_setup(kind, table, e, px, py, pz, mx, my, mz, clip_epsilon, out, t, light):
+    """Clipped central projection of the emitter onto {(z - x) . m = 1} (light_points.projected_light_polygon)
+    into out: vertices relative to x (8 x 3, words 0:24), fan-triangle areas (6, words 24:30), their sum (30)."""
+    nx, ny, nz = _normalize(mx, my, mz)
+    relative = np.empty((4, 3))
+    relative[0, 0], relative[0, 1], relative[0, 2] = table[e, 0] - px, table[e, 1] - py, table[e, 2] - pz
+    for c in range(3):
+        relative[1, c] = relative[0, c] + table[e, 3 + c]
+        relative[2, c] = relative[1, c] + table[e, 6 + c]
+        relative[3, c] = relative[0, c] + table[e, 6 + c]
+    height = np.empty(4)
+    for i in range(4):
+        height[i] = relative[i, 0] * nx + relative[i, 1] * ny + relative[i, 2] * nz - clip_epsilon
+    slots = np.empty((8, 3))
+    count = 0
+    for i in range(4):
+        j = (i + 1) % 4
+        inside = height[i] >= 0.0
+        if inside:
+            for c in range(3):
+                slots[count, c] = relative[i, c]
+            count += 1
+        if inside != (height[j] >= 0.0):
+            fraction = height[i] / (height[i] - height[j])
+            for c in range(3):
+                slots[count, c] = relative[i, c] + fraction * (relative[j, c] - relative[i, c])
+            count += 1
+    total = 0.0
+    if count < 3:
+        for k in range(8):
+            out[t, light, 3 * k], out[t, light, 3 * k + 1], out[t, light, 3 * k + 2] = nx, ny, nz
+        for k in range(6):
+            out[t, light, 24 + k] = 0.0
+        out[t, light, 30] = 0.0
+        return
+    for k in range(count, 8):
+        for c in range(3):
+            slots[k, c] = slots[0, c]
+    for k in range(8):
+        depth = slots[k, 0] * nx + slots[k, 1] * ny + slots[k, 2] * nz
+        if not depth > 0.0:
+            depth = 1.0
+        for c in range(3):
+            out[t, light, 3 * k + c] = slots[k, c] / depth
+    for k in range(6):
+        e1x, e1y, e1z = out[t, light, 3 * (k + 1)] - out[t, light, 0], out[t, light, 3 * (k + 1) + 1] - out[t, light, 1], out[t, light, 3 * (k + 1) + 2] - out[t, light, 2]
+        e2x, e2y, e2z = out[t, light, 3 * (k + 2)] - out[t, light, 0], out[t, light, 3 * (k + 2) + 1] - out[t, light, 1], out[t, light, 3 * (k + 2) + 2] - out[t, light, 2]
+        cx, cy, cz = _cross(e1x, e1y, e1z, e2x, e2y, e2z)
+        area = 0.5 * abs(cx * nx + cy * ny + cz * nz)
+        out[t, light, 24 + k] = area
+        total += area
+    out[t, light, 30] = total
+
+
+@njit(cache=True, error_model="numpy")
+def sample_parallel(setup, t, light, mx, my, mz, u0, u1):
+    """A direction uniform on the projected polygon (light_points.sample_projected_polygon); the plane
+    normal where the polygon is empty."""
+    nx, ny, nz = _normalize(mx, my, mz)
+    total = 0.0
+    for k in range(6):
+        total += setup[t, light, 24 + k]
+    if not total > 0.0:
+        return nx, ny, nz
+    target = u0 * total
+    last_positive = 0
+    for k in range(6):
+        if setup[t, light, 24 + k] > 0.0:
+            last_positive = k
+    cumulative = 0.0
+    triangle = 6
+    for k in range(6):
+        cumulative += setup[t, light, 24 + k]
+        if cumulative > target:
+            triangle = k
+            break
+    triangle = min(triangle, last_positive)
+    before = 0.0
+    for k in range(triangle):
+        before += setup[t, light, 24 + k]
+    chosen = setup[t, light, 24 + triangle]
+    safe = chosen if chosen > 0.0 else 1.0
+    rescaled = min(max((target - before) / safe, 0.0), 1.0)
+    root = math.sqrt(rescaled)
+    a = 3 * (triangle + 1)
+    b = 3 * (triangle + 2)
+    zx = setup[t, light, 0] + root * ((1.0 - u1) * (setup[t, light, a] - setup[t, light, 0]) + u1 * (setup[t, light, b] - setup[t, light, 0]))
+    zy = setup[t, light, 1] + root * ((1.0 - u1) * (setup[t, light, a + 1] - setup[t, light, 1]) + u1 * (setup[t, light, b + 1] - setup[t, light, 1]))
+    zz = setup[t, light, 2] + root * ((1.0 - u1) * (setup[t, light, a + 2] - setup[t, light, 2]) + u1 * (setup[t, light, b + 2] - setup[t, light, 2]))
+    return safe_normalize(zx, zy, zz, nx, ny, nz)
+
+
+@njit(cache=True, error_model="numpy")
+def parallel_pdf(setup, t, light, clip_epsilon, distance, cosine):
+    """1 / (A_proj (m . w)^3) at a front hit with (y - x) . m >= clip_epsilon (ParallelSampler)."""
+    area = setup[t, light, 30]
+    if distance * cosine >= clip_epsilon and area > 0.0 and cosine > 0.0:
+        return 1.0 / (area * cosine * cosine * cosine)
+    return 0.0
+
+
+# ------------------------------------------------------------------------------------ light choice
+
+
+@njit(cache=True, error_model="numpy")
+def choose_light(cdf, t, last_positive, u):
+    """Inverse-CDF light choice (light_selection.choose_lights) from row t of ``cdf`` [N, L]: the first
+    light whose cumulative weight exceeds u * total, never past the last light of positive weight."""
+    count = cdf.shape[1]
+    target = u * cdf[t, count - 1]
+    low = 0
+    high = count
+    while low < high:  # first index with cdf > target (searchsorted right)
+        middle = (low + high) // 2
+        if cdf[t, middle] > target:
+            high = middle
+        else:
+            low = middle + 1
+    return min(low, last_positive)
+
+
+# ------------------------------------------------------------------------------------ BSDF
+
+
+@njit(cache=True, error_model="numpy")
+def bsdf_lobe_axis(nx, ny, nz, ox, oy, oz, exponent):
+    """Sampling lobe (bsdf._lobe): (axis, exponent k) -- the mirror direction and e for Phong, n and 1
+    for Lambertian; also returns the mirror direction (the Phong BRDF's axis)."""
+    d = 2.0 * _dot(ox, oy, oz, nx, ny, nz)
+    rx, ry, rz = safe_normalize(d * nx - ox, d * ny - oy, d * nz - oz, nx, ny, nz)
+    if exponent > 0.0:
+        return rx, ry, rz, exponent, rx, ry, rz
+    return nx, ny, nz, 1.0, rx, ry, rz
+
+
+@njit(cache=True, error_model="numpy")
+def sample_lobe(ax, ay, az, k, u0, u1):
+    """Power-cosine lobe sample (bsdf.sample_bsdf): cos = (1 - u0)^(1/(k+1)), azimuth 2 pi u1, in the
+    Duff et al. 2017 frame of the axis."""
+    cos_alpha = (1.0 - u0) ** (1.0 / (k + 1.0))
+    sin_alpha = math.sqrt(max(1.0 - cos_alpha * cos_alpha, 0.0))
+    phi = _TWO_PI * u1
+    sign = 1.0 if az >= 0.0 else -1.0
+    a = -1.0 / (sign + az)
+    b = ax * ay * a
+    tx, ty, tz = 1.0 + sign * ax * ax * a, sign * b, -sign * ax
+    bx, by, bz = b, sign + ay * ay * a, -ay
+    cp = sin_alpha * math.cos(phi)
+    sp = sin_alpha * math.sin(phi)
+    dx = cp * tx + sp * bx + cos_alpha * ax
+    dy = cp * ty + sp * by + cos_alpha * ay
+    dz = cp * tz + sp * bz + cos_alpha * az
+    return safe_normalize(dx, dy, dz, ax, ay, az)
+
+
+@njit(cache=True, error_model="numpy")
+def lobe_pdf(ax, ay, az, k, wx, wy, wz):
+    """(k + 1) / (2 pi) max(0, a . w)^k (bsdf.bsdf_pdf)."""
+    return (k + 1.0) / _TWO_PI * max(_dot(ax, ay, az, wx, wy, wz), 0.0) ** k
+
+
+@njit(cache=True, error_model="numpy")
+def brdf_scalar(exponent, rx, ry, rz, cosine, wx, wy, wz):
+    """The scalar BRDF factor (bsdf.brdf_lobe): 1/pi or (e+2)/(2 pi) max(0, r . w)^e where n . w > 0."""
+    if not cosine > 0.0:
+        return 0.0
+    if exponent > 0.0:
+        return (exponent + 2.0) / _TWO_PI * max(_dot(rx, ry, rz, wx, wy, wz), 0.0) ** exponent
+    return _INV_PI
+
+
+numba_version = numba.__version__
