@@ -24,10 +24,13 @@ import torch
 from torch import Tensor
 
 from mislab.techniques.geometry import QuadLights, ShadingPoints
-from mislab.techniques.kernel_forms import TECHNIQUE_BSDF, TECHNIQUE_PARALLEL, KernelForm
+from mislab.techniques.kernel_forms import TECHNIQUE_BSDF, TECHNIQUE_PARALLEL, TECHNIQUE_SPHERICAL, KernelForm
 from mislab.techniques.protocols import LightMixtureTechnique
 
 __all__ = ["KernelScene", "CompiledPlan", "compiled_plan", "RENDER_PATH_VARIABLE", "render_path"]
+
+SHADOW_EPSILON = 1e-4
+"""A shadow ray towards an emitter at distance t ends at (1 - SHADOW_EPSILON) t (it must not hit the emitter)."""
 
 RENDER_PATH_VARIABLE = "MISLAB_RENDER_PATH"
 """Environment variable: ``compiled`` (default) or ``torch`` (the reference path everywhere)."""
@@ -74,6 +77,19 @@ class CompiledPlan:
         self.techniques = list(techniques)
         self.codes = np.asarray([form.code for form in forms], dtype=np.int64)
         self.parameters = np.asarray([form.parameter for form in forms], dtype=np.float64)
+        # set-up caches: one per distinct set-up (Spherical: per min_solid_angle; Parallel: per group key,
+        # i.e. equal spec and so equal plane normals)
+        keys: dict = {}
+        slots = []
+        for technique, form in zip(self.techniques, forms):
+            if form.code == TECHNIQUE_SPHERICAL:
+                key = ("spherical", form.parameter)
+            elif form.code == TECHNIQUE_PARALLEL:
+                key = ("parallel", technique.point_sampler.group_key)
+            else:
+                key = ("none",)
+            slots.append(keys.setdefault(key, len(keys)))
+        self.slots = np.asarray(slots, dtype=np.int64)
         self.emitter_kind, self.emitter, _ = emitter_table(emitter_lights)
         self.radiance = np.ascontiguousarray(kernel_scene.lights.radiance.double().numpy())
 
@@ -119,11 +135,10 @@ class CompiledPlan:
                                  dtype=dtype)
         render_block(array(points.position), array(points.normal), array(points.wo), array(points.albedo),
                      array(points.exponent), np.ascontiguousarray(uniforms.double().numpy()),
-                     np.asarray(slots, dtype=np.int64), self.codes, self.parameters, weights, plane_normal,
-                     self.emitter_kind, self.emitter, self.radiance, self.scene.emitter_normal32,
-                     np.uint64(self.scene.embree.handle), self.scene.triangle_light,
+                     np.asarray(slots, dtype=np.int64), self.codes, self.parameters, self.slots, weights,
+                     plane_normal, self.emitter_kind, self.emitter, self.radiance, np.uint64(self.scene.embree.handle),
                      band_epsilon(torch.finfo(dtype).eps), dtype == torch.float32, -1 if light is None else int(light),
-                     True, f.numpy().reshape(count_points, -1, 3),
+                     True, SHADOW_EPSILON, f.numpy().reshape(count_points, -1, 3),
                      pdf.numpy().reshape(count_points, -1, technique_count),
                      directions.numpy().reshape(directions.shape[0], iterations * samples_per_iteration, 3))
         if keep_directions:

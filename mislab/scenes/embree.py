@@ -29,7 +29,8 @@ import weakref
 
 import numpy as np
 
-__all__ = ["library_path", "EmbreeTriangles", "rtc_intersect8", "PACKET", "ray_packet_layout", "available"]
+__all__ = ["library_path", "EmbreeTriangles", "rtc_intersect8", "rtc_occluded8", "PACKET", "ray_packet_layout",
+           "available"]
 
 PACKET = 8
 """Rays per embree packet (rtcIntersect8)."""
@@ -181,6 +182,17 @@ def _declare_intersect8():
                                                                types.uint64))
 
 
+def _declare_occluded8():
+    from numba import types
+
+    # void rtcOccluded8(const int* valid, RTCScene scene, RTCRay8* ray, RTCOccludedArguments* args)
+    return types.ExternalFunction("rtcOccluded8", types.void(types.uint64, types.uint64, types.uint64,
+                                                              types.uint64))
+
+
 rtc_intersect8 = _declare_intersect8()
 """numba external function ``rtcIntersect8(valid, scene, rayhit, args)`` (all uint64 addresses; args 0:
 defaults). Call :func:`available` (which loads the library) before compiling a kernel that uses it."""
+
+rtc_occluded8 = _declare_occluded8()
+"""numba external function ``rtcOccluded8(valid, scene, ray, args)``: an occluded lane's tfar becomes -inf."""

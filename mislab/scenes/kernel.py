@@ -31,7 +31,7 @@ import math
 import numpy as np
 from numba import njit
 
-from mislab.scenes.embree import PACKET, rtc_intersect8
+from mislab.scenes.embree import PACKET, rtc_occluded8
 from mislab.techniques.kernels import (
     CACHE_COLUMNS,
     TECHNIQUE_BSDF,
@@ -41,17 +41,15 @@ from mislab.techniques.kernels import (
     bsdf_lobe_axis,
     brdf_scalar,
     choose_light,
-    emitter_hit,
+    emitter_contains,
     lobe_pdf,
-    parallel_pdf,
     parallel_setup,
     sample_lobe,
     sample_parallel,
-    sample_spherical,
+    safe_normalize,
+    spherical_local_batch,
     sample_uniform_area,
-    spherical_pdf,
     spherical_setup,
-    uniform_area_pdf,
 )
 
 __all__ = ["render_block"]
@@ -76,25 +74,24 @@ def _ensure_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py, 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def render_block(position, normal, wo, albedo, exponent, uniforms, sample_technique, technique_code,
-                 technique_parameter, weights, plane_normal, emitter_kind, emitter, radiance, emitter_normal32,
-                 scene_handle, triangle_light, band, round32, restrict_light, trace, f_out, pdf_out,
-                 directions_out):
+                 technique_parameter, technique_slot, weights, plane_normal, emitter_kind, emitter, radiance,
+                 scene_handle, band, round32, restrict_light, trace, shadow_epsilon, f_out, pdf_out, directions_out):
     """Samples, pdfs and f of one pixel block (see the module docstring).
 
     position, normal, wo, albedo [P, 3], exponent [P]: the shading points (float64).
     uniforms [P, S, 3] float64: per sample the technique's uniforms (S = K * M, sample s belongs to
         technique ``sample_technique[s % M]``; word 0 is the light-choice uniform of light techniques).
     technique_code [N] (mislab.techniques.kernels.TECHNIQUE_*), technique_parameter [N] (spherical:
-        min_solid_angle, parallel: clip_epsilon), weights [N, P, L] float64 (light techniques'
-        light_weights), plane_normal [N, P, 3] (parallel techniques' projection-plane normals).
-    emitter_kind [L], emitter [L, EMITTER_COLUMNS], radiance [L, 3] float64, emitter_normal32 [L, 3]
-        float32 (the facing test of the closest hit, in float32 as Scene.first_hit_light).
-    scene_handle: the embree scene (EmbreeTriangles.handle); triangle_light [T + 1]: the emitter of a
-        triangle (-1: a surface; entry T = -1 for a miss).
+        min_solid_angle, parallel: clip_epsilon), technique_slot [N]: the set-up cache of the technique
+        (techniques whose point samplers have equal set-ups share one), weights [N, P, L] float64 (light
+        techniques' light_weights), plane_normal [N, P, 3] (parallel techniques' projection-plane normals).
+    emitter_kind [L], emitter [L, EMITTER_COLUMNS], radiance [L, 3] float64.
+    scene_handle: the embree scene (EmbreeTriangles.handle: every triangle, emitters included).
     band: the edge band (kernels.band_epsilon of the output dtype); round32: output dtype is float32;
     restrict_light: -1, or the emitter whose contribution alone f keeps (per-light problems);
-    trace: False skips the rays and f (f_out is left untouched; for pdf tests).
-    f_out [P, S, 3], pdf_out [P, S, N] (float32 or float64), directions_out [P, S, 3] or [0, 0, 3].
+    trace: False skips the rays and f (f_out is left untouched; for pdf tests); shadow_epsilon: the
+        shadow ray ends at (1 - shadow_epsilon) x the distance of the emitter.
+    f_out [P, S, 3], pdf_out [P, S, N] (float32 or float64), directions_out [P, S, 3] or [0, S, 3].
     """
     points = position.shape[0]
     samples = uniforms.shape[1]
@@ -102,16 +99,35 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
     techniques = technique_code.shape[0]
     lights = emitter.shape[0]
     keep_directions = directions_out.shape[0] > 0
-    caches = np.zeros((techniques, lights, CACHE_COLUMNS))
-    stamps = np.zeros((techniques, lights), dtype=np.int64)
+    slots = 0
+    for t in range(techniques):
+        slots = max(slots, technique_slot[t] + 1)
+    caches = np.zeros((slots, lights, CACHE_COLUMNS))
+    stamps = np.zeros((slots, lights), dtype=np.int64)
     cdf = np.zeros((techniques, lights))
     total = np.zeros(techniques)
     last_positive = np.zeros(techniques, dtype=np.int64)
-    directions = np.empty((samples, 3))
+    light_terms = np.zeros((lights, 6))  # per point: (corner - x) . (cross, grad_u, grad_v), tol_u, tol_v, front
+    direction_x = np.empty(samples)
+    direction_y = np.empty(samples)
+    direction_z = np.empty(samples)
+    hit_distance = np.empty(samples)
+    hit_cosine = np.empty(samples)
     cosines = np.empty(samples)
+    pdf = np.empty((techniques, samples))
+    nearest_distance = np.empty(samples)
+    nearest_light = np.empty(samples, dtype=np.int64)
     queue = np.empty(samples, dtype=np.int64)
-    pdf = np.empty(techniques)
-    # one 64-byte aligned RTCRayHit8 and valid mask
+    plane_unit = np.zeros((techniques, 3))
+    batch_sample = np.empty(samples, dtype=np.int64)
+    batch_slot = np.empty(samples, dtype=np.int64)
+    batch_light = np.empty(samples, dtype=np.int64)
+    batch_terms = np.empty((9, samples))
+    batch_u0 = np.empty(samples)
+    batch_u1 = np.empty(samples)
+    batch_xu = np.empty(samples)
+    batch_yv = np.empty(samples)
+    # one 64-byte aligned RTCRay8 and valid mask
     packet_storage = np.zeros(_PACKET_WORDS + 16, dtype=np.float32)
     offset = (16 - (packet_storage.ctypes.data // 4) % 16) % 16
     packet = packet_storage[offset:offset + _PACKET_WORDS]
@@ -140,13 +156,28 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
                     last = light
             total[t] = running
             last_positive[t] = last
-        queued = 0
+            if technique_code[t] == TECHNIQUE_PARALLEL:
+                mx, my, mz = plane_normal[t, p, 0], plane_normal[t, p, 1], plane_normal[t, p, 2]
+                length = max(math.sqrt(mx * mx + my * my + mz * mz), 1e-12)
+                plane_unit[t, 0], plane_unit[t, 1], plane_unit[t, 2] = mx / length, my / length, mz / length
+        # the ray/emitter test's per-point terms (geometry.intersect_lights: the [P, 1, L] part)
+        for light in range(lights):
+            ox, oy, oz = emitter[light, 0] - px, emitter[light, 1] - py, emitter[light, 2] - pz
+            numer = ox * emitter[light, 9] + oy * emitter[light, 10] + oz * emitter[light, 11]
+            light_terms[light, 0] = numer
+            light_terms[light, 1] = ox * emitter[light, 12] + oy * emitter[light, 13] + oz * emitter[light, 14]
+            light_terms[light, 2] = ox * emitter[light, 15] + oy * emitter[light, 16] + oz * emitter[light, 17]
+            reach = math.sqrt(ox * ox + oy * oy + oz * oz) + emitter[light, 19] + emitter[light, 20]
+            light_terms[light, 3] = band * reach / emitter[light, 19]
+            light_terms[light, 4] = band * reach / emitter[light, 20]
+            light_terms[light, 5] = 1.0 if numer < 0.0 else 0.0
+        # 1. every sample's direction, rounded to the output dtype. Spherical samples are gathered and
+        # sampled together (spherical_local_batch), the others one by one.
+        batched = 0
         for s in range(samples):
             t = sample_technique[s % per_iteration]
             code = technique_code[t]
-            mx, my, mz = plane_normal[t, p, 0], plane_normal[t, p, 1], plane_normal[t, p, 2]
             u0, u1, u2 = uniforms[p, s, 0], uniforms[p, s, 1], uniforms[p, s, 2]
-            # 1. the sample's direction
             if code == TECHNIQUE_BSDF:
                 wx, wy, wz = sample_lobe(ax, ay, az, k, u1, u2)
             elif not total[t] > 0.0:
@@ -156,60 +187,129 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
                 kind = emitter_kind[light]
                 if code == TECHNIQUE_UNIFORM_AREA:
                     wx, wy, wz = sample_uniform_area(kind, emitter, light, px, py, pz, nx, ny, nz, u1, u2)
-                elif code == TECHNIQUE_SPHERICAL:
-                    _ensure_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py, pz, mx, my, mz,
-                                  technique_parameter[t])
-                    wx, wy, wz = sample_spherical(kind, emitter, light, caches, t, light, technique_parameter[t],
-                                                  px, py, pz, nx, ny, nz, u1, u2)
                 else:
-                    _ensure_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py, pz, mx, my, mz,
+                    slot = technique_slot[t]
+                    mx, my, mz = plane_normal[t, p, 0], plane_normal[t, p, 1], plane_normal[t, p, 2]
+                    _ensure_setup(code, kind, emitter, caches, stamps, slot, light, stamp, px, py, pz, mx, my, mz,
                                   technique_parameter[t])
-                    wx, wy, wz = sample_parallel(caches, t, light, mx, my, mz, u1, u2)
+                    if code == TECHNIQUE_PARALLEL:
+                        wx, wy, wz = sample_parallel(caches, slot, light, mx, my, mz, u1, u2)
+                    else:
+                        solid_angle = caches[slot, light, 9]
+                        if solid_angle >= technique_parameter[t] and solid_angle > 0.0:
+                            batch_sample[batched] = s
+                            batch_slot[batched] = slot
+                            batch_light[batched] = light
+                            for word in range(9):
+                                batch_terms[word, batched] = caches[slot, light, word]
+                            batch_u0[batched] = u1
+                            batch_u1[batched] = u2
+                            batched += 1
+                            continue
+                        wx, wy, wz = sample_uniform_area(kind, emitter, light, px, py, pz, nx, ny, nz, u1, u2)
+            direction_x[s], direction_y[s], direction_z[s] = wx, wy, wz
+        if batched > 0:
+            spherical_local_batch(batched, batch_terms, batch_u0, batch_u1, batch_xu, batch_yv)
+            for j in range(batched):
+                s = batch_sample[j]
+                slot = batch_slot[j]
+                light = batch_light[j]
+                xu, yv, z0 = batch_xu[j], batch_yv[j], batch_terms[4, j]
+                ox = xu * caches[slot, light, 10] + yv * caches[slot, light, 13] + z0 * caches[slot, light, 16]
+                oy = xu * caches[slot, light, 11] + yv * caches[slot, light, 14] + z0 * caches[slot, light, 17]
+                oz = xu * caches[slot, light, 12] + yv * caches[slot, light, 15] + z0 * caches[slot, light, 18]
+                wx, wy, wz = safe_normalize(ox, oy, oz, nx, ny, nz)
+                if not (math.isfinite(wx) and math.isfinite(wy) and math.isfinite(wz)):
+                    wx, wy, wz = sample_uniform_area(emitter_kind[light], emitter, light, px, py, pz, nx, ny, nz,
+                                                     batch_u0[j], batch_u1[j])
+                direction_x[s], direction_y[s], direction_z[s] = wx, wy, wz
+        for s in range(samples):
+            wx, wy, wz = direction_x[s], direction_y[s], direction_z[s]
             if round32:
                 wx, wy, wz = float(np.float32(wx)), float(np.float32(wy)), float(np.float32(wz))
-            directions[s, 0], directions[s, 1], directions[s, 2] = wx, wy, wz
+                direction_x[s], direction_y[s], direction_z[s] = wx, wy, wz
             if keep_directions:
                 directions_out[p, s, 0], directions_out[p, s, 1], directions_out[p, s, 2] = wx, wy, wz
-            # 2. every technique's pdf at w
             for t in range(techniques):
-                if technique_code[t] == TECHNIQUE_BSDF:
-                    pdf[t] = lobe_pdf(ax, ay, az, k, wx, wy, wz)
-                else:
-                    pdf[t] = 0.0
-            crossed = False
-            for light in range(lights):
-                kind = emitter_kind[light]
-                hit, distance, cos_light = emitter_hit(kind, emitter, light, px, py, pz, wx, wy, wz, band)
-                if not hit:
-                    continue
-                crossed = True
-                for t in range(techniques):
-                    code = technique_code[t]
-                    if code == TECHNIQUE_BSDF:
-                        continue
-                    weight = weights[t, p, light]
-                    if weight == 0.0:
-                        continue
-                    if code == TECHNIQUE_UNIFORM_AREA:
-                        density = uniform_area_pdf(emitter, light, distance, cos_light)
-                    elif code == TECHNIQUE_SPHERICAL:
-                        _ensure_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py, pz, 0.0, 0.0, 0.0,
-                                      technique_parameter[t])
-                        density = spherical_pdf(emitter, light, caches, t, light, technique_parameter[t], distance,
-                                                cos_light)
-                    else:
-                        mx, my, mz = plane_normal[t, p, 0], plane_normal[t, p, 1], plane_normal[t, p, 2]
-                        _ensure_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py, pz, mx, my, mz,
-                                      technique_parameter[t])
-                        length = max(math.sqrt(mx * mx + my * my + mz * mz), 1e-12)
-                        cosine = (wx * mx + wy * my + wz * mz) / length
-                        density = parallel_pdf(caches, t, light, technique_parameter[t], distance, cosine)
-                    pdf[t] += weight * density
-            for t in range(techniques):
-                pdf_out[p, s, t] = pdf[t]
-            # 3. queue the ray if it can see an emitter
-            if not trace:
+                pdf[t, s] = lobe_pdf(ax, ay, az, k, wx, wy, wz) if technique_code[t] == TECHNIQUE_BSDF else 0.0
+            nearest_distance[s] = np.inf
+            nearest_light[s] = -1
+        # 2. the light techniques' pdfs: sum over the emitters each direction crosses (front side), light by
+        # light over all samples of the point (two short loops per emitter, no [S, L] temporaries)
+        for light in range(lights):
+            if light_terms[light, 5] == 0.0:
+                continue  # x is not in front of the emitter: no direction hits its front
+            kind = emitter_kind[light]
+            cx, cy, cz = emitter[light, 9], emitter[light, 10], emitter[light, 11]
+            gux, guy, guz = emitter[light, 12], emitter[light, 13], emitter[light, 14]
+            gvx, gvy, gvz = emitter[light, 15], emitter[light, 16], emitter[light, 17]
+            numer, offset_u, offset_v = light_terms[light, 0], light_terms[light, 1], light_terms[light, 2]
+            tol_u, tol_v = light_terms[light, 3], light_terms[light, 4]
+            area, inverse_length = emitter[light, 21], emitter[light, 25]
+            crossed = 0
+            for s in range(samples):
+                wx, wy, wz = direction_x[s], direction_y[s], direction_z[s]
+                denom = wx * cx + wy * cy + wz * cz
+                distance = numer / denom
+                u = distance * (wx * gux + wy * guy + wz * guz) - offset_u
+                v = distance * (wx * gvx + wy * gvy + wz * gvz) - offset_v
+                inside = (denom < 0.0) and emitter_contains(kind, u, v, tol_u, tol_v)
+                hit_distance[s] = distance if inside else np.inf
+                hit_cosine[s] = -denom * inverse_length
+                closer = inside and distance < nearest_distance[s]
+                nearest_distance[s] = distance if closer else nearest_distance[s]
+                nearest_light[s] = light if closer else nearest_light[s]
+                crossed += 1 if inside else 0
+            if crossed == 0:
                 continue
+            for t in range(techniques):
+                code = technique_code[t]
+                if code == TECHNIQUE_BSDF:
+                    continue
+                weight = weights[t, p, light]
+                if not weight > 0.0:
+                    continue
+                spherical_constant = False
+                inverse_solid_angle = 0.0
+                projected_area = 0.0
+                if code != TECHNIQUE_UNIFORM_AREA:
+                    slot = technique_slot[t]
+                    _ensure_setup(code, kind, emitter, caches, stamps, slot, light, stamp, px, py, pz,
+                                  plane_normal[t, p, 0], plane_normal[t, p, 1], plane_normal[t, p, 2],
+                                  technique_parameter[t])
+                    if code == TECHNIQUE_SPHERICAL:
+                        solid_angle = caches[slot, light, 9]
+                        spherical_constant = solid_angle >= technique_parameter[t] and solid_angle > 0.0
+                        inverse_solid_angle = 1.0 / max(solid_angle, 1e-300)
+                    else:
+                        projected_area = caches[slot, light, 30]
+                row = pdf[t]
+                if spherical_constant:  # 1 / Omega on every hit
+                    value = weight * inverse_solid_angle
+                    for s in range(samples):
+                        row[s] += value if hit_distance[s] < np.inf else 0.0
+                elif code != TECHNIQUE_PARALLEL:  # uniform area: dist^2 / (area |cos_l|)
+                    scale = weight / area
+                    for s in range(samples):
+                        distance = hit_distance[s]
+                        row[s] += scale * distance * distance / hit_cosine[s] if distance < np.inf else 0.0
+                else:  # 1 / (A_proj (m . w)^3) where (y - x) . m >= clip_epsilon
+                    mx, my, mz = plane_unit[t, 0], plane_unit[t, 1], plane_unit[t, 2]
+                    clip = technique_parameter[t]
+                    for s in range(samples):
+                        distance = hit_distance[s]
+                        cosine = direction_x[s] * mx + direction_y[s] * my + direction_z[s] * mz
+                        ok = distance < np.inf and distance * cosine >= clip and projected_area > 0.0 and cosine > 0.0
+                        row[s] += weight / (projected_area * cosine * cosine * cosine) if ok else 0.0
+        for s in range(samples):
+            for t in range(techniques):
+                pdf_out[p, s, t] = pdf[t, s]
+        if not trace:
+            continue
+        # 3. f: a shadow ray towards the nearest emitter crossed (if it is the problem's and x sees it)
+        queued = 0
+        for s in range(samples):
+            wx, wy, wz = direction_x[s], direction_y[s], direction_z[s]
             if round32:
                 cosine = float(np.float32(np.float32(wx) * np.float32(nx) + np.float32(wy) * np.float32(ny))
                                + np.float32(wz) * np.float32(nz))
@@ -219,10 +319,10 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
             f_out[p, s, 0] = 0.0
             f_out[p, s, 1] = 0.0
             f_out[p, s, 2] = 0.0
-            if cosine > 0.0 and crossed:
+            light = nearest_light[s]
+            if cosine > 0.0 and light >= 0 and (restrict_light < 0 or light == restrict_light):
                 queue[queued] = s
                 queued += 1
-        # 4. closest hits of the queued rays, 8 at a time, and f
         ox, oy, oz = np.float32(px), np.float32(py), np.float32(pz)
         for start in range(0, queued, PACKET):
             lanes = min(PACKET, queued - start)
@@ -233,34 +333,23 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
                 packet[_ORG + PACKET + lane] = oy
                 packet[_ORG + 2 * PACKET + lane] = oz
                 packet[_TNEAR + lane] = 0.0
-                packet[_DIR + lane] = directions[s, 0]
-                packet[_DIR + PACKET + lane] = directions[s, 1]
-                packet[_DIR + 2 * PACKET + lane] = directions[s, 2]
+                packet[_DIR + lane] = direction_x[s]
+                packet[_DIR + PACKET + lane] = direction_y[s]
+                packet[_DIR + 2 * PACKET + lane] = direction_z[s]
                 packet[_TIME + lane] = 0.0
-                packet[_TFAR + lane] = np.inf
+                packet[_TFAR + lane] = nearest_distance[s] * (1.0 - shadow_epsilon)
                 packet_bits[_MASK + lane] = _INVALID
                 packet_bits[_ID + lane] = 0
                 packet_bits[_FLAGS + lane] = 0
-                packet_bits[_PRIM + lane] = _INVALID
-                packet_bits[_GEOM + lane] = _INVALID
-            rtc_intersect8(valid_address, scene_handle, packet_address, 0)
+            rtc_occluded8(valid_address, scene_handle, packet_address, 0)
             for lane in range(lanes):
-                if packet_bits[_GEOM + lane] == _INVALID:
-                    continue
-                light = triangle_light[packet_bits[_PRIM + lane]]
-                if light < 0 or (restrict_light >= 0 and light != restrict_light):
-                    continue
+                if not packet[_TFAR + lane] >= 0.0:
+                    continue  # occluded (tfar = -inf)
                 s = queue[start + lane]
-                wx32 = np.float32(directions[s, 0])
-                wy32 = np.float32(directions[s, 1])
-                wz32 = np.float32(directions[s, 2])
-                facing = (wx32 * emitter_normal32[light, 0] + wy32 * emitter_normal32[light, 1]) \
-                    + wz32 * emitter_normal32[light, 2]
-                if not facing < 0.0:
-                    continue
-                wx, wy, wz = directions[s, 0], directions[s, 1], directions[s, 2]
+                light = nearest_light[s]
                 cosine = cosines[s]
-                scalar = brdf_scalar(e, rx, ry, rz, cosine, wx, wy, wz) * cosine
+                scalar = brdf_scalar(e, rx, ry, rz, cosine, direction_x[s], direction_y[s], direction_z[s]) \
+                    * cosine
                 if round32:
                     scalar = float(np.float32(scalar))
                 for c in range(3):

@@ -124,13 +124,17 @@ def emitter_hit(kind, table, e, px, py, pz, wx, wy, wz, band):
     reach = math.sqrt(ox * ox + oy * oy + oz * oz) + table[e, 19] + table[e, 20]
     tol_u = band * reach / table[e, 19]
     tol_v = band * reach / table[e, 20]
-    if kind == EMITTER_QUAD:
-        inside = (u >= -tol_u) and (u <= 1.0 + tol_u) and (v >= -tol_v) and (v <= 1.0 + tol_v)
-    else:  # pragma: no cover - no other kind yet
-        inside = False
-    if not inside:
+    if not emitter_contains(kind, u, v, tol_u, tol_v):
         return False, 1.0, 1.0
     return True, distance, -denom * table[e, 25]
+
+
+@njit(cache=True, error_model="numpy")
+def emitter_contains(kind, u, v, tol_u, tol_v):
+    """The hit's surface coordinates (u, v) lie on the emitter, within the edge band: [0, 1]^2 for a quad."""
+    if kind == EMITTER_QUAD:
+        return (u >= -tol_u) and (u <= 1.0 + tol_u) and (v >= -tol_v) and (v <= 1.0 + tol_v)
+    return False  # pragma: no cover - no other kind yet
 
 
 @njit(cache=True, error_model="numpy")
@@ -257,6 +261,33 @@ def sample_spherical(kind, table, e, setup, t, light, min_solid_angle, px, py, p
 
 
 @njit(cache=True, error_model="numpy")
+def spherical_local_batch(count, terms, u0, u1, xu_out, yv_out):
+    """:func:`sample_spherical`'s Urena et al. 2013 Algorithm 1 for ``count`` samples at once, structure of
+    arrays (a short loop without branches on data, so it runs at the float64 units' throughput rather than
+    their latency): terms [9, >= count] = x0 x1 y0 y1 z0 b0 b1 angle_low angle_high per sample (set-up words
+    0:9), u0 u1 [>= count]; writes the local coordinates (xu, yv) of the sampled point y - x = (xu, yv, z0)."""
+    for i in range(count):
+        x0, x1, y0, y1, z0 = terms[0, i], terms[1, i], terms[2, i], terms[3, i], terms[4, i]
+        b0, b1 = terms[5, i], terms[6, i]
+        uu = u0[i]
+        au = uu * terms[7, i] + (uu - 1.0) * terms[8, i]
+        fu = (math.cos(au) * b0 - b1) / math.sin(au)
+        cu = math.copysign(1.0 / math.sqrt(fu * fu + b0 * b0), fu)
+        cu = min(max(cu, -1.0 + 1e-15), 1.0 - 1e-15)
+        xu = -(cu * z0) / math.sqrt(max(1.0 - cu * cu, 1e-300))
+        xu = min(max(xu, x0), x1)
+        dd_sq = xu * xu + z0 * z0
+        dd = math.sqrt(dd_sq)
+        h0 = y0 / math.sqrt(dd_sq + y0 * y0)
+        h1 = y1 / math.sqrt(dd_sq + y1 * y1)
+        hv = h0 + u1[i] * (h1 - h0)
+        hv2 = hv * hv
+        yv = hv * dd / math.sqrt(max(1.0 - hv2, 1e-300)) if hv2 < 1.0 - 1e-14 else y1
+        xu_out[i] = xu
+        yv_out[i] = min(max(yv, y0), y1)
+
+
+@njit(cache=True, error_model="numpy")
 def spherical_pdf(table, e, setup, t, light, min_solid_angle, distance, cos_light):
     """1 / Omega at a front hit, or the uniform-area pdf below ``min_solid_angle`` (SphericalSampler)."""
     solid_angle = setup[t, light, 9]
@@ -362,9 +393,9 @@ def sample_parallel(setup, t, light, mx, my, mz, u0, u1):
 
 
 @njit(cache=True, error_model="numpy")
-def parallel_pdf(setup, t, light, clip_epsilon, distance, cosine):
-    """1 / (A_proj (m . w)^3) at a front hit with (y - x) . m >= clip_epsilon (ParallelSampler)."""
-    area = setup[t, light, 30]
+def parallel_pdf(area, clip_epsilon, distance, cosine):
+    """1 / (A_proj (m . w)^3) at a front hit with (y - x) . m >= clip_epsilon (ParallelSampler); ``area``:
+    A_proj, word 30 of the set-up."""
     if distance * cosine >= clip_epsilon and area > 0.0 and cosine > 0.0:
         return 1.0 / (area * cosine * cosine * cosine)
     return 0.0
@@ -408,7 +439,7 @@ def bsdf_lobe_axis(nx, ny, nz, ox, oy, oz, exponent):
 def sample_lobe(ax, ay, az, k, u0, u1):
     """Power-cosine lobe sample (bsdf.sample_bsdf): cos = (1 - u0)^(1/(k+1)), azimuth 2 pi u1, in the
     Duff et al. 2017 frame of the axis."""
-    cos_alpha = (1.0 - u0) ** (1.0 / (k + 1.0))
+    cos_alpha = math.sqrt(1.0 - u0) if k == 1.0 else (1.0 - u0) ** (1.0 / (k + 1.0))
     sin_alpha = math.sqrt(max(1.0 - cos_alpha * cos_alpha, 0.0))
     phi = _TWO_PI * u1
     sign = 1.0 if az >= 0.0 else -1.0
@@ -427,7 +458,10 @@ def sample_lobe(ax, ay, az, k, u0, u1):
 @njit(cache=True, error_model="numpy")
 def lobe_pdf(ax, ay, az, k, wx, wy, wz):
     """(k + 1) / (2 pi) max(0, a . w)^k (bsdf.bsdf_pdf)."""
-    return (k + 1.0) / _TWO_PI * max(_dot(ax, ay, az, wx, wy, wz), 0.0) ** k
+    cosine = max(_dot(ax, ay, az, wx, wy, wz), 0.0)
+    if k == 1.0:
+        return cosine * _INV_PI
+    return (k + 1.0) / _TWO_PI * cosine ** k
 
 
 @njit(cache=True, error_model="numpy")
