@@ -40,7 +40,6 @@ from mislab.techniques.kernels import (
     TECHNIQUE_UNIFORM_AREA,
     bsdf_lobe_axis,
     brdf_scalar,
-    choose_light,
     emitter_contains,
     lobe_pdf,
     parallel_setup,
@@ -49,6 +48,7 @@ from mislab.techniques.kernels import (
     safe_normalize,
     spherical_local_batch,
     sample_uniform_area,
+    uniform_area_direction,
     spherical_setup,
 )
 
@@ -61,15 +61,14 @@ _PACKET_WORDS = 20 * PACKET
 
 
 @njit(cache=True, error_model="numpy")
-def _ensure_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py, pz, mx, my, mz, parameter):
-    """Fill caches[t, light] with the (point, emitter) set-up of technique t's point sampler unless
-    it was computed for this point (``stamp``) already."""
-    if stamps[t, light] != stamp:
-        if code == TECHNIQUE_SPHERICAL:
-            spherical_setup(kind, emitter, light, px, py, pz, caches, t, light)
-        elif code == TECHNIQUE_PARALLEL:
-            parallel_setup(kind, emitter, light, px, py, pz, mx, my, mz, parameter, caches, t, light)
-        stamps[t, light] = stamp
+def _compute_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py, pz, mx, my, mz, parameter):
+    """Fill caches[t, light] with the (point, emitter) set-up of cache slot t (a cache miss: the kernel
+    checks ``stamps[t, light] == stamp`` before calling, so arrays cross a call only on a miss)."""
+    if code == TECHNIQUE_SPHERICAL:
+        spherical_setup(kind, emitter, light, px, py, pz, caches, t, light)
+    elif code == TECHNIQUE_PARALLEL:
+        parallel_setup(kind, emitter, light, px, py, pz, mx, my, mz, parameter, caches, t, light)
+    stamps[t, light] = stamp
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -100,7 +99,9 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
     lights = emitter.shape[0]
     keep_directions = directions_out.shape[0] > 0
     slots = 0
+    has_bsdf = False
     for t in range(techniques):
+        has_bsdf = has_bsdf or technique_code[t] == TECHNIQUE_BSDF
         slots = max(slots, technique_slot[t] + 1)
     caches = np.zeros((slots, lights, CACHE_COLUMNS))
     stamps = np.zeros((slots, lights), dtype=np.int64)
@@ -183,15 +184,29 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
             elif not total[t] > 0.0:
                 wx, wy, wz = nx, ny, nz  # the technique cannot sample here: the normal, pdf 0
             else:
-                light = choose_light(cdf, t, last_positive[t], u0)
+                # inverse-CDF light choice (techniques.kernels.choose_light, written out: no array crosses a call)
+                target = u0 * cdf[t, lights - 1]
+                low = 0
+                high = lights
+                while low < high:
+                    middle = (low + high) // 2
+                    if cdf[t, middle] > target:
+                        high = middle
+                    else:
+                        low = middle + 1
+                light = min(low, last_positive[t])
                 kind = emitter_kind[light]
                 if code == TECHNIQUE_UNIFORM_AREA:
-                    wx, wy, wz = sample_uniform_area(kind, emitter, light, px, py, pz, nx, ny, nz, u1, u2)
+                    wx, wy, wz = uniform_area_direction(
+                        kind, emitter[light, 0], emitter[light, 1], emitter[light, 2], emitter[light, 3],
+                        emitter[light, 4], emitter[light, 5], emitter[light, 6], emitter[light, 7], emitter[light, 8],
+                        px, py, pz, nx, ny, nz, u1, u2)
                 else:
                     slot = technique_slot[t]
                     mx, my, mz = plane_normal[t, p, 0], plane_normal[t, p, 1], plane_normal[t, p, 2]
-                    _ensure_setup(code, kind, emitter, caches, stamps, slot, light, stamp, px, py, pz, mx, my, mz,
-                                  technique_parameter[t])
+                    if stamps[slot, light] != stamp:
+                        _compute_setup(code, kind, emitter, caches, stamps, slot, light, stamp, px, py, pz, mx, my, mz,
+                                       technique_parameter[t])
                     if code == TECHNIQUE_PARALLEL:
                         wx, wy, wz = sample_parallel(caches, slot, light, mx, my, mz, u1, u2)
                     else:
@@ -206,7 +221,10 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
                             batch_u1[batched] = u2
                             batched += 1
                             continue
-                        wx, wy, wz = sample_uniform_area(kind, emitter, light, px, py, pz, nx, ny, nz, u1, u2)
+                        wx, wy, wz = uniform_area_direction(
+                            kind, emitter[light, 0], emitter[light, 1], emitter[light, 2], emitter[light, 3],
+                            emitter[light, 4], emitter[light, 5], emitter[light, 6], emitter[light, 7],
+                            emitter[light, 8], px, py, pz, nx, ny, nz, u1, u2)
             direction_x[s], direction_y[s], direction_z[s] = wx, wy, wz
         if batched > 0:
             spherical_local_batch(batched, batch_terms, batch_u0, batch_u1, batch_xu, batch_yv)
@@ -231,7 +249,12 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
             if keep_directions:
                 directions_out[p, s, 0], directions_out[p, s, 1], directions_out[p, s, 2] = wx, wy, wz
             for t in range(techniques):
-                pdf[t, s] = lobe_pdf(ax, ay, az, k, wx, wy, wz) if technique_code[t] == TECHNIQUE_BSDF else 0.0
+                pdf[t, s] = 0.0
+            if has_bsdf:
+                density = lobe_pdf(ax, ay, az, k, wx, wy, wz)
+                for t in range(techniques):
+                    if technique_code[t] == TECHNIQUE_BSDF:
+                        pdf[t, s] = density
             nearest_distance[s] = np.inf
             nearest_light[s] = -1
         # 2. the light techniques' pdfs: sum over the emitters each direction crosses (front side), light by
@@ -274,25 +297,25 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
                 projected_area = 0.0
                 if code != TECHNIQUE_UNIFORM_AREA:
                     slot = technique_slot[t]
-                    _ensure_setup(code, kind, emitter, caches, stamps, slot, light, stamp, px, py, pz,
-                                  plane_normal[t, p, 0], plane_normal[t, p, 1], plane_normal[t, p, 2],
-                                  technique_parameter[t])
+                    if stamps[slot, light] != stamp:
+                        _compute_setup(code, kind, emitter, caches, stamps, slot, light, stamp, px, py, pz,
+                                       plane_normal[t, p, 0], plane_normal[t, p, 1], plane_normal[t, p, 2],
+                                       technique_parameter[t])
                     if code == TECHNIQUE_SPHERICAL:
                         solid_angle = caches[slot, light, 9]
                         spherical_constant = solid_angle >= technique_parameter[t] and solid_angle > 0.0
                         inverse_solid_angle = 1.0 / max(solid_angle, 1e-300)
                     else:
                         projected_area = caches[slot, light, 30]
-                row = pdf[t]
                 if spherical_constant:  # 1 / Omega on every hit
                     value = weight * inverse_solid_angle
                     for s in range(samples):
-                        row[s] += value if hit_distance[s] < np.inf else 0.0
+                        pdf[t, s] += value if hit_distance[s] < np.inf else 0.0
                 elif code != TECHNIQUE_PARALLEL:  # uniform area: dist^2 / (area |cos_l|)
                     scale = weight / area
                     for s in range(samples):
                         distance = hit_distance[s]
-                        row[s] += scale * distance * distance / hit_cosine[s] if distance < np.inf else 0.0
+                        pdf[t, s] += scale * distance * distance / hit_cosine[s] if distance < np.inf else 0.0
                 else:  # 1 / (A_proj (m . w)^3) where (y - x) . m >= clip_epsilon
                     mx, my, mz = plane_unit[t, 0], plane_unit[t, 1], plane_unit[t, 2]
                     clip = technique_parameter[t]
@@ -300,7 +323,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
                         distance = hit_distance[s]
                         cosine = direction_x[s] * mx + direction_y[s] * my + direction_z[s] * mz
                         ok = distance < np.inf and distance * cosine >= clip and projected_area > 0.0 and cosine > 0.0
-                        row[s] += weight / (projected_area * cosine * cosine * cosine) if ok else 0.0
+                        pdf[t, s] += weight / (projected_area * cosine * cosine * cosine) if ok else 0.0
         for s in range(samples):
             for t in range(techniques):
                 pdf_out[p, s, t] = pdf[t, s]

@@ -79,12 +79,12 @@ def band_epsilon(dtype_eps: float) -> float:
 # ------------------------------------------------------------------------------------ small vector maths
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _dot(ax, ay, az, bx, by, bz):
     return ax * bx + ay * by + az * bz
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def safe_normalize(x, y, z, fx, fy, fz):
     """x / |x|, or the fallback where |x| is 0 or not finite (geometry.safe_normalize)."""
     length = math.sqrt(x * x + y * y + z * z)
@@ -93,7 +93,7 @@ def safe_normalize(x, y, z, fx, fy, fz):
     return fx, fy, fz
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _normalize(x, y, z):
     """torch.nn.functional.normalize: x / max(|x|, 1e-12)."""
     length = max(math.sqrt(x * x + y * y + z * z), _TINY)
@@ -129,7 +129,7 @@ def emitter_hit(kind, table, e, px, py, pz, wx, wy, wz, band):
     return True, distance, -denom * table[e, 25]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def emitter_contains(kind, u, v, tol_u, tol_v):
     """The hit's surface coordinates (u, v) lie on the emitter, within the edge band: [0, 1]^2 for a quad."""
     if kind == EMITTER_QUAD:
@@ -149,9 +149,17 @@ def in_front(table, e, px, py, pz):
 @njit(cache=True, error_model="numpy")
 def sample_uniform_area(kind, table, e, px, py, pz, nx, ny, nz, u0, u1):
     """Direction to y = corner + u0 edge_u + u1 edge_v (light_points._uniform_area_directions)."""
-    tx = table[e, 0] + u0 * table[e, 3] + u1 * table[e, 6] - px
-    ty = table[e, 1] + u0 * table[e, 4] + u1 * table[e, 7] - py
-    tz = table[e, 2] + u0 * table[e, 5] + u1 * table[e, 8] - pz
+    return uniform_area_direction(kind, table[e, 0], table[e, 1], table[e, 2], table[e, 3], table[e, 4], table[e, 5],
+                                  table[e, 6], table[e, 7], table[e, 8], px, py, pz, nx, ny, nz, u0, u1)
+
+
+@njit(cache=True, error_model="numpy")
+def uniform_area_direction(kind, c0, c1, c2, u0_, u1_, u2_, v0_, v1_, v2_, px, py, pz, nx, ny, nz, u0, u1):
+    """:func:`sample_uniform_area` from the emitter's corner (c) and edges (u_, v_) as scalars (no array
+    arguments: a call in a compiled loop then costs no reference counting)."""
+    tx = c0 + u0 * u0_ + u1 * v0_ - px
+    ty = c1 + u0 * u1_ + u1 * v1_ - py
+    tz = c2 + u0 * u2_ + u1 * v2_ - pz
     return safe_normalize(tx, ty, tz, nx, ny, nz)
 
 
@@ -174,7 +182,7 @@ def _angle_between(ax, ay, az, bx, by, bz):
     return 2.0 * math.asin(min(math.sqrt(dx * dx + dy * dy + dz * dz) / 2.0, 1.0))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _cross(ax, ay, az, bx, by, bz):
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 

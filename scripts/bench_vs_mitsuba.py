@@ -1,0 +1,258 @@
+"""mislab's render path against Mitsuba 3's ``direct`` integrator, measured in ONE run.
+
+Usage:
+    .venv/bin/python scripts/bench_vs_mitsuba.py [staircase-1 staircase-2 dining-room veach-mis]
+        [--width 128 --height 96] [--rounds 3] [--threads 1 2] [--reference-spp 1024] [--json out.json]
+
+Mitsuba is an optional extra (``pip install mitsuba``). Its ``llvm_ad_rgb`` variant needs an LLVM
+shared library (Debian: ``apt-get install libllvm19``; LLVM 15 aborts the process): the script looks
+for one, and without it falls back to ``scalar_rgb`` and says so. One thread: ``drjit.set_thread_count``.
+
+Per scene (the Table-1 config ``configs/table1/<scene>.yaml``: its scene, its first method's techniques,
+samples per technique, per_light and dtype), at the same resolution for both renderers:
+
+* cost per technique sample, for 1 and 2 threads, best of ``--rounds`` (wall clock; CPU time beside):
+  - Mitsuba: ``mi.render`` at spp = samples per technique (each spp is one emitter and one BSDF sample,
+    power heuristic, its primary ray included), time / (pixels * spp * 2);
+  - mislab: ``sample_direct_illumination`` (every technique's samples and pdfs at every sample, the
+    shadow/closest-hit rays, f) over all shading points, time / (points * K * M [* lights]) -- "render";
+    and with each estimator (power, Direct, Progressive U=2) added -- "end to end";
+  - the ratio mislab / Mitsuba (the target of issue 10: at most 2).
+* equal-error efficiency 1 / (relative MSE x time), each renderer against ITS OWN high-sample
+  reference (Mitsuba: ``--reference-spp``; mislab: the cached reference of the scene), relative MSE as
+  in ``mislab.experiments.metrics`` over the interior pixels (``validate_mitsuba.comparison_mask``:
+  Lambertian, away from edges and emitters -- Mitsuba has no normalized Phong BRDF); printed as
+  mislab / Mitsuba for power, Direct and Progressive (1 thread).
+
+The load average is printed: the machine may be shared; only ratios measured in one run mean much.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import math
+import os
+import re
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from mislab.config import load_config  # noqa: E402
+from mislab.estimators import estimate  # noqa: E402
+from mislab.experiments.metrics import image_metrics  # noqa: E402
+from mislab.scenes import build_scene, load_or_make_reference  # noqa: E402
+from mislab.scenes.integrand import (make_per_light_techniques, make_scene_techniques,  # noqa: E402
+                                     sample_direct_illumination, sample_per_light_problems)
+
+SCENES = ("staircase-1", "staircase-2", "dining-room", "veach-mis")
+ESTIMATORS = (("power", {"beta": 2.0}), ("direct", {}), ("progressive", {"update_step": 2}))
+
+
+def find_llvm() -> str | None:
+    """The newest LLVM shared library (version >= 16: drjit needs >= 15 and LLVM 15 aborts the process)
+    for drjit's LLVM backend, or None; ``$DRJIT_LIBLLVM_PATH`` wins."""
+    if os.environ.get("DRJIT_LIBLLVM_PATH"):
+        return os.environ["DRJIT_LIBLLVM_PATH"]
+    best = None
+    for path in glob.glob("/usr/lib/llvm-*/lib/libLLVM*.so*") + glob.glob("/usr/lib/*-linux-gnu/libLLVM*.so*"):
+        match = re.search(r"libLLVM(?:-|\.so\.)(\d+)", os.path.basename(path))
+        if match and int(match.group(1)) >= 16 and (best is None or int(match.group(1)) > best[0]):
+            best = (int(match.group(1)), path)
+    return best[1] if best else None
+
+
+def setup_mitsuba():
+    """(mitsuba, drjit, variant, note) or (None, None, None, reason)."""
+    llvm = find_llvm()
+    if llvm:
+        os.environ.setdefault("DRJIT_LIBLLVM_PATH", llvm)
+    try:
+        import drjit as dr
+        import mitsuba as mi
+    except ImportError:
+        return None, None, None, "mitsuba is not installed (pip install mitsuba)"
+    variant, note = "scalar_rgb", "no usable LLVM library found (apt-get install libllvm19): scalar_rgb"
+    if llvm and "llvm_ad_rgb" in mi.variants():
+        try:
+            mi.set_variant("llvm_ad_rgb")
+            variant, note = "llvm_ad_rgb", f"llvm_ad_rgb with {llvm}"
+        except Exception as error:  # noqa: BLE001 - report and fall back
+            note = f"llvm_ad_rgb failed ({error}): scalar_rgb"
+    if variant == "scalar_rgb":
+        mi.set_variant("scalar_rgb")
+    return mi, dr, variant, note
+
+
+def timed(function):
+    """(result, wall seconds, CPU seconds of this process)."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    result = function()
+    return result, time.perf_counter() - wall, time.process_time() - cpu
+
+
+class MitsubaRenderer:
+    """The scene exported to Mitsuba (``validate_mitsuba.export_scene``) and rendered by ``direct``."""
+
+    def __init__(self, mi, dr, scene, folder: Path) -> None:
+        from validate_mitsuba import export_scene
+
+        self.mi, self.dr = mi, dr
+        self.scene = mi.load_dict(export_scene(scene, folder))
+        self.pixels = scene.camera.width * scene.camera.height
+
+    def render(self, spp: int, threads: int, seed: int = 0) -> np.ndarray:
+        self.dr.set_thread_count(threads)
+        image = self.mi.render(self.scene, spp=spp, seed=seed)
+        return np.asarray(image, dtype=np.float64)[..., :3]
+
+
+class MislabRenderer:
+    """The Table-1 config's first method's techniques in mislab's scene: samples, then estimators."""
+
+    def __init__(self, config: dict, scene) -> None:
+        self.dtype = getattr(torch, config.get("dtype", "float64"))
+        self.per_light = bool(config.get("per_light", False))
+        specs = config["methods"][0]["techniques"]
+        self.samples = int(config["budget"]["samples_per_technique"])
+        self.hits = scene.shading_points(self.dtype)
+        self.scene = scene
+        generator = torch.Generator().manual_seed(int(config.get("seed", 0)))
+        make = make_per_light_techniques if self.per_light else make_scene_techniques
+        self.techniques = make(scene, specs, generator, dtype=self.dtype)
+        self.counts = [1] * len(specs)
+        self.technique_count = len(specs)
+        self.problems = scene.lights.count if self.per_light else 1
+        self.technique_samples = self.hits.points.count * self.samples * sum(self.counts) * self.problems
+
+    def render(self, threads: int, seed: int, points=None):
+        sample = sample_per_light_problems if self.per_light else sample_direct_illumination
+        f, pdf, _ = sample(self.scene, self.hits.points if points is None else points, self.techniques, self.counts,
+                           self.samples, torch.Generator().manual_seed(seed), workers=threads)
+        return f, pdf
+
+    def estimate(self, method: str, options: dict, f, pdf, threads: int):
+        previous = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            values = estimate(method, f, pdf, self.counts, **options)
+        finally:
+            torch.set_num_threads(previous)
+        return values.sum(dim=1) if self.per_light else values
+
+
+def measure(mitsuba: MitsubaRenderer, ours: MislabRenderer, threads_list, rounds: int) -> tuple[dict, dict, dict]:
+    """Best-of-rounds timings, rounds interleaved (Mitsuba, then mislab, per round), so both see the same
+    load; and the 1-thread images with their times."""
+    spp = ours.samples
+    mitsuba_samples = mitsuba.pixels * spp * 2
+    timings: dict = {}
+    images: dict = {}
+
+    def keep(key, wall, cpu, samples):
+        best = timings.get(key)
+        if best is None or wall < best[0]:
+            timings[key] = (wall, cpu, samples)
+
+    warm_points = ours.hits.points.index(slice(0, min(ours.hits.points.count, 256)))
+    for threads in threads_list:
+        mitsuba.render(spp, threads)  # warm-up: kernel compilation, thread pools
+        ours.render(threads, 0, warm_points)
+        for number in range(rounds):
+            image, wall, cpu = timed(lambda: mitsuba.render(spp, threads, seed=1 + number))
+            keep(("mitsuba", threads), wall, cpu, mitsuba_samples)
+            if threads == threads_list[0]:
+                images.setdefault("mitsuba", (image, wall))
+            (f, pdf), wall, cpu = timed(lambda: ours.render(threads, 100 + number))
+            keep(("render", threads), wall, cpu, ours.technique_samples)
+            render_wall, render_cpu = wall, cpu
+            for method, options in ESTIMATORS:
+                values, wall, cpu = timed(lambda: ours.estimate(method, options, f, pdf, threads))
+                keep((method, threads), render_wall + wall, render_cpu + cpu, ours.technique_samples)
+                if threads == threads_list[0] and number == 0:
+                    image = ours.hits.to_image(values.double(), add_emission=True).numpy()
+                    images[method] = (image, render_wall + wall)
+            del f, pdf
+    ns = {f"{key[0]}_{key[1]}": wall / samples * 1e9 for key, (wall, _, samples) in timings.items()}
+    cpu_ns = {f"{key[0]}_{key[1]}": cpu / samples * 1e9 for key, (_, cpu, samples) in timings.items()}
+    return ns, cpu_ns, images
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("scenes", nargs="*", default=list(SCENES))
+    parser.add_argument("--width", type=int, default=128)
+    parser.add_argument("--height", type=int, default=96)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--reference-spp", type=int, default=1024)
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_vs_mitsuba")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    mi, dr, variant, note = setup_mitsuba()
+    if mi is None:
+        print(f"bench_vs_mitsuba: {note}", file=sys.stderr)
+        return 2
+    print(f"Mitsuba {mi.__version__}, variant {variant} ({note}); torch threads in the samplers: 1; "
+          f"load average {os.getloadavg()} on {os.cpu_count()} CPUs", flush=True)
+    results = {"variant": variant, "note": note, "load_average_start": os.getloadavg(), "scenes": {}}
+    for name in args.scenes:
+        config = load_config(ROOT / "configs" / "table1" / f"{name}.yaml",
+                             [f"scene.width={args.width}", f"scene.height={args.height}"])
+        scene = build_scene(config["scene"], workers=max(args.threads))
+        try:
+            from validate_mitsuba import comparison_mask
+
+            hits = scene.shading_points(torch.float64)
+            interior, _ = comparison_mask(scene, hits)
+            mitsuba = MitsubaRenderer(mi, dr, scene, args.out / name)
+            ours = MislabRenderer(config, scene)
+            ns, cpu_ns, images = measure(mitsuba, ours, args.threads, args.rounds)
+            mitsuba_reference = mitsuba.render(args.reference_spp, max(args.threads), seed=12345)
+        finally:
+            scene.close()
+        reference = load_or_make_reference(config["scene"], progress=True).image.numpy().astype(np.float64)
+        mitsuba_image, mitsuba_time = images.pop("mitsuba")
+        mitsuba_error = image_metrics(mitsuba_image, mitsuba_reference, interior)["rel_mse"]
+        mitsuba_efficiency = 1.0 / (mitsuba_error * mitsuba_time)
+        efficiency = {}
+        for method, (image, seconds) in images.items():
+            error = image_metrics(image, reference, interior)["rel_mse"]
+            efficiency[method] = {"rel_mse": error, "time_s": seconds,
+                                  "efficiency_over_mitsuba": (1.0 / (error * seconds)) / mitsuba_efficiency}
+        row = {"ns_per_technique_sample": ns, "cpu_ns_per_technique_sample": cpu_ns,
+               "ratio_to_mitsuba": {key: value / ns[f"mitsuba_{key.rsplit('_', 1)[1]}"] for key, value in ns.items()
+                                    if not key.startswith("mitsuba")},
+               "points": ours.hits.points.count, "technique_samples": ours.technique_samples,
+               "interior_pixels": int(interior.sum()), "mitsuba_rel_mse": mitsuba_error,
+               "mitsuba_time_s": mitsuba_time, "efficiency": efficiency, "load_average": os.getloadavg()}
+        results["scenes"][name] = row
+        print(f"\n{name} ({args.width}x{args.height}, {ours.hits.points.count} shading points, {ours.samples} samples "
+              f"per technique, {ours.technique_count} techniques x {ours.problems} problem(s) per point, "
+              f"{str(ours.dtype).replace('torch.', '')}; load {row['load_average'][0]:.2f})")
+        ratio = row["ratio_to_mitsuba"]
+        for threads in args.threads:
+            print(f"  {threads} thread(s): ns per technique sample (wall; CPU) Mitsuba {ns[f'mitsuba_{threads}']:.0f}; "
+                  f"{cpu_ns[f'mitsuba_{threads}']:.0f}, mislab render {ns[f'render_{threads}']:.0f}; "
+                  f"{cpu_ns[f'render_{threads}']:.0f} (ratio {ratio[f'render_{threads}']:.2f}); end to end "
+                  + ", ".join(f"{m} {ns[f'{m}_{threads}']:.0f} ({ratio[f'{m}_{threads}']:.2f})" for m, _ in ESTIMATORS))
+        print(f"  equal-error efficiency over Mitsuba ({args.threads[0]} thread, 1 / (relMSE x time), "
+              f"{row['interior_pixels']} interior pixels): "
+              + ", ".join(f"{m} {e['efficiency_over_mitsuba']:.2f}x" for m, e in efficiency.items()), flush=True)
+    results["load_average_end"] = os.getloadavg()
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
