@@ -94,10 +94,15 @@ class CompiledPlan:
         self.radiance = np.ascontiguousarray(kernel_scene.lights.radiance.double().numpy())
 
     def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int,
-                     generator: torch.Generator, light: int | None = None,
-                     keep_directions: bool = False) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
+                     generator: torch.Generator, light: int | None = None, keep_directions: bool = False,
+                     torch_streams: bool = False) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
         """(f [P, K, M, 3], pdf [P, K, M, N]) of one block, as integrand._sample_block; with
-        ``keep_directions`` also the directions [P, K, M, 3]."""
+        ``keep_directions`` also the directions [P, K, M, 3].
+
+        Random numbers: by default ONE seed is drawn from ``generator`` and the kernel draws the uniforms
+        (SplitMix64, 3 per sample, one stream per point: ~1 ns per number against ~7 ns for torch.rand);
+        ``torch_streams`` draws them with the techniques' ``kernel_uniforms`` instead -- the torch path's
+        numbers, so both paths give the same samples (tests)."""
         from mislab.scenes.kernel import render_block
         from mislab.techniques.kernels import band_epsilon
 
@@ -106,23 +111,38 @@ class CompiledPlan:
         samples_per_iteration = sum(counts)
         technique_count = len(self.techniques)
         light_count = self.emitter.shape[0]
-        blocks, slots = [], []
-        for number, (technique, count) in enumerate(zip(self.techniques, counts)):
-            if count == 0:
-                continue
-            drawn = technique.kernel_uniforms(points, count * iterations, generator)
-            if drawn.shape != (count_points, count * iterations, 3):
-                raise ValueError(f"techniques: {getattr(technique, 'name', technique)!r}.kernel_uniforms returned "
-                                 f"shape {tuple(drawn.shape)}, expected {(count_points, count * iterations, 3)}")
-            blocks.append(drawn.reshape(count_points, iterations, count, 3))
+        slots = []
+        for number, count in enumerate(counts):
             slots += [number] * count
-        uniforms = torch.cat(blocks, dim=2).reshape(count_points, iterations * samples_per_iteration, 3)
+        if torch_streams:
+            blocks = []
+            for technique, count in zip(self.techniques, counts):
+                if count == 0:
+                    continue
+                drawn = technique.kernel_uniforms(points, count * iterations, generator)
+                if drawn.shape != (count_points, count * iterations, 3):
+                    raise ValueError(f"techniques: {getattr(technique, 'name', technique)!r}.kernel_uniforms "
+                                     f"returned shape {tuple(drawn.shape)}, expected "
+                                     f"{(count_points, count * iterations, 3)}")
+                blocks.append(drawn.reshape(count_points, iterations, count, 3))
+            uniforms = np.ascontiguousarray(torch.cat(blocks, dim=2).reshape(
+                count_points, iterations * samples_per_iteration, 3).double().numpy())
+            seed = 0
+        else:
+            uniforms = np.zeros((0, iterations * samples_per_iteration, 3))
+            seed = int(torch.randint(0, 2**62, (1,), generator=generator))
         weights = np.zeros((technique_count, count_points, light_count))
+        restrict = np.zeros(technique_count, dtype=np.bool_)
         plane_normal = np.zeros((technique_count, count_points, 3))
         for number, technique in enumerate(self.techniques):
             if self.codes[number] == TECHNIQUE_BSDF:
                 continue
-            weights[number] = technique.light_weights(points).detach().double().numpy()
+            selection = getattr(technique, "kernel_selection", None)
+            if callable(selection):  # the kernel restricts it to the samplable emitters and renormalizes
+                weights[number] = selection(points).detach().double().numpy()
+                restrict[number] = True
+            else:
+                weights[number] = technique.light_weights(points).detach().double().numpy()
             if self.codes[number] == TECHNIQUE_PARALLEL:
                 plane_normal[number] = technique.point_sampler.kernel_plane_normal(points).double().numpy()
 
@@ -134,8 +154,8 @@ class CompiledPlan:
         directions = torch.empty((count_points if keep_directions else 0), iterations, samples_per_iteration, 3,
                                  dtype=dtype)
         render_block(array(points.position), array(points.normal), array(points.wo), array(points.albedo),
-                     array(points.exponent), np.ascontiguousarray(uniforms.double().numpy()),
-                     np.asarray(slots, dtype=np.int64), self.codes, self.parameters, self.slots, weights,
+                     array(points.exponent), uniforms, np.uint64(seed),
+                     np.asarray(slots, dtype=np.int64), self.codes, self.parameters, self.slots, weights, restrict,
                      plane_normal, self.emitter_kind, self.emitter, self.radiance, np.uint64(self.scene.embree.handle),
                      band_epsilon(torch.finfo(dtype).eps), dtype == torch.float32, -1 if light is None else int(light),
                      True, SHADOW_EPSILON, f.numpy().reshape(count_points, -1, 3),

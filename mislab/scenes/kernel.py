@@ -60,6 +60,32 @@ _ORG, _TNEAR, _DIR, _TIME, _TFAR, _MASK, _ID, _FLAGS, _PRIM, _GEOM = 0, 24, 32, 
 _PACKET_WORDS = 20 * PACKET
 
 
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+
+
+@njit(cache=True, error_model="numpy")
+def _mix(z):
+    """SplitMix64's output function (Steele, Lea and Flood 2014)."""
+    z = (z ^ (z >> np.uint64(30))) * _MIX1
+    z = (z ^ (z >> np.uint64(27))) * _MIX2
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(cache=True, error_model="numpy")
+def _stream_start(seed, point):
+    """The SplitMix64 state of point ``point``'s stream (a hash of the block seed and the index)."""
+    return _mix(np.uint64(seed) ^ (np.uint64(point) * _GOLDEN + _GOLDEN))
+
+
+@njit(cache=True, error_model="numpy")
+def _uniform(state):
+    """(next state, a uniform double in [0, 1) with 53 random bits): SplitMix64."""
+    state = state + _GOLDEN
+    return state, float(_mix(state) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
 @njit(cache=True, error_model="numpy")
 def _compute_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py, pz, mx, my, mz, parameter):
     """Fill caches[t, light] with the (point, emitter) set-up of cache slot t (a cache miss: the kernel
@@ -72,18 +98,24 @@ def _compute_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py,
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def render_block(position, normal, wo, albedo, exponent, uniforms, sample_technique, technique_code,
-                 technique_parameter, technique_slot, weights, plane_normal, emitter_kind, emitter, radiance,
-                 scene_handle, band, round32, restrict_light, trace, shadow_epsilon, f_out, pdf_out, directions_out):
+def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_technique, technique_code,
+                 technique_parameter, technique_slot, weights, restrict_weights, plane_normal, emitter_kind, emitter,
+                 radiance, scene_handle, band, round32, restrict_light, trace, shadow_epsilon, f_out, pdf_out,
+                 directions_out):
     """Samples, pdfs and f of one pixel block (see the module docstring).
 
     position, normal, wo, albedo [P, 3], exponent [P]: the shading points (float64).
     uniforms [P, S, 3] float64: per sample the technique's uniforms (S = K * M, sample s belongs to
-        technique ``sample_technique[s % M]``; word 0 is the light-choice uniform of light techniques).
+        technique ``sample_technique[s % M]``; word 0 is the light-choice uniform of light techniques);
+        or [0, S, 3]: the kernel draws them itself, 3 per sample, from a SplitMix64 stream per point
+        seeded by ``seed`` (uint64) and the point's index in the block (:func:`_uniform`).
     technique_code [N] (mislab.techniques.kernels.TECHNIQUE_*), technique_parameter [N] (spherical:
         min_solid_angle, parallel: clip_epsilon), technique_slot [N]: the set-up cache of the technique
         (techniques whose point samplers have equal set-ups share one), weights [N, P, L] float64 (light
-        techniques' light_weights), plane_normal [N, P, 3] (parallel techniques' projection-plane normals).
+        techniques' light weights), restrict_weights [N] bool: technique t's weights are its light
+        selection, to be restricted to the emitters its sampler can sample from x (x in front; Parallel:
+        a non-empty projection) and renormalized (LightTechnique.effective_probabilities), else final;
+        plane_normal [N, P, 3] (parallel techniques' projection-plane normals).
     emitter_kind [L], emitter [L, EMITTER_COLUMNS], radiance [L, 3] float64.
     scene_handle: the embree scene (EmbreeTriangles.handle: every triangle, emitters included).
     band: the edge band (kernels.band_epsilon of the output dtype); round32: output dtype is float32;
@@ -93,7 +125,8 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
     f_out [P, S, 3], pdf_out [P, S, N] (float32 or float64), directions_out [P, S, 3] or [0, S, 3].
     """
     points = position.shape[0]
-    samples = uniforms.shape[1]
+    samples = f_out.shape[1]
+    draw = uniforms.shape[0] == 0
     per_iteration = sample_technique.shape[0]
     techniques = technique_code.shape[0]
     lights = emitter.shape[0]
@@ -106,6 +139,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
     caches = np.zeros((slots, lights, CACHE_COLUMNS))
     stamps = np.zeros((slots, lights), dtype=np.int64)
     cdf = np.zeros((techniques, lights))
+    final_weights = np.zeros((techniques, lights))
     total = np.zeros(techniques)
     last_positive = np.zeros(techniques, dtype=np.int64)
     light_terms = np.zeros((lights, 6))  # per point: (corner - x) . (cross, grad_u, grad_v), tol_u, tol_v, front
@@ -140,27 +174,11 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
     packet_address = packet.ctypes.data
     for p in range(points):
         stamp = p + 1
+        state = _stream_start(seed, p)
         px, py, pz = position[p, 0], position[p, 1], position[p, 2]
         nx, ny, nz = normal[p, 0], normal[p, 1], normal[p, 2]
         e = exponent[p]
         ax, ay, az, k, rx, ry, rz = bsdf_lobe_axis(nx, ny, nz, wo[p, 0], wo[p, 1], wo[p, 2], e)
-        for t in range(techniques):
-            if technique_code[t] == TECHNIQUE_BSDF:
-                continue
-            running = 0.0
-            last = 0
-            for light in range(lights):
-                value = weights[t, p, light]
-                running += value
-                cdf[t, light] = running
-                if value > 0.0:
-                    last = light
-            total[t] = running
-            last_positive[t] = last
-            if technique_code[t] == TECHNIQUE_PARALLEL:
-                mx, my, mz = plane_normal[t, p, 0], plane_normal[t, p, 1], plane_normal[t, p, 2]
-                length = max(math.sqrt(mx * mx + my * my + mz * mz), 1e-12)
-                plane_unit[t, 0], plane_unit[t, 1], plane_unit[t, 2] = mx / length, my / length, mz / length
         # the ray/emitter test's per-point terms (geometry.intersect_lights: the [P, 1, L] part)
         for light in range(lights):
             ox, oy, oz = emitter[light, 0] - px, emitter[light, 1] - py, emitter[light, 2] - pz
@@ -172,13 +190,56 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
             light_terms[light, 3] = band * reach / emitter[light, 19]
             light_terms[light, 4] = band * reach / emitter[light, 20]
             light_terms[light, 5] = 1.0 if numer < 0.0 else 0.0
+        # every light technique's weights w_l(x) at this point, and their CDF
+        for t in range(techniques):
+            code = technique_code[t]
+            if code == TECHNIQUE_BSDF:
+                continue
+            if code == TECHNIQUE_PARALLEL:
+                mx, my, mz = plane_normal[t, p, 0], plane_normal[t, p, 1], plane_normal[t, p, 2]
+                length = max(math.sqrt(mx * mx + my * my + mz * mz), 1e-12)
+                plane_unit[t, 0], plane_unit[t, 1], plane_unit[t, 2] = mx / length, my / length, mz / length
+            restricted_total = 0.0
+            for light in range(lights):
+                value = weights[t, p, light]
+                if restrict_weights[t]:
+                    able = light_terms[light, 5] != 0.0
+                    if able and code == TECHNIQUE_PARALLEL and value != 0.0:
+                        slot = technique_slot[t]
+                        if stamps[slot, light] != stamp:
+                            _compute_setup(code, emitter_kind[light], emitter, caches, stamps, slot, light, stamp,
+                                           px, py, pz, plane_normal[t, p, 0], plane_normal[t, p, 1],
+                                           plane_normal[t, p, 2], technique_parameter[t])
+                        able = caches[slot, light, 30] > 0.0
+                    value = value if able else 0.0
+                    restricted_total += value
+                final_weights[t, light] = value
+            if restrict_weights[t]:
+                for light in range(lights):
+                    final_weights[t, light] = final_weights[t, light] / restricted_total if restricted_total > 0.0 \
+                        else 0.0
+            running = 0.0
+            last = 0
+            for light in range(lights):
+                value = final_weights[t, light]
+                running += value
+                cdf[t, light] = running
+                if value > 0.0:
+                    last = light
+            total[t] = running
+            last_positive[t] = last
         # 1. every sample's direction, rounded to the output dtype. Spherical samples are gathered and
         # sampled together (spherical_local_batch), the others one by one.
         batched = 0
         for s in range(samples):
             t = sample_technique[s % per_iteration]
             code = technique_code[t]
-            u0, u1, u2 = uniforms[p, s, 0], uniforms[p, s, 1], uniforms[p, s, 2]
+            if draw:
+                state, u0 = _uniform(state)
+                state, u1 = _uniform(state)
+                state, u2 = _uniform(state)
+            else:
+                u0, u1, u2 = uniforms[p, s, 0], uniforms[p, s, 1], uniforms[p, s, 2]
             if code == TECHNIQUE_BSDF:
                 wx, wy, wz = sample_lobe(ax, ay, az, k, u1, u2)
             elif not total[t] > 0.0:
@@ -289,7 +350,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, sample_techni
                 code = technique_code[t]
                 if code == TECHNIQUE_BSDF:
                     continue
-                weight = weights[t, p, light]
+                weight = final_weights[t, light]
                 if not weight > 0.0:
                     continue
                 spherical_constant = False

@@ -328,6 +328,11 @@ class LightTechnique(LightMixtureTechnique):
         point = torch.rand(points.count, count, 2, generator=generator, dtype=dtype)
         return torch.cat([choice[..., None], point], dim=-1)
 
+    def kernel_selection(self, points: ShadingPoints) -> Tensor:
+        """[P, L] the selection's probabilities: restricted to the samplable lights and renormalized they
+        are :meth:`light_weights` (the compiled path does that step itself, from its own set-ups)."""
+        return self.selection.probabilities(points)
+
     def kernel_form(self) -> KernelForm | None:
         """The point sampler's compiled form, for this class (a subclass keeps its own torch code)."""
         if type(self) is not LightTechnique:
@@ -384,6 +389,13 @@ class SingleLightTechnique(LightMixtureTechnique):
         _check_count(count)
         point = torch.rand(points.count, count, 2, generator=generator, dtype=points.position.dtype)
         return torch.cat([torch.zeros_like(point[..., :1]), point], dim=-1)
+
+    def kernel_selection(self, points: ShadingPoints) -> Tensor:
+        """[P, L] one-hot on ``light_index``: restricted to the samplable lights and renormalized this is
+        :meth:`light_weights` (1 where x can sample the light, else all 0)."""
+        selection = torch.zeros(points.count, self.point_sampler.lights.count, dtype=points.position.dtype)
+        selection[:, self.light_index] = 1.0
+        return selection
 
     def kernel_form(self) -> KernelForm | None:
         """The point sampler's compiled form, for this class: its light weights are one-hot, so the
