@@ -95,7 +95,8 @@ class CompiledPlan:
 
     def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int,
                      generator: torch.Generator, light: int | None = None, keep_directions: bool = False,
-                     torch_streams: bool = False) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
+                     torch_streams: bool = False, given: np.ndarray | None = None
+                     ) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
         """(f [P, K, M, 3], pdf [P, K, M, N]) of one block, as integrand._sample_block; with
         ``keep_directions`` also the directions [P, K, M, 3].
 
@@ -114,7 +115,7 @@ class CompiledPlan:
         slots = []
         for number, count in enumerate(counts):
             slots += [number] * count
-        if torch_streams:
+        if torch_streams and given is None:
             blocks = []
             for technique, count in zip(self.techniques, counts):
                 if count == 0:
@@ -160,10 +161,20 @@ class CompiledPlan:
                      band_epsilon(torch.finfo(dtype).eps), dtype == torch.float32, -1 if light is None else int(light),
                      True, SHADOW_EPSILON, f.numpy().reshape(count_points, -1, 3),
                      pdf.numpy().reshape(count_points, -1, technique_count),
-                     directions.numpy().reshape(directions.shape[0], iterations * samples_per_iteration, 3))
+                     directions.numpy().reshape(directions.shape[0], iterations * samples_per_iteration, 3),
+                     given.reshape(given.shape[0], -1, 3) if given is not None
+                     else np.zeros((0, iterations * samples_per_iteration, 3)))
         if keep_directions:
             return f, pdf, directions
         return f, pdf
+
+    def evaluate(self, points: ShadingPoints, directions: Tensor, light: int | None = None) -> tuple[Tensor, Tensor]:
+        """(f [P, S, 3], pdf [P, S, N]) at given directions [P, S, 3] (unit, the points' dtype): the
+        compiled counterparts of ``evaluate_direct_integrand`` and every technique's ``pdf`` (tests)."""
+        count_points, samples = directions.shape[:2]
+        f, pdf = self.sample_block(points, [samples] + [0] * (len(self.techniques) - 1), 1, torch.Generator(),
+                                   light, given=np.ascontiguousarray(directions.detach().double().numpy()))
+        return f.reshape(count_points, samples, 3), pdf.reshape(count_points, samples, len(self.techniques))
 
 
 def compiled_plan(scene: Any, techniques: Sequence[Any]) -> CompiledPlan | None:

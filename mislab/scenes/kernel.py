@@ -101,7 +101,7 @@ def _compute_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py,
 def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_technique, technique_code,
                  technique_parameter, technique_slot, weights, restrict_weights, plane_normal, emitter_kind, emitter,
                  radiance, scene_handle, band, round32, restrict_light, trace, shadow_epsilon, f_out, pdf_out,
-                 directions_out):
+                 directions_out, directions_in):
     """Samples, pdfs and f of one pixel block (see the module docstring).
 
     position, normal, wo, albedo [P, 3], exponent [P]: the shading points (float64).
@@ -123,10 +123,13 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
     trace: False skips the rays and f (f_out is left untouched; for pdf tests); shadow_epsilon: the
         shadow ray ends at (1 - shadow_epsilon) x the distance of the emitter.
     f_out [P, S, 3], pdf_out [P, S, N] (float32 or float64), directions_out [P, S, 3] or [0, S, 3].
+    directions_in [P, S, 3] float64: evaluate pdfs and f at these directions instead of sampling (the
+        uniforms are then not used; tests), or [0, S, 3].
     """
     points = position.shape[0]
     samples = f_out.shape[1]
     draw = uniforms.shape[0] == 0
+    given = directions_in.shape[0] > 0
     per_iteration = sample_technique.shape[0]
     techniques = technique_code.shape[0]
     lights = emitter.shape[0]
@@ -232,6 +235,10 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
         # sampled together (spherical_local_batch), the others one by one.
         batched = 0
         for s in range(samples):
+            if given:
+                direction_x[s], direction_y[s], direction_z[s] = directions_in[p, s, 0], directions_in[p, s, 1], \
+                    directions_in[p, s, 2]
+                continue
             t = sample_technique[s % per_iteration]
             code = technique_code[t]
             if draw:

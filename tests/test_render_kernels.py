@@ -1,0 +1,208 @@
+"""The compiled render path (mislab.scenes.kernel, mislab.techniques.kernels) against the torch reference.
+
+* the same uniforms give the same directions, every technique's pdf and f as the torch path (to rounding);
+* at arbitrary directions (uniform on the sphere, and aimed at the lights' edges) every technique's
+  compiled pdf equals its torch ``pdf``, and the compiled f equals ``evaluate_direct_integrand``
+  (also per light, as in per-light problems);
+* the compiled path is taken only when every technique declares a compiled form; subclasses that
+  change the maths, plugins and ``MISLAB_RENDER_PATH=torch`` get the torch path;
+* its own random numbers (the default) are independent of the worker count.
+The closed-form tests of tests/test_scenes.py (Lambert's formula, z-scores at every pixel) run through
+the compiled path by default and check that it is unbiased with its own random numbers.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from mislab.scenes import build_scene, make_scene_techniques, sample_direct_illumination
+from mislab.scenes import integrand
+from mislab.scenes.compiled import RENDER_PATH_VARIABLE, compiled_plan
+from mislab.techniques.light_points import UniformAreaSampler
+from mislab.techniques.light_selection import LightTechnique, UniformSelection
+
+SPECS = [{"type": "light", "selection": {"type": "trained", "seed": 1, "grid": 4}, "point": "spherical"},
+         {"type": "light", "selection": "uniform", "point": "uniform-area"},
+         {"type": "light", "selection": "power", "point": "parallel"},
+         {"type": "light", "selection": {"type": "nomax", "seed": 1, "grid": 4}, "point": "spherical"},
+         {"type": "single-light", "light": 1, "point": "spherical"},
+         {"type": "bsdf"}]
+
+
+@pytest.fixture(scope="module", params=["staircase-2", "veach-mis", "dining-room"])
+def scene(request):
+    built = build_scene({"type": request.param, "width": 40, "height": 30}, workers=1)
+    yield built
+    built.close()
+
+
+def _techniques(scene, dtype):
+    specs = [spec for spec in SPECS if spec.get("light", 0) < scene.lights.count]
+    return make_scene_techniques(scene, specs, torch.Generator().manual_seed(2), dtype=dtype)
+
+
+def _tolerances(dtype):
+    """(direction atol, pdf / f rtol, fraction of values allowed to differ more).
+
+    float64: rounding only. float32: the torch path computes in float32 (the kernel in float64, then
+    rounds the direction), so directions differ by up to ~1e-5 (glossy lobes: pow of float32 values),
+    the densities at them accordingly, and a sample within rounding of a light's edge band may flip
+    between hit and miss."""
+    return (1e-9, 1e-9, 0.0) if dtype == torch.float64 else (1e-4, 1e-3, 2e-3)
+
+
+def _assert_close_but_flips(actual, expected, rtol, flip_fraction, what):
+    scale = expected.abs().clamp(min=1e-30)
+    bad = ((actual - expected).abs() > rtol * scale + 1e-300) & ((actual != 0) | (expected != 0))
+    assert float(bad.double().mean()) <= flip_fraction, (
+        f"{what}: {int(bad.sum())} of {bad.numel()} values differ by more than rtol {rtol}; worst "
+        f"{float(((actual - expected).abs() / scale).max()):.3g}")
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_same_uniforms_same_samples_pdfs_and_f(scene, dtype):
+    techniques = _techniques(scene, dtype)
+    points = scene.shading_points(dtype).points
+    points = points.index(torch.randperm(points.count, generator=torch.Generator().manual_seed(0))[:300])
+    counts, iterations = [1] * len(techniques), 3
+    plan = compiled_plan(scene, techniques)
+    assert plan is not None
+    f, pdf, directions = plan.sample_block(points, counts, iterations, torch.Generator().manual_seed(5),
+                                           keep_directions=True, torch_streams=True)
+    reference_directions = integrand._draw(techniques, points, counts, iterations, torch.Generator().manual_seed(5))
+    reference_pdf = integrand._all_pdfs(techniques, points, reference_directions)
+    flat = reference_directions.reshape(points.count, -1, 3)
+    reference_f = integrand._integrand(scene, points, flat, None).reshape(f.shape)
+    direction_tolerance, rtol, flips = _tolerances(dtype)
+    assert f.dtype == pdf.dtype == directions.dtype == dtype
+    assert float((directions - reference_directions).abs().max()) < direction_tolerance
+    assert float((reference_pdf > 0).double().mean()) > 0.2 and float((reference_f > 0).double().mean()) > 0.05
+    _assert_close_but_flips(pdf, reference_pdf, rtol, flips, "pdf")
+    _assert_close_but_flips(f, reference_f, rtol, flips, "f")
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_pdfs_and_f_at_any_direction(scene, dtype):
+    techniques = _techniques(scene, dtype)
+    points = scene.shading_points(dtype).points
+    points = points.index(torch.randperm(points.count, generator=torch.Generator().manual_seed(1))[:200])
+    generator = torch.Generator().manual_seed(9)
+    sphere = torch.nn.functional.normalize(torch.randn(points.count, 64, 3, generator=generator, dtype=dtype), dim=-1)
+    # directions at the lights' edges and corners (+- a few rounding steps): the edge band of the ray tests
+    lights = scene.lights.to(dtype)
+    t = torch.rand(points.count, 64, generator=generator, dtype=dtype)
+    light = torch.randint(0, lights.count, (points.count, 64), generator=generator)
+    side = torch.randint(0, 4, (points.count, 64), generator=generator)
+    u = torch.where(side == 0, t, torch.where(side == 1, torch.ones_like(t), torch.where(side == 2, t, 0 * t)))
+    v = torch.where(side == 0, 0 * t, torch.where(side == 1, t, torch.where(side == 2, torch.ones_like(t), t)))
+    target = lights.corner[light] + u[..., None] * lights.edge_u[light] + v[..., None] * lights.edge_v[light]
+    edges = torch.nn.functional.normalize(target - points.position[:, None], dim=-1)
+    directions = torch.cat([sphere, edges], dim=1)
+    plan = compiled_plan(scene, techniques)
+    _, pdf = plan.evaluate(points, directions)
+    reference_pdf = torch.stack([technique.pdf(points, directions) for technique in techniques], dim=-1)
+    _, rtol, flips = _tolerances(dtype)
+    # directions aimed exactly at an edge sit in the edge band of the ray/light tests, whose boundary is a
+    # few rounding steps away: there a hit may flip to a miss between the two implementations
+    edge_flips = 5e-3
+    _assert_close_but_flips(pdf[:, :64], reference_pdf[:, :64], rtol, flips, "pdf")
+    _assert_close_but_flips(pdf[:, 64:], reference_pdf[:, 64:], rtol, edge_flips, "pdf at edges")
+    assert float((reference_pdf[:, 64:] > 0).double().mean()) > 0.1  # the edge directions do hit lights
+    for restricted in [None] + list(range(scene.lights.count)):
+        light_f, _ = plan.evaluate(points, directions, light=restricted)
+        reference_f = integrand.evaluate_direct_integrand(scene, points, directions, restricted)
+        # uniform directions: the same f
+        _assert_close_but_flips(light_f[:, :64], reference_f[:, :64], rtol, flips, f"f (light {restricted})")
+        # directions exactly at an edge: the compiled f traces a shadow ray to the light when the ray/light
+        # test (with its edge band) says the light is hit, where embree's closest hit may just miss it:
+        # the compiled f is then > 0 and the torch f 0 -- never the other way round, never another value
+        edge, reference_edge = light_f[:, 64:], reference_f[:, 64:]
+        seen = reference_edge.sum(-1) > 0
+        _assert_close_but_flips(edge[seen], reference_edge[seen], rtol, edge_flips, f"edge f (light {restricted})")
+
+
+def test_compiled_path_only_for_declared_forms(monkeypatch):
+    scene = build_scene({"type": "quad-over-floor", "width": 8, "height": 6}, workers=1)
+    try:
+        techniques = make_scene_techniques(scene, [{"type": "light", "selection": "uniform", "point": "spherical"},
+                                                   {"type": "bsdf"}])
+        assert compiled_plan(scene, techniques) is not None
+
+        class Shifted(UniformAreaSampler):  # changes the maths: must keep its own torch code
+            def sample(self, points, light_index, u):
+                return super().sample(points, light_index, u.flip(-1))
+
+        class Renamed(LightTechnique):
+            pass
+
+        shifted = LightTechnique(UniformSelection(scene.lights.count), Shifted(scene.lights))
+        renamed = Renamed(UniformSelection(scene.lights.count), UniformAreaSampler(scene.lights))
+        assert shifted.kernel_form() is None and renamed.kernel_form() is None
+        assert compiled_plan(scene, [techniques[0], shifted]) is None
+        assert compiled_plan(scene, [renamed]) is None
+        monkeypatch.setenv(RENDER_PATH_VARIABLE, "torch")
+        assert compiled_plan(scene, techniques) is None
+        monkeypatch.setenv(RENDER_PATH_VARIABLE, "fast")
+        with pytest.raises(ValueError, match=RENDER_PATH_VARIABLE):
+            compiled_plan(scene, techniques)
+    finally:
+        scene.close()
+
+
+def test_own_random_numbers_do_not_depend_on_workers():
+    scene = build_scene({"type": "staircase-2", "width": 32, "height": 24}, workers=2)
+    try:
+        techniques = make_scene_techniques(scene, SPECS[:2], torch.Generator().manual_seed(1))
+        points = scene.shading_points().points
+        results = [sample_direct_illumination(scene, points, techniques, [1, 1], 4, torch.Generator().manual_seed(7),
+                                              block_samples=800, workers=workers) for workers in (1, 2)]
+        assert torch.equal(results[0][0], results[1][0]) and torch.equal(results[0][1], results[1][1])
+        f, pdf, _ = results[0]
+        assert float((f > 0).double().mean()) > 0.1
+        # every sample with f > 0 has pdf > 0 under the technique that drew it
+        own_pdf = pdf.gather(-1, torch.tensor([0, 1]).expand(*pdf.shape[:3])[..., None]).squeeze(-1)
+        assert not bool(((f.sum(-1) > 0) & (own_pdf == 0)).any())
+    finally:
+        scene.close()
+
+
+def test_compiled_estimates_agree_with_torch_path_statistically(monkeypatch):
+    """Per pixel, the one-technique estimates of the compiled path (its own random numbers) and of the
+    torch path agree within their standard errors (pooled z over all pixels)."""
+    scene = build_scene({"type": "staircase-1", "width": 24, "height": 18}, workers=1)
+    try:
+        techniques = make_scene_techniques(scene, [{"type": "light", "selection": "uniform", "point": "spherical"}])
+        points = scene.shading_points().points
+        estimates = []
+        for path in ("compiled", "torch"):
+            monkeypatch.setenv(RENDER_PATH_VARIABLE, path)
+            f, pdf, _ = sample_direct_illumination(scene, points, techniques, [1], 64, torch.Generator().manual_seed(3))
+            ratio = torch.where(pdf > 0, f[..., 0:1] / pdf.clamp(min=1e-300), torch.zeros(()))[:, :, 0, 0]
+            estimates.append((ratio.mean(1), ratio.var(1) / 64))
+        (a, va), (b, vb) = estimates
+        lit = (va > 0) & (vb > 0)
+        assert int(lit.sum()) > 100
+        z = (a - b)[lit] / (va + vb)[lit].sqrt()
+        assert float(z.abs().max()) < 5.0
+        assert abs(float((a - b)[lit].sum() / (va + vb)[lit].sum().sqrt())) < 4.5
+    finally:
+        scene.close()
+
+
+def test_kernel_uniforms_are_what_sample_draws():
+    scene = build_scene({"type": "staircase-2", "width": 16, "height": 12}, workers=1)
+    try:
+        techniques = _techniques(scene, torch.float64)
+        points = scene.shading_points().points
+        for technique in techniques:
+            uniforms = technique.kernel_uniforms(points, 5, torch.Generator().manual_seed(4))
+            assert uniforms.shape == (points.count, 5, 3)
+            assert bool(((uniforms >= 0) & (uniforms < 1)).all())
+            # drawing them leaves the generator where sample() leaves it
+            g1, g2 = torch.Generator().manual_seed(4), torch.Generator().manual_seed(4)
+            technique.kernel_uniforms(points, 5, g1)
+            technique.sample(points, 5, g2)
+            assert torch.equal(torch.rand(3, generator=g1), torch.rand(3, generator=g2))
+    finally:
+        scene.close()
