@@ -2,17 +2,22 @@
 
 Usage:
     .venv/bin/python scripts/bench_render.py [--pixels 4096] [--iterations 16] [--rounds 5]
-                                             [--dtype float64] [--block-samples 32768] [--json out.json]
+                                             [--dtype float64] [--block-samples 32768] [--path compiled|torch]
+                                             [--json out.json]
 
 On the SAME rays (the samples of one run of Trained + Uniform spherical light sampling, one sample
 per technique per iteration, 6 lights) it measures, for 1 and 2 workers:
-  * raw embreex occlusion throughput (``RayTracer.occluded`` on the sample rays, rays/s),
-  * raw embreex closest-hit throughput (``RayTracer.first_hit``, what the integrand uses),
-  * end-to-end ``sample_direct_illumination`` (light selection + point sampling + every pdf +
-    closest-hit rays + f) in samples/s; workers = pipeline threads = embree helper processes
-    (``sample_direct_illumination(..., workers=W)``, torch intra-op threads 1),
-and, on 1 worker, the split by stage over the same pixel blocks as the pipeline (ns per sample,
-process CPU time): sampling, pdfs, closest-hit rays (with their conversions), f.
+  * raw embreex occlusion throughput (``RayTracer.occluded`` on the sample rays, rays/s; 2 workers:
+    the caller and one helper process),
+  * raw embreex closest-hit throughput (``RayTracer.first_hit``),
+  * end-to-end ``sample_direct_illumination`` (light selection + point sampling + every pdf + the
+    rays + f) in samples/s; workers = pipeline threads (``workers=W``, torch intra-op threads 1). The
+    compiled path (default) traces in the threads themselves (GIL released); ``--path torch`` times the
+    torch reference path (``MISLAB_RENDER_PATH=torch``: closest-hit rays on W helper processes),
+and, on 1 worker, the split by stage over the same pixel blocks as the pipeline (ns per sample, thread
+CPU time). Compiled path: ``prepare`` (the block's seed, light selections, array conversions),
+``sampling+pdfs`` (the kernel without rays), ``rays+f`` (the rest of the kernel). Torch path:
+sampling, pdfs, closest-hit rays (with their conversions), f.
 Each round measures everything once (1 worker, then 2), so the ratios within a round are
 comparable; ``--rounds`` rounds give the best and the spread (min..max). The load average is
 printed: on a shared machine only the ratios within a round mean something.
@@ -43,8 +48,23 @@ def wall(function) -> float:
     return time.perf_counter() - start
 
 
+def compiled_stage_split(scene, points, techniques, counts, iterations, block_samples, generator) -> dict:
+    """Thread CPU seconds per stage of the compiled path, summed over the pipeline's pixel blocks."""
+    from mislab.scenes.compiled import compiled_plan
+
+    plan = compiled_plan(scene, techniques)
+    block_pixels = max(1, block_samples // (iterations * sum(counts)))
+    with_rays, without_rays = {}, {}
+    for start in range(0, points.count, block_pixels):
+        sub = points.index(slice(start, start + block_pixels))
+        plan.sample_block(sub, counts, iterations, generator, timings=with_rays)
+        plan.sample_block(sub, counts, iterations, generator, trace=False, timings=without_rays)
+    return {"prepare": with_rays["prepare"], "sampling+pdfs": without_rays["kernel"],
+            "rays+f": with_rays["kernel"] - without_rays["kernel"]}
+
+
 def stage_split(scene, points, techniques, counts, iterations, block_samples, generator) -> dict:
-    """CPU seconds per stage, summed over the pipeline's pixel blocks (1 worker)."""
+    """CPU seconds per stage of the torch path, summed over the pipeline's pixel blocks (1 worker)."""
     block_pixels = max(1, block_samples // (iterations * sum(counts)))
     seconds = {"sampling": 0.0, "pdfs": 0.0, "rays": 0.0, "f": 0.0}
     for start in range(0, points.count, block_pixels):
@@ -71,8 +91,10 @@ def main(argv=None) -> int:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--dtype", choices=("float64", "float32"), default="float64")
     parser.add_argument("--block-samples", type=int, default=32768)
+    parser.add_argument("--path", choices=("compiled", "torch"), default="compiled")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
+    os.environ["MISLAB_RENDER_PATH"] = args.path
     dtype = getattr(torch, args.dtype)
     torch.set_num_threads(1)
 
@@ -114,11 +136,12 @@ def main(argv=None) -> int:
                 lambda: scene.tracer.occluded(origins, ray_directions, far))
             row[f"raw_first_hit_rays_per_s_{workers}"] = len(origins) / wall(
                 lambda: scene.tracer.first_hit(origins, ray_directions))
-            scene.tracer.concurrent()  # (the pipeline calls it too; here its helper start-up is not timed)
+            if args.path == "torch":
+                scene.tracer.concurrent()  # (the pipeline calls it too; here its helper start-up is not timed)
             row[f"end_to_end_samples_per_s_{workers}"] = samples / wall(lambda: end_to_end(workers))
         scene.tracer.set_workers(1)
-        split = stage_split(scene, points, techniques, counts, args.iterations, args.block_samples,
-                            torch.Generator().manual_seed(2))
+        split = (compiled_stage_split if args.path == "compiled" else stage_split)(
+            scene, points, techniques, counts, args.iterations, args.block_samples, torch.Generator().manual_seed(2))
         row["ns_per_sample_1"] = {key: value / samples * 1e9 for key, value in split.items()}
         for workers in (1, 2):
             row[f"end_to_end_over_raw_occluded_{workers}"] = (row[f"end_to_end_samples_per_s_{workers}"]
@@ -135,11 +158,11 @@ def main(argv=None) -> int:
     stage_keys = list(rounds[0]["ns_per_sample_1"])
     summary["ns_per_sample_1"] = {key: {"best": min(r["ns_per_sample_1"][key] for r in rounds),
                                         "max": max(r["ns_per_sample_1"][key] for r in rounds)} for key in stage_keys}
-    result = {"scene": "staircase-2", "dtype": args.dtype, "pixels": points.count, "iterations": args.iterations,
+    result = {"scene": "staircase-2", "path": args.path, "dtype": args.dtype, "pixels": points.count, "iterations": args.iterations,
               "samples": samples, "rays_above_horizon": int(len(origins)), "block_samples": args.block_samples,
               "cpu_count": os.cpu_count(), "rounds": rounds, "summary": summary}
 
-    print(f"staircase-2 ({scene.lights.count} lights), {args.dtype}, {points.count} pixels x {args.iterations} "
+    print(f"staircase-2 ({scene.lights.count} lights), {args.path} path, {args.dtype}, {points.count} pixels x {args.iterations} "
           f"iterations x 2 techniques = {samples} samples ({len(origins)} rays above the horizon), "
           f"{args.rounds} rounds; load average (1 min) during the rounds "
           f"{summary['load_average_1min']['min']:.2f}..{summary['load_average_1min']['max']:.2f} "

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 from typing import Any, Sequence
 
 import numpy as np
@@ -95,15 +96,18 @@ class CompiledPlan:
 
     def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int,
                      generator: torch.Generator, light: int | None = None, keep_directions: bool = False,
-                     torch_streams: bool = False, given: np.ndarray | None = None
-                     ) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
+                     torch_streams: bool = False, given: np.ndarray | None = None, trace: bool = True,
+                     timings: dict | None = None) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
         """(f [P, K, M, 3], pdf [P, K, M, N]) of one block, as integrand._sample_block; with
         ``keep_directions`` also the directions [P, K, M, 3].
 
         Random numbers: by default ONE seed is drawn from ``generator`` and the kernel draws the uniforms
         (SplitMix64, 3 per sample, one stream per point: ~1 ns per number against ~7 ns for torch.rand);
         ``torch_streams`` draws them with the techniques' ``kernel_uniforms`` instead -- the torch path's
-        numbers, so both paths give the same samples (tests)."""
+        numbers, so both paths give the same samples (tests). ``trace=False`` skips the rays (f = 0; the
+        stage split of scripts/bench_render.py); ``timings``: adds the thread CPU seconds of the kernel
+        (``kernel``) and of the rest (``prepare``)."""
+        start = time.thread_time()
         from mislab.scenes.kernel import render_block
         from mislab.techniques.kernels import band_epsilon
 
@@ -154,16 +158,23 @@ class CompiledPlan:
         pdf = torch.empty(count_points, iterations, samples_per_iteration, technique_count, dtype=dtype)
         directions = torch.empty((count_points if keep_directions else 0), iterations, samples_per_iteration, 3,
                                  dtype=dtype)
+        if not trace:
+            f.zero_()
+        kernel_start = time.thread_time()
         render_block(array(points.position), array(points.normal), array(points.wo), array(points.albedo),
                      array(points.exponent), uniforms, np.uint64(seed),
                      np.asarray(slots, dtype=np.int64), self.codes, self.parameters, self.slots, weights, restrict,
                      plane_normal, self.emitter_kind, self.emitter, self.radiance, np.uint64(self.scene.embree.handle),
                      band_epsilon(torch.finfo(dtype).eps), dtype == torch.float32, -1 if light is None else int(light),
-                     True, SHADOW_EPSILON, f.numpy().reshape(count_points, -1, 3),
+                     trace, SHADOW_EPSILON, f.numpy().reshape(count_points, -1, 3),
                      pdf.numpy().reshape(count_points, -1, technique_count),
                      directions.numpy().reshape(directions.shape[0], iterations * samples_per_iteration, 3),
                      given.reshape(given.shape[0], -1, 3) if given is not None
                      else np.zeros((0, iterations * samples_per_iteration, 3)))
+        if timings is not None:
+            end = time.thread_time()
+            timings["kernel"] = timings.get("kernel", 0.0) + end - kernel_start
+            timings["prepare"] = timings.get("prepare", 0.0) + kernel_start - start
         if keep_directions:
             return f, pdf, directions
         return f, pdf
