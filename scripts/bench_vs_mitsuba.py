@@ -15,8 +15,9 @@ samples per technique, per_light and dtype), at the same resolution for both ren
   - Mitsuba: ``mi.render`` at spp = samples per technique (each spp is one emitter and one BSDF sample,
     power heuristic, its primary ray included), time / (pixels * spp * 2);
   - mislab: ``sample_direct_illumination`` (every technique's samples and pdfs at every sample, the
-    shadow/closest-hit rays, f) over all shading points, time / (points * K * M [* lights]) -- "render";
-    and with each estimator (power, Direct, Progressive U=2) added -- "end to end";
+    shadow rays, f) over all shading points on ``threads`` pipeline threads, time / (points * K * M
+    [* lights]) -- "render"; and with each estimator (power, Direct, Progressive U=2; one torch thread)
+    added -- "end to end";
   - the ratio mislab / Mitsuba (the target of issue 10: at most 2).
 * equal-error efficiency 1 / (relative MSE x time), each renderer against ITS OWN high-sample
   reference (Mitsuba: ``--reference-spp``; mislab: the cached reference of the scene), relative MSE as
@@ -139,13 +140,10 @@ class MislabRenderer:
                            self.samples, torch.Generator().manual_seed(seed), workers=threads)
         return f, pdf
 
-    def estimate(self, method: str, options: dict, f, pdf, threads: int):
-        previous = torch.get_num_threads()
-        torch.set_num_threads(threads)
-        try:
-            values = estimate(method, f, pdf, self.counts, **options)
-        finally:
-            torch.set_num_threads(previous)
+    def estimate(self, method: str, options: dict, f, pdf):
+        """The estimator on one torch thread (torch's own threads were measured 2-20x slower on the shared
+        2-core machine; a parallel estimator hot path is issue 10, item 3)."""
+        values = estimate(method, f, pdf, self.counts, **options)
         return values.sum(dim=1) if self.per_light else values
 
 
@@ -175,7 +173,7 @@ def measure(mitsuba: MitsubaRenderer, ours: MislabRenderer, threads_list, rounds
             keep(("render", threads), wall, cpu, ours.technique_samples)
             render_wall, render_cpu = wall, cpu
             for method, options in ESTIMATORS:
-                values, wall, cpu = timed(lambda: ours.estimate(method, options, f, pdf, threads))
+                values, wall, cpu = timed(lambda: ours.estimate(method, options, f, pdf))
                 keep((method, threads), render_wall + wall, render_cpu + cpu, ours.technique_samples)
                 if threads == threads_list[0] and number == 0:
                     image = ours.hits.to_image(values.double(), add_emission=True).numpy()

@@ -99,10 +99,14 @@ def test_pixel_blocks_with_grad_enabled_trace_rays_and_keep_the_pdf_gradient(din
     assert fraction.grad is not None and torch.isfinite(fraction.grad).all()
 
 
-def test_helper_cpu_time_counts_the_ray_tracing_processes(dining_room):
-    """With ray workers the tracing runs in helper processes; a CPU clock adds their time."""
+def test_helper_cpu_time_counts_the_ray_tracing_processes(dining_room, monkeypatch):
+    """With ray workers the torch path traces in helper processes; a CPU clock adds their time. (The
+    compiled path traces in the pipeline threads themselves: its time is this process's.)"""
+    from mislab.scenes.compiled import RENDER_PATH_VARIABLE
     from mislab.scenes.integrand import sample_direct_illumination
     from mislab.scenes.integrand import make_scene_techniques
+
+    monkeypatch.setenv(RENDER_PATH_VARIABLE, "torch")
 
     techniques = make_scene_techniques(dining_room, [{"type": "light", "point": "spherical"}, {"type": "bsdf"}])
     points = dining_room.shading_points().points

@@ -4,8 +4,9 @@
 technique list takes the compiled path (:mod:`mislab.scenes.kernel`): the scene offers a
 :class:`KernelScene` (``Scene.kernel_scene()``), every technique declares a
 :class:`~mislab.techniques.protocols.CompiledTechnique` form, and every light-mixture technique samples
-the scene's lights. Otherwise the torch path runs, with the same results. ``MISLAB_RENDER_PATH=torch``
-forces the torch path (benchmarks, debugging).
+the scene's lights, and no technique's pdf has to carry a gradient (grad mode on and a parameter that
+requires grad: the design module's training). Otherwise the torch path runs, with the same results.
+``MISLAB_RENDER_PATH=torch`` forces the torch path (benchmarks, debugging).
 
 :meth:`CompiledPlan.sample_block` is the compiled ``_sample_block``: the techniques draw their
 uniforms from the block's generator (``kernel_uniforms``, the same draws as their ``sample``), the
@@ -188,10 +189,28 @@ class CompiledPlan:
         return f.reshape(count_points, samples, 3), pdf.reshape(count_points, samples, len(self.techniques))
 
 
+def _needs_gradients(technique: Any) -> bool:
+    """Does a pdf of ``technique`` carry a gradient (grad mode on and a parameter or light tensor of the
+    technique or its parts requires grad)? The compiled path computes no gradients."""
+    if not torch.is_grad_enabled():
+        return False
+    parts = [technique, getattr(technique, "point_sampler", None), getattr(technique, "selection", None)]
+    for part in parts:
+        if isinstance(part, torch.nn.Module) and any(p.requires_grad for p in part.parameters()):
+            return True
+        lights = getattr(part, "lights", None)
+        if isinstance(lights, QuadLights) and any(t.requires_grad for t in (lights.corner, lights.edge_u,
+                                                                             lights.edge_v)):
+            return True
+    return False
+
+
 def compiled_plan(scene: Any, techniques: Sequence[Any]) -> CompiledPlan | None:
     """A :class:`CompiledPlan` for the techniques in the scene, or None (the torch path; see the
-    module docstring for when)."""
+    module docstring for when; also when a technique's pdf must carry a gradient)."""
     if render_path() != "compiled" or not techniques:
+        return None
+    if any(_needs_gradients(technique) for technique in techniques):
         return None
     make_kernel_scene = getattr(scene, "kernel_scene", None)
     if make_kernel_scene is None:
