@@ -14,9 +14,11 @@ a legal sample with f = 0 and is kept (Sec. 7.3).
 The boundary to scenes and techniques is declared, not discovered:
 
 * a scene is an :class:`IntegrandScene` (``lights``, the first-light-hit query, ray workers);
-* a technique is a :class:`~mislab.techniques.protocols.DirectionTechnique`; a
-  :class:`~mislab.techniques.protocols.LightMixtureTechnique` takes the fast path (pdfs of all
-  techniques sharing a point sampler from one ``pdf_per_light`` evaluation, grouped by the
+* a technique is a :class:`~mislab.techniques.protocols.DirectionTechnique`; one that declares a
+  :class:`~mislab.techniques.protocols.CompiledTechnique` form takes the compiled path
+  (:mod:`mislab.scenes.compiled`: one numba kernel per pixel block, GIL released) when all do; otherwise
+  a :class:`~mislab.techniques.protocols.LightMixtureTechnique` takes the torch fast path (pdfs of
+  all techniques sharing a point sampler from one ``pdf_per_light`` evaluation, grouped by the
   samplers' declared ``group_key``);
 * per-light problems (:func:`sample_per_light_problems`) wrap the one-problem path per light;
 * pixel blocks and their threads are scheduled by :func:`mislab.parallel.map_blocks`.
@@ -58,6 +60,9 @@ class IntegrandScene(Protocol):
 
     def prepare_concurrent_queries(self) -> None:
         """Get ready for ``ray_workers`` threads querying at once (before the block threads start)."""
+
+    # Optional: ``kernel_scene() -> mislab.scenes.compiled.KernelScene | None`` -- what the compiled path
+    # needs (an embree scene of the same triangles); a scene without it gets the torch path.
 
 
 def _check_counts(counts: Sequence[int], technique_count: int) -> list[int]:
@@ -243,9 +248,15 @@ def sample_direct_illumination(scene: IntegrandScene, points: ShadingPoints, tec
     temporaries of one block (~block_samples * (L + a few) * 3 numbers). Chunk pixels so that
     P * K * M stays near 1-4 million (e.g. P = 4096 pixels for K = 20 iterations of M = 2 samples).
 
-    Cost (staircase-2, 6 lights, float64, 1 worker, measured by scripts/bench_render.py on a loaded
-    machine): ~1 us per sample -- sampling ~0.4, all pdfs ~0.3-0.5 (one shared ray/light
-    intersection + one bmm), closest-hit rays ~0.2 (embree itself ~0.12), f ~0.04.
+    Paths: the compiled path (:mod:`mislab.scenes.compiled`) whenever every technique declares a
+    compiled form (every built-in technique does), else the torch path (the reference implementation).
+    The compiled path draws its own uniforms (one seed per block from the block's generator), so for
+    the same seed its samples differ from the torch path's; it gives the same distribution (and the
+    same numbers for the same uniforms: tests/test_render_kernels.py).
+
+    Cost (staircase-2, 6 lights, Trained + Uniform spherical, float64, 1 worker, thread CPU time,
+    scripts/bench_render.py on a loaded machine): compiled ~180 ns per sample -- preparation ~15
+    (seed, light selections), sampling and every pdf ~100, shadow rays + f ~65; torch path ~1 us.
     """
     workers = _check_run(iterations, generator, block_samples, workers, scene)
     techniques = list(techniques)
