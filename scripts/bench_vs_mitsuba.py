@@ -8,8 +8,9 @@ Mitsuba is an optional extra (``pip install mitsuba``). Its ``llvm_ad_rgb`` vari
 shared library (Debian: ``apt-get install libllvm19``; LLVM 15 aborts the process): the script looks
 for one, and without it falls back to ``scalar_rgb`` and says so. One thread: ``drjit.set_thread_count``.
 
-Per scene (the Table-1 config ``configs/table1/<scene>.yaml``: its scene, its first method's techniques,
-samples per technique, per_light and dtype), at the same resolution for both renderers:
+Per scene (the Table-1 config ``configs/table1/<scene>.yaml``: its scene, the techniques of the method
+of its first comparison -- Train+Uni, Train+NoMax, Par+Sp, BSDF+Light --, samples per technique,
+per_light and dtype), at the same resolution for both renderers:
 
 * cost per technique sample, for 1 and 2 threads, best of ``--rounds`` (wall clock; CPU time beside):
   - Mitsuba: ``mi.render`` at spp = samples per technique (each spp is one emitter and one BSDF sample,
@@ -19,8 +20,8 @@ samples per technique, per_light and dtype), at the same resolution for both ren
     [* lights]) -- "render"; and with each estimator (power, Direct, Progressive U=2; one torch thread)
     added -- "end to end";
   - the ratio mislab / Mitsuba (the target of issue 10: at most 2).
-* equal-error efficiency 1 / (relative MSE x time), each renderer against ITS OWN high-sample
-  reference (Mitsuba: ``--reference-spp``; mislab: the cached reference of the scene), relative MSE as
+* equal-error efficiency 1 / (relative MSE x time), relative MSE and time averaged over the rounds
+  (one seed each), each renderer against ITS OWN high-sample reference (Mitsuba: ``--reference-spp``; mislab: the cached reference of the scene), relative MSE as
   in ``mislab.experiments.metrics`` over the interior pixels (``validate_mitsuba.comparison_mask``:
   Lambertian, away from edges and emitters -- Mitsuba has no normalized Phong BRDF); printed as
   mislab / Mitsuba for power, Direct and Progressive (1 thread).
@@ -117,13 +118,17 @@ class MitsubaRenderer:
 
 
 class MislabRenderer:
-    """The Table-1 config's first method's techniques in mislab's scene: samples, then estimators."""
+    """The Table-1 config's headline techniques in mislab's scene: samples, then estimators."""
 
     def __init__(self, config: dict, scene) -> None:
         self.dtype = getattr(torch, config.get("dtype", "float64"))
         self.per_light = bool(config.get("per_light", False))
-        specs = config["methods"][0]["techniques"]
-        self.samples = int(config["budget"]["samples_per_technique"])
+        # the techniques of the method of the config's first comparison (Table 1's headline pair)
+        label = config["comparisons"][0]["method"]
+        method = next(m for m in config["methods"] if m["label"] == label)
+        specs = method["techniques"]
+        self.label = label
+        self.samples = int(method.get("samples_per_technique", config["budget"]["samples_per_technique"]))
         self.hits = scene.shading_points(self.dtype)
         self.scene = scene
         generator = torch.Generator().manual_seed(int(config.get("seed", 0)))
@@ -149,7 +154,7 @@ class MislabRenderer:
 
 def measure(mitsuba: MitsubaRenderer, ours: MislabRenderer, threads_list, rounds: int) -> tuple[dict, dict, dict]:
     """Best-of-rounds timings, rounds interleaved (Mitsuba, then mislab, per round), so both see the same
-    load; and the 1-thread images with their times."""
+    load; and the images of every round at the first thread count (a different seed each), with times."""
     spp = ours.samples
     mitsuba_samples = mitsuba.pixels * spp * 2
     timings: dict = {}
@@ -168,16 +173,16 @@ def measure(mitsuba: MitsubaRenderer, ours: MislabRenderer, threads_list, rounds
             image, wall, cpu = timed(lambda: mitsuba.render(spp, threads, seed=1 + number))
             keep(("mitsuba", threads), wall, cpu, mitsuba_samples)
             if threads == threads_list[0]:
-                images.setdefault("mitsuba", (image, wall))
+                images.setdefault("mitsuba", []).append((image, wall))
             (f, pdf), wall, cpu = timed(lambda: ours.render(threads, 100 + number))
             keep(("render", threads), wall, cpu, ours.technique_samples)
             render_wall, render_cpu = wall, cpu
             for method, options in ESTIMATORS:
                 values, wall, cpu = timed(lambda: ours.estimate(method, options, f, pdf))
                 keep((method, threads), render_wall + wall, render_cpu + cpu, ours.technique_samples)
-                if threads == threads_list[0] and number == 0:
+                if threads == threads_list[0]:
                     image = ours.hits.to_image(values.double(), add_emission=True).numpy()
-                    images[method] = (image, render_wall + wall)
+                    images.setdefault(method, []).append((image, render_wall + wall))
             del f, pdf
     ns = {f"{key[0]}_{key[1]}": wall / samples * 1e9 for key, (wall, _, samples) in timings.items()}
     cpu_ns = {f"{key[0]}_{key[1]}": cpu / samples * 1e9 for key, (_, cpu, samples) in timings.items()}
@@ -219,23 +224,28 @@ def main(argv=None) -> int:
         finally:
             scene.close()
         reference = load_or_make_reference(config["scene"], progress=True).image.numpy().astype(np.float64)
-        mitsuba_image, mitsuba_time = images.pop("mitsuba")
-        mitsuba_error = image_metrics(mitsuba_image, mitsuba_reference, interior)["rel_mse"]
+        def mean_error_and_time(renders, target):
+            """relative MSE and time, each averaged over the rounds (heavy-tailed errors: the optimal
+            estimators' rare outlier pixels)."""
+            errors = [image_metrics(image, target, interior)["rel_mse"] for image, _ in renders]
+            return float(np.mean(errors)), float(np.mean([seconds for _, seconds in renders]))
+
+        mitsuba_error, mitsuba_time = mean_error_and_time(images.pop("mitsuba"), mitsuba_reference)
         mitsuba_efficiency = 1.0 / (mitsuba_error * mitsuba_time)
         efficiency = {}
-        for method, (image, seconds) in images.items():
-            error = image_metrics(image, reference, interior)["rel_mse"]
+        for method, renders in images.items():
+            error, seconds = mean_error_and_time(renders, reference)
             efficiency[method] = {"rel_mse": error, "time_s": seconds,
                                   "efficiency_over_mitsuba": (1.0 / (error * seconds)) / mitsuba_efficiency}
-        row = {"ns_per_technique_sample": ns, "cpu_ns_per_technique_sample": cpu_ns,
+        row = {"mislab_techniques": ours.label, "mitsuba_rel_mse_interior": mitsuba_error, "ns_per_technique_sample": ns, "cpu_ns_per_technique_sample": cpu_ns,
                "ratio_to_mitsuba": {key: value / ns[f"mitsuba_{key.rsplit('_', 1)[1]}"] for key, value in ns.items()
                                     if not key.startswith("mitsuba")},
                "points": ours.hits.points.count, "technique_samples": ours.technique_samples,
                "interior_pixels": int(interior.sum()), "mitsuba_rel_mse": mitsuba_error,
                "mitsuba_time_s": mitsuba_time, "efficiency": efficiency, "load_average": os.getloadavg()}
         results["scenes"][name] = row
-        print(f"\n{name} ({args.width}x{args.height}, {ours.hits.points.count} shading points, {ours.samples} samples "
-              f"per technique, {ours.technique_count} techniques x {ours.problems} problem(s) per point, "
+        print(f"\n{name} ({args.width}x{args.height}, {ours.label}: {ours.hits.points.count} shading points, "
+              f"{ours.samples} samples per technique, {ours.technique_count} techniques x {ours.problems} problem(s) per point, "
               f"{str(ours.dtype).replace('torch.', '')}; load {row['load_average'][0]:.2f})")
         ratio = row["ratio_to_mitsuba"]
         for threads in args.threads:
@@ -245,7 +255,10 @@ def main(argv=None) -> int:
                   + ", ".join(f"{m} {ns[f'{m}_{threads}']:.0f} ({ratio[f'{m}_{threads}']:.2f})" for m, _ in ESTIMATORS))
         print(f"  equal-error efficiency over Mitsuba ({args.threads[0]} thread, 1 / (relMSE x time), "
               f"{row['interior_pixels']} interior pixels): "
-              + ", ".join(f"{m} {e['efficiency_over_mitsuba']:.2f}x" for m, e in efficiency.items()), flush=True)
+              + ", ".join(f"{m} {e['efficiency_over_mitsuba']:.2f}x" for m, e in efficiency.items())
+              + f"  (relMSE: Mitsuba {mitsuba_error:.3g} in {mitsuba_time:.3f} s; "
+              + ", ".join(f"{m} {e['rel_mse']:.3g} in {e['time_s']:.3f} s" for m, e in efficiency.items()) + ")",
+              flush=True)
     results["load_average_end"] = os.getloadavg()
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))

@@ -252,16 +252,22 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
             elif not total[t] > 0.0:
                 wx, wy, wz = nx, ny, nz  # the technique cannot sample here: the normal, pdf 0
             else:
-                # inverse-CDF light choice (techniques.kernels.choose_light, written out: no array crosses a call)
+                # inverse-CDF light choice (techniques.kernels.choose_light, written out: no array crosses a
+                # call): the first light whose CDF exceeds u * total = the number of CDF values <= it
                 target = u0 * cdf[t, lights - 1]
-                low = 0
-                high = lights
-                while low < high:
-                    middle = (low + high) // 2
-                    if cdf[t, middle] > target:
-                        high = middle
-                    else:
-                        low = middle + 1
+                if lights <= 16:  # branch-free count (a binary search mispredicts its branches)
+                    low = 0
+                    for light in range(lights):
+                        low += 1 if cdf[t, light] <= target else 0
+                else:
+                    low = 0
+                    high = lights
+                    while low < high:
+                        middle = (low + high) // 2
+                        if cdf[t, middle] > target:
+                            high = middle
+                        else:
+                            low = middle + 1
                 light = min(low, last_positive[t])
                 kind = emitter_kind[light]
                 if code == TECHNIQUE_UNIFORM_AREA:
