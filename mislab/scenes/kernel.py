@@ -2,26 +2,36 @@
 
 For every shading point of a block and every one of its K * M samples, :func:`render_block`
 
-1. maps the technique's uniforms to a direction (:mod:`mislab.techniques.kernels`: the light choice by
-   inverse CDF of the technique's light weights, then its point sampler; or the BSDF lobe);
+1. draws the sample's uniforms (SplitMix64, one stream per point from the block's seed; or takes them
+   from the caller) and maps them to a direction (:mod:`mislab.techniques.kernels`: the light choice by
+   inverse CDF of the technique's light weights, then its point sampler; or the BSDF lobe). Spherical
+   samples of a point are mapped together (structure of arrays: the float64 units' throughput, not
+   their latency);
 2. rounds the direction to the output dtype and evaluates EVERY technique's pdf there: the BSDF lobe
    pdf, and for light-mixture techniques sum_l w_l(x) p_l(w) over the emitters whose front the ray
-   crosses (the light hit list of the direction, found by the ray/emitter tests of every emitter: no
-   [P, S, L] temporaries; per (point, emitter) set-ups are computed once per point and only for the
-   emitters a sample needs);
-3. traces the closest-hit ray with embree (``rtcIntersect8``, packets of the rays of one pixel) for the
-   directions that are above the surface AND cross an emitter's front -- any other direction has
-   f = 0 whatever it hits, so it is not traced (the ray/emitter test is the one the pdfs use, which
-   accepts an edge band around each emitter: a superset of embree's hits);
-4. f(w) = Le(closest hit, if it is an emitter seen from its front) * brdf(w) * (n . w)
+   crosses. The emitters are walked one by one over all samples of the point (two short loops per
+   emitter): no [P, S, L] temporaries; per (point, emitter) set-ups (spherical rectangle, clipped
+   Parallel polygon) are computed once per point, for the emitters a sample needs. The same walk finds
+   the NEAREST emitter each direction crosses. (For many emitters -- issue 12 -- this walk is the place
+   for an emitter query: a list of the emitters a direction crosses instead of all of them.);
+3. traces ONE shadow ray per direction that is above the surface and crosses an emitter's front, from
+   the point to (1 - SHADOW_EPSILON) x the distance of the nearest emitter crossed, with embree
+   (``rtcOccluded8``, packets of the rays of one point). Any other direction has f = 0 whatever it hits
+   and is not traced. The ray/emitter test is the pdfs' (with its edge band around each emitter, a
+   superset of embree's triangle hits), so f agrees with the torch path's closest-hit f except for
+   directions within the edge band (relative width ~1e-14 in float64, ~1e-5 in float32) and for
+   geometry within 1e-4 relative distance in front of an emitter;
+4. f(w) = Le(that emitter) * brdf(w) * (n . w) when the shadow ray is not blocked
    (:mod:`mislab.scenes.integrand`).
 
-The result is the torch path's (f, pdf) for the same uniforms, to rounding: the random numbers are
-drawn by the techniques' ``kernel_uniforms`` from the block's generator exactly as their ``sample``
-draws them, so the same seed gives the same samples on either path. Arithmetic is float64; directions
-are rounded to the output dtype (float32 or float64) before pdfs, f and the ray (float32, as embree)
-are evaluated. Memory: the outputs, the uniforms, and per call O(N L) set-up caches and O(K M)
-per-pixel scratch -- independent of the number of pixels in the block beyond its outputs.
+For the same uniforms (``kernel_uniforms``, the torch path's draws) the result is the torch path's
+(f, pdf) to rounding (tests/test_render_kernels.py). Arithmetic is float64; directions are rounded to
+the output dtype (float32 or float64) before pdfs, f and the ray (float32, as embree) are evaluated.
+Memory: the outputs, and per call O(N L) weights and set-up caches and O(K M) per-point scratch --
+independent of the number of points in the block beyond its outputs.
+
+Emitter kinds: :data:`mislab.techniques.kernels.EMITTER_QUAD` today; a new kind adds its branch to
+``emitter_contains`` and to each sampler's set-up and sample functions (``kernels.py``), nothing here.
 """
 
 from __future__ import annotations
@@ -42,12 +52,13 @@ from mislab.techniques.kernels import (
     brdf_scalar,
     emitter_contains,
     lobe_pdf,
+    sample_uniform_area,
+    parallel_pdf,
     parallel_setup,
     sample_lobe,
     sample_parallel,
     safe_normalize,
     spherical_local_batch,
-    sample_uniform_area,
     uniform_area_direction,
     spherical_setup,
 )
@@ -252,8 +263,8 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
             elif not total[t] > 0.0:
                 wx, wy, wz = nx, ny, nz  # the technique cannot sample here: the normal, pdf 0
             else:
-                # inverse-CDF light choice (techniques.kernels.choose_light, written out: no array crosses a
-                # call): the first light whose CDF exceeds u * total = the number of CDF values <= it
+                # inverse-CDF light choice (light_selection.choose_lights; no array crosses a call): the first
+                # light whose CDF exceeds u * total = the number of CDF values <= u * total
                 target = u0 * cdf[t, lights - 1]
                 if lights <= 16:  # branch-free count (a binary search mispredicts its branches)
                     low = 0
@@ -396,8 +407,8 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                     for s in range(samples):
                         distance = hit_distance[s]
                         cosine = direction_x[s] * mx + direction_y[s] * my + direction_z[s] * mz
-                        ok = distance < np.inf and distance * cosine >= clip and projected_area > 0.0 and cosine > 0.0
-                        pdf[t, s] += weight / (projected_area * cosine * cosine * cosine) if ok else 0.0
+                        if distance < np.inf:
+                            pdf[t, s] += weight * parallel_pdf(projected_area, clip, distance, cosine)
         for s in range(samples):
             for t in range(techniques):
                 pdf_out[p, s, t] = pdf[t, s]

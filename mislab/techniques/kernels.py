@@ -10,7 +10,7 @@ uniforms give the same directions, and the pdfs agree to rounding at any directi
 
 Emitters are one table (:func:`emitter_table`): a kind per emitter and a row of float64 constants.
 Kind :data:`EMITTER_QUAD` is the parallelogram of :class:`~mislab.techniques.geometry.QuadLights`;
-another kind (triangles) adds its row layout, its branch in :func:`emitter_hit` and in each
+another kind (triangles) adds its row layout, its branch in :func:`emitter_contains` and in each
 sampler's set-up / sample functions, and nothing else changes.
 
 Row layout of an emitter (float64 words)::
@@ -31,7 +31,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import numba
 from numba import njit
 
 from mislab.techniques.geometry import EDGE_TOLERANCE, QuadLights
@@ -103,44 +102,12 @@ def _normalize(x, y, z):
 # ------------------------------------------------------------------------------------ emitters
 
 
-@njit(cache=True, error_model="numpy")
-def emitter_hit(kind, table, e, px, py, pz, wx, wy, wz, band):
-    """Front-side hit of the ray x + t w (t > 0) with one emitter (geometry.intersect_lights per light).
-
-    Returns (hit, distance t, |cos theta_light|); the edge band is ``band`` * reach / edge length
-    with reach = |corner - x| + |edge_u| + |edge_v| (geometry.parallelogram_tolerance)."""
-    ox = table[e, 0] - px
-    oy = table[e, 1] - py
-    oz = table[e, 2] - pz
-    denom = _dot(wx, wy, wz, table[e, 9], table[e, 10], table[e, 11])
-    if not denom < 0.0:
-        return False, 1.0, 1.0
-    numer = _dot(ox, oy, oz, table[e, 9], table[e, 10], table[e, 11])
-    if not numer < 0.0:
-        return False, 1.0, 1.0
-    distance = numer / denom
-    u = distance * _dot(wx, wy, wz, table[e, 12], table[e, 13], table[e, 14]) - _dot(ox, oy, oz, table[e, 12], table[e, 13], table[e, 14])
-    v = distance * _dot(wx, wy, wz, table[e, 15], table[e, 16], table[e, 17]) - _dot(ox, oy, oz, table[e, 15], table[e, 16], table[e, 17])
-    reach = math.sqrt(ox * ox + oy * oy + oz * oz) + table[e, 19] + table[e, 20]
-    tol_u = band * reach / table[e, 19]
-    tol_v = band * reach / table[e, 20]
-    if not emitter_contains(kind, u, v, tol_u, tol_v):
-        return False, 1.0, 1.0
-    return True, distance, -denom * table[e, 25]
-
-
 @njit(cache=True, error_model="numpy", inline="always")
 def emitter_contains(kind, u, v, tol_u, tol_v):
     """The hit's surface coordinates (u, v) lie on the emitter, within the edge band: [0, 1]^2 for a quad."""
     if kind == EMITTER_QUAD:
         return (u >= -tol_u) and (u <= 1.0 + tol_u) and (v >= -tol_v) and (v <= 1.0 + tol_v)
     return False  # pragma: no cover - no other kind yet
-
-
-@njit(cache=True, error_model="numpy")
-def in_front(table, e, px, py, pz):
-    """x strictly on the emitting side of the emitter's plane (geometry.in_front_of_lights)."""
-    return _dot(px - table[e, 0], py - table[e, 1], pz - table[e, 2], table[e, 9], table[e, 10], table[e, 11]) > 0.0
 
 
 # ------------------------------------------------------------------------------------ uniform area
@@ -161,12 +128,6 @@ def uniform_area_direction(kind, c0, c1, c2, u0_, u1_, u2_, v0_, v1_, v2_, px, p
     ty = c1 + u0 * u1_ + u1 * v1_ - py
     tz = c2 + u0 * u2_ + u1 * v2_ - pz
     return safe_normalize(tx, ty, tz, nx, ny, nz)
-
-
-@njit(cache=True, error_model="numpy")
-def uniform_area_pdf(table, e, distance, cos_light):
-    """dist^2 / (area |cos_l|) at a front hit (UniformAreaSampler.pdf_per_light)."""
-    return distance * distance / (table[e, 21] * cos_light)
 
 
 # ------------------------------------------------------------------------------------ spherical
@@ -237,40 +198,8 @@ def spherical_setup(kind, table, e, px, py, pz, out, t, light):
 
 
 @njit(cache=True, error_model="numpy")
-def sample_spherical(kind, table, e, setup, t, light, min_solid_angle, px, py, pz, nx, ny, nz, u0, u1):
-    """A direction uniform in the solid angle of the rectangle (SphericalSampler.sample): Urena et al.
-    2013, Algorithm 1 from the set-up; uniform area sampling where the solid angle is below
-    ``min_solid_angle`` (or the result is not finite)."""
-    solid_angle = setup[t, light, 9]
-    if solid_angle >= min_solid_angle and solid_angle > 0.0:
-        x0, x1, y0, y1, z0 = setup[t, light, 0], setup[t, light, 1], setup[t, light, 2], setup[t, light, 3], setup[t, light, 4]
-        b0, b1 = setup[t, light, 5], setup[t, light, 6]
-        au = u0 * setup[t, light, 7] + (u0 - 1.0) * setup[t, light, 8]
-        fu = (math.cos(au) * b0 - b1) / math.sin(au)
-        cu = math.copysign(1.0 / math.sqrt(fu * fu + b0 * b0), fu)
-        cu = min(max(cu, -1.0 + 1e-15), 1.0 - 1e-15)
-        xu = -(cu * z0) / math.sqrt(max(1.0 - cu * cu, 1e-300))
-        xu = min(max(xu, x0), x1)
-        dd_sq = xu * xu + z0 * z0
-        dd = math.sqrt(dd_sq)
-        h0 = y0 / math.sqrt(dd_sq + y0 * y0)
-        h1 = y1 / math.sqrt(dd_sq + y1 * y1)
-        hv = h0 + u1 * (h1 - h0)
-        hv2 = hv * hv
-        yv = hv * dd / math.sqrt(max(1.0 - hv2, 1e-300)) if hv2 < 1.0 - 1e-14 else y1
-        yv = min(max(yv, y0), y1)
-        ox = xu * setup[t, light, 10] + yv * setup[t, light, 13] + z0 * setup[t, light, 16]
-        oy = xu * setup[t, light, 11] + yv * setup[t, light, 14] + z0 * setup[t, light, 17]
-        oz = xu * setup[t, light, 12] + yv * setup[t, light, 15] + z0 * setup[t, light, 18]
-        wx, wy, wz = safe_normalize(ox, oy, oz, nx, ny, nz)
-        if math.isfinite(wx) and math.isfinite(wy) and math.isfinite(wz):
-            return wx, wy, wz
-    return sample_uniform_area(kind, table, e, px, py, pz, nx, ny, nz, u0, u1)
-
-
-@njit(cache=True, error_model="numpy")
 def spherical_local_batch(count, terms, u0, u1, xu_out, yv_out):
-    """:func:`sample_spherical`'s Urena et al. 2013 Algorithm 1 for ``count`` samples at once, structure of
+    """SphericalSampler.sample's Urena et al. 2013 Algorithm 1 for ``count`` samples at once, structure of
     arrays (a short loop without branches on data, so it runs at the float64 units' throughput rather than
     their latency): terms [9, >= count] = x0 x1 y0 y1 z0 b0 b1 angle_low angle_high per sample (set-up words
     0:9), u0 u1 [>= count]; writes the local coordinates (xu, yv) of the sampled point y - x = (xu, yv, z0)."""
@@ -293,15 +222,6 @@ def spherical_local_batch(count, terms, u0, u1, xu_out, yv_out):
         yv = hv * dd / math.sqrt(max(1.0 - hv2, 1e-300)) if hv2 < 1.0 - 1e-14 else y1
         xu_out[i] = xu
         yv_out[i] = min(max(yv, y0), y1)
-
-
-@njit(cache=True, error_model="numpy")
-def spherical_pdf(table, e, setup, t, light, min_solid_angle, distance, cos_light):
-    """1 / Omega at a front hit, or the uniform-area pdf below ``min_solid_angle`` (SphericalSampler)."""
-    solid_angle = setup[t, light, 9]
-    if solid_angle >= min_solid_angle and solid_angle > 0.0:
-        return 1.0 / max(solid_angle, 1e-300)
-    return uniform_area_pdf(table, e, distance, cos_light)
 
 
 # ------------------------------------------------------------------------------------ parallel
@@ -412,23 +332,6 @@ def parallel_pdf(area, clip_epsilon, distance, cosine):
 # ------------------------------------------------------------------------------------ light choice
 
 
-@njit(cache=True, error_model="numpy")
-def choose_light(cdf, t, last_positive, u):
-    """Inverse-CDF light choice (light_selection.choose_lights) from row t of ``cdf`` [N, L]: the first
-    light whose cumulative weight exceeds u * total, never past the last light of positive weight."""
-    count = cdf.shape[1]
-    target = u * cdf[t, count - 1]
-    low = 0
-    high = count
-    while low < high:  # first index with cdf > target (searchsorted right)
-        middle = (low + high) // 2
-        if cdf[t, middle] > target:
-            high = middle
-        else:
-            low = middle + 1
-    return min(low, last_positive)
-
-
 # ------------------------------------------------------------------------------------ BSDF
 
 
@@ -481,5 +384,3 @@ def brdf_scalar(exponent, rx, ry, rz, cosine, wx, wy, wz):
         return (exponent + 2.0) / _TWO_PI * max(_dot(rx, ry, rz, wx, wy, wz), 0.0) ** exponent
     return _INV_PI
 
-
-numba_version = numba.__version__
