@@ -67,7 +67,7 @@ __all__ = ["render_block"]
 
 _INVALID = 0xFFFFFFFF
 # float32-word offsets in RTCRayHit8 (mislab.scenes.embree.ray_packet_layout)
-_ORG, _TNEAR, _DIR, _TIME, _TFAR, _MASK, _ID, _FLAGS, _PRIM, _GEOM = 0, 24, 32, 56, 64, 72, 80, 88, 136, 144
+_ORG, _TNEAR, _DIR, _TIME, _TFAR, _MASK, _ID, _FLAGS, _PRIM, _GEOM = (PACKET * word for word in (0, 3, 4, 7, 8, 9, 10, 11, 17, 18))
 _PACKET_WORDS = 20 * PACKET
 
 
