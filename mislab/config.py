@@ -14,12 +14,15 @@ Every config text the lab reads (a config file, the value of a ``--set``) goes t
   are for;
 * every error is one line naming the file (or the ``--set``), the line and the column.
 
-Overrides (``--set KEY.PATH=VALUE``): dot-separated keys; a part that is an integer indexes a list
-(``methods.0.label=x``); missing mapping levels are created; VALUE is read by :func:`load_yaml`.
-(A later change may move this grammar to OmegaConf's dot-list; keep it in this module.)
+Overrides (``--set KEY.PATH=VALUE``): dot-separated keys; a list index is written in brackets or as
+an integer part (``methods[0].label=x`` and ``methods.0.label=x`` are the same key); missing mapping
+levels are created; VALUE is read by :func:`load_yaml`. (A later change may move this grammar to
+OmegaConf's dot-list; keep it in this module.)
 
 Each experiment kind validates its own schema with pydantic; :func:`validation_error`
-turns a pydantic error into a :class:`ConfigError` whose message names the key path.
+turns a pydantic error into a :class:`ConfigError` whose message names the key path. Key paths are
+written one way everywhere (:func:`key_path`): mapping keys joined by dots, list indices in
+brackets -- ``methods[2].weighting.beta``.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ import yaml
 from yaml.constructor import ConstructorError
 from yaml.nodes import MappingNode, ScalarNode, SequenceNode
 
-__all__ = ["ConfigError", "load_config", "load_yaml", "apply_override", "validation_error"]
+__all__ = ["ConfigError", "load_config", "load_yaml", "apply_override", "validation_error", "key_path"]
 
 
 class ConfigError(ValueError):
@@ -175,23 +178,30 @@ def load_config(path: Path | str, overrides: list[str] | tuple[str, ...] = ()) -
     return raw
 
 
+def _override_keys(text: str, source: str) -> list[str]:
+    """``"methods[0].weighting.beta"`` or ``"methods.0.weighting.beta"`` -> ``["methods", "0", "weighting", "beta"]``."""
+    keys = [key.strip() for key in re.sub(r"\[\s*([^\]]*?)\s*\]", r".\1", text).split(".")]
+    if not all(keys) or any("[" in key or "]" in key for key in keys):
+        raise ConfigError(f"{source}: empty key in {text.strip()!r} (expected e.g. scene.width=64 or "
+                          "methods[0].label=x)")
+    return keys
+
+
 def apply_override(raw: dict[str, Any], override: str) -> None:
     """Set ``raw[a][b][c] = value`` from the string ``"a.b.c=value"`` (in place; see the module docstring)."""
     source = f"--set {override!r}"
     if "=" not in override:
         raise ConfigError(f"{source}: expected KEY.PATH=VALUE")
-    key_path, value_text = override.split("=", 1)
-    keys = [key.strip() for key in key_path.split(".")]
-    if not all(keys):
-        raise ConfigError(f"{source}: empty key in {key_path.strip()!r} (expected e.g. scene.width=64)")
+    path_text, value_text = override.split("=", 1)
+    keys = _override_keys(path_text, source)
     value = load_yaml(value_text, source)
     node: Any = raw
     for depth, key in enumerate(keys):
-        where = ".".join(keys[:depth + 1])
+        where = key_path(*keys[:depth + 1])
         last = depth == len(keys) - 1
         if isinstance(node, list):
             if not re.fullmatch(r"[0-9]+", key):
-                raise ConfigError(f"{source}: {'.'.join(keys[:depth]) or 'the config'!r} is a list; "
+                raise ConfigError(f"{source}: {key_path(*keys[:depth]) or 'the config'!r} is a list; "
                                   f"{key!r} is not an index")
             index = int(key)
             if index >= len(node):
@@ -203,7 +213,7 @@ def apply_override(raw: dict[str, Any], override: str) -> None:
                 node = node[index]
             continue
         if not isinstance(node, dict):
-            raise ConfigError(f"{source}: {'.'.join(keys[:depth])!r} holds {node!r}, not a mapping")
+            raise ConfigError(f"{source}: {key_path(*keys[:depth])!r} holds {node!r}, not a mapping")
         if last:
             node[key] = value
         else:
@@ -212,17 +222,43 @@ def apply_override(raw: dict[str, Any], override: str) -> None:
             node = node[key]
 
 
+_DOTTED_INDEX = re.compile(r"(?:^|\.)([0-9]+)(?=\.|\[|$)")
+
+
+def key_path(*parts: Any) -> str:
+    """One key path from parts: mapping keys joined by dots, list indices (ints, or parts that are
+    integers) in brackets; parts may be paths themselves (dotted indices are rewritten):
+    ``key_path("methods", 2, "weighting.beta") == key_path("methods.2.weighting", "beta")
+    == "methods[2].weighting.beta"``. Empty parts are skipped."""
+    text = ""
+    for part in parts:
+        part = str(part).strip()
+        if not part:
+            continue
+        if re.fullmatch(r"[0-9]+", part):
+            text += f"[{part}]"
+            continue
+        part = _DOTTED_INDEX.sub(lambda match: f"[{match.group(1)}]", part)
+        if part.startswith("["):
+            text += part
+        else:
+            text += f".{part}" if text else part
+    return text
+
+
 _UNION_LABEL = re.compile(r"(?:int|float|str|bool|none|list|dict|tuple|set|constrained-\w+|function-\w+)(?:\[.*\])?")
-_FIELD_MESSAGE = re.compile(r"([A-Za-z0-9_][A-Za-z0-9_-]*(?:\.[A-Za-z0-9_-]+)*): (.+)", re.DOTALL)
+_FIELD_MESSAGE = re.compile(r"([A-Za-z0-9_][A-Za-z0-9_-]*(?:\[[0-9]+\])*(?:\.[A-Za-z0-9_-]+(?:\[[0-9]+\])*)*): (.+)",
+                            re.DOTALL)
 
 
 def validation_error(error: Any, source: str = "config", prefix: str = "") -> ConfigError:
-    """Turn a ``pydantic.ValidationError`` into a ConfigError naming each failing key path
-    (``prefix`` -- the path of the validated value inside a larger config -- is put in front).
+    """Turn a ``pydantic.ValidationError`` into a ConfigError naming each failing key path, list indices
+    in brackets (``methods[2].weighting.beta``; ``prefix`` -- the path of the validated value inside a
+    larger config -- is put in front).
 
     A validator of the schemas reports a problem of a sub-key by starting its ValueError message
-    with that key (``"counts: must be positive"`` raised by the validator of ``methods.0`` becomes
-    ``key 'methods.0.counts': must be positive``)."""
+    with that key (``"counts: must be positive"`` raised by the validator of ``methods[0]`` becomes
+    ``key 'methods[0].counts': must be positive``)."""
     lines: dict[str, list[str]] = {}
     for item in error.errors():
         # drop pydantic's union-member labels ("iterations.list[int]", "grid.constrained-int")
@@ -232,9 +268,9 @@ def validation_error(error: Any, source: str = "config", prefix: str = "") -> Co
             message = message[len("Value error, "):]
             field = _FIELD_MESSAGE.fullmatch(message)
             if field:
-                location += field.group(1).split(".")
+                location.append(field.group(1))
                 message = field.group(2)
-        where = ".".join(([prefix] if prefix else []) + location) or "(top level)"
+        where = key_path(prefix, *location) or "(top level)"
         if message not in lines.setdefault(where, []):
             lines[where].append(message)
     return ConfigError("; ".join(f"{source}: key '{where}': {', or '.join(messages)}"

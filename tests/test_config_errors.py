@@ -58,7 +58,7 @@ def test_a_light_index_out_of_range_names_its_config_path(no_scene, scene, light
     raw["scene"] = dict(scene, width=8, height=6)
     raw["methods"].append({"label": "single", "techniques": [TECHNIQUES[1], {"type": "single-light", "light": light}],
                            "weighting": {"method": "balance"}})
-    with pytest.raises(ConfigError, match=rf"key 'methods\.1\.techniques\.1\.light': light index {light} out of range"):
+    with pytest.raises(ConfigError, match=rf"key 'methods\[1\]\.techniques\[1\]\.light': light index {light} out of range"):
         parse_config(raw)
     raw["methods"][1]["techniques"][1]["light"] = light - 1
     parse_config(raw)
@@ -101,21 +101,21 @@ def test_reference_keys_are_named(no_scene, key, value, message):
 @pytest.mark.parametrize("change, message", [
     ({"budget": {"samples_per_technique": 2, "equal_time": "yes"}}, r"key 'budget.equal_time': Input should be a valid boolean"),
     ({"methods": [{"label": "b", "techniques": TECHNIQUES, "counts": [0, 1], "weighting": {"method": "balance"}}]},
-     r"key 'methods.0.counts': samples per technique per iteration must be integers >= 1"),
+     r"key 'methods\[0\].counts': samples per technique per iteration must be integers >= 1"),
     ({"methods": [{"label": "b", "techniques": [{"type": "laser"}], "weighting": {"method": "balance"}}]},
-     r"key 'methods.0.techniques.0.type': unknown technique 'laser'"),
+     r"key 'methods\[0\].techniques\[0\].type': unknown technique 'laser'"),
     ({"methods": [{"label": "b", "techniques": [{"type": "light", "selection": {"type": "trained", "grid": 0}}],
                    "weighting": {"method": "balance"}}]},
-     r"key 'methods.0.techniques.0.selection.grid': expected an integer >= 1"),
+     r"key 'methods\[0\].techniques\[0\].selection.grid': expected an integer >= 1"),
     ({"methods": [{"label": "b", "techniques": [{"type": "light", "selection": "trained", "grid": 8}],
                    "weighting": {"method": "balance"}}]},
-     r"key 'methods.0.techniques.0.grid': not an option here .* write selection: \{type: trained, grid: ...\}"),
+     r"key 'methods\[0\].techniques\[0\].grid': not an option here .* write selection: \{type: trained, grid: ...\}"),
     ({"methods": [{"label": "b", "techniques": [{"type": "light", "selection": {"type": "uniform", "floor": 0}}],
                    "weighting": {"method": "balance"}}]},
-     r"key 'methods.0.techniques.0.selection.floor': unknown option of light selection 'uniform'; choose one of \[\]"),
+     r"key 'methods\[0\].techniques\[0\].selection.floor': unknown option of light selection 'uniform'; choose one of \[\]"),
     ({"methods": [{"label": "b", "techniques": [{"type": "light", "point": "cosine"}],
                    "weighting": {"method": "balance"}}]},
-     r"key 'methods.0.techniques.0.point.type': unknown point sampler 'cosine'; choose one of \['uniform-area', "
+     r"key 'methods\[0\].techniques\[0\].point.type': unknown point sampler 'cosine'; choose one of \['uniform-area', "
      r"'spherical', 'parallel'"),
     ({"ray_workers": 0}, r"key 'ray_workers'"),
     ({"block_samples": 0}, r"key 'block_samples'"),
@@ -202,8 +202,8 @@ DESIGN_ONED = {"design": "oned", "show_progress": False, "training": {"samples":
     (DESIGN_ONED, {"learned": {"loc": [0.3, 0.7], "scale": [-0.2, 0.2]}}, r"key 'learned.scale': every width must exceed"),
     (DESIGN_ONED, {"learned": {"min_scale": 50}}, r"key 'learned.scale': every width must exceed learned.min_scale"),
     (DESIGN_ONED, {"learned": {"loc": [3.0, 0.7]}}, r"key 'learned.loc': every mean must lie strictly inside"),
-    (DESIGN_ONED, {"fixed": [{"type": "uniform", "low": 2, "high": 3}]}, r"key 'fixed.0': support \[2.0, 3.0\] leaves"),
-    (DESIGN_ONED, {"fixed": [{"type": "laser"}]}, r"key 'fixed.0': type: unknown 1-D technique 'laser'; choose one of \['uniform', 'truncated_normal'"),
+    (DESIGN_ONED, {"fixed": [{"type": "uniform", "low": 2, "high": 3}]}, r"key 'fixed\[0\]': support \[2.0, 3.0\] leaves"),
+    (DESIGN_ONED, {"fixed": [{"type": "laser"}]}, r"key 'fixed\[0\]': type: unknown 1-D technique 'laser'; choose one of \['uniform', 'truncated_normal'"),
     (dict(DESIGN_SCENE, design="light_selection"), {"trained": {"grid": 0}}, r"key 'trained.grid': expected an integer"),
     (dict(DESIGN_SCENE, design="light_selection"), {"trained": {"grid": [8, 8]}}, r"key 'trained.grid'"),
     (DESIGN_SCENE, {"show_progress": "no"}, r"key 'show_progress': Input should be a valid boolean"),

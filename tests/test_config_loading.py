@@ -76,6 +76,13 @@ def test_overrides_set_nested_keys_and_list_entries():
     assert raw["scene"] == {"type": "staircase-1", "width": 10}
     assert raw["methods"][1] == {"label": "renamed"} and raw["budget"] == {"ladder": [2, 4]}
     assert raw["name"] == "yes" and raw["x"] == {"y": {"z": 1000.0}}
+    # a list index in brackets is the same key (the form every error message uses)
+    apply_override(raw, "methods[0].label=first")
+    apply_override(raw, "methods[1].weighting={method: power, beta: 3}")
+    apply_override(raw, "methods[1].weighting.beta=4")
+    apply_override(raw, "budget.ladder[1]=8")
+    assert raw["methods"] == [{"label": "first"}, {"label": "renamed", "weighting": {"method": "power", "beta": 4}}]
+    assert raw["budget"] == {"ladder": [2, 8]}
 
 
 @pytest.mark.parametrize("override, message", [
@@ -85,8 +92,11 @@ def test_overrides_set_nested_keys_and_list_entries():
     ("=3", r"--set '=3': empty key"),
     ("scene..width=3", r"empty key in 'scene..width'"),
     ("seed", r"expected KEY.PATH=VALUE"),
-    ("methods.5.label=x", r"'methods.5': index 5 out of range \(the list has 2 entries\)"),
+    ("methods.5.label=x", r"'methods\[5\]': index 5 out of range \(the list has 2 entries\)"),
     ("methods.first.label=x", r"'methods' is a list; 'first' is not an index"),
+    ("methods[first].label=x", r"'methods' is a list; 'first' is not an index"),
+    ("methods[5].label=x", r"'methods\[5\]': index 5 out of range \(the list has 2 entries\)"),
+    ("methods]0[.label=x", r"empty key in 'methods\]0\[\.label'"),
     ("seed.x=1", r"'seed' holds 3, not a mapping"),
 ])
 def test_malformed_overrides_are_one_line_errors(override, message):

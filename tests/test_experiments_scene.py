@@ -84,7 +84,7 @@ def test_optimal_weights_beat_power_on_staircase_1(tiny_run):
     ({"scene": {"type": "staircase-1", "width": 0}}, "width"),
     ({"scene": {"type": "staircase-9"}}, "type"),
     ({"methods": [{"label": "x", "techniques": [{"type": "light", "point": "cubic"}],
-                   "weighting": {"method": "balance"}}], "comparisons": []}, "methods.0.techniques.0"),
+                   "weighting": {"method": "balance"}}], "comparisons": []}, "methods[0].techniques[0]"),
     ({"reference": {"light_samples": 10}}, "reference"),
 ])
 def test_invalid_config_fails_before_work(tmp_path, capsys, changes, key):

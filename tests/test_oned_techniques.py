@@ -49,7 +49,7 @@ def test_float32_pdf_dtype():
     (lambda: make_technique({"type": "uniform", "width": 2}), r"^width: unknown option of 1-D technique 'uniform'; choose one of \['low', 'high'\]"),
     (lambda: make_technique({"type": "uniform", "low": 2.0}), "^high: must be greater than low"),
     (lambda: make_technique({"type": "mixture", "components": [{"type": "uniform", "hi": 1}]}, path="fixed.1"),
-     r"key 'fixed\.1\.components\.0\.hi'"),
+     r"key 'fixed\[1\]\.components\[0\]\.hi'"),
 ])
 def test_validation_names_the_argument(build, argument):
     with pytest.raises(ValueError, match=argument):

@@ -96,11 +96,11 @@ def test_a_config_without_plugins_dumps_as_before():
 
 
 @pytest.mark.parametrize("plugins, message", [
-    (["no_such_plugin_module"], r"key 'plugins\.0': cannot import 'no_such_plugin_module': no module named "
+    (["no_such_plugin_module"], r"key 'plugins\[0\]': cannot import 'no_such_plugin_module': no module named "
                                 r"'no_such_plugin_module'"),
-    ([PLUGIN, "broken_plugin_module"], r"key 'plugins\.1': importing 'broken_plugin_module' failed: "
+    ([PLUGIN, "broken_plugin_module"], r"key 'plugins\[1\]': importing 'broken_plugin_module' failed: "
                                        r"RuntimeError: the plugin's own bug"),
-    ([3], r"key 'plugins\.0': expected a module name"),
+    ([3], r"key 'plugins\[0\]': expected a module name"),
     (PLUGIN, r"key 'plugins': expected a list of module names"),
 ])
 def test_a_bad_plugin_is_one_line_naming_the_key_before_any_work(plugin_path, tmp_path, monkeypatch, capsys,

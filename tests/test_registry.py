@@ -48,7 +48,7 @@ def test_errors_locate_the_nested_key_and_list_choices():
     assert loc == ("selection", "type") and "['grid', 'plain']" in message
     assert _errors({"extra": ["plain", {"type": "grid", "gird": 1}]})[0][0] == ("extra", 1, "gird")
     assert _errors({"extra": [3]})[0][0] == ("extra", 0)
-    with pytest.raises(ConfigError, match=r"key 'methods.0.selection.grid'"):
+    with pytest.raises(ConfigError, match=r"key 'methods\[0\].selection.grid'"):
         _SELECTIONS.parse({"type": "grid", "grid": -1}, path="methods.0.selection")
 
 

@@ -163,6 +163,6 @@ def test_a_point_sampler_in_one_file_is_configurable_generated_and_checked_in_on
 
     parsed = parse_config(config({"type": "plugin-swapped-area", "swap": False}))
     assert parsed.methods[0].techniques[1].options.point.options.swap is False
-    with pytest.raises(ValueError, match=r"key 'methods.0.techniques.0.point.swop': unknown option of point sampler "
+    with pytest.raises(ValueError, match=r"key 'methods\[0\].techniques\[0\].point.swop': unknown option of point sampler "
                                          r"'plugin-swapped-area'; choose one of \['swap'\]"):
         parse_config(config({"type": "plugin-swapped-area", "swop": True}))

@@ -423,7 +423,7 @@ def test_options_of_a_part_are_errors_at_the_wrong_level():
     """The pre-nesting flat form is an error naming the key and saying where the option belongs;
     trained-only options are not options of other selections."""
     lights = make_lights()
-    with pytest.raises(ConfigError, match=r"key 'methods.0.techniques.1.grid': not an option here \(choose one of "
+    with pytest.raises(ConfigError, match=r"key 'methods\[0\].techniques\[1\].grid': not an option here \(choose one of "
                                           r"\['selection', 'point', 'name'\]\).*selection: "
                                           r"\{type: trained, grid: ...\}"):
         make_technique({"type": "light", "selection": "trained", "grid": 32}, lights, BOUNDS,

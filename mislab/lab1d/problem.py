@@ -73,7 +73,7 @@ class LabProblem:
 
 
 def build_problem(problem: Problem, dtype: torch.dtype) -> LabProblem:
-    """Build techniques (ConfigError naming ``problem.techniques.<i>`` on bad specs) and the theory."""
+    """Build techniques (ConfigError naming ``problem.techniques[i]`` on bad specs) and the theory."""
     low, high = problem.domain
     techniques, techniques64, labels = [], [], []
     for i, spec in enumerate(problem.techniques):
@@ -83,11 +83,11 @@ def build_problem(problem: Problem, dtype: torch.dtype) -> LabProblem:
             techniques.append(make_technique(spec, dtype=dtype))
             techniques64.append(make_technique(spec, dtype=torch.float64))
         except ValueError as error:
-            raise ConfigError(f"config: key 'problem.techniques.{i}': {error}") from error
+            raise ConfigError(f"config: key 'problem.techniques[{i}]': {error}") from error
         labels.append(label)
         support = techniques64[-1].support
         if float(support[0]) < low - 1e-12 or float(support[1]) > high + 1e-12:
-            raise ConfigError(f"config: key 'problem.techniques.{i}': support [{float(support[0])}, "
+            raise ConfigError(f"config: key 'problem.techniques[{i}]': support [{float(support[0])}, "
                               f"{float(support[1])}] leaves the domain [{low}, {high}]")
     try:
         integrand64 = Integrand(problem.integrand.terms, 1.0, torch.float64)
