@@ -10,7 +10,8 @@ Two layers:
    given the integrand values ``f_values [Q]`` and the technique densities ``pdf_values [Q, N]``
    at the nodes: :func:`technique_matrix` (Eq. 10), :func:`contribution_vector` (Eq. 11),
    :func:`optimal_alpha` (Eq. 12), :func:`weighted_contributions` (``w_i(x) f(x)`` of every
-   strategy, Eq. 5 / 13 / Veach's maximum and cutoff), :func:`mis_variance` (Eq. 7),
+   strategy: the registered weighting methods with exact weights, :func:`strategies` -- Eq. 5 / 13 /
+   Veach's maximum and cutoff, formulas in :mod:`mislab.estimators.exact`), :func:`mis_variance` (Eq. 7),
    :func:`optimal_variance`, :func:`balance_minus_control_variance` (Eq. 18 with Eq. 37),
    :func:`single_technique_variance` (the best-technique heuristic), :func:`veach_bound` (Eq. 6),
    :func:`direct_asymptotic_variance` (the 1/K constant of the Direct estimator, correlated or not),
@@ -41,6 +42,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from mislab.estimators.exact import safe_ratio as _safe_ratio
+from mislab.estimators.registry import WEIGHTINGS, WeightingContext, parse_weighting
+from mislab.registry import Spec
 from mislab.techniques.oned import Technique1D
 
 __all__ = [
@@ -58,9 +62,10 @@ __all__ = [
     "one_sample_variance",
     "IntervalProblem",
     "STRATEGIES",
+    "strategies",
+    "strategy_spec",
 ]
 
-STRATEGIES = ("balance", "power", "maximum", "cutoff", "technique", "optimal")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -118,13 +123,6 @@ def _check_rule(pdf_values: Tensor, quadrature_weights: Tensor) -> None:
         raise ValueError(f"quadrature_weights: expected shape [{pdf_values.shape[0]}], got {tuple(quadrature_weights.shape)}")
     if bool((pdf_values < 0).any()):
         raise ValueError("pdf_values: densities must be non-negative")
-
-
-def _safe_ratio(numerator: Tensor, denominator: Tensor) -> Tensor:
-    """numerator / denominator where denominator > 0, else 0 -- by division, so a subnormal denominator
-    (a narrow density far from its centre) does not turn ``0 * (1/denominator) = 0 * inf`` into NaN."""
-    positive = denominator > 0
-    return torch.where(positive, numerator / torch.where(positive, denominator, 1.0), torch.zeros((), dtype=numerator.dtype))
 
 
 def mixture_density(pdf_values: Tensor, counts: Sequence[int] | Tensor) -> Tensor:
@@ -186,23 +184,44 @@ def optimal_alpha(matrix: Tensor, vector: Tensor, rcond: float = 1e-12) -> Tenso
     return solution if vector.dim() == 2 else solution[:, 0]
 
 
+def strategies() -> tuple[str, ...]:
+    """The strategies whose exact weights the theory knows: every registered weighting method with
+    ``exact_weights`` (:data:`mislab.estimators.registry.WEIGHTINGS`: balance, power, maximum, cutoff,
+    technique, control-variate, and plugins' methods), plus ``optimal`` (the control variate with the
+    exact alpha of Eq. 12)."""
+    return tuple(entry.name for entry in WEIGHTINGS if entry.exact_weights is not None) + ("optimal",)
+
+
+def __getattr__(name: str):
+    """``STRATEGIES``: :func:`strategies` now (methods registered later by plugins included)."""
+    if name == "STRATEGIES":
+        return strategies()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def strategy_spec(method: str, options: dict | None = None) -> Spec:
+    """``(method, options)`` of a theory call -> a validated weighting-method Spec (ValueError naming the
+    method or the option). ``optimal`` is the control variate with ``alpha`` (default ``exact``)."""
+    options = dict(options or {})
+    if method == "optimal":
+        method = "control-variate"
+        options.setdefault("alpha", "exact")
+        if options["alpha"] is None:
+            options["alpha"] = "exact"
+    if not isinstance(method, str) or method not in WEIGHTINGS or WEIGHTINGS.entry(method).exact_weights is None:
+        raise ValueError(f"method: unknown strategy {method!r}; expected one of {strategies()}")
+    return parse_weighting(method, options)
+
+
 def weighted_contributions(method: str, f_values: Tensor, pdf_values: Tensor, counts: Sequence[int] | Tensor,
                            **options) -> Tensor:
     """``w_i(x) f(x)`` of a combination strategy at the nodes: [Q, N] (f_values [Q], pdf_values [Q, N]).
 
-    Working with ``w_i f`` instead of ``w_i`` keeps the optimal weights (Eq. 13, which divide by f)
-    finite where ``f = 0``. Strategies (with ``q_i = n_i p_i``):
-
-    - ``balance``: ``w_i = q_i / sum_k q_k`` (Eq. 5, beta = 1);
-    - ``power`` (option ``beta``, default 2): ``w_i = q_i^beta / sum_k q_k^beta`` (Eq. 5);
-    - ``maximum``: unit weight to the largest ``q_i`` (ties: the first such technique, as in
-      :mod:`mislab.estimators`) [Veach 1997];
-    - ``cutoff`` (option ``alpha`` in [0, 1], default 0.1): ``w_i = q_i / sum_{q_k >= alpha q_max} q_k``
-      if ``q_i >= alpha q_max`` else 0 [Veach 1997];
-    - ``technique`` (option ``index``): unit weight to one technique (the best-technique heuristic);
-    - ``optimal`` (option ``alpha`` [N], default: the exact solution of Eq. 12 is required, pass it):
-      Eq. 13 times f, ``w_i f = alpha_i p_i + (q_i / sum_k q_k) (f - sum_k alpha_k p_k)``.
-    Where every pdf is 0 all weights are 0.
+    ``method``: a registered weighting method with exact weights (:func:`strategies`; the formulas are
+    in :mod:`mislab.estimators.exact`) and its options, or ``optimal`` (Eq. 13 times f; option
+    ``alpha`` [N] -- the exact solution of Eq. 12 is required here, pass it). Working with ``w_i f``
+    instead of ``w_i`` keeps the optimal weights (which divide by f) finite where ``f = 0``. Where every
+    pdf is 0 all weights are 0.
     """
     f_values = f_values.double()
     pdf_values = pdf_values.double()
@@ -210,47 +229,15 @@ def weighted_contributions(method: str, f_values: Tensor, pdf_values: Tensor, co
     counts_t = _counts_tensor(counts, n_techniques)
     if f_values.shape != pdf_values.shape[:1]:
         raise ValueError(f"f_values: expected shape [{pdf_values.shape[0]}] (scalar integrand), got {tuple(f_values.shape)}")
-    q = pdf_values * counts_t                                                           # [Q, N]
-    if method == "balance":
-        weights = _safe_ratio(q, q.sum(-1)[:, None])
-    elif method == "power":
-        beta = float(options.get("beta", 2.0))
-        if not beta > 0:
-            raise ValueError(f"beta: must be positive, got {beta}")
-        powered = _safe_ratio(q, q.max(-1, keepdim=True).values) ** beta   # (q_i / q_max)^beta: no underflow
-        weights = _safe_ratio(powered, powered.sum(-1)[:, None])
-    elif method == "maximum":
-        # ties go to the FIRST largest technique, as in mislab.estimators (a duplicated technique
-        # ties everywhere; sharing ties would be a different, lower-variance strategy)
-        largest = q.max(-1, keepdim=True).values
-        first = torch.nn.functional.one_hot(q.argmax(-1), n_techniques).double()
-        weights = first * (largest > 0).double()
-    elif method == "cutoff":
-        threshold = float(options.get("alpha", 0.1))
-        if not 0.0 <= threshold <= 1.0:
-            raise ValueError(f"alpha: the cutoff threshold must lie in [0, 1], got {threshold}")
-        largest = q.max(-1, keepdim=True).values
-        kept = torch.where((q >= threshold * largest) & (q > 0), q, torch.zeros((), dtype=q.dtype))
-        weights = _safe_ratio(kept, kept.sum(-1)[:, None])
-    elif method == "technique":
-        index = options.get("index")
-        if not isinstance(index, int) or not 0 <= index < n_techniques:
-            raise ValueError(f"index: expected a technique index in [0, {n_techniques}), got {index!r}")
-        weights = torch.zeros_like(q)
-        weights[:, index] = 1.0
-    elif method == "optimal":
-        alpha = options.get("alpha")
-        if alpha is None:
-            raise ValueError("alpha: the optimal strategy needs the alpha vector (see optimal_alpha)")
-        alpha = torch.as_tensor(alpha, dtype=torch.float64).reshape(-1)
-        if alpha.numel() != n_techniques:
-            raise ValueError(f"alpha: expected {n_techniques} values, got {alpha.numel()}")
-        control = pdf_values @ alpha                                                     # g(x)
-        balance = _safe_ratio(q, q.sum(-1)[:, None])
-        return alpha * pdf_values + balance * (f_values - control)[:, None]               # Eq. 13 times f
-    else:
-        raise ValueError(f"method: unknown strategy {method!r}; expected one of {STRATEGIES}")
-    return weights * f_values[:, None]
+    if method == "optimal" and options.get("alpha") is None:
+        raise ValueError("alpha: the optimal strategy needs the alpha vector (see optimal_alpha)")
+    spec = strategy_spec(method, options)
+    if isinstance(getattr(spec.options, "alpha", None), str):
+        raise ValueError("alpha: 'exact' needs the problem (IntervalProblem.weighted_contributions); pass the alpha vector")
+    if spec.entry.check is not None:
+        spec.entry.check(spec.options, WeightingContext(techniques=n_techniques, counts=tuple(int(n) for n in counts_t),
+                                                        channels=1))
+    return spec.entry.exact_weights(spec.options, f_values, pdf_values, counts_t)
 
 
 def mis_variance(weighted: Tensor, pdf_values: Tensor, counts: Sequence[int] | Tensor,
@@ -447,15 +434,44 @@ class IntervalProblem:
 
     # variances --------------------------------------------------------------------------------
     def weighted_contributions(self, method: str, **options) -> Tensor:
-        """``w_i f`` at the nodes for a strategy (see :func:`weighted_contributions`): [Q, N]."""
-        if method == "optimal" and options.get("alpha") is None:
-            options = dict(options, alpha=self.optimal_alpha())
+        """``w_i f`` at the nodes for a strategy (see :func:`weighted_contributions`): [Q, N]; an alpha
+        ``exact`` (the default of ``optimal``) is this problem's :meth:`optimal_alpha`."""
+        spec = strategy_spec(method, options)
+        if isinstance(getattr(spec.options, "alpha", None), str):  # "exact"
+            method, options = spec.name, dict(options, alpha=self.optimal_alpha())
         return weighted_contributions(method, self.f_values, self.pdf_values, self.counts, **options)
 
     def variance(self, method: str, **options) -> float:
         """Eq. 7 variance of one iteration with strategy ``method`` (``optimal`` uses exact alpha)."""
         return mis_variance(self.weighted_contributions(method, **options), self.pdf_values, self.counts,
                             self.quadrature_weights)
+
+    def exact_variance(self, spec: Spec) -> tuple[float | None, str]:
+        """The one-iteration variance reference of a weighting-method spec and its kind: ``exact``
+        (the entry's closed form ``exact_variance``, else Eq. 7 from its exact weights; the MSE of K
+        iterations is V / K), ``asymptotic`` (the
+        entry's ``asymptotic_variance``: MSE ~ V / K as K grows, e.g. Direct's V_opt), or
+        ``(None, "none")`` (no reference: fan2006 is not consistent)."""
+        entry = spec.entry
+        if entry.exact_variance is not None:
+            return float(entry.exact_variance(spec.options, self)), "exact"
+        if entry.exact_weights is not None:
+            return self.variance(entry.name, **dict(spec.options)), "exact"
+        if entry.asymptotic_variance is not None:
+            return float(entry.asymptotic_variance(spec.options, self)), "asymptotic"
+        return None, "none"
+
+    def control_variate_variance(self, alpha: Tensor | str | None = None) -> float:
+        """Variance of Eq. 16 with a fixed alpha [N] (:func:`optimal_variance`, the control form; ``None`` or
+        ``"exact"``: the exact alpha, giving V_opt)."""
+        if alpha is None or isinstance(alpha, str):
+            return self.optimal_variance()
+        return optimal_variance(self.f_values, self.pdf_values, self.counts, self.quadrature_weights,
+                                torch.as_tensor(alpha, dtype=torch.float64).reshape(-1))
+
+    def direct_asymptotic_variance(self, correlated: bool = True) -> float:
+        """:func:`direct_asymptotic_variance` of this problem: V_opt (correlated) or 2 V_bal - V_opt."""
+        return direct_asymptotic_variance(self.variance("balance"), self.optimal_variance(), correlated)
 
     def optimal_variance(self) -> float:
         """V[F^o] = int (f - g)^2 / sum n p (Sec. 6.3)."""

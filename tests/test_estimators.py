@@ -91,12 +91,14 @@ def test_technique_alone_is_plain_importance_sampling():
 def test_weights_sum_to_one_and_match_estimates():
     counts = (1, 2)
     f, pdf = ramp_problem(counts, (1, 3), batch=(2,), iterations=3)
-    for method, options in (("balance", {}), ("power", {"beta": 2}), ("maximum", {}), ("cutoff", {"cutoff": 0.3})):
+    for method, options in (("balance", {}), ("power", {"beta": 2}), ("maximum", {}), ("cutoff", {"alpha": 0.3})):
         w = weights(method, pdf, counts, **options)
         assert w.shape == pdf.shape
         torch.testing.assert_close(w.sum(-1), torch.ones_like(w[..., 0]), rtol=0, atol=1e-14)
         assert float(w.min()) >= 0
-    torch.testing.assert_close(weights("cutoff", pdf, counts, alpha=0.3), weights("cutoff", pdf, counts, cutoff=0.3))
+    with pytest.warns(DeprecationWarning, match=r"cutoff=\.\.\.\) is deprecated: write alpha="):
+        deprecated = weights("cutoff", pdf, counts, cutoff=0.3)   # the old spelling of the threshold
+    torch.testing.assert_close(weights("cutoff", pdf, counts, alpha=0.3), deprecated)
     # "optimal" without alpha uses the Direct alpha of the same samples ("direct" is an alias)
     from mislab.estimators import direct_estimate
 
@@ -220,18 +222,47 @@ def test_uncorrelated_variants_by_definition():
     torch.testing.assert_close(
         split, estimate("direct-uncorrelated", f[:, 1::2], pdf[:, 1::2], counts, matrix_pdf=pdf[:, 0::2]), rtol=1e-12, atol=0
     )
-    # progressive-uncorrelated, literally: at iteration t, <A> from matrix iterations 0..min(t, K2-1)
-    total = torch.zeros(3, dtype=DTYPE)
-    for t in range(8):
+    # progressive-uncorrelated with the safe solve, literally: at an update t, <A> from matrix iterations
+    # 0..min(t, K2-1) (mean), <b> from iterations < t (mean); the plain solve where the cross-fit of the
+    # two parity folds says it beats balance (fold q: its own iterations j and their paired matrix
+    # iterations j < K2), else the ridge lambda = n . diag<A> / (sum n * m), m = samples in <A>
+    def one(method, it, **options):  # estimate of iteration `it` alone
+        return estimate(method, f[:, it : it + 1], pdf[:, it : it + 1], counts, **options)
+
+    grid, branches = [2, 3, 4, 6, 8, 12, 16], set()
+    n = torch.tensor(counts, dtype=DTYPE)
+    for update_step in (1, 2):
+        total = torch.zeros(3, dtype=DTYPE)
         alpha = torch.zeros(3, 2, dtype=DTYPE)
-        if t >= 1:
-            a, _ = technique_matrix_and_contributions(zero_f[:, : t + 1], matrix_pdf[:, : t + 1], counts)
-            _, b = technique_matrix_and_contributions(f[:, :t], pdf[:, :t], counts)
-            alpha = torch.linalg.solve(a, b)
-        total += estimate("control-variate", f[:, t : t + 1], pdf[:, t : t + 1], counts, alpha=alpha)
-    torch.testing.assert_close(
-        estimate("progressive-uncorrelated", f, pdf, counts, matrix_pdf=matrix_pdf), total / 8, rtol=1e-10, atol=1e-12
-    )
+        plain = torch.zeros(3, dtype=torch.bool)
+        for t in range(8):
+            if t >= 1 and t % update_step == 0:
+                paired = min(t + 1, 5)
+                a, _ = technique_matrix_and_contributions(zero_f[:, :paired], matrix_pdf[:, :paired], counts)
+                _, b = technique_matrix_and_contributions(f[:, :t], pdf[:, :t], counts)
+                if any(t - update_step < point <= t for point in grid):
+                    folds = [list(range(0, t, 2)), list(range(1, t, 2))]
+                    excess = torch.zeros(3, dtype=DTYPE)
+                    for fit, held_out in ((folds[0], folds[1]), (folds[1], folds[0])):
+                        with_matrix = [j for j in fit if j < 5]
+                        fold_a, _ = technique_matrix_and_contributions(zero_f[:, with_matrix], matrix_pdf[:, with_matrix],
+                                                                       counts)
+                        _, fold_b = technique_matrix_and_contributions(f[:, fit], pdf[:, fit], counts)
+                        fold_alpha = torch.linalg.solve(fold_a, fold_b)
+                        balance_mean = torch.stack([one("balance", j) for j in fit]).mean(0)
+                        for j in held_out:
+                            deviation = one("control-variate", j, alpha=fold_alpha) - one("balance", j)
+                            excess += deviation**2 + 2 * deviation * (one("balance", j) - balance_mean)
+                    plain = excess < 0
+                    branches.update(plain.tolist())
+                ridge = (a.diagonal(dim1=-2, dim2=-1) @ n) / (n.sum() * paired * sum(counts))
+                ridge = torch.where(plain, 0.0, ridge)
+                alpha = torch.linalg.solve(a + torch.diag_embed(ridge[:, None] / n), b)
+            total += one("control-variate", t, alpha=alpha)
+        torch.testing.assert_close(
+            estimate("progressive-uncorrelated", f, pdf, counts, matrix_pdf=matrix_pdf, update_step=update_step),
+            total / 8, rtol=1e-10, atol=1e-12)
+    assert branches == {True, False}, branches  # both the plain and the ridge solve were exercised
 
 
 @pytest.mark.parametrize("skip", [0, 1, 2])
@@ -486,7 +517,11 @@ def test_validation_errors_name_the_argument():
         (("balance", f, pdf, (2, 0)), {}, "counts[1]"),
         (("balance", f, pdf, (1.5, 0.5)), {}, "counts[0]"),
         (("bogus", f, pdf, counts), {}, "method: unknown"),
-        (("power", f, pdf, counts), {"alpha": 1}, "options: unknown option"),
+        (("power", f, pdf, counts), {"alpha": 1}, "alpha: unknown option of weighting method 'power'; choose one of ['beta']"),
+        (("power", f, pdf, counts), {"beta": "2"}, "beta: Input should be a valid number"),
+        (("power", f, pdf, counts), {"beta": float("inf")}, "beta: Input should be a finite number"),
+        (("technique", f, pdf, counts), {"index": True}, "index: Input should be a valid integer"),
+        (("balance", f, pdf, counts), {"matrix_pdf": pdf}, "matrix_pdf: unknown option of weighting method 'balance'"),
         (("power", f, pdf, counts), {"beta": -1}, "beta"),
         (("cutoff", f, pdf, counts), {"alpha": 2}, "alpha"),
         (("technique", f, pdf, counts), {}, "index"),

@@ -189,7 +189,7 @@ def test_weight_functions_agree_with_the_estimator_package():
     f = nodes_f[:usable].reshape(-1, 1, 3)
     alpha = problem.optimal_alpha()
     for method, ours_options, theirs_options in [("balance", {}, {}), ("power", {"beta": 2.0}, {"beta": 2.0}),
-                                                 ("cutoff", {"alpha": 0.2}, {"cutoff": 0.2}),
+                                                 ("cutoff", {"alpha": 0.2}, {"alpha": 0.2}),
                                                  ("optimal", {"alpha": alpha}, {"alpha": alpha.expand(pdf.shape[0], -1)})]:
         ours = theory.weighted_contributions(method, nodes_f[:usable], nodes_pdf[:usable], problem.counts, **ours_options)
         ours = (ours / nodes_f[:usable, None]).reshape(-1, 1, 3, 3)

@@ -104,23 +104,37 @@ from .accumulate import (
     technique_matrix,
     technique_matrix_and_contributions,
 )
-from .api import METHODS, WEIGHT_METHODS, average_weights, contribution_shares, estimate, weights
+from . import api as _api
+from .api import average_weights, contribution_shares, estimate, weights
 from .fan import fan2006_estimate
 from .optimal import (
-    ProgressiveMISAccumulator,
     control_variate_estimate,
     direct_estimate,
     direct_running_estimates,
     optimal_weights,
-    progressive_estimates,
 )
+from .progressive import ProgressiveMISAccumulator, ProgressiveUncorrelatedAccumulator, progressive_estimates
+from .registry import WEIGHTINGS, WeightingContext, WeightingMethod
 from .solve import solve_alpha
+
+
+def __getattr__(name: str):
+    """``METHODS`` (every registered method) and ``WEIGHT_METHODS`` (those with per-sample weights, and
+    the alias ``optimal``): read from the registry each time, so plugins registered later are included."""
+    if name in ("METHODS", "WEIGHT_METHODS"):
+        return getattr(_api, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "METHODS",
     "WEIGHT_METHODS",
     "OptimalMISAccumulator",
     "ProgressiveMISAccumulator",
+    "ProgressiveUncorrelatedAccumulator",
+    "WEIGHTINGS",
+    "WeightingContext",
+    "WeightingMethod",
     "average_weights",
     "contribution_shares",
     "control_variate_estimate",

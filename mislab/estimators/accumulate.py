@@ -287,6 +287,16 @@ class OptimalMISAccumulator:
         alpha = alpha * self.f_scale[..., None, None]  # type: ignore[index]
         return alpha if self.has_channels else alpha.squeeze(-1)
 
+    def solve_with(self, matrix: Tensor, **solver_options: Any) -> Tensor:
+        """``alpha`` solving ``matrix alpha = <b>`` with this accumulator's ``<b>`` and a technique matrix
+        ``[*batch, N, N]`` from elsewhere (the uncorrelated Direct estimator: ``<A>`` of an independent
+        sample set, Sec. 7.4); ``[*batch, N(, C)]``."""
+        count = self._require()
+        scaled_contributions = self.contribution_sum / count[..., None, None]  # type: ignore[operator]
+        alpha = solve_alpha(matrix, scaled_contributions, **solver_options)
+        alpha = alpha * self.f_scale[..., None, None]  # type: ignore[index]
+        return alpha if self.has_channels else alpha.squeeze(-1)
+
     def estimate(self, **solver_options: Any) -> Tensor:
         """Direct estimate ``sum_i alpha_i`` (Alg. 2 line 15, Eq. 24): ``[*batch]`` or ``[*batch, C]``."""
         return self.solve(**solver_options).sum(-2 if self.has_channels else -1)

@@ -31,9 +31,12 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
+from pydantic import Field
 from torch import Tensor
 
 from .accumulate import _sums
+from .registry import (WEIGHTINGS, BlockMeanCombiner, Index, Real, Samples, SolverChoice, WeightingContext,
+                       WeightingMethod)
 from .solve import solve_alpha
 
 
@@ -103,3 +106,63 @@ def fan2006_estimate(
     per_batch_estimates = alpha.sum(-2)  # beta_0 = sum(alpha), [*, batches, C]
     estimate = per_batch_estimates.mean(-2)
     return (estimate, per_batch_estimates) if return_batches else estimate
+
+
+# --------------------------------------------------------------------------------------------
+# registry entry (mislab.estimators.registry): fan2006
+# --------------------------------------------------------------------------------------------
+
+class Fan2006Options(SolverChoice):
+    skip: Index | None = Field(None, ge=0, description="the dropped regressor (technique index < N); null: the last "
+                                                       "technique, N - 1 (matters only with regularization > 0)")
+    batch_size: Index | None = Field(None, ge=1, description="samples per regression batch, a multiple of M = "
+                                                             "sum(counts) dividing K M; null: 8 samples adapted to "
+                                                             "whole iterations dividing K (default_batch_size)")
+    regularization: Real = Field(0.0, ge=0, description="Fan et al.'s ridge lambda on the control coefficients "
+                                                        "(shrinks toward balance; 0: each batch is exactly Direct)")
+
+
+def _batch_size(options: Fan2006Options, counts: Sequence[int], iterations: int | None) -> int:
+    return options.batch_size if options.batch_size is not None else default_batch_size(counts, iterations)
+
+
+def _check_fan(options: Fan2006Options, context: WeightingContext) -> None:
+    if options.skip is not None and options.skip >= context.techniques:
+        raise ValueError(f"skip: {options.skip} is not a technique index (there are {context.techniques} techniques)")
+    if options.batch_size is None or context.counts is None:
+        return
+    total = sum(context.counts)
+    if options.batch_size % total:
+        raise ValueError(f"batch_size: {options.batch_size} is not a multiple of M = sum(counts) = {total} (the "
+                         f"samples per iteration)")
+    if context.iterations is not None and (context.iterations * total) % options.batch_size:
+        raise ValueError(f"batch_size: K = {context.iterations} is not a multiple of the fan2006 batch "
+                         f"({options.batch_size // total} iterations)")
+
+
+def _fan_multiple(options: Fan2006Options, counts: Sequence[int], iterations: int | None) -> int:
+    return max(1, _batch_size(options, counts, iterations) // sum(counts))
+
+
+def _fan(options: Fan2006Options, samples: Samples) -> Tensor:
+    return fan2006_estimate(samples.f, samples.pdf, samples.counts, skip=options.skip,
+                            batch_size=_batch_size(options, samples.counts, samples.iterations),
+                            regularization=options.regularization, method=options.solver, rcond=options.rcond)
+
+
+def _fan_combiner(spec: Any, context: WeightingContext) -> BlockMeanCombiner:
+    """Blocks of whole batches; a default batch size is fixed from the stream's K (the same as the
+    one-shot estimate over all K iterations)."""
+    counts = context.counts or (1,) * context.techniques
+    size = _batch_size(spec.options, counts, context.iterations)
+    fixed = type(spec)(spec.entry, spec.options.model_copy(update={"batch_size": size}), spec.key)
+    return BlockMeanCombiner(fixed, counts, max(1, size // sum(counts)))
+
+
+WEIGHTINGS.register(WeightingMethod(
+    name="fan2006", options=Fan2006Options,
+    summary="Sec. 7.5 / 8.4: Owen-Zhou regression per batch of samples, batch intercepts averaged (not consistent)",
+    examples=({}, {"batch_size": 8}, {"skip": 0, "regularization": 0.5}),
+    estimate=_fan, combiner=_fan_combiner, check=_check_fan, iteration_multiple=_fan_multiple,
+    optimal=True, unbiased=False, consistent=False, estimates_alpha=True,
+))

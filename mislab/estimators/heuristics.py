@@ -21,8 +21,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+from pydantic import Field
 from torch import Tensor
 
+from mislab.registry import Options
+
+from . import exact
+from .registry import (WEIGHTINGS, Index, NoOptions, Real, Samples, WeightingContext, WeightingMethod,
+                       block_mean_combiner)
 from .pooled import (  # noqa: F401 - re-exported: part of this module's interface
     balance_sum,
     counts_tensor,
@@ -187,3 +193,95 @@ def single_technique_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], ind
     stop = start + counts[index]
     own_density = pdf[..., start:stop, index] * counts[index]  # [*batch, K, n_i]
     return safe_divide(f[..., start:stop, :], own_density[..., None]).sum((-3, -2)) / pdf.shape[-3]
+
+
+# --------------------------------------------------------------------------------------------
+# registry entries (mislab.estimators.registry): balance, power, maximum, cutoff, technique
+# --------------------------------------------------------------------------------------------
+
+class PowerOptions(Options):
+    beta: Real = Field(2.0, gt=0, description="exponent of Eq. 5: w_i ~ (n_i p_i)^beta (1: balance; large: maximum)")
+
+
+class CutoffOptions(Options):
+    alpha: Real = Field(0.1, ge=0, le=1, description="threshold: techniques with n_i p_i < alpha max_k n_k p_k get "
+                                                     "weight 0 (0: balance; 1: the maximal ones share)")
+
+
+class SingleTechniqueOptions(Options):
+    index: Index = Field(ge=0, description="the technique used alone (0-based, < N)")
+
+
+def _check_index(options: SingleTechniqueOptions, context: WeightingContext) -> None:
+    if options.index >= context.techniques:
+        raise ValueError(f"index: {options.index} is not a technique index (there are {context.techniques} "
+                         f"techniques)")
+
+
+def _balance(options: NoOptions, samples: Samples) -> Tensor:
+    return balance_estimate(samples.f, samples.pdf, samples.counts)
+
+
+def _power(options: PowerOptions, samples: Samples) -> Tensor:
+    return power_estimate(samples.f, samples.pdf, samples.counts, options.beta)
+
+
+def _maximum(options: NoOptions, samples: Samples) -> Tensor:
+    return maximum_estimate(samples.f, samples.pdf, samples.counts)
+
+
+def _cutoff(options: CutoffOptions, samples: Samples) -> Tensor:
+    return cutoff_estimate(samples.f, samples.pdf, samples.counts, options.alpha)
+
+
+def _technique(options: SingleTechniqueOptions, samples: Samples) -> Tensor:
+    return single_technique_estimate(samples.f, samples.pdf, samples.counts, options.index)
+
+
+def _balance_weights(options: NoOptions, pdf: Tensor, counts: Sequence[int]) -> Tensor:
+    return balance_weights(pdf, counts)
+
+
+def _power_weights(options: PowerOptions, pdf: Tensor, counts: Sequence[int]) -> Tensor:
+    return power_weights(pdf, counts, options.beta)
+
+
+def _maximum_weights(options: NoOptions, pdf: Tensor, counts: Sequence[int]) -> Tensor:
+    return maximum_weights(pdf, counts)
+
+
+def _cutoff_weights(options: CutoffOptions, pdf: Tensor, counts: Sequence[int]) -> Tensor:
+    return cutoff_weights(pdf, counts, options.alpha)
+
+
+def _technique_weights(options: SingleTechniqueOptions, pdf: Tensor, counts: Sequence[int]) -> Tensor:
+    return single_technique_weights(pdf, counts, options.index)
+
+
+WEIGHTINGS.register(WeightingMethod(
+    name="balance", options=NoOptions, summary="balance heuristic, Eq. 1 + Eq. 5 with beta = 1: w_i = n_i p_i / sum_k n_k p_k",
+    estimate=_balance, weights=_balance_weights, combiner=block_mean_combiner, exact_weights=exact.balance,
+))
+WEIGHTINGS.register(WeightingMethod(
+    name="power", options=PowerOptions, summary="power heuristic, Eq. 5: w_i = (n_i p_i)^beta / sum_k (n_k p_k)^beta",
+    examples=({}, {"beta": 3.0}, {"beta": 1.0}),
+    estimate=_power, weights=_power_weights, combiner=block_mean_combiner, exact_weights=exact.power,
+))
+WEIGHTINGS.register(WeightingMethod(
+    name="maximum", options=NoOptions, summary="maximum heuristic (Veach): w = 1 for the largest n_i p_i (ties: the first)",
+    estimate=_maximum, weights=_maximum_weights, combiner=block_mean_combiner, exact_weights=exact.maximum,
+))
+WEIGHTINGS.register(WeightingMethod(
+    name="cutoff", options=CutoffOptions,
+    summary="cutoff heuristic (Veach): n_i p_i < alpha max_k n_k p_k -> weight 0, the rest share balance-style",
+    examples=({}, {"alpha": 0.5}),
+    estimate=_cutoff, weights=_cutoff_weights, combiner=block_mean_combiner, exact_weights=exact.cutoff,
+    option_aliases={"cutoff": "alpha"},
+))
+WEIGHTINGS.register(WeightingMethod(
+    name="technique", options=SingleTechniqueOptions,
+    summary="one technique alone: (1/n_i) sum_j f(X_ij) / p_i(X_ij) over its own samples",
+    examples=({"index": 0}, {"index": 1}),
+    estimate=_technique, weights=_technique_weights, combiner=block_mean_combiner, check=_check_index,
+    exact_weights=exact.technique,
+))

@@ -5,11 +5,12 @@
   ``alpha`` is the exact solution of Eq. 12).
 * :func:`direct_estimate` -- Alg. 2: ``<A>, <b>`` from all iterations (Eq. 21-22), one solve,
   ``sum(alpha)`` (Eq. 24). Biased, consistent (bias ~ 1/K, Sec. 7.4).
-* :func:`progressive_estimates` -- Alg. 1, vectorized, with safe early solves (in
-  :mod:`mislab.estimators.progressive`, re-exported here).
-* :func:`direct_uncorrelated_estimate`, :func:`progressive_uncorrelated_estimates` -- Sec. 7.4's
-  *uncorrelated* variants: ``<A>`` from a sample set independent of the one for ``<b>``.
-* :class:`ProgressiveMISAccumulator` -- Alg. 1 in streaming form over iteration chunks (same module).
+* :func:`direct_uncorrelated_estimate` -- Sec. 7.4's *uncorrelated* Direct: ``<A>`` from a sample set
+  independent of the one for ``<b>``.
+* Alg. 1 (Progressive, its uncorrelated variant, their streaming accumulators) is in
+  :mod:`mislab.estimators.progressive`.
+* Registry entries ``control-variate``, ``direct``, ``direct-uncorrelated`` and their streaming
+  combiners (:class:`DirectCombiner`, :class:`DirectUncorrelatedCombiner`).
 
 Inside this module ``f`` always carries a channel dim ``[*batch, K, M, C]`` and ``alpha`` is
 ``[*batch, N, C]``; the public :func:`mislab.estimators.estimate` adds/removes it.
@@ -25,14 +26,18 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
+from pydantic import Field
 from torch import Tensor
 
-from .accumulate import _sums, per_iteration_sums, per_iteration_technique_matrix, technique_matrix
+from mislab.registry import Options, Spec
+
+from . import exact
+from .accumulate import OptimalMISAccumulator, _sums, per_iteration_sums, technique_matrix
 from .heuristics import balance_weights
 from .pooled import balance_sum, pooled_terms
-from .progressive import ProgressiveMISAccumulator, progressive_estimate, progressive_estimates  # noqa: F401 (Alg. 1)
+from .registry import (WEIGHTINGS, AlphaValue, BlockMeanCombiner, Samples, SolverOptions, WeightingContext,
+                       WeightingMethod, channel_alpha)
 from .solve import solve_alpha
-from .validate import check_counts, check_sample_arrays
 
 
 def optimal_weights(pdf: Tensor, counts: Sequence[int], f: Tensor, alpha: Tensor) -> Tensor:
@@ -102,84 +107,6 @@ def direct_running_estimates(f: Tensor, pdf: Tensor, counts: Sequence[int], **so
     return solve_alpha(matrix_cum, contributions_cum, **solver_options).sum(-2)
 
 
-def _progressive_chunk(
-    matrix_k: Tensor,
-    contributions_k: Tensor,
-    scaled_sum_k: Tensor,
-    balance_k: Tensor,
-    *,
-    start: int,
-    update_step: int,
-    matrix_before: Tensor,
-    contributions_before: Tensor,
-    matrix_count_before: float,
-    contribution_count_before: float,
-    alpha_before: Tensor,
-    matrix_increments: Tensor | None = None,
-    solver_options: dict[str, Any],
-) -> tuple[Tensor, Tensor, Tensor, float, float, Tensor]:
-    """Alg. 1 over a chunk of k iterations starting at global iteration ``start`` (vectorized).
-
-    Inputs per iteration t of the chunk: ``matrix_k [*, k, N, N]`` (added to <A> *after* iteration t),
-    ``contributions_k [*, k, N, C]``, ``scaled_sum_k = sum_s W [*, k, N]``, ``balance_k = sum_s f S
-    [*, k, C]``. State before the chunk: sums and counts of <A>, <b>, current ``alpha [*, N, C]``.
-    ``matrix_increments [k]``: how many iterations each ``matrix_k`` entry counts for (default 1).
-
-    At global iteration ``it >= 1`` with ``it % U == 0``, ``alpha`` = solve(<A>, <b>) from all
-    iterations ``< it``; each iteration's estimate is Eq. (16) with the current alpha.
-    Returns ``(estimates [*, k, C], matrix_sum, contribution_sum, matrix_count, contribution_count, alpha)``.
-    """
-    chunk = matrix_k.shape[-3]
-    dtype, device = matrix_k.dtype, matrix_k.device
-    global_iteration = torch.arange(start, start + chunk, device=device)
-    is_update = (global_iteration >= 1) & (global_iteration % update_step == 0)
-    update_positions = torch.nonzero(is_update).flatten()
-    if matrix_increments is None:
-        matrix_increments = torch.ones(chunk, dtype=dtype, device=device)
-    # inclusive cumulative sums over the chunk (the state before the chunk is added only where used);
-    # "before t" = state + inclusive sum up to t-1
-    matrix_inclusive = matrix_k.cumsum(-3)
-    contributions_inclusive = contributions_k.cumsum(-3)
-    matrix_count_inclusive = matrix_count_before + matrix_increments.cumsum(0)
-    contribution_count_inclusive = contribution_count_before + torch.arange(1, chunk + 1, dtype=dtype, device=device)
-    if update_positions.numel() > 0:
-        # update positions are >= 1 globally; a position 0 of the chunk uses the state before it
-        previous = update_positions - 1
-        first_is_start = previous < 0
-        previous_clamped = previous.clamp(min=0)
-        matrix_at = matrix_before[..., None, :, :] + matrix_inclusive.index_select(-3, previous_clamped)
-        contributions_at = contributions_before[..., None, :, :] + contributions_inclusive.index_select(-3, previous_clamped)
-        matrix_count_at = matrix_count_inclusive.index_select(0, previous_clamped)
-        contribution_count_at = contribution_count_inclusive.index_select(0, previous_clamped)
-        if bool(first_is_start.any()):
-            matrix_at = torch.where(first_is_start[:, None, None], matrix_before[..., None, :, :], matrix_at)
-            contributions_at = torch.where(
-                first_is_start[:, None, None], contributions_before[..., None, :, :], contributions_at
-            )
-            matrix_count_at = torch.where(first_is_start, torch.full_like(matrix_count_at, matrix_count_before), matrix_count_at)
-            contribution_count_at = torch.where(
-                first_is_start, torch.full_like(contribution_count_at, contribution_count_before), contribution_count_at
-            )
-        # solve(<A>/count_A, <b>/count_b) = solve(<A>, <b> count_A/count_b): scale only the small b
-        scale = matrix_count_at.clamp(min=1) / contribution_count_at.clamp(min=1)
-        alpha_updates = solve_alpha(matrix_at, contributions_at * scale[:, None, None], **solver_options)  # [*, updates, N, C]
-        alpha_table = torch.cat([alpha_before[..., None, :, :], alpha_updates], dim=-3)
-    else:
-        alpha_table = alpha_before[..., None, :, :]
-    which_alpha = is_update.long().cumsum(0)  # 0 -> alpha before the chunk, j -> j-th update
-    alpha_per_iteration = alpha_table.index_select(-3, which_alpha)  # [*, k, N, C]
-    # Eq. (16) per iteration: F^b + alpha . (1 - g)
-    estimates = balance_k + torch.einsum("...kic,...ki->...kc", alpha_per_iteration, 1.0 - scaled_sum_k)
-    return (
-        estimates,
-        matrix_before + matrix_inclusive[..., -1, :, :],
-        contributions_before + contributions_inclusive[..., -1, :, :],
-        float(matrix_count_inclusive[-1]),
-        float(contribution_count_inclusive[-1]),
-        alpha_table[..., -1, :, :],
-    )
-
-
 def split_iterations(f: Tensor, pdf: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """Split for the uncorrelated variants: even iterations -> ``matrix_pdf`` (for <A>),
     odd iterations -> ``(f, pdf)`` (for <b> and the estimate). Needs K >= 2."""
@@ -203,41 +130,163 @@ def direct_uncorrelated_estimate(
     return alpha.sum(-2)
 
 
-def progressive_uncorrelated_estimates(
-    f: Tensor, pdf: Tensor, counts: Sequence[int], matrix_pdf: Tensor, *, update_step: int = 1, **solver_options: Any
-) -> Tensor:
-    """Uncorrelated Progressive estimator (Sec. 7.4), per-iteration estimates ``[*batch, K, C]``.
+# --------------------------------------------------------------------------------------------
+# streaming combiners
+# --------------------------------------------------------------------------------------------
 
-    At iteration t of ``(f, pdf)``, ``<b>`` comes from iterations ``< t`` of ``(f, pdf)`` (as in Alg. 1)
-    and ``<A>`` from the first ``min(t + 1, K2)`` iterations of ``matrix_pdf`` (an independent set,
-    consumed in lockstep). alpha is independent of iteration t's samples, so the estimate is unbiased.
-    """
-    iterations = pdf.shape[-3]
-    matrix_k_all = per_iteration_technique_matrix(matrix_pdf, counts)  # [*, K2, N, N]
-    _, contributions_k, scaled_sum_k, balance_k = per_iteration_sums(f, pdf, counts)
-    # lockstep: state "before t" holds matrix iterations 0..t  ->  before = matrix[0], increment t = matrix[t+1]
-    matrix_before = matrix_k_all[..., 0, :, :]
-    shifted = matrix_k_all[..., 1:iterations, :, :]
-    missing = iterations - shifted.shape[-3]
-    increments = torch.ones(iterations, dtype=pdf.dtype, device=pdf.device)
-    if missing > 0:
-        shifted = torch.cat([shifted, shifted.new_zeros(*shifted.shape[:-3], missing, *shifted.shape[-2:])], dim=-3)
-        increments[iterations - missing :] = 0
-    batch = pdf.shape[:-3]
-    size, channels = pdf.shape[-1], f.shape[-1]
-    estimates, *_ = _progressive_chunk(
-        shifted,
-        contributions_k,
-        scaled_sum_k,
-        balance_k,
-        start=0,
-        update_step=update_step,
-        matrix_before=matrix_before,
-        contributions_before=pdf.new_zeros(*batch, size, channels),
-        matrix_count_before=1.0,
-        contribution_count_before=0.0,
-        alpha_before=pdf.new_zeros(*batch, size, channels),
-        matrix_increments=increments,
-        solver_options=solver_options,
-    )
-    return estimates
+class DirectCombiner:
+    """Direct (Alg. 2) over a stream of blocks: ``<A>, <b>`` streamed by :class:`OptimalMISAccumulator`
+    (``O(N^2 + N C)`` per problem), one solve of Eq. 12 after the last block, ``sum(alpha)`` (Eq. 24)."""
+
+    def __init__(self, counts: Sequence[int], solver_options: dict[str, Any]):
+        self.accumulator = OptimalMISAccumulator(counts)
+        self.solver_options = solver_options
+        self._alpha: Tensor | None = None
+
+    def update(self, f: Tensor, pdf: Tensor) -> None:
+        self.accumulator.update(f, pdf)
+
+    def result(self) -> Tensor:
+        self._alpha = self.accumulator.solve(**self.solver_options)  # Eq. 12 on the streamed <A>, <b> (Eq. 21)
+        return self._alpha.sum(dim=-2 if self.accumulator.has_channels else -1)  # Eq. 24: sum_i alpha_i
+
+    def alpha(self) -> Tensor | None:
+        return self._alpha
+
+
+class DirectUncorrelatedCombiner:
+    """The uncorrelated Direct estimator (Sec. 7.4) over a stream, iterations split by their GLOBAL
+    index: even iterations -> ``<A>``, odd -> ``<b>`` (as :func:`mislab.estimators.estimate` without
+    ``matrix_pdf``, for any split into blocks). Two :class:`OptimalMISAccumulator` (``O(N^2 + N C)`` per
+    problem); after the last block one solve of ``<A>_even alpha = <b>_odd``, ``sum(alpha)``."""
+
+    def __init__(self, counts: Sequence[int], solver_options: dict[str, Any]):
+        self.matrix_set = OptimalMISAccumulator(counts)
+        self.contribution_set = OptimalMISAccumulator(counts)
+        self.solver_options = solver_options
+        self.iterations = 0
+
+    def update(self, f: Tensor, pdf: Tensor) -> None:
+        first = self.iterations % 2  # position in this block of the first even global iteration
+        even, odd = slice(first, None, 2), slice(1 - first, None, 2)
+        if pdf[..., even, :, :].shape[-3]:
+            self.matrix_set.update(f[..., even, :, :], pdf[..., even, :, :])
+        if pdf[..., odd, :, :].shape[-3]:
+            self.contribution_set.update(f[..., odd, :, :], pdf[..., odd, :, :])
+        self.iterations += pdf.shape[-3]
+
+    def result(self) -> Tensor:
+        if self.iterations < 2:
+            raise ValueError(f"combiner: the uncorrelated Direct estimator needs K >= 2 iterations (even -> <A>, "
+                             f"odd -> <b>), got {self.iterations}")
+        alpha = self.contribution_set.solve_with(self.matrix_set.technique_matrix(), **self.solver_options)
+        return alpha.sum(dim=-2 if self.contribution_set.has_channels else -1)
+
+    def alpha(self) -> Tensor | None:
+        return None
+
+
+# --------------------------------------------------------------------------------------------
+# registry entries (mislab.estimators.registry): control-variate, direct, direct-uncorrelated
+# --------------------------------------------------------------------------------------------
+
+class ControlVariateOptions(Options):
+    alpha: AlphaValue = Field(description="the alpha of Eq. 16: N numbers (one per technique), N x C (per channel), "
+                                          "'exact' (1-D lab: the exact solution of Eq. 12) or, from Python, a "
+                                          "tensor [*batch, N] / [*batch, N, C]")
+
+
+def _check_control_variate(options: ControlVariateOptions, context: WeightingContext) -> None:
+    alpha = options.alpha
+    if isinstance(alpha, str):
+        if not context.exact_alpha:
+            raise ValueError("alpha: 'exact' is the exact alpha of mislab.theory, known only in the 1-D lab; give "
+                             f"{context.techniques} numbers (one per technique)")
+        return
+    if isinstance(alpha, Tensor) or context.batch is not None:
+        return  # a Python call: checked against the batch shape by the estimate (channel_alpha)
+    shape = tuple(torch.as_tensor(alpha, dtype=torch.float64).shape)
+    channels = context.channels
+    if shape != (context.techniques,) and not (len(shape) == 2 and shape[0] == context.techniques
+                                               and (channels is None or shape[1] == channels)):
+        expected = f"{context.techniques}" + (f" or {context.techniques} x {channels}" if channels else " (or N x C)")
+        raise ValueError(f"alpha: {'x'.join(map(str, shape))} numbers, expected {expected} (one per technique"
+                         f"{'' if channels == 1 else ', optionally per channel'})")
+
+
+def _control_variate(options: ControlVariateOptions, samples: Samples) -> Tensor:
+    return control_variate_estimate(samples.f, samples.pdf, samples.counts, channel_alpha(options.alpha, samples))
+
+
+def _control_variate_alpha(options: ControlVariateOptions, samples: Samples) -> Tensor:
+    return channel_alpha(options.alpha, samples)
+
+
+def _control_variate_combiner(spec: Spec[Any], context: WeightingContext) -> BlockMeanCombiner:
+    counts = context.counts if context.counts is not None else (1,) * context.techniques
+    return BlockMeanCombiner(spec, counts, alpha=spec.options.alpha)
+
+
+def _direct(options: SolverOptions, samples: Samples) -> Tensor:
+    return direct_estimate(samples.f, samples.pdf, samples.counts, **options.solver_options())
+
+
+def _direct_alpha(options: SolverOptions, samples: Samples) -> Tensor:
+    return direct_estimate(samples.f, samples.pdf, samples.counts, return_alpha=True, **options.solver_options())[1]
+
+
+def _direct_combiner(spec: Spec[Any], context: WeightingContext) -> DirectCombiner:
+    return DirectCombiner(context.counts or (1,) * context.techniques, spec.options.solver_options())
+
+
+def uncorrelated_sets(samples: Samples) -> tuple[Tensor, Tensor, Tensor]:
+    """``(matrix_pdf, f, pdf)`` of the uncorrelated variants: the given ``matrix_pdf`` with all of
+    ``(f, pdf)``, or the split of :func:`split_iterations` (even iterations -> ``<A>``, odd -> the rest)."""
+    if samples.matrix_pdf is not None:
+        return samples.matrix_pdf, samples.f, samples.pdf
+    return split_iterations(samples.f, samples.pdf)
+
+
+def _direct_uncorrelated(options: SolverOptions, samples: Samples) -> Tensor:
+    matrix_pdf, f, pdf = uncorrelated_sets(samples)
+    return direct_uncorrelated_estimate(f, pdf, samples.counts, matrix_pdf, **options.solver_options())
+
+
+def _direct_uncorrelated_combiner(spec: Spec[Any], context: WeightingContext) -> DirectUncorrelatedCombiner:
+    return DirectUncorrelatedCombiner(context.counts or (1,) * context.techniques, spec.options.solver_options())
+
+
+def _control_variate_variance(options: ControlVariateOptions, problem: Any) -> float:
+    return problem.control_variate_variance(options.alpha)
+
+
+def _optimal_variance(options: Any, problem: Any) -> float:
+    return problem.optimal_variance()
+
+
+def _uncorrelated_direct_variance(options: Any, problem: Any) -> float:
+    return problem.direct_asymptotic_variance(correlated=False)
+
+
+WEIGHTINGS.register(WeightingMethod(
+    name="control-variate", options=ControlVariateOptions,
+    summary="Eq. 16 with a given alpha: sum(alpha) + (1/M) sum (f - alpha . p) / p_c (the optimum at the exact alpha)",
+    examples=({"alpha": [0.1, -0.05, 0.2]}, {"alpha": [0.0, 0.0, 0.0]}),
+    estimate=_control_variate, alpha=_control_variate_alpha, combiner=_control_variate_combiner,
+    check=_check_control_variate, exact_weights=exact.control_variate, exact_variance=_control_variate_variance,
+    optimal=True,
+))
+WEIGHTINGS.register(WeightingMethod(
+    name="direct", options=SolverOptions,
+    summary="Alg. 2: <A>, <b> (Eq. 21-22) over all K iterations, one solve of Eq. 12, sum(alpha); bias ~1/K",
+    examples=({}, {"solver": "pinv"}, {"regularization": 0.01}),
+    estimate=_direct, alpha=_direct_alpha, combiner=_direct_combiner, asymptotic_variance=_optimal_variance,
+    optimal=True, unbiased=False, estimates_alpha=True,
+))
+WEIGHTINGS.register(WeightingMethod(
+    name="direct-uncorrelated", options=SolverOptions,
+    summary="Sec. 7.4: Direct with <A> from an independent sample set (matrix_pdf, else the even iterations)",
+    estimate=_direct_uncorrelated, combiner=_direct_uncorrelated_combiner,
+    asymptotic_variance=_uncorrelated_direct_variance, optimal=True, unbiased=False, estimates_alpha=True,
+    independent_matrix=True, min_iterations=2,
+))

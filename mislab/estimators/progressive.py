@@ -51,9 +51,12 @@ from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import torch
+from pydantic import Field
 from torch import Tensor
 
+from .accumulate import per_iteration_technique_matrix
 from .pooled import counts_tensor, f_over_pooled, large_value_scale, pooled_terms, zero_undrawable
+from .registry import WEIGHTINGS, Index, Samples, SolverOptions, WeightingContext, WeightingMethod
 from .solve import solve_alpha
 from .validate import check_chunk_against_state, check_counts, check_estimator_dtype, check_sample_arrays
 
@@ -72,46 +75,68 @@ class FoldSums(NamedTuple):
     contributions: Tensor
     deviation_outer: Tensor
     deviation_balance: Tensor
+    deviation_sum: Tensor | None = None
+
+    # Uncorrelated variant (Sec. 7.4): ``matrix`` sums the ``A_j`` of the paired iterations of the
+    # independent set, so ``A_j n = g_j`` no longer holds and ``deviation_sum [..., 1, N]`` (sum of
+    # ``1 - g_j``) is kept too.
 
 
 class FoldLayout:
-    """The packed state: ``[..., 2, D]`` with ``D = 2 N (N + C)``: per fold ``[A | b]`` and ``[Q | r]``."""
+    """The packed state: ``[..., 2, D]`` with ``D = 2 N (N + C)``: per fold ``[A | b]`` and ``[Q | r]``
+    (uncorrelated: ``D = 2 N (N + C) + N``, then the sum of ``1 - g``)."""
 
-    def __init__(self, size: int, channels: int):
-        self.size, self.channels = size, channels
-        self.width = 2 * size * (size + channels)
+    def __init__(self, size: int, channels: int, uncorrelated: bool = False):
+        self.size, self.channels, self.uncorrelated = size, channels, uncorrelated
+        self.paired_width = 2 * size * (size + channels)
+        self.width = self.paired_width + (size if uncorrelated else 0)
+        self.field_count = 5 if uncorrelated else 4
 
     def pack(self, fields: Sequence[Tensor]) -> Tensor:
-        """:class:`FoldSums` fields ``[..., N, N]`` / ``[..., N, C]`` -> ``[..., D]`` (inverse of :meth:`unpack`)."""
-        matrix, contributions, outer, deviation_balance = fields
+        """:class:`FoldSums` fields ``[..., N, N]`` / ``[..., N, C]`` (/ ``[..., 1, N]``) -> ``[..., D]``
+        (inverse of :meth:`unpack`)."""
+        matrix, contributions, outer, deviation_balance = fields[:4]
         pair = torch.stack([torch.cat([matrix, contributions], -1), torch.cat([outer, deviation_balance], -1)], -3)
-        return pair.flatten(-3)
+        if not self.uncorrelated:
+            return pair.flatten(-3)
+        return torch.cat([pair.flatten(-3), fields[4].flatten(-2)], -1)
 
     def unpack(self, flat: Tensor) -> FoldSums:
-        """``[..., D]`` -> :class:`FoldSums` of views ``[..., N, N]`` / ``[..., N, C]``."""
+        """``[..., D]`` -> :class:`FoldSums` of views ``[..., N, N]`` / ``[..., N, C]`` (/ ``[..., 1, N]``)."""
         size = self.size
+        deviation_sum = None
+        if self.uncorrelated:
+            deviation_sum = flat[..., self.paired_width:].unflatten(-1, (1, size))
+            flat = flat[..., :self.paired_width]
         pair = flat.unflatten(-1, (2, size, size + self.channels))
-        return FoldSums(pair[..., 0, :, :size], pair[..., 0, :, size:], pair[..., 1, :, :size], pair[..., 1, :, size:])
+        return FoldSums(pair[..., 0, :, :size], pair[..., 0, :, size:], pair[..., 1, :, :size], pair[..., 1, :, size:],
+                        deviation_sum)
 
     def f_proportional(self, like: Tensor) -> Tensor:
         """Mask ``[D]``: the entries that scale with f (the b and r columns)."""
         columns = torch.arange(self.size + self.channels, device=like.device) >= self.size
-        return columns.expand(2, self.size, -1).flatten()
+        mask = columns.expand(2, self.size, -1).flatten()
+        if self.uncorrelated:
+            mask = torch.cat([mask, torch.zeros(self.size, dtype=torch.bool, device=like.device)])
+        return mask
 
 
-def _chunk_statistics(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> tuple[FoldSums, Tensor, Tensor]:
+def _chunk_statistics(f: Tensor, pdf: Tensor, counts: Sequence[int],
+                      paired_matrix: Tensor | None = None) -> tuple[FoldSums, Tensor, Tensor]:
     """Per-iteration :class:`FoldSums` fields of a chunk (``[*, k, N, N]`` / ``[*, k, N, C]``), plus
-    ``g_k [*, k, N]`` and ``F^b_k [*, k, C]``."""
+    ``g_k [*, k, N]`` and ``F^b_k [*, k, C]``. With ``paired_matrix [*, k, N, N]`` (uncorrelated) that
+    is the matrix field, and the field ``deviation_sum`` (``1 - g_k``, ``[*, k, 1, N]``) is added."""
     terms = pooled_terms(pdf, counts)
     scaled = terms.scaled  # W, [*, k, M, N]
     f_scaled = f_over_pooled(f, terms)  # f S, [*, k, M, C]
     scaled_sum, balance = scaled.sum(-2), f_scaled.sum(-2)  # g, F^b
     deviation = 1.0 - scaled_sum  # 1 - g, [*, k, N]
     fields = FoldSums(
-        torch.einsum("...kmi,...kmj->...kij", scaled, scaled),
+        torch.einsum("...kmi,...kmj->...kij", scaled, scaled) if paired_matrix is None else paired_matrix,
         torch.einsum("...kmi,...kmc->...kic", scaled, f_scaled),
         deviation[..., :, None] * deviation[..., None, :],
         deviation[..., :, None] * balance[..., None, :],
+        None if paired_matrix is None else deviation[..., None, :],
     )
     return fields, scaled_sum, balance
 
@@ -129,8 +154,11 @@ def _cross_fitted_excess(alpha_folds: Tensor, sums: FoldSums, fold_iterations: T
     alpha_folds = alpha_folds / scale[..., None, None, :]
     contributions = sums.contributions / scale[..., None, None, :]
     deviation_balance = sums.deviation_balance / scale[..., None, None, :]
-    # per fold: sum (1 - g) (A_j n = g_j) and the balance mean (n . b_j = F^b_j)
-    deviation = fold_iterations[..., None] - sums.matrix @ counts_vector  # [*, 2, N]
+    # per fold: sum (1 - g) (A_j n = g_j; uncorrelated: kept) and the balance mean (n . b_j = F^b_j)
+    if sums.deviation_sum is None:
+        deviation = fold_iterations[..., None] - sums.matrix @ counts_vector  # [*, 2, N]
+    else:
+        deviation = sums.deviation_sum.squeeze(-2)
     balance_mean = (counts_vector @ contributions) / fold_iterations[..., None]  # [*, 2, C]
 
     def excess(alpha: Tensor, fit: int, held_out: int) -> Tensor:
@@ -178,11 +206,18 @@ def _with_ridge(matrix: Tensor, ridge: Tensor, counts: Sequence[int]) -> Tensor:
     return regularized
 
 
-def _decide(sums: FoldSums, iteration: Tensor, counts: Sequence[int], solver_options: dict[str, Any]) -> Tensor:
+def _decide(sums: FoldSums, iteration: Tensor, counts: Sequence[int], solver_options: dict[str, Any],
+            matrix_limit: int | None = None) -> Tensor:
     """Per channel: does the plain solve beat balance out of sample (two-fold cross-fit, module docstring)?
-    Fold sums ``[*, D, 2, ...]`` at decision iterations ``iteration [D]`` (all >= 2) -> ``[*, D, C]`` bool."""
+    Fold sums ``[*, D, 2, ...]`` at decision iterations ``iteration [D]`` (all >= 2) -> ``[*, D, C]`` bool.
+    matrix_limit: (uncorrelated) only iterations ``< matrix_limit`` have a paired matrix iteration."""
     fold_iterations = torch.stack([(iteration + 1) // 2, iteration // 2], -1).to(sums.matrix.dtype)  # [D, 2]
-    alpha_folds = solve_alpha(sums.matrix, sums.contributions, **solver_options)  # [*, D, 2, N, C]
+    contributions = sums.contributions
+    if matrix_limit is not None:  # solve(<A>/count_A, <b>/count_b) per fold: scale the small b
+        paired = torch.clamp(iteration, max=matrix_limit)
+        matrix_folds = torch.stack([(paired + 1) // 2, paired // 2], -1).to(sums.matrix.dtype)
+        contributions = contributions * (matrix_folds / fold_iterations)[..., None, None]
+    alpha_folds = solve_alpha(sums.matrix, contributions, **solver_options)  # [*, D, 2, N, C]
     return _cross_fitted_excess(alpha_folds, sums, fold_iterations, counts) < 0
 
 
@@ -237,6 +272,8 @@ def progressive_chunk(
     alpha_before: Tensor,
     plain_before: Tensor,
     solver_options: dict[str, Any],
+    paired_matrix: Tensor | None = None,
+    matrix_limit: int | None = None,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Alg. 1 with the safe solve over a chunk of k iterations starting at global iteration ``start``.
 
@@ -245,14 +282,24 @@ def progressive_chunk(
     Returns ``(estimates [*, k, C], sums after, alpha after, plain after)``. Vectorized: lag-two
     cumulative sums over the chunk give the folds' sums before every update, one batched solve for all
     the chunk's updates.
+
+    Uncorrelated variant (Sec. 7.4): ``paired_matrix [*, k, N, N]`` holds per iteration j of the chunk
+    ``A_j = sum_s W W^T`` of the PAIRED iteration j of an independent sample set (zeros where it has
+    none: ``j >= matrix_limit``). alpha at update t then comes from the paired ``A`` of iterations
+    ``<= t`` (iteration t's own pair included: independent of iteration t's samples) and ``<b>`` of
+    iterations ``< t``; the folds and the decision rule are the same (the excess is evaluated on the
+    held-out fold's own samples), so the estimate stays unbiased.
     """
-    layout = FoldLayout(pdf.shape[-1], f.shape[-1])
-    fields, scaled_sum_k, balance_k = _chunk_statistics(f, pdf, counts)  # [*, k, N, N | C]
+    uncorrelated = paired_matrix is not None
+    layout = FoldLayout(pdf.shape[-1], f.shape[-1], uncorrelated)
+    fields, scaled_sum_k, balance_k = _chunk_statistics(f, pdf, counts, paired_matrix)  # [*, k, N, N | C]
     before = layout.unpack(sums_before)  # [*, 2, N, N | C]
     chunk = pdf.shape[-3]
     device = pdf.device
     parity = [(fold - start) % 2 for fold in (0, 1)]  # chunk-position parity of each (global-parity) fold
-    sums_after = layout.pack([state + _parity_totals(field)[..., parity, :, :] for state, field in zip(before, fields)])
+    active = layout.field_count
+    sums_after = layout.pack([state + _parity_totals(field)[..., parity, :, :]
+                              for state, field in zip(before[:active], fields[:active])])
     updates = [p for p in range(chunk) if start + p >= 1 and (start + p) % update_step == 0]  # chunk positions
     if not updates:
         alpha_per_iteration = alpha_before[..., None, :, :].expand(*alpha_before.shape[:-2], chunk, *alpha_before.shape[-2:])
@@ -266,17 +313,22 @@ def progressive_chunk(
         return (before[index].sum(-3, keepdim=True) + _before(running[index], 0, at) + _before(running[index], 1, at))
 
     matrix, contributions = full_before(0, positions), full_before(1, positions)  # [*, U, N, N | C]
+    if uncorrelated:  # the update's own pair joins <A>; solve(<A>/count_A, <b>/count_b): scale the small b
+        matrix = matrix + paired_matrix.index_select(-3, positions)
+        at = positions + start
+        matrix_count = at + 1 if matrix_limit is None else torch.clamp(at + 1, max=matrix_limit)
+        contributions = contributions * (matrix_count.to(contributions.dtype) / at.to(contributions.dtype))[:, None, None]
     decisions = decision_iterations([start + p for p in updates], update_step)
     plain_table = plain_before[..., None, :]  # [*, 1 + decisions, C]
     if any(decisions):
         chosen = positions[torch.tensor([j for j, d in enumerate(decisions) if d], dtype=torch.long, device=device)]
-        running.update({index: _lag_two_cumsum(fields[index]) for index in (2, 3)})
+        running.update({index: _lag_two_cumsum(fields[index]) for index in range(2, active)})
         folds_at = FoldSums(*[  # [*, decisions, 2, N, N | C]
             torch.stack([before[index][..., None, fold, :, :] + _before(running[index], parity[fold], chosen)
                          for fold in (0, 1)], -3)
-            for index in range(4)
+            for index in range(active)
         ])
-        decided = _decide(folds_at, start + chosen, counts, solver_options)  # [*, decisions, C]
+        decided = _decide(folds_at, start + chosen, counts, solver_options, matrix_limit)  # [*, decisions, C]
         plain_table = torch.cat([plain_table, decided], -2)
     which = torch.tensor(decisions, dtype=torch.long, device=device).cumsum(0)  # latest decision per update
     plain = plain_table.index_select(-2, which)  # [*, U, C]
@@ -307,6 +359,35 @@ def progressive_estimates(
         sums_before=pdf.new_zeros(*batch, 2, FoldLayout(size, channels).width),
         alpha_before=pdf.new_zeros(*batch, size, channels),
         plain_before=torch.zeros(*batch, channels, dtype=torch.bool, device=pdf.device), solver_options=solver_options,
+    )
+    return estimates
+
+
+def progressive_uncorrelated_estimates(
+    f: Tensor, pdf: Tensor, counts: Sequence[int], matrix_pdf: Tensor, *, update_step: int = 1, **solver_options: Any
+) -> Tensor:
+    """Uncorrelated Progressive estimator (Sec. 7.4) with the safe solve, per-iteration estimates
+    ``[*batch, K, C]``.
+
+    At iteration t of ``(f, pdf)``, ``<b>`` comes from iterations ``< t`` of ``(f, pdf)`` (as in Alg. 1)
+    and ``<A>`` from the first ``min(t + 1, K2)`` iterations of ``matrix_pdf [*batch, K2, M, N]`` (an
+    independent set, consumed in lockstep: iteration j is paired with matrix iteration j). alpha is
+    independent of iteration t's samples, so the estimate is unbiased; the early solves are made safe
+    by the rule of the module docstring (folds of the paired iterations), as for :func:`progressive_estimates`.
+    """
+    iterations, matrix_iterations = pdf.shape[-3], matrix_pdf.shape[-3]
+    paired = per_iteration_technique_matrix(matrix_pdf[..., :iterations, :, :], counts)  # [*, min(K, K2), N, N]
+    if matrix_iterations < iterations:
+        paired = torch.cat([paired, paired.new_zeros(*paired.shape[:-3], iterations - matrix_iterations,
+                                                     *paired.shape[-2:])], -3)
+    batch = tuple(pdf.shape[:-3])
+    size, channels = pdf.shape[-1], f.shape[-1]
+    estimates, _, _, _ = progressive_chunk(
+        f, pdf, counts, start=0, update_step=update_step,
+        sums_before=pdf.new_zeros(*batch, 2, FoldLayout(size, channels, uncorrelated=True).width),
+        alpha_before=pdf.new_zeros(*batch, size, channels),
+        plain_before=torch.zeros(*batch, channels, dtype=torch.bool, device=pdf.device), solver_options=solver_options,
+        paired_matrix=paired, matrix_limit=matrix_iterations,
     )
     return estimates
 
@@ -459,3 +540,159 @@ def _put(state: Tensor, batch_index: Any, value: Tensor) -> Tensor:
         state = state.clone()
     state[batch_index] = value
     return state
+
+
+class ProgressiveUncorrelatedAccumulator:
+    """Streaming uncorrelated Progressive estimator (Sec. 7.4, the safe solve) with the iterations split by
+    their GLOBAL index -- even iterations -> the independent set for ``<A>``, odd iterations -> ``<b>``
+    and the estimate -- exactly as :func:`mislab.estimators.estimate` without ``matrix_pdf``, for any
+    split of the stream into blocks (a block may start or end in the middle of an even/odd pair).
+
+    State per problem: the :class:`FoldSums` of the pairs (``[*batch, 2, D]``), alpha ``[*batch, N, C]``,
+    the last decision ``[*batch, C]``, the running sum of estimates ``[*batch, C]``, the power-of-two
+    scale of f and, between blocks, the ``<A>`` term of an even iteration whose odd partner has not come
+    yet ``[*batch, N, N]``: ``O(N^2 + N C)``, independent of K. Whole-batch updates only.
+    ``update(f [*batch, k, M(, C)], pdf [*batch, k, M, N])``; ``estimate() -> [*batch(, C)]`` (needs K >= 2).
+    """
+
+    def __init__(self, counts: Sequence[int], *, update_step: int = 1, validate: bool = True, **solver_options: Any):
+        if isinstance(update_step, bool) or not isinstance(update_step, int) or update_step < 1:
+            raise ValueError(f"update_step: must be an int >= 1, got {update_step!r}")
+        self.counts = check_counts(counts)
+        self.update_step = update_step
+        self.validate = validate
+        self.solver_options = solver_options
+        self.iterations = 0          # global iterations seen
+        self.pairs = 0               # odd (estimating) iterations seen
+        self.has_channels = True
+        self.sums: Tensor | None = None
+        self.alpha: Tensor | None = None
+        self.plain: Tensor | None = None
+        self.estimate_sum: Tensor | None = None
+        self.f_scale: Tensor | None = None
+        self.pending_matrix: Tensor | None = None
+
+    def update(self, f: Tensor, pdf: Tensor) -> None:
+        f_channels, has_channels, _ = check_sample_arrays(f, pdf, self.counts, check_values=self.validate)
+        batch, size, channels = tuple(pdf.shape[:-3]), pdf.shape[-1], f_channels.shape[-1]
+        if self.sums is None:
+            self.has_channels = has_channels
+            self.layout = FoldLayout(size, channels, uncorrelated=True)
+            self.sums = pdf.new_zeros(*batch, 2, self.layout.width)
+            self.alpha = pdf.new_zeros(*batch, size, channels)
+            self.plain = torch.zeros(*batch, channels, dtype=torch.bool, device=pdf.device)
+            self.estimate_sum = pdf.new_zeros(*batch, channels)
+            self.f_scale = pdf.new_ones(batch)
+        check_chunk_against_state(f_channels, pdf, has_channels, self.has_channels, self.estimate_sum, None)
+        if self.validate:
+            f_channels = zero_undrawable(f_channels, pdf, self.counts)
+        first_even = self.iterations % 2  # chunk position of the first even global iteration
+        even, odd = slice(first_even, None, 2), slice(1 - first_even, None, 2)
+        matrix_k = per_iteration_technique_matrix(pdf[..., even, :, :], self.counts)  # [*, k_even, N, N]
+        if self.pending_matrix is not None:
+            matrix_k = torch.cat([self.pending_matrix[..., None, :, :], matrix_k], -3)
+        f_main, pdf_main = f_channels[..., odd, :, :], pdf[..., odd, :, :]
+        pairs = pdf_main.shape[-3]
+        self.pending_matrix = matrix_k[..., pairs, :, :] if matrix_k.shape[-3] > pairs else None
+        self.iterations += pdf.shape[-3]
+        if pairs == 0:
+            return
+        # per-problem power-of-two scale of f (exact); the f-proportional state follows it
+        new_scale = torch.maximum(self.f_scale, large_value_scale(f_main))
+        if not bool((new_scale == self.f_scale).all()):
+            shrink = self.f_scale / new_scale
+            self.sums = self.sums * torch.where(self.layout.f_proportional(pdf), shrink[..., None, None],
+                                                torch.ones((), dtype=pdf.dtype))
+            self.alpha = self.alpha * shrink[..., None, None]
+            self.estimate_sum = self.estimate_sum * shrink[..., None]
+            self.f_scale = new_scale
+        estimates, self.sums, self.alpha, self.plain = progressive_chunk(
+            f_main / self.f_scale[..., None, None, None], pdf_main, self.counts, start=self.pairs,
+            update_step=self.update_step, sums_before=self.sums, alpha_before=self.alpha, plain_before=self.plain,
+            solver_options=self.solver_options, paired_matrix=matrix_k[..., :pairs, :, :],
+        )
+        self.estimate_sum = self.estimate_sum + estimates.sum(-2)
+        self.pairs += pairs
+
+    def estimate(self) -> Tensor:
+        """Mean of the per-iteration Eq. (16) estimates of the odd iterations: ``[*batch(, C)]``."""
+        if self.pairs == 0:
+            raise ValueError(f"accumulator: the uncorrelated Progressive estimator needs K >= 2 iterations (even -> "
+                             f"<A>, odd -> <b>), got {self.iterations}")
+        value = self.estimate_sum / self.pairs * self.f_scale[..., None]  # type: ignore[operator, index]
+        return value if self.has_channels else value.squeeze(-1)
+
+
+# --------------------------------------------------------------------------------------------
+# registry entries (mislab.estimators.registry): progressive, progressive-uncorrelated
+# --------------------------------------------------------------------------------------------
+
+class ProgressiveOptions(SolverOptions):
+    update_step: Index = Field(1, ge=1, description="U of Alg. 1: alpha is re-solved at iterations t >= 1 with "
+                                                    "t % U == 0")
+
+
+class _ProgressiveCombiner:
+    """Alg. 1 over a stream of blocks (:class:`ProgressiveMISAccumulator` or the uncorrelated accumulator)."""
+
+    def __init__(self, accumulator: Any):
+        self.accumulator = accumulator
+
+    def update(self, f: Tensor, pdf: Tensor) -> None:
+        self.accumulator.update(f, pdf)
+
+    def result(self) -> Tensor:
+        return self.accumulator.estimate()
+
+    def alpha(self) -> Tensor | None:
+        return None  # alpha changes over the iterations: no one set of weights
+
+
+def _progressive(options: ProgressiveOptions, samples: Samples) -> Tensor:
+    return progressive_estimates(samples.f, samples.pdf, samples.counts, update_step=options.update_step,
+                                 **options.solver_options()).mean(-2)
+
+
+def _progressive_combiner(spec: Any, context: WeightingContext) -> _ProgressiveCombiner:
+    counts = context.counts or (1,) * context.techniques
+    return _ProgressiveCombiner(ProgressiveMISAccumulator(counts, update_step=spec.options.update_step,
+                                                          **spec.options.solver_options()))
+
+
+def _progressive_uncorrelated(options: ProgressiveOptions, samples: Samples) -> Tensor:
+    if samples.matrix_pdf is not None:
+        f, pdf, matrix_pdf = samples.f, samples.pdf, samples.matrix_pdf
+    else:  # even iterations -> <A>, odd -> <b> and the estimate
+        if samples.iterations < 2:
+            raise ValueError(f"pdf: the uncorrelated variants without matrix_pdf split the iterations (even -> <A>, "
+                             f"odd -> <b>) and need K >= 2, got K = {samples.iterations}")
+        f, pdf, matrix_pdf = samples.f[..., 1::2, :, :], samples.pdf[..., 1::2, :, :], samples.pdf[..., 0::2, :, :]
+    return progressive_uncorrelated_estimates(f, pdf, samples.counts, matrix_pdf, update_step=options.update_step,
+                                              **options.solver_options()).mean(-2)
+
+
+def _progressive_uncorrelated_combiner(spec: Any, context: WeightingContext) -> _ProgressiveCombiner:
+    counts = context.counts or (1,) * context.techniques
+    return _ProgressiveCombiner(ProgressiveUncorrelatedAccumulator(counts, update_step=spec.options.update_step,
+                                                                   **spec.options.solver_options()))
+
+
+def _optimal_variance(options: Any, problem: Any) -> float:
+    return problem.optimal_variance()
+
+
+WEIGHTINGS.register(WeightingMethod(
+    name="progressive", options=ProgressiveOptions,
+    summary="Alg. 1: alpha re-solved every U iterations from the previous ones (safe early solves); unbiased",
+    examples=({}, {"update_step": 2}, {"update_step": 3, "solver": "pinv"}),
+    estimate=_progressive, combiner=_progressive_combiner, asymptotic_variance=_optimal_variance,
+    optimal=True, estimates_alpha=True,
+))
+WEIGHTINGS.register(WeightingMethod(
+    name="progressive-uncorrelated", options=ProgressiveOptions,
+    summary="Sec. 7.4: Alg. 1 with <A> from an independent set (matrix_pdf, else the even iterations); unbiased",
+    examples=({}, {"update_step": 2}),
+    estimate=_progressive_uncorrelated, combiner=_progressive_uncorrelated_combiner,
+    asymptotic_variance=_optimal_variance, optimal=True, estimates_alpha=True, independent_matrix=True,
+    min_iterations=2,
+))
