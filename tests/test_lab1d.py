@@ -3,6 +3,7 @@
 import copy
 import json
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -25,7 +26,7 @@ TINY = {
                        {"name": "bump", "type": "truncated_normal", "loc": 0.5, "scale": 0.15, "low": 0.0, "high": 1.0}],
         "counts": [1, 2],
     },
-    "methods": [{"method": "balance"}, {"method": "power", "options": {"beta": 2}}, {"method": "optimal"},
+    "methods": [{"method": "balance"}, {"method": "power", "beta": 2}, {"method": "control-variate", "alpha": "exact"},
                 {"method": "direct"}, {"method": "direct-uncorrelated"}],
     "iterations": [2, 8],
     "replicas": 200,
@@ -50,34 +51,43 @@ def _with(path, value):
     (("problem", "counts"), [1, 0], "problem.counts"),
     (("problem", "domain"), [1.0, 0.0], "problem.domain"),
     (("problem", "domain"), KeyError, "problem.domain"),
-    (("methods",), [{"method": "bogus"}], "methods.0.method"),
-    (("methods",), [{"method": "balance", "colour": 1}], "methods.0.colour"),
+    (("methods",), [{"method": "bogus"}], "methods[0].method': unknown weighting method 'bogus'; choose one of"),
+    (("methods",), [{"method": "balance", "colour": 1}], "methods[0].colour': unknown option of weighting method"),
     (("replicas",), 1, "replicas"),
     (("iterations",), [0, 2], "iterations"),
     (("dtype",), "float16", "dtype"),
-    (("problem", "integrand", "terms"), [{"type": "gaussian", "loc": 0.5, "scale": -1}], "problem.integrand.terms.0"),
-    (("problem", "integrand", "terms"), [{"type": "wave"}], "problem.integrand.terms.0"),
+    (("problem", "integrand", "terms"), [{"type": "gaussian", "loc": 0.5, "scale": -1}], "problem.integrand.terms[0]"),
+    (("problem", "integrand", "terms"), [{"type": "wave"}], "problem.integrand.terms[0]"),
     (("problem", "integrand", "integral"), float("nan"), "problem.integrand.integral"),
-    # method options are dry-run at config time (before any work), at every K
-    (("methods",), [{"method": "progressive", "options": {"update_step": 0}}], "methods.0.options"),
-    (("methods",), [{"method": "balance"}, {"method": "power", "options": {"beta": -1}}], "methods.1.options"),
-    (("methods",), [{"method": "fan2006", "options": {"batch_size": 5}}], "methods.0.options"),
-    (("methods",), [{"method": "control-variate", "options": {"alpha": [1.0]}}], "methods.0.options"),
-    (("methods",), [{"method": "balance", "options": {"beta": 2}}], "methods.0.options"),
+    # method options are validated by the method's registry entry and checked against the problem at every K
+    (("methods",), [{"method": "progressive", "update_step": 0}], "methods[0].update_step': Input should be greater"),
+    (("methods",), [{"method": "balance"}, {"method": "power", "beta": -1}], "methods[1].beta': Input should be"),
+    (("methods",), [{"method": "fan2006", "batch_size": 5}], "methods[0].batch_size': 5 is not a multiple of M"),
+    (("methods",), [{"method": "fan2006", "batch_size": 9}], "methods[0].batch_size': K = 2 is not a multiple of the "
+                                                             "fan2006 batch (3 iterations)"),
+    (("methods",), [{"method": "control-variate", "alpha": [1.0]}], "methods[0].alpha': 1 numbers, expected 2"),
+    (("methods",), [{"method": "balance", "beta": 2}], "methods[0].beta': unknown option of weighting method 'balance'"),
+    (("methods",), [{"method": "technique", "index": 2}], "methods[0].index': 2 is not a technique index"),
+    (("methods",), [{"method": "technique"}], "methods[0].index': Field required"),
+    # the old forms say what to write now
+    (("methods",), [{"method": "power", "options": {"beta": 2}}], "methods[0].options': write the method's options "
+                                                                  "next to method: {method: power, beta: 2}"),
+    (("methods",), [{"method": "optimal"}], "methods[0].method': the lab's 'optimal' is now {method: "
+                                            "control-variate, alpha: exact}"),
 ])
 def test_config_errors_name_the_key(path, value, key):
-    with pytest.raises(ConfigError, match=f"'{key}"):
+    with pytest.raises(ConfigError, match=re.escape(f"'{key}")):
         parse_config(_with(path, value))
 
 
 def test_bad_technique_spec_names_the_key(tmp_path):
     raw = _with(("problem", "techniques"), [{"type": "uniform", "low": 0.0, "high": 1.0},
                                             {"type": "truncated_normal", "loc": 0.5, "scale": -0.1}])
-    with pytest.raises(ConfigError, match="problem.techniques.1.*scale"):
+    with pytest.raises(ConfigError, match=r"problem\.techniques\[1\].*scale"):
         run_config(raw, tmp_path / "run")
     raw = _with(("problem", "techniques"), [{"type": "uniform", "low": 0.0, "high": 2.0},
                                             {"type": "uniform", "low": 0.0, "high": 1.0}])
-    with pytest.raises(ConfigError, match="problem.techniques.0.*domain"):
+    with pytest.raises(ConfigError, match=r"problem\.techniques\[0\].*domain"):
         run_config(raw, tmp_path / "run")
 
 
@@ -111,7 +121,7 @@ def test_tiny_run_writes_metrics_and_charts(tmp_path):
 def test_float32_run_and_cli(tmp_path, capsys):
     raw = _with(("dtype",), "float32")
     raw["charts"] = False
-    raw["methods"] = [{"method": "balance"}, {"method": "progressive", "options": {"update_step": 2}}]
+    raw["methods"] = [{"method": "balance"}, {"method": "progressive", "update_step": 2}]
     config = tmp_path / "f32.yaml"
     config.write_text(yaml.safe_dump(raw))
     assert main(["run", str(config), "--out", str(tmp_path / "run32"), "--set", "replicas=50"]) == 0

@@ -17,11 +17,11 @@ problem:
   counts: [1, 1, 1]
 methods:
   - {method: balance}
-  - {method: power, options: {beta: 2}}
-  - {method: technique, label: p2 alone, options: {index: 1}}
-  - {method: optimal}
+  - {method: power, beta: 2}
+  - {method: technique, index: 1, label: p2 alone}
+  - {method: control-variate, alpha: exact, label: optimal}
   - {method: direct}
-  - {method: progressive, options: {update_step: 2}}
+  - {method: progressive, update_step: 2}
   - {method: direct-uncorrelated}
 iterations: [1, 4, 16, 64, 256]
 replicas: 2000

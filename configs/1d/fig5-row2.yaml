@@ -19,11 +19,11 @@ problem:
   counts: [1, 1, 1]
 methods:
   - {method: balance}
-  - {method: optimal}
+  - {method: control-variate, alpha: exact, label: optimal}
   - {method: direct}
-  - {method: progressive, options: {update_step: 1}}
+  - {method: progressive, update_step: 1}
   - {method: direct-uncorrelated}
-  - {method: progressive-uncorrelated, options: {update_step: 1}}
+  - {method: progressive-uncorrelated, update_step: 1}
 iterations: [1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024]
 replicas: 1000
 seed: 5

@@ -18,13 +18,13 @@ problem:
   counts: [1, 1, 1]
 methods:
   - {method: balance}
-  - {method: power, options: {beta: 2}}
+  - {method: power, beta: 2}
   - {method: maximum}
-  - {method: cutoff, options: {alpha: 0.1}}
-  - {method: technique, label: p2 alone, options: {index: 1}}
-  - {method: optimal}
+  - {method: cutoff, alpha: 0.1}
+  - {method: technique, index: 1, label: p2 alone}
+  - {method: control-variate, alpha: exact, label: optimal}
   - {method: direct}
-  - {method: progressive, options: {update_step: 1}}
+  - {method: progressive, update_step: 1}
 iterations: [1, 16, 256]
 replicas: 20000
 seed: 1

@@ -16,10 +16,10 @@ A config has a top-level ``problem`` key (that is how ``mislab run`` routes it h
         - {name: p1, type: truncated_normal, loc: 0.25, scale: 0.11, low: 0, high: 1}
       counts: [1, 1, 1]              # samples per technique per iteration
       quadrature: {order: 24, panels: 16}
-    methods:                         # estimators to run (mislab.estimators.estimate names)
+    methods:                         # weighting methods, {method: NAME, <its options>} (mislab list methods)
       - {method: balance}
-      - {method: power, options: {beta: 2}}
-      - {method: optimal}            # lab-only: control variate with the EXACT alpha (known optimum)
+      - {method: power, beta: 2}
+      - {method: control-variate, alpha: exact, label: optimal}   # the EXACT alpha of the theory (the optimum)
       - {method: direct}
       - {method: direct-uncorrelated}   # the lab draws the independent sample set (matrix_pdf)
     iterations: [1, 4, 16]           # K values (an int is one K)
@@ -27,45 +27,47 @@ A config has a top-level ``problem`` key (that is how ``mislab run`` routes it h
     seed: 0
     dtype: float64                   # or float32
     charts: true
+
+A method is ``{method: NAME, <its options>}`` -- the one weighting form of every config kind -- plus an
+optional ``label`` (its name in metrics.json and the charts; default: the method with the options as
+written, ``power(beta=2)``). Options are validated by the method's entry in
+:data:`mislab.estimators.registry.WEIGHTINGS` (an unknown option is an error naming
+``methods[i].<option>`` and listing the valid ones) and checked against the problem at every K before
+any work. Lab-specific: ``alpha: exact`` (control variate with the exact alpha of :mod:`mislab.theory`;
+the old lab-only method ``optimal``), and the uncorrelated variants get an independent sample set for
+``<A>`` drawn by the lab (``matrix_pdf``).
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import (BaseModel, ConfigDict, Field, StrictBool, ValidationError, ValidationInfo, field_validator,
-                      model_validator)
+from pydantic import (Field, PlainSerializer, PlainValidator, StrictBool, ValidationError, ValidationInfo,
+                      field_validator, model_validator)
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
-from mislab.config import ConfigError, validation_error
+from mislab.config import ConfigError, key_path, validation_error
+from mislab.estimators.registry import WEIGHTINGS, WeightingContext, WeightingMethod, spec_problem
 from mislab.plugins import PluginsKey
+from mislab.registry import Options, Spec
 
-__all__ = ["LabConfig", "parse_config", "ESTIMATOR_METHODS", "LAB_METHODS"]
+__all__ = ["LabConfig", "LabMethod", "parse_config", "lab_context"]
 
-# names understood by mislab.estimators.estimate
-ESTIMATOR_METHODS = ("balance", "power", "maximum", "cutoff", "technique", "control-variate", "direct",
-                     "progressive", "direct-uncorrelated", "progressive-uncorrelated", "fan2006")
-# extra lab-level names
-LAB_METHODS = ("optimal",)
-
-
-class _Strict(BaseModel):
-    # NaN / inf numbers are rejected everywhere (the key is named), not found later as a NaN integrand
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-
-
-class GaussianTerm(_Strict):
+class GaussianTerm(Options):
     type: Literal["gaussian"]
     loc: float
     scale: float = Field(gt=0)
     amplitude: float = 1.0
 
 
-class PolynomialTerm(_Strict):
+class PolynomialTerm(Options):
     type: Literal["polynomial"]
     coefficients: list[float] = Field(min_length=1)
 
 
-class StepTerm(_Strict):
+class StepTerm(Options):
     type: Literal["step"]
     low: float
     high: float
@@ -78,7 +80,7 @@ class StepTerm(_Strict):
         return self
 
 
-class DensityTerm(_Strict):
+class DensityTerm(Options):
     type: Literal["density"]
     technique: dict[str, Any]
     amplitude: float = 1.0
@@ -87,17 +89,17 @@ class DensityTerm(_Strict):
 Term = Annotated[Union[GaussianTerm, PolynomialTerm, StepTerm, DensityTerm], Field(discriminator="type")]
 
 
-class Integrand(_Strict):
+class Integrand(Options):
     terms: list[Term] = Field(min_length=1)
     integral: float | None = None
 
 
-class Quadrature(_Strict):
+class Quadrature(Options):
     order: int = Field(24, ge=2, le=200)
     panels: int = Field(16, ge=1, le=10_000)
 
 
-class Problem(_Strict):
+class Problem(Options):
     domain: tuple[float, float]
     integrand: Integrand
     techniques: list[dict[str, Any]] = Field(min_length=1)
@@ -130,32 +132,87 @@ class Problem(_Strict):
         return value
 
 
-class Method(_Strict):
-    method: str
-    label: str | None = None
-    options: dict[str, Any] = {}
+@dataclasses.dataclass(frozen=True)
+class LabMethod:
+    """One method of a 1-D lab run: its validated weighting spec, the options as written, a label.
 
-    @field_validator("method")
-    @classmethod
-    def _known(cls, value):
-        if value not in ESTIMATOR_METHODS + LAB_METHODS:
-            raise ValueError(f"unknown method {value!r}; expected one of {ESTIMATOR_METHODS + LAB_METHODS}")
-        return value
+    name: the label, else ``method(option=value,...)`` with the options as written (sorted), e.g.
+    ``power(beta=2)`` -- the key of the method in metrics.json and the charts.
+    """
+
+    spec: Spec[WeightingMethod]
+    written: Mapping[str, Any]
+    label: str | None = None
+
+    @property
+    def method(self) -> str:
+        return self.spec.name
+
+    @property
+    def options(self) -> dict[str, Any]:
+        """The options as written in the config (JSON values)."""
+        return dict(self.written)
 
     @property
     def name(self) -> str:
         if self.label:
             return self.label
-        if not self.options:
+        if not self.written:
             return self.method
-        return self.method + "(" + ",".join(f"{k}={v}" for k, v in sorted(self.options.items())) + ")"
+        return self.method + "(" + ",".join(f"{k}={v}" for k, v in sorted(self.written.items())) + ")"
+
+    def dump(self) -> dict[str, Any]:
+        """The config form (round-trips: the same name, the same options)."""
+        return {"method": self.method, **self.written, **({"label": self.label} if self.label is not None else {})}
 
 
-class LabConfig(PluginsKey, _Strict):
+def _error(location: tuple[Any, ...], kind: str, message: str, value: Any) -> ValidationError:
+    # no context: pydantic leaves the message as it is (braces included)
+    return ValidationError.from_exception_data("method", [InitErrorDetails(
+        type=PydanticCustomError(kind, message), loc=location, input=value)])
+
+
+def _lab_method(value: Any) -> LabMethod:
+    """``{method: NAME, <its options>, label: ...}`` (or a bare name) -> :class:`LabMethod`; pydantic
+    errors located at the option (``methods[2].beta``)."""
+    if isinstance(value, LabMethod):
+        return value
+    if isinstance(value, str):
+        value = {"method": value}
+    if not isinstance(value, Mapping):
+        raise _error((), "method_type", f"expected a mapping {{method: NAME, <its options>}}, got "
+                                        f"{type(value).__name__}", value)
+    value = dict(value)
+    label = value.pop("label", None)
+    if label is not None and not isinstance(label, str):
+        raise _error(("label",), "label_type", f"expected a string, got {label!r}", label)
+    if "options" in value and isinstance(value["options"], Mapping):
+        raise _error(("options",), "old_form", "write the method's options next to method: {method: power, "
+                                               "beta: 2} (the options: {...} form is gone)", value["options"])
+    if value.get("method") == "optimal" and "optimal" not in WEIGHTINGS:
+        raise _error(("method",), "old_name", "the lab's 'optimal' is now {method: control-variate, alpha: exact} "
+                                              "(add label: optimal to keep its name)", "optimal")
+    spec = WEIGHTINGS.validate(value)
+    return LabMethod(spec, {key: item for key, item in value.items() if key != "method"}, label)
+
+
+LabMethodField = Annotated[Any, PlainValidator(_lab_method), PlainSerializer(lambda method: method.dump())]
+"""Field type of a :class:`LabMethod` (validated by :func:`_lab_method`, dumped in its config form)."""
+
+
+def lab_context(config: "LabConfig", iterations: int) -> WeightingContext:
+    """What a 1-D lab method is checked against at K = ``iterations``: the problem's techniques and
+    counts, one channel, an independent sample set for ``<A>`` (the lab draws one) and the exact alpha."""
+    counts = tuple(config.problem.counts)
+    return WeightingContext(techniques=len(counts), counts=counts, iterations=iterations, channels=1,
+                            matrix_set=True, exact_alpha=True)
+
+
+class LabConfig(PluginsKey, Options):
     name: str = "lab1d"
     description: str = ""
     problem: Problem
-    methods: list[Method] = Field(min_length=1)
+    methods: list[LabMethodField] = Field(min_length=1)
     iterations: list[int] | int = 1
     replicas: int = Field(1000, ge=2, le=10_000_000)
     seed: int = 0
@@ -193,23 +250,12 @@ def parse_config(raw: dict[str, Any], source: str = "config") -> LabConfig:
 
 
 def _check_method_options(config: LabConfig, source: str) -> None:
-    """Dry-run every method with its options at every K on a tiny synthetic input (2 replicas,
-    all pdfs 1), so that a bad option (``update_step: 0``, a fan2006 ``batch_size`` that does not
-    divide K * M, an ``alpha`` of the wrong length, an unknown option) is a ConfigError naming
-    ``methods.<i>.options`` before any work is done, not a ValueError in the middle of the run."""
-    import torch
-
-    from mislab.lab1d.run import _call_estimator
-
-    counts = list(config.problem.counts)
-    samples, size = sum(counts), len(counts)
-    alpha = torch.zeros(size, dtype=torch.float64)
+    """Check every method's options against the problem at every K (a technique ``index`` < N, a
+    fan2006 ``batch_size`` dividing K * M, an ``alpha`` of N numbers, ...) with the method's registered
+    check, so that a bad option is a ConfigError naming ``methods[i].<option>`` before any work."""
     for index, method in enumerate(config.methods):
         for iterations in config.iterations:
-            pdf = torch.ones(2, iterations, samples, size, dtype=torch.float64)
-            f = torch.ones(2, iterations, samples, dtype=torch.float64)
-            try:
-                _call_estimator(method, f, pdf, counts, alpha, pdf)
-            except (ValueError, TypeError) as error:
-                raise ConfigError(f"{source}: key 'methods.{index}.options' (method {method.method!r}, "
-                                  f"K = {iterations}): {error}") from error
+            problem = spec_problem(method.spec, lab_context(config, iterations), key_path("methods", index))
+            if problem is not None:
+                raise ConfigError(f"{source}: key '{problem[0]}': {problem[1]} (method {method.method!r}, "
+                                  f"K = {iterations})")

@@ -22,6 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
+from mislab.estimators.registry import WEIGHTINGS  # noqa: E402
 from mislab.lab1d.problem import LabProblem  # noqa: E402
 
 __all__ = ["write_charts"]
@@ -118,10 +119,11 @@ def _convergence_chart(metrics: dict[str, Any], out: Path) -> str:
     bias_starts: list[float] = []
     for index, (name, result) in enumerate(metrics["methods"].items()):
         rows = result["by_iterations"]
-        style = "--" if "uncorrelated" in result["method"] else "-"
+        entry = WEIGHTINGS.entry(result["method"])
+        style = "--" if entry.independent_matrix else "-"
         colour = colours[index % len(colours)]
         left.plot(iterations, [r["mse"] for r in rows], style, marker="o", ms=3, color=colour, label=name)
-        if result["method"] in ("direct", "direct-uncorrelated", "progressive", "progressive-uncorrelated", "fan2006"):
+        if entry.estimates_alpha:   # alpha from the samples: a bias (Direct) or an alpha that changes (Progressive)
             bias = [abs(r["bias"]) for r in rows]
             bias_starts.append(bias[0])
             bars = [2 * r["bias_standard_error"] for r in rows]
@@ -133,9 +135,12 @@ def _convergence_chart(metrics: dict[str, Any], out: Path) -> str:
         left.plot(iterations, (optimal / ks).numpy(), color="black", lw=1.5, label="exact V_opt / K")
     left.plot(iterations, (block["variance"]["balance"] / ks).numpy(), color="grey", lw=1, ls="-.",
               label="exact V_bal / K")
-    if any(r["method"] == "direct-uncorrelated" for r in metrics["methods"].values()):
-        left.plot(iterations, (block["direct_uncorrelated_asymptotic"] / ks).numpy(), color="black", lw=1, ls=":",
-                  label="(2 V_bal - V_opt) / K: Direct-uncorrelated, leading order")
+    for name, result in metrics["methods"].items():   # an asymptotic reference other than V_opt (Direct-uncorrelated)
+        reference = result["exact_variance_per_iteration"]
+        if result["exact_variance_kind"] == "asymptotic" and reference is not None and abs(reference - optimal) > \
+                1e-9 * abs(optimal):
+            left.plot(iterations, (reference / ks).numpy(), color="black", lw=1, ls=":",
+                      label=f"{reference:.3g} / K: {name}, leading order")
     left.set_xscale("log")
     left.set_yscale("log")
     left.set_xlabel("iterations K")

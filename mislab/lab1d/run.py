@@ -32,12 +32,11 @@ from tqdm import tqdm
 
 from mislab.config import ConfigError
 from mislab.imageio import atomic_write
-from mislab.lab1d.config import LabConfig, Method, parse_config
+from mislab.estimators.registry import estimate_spec
+from mislab.lab1d.config import LabConfig, LabMethod, parse_config
 from mislab.lab1d.problem import LabProblem, build_problem, draw
 
-__all__ = ["run_config", "run_experiment", "write_atomic"]
-
-_THEORY_METHODS = {"balance", "power", "maximum", "cutoff", "technique"}
+__all__ = ["run_config", "run_experiment", "write_atomic", "exact_variance"]
 
 
 def write_atomic(path: Path, data: bytes | str) -> None:
@@ -57,45 +56,23 @@ def _json_ready(value: Any) -> Any:
     return value
 
 
-def exact_variance(problem: LabProblem, method: Method) -> tuple[float | None, str]:
-    """Exact one-iteration variance of a configured method and its kind ('exact', 'asymptotic', 'none')."""
-    theory = problem.theory
-    name, options = method.method, method.options
-    if name in _THEORY_METHODS:
-        if name == "cutoff":
-            options = {"alpha": options.get("alpha", 0.1)}
-        return theory.variance(name, **options), "exact"
-    if name == "optimal":
-        return theory.optimal_variance(), "exact"
-    if name == "control-variate":
-        if "alpha" not in options:
-            return None, "none"
-        from mislab.theory import optimal_variance
-        alpha = torch.as_tensor(options["alpha"], dtype=torch.float64).reshape(-1)
-        return optimal_variance(theory.f_values, theory.pdf_values, theory.counts, theory.quadrature_weights, alpha), "exact"
-    if name == "direct-uncorrelated":
-        from mislab.theory import direct_asymptotic_variance
-        return direct_asymptotic_variance(theory.variance("balance"), theory.optimal_variance(), False), "asymptotic"
-    if name in ("direct", "progressive", "progressive-uncorrelated"):
-        return theory.optimal_variance(), "asymptotic"
-    # fan2006 has none: the mean of fixed-size batch estimates is not consistent (its batch bias does
-    # not shrink with K, paper Sec. 8.4), so V_opt / K is no limit of its MSE (measured on the sec4-row2
-    # problem, 8-sample batches: bias -0.165 at K = 6, 60 and 600, MSE / (V_opt / K) = 2.1, 6.8, 55)
-    return None, "none"
+def exact_variance(problem: LabProblem, method: LabMethod) -> tuple[float | None, str]:
+    """Exact one-iteration variance of a configured method and its kind ('exact', 'asymptotic', 'none'),
+    from the method's registry entry (:meth:`mislab.theory.IntervalProblem.exact_variance`: exact
+    weights -> Eq. 7; Direct / Progressive -> V_opt, Direct-uncorrelated -> 2 V_bal - V_opt as K grows).
+
+    fan2006 has none: the mean of fixed-size batch estimates is not consistent (its batch bias does not
+    shrink with K, paper Sec. 8.4), so V_opt / K is no limit of its MSE (measured on the sec4-row2
+    problem, 8-sample batches: bias -0.165 at K = 6, 60 and 600, MSE / (V_opt / K) = 2.1, 6.8, 55)."""
+    return problem.theory.exact_variance(method.spec)
 
 
-def _call_estimator(method: Method, f, pdf, counts, alpha_exact, matrix_pdf):
-    from mislab.estimators import estimate
-
-    name, options = method.method, dict(method.options)
-    if name == "optimal":
-        name = "control-variate"
-        options["alpha"] = alpha_exact.to(pdf.dtype).expand(pdf.shape[0], -1)
-    elif name == "control-variate" and "alpha" in options:
-        options["alpha"] = torch.as_tensor(options["alpha"], dtype=pdf.dtype).expand(pdf.shape[0], -1)
-    if name.endswith("-uncorrelated"):
-        options["matrix_pdf"] = matrix_pdf
-    return estimate(name, f, pdf, counts, **options)
+def _call_estimator(method: LabMethod, f, pdf, counts, alpha_exact, matrix_pdf):
+    """One method on the replicas' samples: the exact alpha (``alpha: exact``) and, for methods with an
+    independent ``<A>`` set, the lab's independent samples ``matrix_pdf`` go with the call."""
+    return estimate_spec(method.spec, f, pdf, counts,
+                         matrix_pdf=matrix_pdf if method.spec.entry.independent_matrix else None,
+                         exact_alpha=alpha_exact.to(pdf.dtype).expand(pdf.shape[0], -1))
 
 
 def run_experiment(config: LabConfig, show_progress: bool | None = None) -> dict[str, Any]:
@@ -109,7 +86,7 @@ def run_experiment(config: LabConfig, show_progress: bool | None = None) -> dict
     n_samples, n_techniques = sum(counts), len(counts)
     iterations = config.iterations
     k_max = max(iterations)
-    needs_matrix_set = any(m.method.endswith("-uncorrelated") for m in config.methods)
+    needs_matrix_set = any(m.spec.entry.independent_matrix for m in config.methods)
     per_replica = k_max * n_samples * n_techniques * (2 if needs_matrix_set else 1) + k_max * n_samples
     chunk = max(1, min(config.replicas, config.max_batch_elements // per_replica))
     generator = torch.Generator().manual_seed(config.seed)
