@@ -135,7 +135,7 @@ def test_run_writes_parsable_outputs_and_report(fake_backend, tmp_path):
 def test_invalid_config_fails_before_any_work(fake_backend, tmp_path):
     raw = _config()
     raw["methods"][2]["weighting"]["update_step"] = 0
-    with pytest.raises(ConfigError, match=r"methods\.2\.weighting\.update_step"):
+    with pytest.raises(ConfigError, match=r"methods\[2\]\.weighting\.update_step': unknown option of weighting method 'direct'"):
         run_config(raw, tmp_path / "bad")
     assert fake_backend == [] and not (tmp_path / "bad").exists()
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -28,9 +29,11 @@ def _synthetic(problems=40, iterations=12, dtype=torch.float64, seed=0):
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("weighting", [
-    {"method": "balance"}, {"method": "power", "beta": 2}, {"method": "maximum"}, {"method": "cutoff", "cutoff": 0.3},
+    {"method": "balance"}, {"method": "power", "beta": 2}, {"method": "maximum"}, {"method": "cutoff", "alpha": 0.3},
     {"method": "technique", "index": 1}, {"method": "direct"}, {"method": "progressive", "update_step": 2},
-    {"method": "fan2006", "skip": 0, "batch_size": 8},
+    {"method": "fan2006", "skip": 0, "batch_size": 8}, {"method": "control-variate", "alpha": [0.3, -0.1]},
+    {"method": "control-variate", "alpha": [[0.3, 0.2, 0.1], [-0.1, 0.0, 0.4]]},
+    {"method": "direct-uncorrelated"}, {"method": "progressive-uncorrelated", "update_step": 2},
 ])
 def test_streamed_blocks_equal_one_shot(weighting, dtype):
     """Feeding 3 blocks of 4 iterations gives the estimator's answer on all 12 iterations at once."""
@@ -40,7 +43,10 @@ def test_streamed_blocks_equal_one_shot(weighting, dtype):
     for start in range(0, 12, 4):
         combiner.update(f[:, start:start + 4], pdf[:, start:start + 4])
     streamed = combiner.result()
-    one_shot = estimate(config.method, f, pdf, [1, 1], **config.options())
+    options = dict(config.options)
+    if "alpha" in options and weighting["method"] == "control-variate":
+        options["alpha"] = torch.tensor(options["alpha"], dtype=dtype)
+    one_shot = estimate(config.name, f, pdf, [1, 1], **options)
     tolerance = 1e-4 if dtype == torch.float32 else 1e-10
     assert streamed.shape == (40, 3)
     torch.testing.assert_close(streamed, one_shot, rtol=tolerance, atol=tolerance)
@@ -137,22 +143,47 @@ def _raw(**changes):
 @pytest.mark.parametrize("changes, key", [
     ({"budget": {"samples_per_technique": 0}}, "budget.samples_per_technique"),
     ({"seeed": 1}, "seeed"),
-    ({"comparisons": [{"name": "x", "method": "zzz", "baseline": "a"}]}, "comparisons.0.method"),
+    ({"comparisons": [{"name": "x", "method": "zzz", "baseline": "a"}]}, "comparisons[0].method"),
     ({"methods": [{"label": "a", "techniques": [{"type": "bsdf"}], "counts": [1, 1],
-                   "weighting": {"method": "balance"}}], "comparisons": []}, "methods.0"),
+                   "weighting": {"method": "balance"}}], "comparisons": []}, "methods[0]"),
     ({"methods": [{"label": "a", "techniques": [{"type": "bsdf"}], "weighting": {"method": "optimalish"}}],
-      "comparisons": []}, "methods.0.weighting.method"),
+      "comparisons": []}, "methods[0].weighting.method"),
     ({"methods": [{"label": "a", "techniques": [{"type": "light", "selection": "best"}],
-                   "weighting": {"method": "balance"}}], "comparisons": []}, "methods.0.techniques.0"),
+                   "weighting": {"method": "balance"}}], "comparisons": []}, "methods[0].techniques[0]"),
     ({"methods": [{"label": "a", "techniques": [{"type": "bsdf"}], "weighting": {"method": "balance"}}] * 2,
-      "comparisons": []}, "methods.1.label"),
+      "comparisons": []}, "methods[1].label"),
     ({"methods": [{"label": "a", "techniques": [{"type": "bsdf"}, {"type": "bsdf"}],
                    "weighting": {"method": "fan2006", "batch_size": 8}}], "comparisons": []},
-     "methods.0.samples_per_technique"),
+     "methods[0].weighting.batch_size': K = 2 is not a multiple of the fan2006 batch (4 iterations)"),
+    ({"methods": [{"label": "a", "techniques": [{"type": "bsdf"}], "weighting": {"method": "balance", "beta": 5}}],
+      "comparisons": []}, "methods[0].weighting.beta': unknown option of weighting method 'balance'; choose one of []"),
+    ({"methods": [{"label": "a", "techniques": [{"type": "bsdf"}], "weighting": {"method": "power", "beta": -1}}],
+      "comparisons": []}, "methods[0].weighting.beta': Input should be greater than 0"),
+    ({"methods": [{"label": "a", "techniques": [{"type": "bsdf"}], "weighting": {"method": "technique", "index": 1}}],
+      "comparisons": []}, "methods[0].weighting.index': 1 is not a technique index (there are 1 techniques)"),
+    ({"methods": [{"label": "a", "techniques": [{"type": "bsdf"}, {"type": "bsdf"}],
+                   "weighting": {"method": "control-variate", "alpha": [1, 2, 3]}}], "comparisons": []},
+     "methods[0].weighting.alpha': 3 numbers, expected 2 or 2 x 3"),
+    ({"methods": [{"label": "a", "techniques": [{"type": "bsdf"}],
+                   "weighting": {"method": "control-variate", "alpha": "exact"}}], "comparisons": []},
+     "methods[0].weighting.alpha': 'exact' is the exact alpha of mislab.theory, known only in the 1-D lab"),
+    ({"budget": {"samples_per_technique": 1}, "methods": [{"label": "a", "techniques": [{"type": "bsdf"}],
+                   "weighting": {"method": "direct-uncorrelated"}}], "comparisons": []},
+     "methods[0].weighting': iterations: method 'direct-uncorrelated' needs K >= 2"),
 ])
 def test_invalid_configs_name_the_key(changes, key):
-    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+    with pytest.raises(ConfigError, match=re.escape(key)):
         parse_config(_raw(**changes))
+
+
+def test_the_weighting_schema_rejects_options_the_method_does_not_have():
+    """Issue 9: {method: balance, beta: 5, ...} was accepted and the options dropped silently."""
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="unknown option of weighting method 'balance'"):
+        Weighting.model_validate({"method": "balance", "beta": 5, "skip": 1, "update_step": 7})
+    assert Weighting(method="power", beta=3).dump() == {"method": "power", "beta": 3.0}
+    assert Weighting("fan2006").dump()["skip"] is None     # one default everywhere: the last technique
 
 
 def test_nomax_is_the_paired_trained_table_without_its_strongest_light():

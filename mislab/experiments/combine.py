@@ -2,14 +2,11 @@
 
 A :class:`Combiner` turns blocks of samples ``f [*batch, k, M, C]``, ``pdf [*batch, k, M, N]``
 (k iterations of a block, all pdfs in one measure) into a per-problem estimate ``[*batch, C]``
-with one weighting method of :mod:`mislab.estimators`:
-
-- heuristics (balance, power, maximum, cutoff, technique alone) are linear in the iterations, so
-  the estimate over K iterations is the k-weighted mean of the block estimates;
-- ``direct`` (Alg. 2) streams ``<A>``, ``<b>`` (Eq. 21) through the estimators' accumulator and
-  returns sum(alpha) (Eq. 24) after the last block;
-- ``progressive`` (Alg. 1) streams through the estimators' progressive state (update step U);
-- ``fan2006`` averages fixed-size batch estimates, so blocks are whole numbers of batches.
+with one weighting method: it is the registered method's own streaming combiner
+(:attr:`mislab.estimators.registry.WeightingMethod.combiner`) -- e.g. the heuristics' k-weighted
+mean of block estimates, Direct's streamed ``<A>, <b>`` and one solve, Progressive's state over
+the global iteration index, the uncorrelated variants' even/odd split by global index, fan2006's
+whole batches -- so any registered method (a plugin's too) streams without a change here.
 
 :class:`WeightMapAccumulator` gathers the false-colour weight maps: per problem and technique i
 the contribution-weighted mean weight
@@ -18,7 +15,8 @@ the contribution-weighted mean weight
 
 over all samples X (of every technique), with f the channel mean. It estimates
 int w_i f / int f, the share of technique i in the pixel value; the shares sum to 1. For the
-optimal weights (Eq. 13, with the Direct alpha) w_i f stays finite where f = 0 (its limit
+optimal weights (Eq. 13, with the combiner's alpha: Direct's solved one, a control variate's given
+one) w_i f stays finite where f = 0 (its limit
 alpha_i p_i - n_i p_i S alpha.p is used there), and with alpha solved from the same samples the
 map equals alpha_i g_i / F^b exactly (g_i = mean over iterations of sum_samples S p_i, ~1;
 F^b the balance estimate), i.e. about alpha_i / sum(alpha): it may be negative. A problem with
@@ -32,72 +30,55 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from mislab.estimators.accumulate import OptimalMISAccumulator
-from mislab.estimators.api import estimate, weights
-from mislab.estimators.optimal import ProgressiveMISAccumulator
-from mislab.experiments.schema import Weighting
+from mislab.estimators.api import weights_spec
+from mislab.estimators.registry import WeightingContext, WeightingMethod, has_weights, iteration_multiple
+from mislab.registry import Spec
 
-HEURISTICS = ("balance", "power", "maximum", "cutoff", "technique")
+__all__ = ["Combiner", "WeightMapAccumulator", "has_weight_map"]
 
 
 class Combiner:
-    """Streams blocks of iterations into one method's estimate.
+    """Streams blocks of iterations into one method's estimate (the registered method's combiner).
 
-    weighting: the method and its options; counts: n_1..n_N (samples per technique per iteration).
+    weighting: the validated ``{method, <options>}`` spec; counts: n_1..n_N (samples per technique per
+    iteration); iterations: the stream's total K when known (fan2006 fixes its default batch from it).
     """
 
-    def __init__(self, weighting: Weighting, counts: list[int]):
+    def __init__(self, weighting: Spec[WeightingMethod], counts: list[int], iterations: int | None = None):
         self.weighting = weighting
         self.counts = list(counts)
-        self.method = weighting.method
-        self.options = weighting.options()
-        self._sum: Tensor | None = None
-        self._iterations = 0
-        self._state: Any = None
-        self._alpha: Tensor | None = None
-
-    @property
-    def batch_iterations(self) -> int:
+        self.method = weighting.name
+        context = WeightingContext(techniques=len(self.counts), counts=tuple(self.counts), iterations=iterations)
+        self.batch_iterations = iteration_multiple(weighting, self.counts, iterations)
         """Blocks fed to this combiner must be a multiple of this many iterations."""
-        if self.method == "fan2006":
-            return max(1, self.weighting.batch_size // sum(self.counts))
-        return 1
+        self._combiner = weighting.entry.combiner(weighting, context)
+        self._iterations = 0
 
     def update(self, f: Tensor, pdf: Tensor) -> None:
         """Add one block: f [*batch, k, M, C], pdf [*batch, k, M, N]."""
         iterations = f.shape[-3]
-        if self.method in HEURISTICS or self.method == "fan2006":
-            if iterations % self.batch_iterations:
-                raise ValueError(f"f: a block of {iterations} iterations is not a multiple of "
-                                 f"{self.batch_iterations} (fan2006 batch)")
-            block = estimate(self.method, f, pdf, self.counts, **self.options) * iterations
-            self._sum = block if self._sum is None else self._sum + block
-        elif self.method == "direct":
-            if self._state is None:
-                self._state = OptimalMISAccumulator(self.counts)
-            self._state.update(f, pdf)
-        elif self.method == "progressive":
-            if self._state is None:
-                self._state = ProgressiveMISAccumulator(self.counts, update_step=self.weighting.update_step)
-            self._state.update(f, pdf)
-        else:  # pragma: no cover - the schema restricts the methods
-            raise ValueError(f"weighting.method: unknown {self.method!r}")
+        if iterations % self.batch_iterations:
+            raise ValueError(f"f: a block of {iterations} iterations is not a multiple of {self.batch_iterations} "
+                             f"(the iteration multiple of method {self.method!r})")
+        self._combiner.update(f, pdf)
         self._iterations += iterations
 
     def result(self) -> Tensor:
         """Estimate [*batch, C] after all blocks."""
         if self._iterations == 0:
             raise ValueError("Combiner.result: no samples were added")
-        if self._sum is not None:
-            return self._sum / self._iterations
-        if self.method == "direct":
-            self._alpha = self._state.solve()            # Eq. 12 on the streamed <A>, <b> (Eq. 21)
-            return self._alpha.sum(dim=-2)               # Eq. 24: sum_i alpha_i
-        return self._state.estimate()
+        return self._combiner.result()
 
     def alpha(self) -> Tensor | None:
-        """The Direct estimator's alpha [*batch, N, C] after :meth:`result` (None for other methods)."""
-        return self._alpha
+        """The alpha [*batch, N, C] of this method's optimal weights after :meth:`result` (Direct: solved;
+        control variate: given), None for the others."""
+        return self._combiner.alpha()
+
+
+def has_weight_map(weighting: Spec[WeightingMethod]) -> bool:
+    """Can a weight map be drawn for this method (per-sample weights: a heuristic's, or Eq. 13 with the
+    combiner's one alpha)? Progressive and fan2006 change alpha over the iterations: no."""
+    return has_weights(weighting)
 
 
 class WeightMapAccumulator:
@@ -107,7 +88,8 @@ class WeightMapAccumulator:
     ``sum_dims`` problem dims, e.g. the lights of a per-light Veach problem).
     """
 
-    def __init__(self, weighting: Weighting, counts: list[int], alpha: Tensor | None = None, sum_dims: int = 0):
+    def __init__(self, weighting: Spec[WeightingMethod], counts: list[int], alpha: Tensor | None = None,
+                 sum_dims: int = 0):
         self.weighting = weighting
         self.counts = list(counts)
         self.alpha = alpha
@@ -122,12 +104,11 @@ class WeightMapAccumulator:
         pooled = (pdf * counts).sum(dim=-1)                          # sum_k n_k p_k = M p_mix
         positive = pooled > 0
         reciprocal_mixture = torch.where(positive, counts.sum() / torch.where(positive, pooled, 1.0), 0.0)
-        method = self.weighting.method
-        if method in ("direct", "progressive", "fan2006"):
+        if self.weighting.entry.optimal:
             if self.alpha is None:
                 raise ValueError("WeightMapAccumulator: optimal weights need alpha")
             alpha = self.alpha.mean(dim=-1, keepdim=True)            # channel-mean alpha [*batch, N, 1]
-            weight = _optimal_weights(pdf, self.counts, luminance, alpha)
+            weight = weights_spec(self.weighting, pdf, self.counts, f=luminance, alpha=alpha.squeeze(-1))  # Eq. 13
             # w_i f: Eq. 13 times f. Where f = 0 the estimators report balance weights (Eq. 13 is
             # undefined), but the product has the finite limit alpha_i p_i - n_i p_i S alpha.p, which
             # is what a zero-valued sample contributes to technique i (Sec. 7.3: not discarded).
@@ -136,7 +117,7 @@ class WeightMapAccumulator:
             limit = alpha_pdf - balance * alpha_pdf.sum(dim=-1, keepdim=True)
             weighted_f = torch.where((luminance != 0).unsqueeze(-1), weight * luminance.unsqueeze(-1), limit)
         else:
-            weight = _heuristic_weights(method, pdf, self.counts, self.weighting.options())
+            weight = weights_spec(self.weighting, pdf, self.counts)                 # the heuristic's weights
             weighted_f = weight * luminance.unsqueeze(-1)
         weighted_f = torch.where(positive.unsqueeze(-1), weighted_f, 0.0)
         numerator = (weighted_f * reciprocal_mixture.unsqueeze(-1)).sum(dim=(-3, -2))   # [*batch, N]
@@ -153,15 +134,3 @@ class WeightMapAccumulator:
         maps = torch.where(valid.unsqueeze(-1), self.numerator / torch.where(valid, self.denominator, 1.0).unsqueeze(-1),
                            0.0)
         return maps, valid
-
-
-def _optimal_weights(pdf: Tensor, counts: list[int], f: Tensor, alpha: Tensor) -> Tensor:
-    """Eq. 13 weights [*batch, k, M, N] of a scalar integrand f [*batch, k, M], alpha [*batch, N, 1]."""
-    return weights("optimal", pdf, counts, f=f, alpha=alpha.squeeze(-1))
-
-
-def _heuristic_weights(method: str, pdf: Tensor, counts: list[int], options: dict[str, Any]) -> Tensor:
-    """Heuristic weights [*batch, k, M, N] (balance, power, maximum, cutoff, technique alone)."""
-    if method == "cutoff":
-        options = {"cutoff": options["alpha"]}
-    return weights(method, pdf, counts, **options)

@@ -96,7 +96,7 @@ def method_entries(experiment, main: dict, out: Path) -> dict[str, Any]:
             "total_samples_per_pixel": samples * sum(method.counts) * light_factor,
             "techniques": [technique_name(spec) for spec in method.techniques],
             "technique_specs": [spec.dump() for spec in method.techniques],
-            "weighting": method.weighting.model_dump(),
+            "weighting": method.weighting.dump(),
         }
         if rendered.skipped:
             entry["skipped"] = rendered.skipped
@@ -218,8 +218,10 @@ def equal_time(experiment, main: dict, comparison_entries: list[dict[str, Any]],
         baseline_run = main[(baseline.label, config.samples_of(baseline))]
         if method_run.skipped or baseline_run.skipped:
             continue
+        multiple = Combiner(method.weighting, method.counts).batch_iterations
+        least = -(-method.weighting.entry.min_iterations // multiple) * multiple   # e.g. K >= 2 (uncorrelated)
         plans.append({"entry": entry, "method": method, "baseline_run": baseline_run, "calibration": method_run,
-                      "multiple": Combiner(method.weighting, method.counts).batch_iterations, "samples": None})
+                      "multiple": multiple, "least": least, "samples": None})
     for round_index in range(rounds):
         jobs: dict[tuple[str, int], Any] = {}
         for plan in plans:
@@ -231,8 +233,8 @@ def equal_time(experiment, main: dict, comparison_entries: list[dict[str, Any]],
             calibration, baseline_run, multiple = plan["calibration"], plan["baseline_run"], plan["multiple"]
             samples = metrics.equal_time_samples(baseline_run.samples_per_technique, baseline_run.time_s,
                                                  calibration.samples_per_technique, _full_time(calibration),
-                                                 minimum=multiple)
-            samples = max(multiple, int(round(samples / multiple)) * multiple)
+                                                 minimum=plan["least"])
+            samples = max(plan["least"], int(round(samples / multiple)) * multiple)
             if samples == plan["samples"]:
                 continue
             plan["samples"] = samples

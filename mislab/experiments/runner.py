@@ -31,9 +31,10 @@ from tqdm import tqdm
 
 from mislab.config import ConfigError, validation_error
 from mislab.experiments import metrics, report_data
-from mislab.experiments.combine import Combiner, WeightMapAccumulator
+from mislab.estimators.registry import check_spec
+from mislab.experiments.combine import Combiner, WeightMapAccumulator, has_weight_map
 from mislab.experiments.outputs import slug, write_json, write_npz, write_yaml
-from mislab.experiments.schema import ExperimentConfig, MethodConfig, cross_reference_errors
+from mislab.experiments.schema import ExperimentConfig, MethodConfig, cross_reference_errors, weighting_context
 from mislab.runs import run_info, staged_run
 from mislab.scenes.config import parse_scene_config
 from mislab.scenes.integrand import (
@@ -70,7 +71,7 @@ def parse_config(raw: dict[str, Any]) -> ExperimentConfig:
     if light_count is not None:
         for index, method in enumerate(config.methods):
             for position, spec in enumerate(method.techniques):
-                check_technique_for_scene(spec, light_count, f"methods.{index}.techniques.{position}")
+                check_technique_for_scene(spec, light_count, f"methods[{index}].techniques[{position}]")
     ray_workers(config)  # an invalid MISLAB_RAY_WORKERS is an error now, not after the scene is built
     return config
 
@@ -258,7 +259,7 @@ class Experiment:
             jobs = []
             for method in methods:
                 multiple = Combiner(method.weighting, method.counts).batch_iterations
-                jobs.append((method, multiple))
+                jobs.append((method, -(-method.weighting.entry.min_iterations // multiple) * multiple))
             self.render(jobs, "warm-up")
         finally:
             self.view = saved_view
@@ -274,10 +275,9 @@ class Experiment:
         per_light = config.per_light
         light_count = int(self.scene.lights.count) if per_light else 1
         chunk = max(1, config.chunk_pixels // light_count)
-        batch_iterations = [Combiner(m.weighting, counts).batch_iterations for m, _ in members]
+        batch_iterations = [Combiner(m.weighting, counts, samples).batch_iterations for m, _ in members]
         block = _block_size(config.iteration_block, batch_iterations)
-        skipped = {m.label: f"K = {samples} is not a multiple of the fan2006 batch ({b} iterations)"
-                   for (m, _), b in zip(members, batch_iterations) if samples % b}
+        skipped = {m.label: reason for m, _ in members if (reason := _unfit(m, samples)) is not None}
         active = [m for m, _ in members if m.label not in skipped]
         estimates = {m.label: torch.zeros(total_points, 3, dtype=torch.float64) for m in active}
         maps = {m.label: torch.zeros(total_points, len(first.techniques), dtype=torch.float64) for m in active}
@@ -293,7 +293,7 @@ class Experiment:
             chunk_points = points.index(slice(start, stop))
             seed = _derive_seed(config.seed, key, chunk_index)
             generator = torch.Generator().manual_seed(seed)
-            combiners = {m.label: Combiner(m.weighting, counts) for m in active}
+            combiners = {m.label: Combiner(m.weighting, counts, samples) for m in active}
             remaining = samples
             while remaining > 0:
                 iterations = min(block, remaining)
@@ -344,14 +344,12 @@ class Experiment:
         """Re-draw the chunk's samples (same generator seed: identical samples) to average the weights.
 
         Optimal weights (Eq. 13) need the final alpha, known only after all blocks: Direct methods
-        use their own alpha; Progressive/fan2006 maps are not drawn (their alpha varies over time).
+        use their own alpha, a control variate its given one; methods without one fixed alpha
+        (Progressive, fan2006: it varies over time) get no map (:func:`has_weight_map`).
         """
         accumulators = {}
         for method in active:
-            if not method.weight_map:
-                continue
-            method_name = method.weighting.method
-            if method_name in ("progressive", "fan2006"):
+            if not method.weight_map or not has_weight_map(method.weighting):
                 continue
             accumulators[method.label] = WeightMapAccumulator(method.weighting, counts, alpha=alphas[method.label],
                                                               sum_dims=1 if per_light else 0)
@@ -396,6 +394,17 @@ class Experiment:
         """Error figures of an image over ``valid`` (default: all evaluated pixels of the view)."""
         mask = self.view.valid.numpy() if valid is None else valid
         return metrics.image_metrics(image, self.reference, mask, self.reference_stderr)
+
+
+def _unfit(method: MethodConfig, samples: int) -> str | None:
+    """Why ``method``'s weighting cannot run with K = ``samples`` (e.g. a ladder K that is not a whole
+    number of fan2006 batches, K = 1 for an uncorrelated variant), or None."""
+    try:
+        check_spec(method.weighting, weighting_context(method, samples))
+    except ValueError as error:
+        option, separator, message = str(error).partition(": ")
+        return message if separator and option in method.weighting.entry.options.model_fields else str(error)
+    return None
 
 
 def _block_size(block: int, batch_iterations: list[int]) -> int:

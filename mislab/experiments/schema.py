@@ -11,7 +11,7 @@ seed. Example (see ``configs/table1/*.yaml``)::
       - label: power Train+Uni
         techniques: [{type: light, selection: {type: trained, grid: 8}, point: spherical},
                      {type: light, selection: uniform, point: spherical}]
-        weighting: {method: power, beta: 2}
+        weighting: {method: power, beta: 2}        # any registered method: mislab list methods
       - label: Direct Train+Uni
         techniques: ...same...
         weighting: {method: direct}
@@ -28,59 +28,39 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator, model_validator
+from pydantic import Field, StrictBool, field_validator, model_validator
 
+from mislab.estimators.registry import WEIGHTINGS, Weighting, WeightingContext, spec_problem
 from mislab.plugins import PluginsKey
+from mislab.registry import Options
 from mislab.techniques.registry import TECHNIQUES
 
-WEIGHTING_METHODS = ("balance", "power", "maximum", "cutoff", "technique", "direct", "progressive", "fan2006")
+__all__ = ["Weighting", "WEIGHTING_METHODS", "MethodConfig", "Comparison", "Budget", "ExperimentConfig",
+           "cross_reference_errors", "weighting_context"]
+
+def __getattr__(name: str) -> Any:
+    """``WEIGHTING_METHODS``: every registered weighting method (all of them run in a rendering config)."""
+    if name == "WEIGHTING_METHODS":
+        return WEIGHTINGS.names()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # NaN/inf numbers: error naming the key
+CHANNELS = 3
+"""Colour channels of a rendering (a weighting's alpha may be given per channel: N x 3 numbers)."""
 
 
-class Weighting(_Strict):
-    """How the samples of a method are combined (a method of :func:`mislab.estimators.estimate`).
-
-    method: balance | power | maximum | cutoff | technique | direct | progressive | fan2006
-    beta: exponent of the power heuristic; cutoff: threshold of the cutoff heuristic;
-    index: the technique used alone (method ``technique``); update_step: U of the Progressive
-    estimator (Alg. 1); skip / batch_size: the skipped technique and the batch size in samples
-    of Fan et al. 2006 and their ridge ``regularization`` (0: exactly Direct per batch).
-    """
-
-    method: Literal["balance", "power", "maximum", "cutoff", "technique", "direct", "progressive", "fan2006"]
-    beta: float = Field(2.0, gt=0)
-    cutoff: float = Field(0.1, ge=0, le=1)
-    index: int = Field(0, ge=0)
-    update_step: int = Field(1, ge=1)
-    skip: int = Field(0, ge=0)
-    batch_size: int = Field(8, ge=1)
-    regularization: float = Field(0.0, ge=0)
-
-    def options(self) -> dict[str, Any]:
-        """Keyword options of :func:`mislab.estimators.estimate` for this method."""
-        if self.method == "power":
-            return {"beta": self.beta}
-        if self.method == "cutoff":
-            return {"alpha": self.cutoff}
-        if self.method == "technique":
-            return {"index": self.index}
-        if self.method == "progressive":
-            return {"update_step": self.update_step}
-        if self.method == "fan2006":
-            return {"skip": self.skip, "batch_size": self.batch_size, "regularization": self.regularization}
-        return {}
-
-    @property
-    def is_optimal(self) -> bool:
-        return self.method in ("direct", "progressive", "fan2006")
+def weighting_context(method: "MethodConfig", iterations: int | None = None) -> WeightingContext:
+    """What a rendering method's weighting is checked against: its techniques and counts, K, RGB;
+    no independent sample set (the uncorrelated variants split the iterations), no exact alpha."""
+    return WeightingContext(techniques=len(method.techniques), counts=tuple(method.counts or [1] * len(method.techniques)),
+                            iterations=iterations, channels=CHANNELS)
 
 
-class MethodConfig(_Strict):
+class MethodConfig(Options):
     """One compared method: techniques (``mislab.techniques.registry.TECHNIQUES`` specs, validated into
-    :class:`~mislab.registry.Spec` s), samples per technique per iteration, weighting.
+    :class:`~mislab.registry.Spec` s), samples per technique per iteration, weighting (a
+    ``{method: NAME, <its options>}`` spec of :data:`mislab.estimators.registry.WEIGHTINGS`, validated
+    into a Spec; ``mislab list methods``).
 
     samples_per_technique overrides the budget's K for this method (e.g. 40 for a technique used
     alone against 20 + 20 for a pair: same total sample count).
@@ -102,16 +82,13 @@ class MethodConfig(_Strict):
             raise ValueError(f"counts: {len(self.counts)} entries for {count} techniques (one count per technique)")
         if any(c < 1 for c in self.counts):
             raise ValueError(f"counts: samples per technique per iteration must be integers >= 1, got {self.counts}")
-        if self.weighting.method == "technique" and self.weighting.index >= count:
-            raise ValueError(f"weighting.index: {self.weighting.index} is not a technique index (there are {count} "
-                             "techniques)")
-        if self.weighting.method == "fan2006" and self.weighting.skip >= count:
-            raise ValueError(f"weighting.skip: {self.weighting.skip} is not a technique index (there are {count} "
-                             "techniques)")
+        problem = spec_problem(self.weighting, weighting_context(self), "weighting")
+        if problem is not None:
+            raise ValueError(f"{problem[0]}: {problem[1]}")
         return self
 
 
-class Comparison(_Strict):
+class Comparison(Options):
     """A Table-1 cell: ``method`` against ``baseline`` with the paper's figures (or null)."""
 
     name: str
@@ -123,7 +100,7 @@ class Comparison(_Strict):
     target: float | None = None
 
 
-class Budget(_Strict):
+class Budget(Options):
     """Sample budget: K iterations (one sample per technique each), an optional ladder of K for charts.
 
     ladder_stride / equal_time_stride: render the ladder / the equal-time runs on every s-th shading
@@ -146,7 +123,7 @@ class Budget(_Strict):
         return sorted(set(ladder))
 
 
-class ExperimentConfig(PluginsKey, _Strict):
+class ExperimentConfig(PluginsKey, Options):
     """A rendering experiment (see module docstring).
 
     clock: what ``time_s`` measures -- ``cpu`` (default): the CPU time of this process over all
@@ -201,24 +178,18 @@ def cross_reference_errors(config: ExperimentConfig) -> list[tuple[str, str]]:
     labels = [m.label for m in config.methods]
     for index, label in enumerate(labels):
         if labels.index(label) != index:
-            errors.append((f"methods.{index}.label", f"duplicate label {label!r}"))
+            errors.append((f"methods[{index}].label", f"duplicate label {label!r}"))
     for index, comparison in enumerate(config.comparisons):
         for key in ("method", "baseline"):
             if getattr(comparison, key) not in labels:
-                errors.append((f"comparisons.{index}.{key}",
+                errors.append((f"comparisons[{index}].{key}",
                                f"{getattr(comparison, key)!r} is not a method label (labels: {labels})"))
     for index, name in enumerate(config.budget.ladder_methods or []):
         if name not in labels:
-            errors.append((f"budget.ladder_methods.{index}", f"{name!r} is not a method label"))
+            errors.append((f"budget.ladder_methods[{index}]", f"{name!r} is not a method label"))
     for index, method in enumerate(config.methods):
-        if method.weighting.method == "fan2006":
-            per_iteration = sum(method.counts or [1])
-            if method.weighting.batch_size % per_iteration:
-                errors.append((f"methods.{index}.weighting.batch_size",
-                               f"{method.weighting.batch_size} is not a multiple of the samples per iteration "
-                               f"{per_iteration}"))
-            elif config.samples_of(method) % (method.weighting.batch_size // per_iteration):
-                errors.append((f"methods.{index}.samples_per_technique",
-                               f"K = {config.samples_of(method)} is not a whole number of fan2006 batches of "
-                               f"{method.weighting.batch_size // per_iteration} iterations"))
+        samples = config.samples_of(method)
+        problem = spec_problem(method.weighting, weighting_context(method, samples), f"methods[{index}].weighting")
+        if problem is not None:
+            errors.append(problem)
     return errors
