@@ -174,6 +174,8 @@ def _attributes(entry: Entry) -> tuple[dict[str, Any], dict[str, str]]:
         if field.name in _ENTRY_FIELDS:
             continue
         value = getattr(entry, field.name)
+        if value is None or (isinstance(value, (dict, list, tuple)) and not value):
+            continue  # not set: nothing to say
         if callable(value) and not isinstance(value, type):
             code[field.name] = f"{getattr(value, '__module__', '?')}:{getattr(value, '__qualname__', repr(value))}"
         elif not isinstance(value, type):

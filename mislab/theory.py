@@ -64,6 +64,7 @@ __all__ = [
     "STRATEGIES",
     "strategies",
     "strategy_spec",
+    "spec_weighted_contributions",
 ]
 
 
@@ -231,12 +232,21 @@ def weighted_contributions(method: str, f_values: Tensor, pdf_values: Tensor, co
         raise ValueError(f"f_values: expected shape [{pdf_values.shape[0]}] (scalar integrand), got {tuple(f_values.shape)}")
     if method == "optimal" and options.get("alpha") is None:
         raise ValueError("alpha: the optimal strategy needs the alpha vector (see optimal_alpha)")
-    spec = strategy_spec(method, options)
+    return spec_weighted_contributions(strategy_spec(method, options), f_values, pdf_values, counts_t)
+
+
+def spec_weighted_contributions(spec: Spec, f_values: Tensor, pdf_values: Tensor, counts: Sequence[int] | Tensor) -> Tensor:
+    """:func:`weighted_contributions` of a validated weighting-method spec (its entry's ``exact_weights``;
+    the entry need not be registered): ``w_i f`` [Q, N] at the nodes."""
+    if spec.entry.exact_weights is None:
+        raise ValueError(f"method: {spec.name!r} has no exact weights; strategies with exact weights: {strategies()}")
     if isinstance(getattr(spec.options, "alpha", None), str):
         raise ValueError("alpha: 'exact' needs the problem (IntervalProblem.weighted_contributions); pass the alpha vector")
+    f_values, pdf_values = f_values.double(), pdf_values.double()
+    counts_t = _counts_tensor(counts, pdf_values.shape[-1])
     if spec.entry.check is not None:
-        spec.entry.check(spec.options, WeightingContext(techniques=n_techniques, counts=tuple(int(n) for n in counts_t),
-                                                        channels=1))
+        spec.entry.check(spec.options, WeightingContext(techniques=pdf_values.shape[-1],
+                                                        counts=tuple(int(n) for n in counts_t), channels=1))
     return spec.entry.exact_weights(spec.options, f_values, pdf_values, counts_t)
 
 
@@ -456,7 +466,10 @@ class IntervalProblem:
         if entry.exact_variance is not None:
             return float(entry.exact_variance(spec.options, self)), "exact"
         if entry.exact_weights is not None:
-            return self.variance(entry.name, **dict(spec.options)), "exact"
+            if isinstance(getattr(spec.options, "alpha", None), str):   # "exact"
+                spec = Spec(entry, spec.options.model_copy(update={"alpha": self.optimal_alpha()}), spec.key)
+            weighted = spec_weighted_contributions(spec, self.f_values, self.pdf_values, self.counts)
+            return mis_variance(weighted, self.pdf_values, self.counts, self.quadrature_weights), "exact"
         if entry.asymptotic_variance is not None:
             return float(entry.asymptotic_variance(spec.options, self)), "asymptotic"
         return None, "none"

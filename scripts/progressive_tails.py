@@ -1,4 +1,5 @@
-"""MSE and largest errors of Progressive (U = 1, 2, 4) and Direct against exact theory on 1-D problems.
+"""MSE and largest errors of Progressive and Progressive-uncorrelated (U = 1, 2, 4) and Direct against exact
+theory on 1-D problems (the uncorrelated variant with an independent sample set for <A>, as the 1-D lab runs it).
 
 The Sec. 4 rows (configs/1d/sec4-row1.yaml, sec4-row2.yaml) and three harder three-technique problems
 whose <A> from one or two iterations is nearly singular (near-duplicate techniques, very different
@@ -61,16 +62,20 @@ def load_problems(names: list[str] | None) -> dict[str, Problem]:
 
 METHODS = [("balance", "balance", {}), ("direct", "direct", {})] + [
     (f"progressive U={u}", "progressive", {"update_step": u}) for u in (1, 2, 4)
-]
+] + [(f"prog-uncorr U={u}", "progressive-uncorrelated", {"update_step": u}) for u in (1, 2, 4)]
 
 
 def measure(problem: Problem, replicas: int, iterations: int, seed: int) -> dict:
     lab = build_problem(problem, torch.float64)
     theory = lab.theory
     integral, optimal = theory.integral(), theory.optimal_variance()
-    f, pdf = draw(lab, replicas, iterations, torch.Generator().manual_seed(seed))
+    generator = torch.Generator().manual_seed(seed)
+    f, pdf = draw(lab, replicas, iterations, generator)
+    _, matrix_pdf = draw(lab, replicas, iterations, generator, with_f=False)   # independent <A> set
     rows = {}
     for label, method, options in METHODS:
+        if method.endswith("-uncorrelated"):
+            options = dict(options, matrix_pdf=matrix_pdf)
         errors = estimate(method, f, pdf, lab.counts, **options) - integral
         squared = errors**2
         unit = optimal / iterations

@@ -58,12 +58,38 @@ def test_a_rendering_config_naming_a_plugin_runs_end_to_end(plugin_path, tmp_pat
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["scene"]["type"] == "plugin-box" and metrics["pixels_evaluated"] > 0
     assert metrics["methods"]["balance"]["mse"] > 0
+    blend = metrics["methods"]["blend"]                                    # the plugin's weighting method
+    assert blend["mse"] > 0 and blend["weighting"] == {"method": "plugin-blend", "mix": 0.5, "beta": 2.0}
+    assert (out / blend["files"]["weights_npz"]).is_file()                 # a heuristic: it has weight maps
     record = _plugin_record(json.loads((out / "run_info.json").read_text()))
     assert record["route"] == "config" and record["version"] == "0.1.0"
     assert Path(record["file"]) == PLUGIN_DIR / PLUGIN / "__init__.py"
     resolved = yaml.safe_load((out / "config.resolved.yaml").read_text())
     assert resolved["plugins"] == [PLUGIN]                                 # the resolved config runs again
     assert main(["run", str(out / "config.resolved.yaml"), "--out", str(out), "--resume"]) == 0   # same config
+
+
+def test_a_1d_config_runs_the_plugins_weighting_against_exact_theory(plugin_path, tmp_path, capsys):
+    out = tmp_path / "lab"
+    assert main(["run", str(PLUGIN_DIR / "plugin-1d.yaml"), "--out", str(out)]) == 0, capsys.readouterr().err
+    metrics = json.loads((out / "metrics.json").read_text())
+    blend = metrics["methods"]["plugin-blend(mix=0.5)"]
+    assert blend["method"] == "plugin-blend" and blend["exact_variance_kind"] == "exact"
+    for row in blend["by_iterations"]:   # unbiased, with the exact variance of its weights
+        assert abs(row["bias"]) < 5 * row["bias_standard_error"] and 0.8 < row["mse_over_exact"] < 1.25
+    as_power, power = metrics["methods"]["blend as power"], metrics["methods"]["power(beta=2)"]   # mix 1: power
+    assert as_power["exact_variance_per_iteration"] == pytest.approx(power["exact_variance_per_iteration"], rel=1e-12)
+    for mine, theirs in zip(as_power["by_iterations"], power["by_iterations"]):
+        assert mine["mean"] == pytest.approx(theirs["mean"], rel=1e-12)
+
+
+def test_a_plugin_author_checks_a_weighting_in_one_call(plugin_path):
+    import mislab_test_plugin  # noqa: F401  (registers plugin-blend)
+
+    from mislab.testing import check_weighting
+
+    report = check_weighting({"method": "plugin-blend", "mix": 0.3})
+    assert "streaming" in report.measured and "weights" in report.measured and not report.failures
 
 
 def test_every_config_kind_accepts_the_key_and_records_it(plugin_path, tmp_path, capsys):

@@ -39,7 +39,7 @@ from numbers import Real as _RealNumber
 from typing import TYPE_CHECKING, Annotated, Any, Literal, Protocol
 
 import torch
-from pydantic import BeforeValidator, Field, Strict, ValidationError
+from pydantic import BeforeValidator, Field, ValidationError
 from torch import Tensor
 
 from mislab.config import ConfigError, key_path
@@ -62,24 +62,23 @@ __all__ = [
 
 # ------------------------------------------------------------------------------------ option types
 def _real_number(value: Any) -> Any:
-    """A real number (not a bool, not a string) as a Python float; anything else is left for the
-    strict float check to reject."""
+    """A real number (not a bool, not a string) as a Python float (ValueError otherwise)."""
     if isinstance(value, _RealNumber) and not isinstance(value, bool):
         return float(value)
-    return value
+    raise ValueError(f"expected a real number, got {value!r}")
 
 
 def _integer(value: Any) -> Any:
     """An integer-like object (``__index__``: numpy ints, 0-d integer tensors; not a bool) as an int."""
-    if not isinstance(value, bool) and not isinstance(value, float) and hasattr(value, "__index__"):
+    if not isinstance(value, (bool, float)) and hasattr(value, "__index__"):
         return int(value)
-    return value
+    raise ValueError(f"expected an integer, got {value!r}")
 
 
-Real = Annotated[float, BeforeValidator(_real_number), Strict()]
+Real = Annotated[float, BeforeValidator(_real_number)]
 """Option type: a finite real number (ints accepted; strings and booleans are errors)."""
 
-Index = Annotated[int, BeforeValidator(_integer), Strict()]
+Index = Annotated[int, BeforeValidator(_integer)]
 """Option type: an integer (numpy / 0-d tensor integers accepted; floats, strings, booleans are errors)."""
 
 
@@ -292,18 +291,19 @@ WEIGHTINGS: Registry[WeightingMethod] = Registry("weighting method", key="method
 def options_error(error: ValidationError, method: str) -> ValueError:
     """A pydantic error of a method's options as one ValueError naming each option
     (``beta: Input should be greater than 0``; a missing required option says what it is)."""
-    parts = []
+    messages: dict[str, list[str]] = {}
     entry = WEIGHTINGS.entry(method) if method in WEIGHTINGS else None
     for item in error.errors():
-        location = ".".join(str(part) for part in item.get("loc", ())) or "options"
+        location = str(item["loc"][0]) if item.get("loc") else "options"   # options are flat: the first part
         message = str(item.get("msg", ""))
         if message.startswith("Value error, "):
             message = message[len("Value error, "):]
         if item.get("type") == "missing" and entry is not None and location in entry.options.model_fields:
             help_text = entry.options.model_fields[location].description
             message = f"method {method!r} needs option {location}" + (f" ({help_text})" if help_text else "")
-        parts.append(f"{location}: {message}")
-    return ValueError("; ".join(parts))
+        if message not in messages.setdefault(location, []):
+            messages[location].append(message)
+    return ValueError("; ".join(f"{location}: {', or '.join(texts)}" for location, texts in messages.items()))
 
 
 def parse_weighting(method: Any, options: Mapping[str, Any] | None = None) -> Spec[WeightingMethod]:

@@ -12,3 +12,8 @@ methods:
       - {type: light, selection: uniform, point: plugin-swapped-area}
       - {type: bsdf}
     weighting: {method: balance}
+  - label: blend
+    techniques:
+      - {type: light, selection: uniform, point: plugin-swapped-area}
+      - {type: bsdf}
+    weighting: {method: plugin-blend, mix: 0.5}
