@@ -41,6 +41,27 @@ def test_every_registered_method_has_an_example_and_the_examples_cover_every_opt
         assert required <= given, (entry.name, required - given)
 
 
+def test_every_example_spec_pickles_to_itself():
+    import pickle
+
+    for _, raw in EXAMPLES:
+        spec = WEIGHTINGS.parse(raw)
+        assert pickle.loads(pickle.dumps(spec)) == spec
+
+
+def test_the_package_method_table_lists_every_built_in_method_and_option():
+    """mislab.estimators' docstring table (the reference the README follows) matches the registry."""
+    import mislab.estimators
+
+    table = mislab.estimators.__doc__
+    for entry in WEIGHTINGS:
+        if not entry.origin.startswith("mislab.estimators"):
+            continue
+        assert f"``{entry.name}``" in table, entry.name
+        for option in entry.options.model_fields:
+            assert option in table, (entry.name, option)
+
+
 # ------------------------------------------------------------------------------ the checks can fail
 def _spec(entry: WeightingMethod, **options: Any) -> Spec[WeightingMethod]:
     return Spec(entry, entry.options.model_validate(options), "method")

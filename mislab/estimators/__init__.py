@@ -19,38 +19,48 @@ API
   naming the argument: half precision cannot resolve Eq. 21-22 and the solve (the README example gave
   Direct 0.2511 in float16, 0.0000 in bfloat16, truth 0.3333) -- convert with ``.float()``.
 
-=============================  ==========================================================================
-method (options)               paper
-=============================  ==========================================================================
-``balance``                    Eq. (1) with Eq. (5), beta = 1: each sample contributes ``f / sum_k n_k p_k``
-``power`` (beta=2)             Eq. (1) with Eq. (5)
-``maximum``                    Veach's maximum heuristic (w = 1 for the largest ``n_i p_i``; ties: first)
-``cutoff`` (alpha=0.1)         Veach's cutoff heuristic: ``n_i p_i < alpha max_k n_k p_k`` -> 0, rest balance
-``technique`` (index)          one technique alone: ``(1/n_i) sum_j f(X_ij)/p_i(X_ij)`` over its own samples
-``control-variate`` (alpha)    Eq. (16) with a given alpha ``[*batch, N]`` or ``[*batch, N, C]``
-``direct``                     Alg. 2: ``<A>, <b>`` by Eq. (21)-(22) over all K iterations, one solve of
-                               Eq. (12), ``sum(alpha)`` (Eq. 24). Biased, consistent (~1/K)
-``progressive`` (update_step)  Alg. 1: alpha = 0 (balance) at iteration 0, re-solved at ``it >= 1``,
-                               ``it % U == 0`` from the previous iterations' ``<A>, <b>``; Eq. (16) per
-                               iteration, averaged. Unbiased. Safe early solves: the plain solve only
-                               where it beats balance out of sample (two parity folds), else a ridge
-                               toward alpha = 0 that vanishes as 1/samples
-                               (:mod:`mislab.estimators.progressive`). Vectorized: one batched solve.
-``direct-uncorrelated``        Sec. 7.4: ``<A>`` from an independent sample set -- option ``matrix_pdf``
-                               ``[*batch, K2, M, N]`` -- else even iterations -> ``<A>``, odd -> ``<b>``
-                               (needs K >= 2; then only the odd iterations' f is used)
-``progressive-uncorrelated``   Sec. 7.4, Alg. 1 with ``<A>`` at iteration t from the first ``min(t+1, K2)``
-                               iterations of ``matrix_pdf`` (or of the even iterations; the estimate
-                               then averages Eq. 16 over the odd iterations only)
-``fan2006`` (skip, batch_size, Sec. 7.5 / 8.4: Owen-Zhou regression with regressor ``skip`` dropped, solved
-regularization)                per batch of ``batch_size`` samples (default 8, rounded up to a multiple
-                               of M), batch intercepts averaged (not consistent). ``regularization``:
-                               ridge on the control coefficients. With 0 and one batch == ``direct``.
-=============================  ==========================================================================
+Every method is one entry of the registry :data:`mislab.estimators.registry.WEIGHTINGS`, declared beside
+its code (options model with defaults and constraints, estimate, weights, streaming combiner, checks,
+exact-variance hooks, flags); ``mislab list methods`` prints them all with every option. Configs write
+a method as ``{method: NAME, <its options>}`` (1-D lab, rendering and design alike).
+
+==================================  ======================================================================
+method (options, defaults)          paper
+==================================  ======================================================================
+``balance``                         Eq. (1) with Eq. (5), beta = 1: each sample contributes ``f / sum_k n_k p_k``
+``power`` (beta=2)                  Eq. (1) with Eq. (5)
+``maximum``                         Veach's maximum heuristic (w = 1 for the largest ``n_i p_i``; ties: first)
+``cutoff`` (alpha=0.1)              Veach's cutoff heuristic: ``n_i p_i < alpha max_k n_k p_k`` -> 0, rest balance
+``technique`` (index, required)     one technique alone: ``(1/n_i) sum_j f(X_ij)/p_i(X_ij)`` over its own samples
+``control-variate`` (alpha,         Eq. (16) with a given alpha: N numbers, N x C, a tensor ``[*batch, N]`` /
+required)                           ``[*batch, N, C]``, or ``exact`` (the 1-D lab: the exact solution of Eq. 12)
+``direct``                          Alg. 2: ``<A>, <b>`` by Eq. (21)-(22) over all K iterations, one solve of
+                                    Eq. (12), ``sum(alpha)`` (Eq. 24). Biased, consistent (~1/K)
+``direct-uncorrelated``             Sec. 7.4: ``<A>`` from an independent sample set -- keyword ``matrix_pdf``
+                                    ``[*batch, K2, M, N]`` -- else even iterations -> ``<A>``, odd -> ``<b>``
+                                    (needs K >= 2; then only the odd iterations' f is used). Streamed by the
+                                    global iteration index.
+``progressive`` (update_step=1)     Alg. 1: alpha = 0 (balance) at iteration 0, re-solved at ``it >= 1``,
+                                    ``it % U == 0`` from the previous iterations' ``<A>, <b>``; Eq. (16) per
+                                    iteration, averaged. Unbiased. Safe early solves: the plain solve only
+                                    where it beats balance out of sample (two parity folds), else a ridge
+                                    toward alpha = 0 that vanishes as 1/samples
+                                    (:mod:`mislab.estimators.progressive`). Vectorized: one batched solve.
+``progressive-uncorrelated``        Sec. 7.4, Alg. 1 with ``<A>`` at iteration t from the first ``min(t+1, K2)``
+(update_step=1)                     iterations of ``matrix_pdf`` (or of the even iterations; the estimate
+                                    then averages Eq. 16 over the odd iterations only); the same safe early
+                                    solves (folds of the paired iterations). Unbiased.
+``fan2006`` (skip=null,             Sec. 7.5 / 8.4: Owen-Zhou regression with regressor ``skip`` dropped (null:
+batch_size=null,                    the last technique, N - 1), solved per batch of ``batch_size`` samples
+regularization=0)                   (null: 8 rounded up to whole iterations dividing K), batch intercepts
+                                    averaged (not consistent). ``regularization``: ridge on the control
+                                    coefficients. With 0 and one batch == ``direct``.
+==================================  ======================================================================
 
 Optimal methods also accept solver options: ``solver`` (``"ldl"`` default, ``"pinv"``), ``rcond``
 (relative cutoff, default ``1000 eps``), ``regularization`` (ridge, relative to ``mean(diag A)``);
-see :mod:`mislab.estimators.solve`.
+see :mod:`mislab.estimators.solve`. An option a method does not have, a missing required option and
+a value out of range are ``ValueError`` naming the option.
 
 Conventions
 -----------
@@ -85,8 +95,11 @@ Conventions
 Other entry points
 ------------------
 * ``weights(method, pdf, counts, f=None, alpha=None, **options) -> [*batch, K, M, N]`` -- w_i at every
-  sample (balance, power, maximum, cutoff, technique, optimal = Eq. 13); ``average_weights`` (mean
-  over samples, for false-colour maps) and ``contribution_shares(alpha)`` (``alpha_i / sum alpha``).
+  sample of every method with per-sample weights (the heuristics; Eq. 13 for ``control-variate``,
+  ``direct`` and its alias ``optimal``); ``average_weights`` (mean over samples, for false-colour maps)
+  and ``contribution_shares(alpha)`` (``alpha_i / sum alpha``).
+* Streaming: every method's ``WEIGHTINGS`` entry has a streaming combiner (``entry.combiner(spec,
+  context)``: blocks of iterations in, the estimate out; memory per problem independent of K).
 * ``technique_matrix_and_contributions(f, pdf, counts)`` (Eq. 21-22), ``technique_matrix(pdf, counts)``,
   ``solve_alpha(A, b, ...)``.
 * Streaming: ``OptimalMISAccumulator`` (Direct; state A, b per problem; pixel chunks via

@@ -34,6 +34,8 @@ import torch
 from pydantic import Field
 from torch import Tensor
 
+from mislab.registry import Options
+
 from .accumulate import _sums
 from .registry import (WEIGHTINGS, BlockMeanCombiner, Index, Real, Samples, SolverChoice, WeightingContext,
                        WeightingMethod)
@@ -112,7 +114,7 @@ def fan2006_estimate(
 # registry entry (mislab.estimators.registry): fan2006
 # --------------------------------------------------------------------------------------------
 
-class Fan2006Options(SolverChoice):
+class _Fan2006Fields(Options):
     skip: Index | None = Field(None, ge=0, description="the dropped regressor (technique index < N); null: the last "
                                                        "technique, N - 1 (matters only with regularization > 0)")
     batch_size: Index | None = Field(None, ge=1, description="samples per regression batch, a multiple of M = "
@@ -120,6 +122,10 @@ class Fan2006Options(SolverChoice):
                                                              "whole iterations dividing K (default_batch_size)")
     regularization: Real = Field(0.0, ge=0, description="Fan et al.'s ridge lambda on the control coefficients "
                                                         "(shrinks toward balance; 0: each batch is exactly Direct)")
+
+
+class Fan2006Options(SolverChoice, _Fan2006Fields):
+    """``skip``, ``batch_size``, ``regularization``, then the solve's ``solver`` and ``rcond``."""
 
 
 def _batch_size(options: Fan2006Options, counts: Sequence[int], iterations: int | None) -> int:

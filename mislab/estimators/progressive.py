@@ -54,6 +54,8 @@ import torch
 from pydantic import Field
 from torch import Tensor
 
+from mislab.registry import Options
+
 from .accumulate import per_iteration_technique_matrix
 from .pooled import counts_tensor, f_over_pooled, large_value_scale, pooled_terms, zero_undrawable
 from .registry import WEIGHTINGS, Index, Samples, SolverOptions, WeightingContext, WeightingMethod
@@ -627,9 +629,13 @@ class ProgressiveUncorrelatedAccumulator:
 # registry entries (mislab.estimators.registry): progressive, progressive-uncorrelated
 # --------------------------------------------------------------------------------------------
 
-class ProgressiveOptions(SolverOptions):
+class _UpdateStep(Options):
     update_step: Index = Field(1, ge=1, description="U of Alg. 1: alpha is re-solved at iterations t >= 1 with "
                                                     "t % U == 0")
+
+
+class ProgressiveOptions(SolverOptions, _UpdateStep):
+    """``update_step`` and the solver options (in that order)."""
 
 
 class _ProgressiveCombiner:

@@ -135,16 +135,6 @@ def _all_finite(values: Tensor) -> bool:
     return bool(lowest > float("-inf")) and bool(highest < float("inf"))
 
 
-def check_options(method: str, options: Mapping[str, Any], allowed: Iterable[str]) -> None:
-    """Raise ValueError if ``options`` has a key not in ``allowed`` for ``method``."""
-    allowed = set(allowed)
-    unknown = sorted(set(options) - allowed)
-    if unknown:
-        raise ValueError(
-            f"options: unknown option(s) {unknown} for method {method!r}; allowed: {sorted(allowed)}"
-        )
-
-
 def check_chunk_against_state(f_channels: Tensor, pdf: Tensor, has_channels: bool, state_has_channels: bool,
                               state: Tensor | None, batch_index: Any) -> None:
     """ValueError naming the argument when a chunk's dtype, device, channels or batch shape differ from an
