@@ -139,3 +139,54 @@ def test_a_consistent_method_whose_bias_does_not_shrink_is_rejected():
                                  unbiased=False)
     assert "the bias does not shrink like 1/K" in _failures(_spec(broken))
 
+
+
+# ------------------------------------------------------------------------------ every method in every YAML
+def test_every_registered_method_runs_in_a_rendering_and_a_1d_config(tmp_path):
+    """The first example of every registered method in a tiny rendering config (3 techniques, counts
+    (1, 2, 1) as on the contract problem) and in a 1-D config: each runs, is finite, has weight maps
+    exactly when it has per-sample weights, and a ladder K it cannot take is skipped with the reason."""
+    import json
+
+    import yaml
+
+    from mislab.cli import main
+    from mislab.estimators.registry import has_weights, iteration_multiple
+
+    techniques = [{"type": "light", "selection": "uniform", "point": "spherical"},
+                  {"type": "light", "selection": "uniform", "point": "uniform-area"}, {"type": "bsdf"}]
+    entries = list(WEIGHTINGS)
+    labels = [f"m{index} {entry.name}" for index, entry in enumerate(entries)]
+    render = {"scene": {"type": "quad-over-floor", "width": 10, "height": 8}, "seed": 3,
+              "reference": {"light_samples": 4, "batches": 2, "root": str(tmp_path / "references")},
+              "budget": {"samples_per_technique": 4, "ladder": [1, 4], "equal_time": False},
+              "methods": [{"label": label, "techniques": techniques, "counts": [1, 2, 1],
+                           "weighting": {"method": entry.name, **dict(entry.examples[0])}}
+                          for label, entry in zip(labels, entries)]}
+    (tmp_path / "render.yaml").write_text(yaml.safe_dump(render))
+    assert main(["run", str(tmp_path / "render.yaml"), "--out", str(tmp_path / "render")]) == 0
+    metrics = json.loads((tmp_path / "render" / "metrics.json").read_text())
+    for label, entry in zip(labels, entries):
+        result = metrics["methods"][label]
+        assert result["weighting"]["method"] == entry.name and result["nonfinite_pixels"] == 0, label
+        assert ("weights_npz" in result["files"]) == has_weights(entry), label
+        first = metrics["ladder"][label][0]            # K = 1
+        multiple = iteration_multiple(WEIGHTINGS.parse(result["weighting"]), [1, 2, 1], 1)
+        if entry.min_iterations > 1 or multiple > 1:
+            assert "skipped" in first and "K" in first["skipped"], (label, first)
+        else:
+            assert first["mse"] is not None, label
+    lab = {"problem": {"domain": [0.0, 1.0], "integrand": {"terms": [{"type": "gaussian", "loc": 0.55, "scale": 0.1}]},
+                       "techniques": [{"type": "truncated_normal", "loc": 0.3, "scale": 0.15, "low": 0.0, "high": 1.0},
+                                      {"type": "truncated_normal", "loc": 0.65, "scale": 0.2, "low": 0.0, "high": 1.0},
+                                      {"type": "uniform", "low": 0.0, "high": 1.0}],
+                       "counts": [1, 2, 1]},
+           "methods": [{"method": entry.name, **dict(entry.examples[0]), "label": label}
+                       for label, entry in zip(labels, entries)],
+           "iterations": [4], "replicas": 50, "charts": False}
+    (tmp_path / "lab.yaml").write_text(yaml.safe_dump(lab))
+    assert main(["run", str(tmp_path / "lab.yaml"), "--out", str(tmp_path / "lab")]) == 0
+    results = json.loads((tmp_path / "lab" / "metrics.json").read_text())["methods"]
+    assert [results[label]["method"] for label in labels] == [entry.name for entry in entries]
+    assert all(results[label]["by_iterations"][0]["all_finite"] for label in labels)
+

@@ -46,7 +46,7 @@ from mislab.config import ConfigError, key_path
 from mislab.registry import Entry, Options, Registry, Spec
 
 from .pooled import power_of_two_scale, zero_undrawable
-from .validate import check_counts, check_estimator_dtype, check_pdf, check_sample_arrays
+from .validate import check_estimator_dtype, check_pdf, check_sample_arrays
 
 if TYPE_CHECKING:  # typing only: mislab.theory imports this module
     from mislab.theory import IntervalProblem

@@ -25,7 +25,6 @@ sum f / p_mix = 0 (all samples zero) has no defined share and is reported invali
 
 from __future__ import annotations
 
-from typing import Any
 
 import torch
 from torch import Tensor
