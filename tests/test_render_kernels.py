@@ -206,3 +206,71 @@ def test_kernel_uniforms_are_what_sample_draws():
             assert torch.equal(torch.rand(3, generator=g1), torch.rand(3, generator=g2))
     finally:
         scene.close()
+
+
+def _many_lights_scene(grid: int, stacked: int):
+    """A floor under ``grid`` x ``grid`` small lights at height 2 and ``stacked`` lights stacked above
+    each other over the floor's centre (a vertical ray crosses all of them: more than the emitter
+    query's hit buffer holds), all emitting downwards."""
+    import numpy as np
+
+    from mislab.scenes.camera import PinholeCamera
+    from mislab.scenes.description import Light, SceneDescription
+    from mislab.scenes.scene import Scene
+
+    description = SceneDescription()
+    floor = description.material((0.7, 0.7, 0.7))
+    description.add_rectangle((-3, 0, -3), (0, 0, 6), (6, 0, 0), floor)
+    size = 4.0 / grid
+    for i in range(grid):
+        for j in range(grid):
+            corner = np.array([-2 + (i + 0.25) * size, 2.0, -2 + (j + 0.25) * size])
+            description.lights.append(Light(corner, np.array([size / 2, 0, 0]), np.array([0, 0, size / 2]),
+                                            (5.0, 4.0, 3.0)))
+    for level in range(stacked):
+        corner = np.array([-0.5, 2.5 + 0.01 * level, -0.5])
+        description.lights.append(Light(corner, np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), (1.0, 1.0, 1.0)))
+    return Scene(description, PinholeCamera((0, 1.2, 3.4), (0, 0, -0.2), (0, 1, 0), 60.0, 24, 18), workers=1)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_emitter_query_equals_the_walk_over_all_emitters(dtype):
+    """Many emitters: the kernel queries embree for the emitters a direction crosses instead of testing
+    all of them -- the same numbers (the same candidates in the same order), bit for bit, also where a
+    direction crosses more emitters than the query's buffer holds; and the torch path's to rounding."""
+    scene = _many_lights_scene(grid=6, stacked=70)  # 106 emitters
+    try:
+        specs = [{"type": "light", "selection": "power", "point": "spherical"},
+                 {"type": "light", "selection": "uniform", "point": "uniform-area"},
+                 {"type": "light", "selection": "uniform", "point": "parallel"}, {"type": "bsdf"}]
+        techniques = make_scene_techniques(scene, specs, dtype=dtype)
+        points = scene.shading_points(dtype).points
+        counts = [1, 1, 1, 1]
+        walk = compiled_plan(scene, techniques, emitter_query=False)
+        query = compiled_plan(scene, techniques)  # >= EMITTER_QUERY_FROM emitters: the query
+        assert int(query.emitter_query) != 0 and int(walk.emitter_query) == 0
+        f_walk, pdf_walk = walk.sample_block(points, counts, 3, torch.Generator().manual_seed(1))
+        f_query, pdf_query = query.sample_block(points, counts, 3, torch.Generator().manual_seed(1))
+        assert torch.equal(f_walk, f_query) and torch.equal(pdf_walk, pdf_query)
+        # straight up from under the stack: all 70 stacked lights are crossed (pdfs count every one)
+        up = torch.zeros(points.count, 1, 3, dtype=dtype)
+        up[..., 1] = 1.0
+        below = (points.position[:, 0].abs() < 0.4) & (points.position[:, 2].abs() < 0.4)
+        assert int(below.sum()) > 0
+        _, pdf_up_walk = walk.evaluate(points, up)
+        _, pdf_up_query = query.evaluate(points, up)
+        assert torch.equal(pdf_up_walk, pdf_up_query) and bool((pdf_up_query[below, 0, 1] > 0).all())
+        reference = techniques[1].pdf(points, up)
+        _assert_close_but_flips(pdf_up_query[..., 1], reference, _tolerances(dtype)[1], 0.0, "pdf straight up")
+        # against the torch path (same uniforms)
+        f, pdf, directions = query.sample_block(points, counts, 2, torch.Generator().manual_seed(2),
+                                                keep_directions=True, torch_streams=True)
+        reference_pdf = integrand._all_pdfs(techniques, points, directions)
+        reference_f = integrand._integrand(scene, points, directions.reshape(points.count, -1, 3),
+                                           None).reshape(f.shape)
+        _, rtol, flips = _tolerances(dtype)
+        _assert_close_but_flips(pdf, reference_pdf, rtol, flips, "pdf")
+        _assert_close_but_flips(f, reference_f, rtol, flips, "f")
+        assert float((f > 0).double().mean()) > 0.05
+    finally:
+        scene.close()

@@ -31,6 +31,17 @@ from mislab.techniques.protocols import LightMixtureTechnique
 
 __all__ = ["KernelScene", "CompiledPlan", "compiled_plan", "RENDER_PATH_VARIABLE", "render_path"]
 
+EMITTER_QUERY_MARGIN = 0.01
+"""The emitter query's quads are enlarged by this fraction of each edge on every side: a superset of the
+directions the ray/emitter tests accept (their edge band is < 1e-3 of an edge for emitters seen from
+less than ~500 times their size in float32); the exact test then decides."""
+
+EMITTER_QUERY_FROM = 40
+"""Emitters from which the kernel queries embree for the emitters a direction crosses instead of testing
+every emitter for every sample. Measured crossover (``scripts/bench_emitter_query.py``, grid of small
+lights, 4 techniques, float64, one thread, shared machine): query / walk cost 1.47 at 4 emitters, 1.17
+at 16, 1.00 at 36, 0.85 at 64."""
+
 SHADOW_EPSILON = 1e-4
 """A shadow ray towards an emitter at distance t ends at (1 - SHADOW_EPSILON) t (it must not hit the emitter)."""
 
@@ -54,12 +65,17 @@ class KernelScene:
     embree: :class:`mislab.scenes.embree.EmbreeTriangles` of the scene's triangles;
     triangle_light [T] int64: the light of a triangle, -1 for a surface;
     lights: the emitters (QuadLights, float64); emitter_normal32 [L, 3] float32 (the facing test).
+    emitter_query: an EmbreeTriangles of the emitters alone, each enlarged by EMITTER_QUERY_MARGIN of
+    its edges (so it covers the edge band of the ray/emitter tests), built to collect every hit;
+    emitter_of_triangle [2 L] int64: its triangles' emitters.
     """
 
     embree: Any
     triangle_light: np.ndarray
     lights: QuadLights
     emitter_normal32: np.ndarray
+    emitter_query: Any = None
+    emitter_of_triangle: np.ndarray | None = None
 
 
 def _same_lights(a: QuadLights, b: QuadLights) -> bool:
@@ -72,10 +88,15 @@ class CompiledPlan:
     """The compiled ``_sample_block`` for one technique list (see the module docstring)."""
 
     def __init__(self, kernel_scene: KernelScene, techniques: Sequence[Any], forms: Sequence[KernelForm],
-                 emitter_lights: QuadLights) -> None:
+                 emitter_lights: QuadLights, emitter_query: bool | None = None) -> None:
+        from mislab.scenes import embree
         from mislab.techniques.kernels import emitter_table
 
         self.scene = kernel_scene
+        # emitter query: from EMITTER_QUERY_FROM emitters on, or as asked (tests)
+        use_query = emitter_lights.count >= EMITTER_QUERY_FROM if emitter_query is None else emitter_query
+        self.emitter_query = np.uint64(kernel_scene.emitter_query.handle) if use_query else np.uint64(0)
+        self.filter_address = np.uint64(embree.collect_hits_filter()) if use_query else np.uint64(0)
         self.techniques = list(techniques)
         self.codes = np.asarray([form.code for form in forms], dtype=np.int64)
         self.parameters = np.asarray([form.parameter for form in forms], dtype=np.float64)
@@ -171,7 +192,8 @@ class CompiledPlan:
                      pdf.numpy().reshape(count_points, -1, technique_count),
                      directions.numpy().reshape(directions.shape[0], iterations * samples_per_iteration, 3),
                      given.reshape(given.shape[0], -1, 3) if given is not None
-                     else np.zeros((0, iterations * samples_per_iteration, 3)))
+                     else np.zeros((0, iterations * samples_per_iteration, 3)),
+                     self.emitter_query, self.filter_address, self.scene.emitter_of_triangle)
         if timings is not None:
             end = time.thread_time()
             timings["kernel"] = timings.get("kernel", 0.0) + end - kernel_start
@@ -205,9 +227,22 @@ def _needs_gradients(technique: Any) -> bool:
     return False
 
 
-def compiled_plan(scene: Any, techniques: Sequence[Any]) -> CompiledPlan | None:
+def emitter_query_triangles(lights: QuadLights, margin: float = EMITTER_QUERY_MARGIN) -> tuple[np.ndarray, np.ndarray]:
+    """(triangles [2 L, 3, 3] float32 of the lights enlarged by ``margin`` of each edge on every side,
+    emitter of each triangle [2 L] int64) for :attr:`KernelScene.emitter_query`."""
+    corner, edge_u, edge_v = (t.detach().double().numpy() for t in (lights.corner, lights.edge_u, lights.edge_v))
+    corner = corner - margin * (edge_u + edge_v)
+    edge_u, edge_v = (1 + 2 * margin) * edge_u, (1 + 2 * margin) * edge_v
+    first = np.stack([corner, corner + edge_u, corner + edge_u + edge_v], axis=1)
+    second = np.stack([corner, corner + edge_u + edge_v, corner + edge_v], axis=1)
+    triangles = np.stack([first, second], axis=1).reshape(-1, 3, 3)
+    return triangles.astype(np.float32), np.repeat(np.arange(lights.count, dtype=np.int64), 2)
+
+
+def compiled_plan(scene: Any, techniques: Sequence[Any], emitter_query: bool | None = None) -> CompiledPlan | None:
     """A :class:`CompiledPlan` for the techniques in the scene, or None (the torch path; see the
-    module docstring for when; also when a technique's pdf must carry a gradient)."""
+    module docstring for when; also when a technique's pdf must carry a gradient). ``emitter_query``:
+    None -- from EMITTER_QUERY_FROM emitters on; True / False -- always / never (tests, benchmarks)."""
     if render_path() != "compiled" or not techniques:
         return None
     if any(_needs_gradients(technique) for technique in techniques):
@@ -238,4 +273,4 @@ def compiled_plan(scene: Any, techniques: Sequence[Any]) -> CompiledPlan | None:
         emitter_lights = kernel_scene.lights
     elif not _same_lights(emitter_lights, kernel_scene.lights.to(emitter_lights.corner.dtype)):
         return None
-    return CompiledPlan(kernel_scene, techniques, forms, emitter_lights)
+    return CompiledPlan(kernel_scene, techniques, forms, emitter_lights, emitter_query=emitter_query)

@@ -28,9 +28,13 @@ import threading
 import weakref
 
 import numpy as np
+from numba import carray as _numba_carray
+from numba import cfunc as _numba_cfunc
+from numba import types as _numba_types
+from numba.extending import intrinsic as _numba_intrinsic
 
-__all__ = ["library_path", "EmbreeTriangles", "rtc_intersect8", "rtc_occluded8", "PACKET", "ray_packet_layout",
-           "available"]
+__all__ = ["library_path", "EmbreeTriangles", "rtc_intersect1", "rtc_intersect8", "rtc_occluded8", "PACKET",
+           "ray_packet_layout", "available", "collect_hits_filter", "HIT_CONTEXT_WORDS"]
 
 PACKET = 8
 """Rays per embree packet (rtcIntersect8)."""
@@ -41,6 +45,9 @@ _RTC_BUFFER_TYPE_VERTEX = 1
 _RTC_FORMAT_UINT3 = 0x5003
 _RTC_FORMAT_FLOAT3 = 0x9003
 _RTC_SCENE_FLAG_ROBUST = 1 << 2  # what embreex sets: identical hits to RayTracer
+_RTC_SCENE_FLAG_FILTER_FUNCTION_IN_ARGUMENTS = 1 << 3
+RTC_RAY_QUERY_FLAG_INVOKE_ARGUMENT_FILTER = 1 << 1
+RTC_FEATURE_FLAG_ALL = 0xFFFFFFFF
 
 
 def library_path() -> str | None:
@@ -119,9 +126,11 @@ class EmbreeTriangles:
     triangles: [T, 3, 3] world vertices (primitive id = row). ``handle``: the RTCScene pointer as an
     int, for :data:`rtc_intersect8`. The scene lives as long as this object (released at garbage
     collection or :meth:`close`); a kernel must not use the handle after that.
+    collect_hits: allow a filter function passed with the query (:func:`collect_hits_filter`: every
+    triangle a ray crosses, the emitter query of the render kernel).
     """
 
-    def __init__(self, triangles: np.ndarray) -> None:
+    def __init__(self, triangles: np.ndarray, collect_hits: bool = False) -> None:
         triangles = np.ascontiguousarray(triangles, dtype=np.float32)
         if triangles.ndim != 3 or triangles.shape[1:] != (3, 3) or triangles.shape[0] == 0:
             raise ValueError(f"triangles: expected shape [T>0, 3, 3], got {tuple(triangles.shape)}")
@@ -133,7 +142,8 @@ class EmbreeTriangles:
         if not device:
             raise RuntimeError("embree: rtcNewDevice failed")
         scene = library.rtcNewScene(device)
-        library.rtcSetSceneFlags(scene, _RTC_SCENE_FLAG_ROBUST)
+        library.rtcSetSceneFlags(scene, _RTC_SCENE_FLAG_ROBUST
+                                 | (_RTC_SCENE_FLAG_FILTER_FUNCTION_IN_ARGUMENTS if collect_hits else 0))
         geometry = library.rtcNewGeometry(device, _RTC_GEOMETRY_TYPE_TRIANGLE)
         vertices = np.ascontiguousarray(triangles.reshape(-1, 3))
         indices = np.arange(3 * count, dtype=np.uint32)
@@ -190,9 +200,77 @@ def _declare_occluded8():
                                                               types.uint64))
 
 
+def _declare_intersect1():
+    from numba import types
+
+    # void rtcIntersect1(RTCScene scene, RTCRayHit* rayhit, RTCIntersectArguments* args)
+    return types.ExternalFunction("rtcIntersect1", types.void(types.uint64, types.uint64, types.uint64))
+
+
+rtc_intersect1 = _declare_intersect1()
+"""numba external function ``rtcIntersect1(scene, rayhit, args)`` (uint64 addresses)."""
+
 rtc_intersect8 = _declare_intersect8()
 """numba external function ``rtcIntersect8(valid, scene, rayhit, args)`` (all uint64 addresses; args 0:
 defaults). Call :func:`available` (which loads the library) before compiling a kernel that uses it."""
 
 rtc_occluded8 = _declare_occluded8()
 """numba external function ``rtcOccluded8(valid, scene, ray, args)``: an occluded lane's tfar becomes -inf."""
+
+
+# ------------------------------------------------------------------------------------------ all hits
+
+_COLLECT_SIGNATURE = _numba_types.void(_numba_types.voidptr)
+
+HIT_CONTEXT_WORDS = 4
+"""uint64 words of the query context of :func:`collect_hits_filter`: word 0 is embree's
+RTCRayQueryContext (instID, instPrimID: set to all ones), word 1 the address of a uint32 buffer, word
+2 its capacity, word 3 the number of hits found (may exceed the capacity: then only the first
+``capacity`` are stored)."""
+
+
+@_numba_intrinsic
+def _address_as_pointer(typingctx, address):
+    """An integer address as a void pointer (for ``numba.carray`` in :func:`_collect_hit`)."""
+    from numba import types
+    from numba.core import cgutils
+
+    def codegen(context, builder, signature, arguments):
+        return builder.inttoptr(arguments[0], cgutils.voidptr_t)
+    return types.voidptr(address), codegen
+
+
+def _make_collector():
+    # module-level globals only (no closure cells): numba's on-disk cache key then stays the same across
+    # processes (a closure over a fresh intrinsic added a cache entry and a ~1 s compile per process)
+    return _numba_cfunc(_COLLECT_SIGNATURE, nopython=True, cache=True)(_collect_hit)
+
+
+def _collect_hit(arguments):
+    # RTCFilterFunctionNArguments: int* valid, void* geometryUserPtr, RTCRayQueryContext* context,
+    # RTCRayN* ray, RTCHitN* hit, unsigned int N (here 1: rtcIntersect1)
+    fields = _numba_carray(arguments, 6, np.uint64)
+    valid = _numba_carray(_address_as_pointer(fields[0]), 1, np.int32)
+    context = _numba_carray(_address_as_pointer(fields[2]), HIT_CONTEXT_WORDS, np.uint64)
+    hit = _numba_carray(_address_as_pointer(fields[4]), 8, np.uint32)  # Ng_x Ng_y Ng_z u v primID geomID instID
+    count = context[3]
+    if count < context[2]:
+        buffer = _numba_carray(_address_as_pointer(context[1]), np.int64(context[2]), np.uint32)
+        buffer[count] = hit[5]
+    context[3] = count + np.uint64(1)
+    valid[0] = 0  # reject: the traversal goes on and reports every triangle along the ray
+
+
+_COLLECTOR = None
+
+
+def collect_hits_filter() -> int:
+    """Address of a compiled embree filter function that records the primitive id of every triangle a
+    ray crosses (``rtcIntersect1`` with RTCIntersectArguments.filter = this, flags
+    RTC_RAY_QUERY_FLAG_INVOKE_ARGUMENT_FILTER, context = a :data:`HIT_CONTEXT_WORDS` buffer), rejecting
+    each hit so the traversal continues; the scene must be built with ``collect_hits=True``."""
+    global _COLLECTOR
+    with _LOCK:
+        if _COLLECTOR is None:
+            _COLLECTOR = _make_collector()
+        return int(_COLLECTOR.address)

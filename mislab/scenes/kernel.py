@@ -41,7 +41,8 @@ import math
 import numpy as np
 from numba import njit
 
-from mislab.scenes.embree import PACKET, rtc_occluded8
+from mislab.scenes.embree import (HIT_CONTEXT_WORDS, PACKET, RTC_FEATURE_FLAG_ALL, RTC_RAY_QUERY_FLAG_INVOKE_ARGUMENT_FILTER,
+                                  rtc_intersect1, rtc_occluded8)
 from mislab.techniques.kernels import (
     CACHE_COLUMNS,
     TECHNIQUE_BSDF,
@@ -66,6 +67,7 @@ from mislab.techniques.kernels import (
 __all__ = ["render_block"]
 
 _INVALID = 0xFFFFFFFF
+_INVALID_CONTEXT = np.uint64(0xFFFFFFFFFFFFFFFF)  # RTCRayQueryContext: instID, instPrimID invalid
 # float32-word offsets in RTCRayHit8 (mislab.scenes.embree.ray_packet_layout)
 _ORG, _TNEAR, _DIR, _TIME, _TFAR, _MASK, _ID, _FLAGS, _PRIM, _GEOM = (PACKET * word for word in (0, 3, 4, 7, 8, 9, 10, 11, 17, 18))
 _PACKET_WORDS = 20 * PACKET
@@ -98,6 +100,19 @@ def _uniform(state):
 
 
 @njit(cache=True, error_model="numpy")
+def _light_terms(emitter, light, px, py, pz, band, light_terms, term_stamps, stamp):
+    """Words 1-4 of light_terms[light] at x (the offsets along grad_u, grad_v and the edge band),
+    on the emitter's first test at a point (``term_stamps[light] != stamp``)."""
+    ox, oy, oz = emitter[light, 0] - px, emitter[light, 1] - py, emitter[light, 2] - pz
+    light_terms[light, 1] = ox * emitter[light, 12] + oy * emitter[light, 13] + oz * emitter[light, 14]
+    light_terms[light, 2] = ox * emitter[light, 15] + oy * emitter[light, 16] + oz * emitter[light, 17]
+    reach = math.sqrt(ox * ox + oy * oy + oz * oz) + emitter[light, 19] + emitter[light, 20]
+    light_terms[light, 3] = band * reach / emitter[light, 19]
+    light_terms[light, 4] = band * reach / emitter[light, 20]
+    term_stamps[light] = stamp
+
+
+@njit(cache=True, error_model="numpy")
 def _compute_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py, pz, mx, my, mz, parameter):
     """Fill caches[t, light] with the (point, emitter) set-up of cache slot t (a cache miss: the kernel
     checks ``stamps[t, light] == stamp`` before calling, so arrays cross a call only on a miss)."""
@@ -112,7 +127,7 @@ def _compute_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py,
 def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_technique, technique_code,
                  technique_parameter, technique_slot, weights, restrict_weights, plane_normal, emitter_kind, emitter,
                  radiance, scene_handle, band, round32, restrict_light, trace, shadow_epsilon, f_out, pdf_out,
-                 directions_out, directions_in):
+                 directions_out, directions_in, emitter_query, filter_address, emitter_of_triangle):
     """Samples, pdfs and f of one pixel block (see the module docstring).
 
     position, normal, wo, albedo [P, 3], exponent [P]: the shading points (float64).
@@ -136,6 +151,12 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
     f_out [P, S, 3], pdf_out [P, S, N] (float32 or float64), directions_out [P, S, 3] or [0, S, 3].
     directions_in [P, S, 3] float64: evaluate pdfs and f at these directions instead of sampling (the
         uniforms are then not used; tests), or [0, S, 3].
+    emitter_query: 0 -- walk every emitter for every sample (few emitters); or an embree scene of the
+        emitters (slightly enlarged, ``collect_hits``) queried per sample for the emitters its direction
+        crosses (many emitters: the cost per sample then grows with the emitters crossed, not with L);
+        filter_address: embree.collect_hits_filter(); emitter_of_triangle [T_e] int64: the emitter of
+        each triangle of that scene. Both modes test the same candidates with the same arithmetic, in
+        emitter order: the same numbers.
     """
     points = position.shape[0]
     samples = f_out.shape[1]
@@ -157,6 +178,26 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
     total = np.zeros(techniques)
     last_positive = np.zeros(techniques, dtype=np.int64)
     light_terms = np.zeros((lights, 6))  # per point: (corner - x) . (cross, grad_u, grad_v), tol_u, tol_v, front
+    term_stamps = np.zeros(lights, dtype=np.int64)
+    # the emitter query: one RTCRayHit (16-byte aligned), its context and arguments, the hit buffer
+    query_storage = np.zeros(32 + 4, dtype=np.float32)
+    query_offset = (4 - (query_storage.ctypes.data // 4) % 4) % 4
+    query_ray = query_storage[query_offset:query_offset + 32]
+    query_bits = query_ray.view(np.uint32)
+    query_hits = np.zeros(64, dtype=np.uint32)
+    query_context = np.zeros(HIT_CONTEXT_WORDS, dtype=np.uint64)
+    query_context[0] = _INVALID_CONTEXT
+    query_context[1] = np.uint64(query_hits.ctypes.data)
+    query_context[2] = np.uint64(query_hits.shape[0])
+    # RTCIntersectArguments: flags | feature_mask << 32, context, filter, intersect, minWidthDistanceFactor
+    query_arguments = np.zeros(6, dtype=np.uint64)
+    query_arguments[0] = np.uint64(RTC_RAY_QUERY_FLAG_INVOKE_ARGUMENT_FILTER) | (np.uint64(RTC_FEATURE_FLAG_ALL)
+                                                                                 << np.uint64(32))
+    query_arguments[1] = np.uint64(query_context.ctypes.data)
+    query_arguments[2] = np.uint64(filter_address)
+    query_ray_address = np.uint64(query_ray.ctypes.data)
+    query_arguments_address = np.uint64(query_arguments.ctypes.data)
+    candidate_lights = np.zeros(lights, dtype=np.int64)  # per sample: the emitters the query found, increasing
     direction_x = np.empty(samples)
     direction_y = np.empty(samples)
     direction_z = np.empty(samples)
@@ -193,16 +234,12 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
         nx, ny, nz = normal[p, 0], normal[p, 1], normal[p, 2]
         e = exponent[p]
         ax, ay, az, k, rx, ry, rz = bsdf_lobe_axis(nx, ny, nz, wo[p, 0], wo[p, 1], wo[p, 2], e)
-        # the ray/emitter test's per-point terms (geometry.intersect_lights: the [P, 1, L] part)
+        # the ray/emitter test's per-point terms (geometry.intersect_lights: the [P, 1, L] part): which
+        # emitters x is in front of, for all; the rest (_light_terms) when an emitter is first tested
         for light in range(lights):
-            ox, oy, oz = emitter[light, 0] - px, emitter[light, 1] - py, emitter[light, 2] - pz
-            numer = ox * emitter[light, 9] + oy * emitter[light, 10] + oz * emitter[light, 11]
+            numer = (emitter[light, 0] - px) * emitter[light, 9] + (emitter[light, 1] - py) * emitter[light, 10] \
+                + (emitter[light, 2] - pz) * emitter[light, 11]
             light_terms[light, 0] = numer
-            light_terms[light, 1] = ox * emitter[light, 12] + oy * emitter[light, 13] + oz * emitter[light, 14]
-            light_terms[light, 2] = ox * emitter[light, 15] + oy * emitter[light, 16] + oz * emitter[light, 17]
-            reach = math.sqrt(ox * ox + oy * oy + oz * oz) + emitter[light, 19] + emitter[light, 20]
-            light_terms[light, 3] = band * reach / emitter[light, 19]
-            light_terms[light, 4] = band * reach / emitter[light, 20]
             light_terms[light, 5] = 1.0 if numer < 0.0 else 0.0
         # every light technique's weights w_l(x) at this point, and their CDF
         for t in range(techniques):
@@ -344,9 +381,11 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
             nearest_light[s] = -1
         # 2. the light techniques' pdfs: sum over the emitters each direction crosses (front side), light by
         # light over all samples of the point (two short loops per emitter, no [S, L] temporaries)
-        for light in range(lights):
+        for light in range(lights if emitter_query == 0 else 0):  # (with a query: per sample, below)
             if light_terms[light, 5] == 0.0:
                 continue  # x is not in front of the emitter: no direction hits its front
+            if term_stamps[light] != stamp:
+                _light_terms(emitter, light, px, py, pz, band, light_terms, term_stamps, stamp)
             kind = emitter_kind[light]
             cx, cy, cz = emitter[light, 9], emitter[light, 10], emitter[light, 11]
             gux, guy, guz = emitter[light, 12], emitter[light, 13], emitter[light, 14]
@@ -409,6 +448,81 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                         cosine = direction_x[s] * mx + direction_y[s] * my + direction_z[s] * mz
                         if distance < np.inf:
                             pdf[t, s] += weight * parallel_pdf(projected_area, clip, distance, cosine)
+        if emitter_query != 0:
+            ox32, oy32, oz32 = np.float32(px), np.float32(py), np.float32(pz)
+            for s in range(samples):
+                wx, wy, wz = direction_x[s], direction_y[s], direction_z[s]
+                query_ray[0], query_ray[1], query_ray[2], query_ray[3] = ox32, oy32, oz32, 0.0
+                query_ray[4], query_ray[5], query_ray[6], query_ray[7] = wx, wy, wz, 0.0
+                query_ray[8] = np.inf
+                query_bits[9], query_bits[10], query_bits[11] = _INVALID, 0, 0
+                query_bits[17], query_bits[18] = _INVALID, _INVALID
+                query_context[3] = 0
+                rtc_intersect1(emitter_query, query_ray_address, query_arguments_address)
+                found = int(query_context[3])
+                candidates = 0
+                if found > query_hits.shape[0]:  # more crossings than the buffer holds: test every emitter
+                    for light in range(lights):
+                        candidate_lights[candidates] = light
+                        candidates += 1
+                else:
+                    for j in range(found):  # emitters in increasing order, each once (as the walk)
+                        light = emitter_of_triangle[query_hits[j]]
+                        place = candidates
+                        while place > 0 and candidate_lights[place - 1] > light:
+                            place -= 1
+                        if place > 0 and candidate_lights[place - 1] == light:
+                            continue
+                        for move in range(candidates, place, -1):
+                            candidate_lights[move] = candidate_lights[move - 1]
+                        candidate_lights[place] = light
+                        candidates += 1
+                for j in range(candidates):
+                    light = candidate_lights[j]
+                    if light_terms[light, 5] == 0.0:
+                        continue
+                    if term_stamps[light] != stamp:
+                        _light_terms(emitter, light, px, py, pz, band, light_terms, term_stamps, stamp)
+                    kind = emitter_kind[light]
+                    denom = wx * emitter[light, 9] + wy * emitter[light, 10] + wz * emitter[light, 11]
+                    distance = light_terms[light, 0] / denom
+                    u = distance * (wx * emitter[light, 12] + wy * emitter[light, 13] + wz * emitter[light, 14]) \
+                        - light_terms[light, 1]
+                    v = distance * (wx * emitter[light, 15] + wy * emitter[light, 16] + wz * emitter[light, 17]) \
+                        - light_terms[light, 2]
+                    if not ((denom < 0.0) and emitter_contains(kind, u, v, light_terms[light, 3], light_terms[light, 4])):
+                        continue
+                    if distance < nearest_distance[s]:
+                        nearest_distance[s] = distance
+                        nearest_light[s] = light
+                    cos_light = -denom * emitter[light, 25]
+                    for t in range(techniques):
+                        code = technique_code[t]
+                        if code == TECHNIQUE_BSDF:
+                            continue
+                        weight = final_weights[t, light]
+                        if not weight > 0.0:
+                            continue
+                        # (the walk's expressions, operation for operation: the same numbers)
+                        area_term = (weight / emitter[light, 21]) * distance * distance / cos_light
+                        if code == TECHNIQUE_UNIFORM_AREA:
+                            pdf[t, s] += area_term
+                            continue
+                        slot = technique_slot[t]
+                        if stamps[slot, light] != stamp:
+                            _compute_setup(code, kind, emitter, caches, stamps, slot, light, stamp, px, py, pz,
+                                           plane_normal[t, p, 0], plane_normal[t, p, 1], plane_normal[t, p, 2],
+                                           technique_parameter[t])
+                        if code == TECHNIQUE_SPHERICAL:
+                            solid_angle = caches[slot, light, 9]
+                            if solid_angle >= technique_parameter[t] and solid_angle > 0.0:
+                                pdf[t, s] += weight * (1.0 / max(solid_angle, 1e-300))
+                            else:
+                                pdf[t, s] += area_term
+                        else:
+                            cosine = wx * plane_unit[t, 0] + wy * plane_unit[t, 1] + wz * plane_unit[t, 2]
+                            pdf[t, s] += weight * parallel_pdf(caches[slot, light, 30], technique_parameter[t],
+                                                               distance, cosine)
         for s in range(samples):
             for t in range(techniques):
                 pdf_out[p, s, t] = pdf[t, s]

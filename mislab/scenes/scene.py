@@ -185,11 +185,16 @@ class Scene:
 
                 if not embree.available():
                     return None
+                from mislab.scenes.compiled import emitter_query_triangles
+
+                emitter_triangles, emitter_of_triangle = emitter_query_triangles(self.lights)
                 self._kernel_scene = KernelScene(
                     embree=embree.EmbreeTriangles(self.triangles.astype(np.float32)),
                     triangle_light=np.ascontiguousarray(self.triangle_light, dtype=np.int64),
                     lights=self.lights,
-                    emitter_normal32=np.ascontiguousarray(self._light_normals_f32.numpy()))
+                    emitter_normal32=np.ascontiguousarray(self._light_normals_f32.numpy()),
+                    emitter_query=embree.EmbreeTriangles(emitter_triangles, collect_hits=True),
+                    emitter_of_triangle=emitter_of_triangle)
             return self._kernel_scene
 
     def first_hit_light(self, position: Tensor, normal: Tensor, directions: Tensor, offset: float = 0.0) -> Tensor:
@@ -272,6 +277,7 @@ class Scene:
         with self._kernel_lock:
             if self._kernel_scene is not None:
                 self._kernel_scene.embree.close()
+                self._kernel_scene.emitter_query.close()
                 self._kernel_scene = None
 
 
