@@ -14,6 +14,8 @@ per technique per iteration, 6 lights) it measures, for 1 and 2 workers:
     rays + f) in samples/s; workers = pipeline threads (``workers=W``, torch intra-op threads 1). The
     compiled path (default) traces in the threads themselves (GIL released); ``--path torch`` times the
     torch reference path (``MISLAB_RENDER_PATH=torch``: closest-hit rays on W helper processes),
+  * the process CPU time per end-to-end sample (all threads) for 1 and 2 workers and its ratio (about 1:
+    the 2 workers do no more work than 1, so their wall-clock speed-up is limited by the free cores only),
 and, on 1 worker, the split by stage over the same pixel blocks as the pipeline (ns per sample, thread
 CPU time). Compiled path: ``prepare`` (the block's seed, light selections, array conversions),
 ``sampling+pdfs`` (the kernel without rays), ``rays+f`` (the rest of the kernel). Torch path:
@@ -138,7 +140,11 @@ def main(argv=None) -> int:
                 lambda: scene.tracer.first_hit(origins, ray_directions))
             if args.path == "torch":
                 scene.tracer.concurrent()  # (the pipeline calls it too; here its helper start-up is not timed)
+            cpu_start = time.process_time()
             row[f"end_to_end_samples_per_s_{workers}"] = samples / wall(lambda: end_to_end(workers))
+            # CPU time of the whole process (every thread) per sample: 2 workers costing the CPU time of 1
+            # means the wall-clock speed-up is bounded only by the free cores (on a loaded machine)
+            row[f"end_to_end_cpu_ns_per_sample_{workers}"] = (time.process_time() - cpu_start) / samples * 1e9
         scene.tracer.set_workers(1)
         split = (compiled_stage_split if args.path == "compiled" else stage_split)(
             scene, points, techniques, counts, args.iterations, args.block_samples, torch.Generator().manual_seed(2))
@@ -148,11 +154,15 @@ def main(argv=None) -> int:
                                                               / row[f"raw_occluded_rays_per_s_{workers}"])
         for name in ("raw_occluded_rays_per_s", "raw_first_hit_rays_per_s", "end_to_end_samples_per_s"):
             row[f"speedup_2_over_1_{name}"] = row[f"{name}_2"] / row[f"{name}_1"]
+        row["cpu_time_2_over_1_end_to_end"] = (row["end_to_end_cpu_ns_per_sample_2"]
+                                               / row["end_to_end_cpu_ns_per_sample_1"])
         rounds.append(row)
     scene.close()
 
     scalar_keys = [key for key in rounds[0] if not isinstance(rounds[0][key], dict)]
-    summary = {key: {"best": (min if key == "load_average_1min" else max)(r[key] for r in rounds),
+    lower_is_better = ("load_average_1min", "end_to_end_cpu_ns_per_sample_1", "end_to_end_cpu_ns_per_sample_2",
+                       "cpu_time_2_over_1_end_to_end")
+    summary = {key: {"best": (min if key in lower_is_better else max)(r[key] for r in rounds),
                      "min": min(r[key] for r in rounds), "max": max(r[key] for r in rounds)}
                for key in scalar_keys}
     stage_keys = list(rounds[0]["ns_per_sample_1"])
