@@ -12,8 +12,11 @@ For every shading point of a block and every one of its K * M samples, :func:`re
    crosses. The emitters are walked one by one over all samples of the point (two short loops per
    emitter): no [P, S, L] temporaries; per (point, emitter) set-ups (spherical rectangle, clipped
    Parallel polygon) are computed once per point, for the emitters a sample needs. The same walk finds
-   the NEAREST emitter each direction crosses. (For many emitters -- issue 12 -- this walk is the place
-   for an emitter query: a list of the emitters a direction crosses instead of all of them.);
+   the NEAREST emitter each direction crosses. With many emitters (from
+   ``compiled.EMITTER_QUERY_FROM``) the walk is replaced by an emitter query: embree lists the
+   emitters (slightly enlarged) each direction crosses (``rtcIntersect1`` with a filter function that
+   records every hit), and only those are tested, in emitter order, with the walk's arithmetic -- the
+   same numbers;
 3. traces ONE shadow ray per direction that is above the surface and crosses an emitter's front, from
    the point to (1 - SHADOW_EPSILON) x the distance of the nearest emitter crossed, with embree
    (``rtcOccluded8``, packets of the rays of one point). Any other direction has f = 0 whatever it hits
