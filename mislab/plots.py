@@ -1,18 +1,35 @@
-"""Shared chart helpers (matplotlib, Agg backend, PNG files written atomically).
+"""Every chart mislab draws (matplotlib, Agg backend): one module, one style, PNG files written atomically.
 
-Generic: every helper takes plain arrays and labels, so 1-D lab, design and rendering
-experiments can all use them.
+Every function takes plain arrays, numbers and labels (never a run's objects) and writes one PNG
+through :func:`mislab.outputs.atomic_write` at 110 dpi with a tight bounding box; it returns the path.
+
+Generic (rendering runs, and design runs evaluated as rendering runs):
 
 - :func:`line_chart`       series of (x, y) points, optional log axes, optional hollow markers
 - :func:`bar_chart`        grouped bars (categories x series), optional log axis
 - :func:`diverging_maps`   false-colour panels of signed maps centred on 0 (e.g. MIS weights)
 - :func:`scalar_map`       one scalar image with a colour bar (e.g. relative error, log scale)
+
+The 1-D lab (``mislab run`` of a ``problem`` config; the data come from :mod:`mislab.lab1d.run`):
+
+- :func:`oned_problem`     the paper's Fig. 2 row: f and the pdfs, then the weights of each strategy
+- :func:`oned_difference`  Fig. 3: f - g with g = sum_k alpha_k p_k
+- :func:`oned_variances`   exact one-iteration variance of every strategy, with Veach's floor
+- :func:`oned_convergence` Fig. 5: MSE, signed bias and mean |error| against K
+
+Technique design (``mislab design``):
+
+- :func:`objective_history` the training objective per Adam step
+- :func:`oned_techniques`   the 1-D fixed and learned densities over the integrands
+- :func:`selection_factors` learned vs Trained probability of each cell's strongest light
+- :func:`objective_scan`    the training objective along a global plane fraction t
+- :func:`plane_angles`      learned plane normal vs light normal, per held-out pixel
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import matplotlib
 
@@ -22,10 +39,15 @@ import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import LogNorm, TwoSlopeNorm  # noqa: E402
 
+from mislab.outputs import atomic_write  # noqa: E402
+
+__all__ = ["line_chart", "bar_chart", "diverging_maps", "scalar_map", "oned_problem", "oned_difference",
+           "oned_variances", "oned_convergence", "objective_history", "oned_techniques", "selection_factors",
+           "objective_scan", "plane_angles"]
+
 
 def _save(figure, path: Path) -> Path:
-    from mislab.imageio import atomic_write
-
+    """Write ``figure`` as PNG (110 dpi, tight bounding box) atomically and close it."""
     try:
         return atomic_write(path, lambda temporary: figure.savefig(temporary, format="png", dpi=110,
                                                                    bbox_inches="tight"))
@@ -167,4 +189,191 @@ def scalar_map(path: Path, values: np.ndarray, title: str = "", valid: np.ndarra
     if title:
         axes.set_title(title, fontsize=9)
     figure.colorbar(image, ax=axes, shrink=0.85)
+    return _save(figure, path)
+
+
+# ============================================================================================ 1-D lab
+def oned_problem(path: Path, x: np.ndarray, f: np.ndarray, pdfs: np.ndarray, labels: Sequence[str],
+                 panels: Sequence[tuple[str, np.ndarray | None]], suptitle: str) -> Path:
+    """The 1-D problem and its weights (paper Fig. 2, one row).
+
+    x: [Q] nodes; f: [Q] integrand; pdfs: [Q, N] technique densities; labels: N names; panels: one
+    (title, weights) per panel -- weights None draws f and the pdfs, else [Q, N] weights of each
+    technique (NaN where not shown).
+    """
+    figure, axes = plt.subplots(1, len(panels), figsize=(19, 3.4))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for axis, (title, weights) in zip(axes, panels):
+        if weights is None:
+            axis.plot(x, f, color="black", lw=2, label="f")
+            for i, label in enumerate(labels):
+                axis.plot(x, pdfs[:, i], color=colours[i % len(colours)], label=label)
+            axis.legend(fontsize=8)
+        else:
+            for i, label in enumerate(labels):
+                axis.plot(x, weights[:, i], color=colours[i % len(colours)], label=f"w {label}")
+            axis.axhline(0.0, color="grey", lw=0.5)
+        axis.set_title(title, fontsize=9)
+        axis.set_xlabel("x")
+    figure.suptitle(suptitle, fontsize=10)
+    return _save(figure, path)
+
+
+def oned_difference(path: Path, x: np.ndarray, f: np.ndarray, difference: np.ndarray, title: str) -> Path:
+    """f - g over x (paper Fig. 3), with f faint behind it. x, f, difference: [Q]."""
+    figure, axis = plt.subplots(figsize=(6, 3.6))
+    axis.plot(x, difference, color="tab:red", label="f - g")
+    axis.plot(x, f, color="black", lw=0.8, alpha=0.5, label="f")
+    axis.axhline(0.0, color="grey", lw=0.5)
+    axis.set_title(title, fontsize=9)
+    axis.set_xlabel("x")
+    axis.legend(fontsize=8)
+    return _save(figure, path)
+
+
+def oned_variances(path: Path, labels: Sequence[str], values: Sequence[float], floor: float) -> Path:
+    """Bars of the exact one-iteration variance per strategy (non-finite: no bar), log y, and
+    Veach's non-negative floor ``floor`` as a dashed line."""
+    finite = [v if isinstance(v, float) and v < float("inf") else float("nan") for v in values]
+    figure, axis = plt.subplots(figsize=(max(6, 0.9 * len(labels)), 3.6))
+    axis.bar(range(len(labels)), finite, color="tab:blue")
+    axis.axhline(floor, color="tab:red", ls="--", label=f"Veach floor V_bal - bound = {floor:.3g}")
+    axis.set_xticks(range(len(labels)), labels, rotation=30, ha="right", fontsize=8)
+    axis.set_yscale("log")
+    axis.set_ylabel("exact variance (one iteration)")
+    axis.legend(fontsize=8)
+    return _save(figure, path)
+
+
+def oned_convergence(path: Path, iterations: Sequence[int], series: Sequence[dict[str, Any]], optimal: float,
+                     balance: float, direct_uncorrelated: float | None, replicas: int, title: str) -> Path:
+    """Empirical MSE against K with the exact V_opt / K and V_bal / K lines (left); for the methods
+    with ``bias`` the signed bias |mean error| +- 2 standard errors with a 1/K guide (middle) and the
+    mean |error| with the Gaussian reference sqrt(2 V_opt / (pi K)) (right; paper footnote 5).
+
+    series: per method ``label``, ``dashed`` (bool), ``mse`` [per K], and optionally ``bias``,
+    ``bias_bars`` (2 standard errors) and ``mean_absolute_error`` [per K]; direct_uncorrelated: the
+    leading-order constant (2 V_bal - V_opt) drawn when given.
+    """
+    figure, (left, right, third) = plt.subplots(1, 3, figsize=(17, 4.4))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    ks = np.asarray(iterations, dtype=np.float64)
+    bias_starts: list[float] = []
+    for index, entry in enumerate(series):
+        style = "--" if entry["dashed"] else "-"
+        colour = colours[index % len(colours)]
+        left.plot(iterations, entry["mse"], style, marker="o", ms=3, color=colour, label=entry["label"])
+        if entry.get("bias") is not None:
+            bias_starts.append(entry["bias"][0])
+            right.errorbar(iterations, entry["bias"], yerr=entry["bias_bars"], fmt="o" + style, ms=3, color=colour,
+                           capsize=2, label=f"|bias| {entry['label']}")
+            third.plot(iterations, entry["mean_absolute_error"], style, marker="o", ms=3, color=colour,
+                       label=entry["label"])
+    if optimal > 0:
+        left.plot(iterations, optimal / ks, color="black", lw=1.5, label="exact V_opt / K")
+    left.plot(iterations, balance / ks, color="grey", lw=1, ls="-.", label="exact V_bal / K")
+    if direct_uncorrelated is not None:
+        left.plot(iterations, direct_uncorrelated / ks, color="black", lw=1, ls=":",
+                  label="(2 V_bal - V_opt) / K: Direct-uncorrelated, leading order")
+    left.set_xscale("log")
+    left.set_yscale("log")
+    left.set_xlabel("iterations K")
+    left.set_ylabel(f"MSE over {replicas} replicas")
+    left.legend(fontsize=7)
+    if bias_starts:
+        anchor = max(bias_starts[0], 1e-12)
+        right.plot(iterations, anchor / ks, color="black", lw=1, label="1/K guide")
+        right.set_xscale("log")
+        right.set_yscale("log")
+        right.set_xlabel("iterations K")
+        right.set_ylabel("signed bias: |mean error| +- 2 SE")
+        right.legend(fontsize=7)
+        third.plot(iterations, np.sqrt(optimal / ks) * (2 / np.pi) ** 0.5, color="black", lw=1.5,
+                   label="E|error| of N(0, V_opt/K)")
+        third.set_xscale("log")
+        third.set_yscale("log")
+        third.set_xlabel("iterations K")
+        third.set_ylabel("mean |error| over replicas (paper footnote 5)")
+        third.legend(fontsize=7)
+    else:
+        third.set_visible(False)
+        right.set_visible(False)
+    figure.suptitle(title, fontsize=10)
+    return _save(figure, path)
+
+
+# ============================================================================================ design
+def objective_history(path: Path, histories: dict[str, Sequence[float]], title: str = "design objective") -> Path:
+    """The objective against the Adam step for each named history (log y when all are positive)."""
+    figure, axis = plt.subplots(figsize=(6, 4))
+    for label, history in histories.items():
+        axis.plot(range(len(history)), history, label=label)
+    if all(min(h) > 0 for h in histories.values() if h):
+        axis.set_yscale("log")
+    axis.set_xlabel("Adam step")
+    axis.set_ylabel("estimated variance (training samples)")
+    axis.set_title(title)
+    axis.legend()
+    figure.tight_layout()
+    return _save(figure, path)
+
+
+def oned_techniques(path: Path, x: np.ndarray, integrands: np.ndarray, densities: Sequence[tuple[str, str, np.ndarray]]
+                    ) -> Path:
+    """1-D design: integrands [R, Q] (grey, each scaled to its maximum) and densities over x [Q], one
+    (label, line style, values [Q]) each (fixed techniques dashed, learned ones solid)."""
+    figure, axis = plt.subplots(figsize=(7, 4))
+    for row in integrands:
+        axis.plot(x, row / row.max(), color="0.75", lw=0.8)
+    for label, style, values in densities:
+        axis.plot(x, values, style, label=label)
+    axis.set_xlabel("x")
+    axis.set_ylabel("pdf (integrands grey, scaled)")
+    axis.legend()
+    figure.tight_layout()
+    return _save(figure, path)
+
+
+def selection_factors(path: Path, trained: np.ndarray, learned: np.ndarray, occlusion: np.ndarray, title: str
+                      ) -> Path:
+    """Per grid cell: learned against Trained probability of the cell's strongest light, coloured by
+    the training occlusion rate of that light (all [C])."""
+    figure, axis = plt.subplots(figsize=(5.5, 4.5))
+    scatter = axis.scatter(trained, learned, c=occlusion, cmap="viridis", vmin=0, vmax=1, s=14)
+    axis.plot([0, 1], [0, 1], color="0.6", lw=0.8, label="learned = Trained")
+    axis.set_xlabel("Trained: P(strongest light | cell)")
+    axis.set_ylabel("learned: P(strongest light | cell)")
+    axis.set_title(title)
+    figure.colorbar(scatter, label="training occlusion rate of the strongest light")
+    axis.legend(loc="upper left")
+    figure.tight_layout()
+    return _save(figure, path)
+
+
+def objective_scan(path: Path, scan: dict[float, float], title: str) -> Path:
+    """The training objective at the scanned values of a global plane fraction t."""
+    figure, axis = plt.subplots(figsize=(5.5, 4))
+    axis.plot(list(scan), list(scan.values()), "o-")
+    axis.axvline(0.0, color="0.6", lw=0.8)
+    axis.axvline(1.0, color="k", lw=0.8)
+    axis.set_xlabel("global fraction t (0 = Uniform area, 1 = Parallel)")
+    axis.set_ylabel("training objective (mean optimal variance)")
+    axis.set_title(title)
+    figure.tight_layout()
+    return _save(figure, path)
+
+
+def plane_angles(path: Path, light_angle: np.ndarray, learned_angle: np.ndarray, title: str) -> Path:
+    """Per pixel [P]: angle(learned plane normal, shading normal) against angle(light normal,
+    shading normal), degrees, with the Uniform-area and Parallel lines."""
+    figure, axis = plt.subplots(figsize=(5.5, 4.5))
+    axis.scatter(light_angle, learned_angle, s=3, alpha=0.4)
+    top = float(max(light_angle.max(), learned_angle.max(), 1.0))
+    axis.plot([0, top], [0, top], color="0.6", lw=0.8, label="Uniform area (plane parallel to light)")
+    axis.plot([0, top], [0, 0], color="k", lw=0.8, label="Parallel (plane parallel to surface)")
+    axis.set_xlabel("angle(light normal, shading normal) [deg]")
+    axis.set_ylabel("angle(learned plane normal, shading normal) [deg]")
+    axis.set_title(title)
+    axis.legend()
+    figure.tight_layout()
     return _save(figure, path)

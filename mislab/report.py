@@ -23,12 +23,12 @@ Every sentence states a number read from metrics.json; nothing is claimed that w
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from pathlib import Path
 from typing import Any
 
+from mislab.outputs import read_json, write_text
 from mislab.runs import MARKER, RunFolderError, is_staging_folder, read_marker, staged_folder
 
 __all__ = ["write_report", "load_run", "REPORTED_KINDS"]
@@ -69,7 +69,7 @@ def load_run(run_dir: Path) -> dict[str, Any]:
         raise refuse(f"a run of kind {kind!r}, which the report cannot table")
     path = run_dir / "metrics.json"
     try:
-        data = json.loads(path.read_text())
+        data = read_json(path)
     except OSError as error:
         raise refuse(f"metrics.json cannot be read ({error.strerror or error})") from error
     except ValueError as error:
@@ -391,10 +391,7 @@ def _write_report(loaded: list[tuple[Path, dict[str, Any]]], out: Path) -> Path:
         if data.get("stress"):
             name = _unique(data["name"], names)
             lines += _scene_section(run_dir, data, out, name)
-    text = "\n".join(lines) + "\n"
-    from mislab.imageio import atomic_write
-
-    return atomic_write(out / "report.md", lambda temporary: temporary.write_text(text))
+    return write_text(out / "report.md", "\n".join(lines) + "\n")
 
 
 def _unique(name: str, seen: dict[str, int]) -> str:

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
+from mislab.outputs import write_json
 from mislab.plugins import plugin_records
 
 __all__ = ["MARKER", "RunFolderError", "StagedRun", "staged_run", "staged_folder", "is_complete", "read_marker",
@@ -320,10 +321,7 @@ def staged_run(out: str | os.PathLike, kind: str, config: Any = None, overwrite:
         marker = {"marker_version": MARKER_VERSION, "kind": kind, "config_sha256": sha,
                   "mislab_version": _version(), "run_id": run_id, "started_utc": _utc(started),
                   "completed_utc": _utc(), "host": socket.gethostname(), "pid": os.getpid(), "files": files}
-        from mislab.imageio import atomic_write
-
-        text = json.dumps(marker, indent=2) + "\n"
-        atomic_write(staging / MARKER, lambda temporary: temporary.write_text(text))   # last file of the run
+        write_json(staging / MARKER, marker)   # last file of the run
         run.marker = marker
 
 

@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mislab.config import load_config  # noqa: E402
-from mislab.imageio import write_exr, write_png  # noqa: E402
+from mislab.outputs import write_exr, write_png  # noqa: E402
 from mislab.scenes import build_scene  # noqa: E402
 from mislab.scenes.reference import load_or_make_reference  # noqa: E402
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from mislab import runs
-from mislab.imageio import atomic_write
+from mislab.outputs import atomic_write
 from mislab.runs import MARKER, RunFolderError, is_complete, read_marker, staged_run
 
 

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from mislab.config import ConfigError
-from mislab.imageio import read_exr, write_exr, write_png
+from mislab.imageio import read_exr
+from mislab.outputs import write_exr, write_png
 from mislab.scenes import (build_scene, make_per_light_techniques, make_scene_techniques, sample_direct_illumination,
                            sample_per_light_problems)
 from mislab.scenes.closed_form import polygon_cosine_solid_angle, quad_over_floor_radiance

@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from mislab import imageio, plots
+from mislab import plots
 from mislab.experiments import metrics
-from mislab.experiments.outputs import atomic_write, slug, write_npz
+from mislab.outputs import slug, write_exr, write_npz, write_png
 from mislab.techniques.registry import seed_form
 
 #: A pixel is "mostly zero" when more than this fraction of its samples have f = 0 (shadowed,
@@ -28,17 +28,8 @@ def technique_name(spec: Any) -> str:
     return str(flat["type"]) + (" " + "/".join(details) if details else "")
 
 
-def _write_exr(path: Path, image: np.ndarray) -> None:
-    imageio.write_exr(path, np.asarray(image, dtype=np.float32))
-
-
-def _write_png(path: Path, image: np.ndarray, exposure: float | None = None) -> None:
-    """PNG preview; pass the reference's ``exposure`` so all images of a run share one tone mapping."""
-    imageio.write_png(path, np.asarray(image, dtype=np.float32), exposure=exposure)
-
-
 def exposure_of(image: np.ndarray) -> float:
-    """Exposure mapping the 99th percentile of the positive pixels to 1 (imageio's default rule)."""
+    """Exposure mapping the 99th percentile of the positive pixels to 1 (the tone mapping's default rule)."""
     positive = np.asarray(image)[np.asarray(image) > 0]
     level = float(np.percentile(positive, 99)) if positive.size else 1.0
     return 1.0 / level if level > 0 else 1.0
@@ -74,8 +65,9 @@ def weight_statistics(maps: np.ndarray, valid: np.ndarray, zero_fraction: np.nda
 def _write_image_pair(out: Path, stem: str, image: np.ndarray, exposure: float) -> dict[str, str]:
     exr = Path("images") / f"{stem}.exr"
     png = Path("images") / f"{stem}.png"
-    atomic_write(out / exr, lambda tmp: _write_exr(tmp, image))
-    atomic_write(out / png, lambda tmp: _write_png(tmp, image, exposure=exposure))
+    write_exr(out / exr, np.asarray(image, dtype=np.float32))
+    # one exposure (the reference's) for every PNG of a run: one tone mapping
+    write_png(out / png, np.asarray(image, dtype=np.float32), exposure=exposure)
     return {"exr": str(exr), "png": str(png)}
 
 
@@ -113,8 +105,7 @@ def method_entries(experiment, main: dict, out: Path) -> dict[str, Any]:
         plots.scalar_map(out / files["relative_error_png"], error_map, valid=valid,
                          title=f"{method.label}: per-pixel relative squared error")
         files["relative_error_exr"] = str(Path("errors") / f"{stem}_relerr.exr")
-        atomic_write(out / files["relative_error_exr"],
-                     lambda tmp: _write_exr(tmp, np.repeat(error_map[..., None], 3, axis=-1)))
+        write_exr(out / files["relative_error_exr"], np.repeat(error_map[..., None], 3, axis=-1).astype(np.float32))
         if rendered.weight_maps is not None:
             names = entry["techniques"]
             files["weights_png"] = str(Path("weights") / f"{stem}.png")

@@ -30,9 +30,9 @@ from pydantic import ValidationError
 from tqdm import tqdm
 
 from mislab.config import ConfigError, validation_error
+from mislab.outputs import write_json, write_yaml
 from mislab.experiments import metrics, report_data
 from mislab.experiments.combine import Combiner, WeightMapAccumulator
-from mislab.experiments.outputs import slug, write_json, write_npz, write_yaml
 from mislab.experiments.schema import ExperimentConfig, MethodConfig, cross_reference_errors
 from mislab.runs import run_info, staged_run
 from mislab.scenes.config import parse_scene_config

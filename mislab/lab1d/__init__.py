@@ -3,7 +3,7 @@ combination strategy run on the same samples and compared with the exact theory.
 
 Entry point: :func:`run_config` (``mislab run configs/1d/<name>.yaml --out DIR``).
 Modules: :mod:`.config` (pydantic schema), :mod:`.problem` (integrand, techniques, sampling),
-:mod:`.run` (the experiment and ``metrics.json``), :mod:`.plots` (PNG charts).
+:mod:`.run` (the experiment, ``metrics.json`` and the data of its charts, drawn by :mod:`mislab.plots`).
 """
 
 from mislab.lab1d.config import LabConfig, parse_config

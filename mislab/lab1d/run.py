@@ -19,42 +19,23 @@ variance, Eq. 18 check and Veach's bound.
 
 from __future__ import annotations
 
-import io
-import json
 import math
 import time
 from pathlib import Path
 from typing import Any
 
 import torch
-import yaml
 from tqdm import tqdm
 
+from mislab import plots
 from mislab.config import ConfigError
-from mislab.imageio import atomic_write
 from mislab.lab1d.config import LabConfig, Method, parse_config
 from mislab.lab1d.problem import LabProblem, build_problem, draw
+from mislab.outputs import write_json, write_text, write_yaml
 
-__all__ = ["run_config", "run_experiment", "write_atomic"]
+__all__ = ["run_config", "run_experiment"]
 
 _THEORY_METHODS = {"balance", "power", "maximum", "cutoff", "technique"}
-
-
-def write_atomic(path: Path, data: bytes | str) -> None:
-    """Write ``data`` (text is UTF-8 encoded) to ``path`` atomically (:func:`mislab.imageio.atomic_write`)."""
-    payload = data.encode() if isinstance(data, str) else data
-    atomic_write(path, lambda temporary: temporary.write_bytes(payload))
-
-
-def _json_ready(value: Any) -> Any:
-    """Replace non-finite floats by strings ('inf', '-inf', 'nan') so the JSON stays strict."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else str(value)
-    if isinstance(value, dict):
-        return {str(k): _json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_ready(v) for v in value]
-    return value
 
 
 def exact_variance(problem: LabProblem, method: Method) -> tuple[float | None, str]:
@@ -166,7 +147,7 @@ def run_experiment(config: LabConfig, show_progress: bool | None = None) -> dict
                 "seconds": float(seconds[k_index, m_index]),
             }
             rows.append(row)
-        results[method.name] = {"method": method.method, "options": _json_ready(dict(method.options)),
+        results[method.name] = {"method": method.method, "options": dict(method.options),
                                 "exact_variance_per_iteration": variance, "exact_variance_kind": kind, "by_iterations": rows}
 
     strategies = [("balance", "balance", {}), ("power", "power", {"beta": 2.0}), ("maximum", "maximum", {}),
@@ -228,15 +209,78 @@ def run_config(raw: dict[str, Any], out: Path | str, overwrite: bool = False, re
         if run.kept:
             return (out / "summary.txt").read_text().rstrip("\n")
         folder = run.path
-        write_atomic(folder / "config.yaml", yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))
-        write_atomic(folder / "run_info.json", json.dumps(run_info(run.run_id, config.plugins), indent=2) + "\n")
+        write_yaml(folder / "config.yaml", config.model_dump(mode="json"))
+        write_json(folder / "run_info.json", run_info(run.run_id, config.plugins))
         metrics = run_experiment(config)
         problem = metrics.pop("_problem")
         if config.charts:
-            from mislab.lab1d.plots import write_charts
-
             metrics["charts"] = write_charts(metrics, problem, folder)
-        write_atomic(folder / "metrics.json", json.dumps(_json_ready(metrics), indent=2))
+        write_json(folder / "metrics.json", metrics)    # non-finite numbers -> null (mislab.outputs)
         summary = _summary_text(metrics)
-        write_atomic(folder / "summary.txt", summary + "\n")
+        write_text(folder / "summary.txt", summary + "\n")
     return summary
+
+
+# ------------------------------------------------------------------------------------------ charts
+# The data of the charts (drawn by mislab.plots):
+# - problem.png (paper Fig. 2): f and the technique pdfs; weights of balance, power, the best single
+#   technique and the optimal weights (Eq. 13), each titled with its exact variance;
+# - difference.png (paper Fig. 3): f - g with g = sum_k alpha_k p_k, with V_opt and V_bal / V_opt;
+# - variances.png: exact one-iteration variance of every strategy, with Veach's non-negative floor;
+# - convergence.png (paper Fig. 5, only with more than one K): empirical MSE against K (log-log) with
+#   the exact V_opt / K line, the bias of the optimal-weight estimators against K (|mean error| with
+#   +-2 standard errors and a 1/K guide) and the paper's footnote-5 "bias", the mean absolute error
+#   over replicas, with the Gaussian reference sqrt(2 V_opt / (pi K)).
+_BIAS_SHOWN = ("direct", "direct-uncorrelated", "progressive", "progressive-uncorrelated", "fan2006")
+"""Methods whose bias against K is charted (the estimators with estimated optimal weights)."""
+
+
+def _chart_weights(problem: LabProblem, method: str, **options) -> torch.Tensor:
+    """[Q, N] weights of a strategy at the quadrature nodes (NaN where f is ~0: not shown)."""
+    theory = problem.theory
+    weighted = theory.weighted_contributions(method, **options)
+    f = theory.f_values
+    visible = f.abs() > 2e-2 * float(f.abs().max())   # weights are only shown where f is not ~0
+    weights = weighted / torch.where(visible, f, torch.ones_like(f))[:, None]
+    return torch.where(visible[:, None], weights, torch.full_like(weights, float("nan")))
+
+
+def write_charts(metrics: dict[str, Any], problem: LabProblem, out: Path) -> list[str]:
+    """Write the PNG charts of a 1-D run into ``out`` (see above); returns the file names."""
+    out = Path(out)
+    theory, block = problem.theory, metrics["theory"]
+    x, f = theory.nodes.numpy(), theory.f_values.numpy()
+    best_index = block["best_technique"]["index"]
+    panels = [("a) integrand and pdfs", None, None),
+              (f"b) balance  V={block['variance']['balance']:.3g}", "balance", {}),
+              (f"c) power  V={block['variance']['power']:.3g}", "power", {"beta": 2.0}),
+              (f"d) best technique ({problem.labels[best_index]})  V={block['best_technique']['variance']:.3g}",
+               "technique", {"index": best_index}),
+              (f"e) optimal  V={block['variance']['optimal']:.3g}", "optimal", {})]
+    panels = [(title, None if method is None else _chart_weights(problem, method, **options).numpy())
+              for title, method, options in panels]
+    names = [plots.oned_problem(out / "problem.png", x, f, theory.pdf_values.numpy(), problem.labels, panels,
+                                f"{metrics['name']}: F={block['integral']:.4g}, counts={block['counts']}").name]
+    optimal, balance = block["variance"]["optimal"], block["variance"]["balance"]
+    ratio = balance / optimal if optimal > 0 else float("inf")
+    names.append(plots.oned_difference(
+        out / "difference.png", x, f, (theory.f_values - theory.control_function()).numpy(),
+        f"f - g, g = sum alpha_k p_k   V_opt={optimal:.3g}, V_bal/V_opt={ratio:.3g}").name)
+    names.append(plots.oned_variances(out / "variances.png", list(block["variance"]), list(block["variance"].values()),
+                                      block["veach_nonnegative_floor"]).name)
+    if len(metrics["iterations"]) > 1:
+        series = []
+        for name, result in metrics["methods"].items():
+            rows = result["by_iterations"]
+            entry: dict[str, Any] = {"label": name, "dashed": "uncorrelated" in result["method"],
+                                     "mse": [r["mse"] for r in rows]}
+            if result["method"] in _BIAS_SHOWN:
+                entry.update(bias=[abs(r["bias"]) for r in rows], bias_bars=[2 * r["bias_standard_error"] for r in rows],
+                             mean_absolute_error=[r["mean_absolute_error"] for r in rows])
+            series.append(entry)
+        uncorrelated = any(r["method"] == "direct-uncorrelated" for r in metrics["methods"].values())
+        names.append(plots.oned_convergence(
+            out / "convergence.png", metrics["iterations"], series, optimal, balance,
+            block["direct_uncorrelated_asymptotic"] if uncorrelated else None, metrics["replicas"],
+            metrics["name"]).name)
+    return names

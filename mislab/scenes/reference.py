@@ -49,6 +49,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from mislab import outputs
 from mislab.config import ConfigError
 from mislab.scenes.config import SCENES, parse_scene_config, scene_config_hash
 from mislab.scenes.registry import ReferenceSettings
@@ -382,7 +383,6 @@ def save_reference(reference: Reference, directory: str | os.PathLike) -> Path:
     SHA-256) as ONE entry: into a staging folder moved onto ``directory`` when complete (the last of
     concurrent writers wins, with a complete entry). Raises :class:`NonFiniteReferenceError` (nothing
     written) when the image or standard error holds NaN/inf."""
-    from mislab.imageio import atomic_write, write_exr, write_png
     from mislab.runs import staged_folder
 
     directory = Path(directory)
@@ -394,12 +394,11 @@ def save_reference(reference: Reference, directory: str | os.PathLike) -> Path:
         raise NonFiniteReferenceError(f"reference of {scene}: {nonfinite} pixels hold NaN/inf; not cached")
     meta = dict(reference.meta, seconds=reference.seconds, arrays_sha256=arrays_sha256(arrays))
     with staged_folder(directory, replace=True) as folder:
-        write_exr(folder / "reference.exr", reference.image, comment=json.dumps(reference.meta["settings"]))
-        write_exr(folder / "stderr.exr", reference.standard_error)
-        write_png(folder / "reference.png", reference.image)
-        atomic_write(folder / "reference.npz", lambda temporary: np.savez(temporary, **arrays))
-        text = json.dumps(meta, indent=2, sort_keys=True)
-        atomic_write(folder / "meta.json", lambda temporary: temporary.write_text(text))
+        outputs.write_exr(folder / "reference.exr", reference.image, comment=json.dumps(reference.meta["settings"]))
+        outputs.write_exr(folder / "stderr.exr", reference.standard_error)
+        outputs.write_png(folder / "reference.png", reference.image)
+        outputs.write_npz(folder / "reference.npz", compressed=False, **arrays)
+        outputs.write_json(folder / "meta.json", meta, sort_keys=True)
     reference.meta = meta
     reference.directory = directory
     return directory
