@@ -58,7 +58,7 @@ def fake_backend(monkeypatch):
     emitter.view(-1, 3)[:4] = 5.0
     reference = emitter.clone()
     reference.view(-1, 3)[pixel_index] = amplitude[:, None]
-    scene = SimpleNamespace(lights=SimpleNamespace(count=1))
+    scene = SimpleNamespace(lights=SimpleNamespace(count=1), close=lambda: None)
     built = []
 
     def build(config):
@@ -152,7 +152,7 @@ def test_per_light_problems_are_summed(fake_backend, monkeypatch, tmp_path):
     monkeypatch.setattr(runner, "make_techniques",
                         lambda specs, s, g, per_light=False, dtype=None: [list(specs), list(specs)])
     monkeypatch.setattr(runner, "build_scene",
-                        lambda config, workers=2: SimpleNamespace(lights=SimpleNamespace(count=2)))
+                        lambda config, workers=2: SimpleNamespace(lights=SimpleNamespace(count=2), close=lambda: None))
     raw = _config()
     raw["methods"] = raw["methods"][:3]
     raw["comparisons"] = raw["comparisons"][:1]

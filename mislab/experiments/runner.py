@@ -49,14 +49,27 @@ from mislab.techniques.registry import check_technique_for_scene, seed_form, tra
 METRICS_SCHEMA_VERSION = 1
 
 
-def parse_config(raw: dict[str, Any]) -> ExperimentConfig:
-    """Validate a raw config dict; raises ConfigError naming the failing key (before any work)."""
+def parse_config(raw: dict[str, Any], model: type[ExperimentConfig] = ExperimentConfig) -> ExperimentConfig:
+    """Validate a raw config dict; raises ConfigError naming the failing key (before any work).
+
+    model: the schema (:class:`ExperimentConfig`, or a subclass such as a scene design's config,
+    which adds keys and is checked by :func:`check_config` the same way)."""
     # Top-level keys starting with 'x-' only hold YAML anchors (e.g. shared technique lists).
     raw = {key: value for key, value in raw.items() if not str(key).startswith("x-")}
     try:
-        config = ExperimentConfig.model_validate(raw)
+        config = model.model_validate(raw)
     except ValidationError as error:
         raise validation_error(error) from error
+    check_config(config)
+    return config
+
+
+def check_config(config: ExperimentConfig) -> int | None:
+    """The checks between config parts, from the config alone (before any work): labels and the
+    comparisons' references, fan2006 batches, the scene block, the reference block, every method's
+    techniques against the scene's lights, ``$MISLAB_RAY_WORKERS``. Returns the scene's light count
+    (None when the scene type cannot tell);
+    ConfigError naming the key otherwise."""
     problems = cross_reference_errors(config)
     if problems:
         raise ConfigError("; ".join(f"config: key '{key}': {message}" for key, message in problems))
@@ -72,7 +85,7 @@ def parse_config(raw: dict[str, Any]) -> ExperimentConfig:
             for position, spec in enumerate(method.techniques):
                 check_technique_for_scene(spec, light_count, f"methods.{index}.techniques.{position}")
     ray_workers(config)  # an invalid MISLAB_RAY_WORKERS is an error now, not after the scene is built
-    return config
+    return light_count
 
 
 def ray_workers(config: ExperimentConfig) -> int:
@@ -187,10 +200,30 @@ class Experiment:
             raise ValueError(f"reference: shape {self.reference.shape} does not match the view {expected}")
         self.setup_time_s = time.perf_counter() - start
 
+    def close(self) -> None:
+        """Release the scene's ray-tracing workers (the experiment renders nothing afterwards)."""
+        self.scene.close()
+
+    def use_points(self, index: torch.Tensor) -> None:
+        """Evaluate only the shading points ``index`` ([P'] long, into ``view.points``) from now on:
+        every later render draws samples there only, and the metrics are taken over those pixels
+        (``view.valid`` becomes their mask; the other pixels of an image hold only the emission seen
+        directly). A design run evaluates its held-out pixels this way."""
+        view = self.view
+        pixel_index = view.pixel_index[index]
+        mask = torch.zeros(view.height * view.width, dtype=torch.bool)
+        mask[pixel_index] = True
+        self.view = View(view.points.index(index), pixel_index, view.emitter,
+                         view.valid & mask.reshape(view.height, view.width), view.height, view.width)
+
     # ---------------------------------------------------------------- techniques
     def techniques(self, specs: list[Any]) -> list[Any]:
         """Technique instances for the specs; one instance per distinct spec (:func:`seed_form`),
-        shared by all methods. Returns N techniques, or for per-light problems L lists of N."""
+        shared by all methods. Returns N techniques, or for per-light problems L lists of N.
+
+        The instances are the experiment's own: every later render uses exactly these objects. A
+        caller that changes one changes what is rendered -- a design run trains the parameters of its
+        learned technique (fetched here) in place before it renders the methods that use it."""
         per_spec = []
         for spec in specs:
             key = json.dumps(seed_form(spec), sort_keys=True)
@@ -474,6 +507,42 @@ def _run(config: ExperimentConfig, out: Path, run_id: str | None = None) -> Path
     write_json(out / "run_info.json", info)
 
     experiment = Experiment(config)
+    try:
+        evaluated = evaluate(experiment, out)
+    finally:
+        experiment.close()
+    result = metrics_head(config, out) | evaluated | {
+        "timing": {"setup_s": experiment.setup_time_s, "total_s": time.time() - started},
+        "own_pdf_zero_samples": experiment.own_pdf_zero_samples,
+        "run_info": info,
+    }
+    return write_json(out / "metrics.json", result)
+
+
+def metrics_head(config: ExperimentConfig, out: Path) -> dict[str, Any]:
+    """The first keys of a rendering metrics.json (docs/metrics-schema.md): schema version and what ran."""
+    return {
+        "schema_version": METRICS_SCHEMA_VERSION,
+        "name": config.name or out.name,
+        "description": config.description,
+        "stress": config.stress,
+        "scene": config.scene,
+        "seed": config.seed,
+        "dtype": config.dtype,
+        "per_light": config.per_light,
+    }
+
+
+def evaluate(experiment: Experiment, out: Path) -> dict[str, Any]:
+    """Render every method of the experiment's config on its view and write the images, error and
+    weight maps and charts into ``out``; returns the evaluation keys of metrics.json (``resolution``,
+    ``pixels_evaluated``, ``reference``, ``methods``, ``comparisons``, ``ladder``, ``charts``).
+
+    Passes: an untimed warm-up, the equal-sample pass at the main budget (with weight maps), the
+    equal-time pass of every comparison (``budget.equal_time``), the ladder. Used by rendering runs
+    and by design runs (on their held-out pixels, :meth:`Experiment.use_points`).
+    """
+    config = experiment.config
     experiment.warm_up(config.methods)
     main_jobs = [(method, config.samples_of(method)) for method in config.methods]
     main = experiment.render(main_jobs, "equal-sample", weight_maps=True)
@@ -486,15 +555,7 @@ def _run(config: ExperimentConfig, out: Path, run_id: str | None = None) -> Path
     charts = report_data.charts(experiment, methods, comparisons, ladder, out)
 
     view = experiment.view
-    result = {
-        "schema_version": METRICS_SCHEMA_VERSION,
-        "name": config.name or out.name,
-        "description": config.description,
-        "stress": config.stress,
-        "scene": config.scene,
-        "seed": config.seed,
-        "dtype": config.dtype,
-        "per_light": config.per_light,
+    return {
         "resolution": [view.width, view.height],
         "pixels_evaluated": int(view.valid.sum()),
         "reference": {"noise_mse": metrics.image_metrics(experiment.reference, experiment.reference,
@@ -505,9 +566,4 @@ def _run(config: ExperimentConfig, out: Path, run_id: str | None = None) -> Path
         "comparisons": comparisons,
         "ladder": ladder,
         "charts": charts,
-        "timing": {"setup_s": experiment.setup_time_s, "total_s": time.time() - started},
-        "own_pdf_zero_samples": experiment.own_pdf_zero_samples,
-        "run_info": info,
     }
-    path = write_json(out / "metrics.json", result)
-    return path

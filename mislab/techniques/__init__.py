@@ -20,7 +20,9 @@ Light-mixture techniques declare :class:`~mislab.techniques.protocols.LightMixtu
 Modules: :mod:`.geometry` (ShadingPoints, QuadLights, ray/light intersection),
 :mod:`.light_selection` (Uniform, Power, Trained, NoMax; LightTechnique, SingleLightTechnique),
 :mod:`.light_points` (Uniform area, Spherical, Parallel; general plane projection),
-:mod:`.bsdf` (Lambertian, normalized Phong; BSDFTechnique), :mod:`.oned` (1-D techniques),
+:mod:`.bsdf` (Lambertian, normalized Phong; BSDFTechnique), :mod:`.learned` (the techniques
+``mislab design`` learns: the ``learned`` light selection, the ``learned-plane`` technique),
+:mod:`.oned` (1-D techniques),
 :mod:`.protocols`, :mod:`.registry` (``TECHNIQUES``, ``LIGHT_SELECTIONS``, ``POINT_SAMPLERS``,
 ``TECHNIQUES_1D``; specs, :func:`make_technique`). Importing this package registers every
 built-in entry (each is declared beside its code).
@@ -40,6 +42,7 @@ from mislab.techniques.light_points import (
     projected_light_polygon,
     sample_plane_projection,
 )
+from mislab.techniques.learned import LearnedGridSelection, LearnedPlaneSampler
 from mislab.techniques.light_selection import (
     GridLightSelection,
     LightTechnique,
@@ -68,5 +71,6 @@ __all__ = [
     "projected_light_polygon", "sample_plane_projection", "plane_projection_pdf",
     "UniformSelection", "PowerSelection", "GridLightSelection", "train_light_table", "nomax_table",
     "trained_selection", "nomax_selection", "LightTechnique", "SingleLightTechnique",
+    "LearnedGridSelection", "LearnedPlaneSampler",
     "make_technique", "parse_technique_spec", "TECHNIQUES", "LIGHT_SELECTIONS", "POINT_SAMPLERS", "TECHNIQUES_1D",
 ]

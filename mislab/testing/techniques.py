@@ -454,6 +454,7 @@ class DirectionTechniqueReport:
         return "\n".join(lines)
 
 
+@torch.no_grad()   # values are checked, not gradients (a learned technique's parameters require grad)
 def check_direction_technique(technique: Any, *, dtype: torch.dtype = torch.float64, lights: QuadLights | None = None,
                               points: ShadingPoints | None = None, bounds: torch.Tensor | None = None, seed: int = 0,
                               samples: int = 20000, own_samples: int = 4000, significance: float = 1e-4,
