@@ -324,7 +324,8 @@ def oned_techniques(path: Path, x: np.ndarray, integrands: np.ndarray, densities
     (label, line style, values [Q]) each (fixed techniques dashed, learned ones solid)."""
     figure, axis = plt.subplots(figsize=(7, 4))
     for row in integrands:
-        axis.plot(x, row / row.max(), color="0.75", lw=0.8)
+        peak = row.max()
+        axis.plot(x, row / peak if peak > 0 else np.full_like(row, np.nan), color="0.75", lw=0.8)   # f = 0: no line
     for label, style, values in densities:
         axis.plot(x, values, style, label=label)
     axis.set_xlabel("x")

@@ -9,8 +9,9 @@ its images and charts under ``DIR/<run name>/`` and writes ``DIR/report.md`` wit
 2. per scene: the method table, images, relative-error and weight maps, charts and a paragraph of
    computed facts about the weight maps (fraction of negative weights, mean weights in pixels whose
    samples are mostly zero vs mostly non-zero);
-3. per scene-design run (``mislab design`` of kind ``light_selection`` / ``plane_orientation``):
-   the held-out method table, the training figures and the run's charts;
+3. per scene-design run (``mislab design`` of kind ``light_selection`` / ``plane_orientation``, whose
+   metrics.json has the rendering schema: its methods were evaluated on held-out pixels by the
+   experiments layer): what was trained and learned, then the same section as a rendering run;
 4. a stability section for runs marked ``stress`` (MSE, bias, non-finite pixels per method).
 
 Only complete runs are read (the completion marker of :mod:`mislab.runs`); a missing folder, a
@@ -76,7 +77,11 @@ def load_run(run_dir: Path) -> dict[str, Any]:
         raise refuse(f"metrics.json is not valid JSON ({error})") from error
     if not isinstance(data, dict):
         raise refuse("metrics.json is not a JSON object")
-    needed = ("name", "methods", "comparisons") + (("scene",) if kind == "rendering" else ("design",))
+    if kind != "rendering" and "schema_version" not in data:
+        raise refuse("a design run written before design runs were evaluated through the experiments layer "
+                     "(no schema_version in metrics.json); run it again")
+    needed = ("name", "methods", "comparisons", "scene") + (() if kind == "rendering" else
+                                                            ("design", "training", "pixels"))
     missing = [key for key in needed if key not in data]
     if missing:
         raise refuse(f"metrics.json of a {kind} run lacks {', '.join(repr(k) for k in missing)}")
@@ -171,10 +176,6 @@ def _table1(runs: list[tuple[Path, dict[str, Any]]]) -> list[str]:
             continue
         for comparison in data.get("comparisons", []):
             interval = comparison.get("equal_sample_improvement_ci95")
-            stderr = comparison.get("equal_sample_improvement_stderr")
-            if not interval and stderr is not None and comparison.get("equal_sample_improvement") is not None:
-                ratio = comparison["equal_sample_improvement"]      # design runs: ratio +- 1.96 standard errors
-                interval = [max(ratio - 1.96 * stderr, 0.0), ratio + 1.96 * stderr]
             interval_text = f"{_fmt(interval[0])}-{_fmt(interval[1])}" if interval else "n/a"
             lines.append(
                 f"| {data['name']} | {comparison['name']} | {_times(comparison.get('equal_sample_improvement'))} | "
@@ -234,9 +235,13 @@ def weight_paragraph(label: str, stats: dict[str, Any]) -> str:
 
 
 def _scene_section(run_dir: Path, data: dict[str, Any], out: Path, name: str) -> list[str]:
-    lines = [f"## {data['name']}" + (f" (stress: {data['stress']})" if data.get("stress") else ""), ""]
+    design = data["run_kind"] != "rendering"
+    lines = [f"## {data['name']}" + (f" (stress: {data['stress']})" if data.get("stress") else "")
+             + (f" (design: {data.get('design')})" if design else ""), ""]
     if data.get("description"):
         lines += [data["description"].strip(), ""]
+    if design:
+        lines += _design_lines(data)
     width, height = data.get("resolution", [None, None])
     lines += [f"Scene `{data['scene'].get('type')}`, {width}x{height}, {data.get('pixels_evaluated')} evaluated "
               f"pixels, seed {data.get('seed')}, {data.get('dtype')}; reference noise MSE "
@@ -305,29 +310,28 @@ def _stability(runs: list[tuple[Path, dict[str, Any]]]) -> list[str]:
     return lines
 
 
-def _design_section(run_dir: Path, data: dict[str, Any], out: Path, name: str) -> list[str]:
-    """A scene-design run (``mislab design``, light_selection / plane_orientation): held-out methods,
-    training figures, charts."""
-    pixels = data.get("pixels") or {}
-    training = data.get("training") or {}
-    scene = data.get("scene") or {}
-    lines = [f"## {data['name']} (design: {data.get('design')})", "",
-             f"Scene `{scene.get('type')}`; {pixels.get('training')} training and {pixels.get('held_out')} held-out "
-             f"pixels; objective {training.get('objective')}, {training.get('steps')} steps: "
-             f"{_fmt(training.get('first'))} -> {_fmt(training.get('last'))}; reference noise MSE "
-             f"{_fmt(data.get('reference_noise_mse'))}; total run time {_fmt(data.get('total_time_s'))} s.", "",
-             "| method | estimator | counts | K per technique | repeats | MSE (held-out pixels) | std. error | "
-             "MSE - reference noise | time per render [s] |", "|---|---|---|---|---|---|---|---|---|"]
-    for label, entry in data["methods"].items():
-        lines.append(f"| {label} | {entry.get('estimator')} | {entry.get('counts')} | {entry.get('iterations')} | "
-                     f"{entry.get('repeats')} | {_fmt(entry.get('mse'))} | {_fmt(entry.get('mse_stderr'))} | "
-                     f"{_fmt(entry.get('mse_minus_reference_noise'))} | {_fmt(entry.get('time_s'))} |")
-    lines.append("")
-    for chart in sorted(Path(run_dir).glob("*.png")):
-        path = _copy(run_dir, chart.name, out, name)
-        if path:
-            lines += [f"![{chart.stem}]({path})", ""]
-    return lines
+def _design_lines(data: dict[str, Any]) -> list[str]:
+    """What a scene-design run trained (metrics.json ``training``, ``pixels``, ``learned``)."""
+    pixels, training, learned = data.get("pixels") or {}, data.get("training") or {}, data.get("learned") or {}
+    lines = [f"Design `{data.get('design')}`: {pixels.get('training')} training pixels, methods evaluated on the "
+             f"{pixels.get('held_out')} held-out pixels; objective {training.get('objective')}, "
+             f"{training.get('steps')} Adam steps: {_fmt(training.get('first'))} -> {_fmt(training.get('last'))} "
+             f"(training time {_fmt(training.get('time_s'))} s)."]
+    if "tv_distance_learned_to_nomax" in learned:
+        lines.append(f"Learned table: total-variation distance to NoMax {_fmt(learned['tv_distance_learned_to_nomax'])}, "
+                     f"to Trained {_fmt(learned.get('tv_distance_learned_to_trained'))}, to Uniform "
+                     f"{_fmt(learned.get('tv_distance_learned_to_uniform'))}; in the "
+                     f"{learned.get('cells_strongest_mostly_occluded')} cells whose strongest light is mostly occluded "
+                     f"the learned / Trained probability of that light is "
+                     f"{_fmt(learned.get('mean_learned_over_trained_strongest_occluded_cells'))}.")
+    if "fraction" in learned:
+        fractions = learned["fraction"]
+        shown = _fmt(fractions[0]) if len(fractions) == 1 else f"{len(fractions)} values"
+        lines.append(f"Learned plane fraction t: {shown} (initial {_fmt(learned.get('initial_fraction'))}); mean angle "
+                     f"of the learned plane normal to the shading normal "
+                     f"{_fmt(learned.get('mean_angle_to_shading_normal_deg'))} deg (initial "
+                     f"{_fmt(learned.get('mean_angle_to_shading_normal_initial_deg'))} deg).")
+    return [" ".join(lines), ""]
 
 
 def _prepare_report_folder(out: Path) -> None:
@@ -368,10 +372,6 @@ def _write_report(loaded: list[tuple[Path, dict[str, Any]]], out: Path) -> Path:
     lines += ["### Run times", "", "| run | total [s] | of which setup (scene, reference, techniques) [s] | pixels | "
               "non-finite pixels (all methods) | own-pdf-zero samples |", "|---|---|---|---|---|---|"]
     for _, data in loaded:
-        if data["run_kind"] != "rendering":
-            pixels = (data.get("pixels") or {}).get("held_out")
-            lines.append(f"| {data['name']} | {_fmt(data.get('total_time_s'))} | n/a | {pixels} (held out) | n/a | n/a |")
-            continue
         timing = data.get("timing") or {}
         nonfinite = sum(entry.get("nonfinite_pixels") or 0 for entry in data["methods"].values())
         lines.append(f"| {data['name']} | {_fmt(timing.get('total_s'))} | {_fmt(timing.get('setup_s'))} | "
@@ -385,7 +385,7 @@ def _write_report(loaded: list[tuple[Path, dict[str, Any]]], out: Path) -> Path:
         lines += _scene_section(run_dir, data, out, name)
     for run_dir, data in loaded:
         if data["run_kind"] != "rendering":
-            lines += _design_section(run_dir, data, out, _unique(data["name"], names))
+            lines += _scene_section(run_dir, data, out, _unique(data["name"], names))
     lines += _stability(rendering)
     for run_dir, data in rendering:
         if data.get("stress"):

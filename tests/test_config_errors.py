@@ -7,6 +7,7 @@ import copy
 import pytest
 import yaml
 
+from design_configs import plane_design, selection_design
 from mislab.config import ConfigError
 from mislab.experiments import runner
 from mislab.experiments.runner import parse_config, ray_workers, run_config
@@ -192,10 +193,23 @@ def test_block_samples_reaches_the_sampler(monkeypatch):
 
 
 # ----------------------------------------------------------------------------------------- design
-DESIGN_SCENE = {"design": "plane_orientation", "scene": {"type": "dining-room", "width": 16, "height": 12},
-                "show_progress": False, "training": {"steps": 1, "samples_per_pixel": 3},
-                "evaluation": {"samples_per_technique": 1, "reference_samples_per_technique": 2}}
+DESIGN_SCENE = plane_design({"type": "dining-room", "width": 16, "height": 12})
+DESIGN_SELECTION = selection_design({"type": "staircase-2", "width": 16, "height": 12})
 DESIGN_ONED = {"design": "oned", "show_progress": False, "training": {"samples": 16, "steps": 1}}
+
+
+def _changed(base: dict, change: dict) -> dict:
+    """``base`` with ``change``: a value under ``training`` or ``learned.technique`` is merged into it,
+    any other top-level value replaces the base's."""
+    raw = copy.deepcopy(base)
+    for key, value in change.items():
+        if key in ("training",) and isinstance(value, dict):
+            raw[key] = dict(raw[key], **value)
+        elif key == "learned.technique":
+            raw["learned"]["technique"] = dict(raw["learned"]["technique"], **value)
+        else:
+            raw[key] = value
+    return raw
 
 
 @pytest.mark.parametrize("base, change, message", [
@@ -204,16 +218,28 @@ DESIGN_ONED = {"design": "oned", "show_progress": False, "training": {"samples":
     (DESIGN_ONED, {"learned": {"loc": [3.0, 0.7]}}, r"key 'learned.loc': every mean must lie strictly inside"),
     (DESIGN_ONED, {"fixed": [{"type": "uniform", "low": 2, "high": 3}]}, r"key 'fixed.0': support \[2.0, 3.0\] leaves"),
     (DESIGN_ONED, {"fixed": [{"type": "laser"}]}, r"key 'fixed.0': type: unknown 1-D technique 'laser'; choose one of \['uniform', 'truncated_normal'"),
-    (dict(DESIGN_SCENE, design="light_selection"), {"trained": {"grid": 0}}, r"key 'trained.grid': expected an integer"),
-    (dict(DESIGN_SCENE, design="light_selection"), {"trained": {"grid": [8, 8]}}, r"key 'trained.grid'"),
+    (DESIGN_SELECTION, {"learned.technique": {"selection": {"type": "learned", "grid": 0}}},
+     r"key 'learned.technique.selection.grid': .*expected an integer"),
+    (DESIGN_SELECTION, {"learned.technique": {"selection": {"type": "learned", "grid": [8, 8]}}},
+     r"key 'learned.technique.selection.grid'"),
+    (DESIGN_SELECTION, {"learned.technique": {"selection": {"type": "learned", "parameters": "no/such/learned.pt"}}},
+     r"key 'learned.technique.selection.parameters': .*no such file 'no/such/learned.pt'"),
     (DESIGN_SCENE, {"show_progress": "no"}, r"key 'show_progress': Input should be a valid boolean"),
-    (DESIGN_SCENE, {"evaluation": {"max_pixels": 1}}, r"key 'evaluation.max_pixels'"),
+    (DESIGN_SCENE, {"training": {"held_out_pixels": 1}}, r"key 'training.held_out_pixels'"),
+    (DESIGN_SCENE, {"training": {"fixed": []}}, r"key 'training.fixed'"),
+    (DESIGN_SCENE, {"learned.technique": {"regions": [2, 2]}}, r"key 'learned.technique.regions'"),
+    (DESIGN_SCENE, {"learned.technique": {"reference_light": 5}}, r"key 'learned.technique.reference_light': light "
+                                                                  r"index 5 out of range"),
+    (DESIGN_SCENE, {"evaluation": {"max_pixels": 1}}, r"key 'evaluation': .*[Ee]xtra"),
     (DESIGN_SCENE, {"ray_workers": 0}, r"key 'ray_workers'"),
+    (DESIGN_SCENE, {"budget": {"samples_per_technique": 0}}, r"key 'budget.samples_per_technique'"),
+    (DESIGN_SCENE, {"comparisons": [{"name": "c", "method": "nope", "baseline": "Direct Sp+Par"}]},
+     r"key 'comparisons.0.method': 'nope' is not a method label"),
     (DESIGN_SCENE, {"scene": {"type": "dining-room", "camera": {"up": [0, 0, 0]}}}, r"config: key 'scene.camera.up'"),
     (DESIGN_SCENE, {"scene": {"type": "kitchen"}}, r"config: key 'scene.type': unknown scene 'kitchen'; choose one of \[.*'staircase-1'"),
 ])
 def test_design_options_are_checked_before_any_work(monkeypatch, tmp_path, base, change, message):
-    from mislab.design import run_scene
+    from mislab.design import training
     from mislab.design.run import run_config as run_design
     from mislab.scenes import scene as scene_module
 
@@ -221,10 +247,10 @@ def test_design_options_are_checked_before_any_work(monkeypatch, tmp_path, base,
         raise AssertionError("a scene was built before the config error")
 
     monkeypatch.setattr(scene_module, "build_scene", forbidden)
-    monkeypatch.setattr(run_scene, "fit", forbidden)
-    raw = dict(copy.deepcopy(base), **change)
+    monkeypatch.setattr(runner, "build_scene", forbidden)
+    monkeypatch.setattr(training, "fit", forbidden)
     with pytest.raises(ConfigError, match=message):
-        run_design(raw, tmp_path / "design")
+        run_design(_changed(base, change), tmp_path / "design")
 
 
 @pytest.mark.parametrize("scene, message", [
@@ -233,10 +259,10 @@ def test_design_options_are_checked_before_any_work(monkeypatch, tmp_path, base,
     ({"type": "dining-room", "width": 1, "height": 1}, r"key 'training.pixel_fraction': the 1 shading points"),
 ])
 def test_design_needs_shading_points_for_both_pixel_sets(monkeypatch, tmp_path, scene, message):
-    from mislab.design import run_scene
+    from mislab.design import training
     from mislab.design.run import run_config as run_design
 
-    monkeypatch.setattr(run_scene, "fit", lambda *a, **k: (_ for _ in ()).throw(AssertionError("training started")))
+    monkeypatch.setattr(training, "fit", lambda *a, **k: (_ for _ in ()).throw(AssertionError("training started")))
     with pytest.raises(ConfigError, match=message):
         run_design(dict(copy.deepcopy(DESIGN_SCENE), scene=scene), tmp_path / "design")
 

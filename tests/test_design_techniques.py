@@ -1,4 +1,4 @@
-"""Learned direct-illumination techniques of mislab.design: normalisation, sampler vs pdf, gradients."""
+"""Learned direct-illumination techniques (mislab.techniques.learned): normalisation, sampler vs pdf, gradients."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import torch
 
-from mislab.design.scene_techniques import LearnedGridSelection, LearnedPlaneSampler, slerp_towards
+from mislab.techniques.learned import LearnedGridSelection, LearnedPlaneSampler, slerp_towards
 from mislab.techniques.geometry import QuadLights, ShadingPoints
 from mislab.techniques.light_points import (ParallelSampler, SphericalSampler, UniformAreaSampler,
                                             spherical_rectangle_solid_angle)
@@ -90,10 +90,12 @@ def test_learned_selection_initialisation_and_normalisation():
     bounds = torch.tensor([[-2.0, -2.0, -1.0], [2.0, 2.0, 3.0]], dtype=DT)
     table = torch.softmax(torch.randn(8, 3, generator=torch.Generator().manual_seed(4), dtype=DT), -1)
     base = GridLightSelection(bounds, 2, table)
-    assert torch.allclose(LearnedGridSelection(base, "uniform").table, torch.full((8, 3), 1 / 3, dtype=DT))
-    trained_start = LearnedGridSelection(base, "trained")
+    assert torch.allclose(LearnedGridSelection(bounds, 2, 3).table, torch.full((8, 3), 1 / 3, dtype=DT))
+    trained_start = LearnedGridSelection(bounds, 2, 3)
+    trained_start.start_from(table)
     assert torch.allclose(trained_start.table, table)
-    assert torch.allclose(trained_start.log_factors(), torch.zeros(8, 3, dtype=DT), atol=1e-12)
+    positions = torch.rand(50, 3, generator=torch.Generator().manual_seed(6), dtype=DT) * 4 - 2
+    assert torch.equal(trained_start.cell_index(positions), base.cell_index(positions))   # the same cells
     # inside a LightTechnique the pdf is differentiable in the logits
     lights = QuadLights(corner=torch.tensor([[-0.5, -0.5, 2.0], [0.8, -0.5, 2.0], [-1.5, 0.5, 2.0]], dtype=DT),
                         edge_u=torch.tensor([[0.0, 0.5, 0.0]] * 3, dtype=DT),

@@ -57,7 +57,7 @@ def dining_room():
 
 
 def _learned_plane_techniques(scene):
-    from mislab.design.scene_techniques import LearnedPlaneSampler
+    from mislab.techniques.learned import LearnedPlaneSampler
     from mislab.techniques.light_points import make_point_sampler
     from mislab.techniques.light_selection import LightTechnique, UniformSelection
 

@@ -77,10 +77,10 @@ def test_every_config_kind_accepts_the_key_and_records_it(plugin_path, tmp_path,
                  f"plugins=[{PLUGIN}]", "--set", "training.samples=64", "--set", "training.steps=1",
                  "--set", "show_progress=false"]) == 0, capsys.readouterr().err
     assert _plugin_record(json.loads((design / "run_info.json").read_text()))["route"] == "config"
-    from mislab.design.run_scene import LightSelectionDesignConfig
+    from mislab.design.config import parse_design_config
 
     raw = load_config(ROOT / "configs/design/nomax.yaml")
-    assert LightSelectionDesignConfig.model_validate(dict(raw, plugins=[PLUGIN])).plugins == [PLUGIN]
+    assert parse_design_config(dict(raw, plugins=[PLUGIN])).plugins == [PLUGIN]
 
 
 def test_a_config_without_plugins_dumps_as_before():

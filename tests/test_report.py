@@ -158,23 +158,45 @@ def test_report_out_must_be_a_report_folder(tmp_path, capsys):
 
 
 def test_report_tables_a_scene_design_run(tmp_path):
+    """A scene design run has the rendering schema plus the design keys: the same Table-1 row and
+    method table as a rendering run, and a paragraph on what was trained."""
     run = tmp_path / "design"
     run.mkdir()
-    methods = {"Direct Train+Uni": {"mse": 2.0, "mse_stderr": 0.1, "mse_minus_reference_noise": 1.9, "time_s": 1.5,
-                                    "estimator": "direct", "counts": [1, 1], "iterations": 20, "repeats": 1},
-               "Direct Train+NoMax": {"mse": 0.5, "mse_stderr": 0.05, "mse_minus_reference_noise": 0.4,
-                                      "time_s": 1.6, "estimator": "direct", "counts": [1, 1], "iterations": 20,
-                                      "repeats": 1}}
-    metrics = {"design": "light_selection", "name": "nomax-design", "scene": {"type": "staircase-2"},
-               "methods": methods, "reference_noise_mse": 0.1, "pixels": {"training": 10, "held_out": 12},
-               "training": {"objective": "optimal", "steps": 3, "first": 2.0, "last": 1.0}, "total_time_s": 9.0,
-               "comparisons": [{"name": "nomax-vs-uniform", "method": "Direct Train+NoMax",
-                                "baseline": "Direct Train+Uni", "equal_sample_improvement": 4.0,
-                                "equal_sample_improvement_stderr": 0.5, "equal_time_speedup": 3.75,
-                                "overhead": 0.0667, "paper": 3.7}]}
+    metrics = _metrics("nomax-design", 4.0, 3.7)
+    metrics["schema_version"] = 1
+    metrics["comparisons"][0]["equal_sample_improvement_ci95"] = [3.0, 5.0]
+    metrics.update(design="light_selection", pixels={"training": 10, "held_out": 12},
+                   training={"objective": "optimal", "steps": 3, "first": 2.0, "last": 1.0, "time_s": 0.5},
+                   learned={"tv_distance_learned_to_nomax": 0.25, "tv_distance_learned_to_trained": 0.5,
+                            "tv_distance_learned_to_uniform": 0.3, "cells_strongest_mostly_occluded": 7,
+                            "mean_learned_over_trained_strongest_occluded_cells": 0.4})
     (run / "metrics.json").write_text(json.dumps(metrics))
     _complete(run, "design/light_selection")
     text = write_report([run], tmp_path / "out").read_text()
-    assert "| nomax-design | nomax-vs-uniform | 4x | 3.7x | 3.02-4.98 | 3.75x |" in text     # 4 +- 1.96 * 0.5
+    assert "| nomax-design | Direct vs power | 4x | 3.7x | 3-5 | n/a |" in text
     assert "## nomax-design (design: light_selection)" in text
-    assert "| Direct Train+NoMax | direct | [1, 1] | 20 | 1 | 0.5 | 0.05 | 0.4 | 1.6 |" in text
+    assert ("Design `light_selection`: 10 training pixels, methods evaluated on the 12 held-out pixels; objective "
+            "optimal, 3 Adam steps: 2 -> 1") in text
+    assert "total-variation distance to NoMax 0.25" in text and "in the 7 cells" in text
+    assert "| Direct | 20 | 40 | 1 |" in text                 # the rendering method table
+
+
+def test_report_refuses_a_design_run_of_the_old_schema(tmp_path, capsys):
+    run = tmp_path / "old-design"
+    run.mkdir()
+    (run / "metrics.json").write_text(json.dumps({"design": "light_selection", "name": "x", "methods": {},
+                                                  "comparisons": []}))
+    _complete(run, "design/light_selection")
+    assert main(["report", str(run), "--out", str(tmp_path / "out")]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "\n" not in error and str(run) in error and "run it again" in error
+
+
+def test_report_refuses_metrics_that_are_not_strict_json(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.json").write_text(json.dumps(_metrics("nan-run", 2.0, 1.0)).replace('"mse": 1.0', '"mse": NaN'))
+    _complete(run)
+    assert main(["report", str(run), "--out", str(tmp_path / "out")]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "not valid JSON" in error and "NaN" in error

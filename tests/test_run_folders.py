@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from design_configs import plane_design
 from mislab.cli import main
 from mislab.runs import MARKER, read_marker
 
@@ -39,18 +40,14 @@ RENDERING = {
 }
 DESIGN_ONED = {"design": "oned", "seed": 1, "show_progress": False, "threads": 1,
                "training": {"samples": 64, "steps": 2}}
-DESIGN_PLANE = {"design": "plane_orientation", "seed": 3, "show_progress": False, "threads": 1,
-                "scene": {"type": "quad-over-floor", "width": 16, "height": 12, "tilt": 60.0, "light_height": 1.2},
-                "training": {"max_pixels": 64, "samples_per_pixel": 9, "steps": 2},
-                "evaluation": {"samples_per_technique": 2, "max_pixels": 64, "reference_samples_per_technique": 4,
-                               "chunk_pixels": 64}}
+DESIGN_PLANE = plane_design({"type": "quad-over-floor", "width": 16, "height": 12, "tilt": 60.0, "light_height": 1.2})
 
 # kind -> (command, config, a function called late in the run that a fault is injected into)
 KINDS = {
     "lab1d": ("run", LAB1D, "mislab.lab1d.run._summary_text"),
     "rendering": ("run", RENDERING, "mislab.experiments.report_data.charts"),
     "design/oned": ("design", DESIGN_ONED, "mislab.design.run_oned._plot_oned"),
-    "design/plane_orientation": ("design", DESIGN_PLANE, "mislab.design.run_scene._write_outputs"),
+    "design/plane_orientation": ("design", DESIGN_PLANE, "mislab.design.run_scene.scene_summary"),
 }
 
 
@@ -149,7 +146,7 @@ def test_report_reads_a_plane_design_run_and_refuses_1d_kinds(tmp_path, capsys):
     metrics = json.loads((runs["design/plane_orientation"] / "metrics.json").read_text())
     comparison = next(c for c in metrics["comparisons"] if c["name"] == "learned-vs-parallel")
     assert "| learned-vs-parallel |" in text and f"{comparison['equal_sample_improvement']:.3g}x" in text
-    assert "| Direct Sp+Learned | direct |" in text and "objective.png" in text
+    assert "| Direct Sp+Learned | 2 | 4 |" in text and "objective.png" in text and "plane_angles.png" in text
     for kind, reason in (("lab1d", "1-D lab run"), ("design/oned", "1-D design run")):
         assert main(["report", str(runs[kind]), "--out", str(tmp_path / "other")]) == 2
         line = _one_line(capsys.readouterr().err)

@@ -53,28 +53,37 @@ def _render_overrides(raw: dict, reference_root: Path) -> list[str]:
         f"reference.root={reference_root}", "reference.light_samples=4", "reference.batches=2",
         f"budget.ladder={json.dumps(ladder)}", f"block_samples={BLOCK_SAMPLES}",
     ]
-    for i, method in enumerate(raw.get("methods", [])):   # Trained / NoMax tables: a short training
+    return overrides + _trained_overrides(raw)
+
+
+def _trained_overrides(raw: dict, prefix: str = "methods") -> list[str]:
+    """Trained / NoMax tables of every method's techniques: a short training (4 samples per cell)."""
+    overrides = []
+    for i, method in enumerate(raw.get("methods", [])):
+        where = f"{prefix}.{i}.techniques" if prefix == "methods" else prefix
         for j, spec in enumerate(method.get("techniques", [])):
             selection = spec.get("selection") if isinstance(spec, dict) else None
             if isinstance(selection, dict) and selection.get("type") in ("trained", "nomax"):
-                overrides.append(f"methods.{i}.techniques.{j}.selection.training_samples=4")
+                overrides.append(f"{where}.{j}.selection.training_samples=4")
             elif selection in ("trained", "nomax"):
-                overrides.append(f"methods.{i}.techniques.{j}.selection={{type: {selection}, training_samples: 4}}")
+                overrides.append(f"{where}.{j}.selection={{type: {selection}, training_samples: 4}}")
     return overrides
 
 
-def _design_overrides(raw: dict) -> list[str]:
+def _design_overrides(raw: dict, reference_root: Path) -> list[str]:
     if raw["design"] == "oned":
         return ["training.samples=64", "training.steps=2", "show_progress=false"]
+    ladder = [k for k in raw.get("budget", {}).get("ladder", []) if k <= 4][:1]
     overrides = TINY_IMAGE + [
-        "training.steps=2", "training.max_pixels=64", "training.samples_per_pixel=6",
-        "evaluation.samples_per_technique=4", "evaluation.repeats=1", "evaluation.max_pixels=160",
-        "evaluation.reference_samples_per_technique=8", "evaluation.chunk_pixels=160",
-        "evaluation.block_samples=160",   # 160 pixels x 8 samples -> 8 blocks; the reference: 12 blocks
-        "show_progress=false",
+        "training.steps=2", "training.max_pixels=64", "training.samples_per_pixel=6", "training.held_out_pixels=160",
+        "training.chunk_pixels=32",       # 64 training pixels -> 2 chunks
+        "budget.samples_per_technique=4", f"budget.ladder={json.dumps(ladder)}",
+        f"reference.root={reference_root}", "reference.light_samples=4", "reference.batches=2",
+        f"block_samples={BLOCK_SAMPLES}", "show_progress=false",
     ]
-    if raw["design"] == "light_selection":
-        overrides.append("trained.training_samples=4")
+    overrides += _trained_overrides(raw)
+    for key in ("proposal", "fixed"):
+        overrides += _trained_overrides({"methods": [{"techniques": raw["training"][key]}]}, f"training.{key}")
     return overrides
 
 
@@ -112,10 +121,19 @@ def _numbers(value, where="metrics"):
             yield from _numbers(item, f"{where}[{index}]")
 
 
+def _strict_json(path: Path):
+    """Parse with a parser that rejects NaN / Infinity (the JSON standard; mislab writes null)."""
+    def reject(token):
+        raise AssertionError(f"{path}: {token} is not JSON")
+    return json.loads(path.read_text(), parse_constant=reject)
+
+
 def _check_outputs(out: Path, kind: str) -> None:
     metrics_path = out / "metrics.json"
     assert metrics_path.is_file(), f"{out}: no metrics.json"
-    data = json.loads(metrics_path.read_text())
+    for path in sorted(out.rglob("*.json")):      # metrics, run_info, learned, the marker: strict JSON
+        _strict_json(path)
+    data = _strict_json(metrics_path)
     bad = [(where, number) for where, number in _numbers(data) if not math.isfinite(number)]
     assert not bad, f"non-finite numbers in {metrics_path}: {bad[:5]}"
     if kind in ("render", "scene-block"):
@@ -128,9 +146,10 @@ def _check_outputs(out: Path, kind: str) -> None:
         assert data["methods"] and all(entry.get("mse") is not None for entry in data["methods"].values())
     elif kind == "design":
         assert (out / "summary.md").is_file()
-        if data.get("design") != "oned":
-            assert (out / "learned.pt").is_file() and data["methods"]
+        if data.get("design") != "oned":       # a scene design: the rendering schema, on the held-out pixels
+            assert (out / "learned.pt").is_file() and data["methods"] and data["schema_version"] == 1
             assert all(math.isfinite(entry["mse"]) for entry in data["methods"].values())
+            assert data["pixels_evaluated"] == data["pixels"]["held_out"] and (out / "images/reference.exr").is_file()
     elif kind == "lab1d":
         assert data, f"{metrics_path}: empty"
 
@@ -151,7 +170,7 @@ def test_shipped_config_runs_end_to_end(config_path, tmp_path, monkeypatch, caps
     elif kind == "render":
         argv = ["run", str(config_path), *sum((["--set", s] for s in _render_overrides(raw, cache)), [])]
     elif kind == "design":
-        argv = ["design", str(config_path), *sum((["--set", s] for s in _design_overrides(raw)), [])]
+        argv = ["design", str(config_path), *sum((["--set", s] for s in _design_overrides(raw, cache)), [])]
     else:
         experiment = _scene_block_experiment(raw, tmp_path / "experiment.yaml", cache)
         argv = ["run", str(experiment), *sum((["--set", s] for s in _render_overrides({}, cache)), [])]

@@ -8,9 +8,34 @@ name: nomax-third-staircase-2
 seed: 1
 threads: 1   # intra-op torch threads; 1 was 3-4x faster than 2 on the shared 2-core machine
 scene: {type: staircase-2, width: 128, height: 96}
-point: spherical
-trained: {grid: 8, training_samples: 64, floor: 0.001}
-learned: {init: uniform, third_technique: true}
-training: {pixel_fraction: 0.5, max_pixels: 4096, samples_per_pixel: 64, steps: 200, learning_rate: 0.1,
-           objective: optimal}
-evaluation: {samples_per_technique: 20, repeats: 3, max_pixels: 6144, reference_samples_per_technique: 512, chunk_pixels: 1024}
+x-techniques:   # one instance per spec: the SAME Trained / NoMax tables in training and evaluation
+  trained: &trained {type: light, selection: {type: trained, grid: 8, training_samples: 64, floor: 0.001, seed: 2},
+                     point: spherical}
+  nomax: &nomax {type: light, selection: {type: nomax, grid: 8, training_samples: 64, floor: 0.001, seed: 2},
+                 point: spherical}
+  uniform: &uniform {type: light, selection: uniform, point: spherical}
+  learned: &learned {type: light, selection: {type: learned, grid: 8}, point: spherical}
+learned: {technique: *learned, init: uniform}
+training:
+  proposal: [*trained, *uniform]
+  fixed: [*trained, *nomax]        # the third technique: trained next to Trained AND NoMax
+  pixel_fraction: 0.5
+  max_pixels: 4096
+  held_out_pixels: 6144
+  samples_per_pixel: 64
+  steps: 200
+  learning_rate: 0.1
+  objective: optimal
+budget: {samples_per_technique: 20, equal_time: true}
+methods:   # equal samples: 3 per iteration for every method
+  - {label: Direct Train+Uni, techniques: [*trained, *uniform], counts: [2, 1], weighting: {method: direct}}
+  - {label: Direct Train+NoMax, techniques: [*trained, *nomax], counts: [2, 1], weighting: {method: direct}}
+  - {label: Direct Train+NoMax+Uni, techniques: [*trained, *nomax, *uniform], weighting: {method: direct}}
+  - {label: Direct Train+NoMax+Learned, techniques: [*trained, *nomax, *learned], weighting: {method: direct}}
+  - {label: power Train+Uni, techniques: [*trained, *uniform], counts: [2, 1], weighting: {method: power, beta: 2}}
+comparisons:
+  - {name: learned-vs-nomax, method: Direct Train+NoMax+Learned, baseline: Direct Train+NoMax}
+  - {name: learned-vs-uniform, method: Direct Train+NoMax+Learned, baseline: Direct Train+Uni}
+  - {name: nomax-vs-uniform, method: Direct Train+NoMax, baseline: Direct Train+Uni, paper: 3.7}
+  - {name: learned-vs-power, method: Direct Train+NoMax+Learned, baseline: power Train+Uni}
+  - {name: learned-vs-nomax-uniform, method: Direct Train+NoMax+Learned, baseline: Direct Train+NoMax+Uni}

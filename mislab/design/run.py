@@ -1,25 +1,28 @@
 """``mislab design CONFIG``: validate a design config, train, save, evaluate (paper Sec. 8.3 generalized).
 
-The top-level key ``design`` selects the problem:
+The top-level key ``design`` selects the problem (:mod:`mislab.design.config`):
 - ``oned``: a learned 1-D mixture added to fixed 1-D techniques, evaluated by exact quadrature
   (:mod:`mislab.design.run_oned`);
-- ``light_selection``: a learned per-cell reweighting of Trained light selection next to Trained
-  (NoMax rediscovered; :mod:`mislab.design.run_scene`);
+- ``light_selection``: a learned per-cell light selection next to Trained (NoMax rediscovered);
 - ``plane_orientation``: a plane-projection light sampler with a learned plane orientation next
-  to Spherical (Parallel rediscovered; :mod:`mislab.design.run_scene`).
+  to Spherical (Parallel rediscovered). Both scene designs (:mod:`mislab.design.run_scene`) are
+  evaluated on held-out pixels through the experiments layer, like a rendering run.
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
-from pydantic import ValidationError
+import torch
 
-from mislab.config import ConfigError, validation_error
+from mislab.design.config import KINDS, OneDDesignConfig, parse_design_config
+from mislab.design.run_oned import run_oned
+from mislab.design.run_scene import run_scene_design
+from mislab.outputs import read_json, write_json
+from mislab.runs import run_info, staged_run
 
-KINDS = ("oned", "light_selection", "plane_orientation")
+__all__ = ["KINDS", "run_config"]
 
 
 def run_config(raw: dict[str, Any], out: Path, overwrite: bool = False, resume: bool = False) -> dict:
@@ -30,39 +33,25 @@ def run_config(raw: dict[str, Any], out: Path, overwrite: bool = False, resume: 
     marker ``run.complete.json`` written last); a non-empty ``out`` raises
     :class:`mislab.runs.RunFolderError` unless ``overwrite`` or ``resume`` (a complete run of the
     same config is kept and its metrics returned). Config errors are raised before ``out`` is touched.
+    A scene design's ``name`` defaults to the run folder's name; it runs with ``threads`` torch threads.
     """
-    if not isinstance(raw, dict):
-        raise ConfigError("config: the top level must be a mapping")
-    kind = raw.get("design")
-    if kind is None and ("problem" in raw or "scene" in raw):
-        raise ConfigError("config: key 'design': missing; this is an experiment config, run it with `mislab run`")
-    if kind not in KINDS:
-        raise ConfigError(f"config: key 'design': expected one of {list(KINDS)}, got {kind!r}")
+    config = parse_design_config(raw)
     out = Path(out)
-    if kind == "oned":
-        from mislab.design.run_oned import OneDDesignConfig, run_oned as run
-
-        model = OneDDesignConfig
-    else:
-        from mislab.design.run_scene import LightSelectionDesignConfig, PlaneDesignConfig, run_scene_design as run
-
-        model = LightSelectionDesignConfig if kind == "light_selection" else PlaneDesignConfig
-    try:
-        config = model.model_validate(raw)
-    except ValidationError as error:
-        raise validation_error(error) from error
-    if kind != "oned":
-        from mislab.design import run_scene
-
-        config.scene_model()                    # the scene block (keys, camera frame): ConfigError naming the key
-        run_scene.design_ray_workers(config)    # an invalid $MISLAB_RAY_WORKERS: ConfigError naming it
-    from mislab.imageio import atomic_write
-    from mislab.runs import run_info, staged_run
-
-    with staged_run(out, f"design/{kind}", config.model_dump(mode="json"), overwrite=overwrite,
+    scene_design = not isinstance(config, OneDDesignConfig)
+    if scene_design and config.name is None:   # the run's name is its folder's, not the staging folder's
+        config = config.model_copy(update={"name": out.name})
+    with staged_run(out, f"design/{config.design}", config.model_dump(mode="json"), overwrite=overwrite,
                     resume=resume) as staged:
         if staged.kept:
-            return json.loads((out / "metrics.json").read_text())
-        text = json.dumps(run_info(staged.run_id, config.plugins), indent=2) + "\n"
-        atomic_write(staged.path / "run_info.json", lambda temporary: temporary.write_text(text))
-        return run(config, staged.path)
+            return read_json(out / "metrics.json")
+        if not scene_design:
+            write_json(staged.path / "run_info.json", run_info(staged.run_id, config.plugins))
+            return run_oned(config, staged.path)
+        previous_threads = torch.get_num_threads()
+        torch.set_num_threads(config.threads)
+        try:
+            info = dict(run_info(staged.run_id, config.plugins), torch_threads=torch.get_num_threads())
+            write_json(staged.path / "run_info.json", info)
+            return run_scene_design(config, staged.path, info)
+        finally:
+            torch.set_num_threads(previous_threads)

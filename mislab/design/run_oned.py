@@ -19,119 +19,21 @@ set plus the initial learned technique, (c) the fixed set plus each trained tech
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
-from typing import Literal
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
 
+from mislab import plots
+from mislab.config import ConfigError
+from mislab.design.config import OneDDesignConfig
 from mislab.design.objective import variance_objective
 from mislab.design.oned import BumpIntegrands, LearnedTruncatedNormalMixture
-from mislab.design.train import fit, plot_history
-from mislab.plugins import PluginsKey
+from mislab.design.training import fit
+from mislab.outputs import atomic_write, write_json, write_text
+from mislab.techniques.oned import Mixture, TruncatedNormal, Uniform, make_technique
 
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # NaN/inf numbers: error naming the key
-
-
-class IntegrandsConfig(_Strict):
-    """Either explicit bumps (``centres`` [B] shared, ``heights`` [P][B], ``widths`` [B]) or a
-    sweep of one bump (``count`` integrands, centres from ``centre_low`` to ``centre_high``)."""
-
-    type: Literal["bumps", "sweep"] = "bumps"
-    centres: list[float] = Field(default_factory=lambda: [0.25, 0.7])
-    widths: list[float] = Field(default_factory=lambda: [0.05, 0.05])
-    heights: list[list[float]] = Field(default_factory=lambda: [[1.0, 0.3], [0.0, 0.3]])
-    count: int = Field(24, ge=1, le=4096)
-    centre_low: float = 0.1
-    centre_high: float = 0.9
-    width: float = Field(0.03, gt=0)
-    height: float = Field(1.0, ge=0)
-    offset: float = Field(0.2, ge=0)
-
-    @model_validator(mode="after")
-    def _shapes(self):
-        if self.type == "bumps":
-            if len(self.widths) != len(self.centres) or any(w <= 0 for w in self.widths):
-                raise ValueError("widths: needs one positive width per centre")
-            if not self.heights or any(len(row) != len(self.centres) for row in self.heights):
-                raise ValueError("heights: needs one row per integrand with one height per centre")
-            if any(h < 0 for row in self.heights for h in row):
-                raise ValueError("heights: must be non-negative")
-        return self
-
-    def build(self, low: float, high: float, dtype: torch.dtype) -> BumpIntegrands:
-        if self.type == "sweep":
-            return BumpIntegrands.sweep(self.count, self.centre_low, self.centre_high, self.width, self.height,
-                                        self.offset, low, high, dtype)
-        centres = [self.centres] * len(self.heights)
-        return BumpIntegrands(centres, self.heights, self.widths, self.offset, low, high, dtype)
-
-
-class LearnedConfig(_Strict):
-    loc: list[float] = Field(default_factory=lambda: [0.3, 0.7], min_length=1)
-    scale: list[float] = Field(default_factory=lambda: [0.2, 0.2], min_length=1)
-    min_scale: float = Field(0.005, gt=0)
-
-    @model_validator(mode="after")
-    def _same_length(self):
-        if len(self.loc) != len(self.scale):
-            raise ValueError(f"scale: needs one width per component of loc ({len(self.loc)}), got {len(self.scale)}")
-        return self
-
-
-class TrainingConfig(_Strict):
-    samples: int = Field(4096, ge=16)
-    steps: int = Field(300, ge=0)
-    learning_rate: float = Field(0.05, gt=0)
-
-
-class OneDDesignConfig(PluginsKey, _Strict):
-    design: Literal["oned"]
-    name: str = "design-oned"
-    seed: int = 1
-    low: float = 0.0
-    high: float = 1.0
-    integrands: IntegrandsConfig = IntegrandsConfig()
-    fixed: list[dict] = Field(default_factory=lambda: [{"type": "uniform"}], min_length=1)
-    learned: LearnedConfig = LearnedConfig()
-    counts: list[int] = Field(default_factory=lambda: [1, 1])
-    objectives: list[Literal["optimal", "balance", "power"]] = Field(default_factory=lambda: ["optimal"], min_length=1)
-    training: TrainingConfig = TrainingConfig()
-    show_progress: StrictBool = True
-    threads: int | None = Field(None, ge=1)
-
-    @model_validator(mode="after")
-    def _check(self):
-        """Cross-key checks, before any work (messages start with the key path they are about)."""
-        from mislab.techniques.oned import make_technique
-
-        if not self.high > self.low:
-            raise ValueError(f"high: must be greater than low = {self.low}, got {self.high}")
-        if len(self.counts) != len(self.fixed) + 1:
-            raise ValueError(f"counts: needs {len(self.fixed) + 1} entries (fixed techniques, then the learned one), "
-                             f"got {len(self.counts)}")
-        if any(n < 1 for n in self.counts):
-            raise ValueError(f"counts: must be integers >= 1, got {self.counts}")
-        learned = self.learned
-        if any(not self.low < loc < self.high for loc in learned.loc):
-            raise ValueError(f"learned.loc: every mean must lie strictly inside the domain ({self.low}, {self.high}), "
-                             f"got {learned.loc}")
-        if any(not scale > learned.min_scale for scale in learned.scale):
-            raise ValueError(f"learned.scale: every width must exceed learned.min_scale = {learned.min_scale}, "
-                             f"got {learned.scale}")
-        for index, spec in enumerate(self.fixed):
-            try:
-                technique = make_technique(dict(spec), dtype=torch.float64)
-            except ValueError as error:
-                raise ValueError(f"fixed.{index}: {error}") from None
-            low, high = (float(end) for end in technique.support)
-            if low < self.low - 1e-12 or high > self.high + 1e-12:
-                raise ValueError(f"fixed.{index}: support [{low}, {high}] leaves the domain [{self.low}, {self.high}]")
-        return self
+__all__ = ["exact_variances", "run_oned"]
 
 
 def exact_variances(integrands: BumpIntegrands, techniques: list, counts: list[int], low: float, high: float,
@@ -165,8 +67,6 @@ def exact_variances(integrands: BumpIntegrands, techniques: list, counts: list[i
 
 def run_oned(config: OneDDesignConfig, out: Path) -> dict:
     """Train one learned technique per objective, evaluate exactly, write outputs into ``out``."""
-    from mislab.techniques.oned import Uniform, make_technique
-
     out.mkdir(parents=True, exist_ok=True)
     if config.threads is not None:   # intra-op torch threads of this process
         torch.set_num_threads(config.threads)
@@ -177,8 +77,6 @@ def run_oned(config: OneDDesignConfig, out: Path) -> dict:
     try:
         fixed = [make_technique(dict(spec), dtype=dtype) for spec in config.fixed]
     except ValueError as error:
-        from mislab.config import ConfigError
-
         raise ConfigError(f"config: key 'fixed': {error}") from error
 
     proposal = Uniform(config.low, config.high, dtype=dtype)
@@ -220,12 +118,12 @@ def run_oned(config: OneDDesignConfig, out: Path) -> dict:
             "train_time_s": seconds, "technique": learned.describe(),
         }
 
-    torch.save(states, out / "learned.pt")
-    (out / "learned.json").write_text(json.dumps({k: v["technique"] for k, v in results["trained"].items()}, indent=2))
-    plot_history(histories, out / "objective.png", "1-D design: summed variance on training samples")
-    _plot_oned(integrands, fixed, {k: v for k, v in results["trained"].items()}, config, out / "techniques.png")
+    atomic_write(out / "learned.pt", lambda temporary: torch.save(states, temporary))
+    write_json(out / "learned.json", {k: v["technique"] for k, v in results["trained"].items()})
+    plots.objective_history(out / "objective.png", histories, "1-D design: summed variance on training samples")
+    _plot_oned(integrands, fixed, results["trained"], config, out / "techniques.png")
     metrics = {"design": "oned", "name": config.name, "counts": config.counts, "results": results}
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    write_json(out / "metrics.json", metrics)
     lines = [f"# {config.name}: 1-D technique design", "",
              f"{integrands.count} integrands ({integ.type}: see config), offset {integ.offset}; counts {config.counts}.",
              "Exact per-iteration variances summed over the integrands (mislab.theory quadrature):", "",
@@ -243,33 +141,19 @@ def run_oned(config: OneDDesignConfig, out: Path) -> dict:
         ratio = (f"{results['fixed_plus_initial']['optimal'] / learned_variance:.3g}x" if learned_variance > 0
                  else "n/a (the learned set's variance is 0)")
         lines += ["", f"Exact optimal-weight variance reduction by training (initial / learned): {ratio}."]
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    write_text(out / "summary.md", "\n".join(lines) + "\n")
     return metrics
 
 
-def _plot_oned(integrands: BumpIntegrands, fixed: list, trained: dict, config: OneDDesignConfig, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def _plot_oned(integrands: BumpIntegrands, fixed: list, trained: dict, config: OneDDesignConfig, path: Path) -> Path:
+    """techniques.png: every sixth integrand (scaled), the fixed densities and each learned mixture."""
     x = torch.linspace(config.low, config.high, 1001, dtype=torch.float64)
-    figure, axis = plt.subplots(figsize=(7, 4))
     f = integrands(x)
-    for row in f[:: max(1, integrands.count // 6)]:
-        axis.plot(x, row / row.max(), color="0.75", lw=0.8)
-    for i, technique in enumerate(fixed):
-        axis.plot(x, technique.pdf(x), "--", label=f"fixed {i}: {config.fixed[i].get('type')}")
+    densities = [(f"fixed {i}: {config.fixed[i].get('type')}", "--", technique.pdf(x).numpy())
+                 for i, technique in enumerate(fixed)]
     for name, entry in trained.items():
         t = entry["technique"]
-        from mislab.techniques.oned import Mixture, TruncatedNormal
-
         mixture = Mixture([TruncatedNormal(m, s, t["low"], t["high"], dtype=torch.float64)
                            for m, s in zip(t["loc"], t["scale"])], t["weights"], dtype=torch.float64)
-        axis.plot(x, mixture.pdf(x), label=f"learned ({name} objective)")
-    axis.set_xlabel("x")
-    axis.set_ylabel("pdf (integrands grey, scaled)")
-    axis.legend()
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
+        densities.append((f"learned ({name} objective)", "-", mixture.pdf(x).numpy()))
+    return plots.oned_techniques(path, x.numpy(), f[:: max(1, integrands.count // 6)].numpy(), densities)
