@@ -132,8 +132,6 @@ class LightPointSampler:
         """The sampler's lights in the dtype of ``points``."""
         return self.lights.to(points.position.dtype)
 
-    _lights_for = lights_for  # (older name, kept for callers)
-
     def can_sample(self, points: ShadingPoints) -> Tensor:
         """[P, L] bool: x is strictly on the emitting side of light l."""
         return in_front_of_lights(points.position, self.lights_for(points))
