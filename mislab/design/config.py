@@ -43,11 +43,13 @@ import torch
 from pydantic import Field, StrictBool, ValidationError, model_validator
 
 from mislab.config import ConfigError, validation_error
+from mislab.design.oned import BumpIntegrands
 from mislab.experiments.runner import parse_config, scene_light_count
 from mislab.experiments.schema import ExperimentConfig
 from mislab.plugins import PluginsKey
 from mislab.registry import Options, Spec
 from mislab.techniques.light_selection import grid_resolution
+from mislab.techniques.oned import make_technique as make_technique_1d
 from mislab.techniques.registry import TECHNIQUES, check_technique_for_scene, seed_form
 
 __all__ = ["OneDDesignConfig", "SceneTraining", "SceneDesignConfig", "LightSelectionDesignConfig",
@@ -86,10 +88,8 @@ class IntegrandsConfig(Options):
                 raise ValueError("heights: must be non-negative")
         return self
 
-    def build(self, low: float, high: float, dtype: torch.dtype):
+    def build(self, low: float, high: float, dtype: torch.dtype) -> BumpIntegrands:
         """The :class:`mislab.design.oned.BumpIntegrands` on [low, high]."""
-        from mislab.design.oned import BumpIntegrands
-
         if self.type == "sweep":
             return BumpIntegrands.sweep(self.count, self.centre_low, self.centre_high, self.width, self.height,
                                         self.offset, low, high, dtype)
@@ -137,8 +137,6 @@ class OneDDesignConfig(PluginsKey, Options):
     @model_validator(mode="after")
     def _check(self):
         """Cross-key checks, before any work (messages start with the key path they are about)."""
-        from mislab.techniques.oned import make_technique
-
         if not self.high > self.low:
             raise ValueError(f"high: must be greater than low = {self.low}, got {self.high}")
         if len(self.counts) != len(self.fixed) + 1:
@@ -155,7 +153,7 @@ class OneDDesignConfig(PluginsKey, Options):
                              f"got {learned.scale}")
         for index, spec in enumerate(self.fixed):
             try:
-                technique = make_technique(dict(spec), dtype=torch.float64)
+                technique = make_technique_1d(dict(spec), dtype=torch.float64)
             except ValueError as error:
                 raise ValueError(f"fixed.{index}: {error}") from None
             low, high = (float(end) for end in technique.support)

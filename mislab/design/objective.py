@@ -37,6 +37,8 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
+from mislab.estimators.solve import solve_alpha
+
 __all__ = [
     "reduce_channels",
     "importance_weighted_system",
@@ -101,8 +103,6 @@ def importance_weighted_system(f: Tensor, technique_pdf: Tensor, proposal_pdf: T
 
 def _solve(technique_matrix: Tensor, contributions: Tensor) -> Tensor:
     """alpha [*batch, N] from A alpha = b with the estimators' robust differentiable solve."""
-    from mislab.estimators.solve import solve_alpha
-
     return solve_alpha(technique_matrix, contributions)
 
 

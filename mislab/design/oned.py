@@ -14,7 +14,7 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
-from mislab.techniques.oned import TruncatedNormal
+from mislab.techniques.oned import Mixture, TruncatedNormal
 
 __all__ = ["LearnedTruncatedNormalMixture", "BumpIntegrands"]
 
@@ -87,8 +87,6 @@ class LearnedTruncatedNormalMixture(nn.Module):
     def to_technique(self):
         """Detached copy as a :class:`mislab.techniques.oned.Mixture` of truncated normals (for the
         exact theory :class:`mislab.theory.IntervalProblem` and fresh evaluation samples)."""
-        from mislab.techniques.oned import Mixture
-
         with torch.no_grad():
             parts = [TruncatedNormal(float(m), float(s), self.low, self.high, dtype=self.raw_loc.dtype)
                      for m, s in zip(self.loc.tolist(), self.scale.tolist())]

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from mislab import plots
+from mislab import plots, theory
 from mislab.config import ConfigError
 from mislab.design.config import OneDDesignConfig
 from mislab.design.objective import variance_objective
@@ -44,8 +44,6 @@ def exact_variances(integrands: BumpIntegrands, techniques: list, counts: list[i
     serves all P integrands: A (Eq. 10) is shared, b (Eq. 11) is [N, P], alpha (Eq. 12) [N, P].
     Returns {"optimal": sum_j int (f_j - g_j)^2 / mix, "balance": sum_j (int f_j^2/mix - n.b_j^2)}.
     """
-    from mislab import theory
-
     breakpoints = torch.cat([t.breakpoints() for t in techniques] + [integrands.breakpoints()])
     nodes, weights = theory.gauss_legendre_rule(low, high, breakpoints, order, panels)
     pdf_values = torch.stack([t.pdf(nodes.to(t.dtype)).double() for t in techniques], -1)          # [Q, N]
