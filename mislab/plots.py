@@ -314,7 +314,6 @@ def objective_history(path: Path, histories: dict[str, Sequence[float]], title: 
     axis.set_ylabel("estimated variance (training samples)")
     axis.set_title(title)
     axis.legend()
-    figure.tight_layout()
     return _save(figure, path)
 
 
@@ -331,7 +330,6 @@ def oned_techniques(path: Path, x: np.ndarray, integrands: np.ndarray, densities
     axis.set_xlabel("x")
     axis.set_ylabel("pdf (integrands grey, scaled)")
     axis.legend()
-    figure.tight_layout()
     return _save(figure, path)
 
 
@@ -347,7 +345,6 @@ def selection_factors(path: Path, trained: np.ndarray, learned: np.ndarray, occl
     axis.set_title(title)
     figure.colorbar(scatter, label="training occlusion rate of the strongest light")
     axis.legend(loc="upper left")
-    figure.tight_layout()
     return _save(figure, path)
 
 
@@ -360,7 +357,6 @@ def objective_scan(path: Path, scan: dict[float, float], title: str) -> Path:
     axis.set_xlabel("global fraction t (0 = Uniform area, 1 = Parallel)")
     axis.set_ylabel("training objective (mean optimal variance)")
     axis.set_title(title)
-    figure.tight_layout()
     return _save(figure, path)
 
 
@@ -376,5 +372,4 @@ def plane_angles(path: Path, light_angle: np.ndarray, learned_angle: np.ndarray,
     axis.set_ylabel("angle(learned plane normal, shading normal) [deg]")
     axis.set_title(title)
     axis.legend()
-    figure.tight_layout()
     return _save(figure, path)

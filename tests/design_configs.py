@@ -19,6 +19,11 @@ LEARNED_SELECTION = {"type": "light", "selection": {"type": "learned", "grid": 4
 TINY_REFERENCE = {"light_samples": 4, "batches": 2}
 
 
+def _without_weight_maps(methods: list[dict]) -> list[dict]:
+    """Methods without weight maps (their replay pass and PNGs: the rendering tests cover them)."""
+    return [dict(method, weight_map=False) for method in methods]
+
+
 def plane_design(scene: dict, **changes) -> dict:
     """A plane_orientation design: Spherical fixed, the paper's three comparisons, K = 2."""
     raw = {
@@ -28,12 +33,12 @@ def plane_design(scene: dict, **changes) -> dict:
         "training": {"proposal": [SPHERICAL, UNIFORM_AREA, PARALLEL], "fixed": [SPHERICAL], "max_pixels": 64,
                      "held_out_pixels": 64, "samples_per_pixel": 9, "steps": 2},
         "budget": {"samples_per_technique": 2, "equal_time": False},
-        "methods": [
+        "methods": _without_weight_maps([
             {"label": "Spherical alone", "techniques": [SPHERICAL], "counts": [2], "weighting": {"method": "balance"}},
             {"label": "Direct Sp+UniArea", "techniques": [SPHERICAL, UNIFORM_AREA], "weighting": {"method": "direct"}},
             {"label": "Direct Sp+Par", "techniques": [SPHERICAL, PARALLEL], "weighting": {"method": "direct"}},
             {"label": "Direct Sp+Learned", "techniques": [SPHERICAL, LEARNED_PLANE], "weighting": {"method": "direct"}},
-        ],
+        ]),
         "comparisons": [
             {"name": "learned-vs-parallel", "method": "Direct Sp+Learned", "baseline": "Direct Sp+Par"},
             {"name": "learned-vs-spherical", "method": "Direct Sp+Learned", "baseline": "Spherical alone"},
@@ -57,12 +62,12 @@ def selection_design(scene: dict, trained_seed: int = 2, **changes) -> dict:
         "training": {"proposal": [trained, UNIFORM], "fixed": [trained], "max_pixels": 64, "held_out_pixels": 64,
                      "samples_per_pixel": 8, "steps": 2},
         "budget": {"samples_per_technique": 2, "equal_time": False},
-        "methods": [
+        "methods": _without_weight_maps([
             {"label": "Direct Train+Uni", "techniques": [trained, UNIFORM], "weighting": {"method": "direct"}},
             {"label": "Direct Train+NoMax", "techniques": [trained, nomax], "weighting": {"method": "direct"}},
             {"label": "Direct Train+Learned", "techniques": [trained, LEARNED_SELECTION],
              "weighting": {"method": "direct"}},
-        ],
+        ]),
         "comparisons": [
             {"name": "learned-vs-nomax", "method": "Direct Train+Learned", "baseline": "Direct Train+NoMax"},
             {"name": "nomax-vs-uniform", "method": "Direct Train+NoMax", "baseline": "Direct Train+Uni", "paper": 3.7},

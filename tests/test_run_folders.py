@@ -41,6 +41,8 @@ RENDERING = {
 DESIGN_ONED = {"design": "oned", "seed": 1, "show_progress": False, "threads": 1,
                "training": {"samples": 64, "steps": 2}}
 DESIGN_PLANE = plane_design({"type": "quad-over-floor", "width": 16, "height": 12, "tilt": 60.0, "light_height": 1.2})
+DESIGN_PLANE["methods"] = DESIGN_PLANE["methods"][2:]            # Direct Sp+Par and Direct Sp+Learned (a run
+DESIGN_PLANE["comparisons"] = DESIGN_PLANE["comparisons"][:1]    # folder's files, not the comparisons, are tested)
 
 # kind -> (command, config, a function called late in the run that a fault is injected into)
 KINDS = {

@@ -8,7 +8,8 @@ this module:
 * ``scene``    -> a rendering experiment (``mislab run``): a tiny image, a tiny reference in a
   temporary cache, the shipped K with a short ladder, small pixel blocks, Trained / NoMax tables
   trained on 4 samples per cell;
-* ``design``   -> ``mislab design``: tiny image / sample sets, two training steps;
+* ``design``   -> ``mislab design``: tiny image / sample sets, two training steps, no weight maps
+  and no equal-time pass (the rendering configs run that evaluation code with both);
 * ``type``     -> a scene block (configs/scenes): run inside a small rendering experiment.
 
 Every scene run uses TWO ray workers (``MISLAB_RAY_WORKERS=2``, the setting every kind reads when
@@ -81,6 +82,10 @@ def _design_overrides(raw: dict, reference_root: Path) -> list[str]:
         f"reference.root={reference_root}", "reference.light_samples=4", "reference.batches=2",
         f"block_samples={BLOCK_SAMPLES}", "show_progress=false",
     ]
+    # no weight maps (a replay pass and a PNG per method) and no equal-time pass: the evaluation of a
+    # design is the rendering runs' code, which the rendering configs run with both
+    overrides += [f"methods.{i}.weight_map=false" for i in range(len(raw.get("methods", [])))]
+    overrides.append("budget.equal_time=false")
     overrides += _trained_overrides(raw)
     for key in ("proposal", "fixed"):
         overrides += _trained_overrides({"methods": [{"techniques": raw["training"][key]}]}, f"training.{key}")

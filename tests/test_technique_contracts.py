@@ -63,7 +63,10 @@ def test_every_entry_and_combination_is_generated():
     names = {spec["type"] for _, spec in DIRECTION}
     assert names == set(TECHNIQUES.names())
     combinations = {(spec["selection"]["type"], spec["point"]["type"]) for _, spec in DIRECTION if spec["type"] == "light"}
-    assert len(combinations) == 4 * 3  # every light selection x every point sampler
+    selections, points = {s for s, _ in combinations}, {p for _, p in combinations}
+    assert combinations == {(s, p) for s in selections for p in points}   # every light selection x every point sampler
+    assert {"uniform", "power", "trained", "nomax", "learned"} <= selections   # (registered at collection time;
+    assert {"uniform-area", "spherical", "parallel"} <= points                 # plugin tests add entries later)
     assert {spec["type"] for _, spec in ONE_D} == {"uniform", "truncated_normal", "piecewise_constant", "linear_ramp",
                                                   "mixture"}
 
@@ -150,7 +153,9 @@ def test_a_point_sampler_in_one_file_is_configurable_generated_and_checked_in_on
 
     specs = [spec for _, spec in direction_technique_examples() if spec.get("point", {}).get("type")
              == "plugin-swapped-area"]
-    assert len(specs) == 5, specs  # one per light selection, and single-light
+    from mislab.techniques.registry import LIGHT_SELECTIONS
+
+    assert len(specs) == len(LIGHT_SELECTIONS) + 1, specs  # one per light selection, and single-light
     report = check_direction_technique({"type": "light", "selection": "power", "point": "plugin-swapped-area"},
                                        dtype=torch.float32)
     assert report.name == "power+plugin-swapped-area" and len(report.pvalues) == 3

@@ -413,7 +413,7 @@ def test_registry_errors_name_the_key():
     with pytest.raises(ConfigError, match=r"key 'colour': unknown option of technique 'bsdf'; choose one of \['name'\]"):
         make_technique({"type": "bsdf", "colour": 1}, lights, BOUNDS)
     with pytest.raises(ConfigError, match=r"key 'type': unknown technique 'magic'; choose one of \['bsdf', 'light', "
-                                          r"'single-light'\]"):
+                                          r"'single-light', 'learned-plane'\]"):
         make_technique({"type": "magic"}, lights, BOUNDS)
     single = make_technique({"type": "single-light", "light": 1, "point": "uniform-area"}, lights)
     assert single.name == "light1+uniform-area"

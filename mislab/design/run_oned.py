@@ -19,6 +19,7 @@ set plus the initial learned technique, (c) the fixed set plus each trained tech
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
@@ -43,6 +44,8 @@ def exact_variances(integrands: BumpIntegrands, techniques: list, counts: list[i
     One composite Gauss-Legendre rule (panel cuts at every technique and integrand breakpoint)
     serves all P integrands: A (Eq. 10) is shared, b (Eq. 11) is [N, P], alpha (Eq. 12) [N, P].
     Returns {"optimal": sum_j int (f_j - g_j)^2 / mix, "balance": sum_j (int f_j^2/mix - n.b_j^2)}.
+    Both are ``inf`` when some f_j != 0 at a node where every technique's pdf is 0 (the set cannot
+    estimate that integral: biased, :mod:`mislab.theory`'s convention; ``null`` in metrics.json).
     """
     breakpoints = torch.cat([t.breakpoints() for t in techniques] + [integrands.breakpoints()])
     nodes, weights = theory.gauss_legendre_rule(low, high, breakpoints, order, panels)
@@ -60,6 +63,9 @@ def exact_variances(integrands: BumpIntegrands, techniques: list, counts: list[i
     leftover = (pdf_values.T @ (residual * (inverse * weights)[:, None]))                         # [N, P]
     optimal = optimal - (counts_t[:, None] * leftover ** 2).sum(0)
     balance = ((f_values ** 2) * (inverse * weights)[:, None]).sum(0) - (counts_t[:, None] * vector ** 2).sum(0)
+    uncovered = ((mixture <= 0)[:, None] & (f_values != 0)).any(0)                                # [P]
+    optimal = torch.where(uncovered, math.inf, optimal)
+    balance = torch.where(uncovered, math.inf, balance)
     return {"optimal": float(optimal.sum()), "balance": float(balance.sum())}
 
 

@@ -27,7 +27,6 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from mislab import plots
 from mislab.config import ConfigError
 from mislab.lab1d.config import LabConfig, Method, parse_config
 from mislab.lab1d.problem import LabProblem, build_problem, draw
@@ -247,6 +246,8 @@ def _chart_weights(problem: LabProblem, method: str, **options) -> torch.Tensor:
 
 def write_charts(metrics: dict[str, Any], problem: LabProblem, out: Path) -> list[str]:
     """Write the PNG charts of a 1-D run into ``out`` (see above); returns the file names."""
+    from mislab import plots   # matplotlib loads only for runs that chart (``charts: false`` runs start faster)
+
     out = Path(out)
     theory, block = problem.theory, metrics["theory"]
     x, f = theory.nodes.numpy(), theory.f_values.numpy()
