@@ -246,14 +246,15 @@ def oned_variances(path: Path, labels: Sequence[str], values: Sequence[float], f
 
 
 def oned_convergence(path: Path, iterations: Sequence[int], series: Sequence[dict[str, Any]], optimal: float,
-                     balance: float, direct_uncorrelated: float | None, replicas: int, title: str) -> Path:
+                     balance: float, asymptotic: Sequence[tuple[str, float]], replicas: int, title: str) -> Path:
     """Empirical MSE against K with the exact V_opt / K and V_bal / K lines (left); for the methods
     with ``bias`` the signed bias |mean error| +- 2 standard errors with a 1/K guide (middle) and the
     mean |error| with the Gaussian reference sqrt(2 V_opt / (pi K)) (right; paper footnote 5).
 
     series: per method ``label``, ``dashed`` (bool), ``mse`` [per K], and optionally ``bias``,
-    ``bias_bars`` (2 standard errors) and ``mean_absolute_error`` [per K]; direct_uncorrelated: the
-    leading-order constant (2 V_bal - V_opt) drawn when given.
+    ``bias_bars`` (2 standard errors) and ``mean_absolute_error`` [per K]; asymptotic: (method label,
+    leading-order constant V) of methods whose MSE tends to V / K with V != V_opt (Direct-uncorrelated:
+    2 V_bal - V_opt), each drawn as a dotted V / K line.
     """
     figure, (left, right, third) = plt.subplots(1, 3, figsize=(17, 4.4))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -272,9 +273,9 @@ def oned_convergence(path: Path, iterations: Sequence[int], series: Sequence[dic
     if optimal > 0:
         left.plot(iterations, optimal / ks, color="black", lw=1.5, label="exact V_opt / K")
     left.plot(iterations, balance / ks, color="grey", lw=1, ls="-.", label="exact V_bal / K")
-    if direct_uncorrelated is not None:
-        left.plot(iterations, direct_uncorrelated / ks, color="black", lw=1, ls=":",
-                  label="(2 V_bal - V_opt) / K: Direct-uncorrelated, leading order")
+    for label, reference in asymptotic:
+        left.plot(iterations, reference / ks, color="black", lw=1, ls=":", label=f"{reference:.3g} / K: {label}, "
+                                                                                  "leading order")
     left.set_xscale("log")
     left.set_yscale("log")
     left.set_xlabel("iterations K")

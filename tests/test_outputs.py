@@ -73,7 +73,7 @@ def test_a_lab1d_run_writes_infinite_variances_as_null(tmp_path):
                                       "techniques": [{"type": "uniform", "low": 0.0, "high": 0.5},
                                                      {"type": "uniform", "low": 0.0, "high": 1.0}],
                                       "counts": [1, 1]},
-           "methods": [{"method": "balance"}, {"method": "technique", "options": {"index": 0}}],
+           "methods": [{"method": "balance"}, {"method": "technique", "index": 0}],
            "iterations": [2], "replicas": 10, "seed": 1, "charts": False}
     run_config(raw, tmp_path / "run")
     metrics = _strict((tmp_path / "run" / "metrics.json").read_text())
@@ -182,7 +182,7 @@ def test_a_oned_design_run_writes_an_infinite_variance_as_null(tmp_path, restric
 def test_a_lab1d_run_folder_follows_the_policy(tmp_path, restrictive_umask):
     from test_run_folders import LAB1D
 
-    raw = dict(LAB1D, charts=True, methods=[{"method": "balance"}, {"method": "technique", "options": {"index": 0}}])
+    raw = dict(LAB1D, charts=True, methods=[{"method": "balance"}, {"method": "technique", "index": 0}])
     raw["problem"] = dict(LAB1D["problem"], techniques=[{"type": "uniform", "low": 0.0, "high": 0.5},
                                                         LAB1D["problem"]["techniques"][1]])
     metrics = _check_run_folder(_run_cli(tmp_path, "run", raw), restrictive_umask)

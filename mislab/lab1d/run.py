@@ -28,54 +28,32 @@ import torch
 from tqdm import tqdm
 
 from mislab.config import ConfigError
-from mislab.lab1d.config import LabConfig, Method, parse_config
+from mislab.estimators.registry import WEIGHTINGS, estimate_spec
+from mislab.lab1d.config import LabConfig, LabMethod, parse_config
 from mislab.lab1d.problem import LabProblem, build_problem, draw
 from mislab.outputs import write_json, write_text, write_yaml
 
-__all__ = ["run_config", "run_experiment"]
-
-_THEORY_METHODS = {"balance", "power", "maximum", "cutoff", "technique"}
+__all__ = ["run_config", "run_experiment", "exact_variance"]
 
 
-def exact_variance(problem: LabProblem, method: Method) -> tuple[float | None, str]:
-    """Exact one-iteration variance of a configured method and its kind ('exact', 'asymptotic', 'none')."""
-    theory = problem.theory
-    name, options = method.method, method.options
-    if name in _THEORY_METHODS:
-        if name == "cutoff":
-            options = {"alpha": options.get("alpha", 0.1)}
-        return theory.variance(name, **options), "exact"
-    if name == "optimal":
-        return theory.optimal_variance(), "exact"
-    if name == "control-variate":
-        if "alpha" not in options:
-            return None, "none"
-        from mislab.theory import optimal_variance
-        alpha = torch.as_tensor(options["alpha"], dtype=torch.float64).reshape(-1)
-        return optimal_variance(theory.f_values, theory.pdf_values, theory.counts, theory.quadrature_weights, alpha), "exact"
-    if name == "direct-uncorrelated":
-        from mislab.theory import direct_asymptotic_variance
-        return direct_asymptotic_variance(theory.variance("balance"), theory.optimal_variance(), False), "asymptotic"
-    if name in ("direct", "progressive", "progressive-uncorrelated"):
-        return theory.optimal_variance(), "asymptotic"
-    # fan2006 has none: the mean of fixed-size batch estimates is not consistent (its batch bias does
-    # not shrink with K, paper Sec. 8.4), so V_opt / K is no limit of its MSE (measured on the sec4-row2
-    # problem, 8-sample batches: bias -0.165 at K = 6, 60 and 600, MSE / (V_opt / K) = 2.1, 6.8, 55)
-    return None, "none"
+
+def exact_variance(problem: LabProblem, method: LabMethod) -> tuple[float | None, str]:
+    """Exact one-iteration variance of a configured method and its kind ('exact', 'asymptotic', 'none'),
+    from the method's registry entry (:meth:`mislab.theory.IntervalProblem.exact_variance`: exact
+    weights -> Eq. 7; Direct / Progressive -> V_opt, Direct-uncorrelated -> 2 V_bal - V_opt as K grows).
+
+    fan2006 has none: the mean of fixed-size batch estimates is not consistent (its batch bias does not
+    shrink with K, paper Sec. 8.4), so V_opt / K is no limit of its MSE (measured on the sec4-row2
+    problem, 8-sample batches: bias -0.165 at K = 6, 60 and 600, MSE / (V_opt / K) = 2.1, 6.8, 55)."""
+    return problem.theory.exact_variance(method.spec)
 
 
-def _call_estimator(method: Method, f, pdf, counts, alpha_exact, matrix_pdf):
-    from mislab.estimators import estimate
-
-    name, options = method.method, dict(method.options)
-    if name == "optimal":
-        name = "control-variate"
-        options["alpha"] = alpha_exact.to(pdf.dtype).expand(pdf.shape[0], -1)
-    elif name == "control-variate" and "alpha" in options:
-        options["alpha"] = torch.as_tensor(options["alpha"], dtype=pdf.dtype).expand(pdf.shape[0], -1)
-    if name.endswith("-uncorrelated"):
-        options["matrix_pdf"] = matrix_pdf
-    return estimate(name, f, pdf, counts, **options)
+def _call_estimator(method: LabMethod, f, pdf, counts, alpha_exact, matrix_pdf):
+    """One method on the replicas' samples: the exact alpha (``alpha: exact``) and, for methods with an
+    independent ``<A>`` set, the lab's independent samples ``matrix_pdf`` go with the call."""
+    return estimate_spec(method.spec, f, pdf, counts,
+                         matrix_pdf=matrix_pdf if method.spec.entry.independent_matrix else None,
+                         exact_alpha=alpha_exact.to(pdf.dtype).expand(pdf.shape[0], -1))
 
 
 def run_experiment(config: LabConfig, show_progress: bool | None = None) -> dict[str, Any]:
@@ -89,7 +67,7 @@ def run_experiment(config: LabConfig, show_progress: bool | None = None) -> dict
     n_samples, n_techniques = sum(counts), len(counts)
     iterations = config.iterations
     k_max = max(iterations)
-    needs_matrix_set = any(m.method.endswith("-uncorrelated") for m in config.methods)
+    needs_matrix_set = any(m.spec.entry.independent_matrix for m in config.methods)
     per_replica = k_max * n_samples * n_techniques * (2 if needs_matrix_set else 1) + k_max * n_samples
     chunk = max(1, min(config.replicas, config.max_batch_elements // per_replica))
     generator = torch.Generator().manual_seed(config.seed)
@@ -230,10 +208,6 @@ def run_config(raw: dict[str, Any], out: Path | str, overwrite: bool = False, re
 #   the exact V_opt / K line, the bias of the optimal-weight estimators against K (|mean error| with
 #   +-2 standard errors and a 1/K guide) and the paper's footnote-5 "bias", the mean absolute error
 #   over replicas, with the Gaussian reference sqrt(2 V_opt / (pi K)).
-_BIAS_SHOWN = ("direct", "direct-uncorrelated", "progressive", "progressive-uncorrelated", "fan2006")
-"""Methods whose bias against K is charted (the estimators with estimated optimal weights)."""
-
-
 def _chart_weights(problem: LabProblem, method: str, **options) -> torch.Tensor:
     """[Q, N] weights of a strategy at the quadrature nodes (NaN where f is ~0: not shown)."""
     theory = problem.theory
@@ -273,15 +247,18 @@ def write_charts(metrics: dict[str, Any], problem: LabProblem, out: Path) -> lis
         series = []
         for name, result in metrics["methods"].items():
             rows = result["by_iterations"]
-            entry: dict[str, Any] = {"label": name, "dashed": "uncorrelated" in result["method"],
+            weighting = WEIGHTINGS.entry(result["method"])
+            entry: dict[str, Any] = {"label": name, "dashed": weighting.independent_matrix,
                                      "mse": [r["mse"] for r in rows]}
-            if result["method"] in _BIAS_SHOWN:
+            if weighting.estimates_alpha:   # alpha from the samples: a bias (Direct) or an alpha that changes
                 entry.update(bias=[abs(r["bias"]) for r in rows], bias_bars=[2 * r["bias_standard_error"] for r in rows],
                              mean_absolute_error=[r["mean_absolute_error"] for r in rows])
             series.append(entry)
-        uncorrelated = any(r["method"] == "direct-uncorrelated" for r in metrics["methods"].values())
+        # an asymptotic reference other than V_opt (Direct-uncorrelated: 2 V_bal - V_opt), per method
+        asymptotic = [(name, result["exact_variance_per_iteration"]) for name, result in metrics["methods"].items()
+                      if result["exact_variance_kind"] == "asymptotic" and result["exact_variance_per_iteration"]
+                      is not None and abs(result["exact_variance_per_iteration"] - optimal) > 1e-9 * abs(optimal)]
         names.append(plots.oned_convergence(
-            out / "convergence.png", metrics["iterations"], series, optimal, balance,
-            block["direct_uncorrelated_asymptotic"] if uncorrelated else None, metrics["replicas"],
-            metrics["name"]).name)
+            out / "convergence.png", metrics["iterations"], series, optimal, balance, asymptotic,
+            metrics["replicas"], metrics["name"]).name)
     return names
