@@ -91,9 +91,9 @@ def test_selection_design_run_and_report(tmp_path, capsys):
     ({"methods": [{"label": "m", "techniques": [{"type": "light"}], "weighting": {"method": "balance"}}],
       "comparisons": []}, r"key 'methods': no method uses the learned technique"),
     ({"learned": {"technique": LEARNED_SELECTION}}, r"key 'learned.technique': the plane_orientation design trains"),
-    ({"learned": {"technique": LEARNED_PLANE, "scan": [float("nan")]}}, r"key 'learned.scan.0'"),
+    ({"learned": {"technique": LEARNED_PLANE, "scan": [float("nan")]}}, r"key 'learned.scan\[0\]'"),
     ({"per_light": True}, r"key 'per_light'"),
-    ({"training": {"proposal": [{"type": "single-light", "light": 3}]}}, r"key 'training.proposal.0.light'"),
+    ({"training": {"proposal": [{"type": "single-light", "light": 3}]}}, r"key 'training.proposal\[0\]\.light'"),
 ])
 def test_plane_config_errors_name_the_key(tmp_path, change, message):
     raw = plane_design(TILTED_QUAD)
@@ -105,9 +105,9 @@ def test_plane_config_errors_name_the_key(tmp_path, change, message):
 
 
 @pytest.mark.parametrize("fixed, message", [
-    ([{"type": "light", "selection": "uniform", "point": "spherical"}], r"key 'training.fixed.0': the learned table"),
+    ([{"type": "light", "selection": "uniform", "point": "spherical"}], r"key 'training.fixed\[0\]': the learned table"),
     ([{"type": "light", "selection": {"type": "trained", "grid": 2}, "point": "spherical"}],
-     r"key 'training.fixed.0': .*grid: \[4, 4, 4\]|grid: 4"),
+     r"key 'training.fixed\[0\]': .*grid: \[4, 4, 4\]|grid: 4"),
 ])
 def test_selection_design_needs_a_trained_table_on_its_grid(tmp_path, fixed, message):
     raw = selection_design(STAIRCASE)

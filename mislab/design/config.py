@@ -155,10 +155,10 @@ class OneDDesignConfig(PluginsKey, Options):
             try:
                 technique = make_technique_1d(dict(spec), dtype=torch.float64)
             except ValueError as error:
-                raise ValueError(f"fixed.{index}: {error}") from None
+                raise ValueError(f"fixed[{index}]: {error}") from None
             low, high = (float(end) for end in technique.support)
             if low < self.low - 1e-12 or high > self.high + 1e-12:
-                raise ValueError(f"fixed.{index}: support [{low}, {high}] leaves the domain [{self.low}, {self.high}]")
+                raise ValueError(f"fixed[{index}]: support [{low}, {high}] leaves the domain [{self.low}, {self.high}]")
         return self
 
 
@@ -255,7 +255,7 @@ def _scene_design_errors(config: SceneDesignConfig, light_count: int | None) -> 
             base_selection = base.options.selection if base.name == "light" else None
             if base_selection is None or base_selection.name != "trained" \
                     or grid_resolution(base_selection.options.grid) != grid_resolution(selection.options.grid):
-                errors.append(("training.fixed.0", f"the learned table is trained next to a Trained table on its "
+                errors.append(("training.fixed[0]", f"the learned table is trained next to a Trained table on its "
                                                    f"grid: a `light` technique with selection {{type: trained, grid: "
                                                    f"{json.dumps(selection.options.grid)}}}"))
     elif learned.name != "learned-plane":
@@ -265,7 +265,7 @@ def _scene_design_errors(config: SceneDesignConfig, light_count: int | None) -> 
         for key in ("proposal", "fixed"):
             for index, spec in enumerate(getattr(config.training, key)):
                 try:
-                    check_technique_for_scene(spec, light_count, f"training.{key}.{index}")
+                    check_technique_for_scene(spec, light_count, f"training.{key}[{index}]")
                 except ConfigError as error:
                     errors.append(("", str(error)))
         try:
