@@ -22,6 +22,7 @@ from mislab.techniques import TECHNIQUES, LightTechnique, SphericalSampler, Unif
 from mislab.techniques.oned import Uniform
 from mislab.techniques.registry import DirectionTechniqueEntry, TechniqueOptions
 from mislab.testing import (
+    CONTRACT_EMITTERS,
     check_direction_technique,
     check_technique_1d,
     contract_lights,
@@ -37,9 +38,12 @@ ONE_D = technique_1d_examples()
 
 
 @DTYPES
+@pytest.mark.parametrize("emitters", sorted(CONTRACT_EMITTERS))
 @pytest.mark.parametrize("spec", [spec for _, spec in DIRECTION], ids=[label for label, _ in DIRECTION])
-def test_direction_technique_contract(spec, dtype):
-    check_direction_technique(spec, dtype=dtype)
+def test_direction_technique_contract(spec, emitters, dtype):
+    """Every technique on quad lights and on triangle emitters (two of them sharing an edge, as in a
+    mesh): the same samplers take both kinds (the triangle pdfs go through the embree emitter query)."""
+    check_direction_technique(spec, dtype=dtype, lights=CONTRACT_EMITTERS[emitters]())
 
 
 @DTYPES

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-__all__ = ["SceneDescription", "Material", "Light", "rotation_x", "rotation_y"]
+__all__ = ["SceneDescription", "Material", "Light", "EmissiveMesh", "rotation_x", "rotation_y"]
 
 
 @dataclass(frozen=True)
@@ -36,15 +36,45 @@ class Light:
     radiance: tuple[float, float, float]
 
 
+@dataclass(frozen=True)
+class EmissiveMesh:
+    """One-sided emitting triangles [T, 3, 3] (each emits on the side of (v1 - v0) x (v2 - v0), i.e.
+    counter-clockwise seen from the lit side) with one RGB radiance: T triangle emitters."""
+
+    triangles: np.ndarray
+    radiance: tuple[float, float, float]
+
+
 @dataclass
 class SceneDescription:
-    """Geometry before tracing structures: triangles [T, 3, 3], material index [T], lights, camera."""
+    """Geometry before tracing structures: triangles [T, 3, 3], material index [T], lights, camera.
+
+    ``lights`` are rectangles; ``emissive`` holds emissive triangle meshes. A scene with any emissive
+    mesh has triangle emitters only (:class:`mislab.techniques.geometry.TriangleLights`): each rectangle
+    becomes two triangle emitters, listed first, then the meshes' triangles in order
+    (:meth:`emitter_count`). Without emissive meshes the emitters are the rectangles
+    (:class:`~mislab.techniques.geometry.QuadLights`, which the compiled render path takes)."""
 
     triangles: list[np.ndarray] = field(default_factory=list)
     material_index: list[np.ndarray] = field(default_factory=list)
     materials: list[Material] = field(default_factory=list)
     lights: list[Light] = field(default_factory=list)
     camera: dict = field(default_factory=dict)
+    emissive: list[EmissiveMesh] = field(default_factory=list)
+
+    def emitter_count(self) -> int:
+        """Number of emitters of the scene built from this description (see the class docstring)."""
+        if not self.emissive:
+            return len(self.lights)
+        return 2 * len(self.lights) + sum(len(mesh.triangles) for mesh in self.emissive)
+
+    def add_emissive_mesh(self, mesh: trimesh.Trimesh | np.ndarray, radiance) -> None:
+        """An emissive mesh (a trimesh mesh or triangles [T, 3, 3]) with RGB ``radiance``: T emitters."""
+        triangles = (np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces)]
+                     if isinstance(mesh, trimesh.Trimesh) else np.asarray(mesh, dtype=np.float64))
+        if triangles.ndim != 3 or triangles.shape[1:] != (3, 3) or len(triangles) == 0:
+            raise ValueError(f"mesh: expected triangles [T >= 1, 3, 3], got {triangles.shape}")
+        self.emissive.append(EmissiveMesh(triangles, tuple(float(r) for r in radiance)))
 
     def material(self, albedo, exponent: float = 0.0) -> int:
         self.materials.append(Material(tuple(float(a) for a in albedo), float(exponent)))

@@ -34,7 +34,8 @@ from torch import Tensor
 from mislab.parallel import map_blocks
 from mislab.scenes.compiled import CompiledPlan, compiled_plan
 from mislab.techniques.bsdf import brdf_lobe
-from mislab.techniques.geometry import LightHits, QuadLights, ShadingPoints, intersect_lights
+from mislab.techniques.geometry import (EmitterCrossings, LightHits, QuadLights, ShadingPoints, TriangleLights,
+                                        emitter_crossings, intersect_lights)
 from mislab.techniques.protocols import LightMixtureTechnique, check_points_directions
 from mislab.techniques.registry import make_technique, per_light_spec
 
@@ -124,7 +125,9 @@ def _draw(techniques: Sequence[Any], points: ShadingPoints, counts: list[int], i
     return torch.cat(blocks, dim=2)
 
 
-def _same_lights(a: QuadLights, b: QuadLights) -> bool:
+def _same_lights(a, b) -> bool:
+    if type(a) is not type(b):
+        return False
     return a is b or all(torch.equal(x, y) for x, y in zip((a.corner, a.edge_u, a.edge_v), (b.corner, b.edge_u, b.edge_v)))
 
 
@@ -161,8 +164,17 @@ def _all_pdfs(techniques: Sequence[Any], points: ShadingPoints, directions: Tens
                 hits = known_hits
                 break
         else:
-            hits = intersect_lights(points.position, flat, lights)
+            if isinstance(lights, TriangleLights):  # the crossed emitters only (embree query), [P, S, H]
+                hits = emitter_crossings(points.position, flat, lights)
+            else:
+                hits = intersect_lights(points.position, flat, lights)
             hit_sets.append((lights, hits))
+        if isinstance(hits, EmitterCrossings):  # sum_h w_{l_h}(x) p_h(w) per technique, no [P, S, L]
+            density = sampler.pdf_per_crossing(points, flat, hits)  # [P, S, H]
+            for number in members:
+                weights = hits.gather(techniques[number].light_weights(points).to(density.dtype))
+                columns[number] = (density * weights).sum(-1)
+            continue
         per_light = sampler.pdf_per_light(points, flat, hits)  # [P, S, L]
         weights = torch.stack([techniques[number].light_weights(points) for number in members], dim=-1)  # [P, L, n]
         combined = torch.bmm(per_light, weights.to(per_light.dtype))  # [P, S, n]: sum_l w_l(x) p_l(w)

@@ -54,7 +54,7 @@ from mislab.config import ConfigError
 from mislab.scenes.config import SCENES, parse_scene_config, scene_config_hash
 from mislab.scenes.registry import ReferenceSettings
 from mislab.techniques.bsdf import evaluate_brdf
-from mislab.techniques.geometry import ShadingPoints
+from mislab.techniques.geometry import ShadingPoints, TriangleLights
 
 __all__ = ["Reference", "ReferenceSettings", "render_reference", "load_or_make_reference", "load_reference",
            "save_reference", "default_reference_settings", "reference_root", "cache_folder", "entry_name",
@@ -115,6 +115,24 @@ def _light_density(position: Tensor, directions: Tensor, corner: Tensor, edge_u:
     return torch.where(hit, density, torch.zeros_like(density))
 
 
+def _triangle_density(position: Tensor, directions: Tensor, vertex0: Tensor, edge1: Tensor, edge2: Tensor) -> Tensor:
+    """Solid-angle density of uniform-area sampling of one triangle at directions [P, S, 3]: d^2/(A cos)
+    where the ray hits the triangle's emitting side (normal edge1 x edge2), else 0."""
+    cross = torch.linalg.cross(edge1, edge2)
+    cross_sq = (cross * cross).sum()
+    area = 0.5 * cross_sq.sqrt()
+    normal = cross / cross_sq.sqrt()
+    denominator = (directions * normal).sum(-1)
+    offset = vertex0 - position
+    distance = (offset * normal).sum(-1)[:, None] / torch.where(denominator < 0, denominator, -torch.ones_like(denominator))
+    relative = distance[..., None] * directions - offset[:, None, :]
+    u = (relative * torch.linalg.cross(edge2, cross)).sum(-1) / cross_sq  # barycentric coordinates of the hit
+    v = (relative * torch.linalg.cross(cross, edge1)).sum(-1) / cross_sq
+    hit = (denominator < 0) & (distance > 0) & (u >= 0) & (v >= 0) & (u + v <= 1)
+    density = distance.square() / (area * (-denominator).clamp(min=1e-300))
+    return torch.where(hit, density, torch.zeros_like(density))
+
+
 def _lobe(points: ShadingPoints) -> tuple[Tensor, Tensor]:
     """Power-cosine lobe per point: axis [P, 3] (mirror of wo for Phong, n for Lambertian), exponent [P]."""
     normal, wo = points.normal, points.wo
@@ -147,6 +165,7 @@ def _reference_chunk(scene, points: ShadingPoints, settings: ReferenceSettings, 
     """Per-replica estimates [P, B, 3] of the direct illumination of a chunk of points."""
     dtype = points.position.dtype
     lights = scene.lights.to(dtype)
+    triangles = isinstance(lights, TriangleLights)  # corner, edge_u, edge_v: vertex0, edge1, edge2
     count, replicas = points.count, settings.batches
     light_grid, bsdf_grid = math.isqrt(settings.light_samples), math.isqrt(settings.bsdf_samples)
     n_light, n_bsdf = settings.light_samples, settings.bsdf_samples
@@ -155,13 +174,18 @@ def _reference_chunk(scene, points: ShadingPoints, settings: ReferenceSettings, 
     for light in range(lights.count):
         corner, edge_u, edge_v = lights.corner[light], lights.edge_u[light], lights.edge_v[light]
         uv = _stratified(count, replicas, light_grid, generator, dtype).reshape(count, -1, 2)
-        targets = corner + uv[..., :1] * edge_u + uv[..., 1:] * edge_v
+        if triangles:  # the area-preserving map of the stratified square onto the triangle
+            root = uv[..., :1].sqrt()
+            targets = corner + root * ((1 - uv[..., 1:]) * edge_u + uv[..., 1:] * edge_v)
+        else:
+            targets = corner + uv[..., :1] * edge_u + uv[..., 1:] * edge_v
         directions = [torch.nn.functional.normalize(targets - points.position[:, None, :], dim=-1)]
         if n_bsdf:
             lobe_uniforms = _stratified(count, replicas, bsdf_grid, generator, dtype).reshape(count, -1, 2)
             directions.append(_lobe_directions(axis, exponent, lobe_uniforms))
         directions = torch.cat(directions, dim=1)  # [P, B*(nL+nB), 3]
-        denominator = n_light * _light_density(points.position, directions, corner, edge_u, edge_v)
+        density = _triangle_density if triangles else _light_density
+        denominator = n_light * density(points.position, directions, corner, edge_u, edge_v)
         if n_bsdf:
             denominator = denominator + n_bsdf * _lobe_density(axis, exponent, directions)
         hit = scene.first_hit_light(points.position, points.normal, directions) == light

@@ -21,7 +21,7 @@ from mislab.scenes.camera import PinholeCamera
 from mislab.scenes.config import SceneConfig, parse_scene_config
 from mislab.scenes.description import SceneDescription
 from mislab.scenes.tracing import MISS, RayTracer
-from mislab.techniques.geometry import QuadLights, ShadingPoints
+from mislab.techniques.geometry import QuadLights, ShadingPoints, TriangleLights
 
 __all__ = ["Scene", "PrimaryHits", "build_scene", "default_ray_workers", "RAY_WORKERS_VARIABLE", "DEFAULT_WORKERS"]
 
@@ -109,7 +109,8 @@ class Scene:
                      for light triangles, the emitting normal).
     material_index:  [T] int64 into ``albedo`` [Mat, 3] / ``exponent`` [Mat] (0 = Lambertian).
     triangle_light:  [T] int64 light index of a light triangle, -1 for a surface.
-    lights:          QuadLights (float64) - the emitters, which are also geometry (they block rays).
+    lights:          QuadLights, or TriangleLights for a scene with emissive meshes (float64) - the
+                     emitters, which are also geometry (they block rays).
     bounds:          [2, 3] float64 (min, max) box of all geometry.
     camera:          PinholeCamera.
     tracer:          RayTracer over ``triangles`` (float32 embree BVH).
@@ -119,16 +120,24 @@ class Scene:
 
     def __init__(self, description: SceneDescription, camera: PinholeCamera, config: SceneConfig | None = None,
                  workers: int | None = None, chunk_rays: int = 1 << 17) -> None:
-        if not description.lights:
+        if not description.lights and not description.emissive:
             raise ValueError("description: a scene needs at least one light")
-        surface_triangles = np.concatenate(description.triangles, axis=0)
-        surface_material = np.concatenate(description.material_index, axis=0)
+        surface_triangles = np.concatenate(description.triangles, axis=0) if description.triangles \
+            else np.zeros((0, 3, 3))
+        surface_material = np.concatenate(description.material_index, axis=0) if description.material_index \
+            else np.zeros(0, dtype=np.int64)
         light_triangles, light_owner = [], []
         for light_number, light in enumerate(description.lights):
             c, u, v = light.corner, light.edge_u, light.edge_v
             # Winding (c, c+u, c+u+v) has normal u x v: the emitting side.
             light_triangles += [np.stack([c, c + u, c + u + v]), np.stack([c, c + u + v, c + v])]
             light_owner += [light_number, light_number]
+        if description.emissive:  # triangle emitters: one per triangle (a rectangle is two)
+            light_radiance = [light.radiance for light in description.lights for _ in range(2)]
+            for mesh in description.emissive:
+                light_triangles += list(mesh.triangles)
+                light_radiance += [mesh.radiance] * len(mesh.triangles)
+            light_owner = list(range(len(light_triangles)))
         self.triangles = np.concatenate([surface_triangles, np.stack(light_triangles)], axis=0)
         edge1 = self.triangles[:, 1] - self.triangles[:, 0]
         edge2 = self.triangles[:, 2] - self.triangles[:, 0]
@@ -141,14 +150,19 @@ class Scene:
             [surface_material, np.zeros(len(light_triangles), dtype=np.int64)]).astype(np.int64)
         self.triangle_light = np.concatenate(
             [np.full(len(surface_triangles), -1, dtype=np.int64), np.asarray(light_owner, dtype=np.int64)])
-        self.albedo = np.asarray([m.albedo for m in description.materials], dtype=np.float64)
+        self.albedo = np.asarray([m.albedo for m in description.materials], dtype=np.float64).reshape(-1, 3)
         self.exponent = np.asarray([m.exponent for m in description.materials], dtype=np.float64)
-        self.lights = QuadLights(
-            torch.tensor(np.stack([l.corner for l in description.lights]), dtype=torch.float64),
-            torch.tensor(np.stack([l.edge_u for l in description.lights]), dtype=torch.float64),
-            torch.tensor(np.stack([l.edge_v for l in description.lights]), dtype=torch.float64),
-            torch.tensor(np.asarray([l.radiance for l in description.lights]), dtype=torch.float64),
-        )
+        if description.emissive:
+            emitters = torch.tensor(np.stack(light_triangles), dtype=torch.float64)  # [L, 3, 3]
+            self.lights = TriangleLights(emitters[:, 0], emitters[:, 1] - emitters[:, 0], emitters[:, 2] - emitters[:, 0],
+                                         torch.tensor(np.asarray(light_radiance), dtype=torch.float64))
+        else:
+            self.lights = QuadLights(
+                torch.tensor(np.stack([l.corner for l in description.lights]), dtype=torch.float64),
+                torch.tensor(np.stack([l.edge_u for l in description.lights]), dtype=torch.float64),
+                torch.tensor(np.stack([l.edge_v for l in description.lights]), dtype=torch.float64),
+                torch.tensor(np.asarray([l.radiance for l in description.lights]), dtype=torch.float64),
+            )
         flat = self.triangles.reshape(-1, 3)
         self.bounds = torch.tensor(np.stack([flat.min(0), flat.max(0)]), dtype=torch.float64)
         diagonal = float(np.linalg.norm(flat.max(0) - flat.min(0)))
@@ -177,7 +191,11 @@ class Scene:
     def kernel_scene(self):
         """The :class:`mislab.scenes.compiled.KernelScene` of the compiled render path (its own embree scene
         of the same triangles, built on first use; identical hits to :attr:`tracer`), or None when the
-        embree library cannot be loaded for compiled kernels."""
+        embree library cannot be loaded for compiled kernels, and None for triangle emitters
+        (:class:`TriangleLights`: the kernel's emitter table has no triangle row layout yet, so such a
+        scene is rendered by the torch path)."""
+        if not isinstance(self.lights, QuadLights):
+            return None
         with self._kernel_lock:
             if self._kernel_scene is None:
                 from mislab.scenes import embree
@@ -290,8 +308,8 @@ def build_scene(config: Mapping[str, Any] | str | SceneConfig, workers: int | No
     """
     model = parse_scene_config(config)
     description = model.entry.build(model.options)
-    if len(description.lights) != model.count_lights():  # the options model must know its lights
-        raise RuntimeError(f"scene {model.type!r}: built {len(description.lights)} lights, its options model "
+    if description.emitter_count() != model.count_lights():  # the options model must know its lights
+        raise RuntimeError(f"scene {model.type!r}: built {description.emitter_count()} lights, its options model "
                            f"reports {model.count_lights()}")
     camera = PinholeCamera(**model.camera_settings())
     return Scene(description, camera, config=model, workers=workers)

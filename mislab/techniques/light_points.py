@@ -67,12 +67,16 @@ import json
 from pydantic import Field
 
 from mislab.techniques.geometry import (
+    EmitterCrossings,
+    Emitters,
     LightHits,
     QuadLights,
     ShadingPoints,
+    TriangleLights,
     in_front_of_lights,
     intersect_lights,
     intersect_parallelogram,
+    intersect_triangle_lights,
     safe_normalize,
 )
 from mislab.techniques.kernel_forms import TECHNIQUE_PARALLEL, TECHNIQUE_SPHERICAL, TECHNIQUE_UNIFORM_AREA, KernelForm
@@ -88,9 +92,15 @@ __all__ = [
     "projected_light_polygon",
     "sample_plane_projection",
     "sample_projected_polygon",
+    "projected_polygon",
+    "spherical_triangle_solid_angle",
     "plane_projection_pdf",
     "spherical_rectangle_solid_angle",
 ]
+
+
+TRIANGLE_CHUNK_NUMBERS = 1 << 21
+"""Numbers per temporary when a per (point, triangle emitter) table is built in chunks of emitters."""
 
 
 def _gather_lights(lights: QuadLights, light_index: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -119,15 +129,33 @@ class LightPointSampler:
 
     name: str = "abstract"
 
-    def __init__(self, lights: QuadLights):
-        if not isinstance(lights, QuadLights):
-            raise ValueError(f"lights must be a QuadLights, got {type(lights).__name__}")
+    def __init__(self, lights: Emitters):
+        if not isinstance(lights, (QuadLights, TriangleLights)):
+            raise ValueError(f"lights must be a QuadLights or a TriangleLights, got {type(lights).__name__}")
         if lights.count == 0:
             raise ValueError("lights must contain at least one light, got 0")
         if not bool((lights.area > 0).all()):
             raise ValueError("lights: every light must have a positive area (edge_u x edge_v != 0)")
         self.lights = lights
         self.group_key: tuple = ("instance", id(self))
+
+    @property
+    def triangles(self) -> bool:
+        """True for triangle emitters (:class:`TriangleLights`): pdfs through :meth:`pdf_per_crossing`, no
+        compiled form (the compiled kernel has no triangle branch yet)."""
+        return isinstance(self.lights, TriangleLights)
+
+    def dense_hits(self, points: ShadingPoints, directions: Tensor) -> LightHits:
+        """[P, S, L] :class:`LightHits` of every ray with every emitter (quads or triangles; few emitters)."""
+        lights = self.lights_for(points)
+        if isinstance(lights, TriangleLights):
+            return intersect_triangle_lights(points.position, directions, lights)
+        return intersect_lights(points.position, directions, lights)
+
+    def pdf_per_crossing(self, points: ShadingPoints, directions: Tensor, crossings: EmitterCrossings) -> Tensor:
+        """[P, S, H] solid-angle density of sampling the emitter of each crossing (triangle emitters;
+        0 in empty slots). The technique's pdf is sum_h w_{emitter_h}(x) p_h(w)."""
+        raise NotImplementedError(f"{type(self).__name__}.pdf_per_crossing")  # pragma: no cover
 
     def lights_for(self, points: ShadingPoints) -> QuadLights:
         """The sampler's lights in the dtype of ``points``."""
@@ -176,6 +204,16 @@ def _uniform_area_directions(position: Tensor, corner: Tensor, edge_u: Tensor, e
     return safe_normalize(target - position, fallback)
 
 
+def _uniform_triangle_directions(position: Tensor, lights: TriangleLights, light_index: Tensor, u: Tensor,
+                                 fallback: Tensor) -> Tensor:
+    """Directions [..., 3] towards y uniform on triangle ``light_index`` [...]: y = v0 + sqrt(u0) ((1 - u1) e1
+    + u1 e2) (uniform in area; u [..., 2])."""
+    root = u[..., 0:1].sqrt()
+    target = lights.vertex0[light_index] + root * ((1 - u[..., 1:2]) * lights.edge1[light_index]
+                                                   + u[..., 1:2] * lights.edge2[light_index])
+    return safe_normalize(target - position, fallback)
+
+
 class UniformAreaSampler(LightPointSampler):
     """*Uniform area*: y uniform on the light, ``p(w) = dist**2 / (area * |cos theta_l|)`` [1/sr]."""
 
@@ -185,20 +223,30 @@ class UniformAreaSampler(LightPointSampler):
         """Unit directions [P, S, 3] towards uniform points of light ``light_index`` [P, S]; u [P, S, 2]."""
         lights = self.lights_for(points)
         _check_sample_args(points, light_index, u, lights.count)
+        if isinstance(lights, TriangleLights):
+            return _uniform_triangle_directions(points.position[:, None], lights, light_index, u, points.normal[:, None])
         corner, edge_u, edge_v = _gather_lights(lights, light_index)
         return _uniform_area_directions(points.position[:, None], corner, edge_u, edge_v, u, points.normal[:, None])
 
     def kernel_form(self) -> KernelForm | None:
-        """TECHNIQUE_UNIFORM_AREA for this class and subclasses that change none of its maths."""
+        """TECHNIQUE_UNIFORM_AREA for this class and subclasses that change none of its maths (quad emitters)."""
+        if self.triangles:
+            return None
         return KernelForm(TECHNIQUE_UNIFORM_AREA) if _own_methods(self, UniformAreaSampler, _SAMPLER_METHODS) else None
 
     def pdf_per_light(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
         """[P, S, L] solid-angle density dist^2 / (area |cos_l|) where w hits light l's front, else 0."""
         lights = self.lights_for(points)
         if hits is None:
-            hits = intersect_lights(points.position, directions, lights)
+            hits = self.dense_hits(points, directions)
         density = hits.distance**2 / (lights.area * hits.cos_light)
         return torch.where(hits.hit, density, torch.zeros_like(density))
+
+    def pdf_per_crossing(self, points: ShadingPoints, directions: Tensor, crossings: EmitterCrossings) -> Tensor:
+        """[P, S, H] dist^2 / (area |cos_l|) at each crossing (Eq.: p_area = 1 / area, converted to solid angle)."""
+        area = self.lights_for(points).area[crossings.emitter.clamp(min=0)]
+        density = crossings.distance**2 / (area * crossings.cos_light)
+        return torch.where(crossings.hit, density, torch.zeros_like(density))
 
 
 # ------------------------------------------------------------------------------------ spherical
@@ -337,6 +385,60 @@ def _per_light_setup(position: Tensor, lights: QuadLights) -> dict:
     return setup
 
 
+def spherical_triangle_solid_angle(a: Tensor, b: Tensor, c: Tensor) -> Tensor:
+    """Solid angle [sr] of the spherical triangle of unit vectors a, b, c [..., 3] -> [...]:
+    tan(Omega / 2) = |a . (b x c)| / (1 + a . b + b . c + c . a) (Van Oosterom and Strackee 1983)."""
+    triple = (a * torch.linalg.cross(b, c)).sum(-1).abs()
+    denominator = 1 + (a * b).sum(-1) + (b * c).sum(-1) + (c * a).sum(-1)
+    return 2 * torch.atan2(triple, denominator)
+
+
+def _triangle_frame(position: Tensor, vertex0: Tensor, edge1: Tensor, edge2: Tensor
+                    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """(a, b, c unit directions x -> the vertices, solid angle [...], front [...] bool) in float64."""
+    position, vertex0, edge1, edge2 = (t.to(torch.float64) for t in (position, vertex0, edge1, edge2))
+    normalize = torch.nn.functional.normalize
+    offset = vertex0 - position
+    a, b, c = normalize(offset, dim=-1), normalize(offset + edge1, dim=-1), normalize(offset + edge2, dim=-1)
+    front = (offset * torch.linalg.cross(edge1, edge2)).sum(-1) < 0  # x on the emitting side
+    solid_angle = torch.where(front, spherical_triangle_solid_angle(a, b, c), torch.zeros_like(offset[..., 0]))
+    return a, b, c, solid_angle, front
+
+
+def _sample_spherical_triangle(a: Tensor, b: Tensor, c: Tensor, u: Tensor) -> Tensor:
+    """Arvo 1995: a direction [..., 3] uniform in the solid angle of the spherical triangle (a, b, c)
+    (unit [..., 3], float64; the maths as in pbrt-v4's SampleSphericalTriangle). u [..., 2] uniforms:
+    u0 picks the sub-triangle (a, b, c') of area u0 * Omega, u1 the point on the arc b -> c'."""
+    u = u.to(torch.float64)
+    normalize = torch.nn.functional.normalize
+    n_ab = normalize(torch.linalg.cross(a, b), dim=-1)
+    n_bc = normalize(torch.linalg.cross(b, c), dim=-1)
+    n_ca = normalize(torch.linalg.cross(c, a), dim=-1)
+    alpha = _angle_between(n_ab, -n_ca)  # interior angles at a, b, c
+    beta = _angle_between(n_bc, -n_ab)
+    gamma = _angle_between(n_ca, -n_bc)
+    # area of the sub-triangle plus pi: A' + pi = pi + u0 (alpha + beta + gamma - pi)
+    area_pi = math.pi + u[..., 0] * (alpha + beta + gamma - math.pi)
+    cos_alpha, sin_alpha = torch.cos(alpha), torch.sin(alpha)
+    sin_phi = torch.sin(area_pi) * cos_alpha - torch.cos(area_pi) * sin_alpha
+    cos_phi = torch.cos(area_pi) * cos_alpha + torch.sin(area_pi) * sin_alpha
+    k1 = cos_phi + cos_alpha
+    k2 = sin_phi - sin_alpha * (a * b).sum(-1)
+    denominator = (k2 * sin_phi + k1 * cos_phi) * sin_alpha
+    safe = torch.where(denominator.abs() > 0, denominator, torch.ones_like(denominator))
+    cos_b = ((k2 + (k2 * cos_phi - k1 * sin_phi) * cos_alpha) / safe).clamp(-1.0, 1.0)
+    cos_b = torch.where(denominator.abs() > 0, cos_b, torch.ones_like(cos_b))
+    sin_b = (1 - cos_b * cos_b).clamp(min=0.0).sqrt()
+    # c' on the great arc from a towards c at angle arccos(cos_b) from a
+    c_perp = normalize(c - (c * a).sum(-1, keepdim=True) * a, dim=-1)
+    c_prime = cos_b[..., None] * a + sin_b[..., None] * c_perp
+    # the direction on the arc b -> c', cos theta uniform between 1 and b . c'
+    cos_theta = 1 - u[..., 1] * (1 - (c_prime * b).sum(-1))
+    sin_theta = (1 - cos_theta * cos_theta).clamp(min=0.0).sqrt()
+    towards = normalize(c_prime - (c_prime * b).sum(-1, keepdim=True) * b, dim=-1)
+    return normalize(cos_theta[..., None] * b + sin_theta[..., None] * towards, dim=-1)
+
+
 class SphericalSampler(LightPointSampler):
     """*Spherical*: w uniform in the solid angle of a rectangular light, ``p(w) = 1 / Omega_l(x)``.
 
@@ -351,6 +453,8 @@ class SphericalSampler(LightPointSampler):
     def __init__(self, lights: QuadLights, min_solid_angle: float = 1e-5):
         super().__init__(lights)
         cosine = (lights.edge_u * lights.edge_v).sum(-1) / (lights.edge_u.norm(dim=-1) * lights.edge_v.norm(dim=-1))
+        if isinstance(lights, TriangleLights):  # any triangle (Arvo 1995)
+            cosine = torch.zeros_like(cosine)
         bad = (cosine.abs() > 1e-6).nonzero().flatten().tolist()
         if bad:
             raise ValueError(f"lights: spherical sampling needs rectangular lights (edge_u perpendicular to "
@@ -362,18 +466,38 @@ class SphericalSampler(LightPointSampler):
     def kernel_form(self) -> KernelForm | None:
         """TECHNIQUE_SPHERICAL (parameter min_solid_angle) for this class and subclasses that change none of
         its maths."""
-        if not _own_methods(self, SphericalSampler, _SAMPLER_METHODS + ("solid_angle",)):
+        if self.triangles or not _own_methods(self, SphericalSampler, _SAMPLER_METHODS + ("solid_angle",)):
             return None
         return KernelForm(TECHNIQUE_SPHERICAL, self.min_solid_angle)
 
     def solid_angle(self, points: ShadingPoints) -> Tensor:
         """[P, L] solid angle [sr] of every light seen from every point (0 behind the light), float64."""
+        if self.triangles:
+            lights = self.lights
+            return _triangle_frame(points.position[:, None], lights.vertex0[None], lights.edge1[None],
+                                   lights.edge2[None])[3]
         return _per_light_setup(points.position, self.lights)["solid_angle"]
+
+    def _sample_triangles(self, points: ShadingPoints, light_index: Tensor, u: Tensor) -> Tensor:
+        """Arvo's spherical triangle sampling per sample (float64); uniform area where Omega < min_solid_angle."""
+        lights = self.lights
+        position = points.position[:, None]
+        a, b, c, solid_angle, front = _triangle_frame(position, lights.vertex0[light_index],
+                                                      lights.edge1[light_index], lights.edge2[light_index])
+        spherical = _sample_spherical_triangle(a, b, c, u).to(points.position.dtype)
+        spherical = safe_normalize(spherical, points.normal[:, None])
+        use = front & (solid_angle >= self.min_solid_angle) & (solid_angle > 0) & torch.isfinite(spherical).all(-1)
+        if bool(use.all()):
+            return spherical
+        area = _uniform_triangle_directions(position, self.lights_for(points), light_index, u, points.normal[:, None])
+        return torch.where(use[..., None], spherical, area)
 
     def sample(self, points: ShadingPoints, light_index: Tensor, u: Tensor) -> Tensor:
         """Unit directions [P, S, 3] uniform in the solid angle of light ``light_index`` [P, S]; u [P, S, 2]."""
         lights = self.lights_for(points)
         _check_sample_args(points, light_index, u, lights.count)
+        if self.triangles:
+            return self._sample_triangles(points, light_index, u)
         position = points.position[:, None]
         # frame and angles once per (point, light) [P, L] in float64, packed into one [P, L, 18] table
         # and gathered per sample with ONE gather; the per-sample arithmetic stays float64 (the
@@ -412,7 +536,7 @@ class SphericalSampler(LightPointSampler):
         """[P, S, L] solid-angle density 1/Omega_l(x) where w hits light l's front (fallback: uniform area)."""
         lights = self.lights_for(points)
         if hits is None:
-            hits = intersect_lights(points.position, directions, lights)
+            hits = self.dense_hits(points, directions)
         solid_angle = self.solid_angle(points)  # [P, L] float64
         use_spherical = ((solid_angle >= self.min_solid_angle) & (solid_angle > 0))[:, None, :]
         inverse = torch.where(solid_angle > 0, 1 / solid_angle.clamp(min=1e-300), torch.zeros_like(solid_angle))
@@ -423,6 +547,19 @@ class SphericalSampler(LightPointSampler):
         area_density = hits.distance**2 / (lights.area * hits.cos_light)
         density = torch.where(use_spherical, spherical_density, area_density)
         return torch.where(hits.hit, density, torch.zeros_like(density))
+
+    def pdf_per_crossing(self, points: ShadingPoints, directions: Tensor, crossings: EmitterCrossings) -> Tensor:
+        """[P, S, H] 1 / Omega_l(x) at each crossing (uniform-area density where Omega < min_solid_angle)."""
+        lights = self.lights
+        emitter = crossings.emitter.clamp(min=0)
+        _, _, _, solid_angle, _ = _triangle_frame(points.position[:, None, None], lights.vertex0[emitter],
+                                                  lights.edge1[emitter], lights.edge2[emitter])
+        use_spherical = (solid_angle >= self.min_solid_angle) & (solid_angle > 0)
+        inverse = torch.where(solid_angle > 0, 1 / solid_angle.clamp(min=1e-300), torch.zeros_like(solid_angle))
+        area = self.lights_for(points).area[emitter]
+        area_density = crossings.distance**2 / (area * crossings.cos_light)
+        density = torch.where(use_spherical, inverse.to(directions.dtype), area_density)
+        return torch.where(crossings.hit, density, torch.zeros_like(density))
 
 
 # ------------------------------------------------------------------------------------ plane projection
@@ -447,10 +584,24 @@ def projected_light_polygon(position: Tensor, plane_normal: Tensor, corner: Tens
     """
     position, plane_normal, corner, edge_u, edge_v = torch.broadcast_tensors(
         position, plane_normal, corner, edge_u, edge_v)
+    polygon = torch.stack([corner, corner + edge_u, corner + edge_u + edge_v, corner + edge_v], dim=-2)
+    return projected_polygon(position, plane_normal, polygon, clip_epsilon)
+
+
+def projected_polygon(position: Tensor, plane_normal: Tensor, polygon: Tensor, clip_epsilon: float = 1e-3
+                      ) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`projected_light_polygon` for any convex planar polygon (a quad light's 4 corners, a triangle
+    light's 3 vertices): position, plane_normal [*B, 3]; polygon [*B, V, 3] absolute vertices in order
+    (broadcastable). Returns vertices [*B, 2V, 3] (z - x, valid first, padding repeats vertex 0),
+    vertex_count [*B] (0 or 3..V+1) and the fan triangle areas [*B, 2V - 2]."""
+    corners = polygon.shape[-2]
+    batch = torch.broadcast_shapes(position.shape[:-1], plane_normal.shape[:-1], polygon.shape[:-2])
+    position = position.expand(*batch, 3)
+    plane_normal = plane_normal.expand(*batch, 3)
+    polygon = polygon.expand(*batch, corners, 3)
     normal = torch.nn.functional.normalize(plane_normal, dim=-1)
-    relative = torch.stack([corner, corner + edge_u, corner + edge_u + edge_v, corner + edge_v], dim=-2) \
-        - position[..., None, :]  # [*B, 4, 3], counter-clockwise around the light normal
-    height = (relative * normal[..., None, :]).sum(-1) - clip_epsilon  # [*B, 4]
+    relative = polygon - position[..., None, :]  # [*B, V, 3], in polygon order
+    height = (relative * normal[..., None, :]).sum(-1) - clip_epsilon  # [*B, V]
     inside = height >= 0
     next_relative = relative.roll(-1, dims=-2)
     next_height = height.roll(-1, dims=-1)
@@ -459,12 +610,12 @@ def projected_light_polygon(position: Tensor, plane_normal: Tensor, corner: Tens
     fraction = torch.where(crossing, height / safe_gap, torch.zeros_like(height))
     intersection = relative + fraction[..., None] * (next_relative - relative)
     # slots: v0, (v0,v1)-crossing, v1, (v1,v2)-crossing, ... in polygon order
-    slots = torch.stack([relative, intersection], dim=-2).flatten(-3, -2)  # [*B, 8, 3]
-    valid = torch.stack([inside, crossing], dim=-1).flatten(-2, -1)  # [*B, 8]
+    slots = torch.stack([relative, intersection], dim=-2).flatten(-3, -2)  # [*B, 2V, 3]
+    valid = torch.stack([inside, crossing], dim=-1).flatten(-2, -1)  # [*B, 2V]
     order = torch.argsort((~valid).to(torch.int8), dim=-1, stable=True)
     slots = torch.gather(slots, -2, order[..., None].expand_as(slots))
     vertex_count = valid.sum(-1)
-    is_valid = torch.arange(8, device=slots.device) < vertex_count[..., None]
+    is_valid = torch.arange(2 * corners, device=slots.device) < vertex_count[..., None]
     slots = torch.where(is_valid[..., None], slots, slots[..., :1, :])
     usable = vertex_count >= 3
     slots = torch.where(usable[..., None, None], slots, normal[..., None, :].expand_as(slots))
@@ -473,8 +624,8 @@ def projected_light_polygon(position: Tensor, plane_normal: Tensor, corner: Tens
     safe_depth = torch.where(depth > 0, depth, torch.ones_like(depth))
     vertices = slots / safe_depth
     first = vertices[..., :1, :]
-    edges = vertices[..., 1:, :] - first  # [*B, 7, 3]
-    cross = torch.linalg.cross(edges[..., :-1, :], edges[..., 1:, :])  # [*B, 6, 3], parallel to m
+    edges = vertices[..., 1:, :] - first  # [*B, 2V - 1, 3]
+    cross = torch.linalg.cross(edges[..., :-1, :], edges[..., 1:, :])  # [*B, 2V - 2, 3], parallel to m
     triangle_areas = 0.5 * (cross * normal[..., None, :]).sum(-1).abs()
     triangle_areas = torch.where(usable[..., None], triangle_areas, torch.zeros_like(triangle_areas))
     return vertices, torch.where(usable, vertex_count, torch.zeros_like(vertex_count)), triangle_areas
@@ -485,14 +636,16 @@ def sample_projected_polygon(vertices: Tensor, triangle_areas: Tensor, plane_nor
     """Uniform directions on a polygon from :func:`projected_light_polygon` (the sampling half of
     :func:`sample_plane_projection`, for callers that build the polygon once per point and light).
 
-    vertices [*B, 8, 3], triangle_areas [*B, 6], plane_normal [*B, 3] (any length), u [*B, 2];
-    batch shapes broadcast. Returns (directions [*B, 3] unit, valid [*B] bool) as sample_plane_projection.
+    vertices [*B, 2V, 3], triangle_areas [*B, 2V - 2] (V = 4 for a quad light, 3 for a triangle),
+    plane_normal [*B, 3] (any length), u [*B, 2]; batch shapes broadcast. Returns (directions [*B, 3]
+    unit, valid [*B] bool) as sample_plane_projection.
     """
     batch_shape = torch.broadcast_shapes(triangle_areas.shape[:-1], vertices.shape[:-2], plane_normal.shape[:-1],
                                          u.shape[:-1])
+    slots, fans = vertices.shape[-2], triangle_areas.shape[-1]
     u = u.expand(*batch_shape, 2)
-    vertices = vertices.expand(*batch_shape, 8, 3)
-    triangle_areas = triangle_areas.expand(*batch_shape, 6)
+    vertices = vertices.expand(*batch_shape, slots, 3)
+    triangle_areas = triangle_areas.expand(*batch_shape, fans)
     total = triangle_areas.sum(-1)
     valid = total > 0
     cdf = triangle_areas.cumsum(-1)
@@ -500,7 +653,7 @@ def sample_projected_polygon(vertices: Tensor, triangle_areas: Tensor, plane_nor
     triangle = torch.searchsorted(cdf.detach().contiguous(), target.detach()[..., None].contiguous(),
                                   right=True).squeeze(-1)
     # never pick a zero-area triangle: clamp to the last triangle of positive area
-    last_positive = 5 - torch.argmax((triangle_areas.flip(-1) > 0).to(torch.int8), dim=-1)
+    last_positive = fans - 1 - torch.argmax((triangle_areas.flip(-1) > 0).to(torch.int8), dim=-1)
     triangle = torch.minimum(triangle, last_positive)
     chosen_area = torch.gather(triangle_areas, -1, triangle[..., None]).squeeze(-1)
     before = torch.gather(cdf - triangle_areas, -1, triangle[..., None]).squeeze(-1)
@@ -594,7 +747,7 @@ class ParallelSampler(LightPointSampler):
     def kernel_form(self) -> KernelForm | None:
         """TECHNIQUE_PARALLEL (parameter clip_epsilon) for this class and subclasses that change at most
         :meth:`plane_normal` (the compiled path reads it through :meth:`kernel_plane_normal`)."""
-        if not _own_methods(self, ParallelSampler, _SAMPLER_METHODS + ("projected_area",)):
+        if self.triangles or not _own_methods(self, ParallelSampler, _SAMPLER_METHODS + ("projected_area",)):
             return None
         return KernelForm(TECHNIQUE_PARALLEL, self.clip_epsilon)
 
@@ -605,6 +758,12 @@ class ParallelSampler(LightPointSampler):
     def projected_area(self, points: ShadingPoints) -> Tensor:
         """[P, L] area A_proj of each light's clipped projection (0: cannot sample)."""
         lights = self.lights_for(points)
+        if isinstance(lights, TriangleLights):  # in chunks of emitters: [P, chunk, 6, 3] temporaries
+            plane_normal = self.plane_normal(points)[:, None]
+            chunk = max(1, TRIANGLE_CHUNK_NUMBERS // max(1, 18 * points.count))
+            areas = [projected_polygon(points.position[:, None], plane_normal, lights.vertices[None, start:start + chunk],
+                                       self.clip_epsilon)[2].sum(-1) for start in range(0, lights.count, chunk)]
+            return torch.cat(areas, dim=1)
         _, _, areas = projected_light_polygon(points.position[:, None], self.plane_normal(points)[:, None],
                                               lights.corner[None], lights.edge_u[None], lights.edge_v[None],
                                               self.clip_epsilon)
@@ -619,6 +778,10 @@ class ParallelSampler(LightPointSampler):
         lights = self.lights_for(points)
         _check_sample_args(points, light_index, u, lights.count)
         plane_normal = self.plane_normal(points)
+        if isinstance(lights, TriangleLights):  # one polygon per sample: [P, S, 6, 3], no [P, L] polygons
+            vertices, _, triangle_areas = projected_polygon(points.position[:, None], plane_normal[:, None],
+                                                            lights.vertices[light_index], self.clip_epsilon)
+            return sample_projected_polygon(vertices, triangle_areas, plane_normal[:, None], u)[0]
         # one polygon per (point, light), gathered per sample: [P, L, 8, 3] -> [P, S, 8, 3]
         vertices, _, triangle_areas = projected_light_polygon(
             points.position[:, None], plane_normal[:, None], lights.corner[None], lights.edge_u[None],
@@ -630,15 +793,27 @@ class ParallelSampler(LightPointSampler):
 
     def pdf_per_light(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
         """[P, S, L] solid-angle density 1 / (A_proj (n . w)^3) where w hits the clipped light's front."""
-        lights = self.lights_for(points)
         if hits is None:
-            hits = intersect_lights(points.position, directions, lights)
+            hits = self.dense_hits(points, directions)
         area = self.projected_area(points)[:, None, :]  # [P, 1, L]
         cosine = (directions * torch.nn.functional.normalize(self.plane_normal(points), dim=-1)[:, None]).sum(-1)
         cosine = cosine[..., None]  # [P, S, 1]
         valid = hits.hit & (hits.distance * cosine >= self.clip_epsilon) & (area > 0) & (cosine > 0)
         denominator = torch.where(valid, area * cosine**3, torch.ones_like(hits.distance))
         return torch.where(valid, 1 / denominator, torch.zeros_like(hits.distance))
+
+    def pdf_per_crossing(self, points: ShadingPoints, directions: Tensor, crossings: EmitterCrossings) -> Tensor:
+        """[P, S, H] 1 / (A_proj (n . w)^3) at each crossing of the clipped triangle's front (A_proj of the
+        crossed triangle's clipped projection, computed per crossing: no [P, L] polygons)."""
+        lights = self.lights_for(points)
+        plane_normal = self.plane_normal(points)
+        _, _, fan = projected_polygon(points.position[:, None, None], plane_normal[:, None, None],
+                                      lights.vertices[crossings.emitter.clamp(min=0)], self.clip_epsilon)
+        area = fan.sum(-1)  # [P, S, H]
+        cosine = (directions * torch.nn.functional.normalize(plane_normal, dim=-1)[:, None]).sum(-1)[..., None]
+        valid = crossings.hit & (crossings.distance * cosine >= self.clip_epsilon) & (area > 0) & (cosine > 0)
+        denominator = torch.where(valid, area * cosine**3, torch.ones_like(crossings.distance))
+        return torch.where(valid, 1 / denominator, torch.zeros_like(crossings.distance))
 
 
 # ------------------------------------------------------------------------------------ registry

@@ -38,10 +38,10 @@ from pydantic import Field
 from torch import Tensor
 
 from mislab.config import ConfigError
-from mislab.techniques.geometry import LightHits, QuadLights, ShadingPoints, intersect_lights
+from mislab.techniques.geometry import LightHits, QuadLights, ShadingPoints
 from mislab.techniques.kernel_forms import KernelForm
 from mislab.techniques.light_points import LightPointSampler, make_point_sampler
-from mislab.techniques.protocols import LightMixtureTechnique, check_points_directions
+from mislab.techniques.protocols import LightMixtureTechnique, check_points_directions, mixture_pdf
 from mislab.techniques.registry import (
     LIGHT_SELECTIONS,
     POINT_SAMPLERS,
@@ -193,6 +193,11 @@ class GridLightSelection(LightSelection):
         return self.table.to(points.position.dtype)[self.cell_index(points.position)]
 
 
+TRAINING_CHUNK_NUMBERS = 1 << 23
+"""Largest temporary (numbers) of the Trained table's training: cells are processed in chunks of at most
+this / (training_samples x L x 3) (cost O(cells x training_samples x L) either way)."""
+
+
 def train_light_table(lights: QuadLights, bounds: Tensor, resolution: int | Sequence[int], training_samples: int,
                       generator: torch.Generator, floor: float = 1e-3, chunk_cells: int = 4096) -> Tensor:
     """*Trained* selection table [cells, L]: estimated UNOCCLUDED contribution of each light per cell.
@@ -224,12 +229,14 @@ def train_light_table(lights: QuadLights, bounds: Tensor, resolution: int | Sequ
     emitted = lights.radiance.mean(-1).clamp(min=0)
     tiny = torch.finfo(dtype).tiny
     rows = []
+    # bounded temporaries [chunk, T, L, 3] for many emitters; unchanged chunks (and draws) for few
+    chunk_cells = min(chunk_cells, max(1, TRAINING_CHUNK_NUMBERS // (int(training_samples) * lights.count * 3)))
     for start in range(0, lows.shape[0], chunk_cells):
         cell_lows = lows[start:start + chunk_cells]
         cells = cell_lows.shape[0]
         x = cell_lows[:, None] + torch.rand(cells, training_samples, 3, generator=generator, dtype=dtype) * size
         uv = torch.rand(cells, training_samples, lights.count, 2, generator=generator, dtype=dtype)
-        y = lights.corner + uv[..., 0:1] * lights.edge_u + uv[..., 1:2] * lights.edge_v  # [C, T, L, 3]
+        y = lights.point_at(uv)  # [C, T, L, 3] uniform on each light (quad or triangle)
         offset = x[:, :, None] - y  # from light to receiver
         dist_sq = (offset * offset).sum(-1).clamp(min=tiny)
         cos_light = ((offset * normal).sum(-1) / dist_sq.sqrt()).clamp(min=0)
@@ -363,11 +370,7 @@ class LightTechnique(LightMixtureTechnique):
         hits: optional precomputed ``intersect_lights(points.position, directions, lights)`` ([P, S, L]
         fields) shared among techniques over the same lights; computed here when None."""
         _check_points_directions(points, directions)
-        probabilities = self.light_weights(points)
-        if hits is None:
-            hits = intersect_lights(points.position, directions, self.point_sampler.lights_for(points))
-        per_light = self.point_sampler.pdf_per_light(points, directions, hits)  # [P, S, L]
-        return torch.bmm(per_light, probabilities[:, :, None]).squeeze(-1)  # sum_l P_eff(l|x) p_l(w)
+        return mixture_pdf(self, points, directions, hits)  # sum_l P_eff(l|x) p_l(w)
 
 
 class SingleLightTechnique(LightMixtureTechnique):
@@ -426,9 +429,10 @@ class SingleLightTechnique(LightMixtureTechnique):
 
         hits: optional precomputed ``intersect_lights`` result ([P, S, L] fields), as in LightTechnique."""
         _check_points_directions(points, directions)
+        if self.point_sampler.triangles:  # the mixture with the one-hot light_weights
+            return mixture_pdf(self, points, directions, hits)
         if hits is None:
-            lights = self.point_sampler.lights_for(points)
-            hits = intersect_lights(points.position, directions, lights)
+            hits = self.point_sampler.dense_hits(points, directions)
         density = self.point_sampler.pdf_per_light(points, directions, hits)[..., self.light_index]
         able = self.point_sampler.can_sample(points)[:, self.light_index][:, None]
         return torch.where(able, density, torch.zeros_like(density))

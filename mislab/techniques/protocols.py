@@ -43,11 +43,13 @@ from typing import Protocol, runtime_checkable
 import torch
 from torch import Tensor
 
-from mislab.techniques.geometry import LightHits, ShadingPoints, intersect_lights
+from mislab.techniques.geometry import (EmitterCrossings, LightHits, ShadingPoints, TriangleLights, emitter_crossings,
+                                        intersect_lights)
 from mislab.techniques.kernel_forms import KernelForm
 from mislab.techniques.light_points import LightPointSampler
 
-__all__ = ["DirectionTechnique", "LightMixtureTechnique", "CompiledTechnique", "KernelForm", "check_points_directions"]
+__all__ = ["DirectionTechnique", "LightMixtureTechnique", "CompiledTechnique", "KernelForm", "check_points_directions",
+           "mixture_pdf"]
 
 
 @runtime_checkable
@@ -111,7 +113,26 @@ class LightMixtureTechnique(abc.ABC):
         """[P, S] solid-angle density (*) at directions [P, S, 3]; ``hits``: an optional precomputed
         ``intersect_lights(points.position, directions, point_sampler.lights_for(points))``."""
         check_points_directions(points, directions)
-        if hits is None:
-            hits = intersect_lights(points.position, directions, self.point_sampler.lights_for(points))
-        per_light = self.point_sampler.pdf_per_light(points, directions, hits)  # [P, S, L]
-        return torch.bmm(per_light, self.light_weights(points)[:, :, None].to(per_light.dtype)).squeeze(-1)
+        return mixture_pdf(self, points, directions, hits)
+
+
+def mixture_pdf(technique: LightMixtureTechnique, points: ShadingPoints, directions: Tensor,
+                hits: LightHits | EmitterCrossings | None = None) -> Tensor:
+    """[P, S] the mixture (*) of the module docstring at directions [P, S, 3].
+
+    Quad emitters: ``pdf_per_light`` [P, S, L] (``hits``: optional precomputed ``intersect_lights``).
+    Triangle emitters (many, e.g. an emissive mesh): only the emitters each direction crosses,
+    ``sum_h w_{l_h}(x) pdf_per_crossing[h]`` over :func:`~mislab.techniques.geometry.emitter_crossings`
+    (``hits``: optional precomputed crossings) -- no [P, S, L] temporaries.
+    """
+    sampler = technique.point_sampler
+    lights = sampler.lights_for(points)
+    if isinstance(lights, TriangleLights):
+        crossings = hits if isinstance(hits, EmitterCrossings) else emitter_crossings(points.position, directions,
+                                                                                       lights)
+        density = sampler.pdf_per_crossing(points, directions, crossings)  # [P, S, H]
+        return (density * crossings.gather(technique.light_weights(points).to(density.dtype))).sum(-1)
+    if hits is None:
+        hits = intersect_lights(points.position, directions, lights)
+    per_light = sampler.pdf_per_light(points, directions, hits)  # [P, S, L]
+    return torch.bmm(per_light, technique.light_weights(points)[:, :, None].to(per_light.dtype)).squeeze(-1)

@@ -59,14 +59,15 @@ import scipy.stats
 import torch
 
 from mislab.registry import Registry, Spec, registries
-from mislab.techniques.geometry import QuadLights, ShadingPoints, in_front_of_lights, intersect_lights
+from mislab.techniques.geometry import (QuadLights, ShadingPoints, TriangleLights, in_front_of_lights, intersect_lights,
+                                        intersect_triangle_lights)
 from mislab.techniques.oned import Technique1D
 from mislab.techniques.oned import make_technique as make_technique_1d
 from mislab.techniques.registry import TECHNIQUES, TECHNIQUES_1D, make_technique
 from mislab.theory import gauss_legendre_rule
 
 __all__ = [
-    "contract_lights", "fixture_points", "contract_points", "CONTRACT_BOUNDS", "CONTRACT_POINTS",
+    "contract_lights", "contract_triangle_lights", "CONTRACT_EMITTERS", "fixture_points", "contract_points", "CONTRACT_BOUNDS", "CONTRACT_POINTS",
     "rectangle", "clip_square", "triangle_rule", "light_directions", "integrate_boxes", "integrate_over_light",
     "light_arrays", "point_pdf_fn", "quadrature_tolerance", "sphere_rule", "SphereIntegral",
     "integrate_over_sphere", "light_chi_square_pvalue", "check_direction_technique", "DirectionTechniqueReport",
@@ -107,6 +108,31 @@ def contract_lights(dtype: torch.dtype = torch.float64) -> QuadLights:
     return QuadLights(corner, edge_u, edge_v, radiance)
 
 
+def contract_triangle_lights(dtype: torch.dtype = torch.float64) -> TriangleLights:
+    """Triangle emitters: 0, 1: the ceiling rectangle of :func:`contract_lights` split along its diagonal
+    (two triangles sharing an edge, as in an emissive mesh); 2: a tilted triangle; 3: a tiny triangle
+    (solid angle ~1e-6 sr: Spherical falls back to uniform area sampling there)."""
+    quads = contract_lights(torch.float64)
+    c, u, v = quads.corner[0], quads.edge_u[0], quads.edge_v[0]
+    tilted_c, tilted_u, tilted_v = quads.corner[1], quads.edge_u[1], quads.edge_v[1]
+    tiny_c, tiny_u, tiny_v = quads.corner[2], quads.edge_u[2], quads.edge_v[2]
+    vertex0 = torch.stack([c, c, tilted_c, tiny_c])
+    edge1 = torch.stack([u, u + v, tilted_u, tiny_u])
+    edge2 = torch.stack([u + v, v, 0.4 * tilted_u + tilted_v, tiny_v])  # counter-clockwise: edge1 x edge2 ~ normal
+    radiance = torch.stack([quads.radiance[0], quads.radiance[0], quads.radiance[1], quads.radiance[2]])
+    return TriangleLights(vertex0.to(dtype), edge1.to(dtype), edge2.to(dtype), radiance.to(dtype))
+
+
+CONTRACT_EMITTERS = {"quads": contract_lights, "triangles": contract_triangle_lights}
+"""The emitter sets every direction technique's contract runs on (name -> builder(dtype))."""
+
+
+def _dense_hits(position, directions, lights):
+    if isinstance(lights, TriangleLights):
+        return intersect_triangle_lights(position, directions, lights)
+    return intersect_lights(position, directions, lights)
+
+
 def fixture_points(dtype: torch.dtype = torch.float64) -> ShadingPoints:
     """0: floor point; 1: tilted glossy point (Phong exponent 30); 2: wall point whose tangent plane
     cuts light 0 in two; 3: glossy point facing down (every light behind its tangent plane)."""
@@ -136,17 +162,18 @@ def contract_points(dtype: torch.dtype = torch.float64) -> ShadingPoints:
 # ------------------------------------------------------------------------------------------ quadrature
 
 
-def clip_square(height00: float, grad_u: float, grad_v: float, box=(0.0, 1.0, 0.0, 1.0)):
-    """Polygon (list of (u, v)) of the box where h(u, v) = height00 + grad_u u + grad_v v >= 0."""
+def clip_square(height00: float, grad_u: float, grad_v: float, box=(0.0, 1.0, 0.0, 1.0), polygon=None):
+    """Polygon (list of (u, v)) of the box (or of ``polygon``, a convex list of (u, v)) where
+    h(u, v) = height00 + grad_u u + grad_v v >= 0."""
     u0, u1, v0, v1 = box
-    square = [(u0, v0), (u1, v0), (u1, v1), (u0, v1)]
+    square = [(u0, v0), (u1, v0), (u1, v1), (u0, v1)] if polygon is None else list(polygon)
 
     def height(p):
         return height00 + grad_u * p[0] + grad_v * p[1]
 
     out = []
     for i, p in enumerate(square):
-        q = square[(i + 1) % 4]
+        q = square[(i + 1) % len(square)]
         hp, hq = height(p), height(q)
         if hp >= 0:
             out.append(p)
@@ -198,20 +225,21 @@ def light_directions(position, corner, edge_u, edge_v, uv):
     return direction, area * cos_light / dist**2
 
 
-def integrate_boxes(pdf_fn, position, light, boxes, clip=None, order=24):
+def integrate_boxes(pdf_fn, position, light, boxes, clip=None, order=24, triangle=False):
     """Integrals [len(boxes)] of the solid-angle density pdf_fn(directions [n, 3]) -> [n] over the parts of
     light ``light`` (corner, edge_u, edge_v numpy) inside each (u0, u1, v0, v1) box and inside the
-    half-space clip = (normal, eps): (y - x) . normal >= eps; Gauss rule of ``order`` per triangle,
-    one pdf call for all boxes."""
+    half-space clip = (normal, eps): (y - x) . normal >= eps; ``triangle``: only the triangle u + v <= 1
+    of the parallelogram (a triangle light); Gauss rule of ``order`` per triangle, one pdf call for all boxes."""
     corner, edge_u, edge_v = light
     nodes, weights, owner = [], [], []
     for number, box in enumerate(boxes):
-        if clip is None:
-            polygon = [(box[0], box[2]), (box[1], box[2]), (box[1], box[3]), (box[0], box[3])]
-        else:
+        polygon = [(box[0], box[2]), (box[1], box[2]), (box[1], box[3]), (box[0], box[3])]
+        if triangle:
+            polygon = clip_square(1.0, -1.0, -1.0, polygon=polygon)
+        if clip is not None and len(polygon) >= 3:
             normal, eps = clip
             polygon = clip_square(float((corner - position) @ normal - eps), float(edge_u @ normal),
-                                  float(edge_v @ normal), box)
+                                  float(edge_v @ normal), polygon=polygon)
         box_nodes, box_weights = triangle_rule(polygon, order)
         nodes.append(box_nodes)
         weights.append(box_weights)
@@ -223,10 +251,11 @@ def integrate_boxes(pdf_fn, position, light, boxes, clip=None, order=24):
     return np.bincount(owner, weights=pdf_fn(direction) * jacobian * weights, minlength=len(boxes))
 
 
-def integrate_over_light(pdf_fn, position, light, clip=None, box=(0.0, 1.0, 0.0, 1.0), order=48):
-    """Integral of pdf_fn over (the clipped part of) the light, at Gauss orders ``order`` and ``order // 2``
-    (the difference estimates the error). Returns (high, low)."""
-    return tuple(float(integrate_boxes(pdf_fn, position, light, [box], clip, n)[0]) for n in (order, order // 2))
+def integrate_over_light(pdf_fn, position, light, clip=None, box=(0.0, 1.0, 0.0, 1.0), order=48, triangle=False):
+    """Integral of pdf_fn over (the clipped part of) the light (``triangle``: a triangle light), at Gauss
+    orders ``order`` and ``order // 2`` (the difference estimates the error). Returns (high, low)."""
+    return tuple(float(integrate_boxes(pdf_fn, position, light, [box], clip, n, triangle)[0])
+                 for n in (order, order // 2))
 
 
 def light_arrays(lights: QuadLights, index: int):
@@ -332,8 +361,8 @@ def _no_light_hit(points: ShadingPoints, index: int, lights: QuadLights, directi
     dtype = points.position.dtype
     if not front:
         return np.ones(len(directions), dtype=bool)
-    hits = intersect_lights(points.position[index:index + 1], torch.tensor(directions, dtype=dtype)[None],
-                            lights.select(front).to(dtype))
+    hits = _dense_hits(points.position[index:index + 1], torch.tensor(directions, dtype=dtype)[None],
+                       lights.select(front).to(dtype))
     return ~hits.hit[0].any(-1).numpy()
 
 
@@ -359,7 +388,8 @@ def integrate_over_sphere(technique, points: ShadingPoints, index: int, lights: 
         masked.append(float((values * _no_light_hit(points, index, lights, nodes, front)).sum()))
     on_lights = [0.0, 0.0]
     for light in front:
-        high, low = integrate_over_light(pdf_fn, position, light_arrays(lights, light))
+        high, low = integrate_over_light(pdf_fn, position, light_arrays(lights, light),
+                                         triangle=isinstance(lights, TriangleLights))
         on_lights[0] += high
         on_lights[1] += low
     by_lights = SphereIntegral(on_lights[0] + masked[0], abs(on_lights[0] - on_lights[1]) + abs(masked[0] - masked[1]),
@@ -393,16 +423,19 @@ def light_chi_square_pvalue(technique, points: ShadingPoints, index: int, lights
     observed, expected = [], []
     if integral is None or integral.decomposition == "lights":
         front = _front_lights(points, index, lights)
-        hits = intersect_lights(one.position, directions, lights.to(dtype))
+        hits = _dense_hits(one.position, directions, lights.to(dtype))
         position = points.position[index].double().numpy()
         boxes = [(a / bins, (a + 1) / bins, b / bins, (b + 1) / bins) for a in range(bins) for b in range(bins)]
+        # a direction in the edge band of two adjacent emitters (a mesh's shared edge) is binned once
+        first_hit = hits.hit[0] & (hits.hit[0].cumsum(-1) == 1)
         for light in front:
-            hit = hits.hit[0, :, light]
+            hit = first_hit[:, light]
             u = hits.u[0, :, light][hit].clamp(0, 1 - 1e-12).double().numpy()
             v = hits.v[0, :, light][hit].clamp(0, 1 - 1e-12).double().numpy()
             counts, _, _ = np.histogram2d(u, v, bins=bins, range=[[0, 1], [0, 1]])
             mass = integrate_boxes(pdf_fn, position, light_arrays(lights, light), boxes, clip=clip,
-                                   order=12 if integral is not None else 24)
+                                   order=12 if integral is not None else 24,
+                                   triangle=isinstance(lights, TriangleLights))
             observed.extend(counts.reshape(-1).tolist())
             expected.extend((mass * count).tolist())
         observed.append(float(_no_light_hit(points, index, lights, directions[0].double().numpy(), front).sum()))
@@ -455,7 +488,8 @@ class DirectionTechniqueReport:
 
 
 @torch.no_grad()   # values are checked, not gradients (a learned technique's parameters require grad)
-def check_direction_technique(technique: Any, *, dtype: torch.dtype = torch.float64, lights: QuadLights | None = None,
+def check_direction_technique(technique: Any, *, dtype: torch.dtype = torch.float64,
+                              lights: QuadLights | TriangleLights | None = None,
                               points: ShadingPoints | None = None, bounds: torch.Tensor | None = None, seed: int = 0,
                               samples: int = 20000, own_samples: int = 4000, significance: float = 1e-4,
                               max_error: float = 1e-3) -> DirectionTechniqueReport:
