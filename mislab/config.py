@@ -175,7 +175,21 @@ def load_config(path: Path | str, overrides: list[str] | tuple[str, ...] = ()) -
         raise ConfigError(f"{path}: the top level must be a mapping, got {type(raw).__name__}")
     for override in overrides:
         apply_override(raw, override)
+    _fill_base_directory(raw, path)
     return raw
+
+
+def _fill_base_directory(raw: dict[str, Any], path: Path) -> None:
+    """Scene blocks whose type reads files (an option ``base_directory``, e.g. ``type: mesh``) resolve
+    relative paths against the config file's directory: filled in here unless the config sets it.
+    The scene block is ``raw['scene']`` (experiments, designs) or the file itself (configs/scenes)."""
+    for block in (raw.get("scene"), raw):
+        if not isinstance(block, dict) or not isinstance(block.get("type"), str) or "base_directory" in block:
+            continue
+        from mislab.scenes.config import SCENES  # the built-in scene types (a lazy import: scenes need trimesh)
+
+        if block["type"] in SCENES and "base_directory" in SCENES.entry(block["type"]).options.model_fields:
+            block["base_directory"] = str(path.resolve().parent)
 
 
 def _override_keys(text: str, source: str) -> list[str]:

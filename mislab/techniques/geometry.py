@@ -556,8 +556,8 @@ def emitter_crossings(position: Tensor, directions: Tensor, lights: TriangleLigh
     :func:`intersect_lights` (so a light sample always crosses its own triangle).
 
     position [P, 3]; directions [P, S, 3] unit. Returns :class:`EmitterCrossings` ([P, S, H]).
-    Memory: O(P S H) with H the candidates of the busiest ray (crossed triangles and their vertex
-    neighbours), independent of L.
+    Memory: O(P S C) with C the candidates of the busiest ray (crossed triangles and their vertex
+    neighbours), independent of L; the result keeps H = the most crossings of any ray (usually 1).
     """
     if position.ndim != 2 or position.shape[-1] != 3:
         raise ValueError(f"position must be [P, 3], got {tuple(position.shape)}")
@@ -587,5 +587,11 @@ def emitter_crossings(position: Tensor, directions: Tensor, lights: TriangleLigh
         & (u + v <= 1 + tolerance)
     one = torch.ones((), dtype=dtype)
     cos_light = -denominator / cross_sq.sqrt()
-    return EmitterCrossings(torch.where(hit, candidate, torch.full_like(candidate, -1)),
-                            torch.where(hit, distance, one), torch.where(hit, cos_light, one))
+    # keep the crossed emitters only: hits first, trimmed to the most crossings of any ray (usually 1)
+    order = torch.argsort((~hit).to(torch.int8), dim=-1, stable=True)
+    width = max(int(hit.sum(-1).max()) if hit.numel() else 0, 1)
+    order = order[..., :width]
+    hit = torch.gather(hit, -1, order)
+    return EmitterCrossings(torch.where(hit, torch.gather(candidate, -1, order), torch.full_like(order, -1)),
+                            torch.where(hit, torch.gather(distance, -1, order), one),
+                            torch.where(hit, torch.gather(cos_light, -1, order), one))

@@ -804,12 +804,9 @@ class ParallelSampler(LightPointSampler):
 
     def pdf_per_crossing(self, points: ShadingPoints, directions: Tensor, crossings: EmitterCrossings) -> Tensor:
         """[P, S, H] 1 / (A_proj (n . w)^3) at each crossing of the clipped triangle's front (A_proj of the
-        crossed triangle's clipped projection, computed per crossing: no [P, L] polygons)."""
-        lights = self.lights_for(points)
+        crossed triangle's clipped projection, from the [P, L] table of :meth:`projected_area`)."""
         plane_normal = self.plane_normal(points)
-        _, _, fan = projected_polygon(points.position[:, None, None], plane_normal[:, None, None],
-                                      lights.vertices[crossings.emitter.clamp(min=0)], self.clip_epsilon)
-        area = fan.sum(-1)  # [P, S, H]
+        area = crossings.gather(self.projected_area(points))  # [P, S, H] from the [P, L] table
         cosine = (directions * torch.nn.functional.normalize(plane_normal, dim=-1)[:, None]).sum(-1)[..., None]
         valid = crossings.hit & (crossings.distance * cosine >= self.clip_epsilon) & (area > 0) & (cosine > 0)
         denominator = torch.where(valid, area * cosine**3, torch.ones_like(crossings.distance))
