@@ -13,7 +13,7 @@ editing any test file. For each example (the entry's option sets, on a ``width``
    :func:`~mislab.scenes.config.scene_config_hash`, pickling), and an option it does not have is a
    ConfigError naming ``scene.<option>`` and listing its options;
 2. the builder returns a :class:`~mislab.scenes.description.SceneDescription` with exactly
-   ``count_lights()`` (>= 1) lights, finite triangles, material indices in range, albedos in [0, 1],
+   ``count_lights()`` (>= 1) emitters (rectangles, or triangles with emissive meshes), finite triangles, material indices in range, albedos in [0, 1],
    exponents >= 0, lights of positive area with finite radiance >= 0, not all black;
 3. the camera sees shading points (some primary ray hits a non-emitting surface);
 4. the entry's default reference settings validate;
@@ -140,7 +140,7 @@ def _built(entry: SceneType, config: SceneConfig, label: str) -> SceneDescriptio
     description = entry.build(config.options)
     if not isinstance(description, SceneDescription):
         raise AssertionError(f"{label}: build returned {type(description).__name__}, not a SceneDescription")
-    lights, expected = len(description.lights), config.count_lights()
+    lights, expected = description.emitter_count(), config.count_lights()
     if lights != expected or lights < 1:
         raise AssertionError(f"{label}: built {lights} lights, count_lights() says {expected} (must agree, >= 1)")
     if not description.triangles:
@@ -163,6 +163,15 @@ def _built(entry: SceneType, config: SceneConfig, label: str) -> SceneDescriptio
             raise AssertionError(f"{label}: light {index} has area {area} (must be > 0)")
         if radiance.shape != (3,) or not np.isfinite(radiance).all() or (radiance < 0).any():
             raise AssertionError(f"{label}: light {index} radiance {light.radiance} (3 finite values >= 0)")
+        bright = bright or bool((radiance > 0).any())
+    for index, mesh in enumerate(description.emissive):  # emissive triangle meshes
+        triangles = np.asarray(mesh.triangles, dtype=float)
+        area = 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]), axis=1)
+        radiance = np.asarray(mesh.radiance, dtype=float)
+        if not (np.isfinite(area).all() and (area > 0).all()):
+            raise AssertionError(f"{label}: emissive mesh {index} has triangles of area <= 0")
+        if radiance.shape != (3,) or not np.isfinite(radiance).all() or (radiance < 0).any():
+            raise AssertionError(f"{label}: emissive mesh {index} radiance {mesh.radiance} (3 finite values >= 0)")
         bright = bright or bool((radiance > 0).any())
     if not bright:
         raise AssertionError(f"{label}: every light is black")
