@@ -4,8 +4,9 @@ Usage:
     .venv/bin/python scripts/validate_mitsuba.py [configs/scenes/X.yaml ...] [--spp 256] [--out runs/mitsuba]
         [--root FOLDER] [--set width=80 --set height=60]
 
-Per scene: the triangle soup is exported as PLY meshes (one per material), the lights as Mitsuba
-``rectangle`` shapes with one-sided ``area`` emitters (black BSDF, as in mislab), the same pinhole
+Per scene: the package's exporter (``mislab.scenes.procedural.mitsuba_xml.write_mitsuba_xml``) writes a
+Mitsuba 3 XML file, loaded by Mitsuba's XML loader: the triangle soup as PLY meshes (one per material), the
+lights as Mitsuba ``rectangle`` shapes with one-sided ``area`` emitters (black BSDF, as in mislab), the same pinhole
 camera (vertical field of view, look-at), Lambertian materials as ``diffuse``. Mitsuba has no
 normalized Phong BRDF, so Phong surfaces (the veach-mis plates) are exported as black diffuse and
 their pixels are LEFT OUT of the comparison (stated in the output). Mitsuba integrates each pixel
@@ -38,52 +39,14 @@ sys.path.insert(0, str(ROOT))
 from mislab.config import load_config  # noqa: E402
 from mislab.outputs import write_exr, write_png  # noqa: E402
 from mislab.scenes import build_scene  # noqa: E402
+from mislab.scenes.procedural.mitsuba_xml import write_mitsuba_xml  # noqa: E402
 from mislab.scenes.reference import load_or_make_reference  # noqa: E402
 
 
-def export_scene(scene, folder: Path) -> dict:
-    """Mitsuba scene dict (PLY meshes written into ``folder``)."""
-    import mitsuba as mi
-    import trimesh
-
-    folder.mkdir(parents=True, exist_ok=True)
-    surface = scene.triangle_light < 0
-    elements: dict = {"type": "scene"}
-    for material in np.unique(scene.material_index[surface]):
-        chosen = surface & (scene.material_index == material)
-        triangles = scene.triangles[chosen]
-        mesh = trimesh.Trimesh(triangles.reshape(-1, 3), np.arange(len(triangles) * 3).reshape(-1, 3), process=False)
-        path = folder / f"material_{material}.ply"
-        mesh.export(path)
-        albedo = scene.albedo[material].tolist() if scene.exponent[material] == 0 else [0.0, 0.0, 0.0]
-        elements[f"mesh_{material}"] = {
-            "type": "ply", "filename": str(path), "face_normals": True,
-            "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": albedo}}},
-        }
-    lights = scene.lights
-    for index in range(lights.count):
-        corner, edge_u, edge_v = (t[index].numpy() for t in (lights.corner, lights.edge_u, lights.edge_v))
-        normal = lights.normal[index].numpy()
-        centre = corner + edge_u / 2 + edge_v / 2
-        matrix = np.eye(4)
-        # rectangle: [-1, 1]^2 in the xy plane, normal +z -> columns edge_u/2, edge_v/2, normal.
-        matrix[:3, 0], matrix[:3, 1], matrix[:3, 2], matrix[:3, 3] = edge_u / 2, edge_v / 2, normal, centre
-        elements[f"light_{index}"] = {
-            "type": "rectangle", "to_world": mi.ScalarTransform4f(matrix.tolist()),
-            "emitter": {"type": "area", "radiance": {"type": "rgb", "value": lights.radiance[index].tolist()}},
-            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
-        }
-    camera = scene.camera
-    elements["sensor"] = {
-        "type": "perspective", "fov": camera.vertical_fov, "fov_axis": "y",
-        "to_world": mi.ScalarTransform4f().look_at(origin=list(camera.position), target=list(camera.look_at),
-                                                   up=list(camera.up)),
-        "film": {"type": "hdrfilm", "width": camera.width, "height": camera.height, "rfilter": {"type": "box"},
-                 "pixel_format": "rgb"},
-        "sampler": {"type": "independent", "sample_count": 16},
-    }
-    elements["integrator"] = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 1}
-    return elements
+def export_scene(scene, folder: Path) -> Path:
+    """The Mitsuba XML scene of ``scene`` in ``folder`` (mislab's exporter,
+    :func:`mislab.scenes.procedural.mitsuba_xml.write_mitsuba_xml`; Phong surfaces black)."""
+    return write_mitsuba_xml(scene, folder / "scene.xml", phong="black")
 
 
 def comparison_mask(scene, hits) -> tuple[np.ndarray, np.ndarray]:
@@ -180,7 +143,7 @@ def main(argv=None) -> int:
         try:
             hits = scene.shading_points(torch.float64)
             compare, unoccluded = comparison_mask(scene, hits)
-            mitsuba_scene = mi.load_dict(export_scene(scene, folder))
+            mitsuba_scene = mi.load_file(str(export_scene(scene, folder)))
         finally:
             scene.close()
         image = np.asarray(mi.render(mitsuba_scene, spp=args.spp), dtype=np.float64)[..., :3]
