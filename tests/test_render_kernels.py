@@ -274,3 +274,34 @@ def test_emitter_query_equals_the_walk_over_all_emitters(dtype):
         assert float((f > 0).double().mean()) > 0.05
     finally:
         scene.close()
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_blocks_write_into_the_outputs(dtype):
+    """The pipeline's compiled blocks write their rows into the chunk's outputs (no concatenation): the
+    same numbers as blocks returned one by one and concatenated; a wrong ``out`` is refused by name."""
+    scene = build_scene({"type": "staircase-2", "width": 32, "height": 24}, workers=2)
+    try:
+        techniques = make_scene_techniques(scene, SPECS[:2], torch.Generator().manual_seed(1), dtype=dtype)
+        points = scene.shading_points(dtype).points
+        f, pdf, _ = sample_direct_illumination(scene, points, techniques, [1, 1], 3, torch.Generator().manual_seed(5),
+                                               block_samples=600, workers=2)
+        # the same blocks, each returned and then concatenated (map_blocks' seeds: one draw per block)
+        plan = compiled_plan(scene, techniques)
+        block_pixels = 600 // 6
+        starts = list(range(0, points.count, block_pixels))
+        assert len(starts) > 2
+        seeds = torch.randint(0, 2**62, (len(starts),), generator=torch.Generator().manual_seed(5)).tolist()
+        blocks = [plan.sample_block(points.index(slice(start, start + block_pixels)), [1, 1], 3,
+                                    torch.Generator().manual_seed(seed)) for start, seed in zip(starts, seeds)]
+        assert torch.equal(f, torch.cat([b[0] for b in blocks])) and torch.equal(pdf, torch.cat([b[1] for b in blocks]))
+        assert float((f > 0).double().mean()) > 0.1
+        sub = points.index(slice(0, 10))
+        out = (torch.empty(10, 3, 2, 3, dtype=dtype), torch.empty(10, 3, 2, 2, dtype=dtype))
+        returned = plan.sample_block(sub, [1, 1], 3, torch.Generator().manual_seed(1), out=out)
+        assert returned[0] is out[0] and returned[1] is out[1]
+        with pytest.raises(ValueError, match="out: pdf must be a contiguous"):
+            plan.sample_block(sub, [1, 1], 3, torch.Generator().manual_seed(1),
+                              out=(out[0], torch.empty(10, 3, 2, 3, dtype=dtype)))
+    finally:
+        scene.close()

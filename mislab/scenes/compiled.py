@@ -119,7 +119,8 @@ class CompiledPlan:
     def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int,
                      generator: torch.Generator, light: int | None = None, keep_directions: bool = False,
                      torch_streams: bool = False, given: np.ndarray | None = None, trace: bool = True,
-                     timings: dict | None = None) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
+                     timings: dict | None = None, out: tuple[Tensor, Tensor] | None = None,
+                     ) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
         """(f [P, K, M, 3], pdf [P, K, M, N]) of one block, as integrand._sample_block; with
         ``keep_directions`` also the directions [P, K, M, 3].
 
@@ -128,7 +129,9 @@ class CompiledPlan:
         ``torch_streams`` draws them with the techniques' ``kernel_uniforms`` instead -- the torch path's
         numbers, so both paths give the same samples (tests). ``trace=False`` skips the rays (f = 0; the
         stage split of scripts/bench_render.py); ``timings``: adds the thread CPU seconds of the kernel
-        (``kernel``) and of the rest (``prepare``)."""
+        (``kernel``) and of the rest (``prepare``). ``out``: (f, pdf) tensors of the result's shapes and
+        the points' dtype, C-contiguous (e.g. row slices of the whole chunk's outputs), written in place
+        and returned (the pipeline's blocks then need no concatenation)."""
         start = time.thread_time()
         from mislab.scenes.kernel import render_block
         from mislab.techniques.kernels import band_epsilon
@@ -176,8 +179,16 @@ class CompiledPlan:
         def array(tensor: Tensor) -> np.ndarray:
             return np.ascontiguousarray(tensor.detach().double().numpy())
 
-        f = torch.empty(count_points, iterations, samples_per_iteration, 3, dtype=dtype)
-        pdf = torch.empty(count_points, iterations, samples_per_iteration, technique_count, dtype=dtype)
+        f_shape = (count_points, iterations, samples_per_iteration, 3)
+        pdf_shape = (count_points, iterations, samples_per_iteration, technique_count)
+        if out is None:
+            f, pdf = torch.empty(f_shape, dtype=dtype), torch.empty(pdf_shape, dtype=dtype)
+        else:
+            f, pdf = out
+            for name, tensor, shape in (("f", f, f_shape), ("pdf", pdf, pdf_shape)):
+                if tuple(tensor.shape) != shape or tensor.dtype != dtype or not tensor.is_contiguous():
+                    raise ValueError(f"out: {name} must be a contiguous {dtype} tensor of shape {shape}, got "
+                                     f"{tensor.dtype} {tuple(tensor.shape)} (contiguous: {tensor.is_contiguous()})")
         directions = torch.empty((count_points if keep_directions else 0), iterations, samples_per_iteration, 3,
                                  dtype=dtype)
         if not trace:

@@ -173,16 +173,21 @@ def _all_pdfs(techniques: Sequence[Any], points: ShadingPoints, directions: Tens
 
 def _sample_block(scene: IntegrandScene, points: ShadingPoints, techniques: Sequence[Any], counts: list[int],
                   iterations: int, generator: torch.Generator, light: int | None = None,
-                  plan: CompiledPlan | None = None) -> tuple[Tensor, Tensor]:
+                  plan: CompiledPlan | None = None, out: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
     """(f [P, K, M, 3], pdf [P, K, M, N]) of one block of pixels (arguments validated); ``light``:
     light ``light``'s problem (f restricted to it); ``plan``: the compiled path for these techniques
-    (:func:`mislab.scenes.compiled.compiled_plan`), None: the torch path."""
+    (:func:`mislab.scenes.compiled.compiled_plan`), None: the torch path. ``out``: (f, pdf) to write
+    into (contiguous, those shapes), returned."""
     if plan is not None:
-        return plan.sample_block(points, counts, iterations, generator, light)
+        return plan.sample_block(points, counts, iterations, generator, light, out=out)
     directions = _draw(techniques, points, counts, iterations, generator)  # [P, K, M, 3]
     pdf = _all_pdfs(techniques, points, directions)
     flat = directions.reshape(points.count, directions.shape[1] * directions.shape[2], 3)
     f = _integrand(scene, points, flat, light).reshape(*directions.shape[:3], 3)
+    if out is not None:
+        out[0].copy_(f)
+        out[1].copy_(pdf)
+        return out
     return f, pdf
 
 
@@ -203,15 +208,25 @@ def _check_run(iterations: int, generator: torch.Generator, block_samples: int, 
 
 def _in_blocks(scene: IntegrandScene, points: ShadingPoints, block_function, samples_per_pixel: int,
                generator: torch.Generator, block_samples: int, workers: int,
-               compiled: bool = False) -> tuple[Tensor, Tensor]:
+               compiled: bool = False, outputs: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
     """Run ``block_function(points of a block, generator) -> (f, pdf)`` over pixel blocks of about
     ``block_samples`` samples (at least one pixel) on ``workers`` threads; concatenated results.
     ``compiled``: every block takes the compiled path (it traces in the calling thread, GIL released:
-    no ray-tracing helper processes are started)."""
+    no ray-tracing helper processes are started). ``outputs``: (f, pdf) of all the points (first
+    dimension P, contiguous): each block writes its rows in place (``block_function(points, generator,
+    out=(f[rows], pdf[rows]))``) and they are returned -- no concatenation (a serial copy of every
+    output after the threads: ~10% of the compiled path's time, measured)."""
     block_pixels = max(1, block_samples // samples_per_pixel)
+    before_threads = None if compiled else scene.prepare_concurrent_queries
+    if outputs is not None:
+        map_blocks(lambda rows, block_generator: block_function(points.index(rows), block_generator,
+                                                                out=(outputs[0][rows], outputs[1][rows])),
+                   points.count, block_pixels, generator, workers=workers, torch_threads=1,
+                   before_threads=before_threads)
+        return outputs
     results = map_blocks(lambda rows, block_generator: block_function(points.index(rows), block_generator),
                          points.count, block_pixels, generator, workers=workers, torch_threads=1,
-                         before_threads=None if compiled else scene.prepare_concurrent_queries)
+                         before_threads=before_threads)
     if len(results) == 1:
         return results[0]
     return torch.cat([result[0] for result in results]), torch.cat([result[1] for result in results])
@@ -263,11 +278,16 @@ def sample_direct_illumination(scene: IntegrandScene, points: ShadingPoints, tec
     counts = _check_counts(counts, len(techniques))
     plan = compiled_plan(scene, techniques)
 
-    def block(sub: ShadingPoints, block_generator: torch.Generator) -> tuple[Tensor, Tensor]:
-        return _sample_block(scene, sub, techniques, counts, iterations, block_generator, plan=plan)
+    def block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
+        return _sample_block(scene, sub, techniques, counts, iterations, block_generator, plan=plan, out=out)
 
+    outputs = None
+    if plan is not None:  # the blocks write into the outputs (the torch path's blocks are concatenated)
+        dtype = points.position.dtype
+        outputs = (torch.empty(points.count, iterations, sum(counts), 3, dtype=dtype),
+                   torch.empty(points.count, iterations, sum(counts), len(techniques), dtype=dtype))
     f, pdf = _in_blocks(scene, points, block, iterations * sum(counts), generator, block_samples, workers,
-                        compiled=plan is not None)
+                        compiled=plan is not None, outputs=outputs)
     return f, pdf, counts
 
 
