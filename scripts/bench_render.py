@@ -14,6 +14,9 @@ per technique per iteration, 6 lights) it measures, for 1 and 2 workers:
     rays + f) in samples/s; workers = pipeline threads (``workers=W``, torch intra-op threads 1). The
     compiled path (default) traces in the threads themselves (GIL released); ``--path torch`` times the
     torch reference path (``MISLAB_RENDER_PATH=torch``: closest-hit rays on W helper processes),
+  * a control: the speed-up of 2 threads over 1 on a trivially parallel compiled loop, measured in the
+    same round (what the machine offers then: ~2 idle, ~1 with another process on a core), and the
+    end-to-end speed-up over it,
   * the process CPU time per end-to-end sample (all threads) for 1 and 2 workers and its ratio (about 1:
     the 2 workers do no more work than 1, so their wall-clock speed-up is limited by the free cores only),
 and, on 1 worker, the split by stage over the same pixel blocks as the pipeline (ns per sample, thread
@@ -29,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -48,6 +52,38 @@ def wall(function) -> float:
     start = time.perf_counter()
     function()
     return time.perf_counter() - start
+
+
+def _control_work(count: int) -> float:
+    """A trivially parallel compiled loop (GIL released): what 2 threads can gain on this machine now."""
+    from numba import njit
+
+    global _CONTROL
+    if _CONTROL is None:
+        @njit(nogil=True, cache=True)
+        def spin(n):
+            total = 0.0
+            for i in range(n):
+                total += math.sin(i * 1e-3)
+            return total
+        _CONTROL = spin
+    return _CONTROL(count)
+
+
+_CONTROL = None
+
+
+def control_speedup(count: int = 2_000_000, items: int = 8) -> float:
+    """Wall-clock speed-up of 2 threads over 1 on ``items`` equal pieces of :func:`_control_work`: the
+    parallelism the machine offers at the moment (about 2 on an idle 2-core machine, ~1 when another
+    process keeps a core busy)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    _control_work(10)
+    one = wall(lambda: [_control_work(count) for _ in range(items)])
+    with ThreadPoolExecutor(2) as pool:
+        two = wall(lambda: list(pool.map(_control_work, [count] * items)))
+    return one / two
 
 
 def compiled_stage_split(scene, points, techniques, counts, iterations, block_samples, generator) -> dict:
@@ -130,7 +166,7 @@ def main(argv=None) -> int:
         end_to_end(workers)
     rounds = []
     for _ in range(args.rounds):
-        row = {"load_average_1min": os.getloadavg()[0]}
+        row = {"load_average_1min": os.getloadavg()[0], "control_speedup_2_over_1": control_speedup()}
         for workers in (1, 2):
             scene.tracer.set_workers(workers)
             scene.tracer.occluded(origins[:20000], ray_directions[:20000], far[:20000])  # helpers awake
@@ -154,6 +190,8 @@ def main(argv=None) -> int:
                                                               / row[f"raw_occluded_rays_per_s_{workers}"])
         for name in ("raw_occluded_rays_per_s", "raw_first_hit_rays_per_s", "end_to_end_samples_per_s"):
             row[f"speedup_2_over_1_{name}"] = row[f"{name}_2"] / row[f"{name}_1"]
+        row["speedup_2_over_1_end_to_end_over_control"] = (row["speedup_2_over_1_end_to_end_samples_per_s"]
+                                                           / row["control_speedup_2_over_1"])
         row["cpu_time_2_over_1_end_to_end"] = (row["end_to_end_cpu_ns_per_sample_2"]
                                                / row["end_to_end_cpu_ns_per_sample_1"])
         rounds.append(row)
