@@ -12,15 +12,23 @@ are timed separately as ``validation``). ``direct:accumulate`` is Eq. 21-22 alon
     .venv/bin/python scripts/bench_estimators.py            # full run (a few minutes on 2 cores)
     .venv/bin/python scripts/bench_estimators.py --quick    # smoke run (seconds)
 
-Prints a table and writes JSON (``--output``, default runs/bench/estimators.json).
+Prints a table and writes JSON (``--output``, default runs/bench/estimators.json). A *sample* is one
+technique sample, K x M per problem (what Kondapaneni et al. count for their C++/Eigen figures, which
+are printed beside ours with the physical limit estimated for this machine: bytes read per sample
+against a measured memory bandwidth, FLOPs per sample against the FMA rate from ``lscpu``'s flags).
+
+    .venv/bin/python scripts/bench_estimators.py --threads 1 --clock cpu   # the README's figures
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import re
 import resource
+import subprocess
 import time
 from pathlib import Path
 
@@ -42,6 +50,37 @@ def synthetic_chunk(problems: int, iterations: int, techniques: int, dtype: torc
         pdf = torch.where(other & (torch.rand(pdf.shape, generator=generator, dtype=dtype) < 0.25), 0.0, pdf)
     f = torch.rand(problems, iterations, techniques, generator=generator, dtype=dtype)
     return f, pdf
+
+
+AUTHORS_SAMPLES_PER_SECOND = {3: 5.3e7, 8: 2.3e7, 16: 1.2e7}
+"""The paper's authors' C++/Eigen Direct estimator, one core, K = 16 (samples per second, from issue 10)."""
+
+
+def machine_limits(dtype: torch.dtype) -> dict:
+    """Measured memory bandwidth (a torch copy of 256 MB: bytes read + written per second, best of 5) and
+    the peak FMA rate (vector lanes from the CPU flags x 2 FMA units x the clock from /proc/cpuinfo)."""
+    values = torch.rand(2**25, dtype=torch.float64).to(dtype)
+    target = torch.empty_like(values)
+    best = float("inf")
+    for _ in range(5):
+        start = time.perf_counter()
+        target.copy_(values)
+        best = min(best, time.perf_counter() - start)
+    bandwidth = 2 * values.numel() * values.element_size() / best
+    flags = open("/proc/cpuinfo").read() if os.path.exists("/proc/cpuinfo") else ""
+    megahertz = [float(value) for value in re.findall(r"cpu MHz\s*:\s*([0-9.]+)", flags)] or [2000.0]
+    vector_bits = 512 if " avx512f" in flags else 256 if " avx2" in flags else 128
+    lanes = vector_bits // (8 * values.element_size())
+    fma_per_second = lanes * 2 * max(megahertz) * 1e6
+    return dict(read_bandwidth_bytes_per_s=bandwidth, fma_per_second=fma_per_second, vector_bits=vector_bits,
+                clock_mhz=max(megahertz))
+
+
+def direct_work_per_sample(techniques: int, channels: int, itemsize: int) -> tuple[int, int]:
+    """Bytes read and FMAs per technique sample of the Direct accumulation (Eq. 21-22): the N pdfs and C
+    values of f; q = n . p (N), W = p/q (N), f S (C), W W^T (N (N + 1) / 2), W (f S)^T (N C), sums (N + C)."""
+    fmas = 2 * techniques + channels + techniques * (techniques + 1) // 2 + techniques * channels + techniques + channels
+    return (techniques + channels) * itemsize, fmas
 
 
 def timed(function, clock: str) -> float:
@@ -118,6 +157,11 @@ def run(args: argparse.Namespace) -> list[dict]:
             for _ in range(args.repeats):
                 for name, function in methods.items():
                     timings[name] = min(timings[name], timed(over_batch(function), args.clock))
+            limits = machine_limits(dtype)
+            bytes_per_sample, fmas_per_sample = direct_work_per_sample(techniques, 1, itemsize)
+            limit_seconds_per_sample = max(bytes_per_sample / limits["read_bandwidth_bytes_per_s"],
+                                           fmas_per_sample / limits["fma_per_second"])
+            samples = problems * args.iterations * techniques  # technique samples: K x M per problem
             for name, seconds in timings.items():
                 rows.append(
                     dict(
@@ -127,6 +171,13 @@ def run(args: argparse.Namespace) -> list[dict]:
                         seconds=seconds,
                         ns_per_problem=seconds / problems * 1e9,
                         ratio_to_balance=seconds / timings["balance"],
+                        ratio_to_direct=seconds / timings["direct"],
+                        samples_per_second=samples / seconds,
+                        authors_samples_per_second=AUTHORS_SAMPLES_PER_SECOND.get(techniques),
+                        limit_samples_per_second=1.0 / limit_seconds_per_sample,
+                        bytes_per_sample=bytes_per_sample,
+                        fmas_per_sample=fmas_per_sample,
+                        **limits,
                         problems=problems,
                         iterations=args.iterations,
                         chunk=chunk,
@@ -138,19 +189,29 @@ def run(args: argparse.Namespace) -> list[dict]:
 
 def print_rows(rows: list[dict], header: bool) -> None:
     if header:
-        print(f"{'dtype':8} {'N':>3} {'method':34} {'seconds':>9} {'ns/problem':>11} {'x balance':>9}")
+        print(f"{'dtype':8} {'N':>3} {'method':34} {'seconds':>9} {'ns/problem':>11} {'x balance':>9} "
+              f"{'x direct':>8} {'samples/s':>9}")
     for row in rows:
         print(
             f"{row['dtype']:8} {row['N']:>3} {row['method']:34} {row['seconds']:9.4f} "
-            f"{row['ns_per_problem']:11.1f} {row['ratio_to_balance']:9.2f}"
+            f"{row['ns_per_problem']:11.1f} {row['ratio_to_balance']:9.2f} {row['ratio_to_direct']:8.2f} "
+            f"{row['samples_per_second']:9.2e}"
         )
+    direct = [row for row in rows if row["method"] == "direct"]
+    for row in direct:
+        authors = row["authors_samples_per_second"]
+        versus = f", {row['samples_per_second'] / authors:.2f}x the authors' C++/Eigen {authors:.1e}" if authors else ""
+        print(f"  direct {row['dtype']} N={row['N']}: {row['samples_per_second']:.2e} samples/s{versus}; physical "
+              f"limit ~{row['limit_samples_per_second']:.1e} samples/s ({row['bytes_per_sample']} B and "
+              f"{row['fmas_per_sample']} FMA per sample vs {row['read_bandwidth_bytes_per_s'] / 1e9:.1f} GB/s (copy), "
+              f"{row['fma_per_second'] / 1e9:.0f} GFMA/s at {row['vector_bits']}-bit)")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--batch-log2", type=int, default=18, help="number of problems = 2^this (default 18)")
     parser.add_argument("--iterations", type=int, default=16, help="K (default 16)")
-    parser.add_argument("--techniques", type=int, nargs="+", default=[2, 4, 8, 16], help="values of N")
+    parser.add_argument("--techniques", type=int, nargs="+", default=[2, 3, 4, 8, 16], help="values of N")
     parser.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
     parser.add_argument("--repeats", type=int, default=3, help="best of this many runs (default 3)")
     parser.add_argument("--chunk-mb", type=float, default=128.0, help="max MB of the pdf array per chunk")
@@ -168,6 +229,8 @@ def main() -> None:
         args.batch_log2, args.techniques, args.repeats = 12, [2, 4], 1
     if args.threads:
         torch.set_num_threads(args.threads)
+    uptime = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip() if os.path.exists("/usr/bin/uptime") else ""
+    print(f"shared machine, load at start: {uptime}")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.clock} clock, "
           f"2^{args.batch_log2} problems, K = {args.iterations}, M = N")
     rows = run(args)
@@ -175,6 +238,9 @@ def main() -> None:
     n2 = [r for r in rows if r["N"] == 2 and r["method"] == "direct"]
     for row in n2:
         print(f"direct / balance at N=2 ({row['dtype']}): {row['ratio_to_balance']:.2f}x")
+    for row in rows:
+        if row["method"] == "progressive U=4":
+            print(f"progressive U=4 / direct ({row['dtype']}, N={row['N']}): {row['ratio_to_direct']:.2f}x")
     print(f"peak resident memory: {peak_mb:.0f} MB")
     args.output.parent.mkdir(parents=True, exist_ok=True)
     summary = dict(
@@ -185,6 +251,7 @@ def main() -> None:
         settings=dict(batch_log2=args.batch_log2, iterations=args.iterations, techniques=args.techniques,
                       dtypes=args.dtypes, repeats=args.repeats, chunk_mb=args.chunk_mb, clock=args.clock),
         direct_over_balance_at_n2={r["dtype"]: r["ratio_to_balance"] for r in n2},
+        load_at_start=uptime,
         rows=rows,
     )
     args.output.write_text(json.dumps(summary, indent=2))

@@ -31,6 +31,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from . import numba_kernels
 from .pooled import counts_tensor, f_over_pooled, large_value_scale, pooled_terms, zero_undrawable
 from .solve import solve_alpha
 from .validate import check_chunk_against_state, check_counts, check_estimator_dtype, check_pdf, check_sample_arrays
@@ -85,6 +86,9 @@ def _sums(
         except Exception as error:  # noqa: BLE001 - any compile/toolchain failure falls back to eager
             warnings.warn(f"fused accumulation disabled (torch.compile failed: {error!r:.200})", RuntimeWarning)
             _fused_accumulation["enabled"] = False
+    if numba_kernels.usable(f, pdf):  # one fused pass per problem (numba); same sums to rounding
+        matrix, contributions, scaled_sum, balance = numba_kernels.group_sums(f, pdf, counts, 2)
+        return (matrix, contributions, scaled_sum, balance) if with_vectors else (matrix, contributions, None, None)
     terms = pooled_terms(pdf, counts)
     scaled = terms.scaled  # W, [*, K, M, N]
     f_scaled = f_over_pooled(f, terms)  # f S, [*, K, M, C]
@@ -101,6 +105,8 @@ def _sums(
 
 def per_iteration_technique_matrix(pdf: Tensor, counts: Sequence[int]) -> Tensor:
     """Eq. 21 (left) per iteration, ``sum_s W_s W_s^T``: ``pdf [*, K, M, N] -> [*, K, N, N]``."""
+    if numba_kernels.usable(pdf):
+        return numba_kernels.group_sums(pdf.new_zeros(()).expand(*pdf.shape[:-1], 1), pdf, counts, 1)[0]
     scaled = pooled_terms(pdf, counts).scaled
     return torch.einsum("...kmi,...kmj->...kij", scaled, scaled)
 
@@ -108,6 +114,8 @@ def per_iteration_technique_matrix(pdf: Tensor, counts: Sequence[int]) -> Tensor
 def per_iteration_sums(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Per-iteration sums: ``A_k [*,K,N,N]``, ``b_k [*,K,N,C]``, ``g_k = sum_s W_s [*,K,N]``,
     ``F^b_k = sum_s f S [*,K,C]`` (the balance estimate of iteration k). ``f`` has a channel dim."""
+    if numba_kernels.usable(f, pdf):
+        return numba_kernels.group_sums(f, pdf, counts, 1)
     terms = pooled_terms(pdf, counts)
     scaled = terms.scaled
     f_scaled = f_over_pooled(f, terms)
