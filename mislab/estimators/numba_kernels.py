@@ -75,8 +75,8 @@ def _constants(dtype: torch.dtype) -> np.ndarray:
 
 
 if numba is not None:
-    _kernel = numba.njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True)
-    _inlined = numba.njit(cache=True, fastmath={"reassoc", "contract"}, inline="always")  # no per-call refcounts
+    _kernel = numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy", nogil=True)
+    _inlined = numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy", inline="always")  # no per-call refcounts
 
     @_kernel
     def _pooled_terms_safe(pdf, f, counts, constants, scaled, f_scaled):  # pragma: no cover - compiled
@@ -219,3 +219,251 @@ def group_sums(f: Tensor, pdf: Tensor, counts: Sequence[int], group_dims: int) -
             tensor.zero_()
     return (matrix.reshape(*leading, size, size), contributions.reshape(*leading, size, channels),
             scaled_sum.reshape(*leading, size), balance.reshape(*leading, channels))
+
+
+if numba is not None:
+
+    @_inlined
+    def _ldl_solve_one(matrix, mp, columns, cp, rcond, regularization, work, pivot_inverse, alpha, ap):  # pragma: no cover
+        """Pivot-dropping ``L D L^T`` solve of one system (:func:`mislab.estimators.solve._ldl_solve`, same
+        order and test): ``matrix[mp] [N, N]`` (lower triangle read), ``columns[cp] [N, C]`` -> ``alpha[ap]``
+        (3-D arrays indexed here: a view per call would cost refcounts);
+        ``regularization`` adds ``lambda mean(diag) I`` first. ``work [N, N]``, ``pivot_inverse [N]`` scratch."""
+        size = matrix.shape[1]
+        channels = columns.shape[2]
+        zero = 0 * matrix[mp, 0, 0]
+        for i in range(size):
+            for j in range(i + 1):
+                work[i, j] = matrix[mp, i, j]
+        if regularization > 0:
+            scale = zero
+            for i in range(size):
+                scale += matrix[mp, i, i]
+            shift = regularization * (scale / size)
+            for i in range(size):
+                work[i, i] = work[i, i] + shift
+        for i in range(size):
+            pivot_inverse[i] = work[i, i]  # the (regularized) diagonal, read by step i before it is replaced
+        for j in range(size):  # right-looking elimination on the trailing Schur complement (lower part)
+            pivot = work[j, j]
+            if pivot > rcond * pivot_inverse[j]:  # else technique j is in the span of those before: dropped
+                inverse = 1 / pivot
+            else:
+                inverse = zero
+            pivot_inverse[j] = inverse
+            for i in range(j + 1, size):
+                below = work[i, j]
+                multiplier = below * inverse
+                for k in range(j + 1, i + 1):
+                    work[i, k] -= multiplier * work[k, j]
+            for i in range(j + 1, size):
+                work[i, j] = work[i, j] * inverse  # column j of L
+        for c in range(channels):
+            for i in range(size):
+                alpha[ap, i, c] = columns[cp, i, c]
+            for j in range(size):  # L y = b
+                for k in range(j + 1, size):
+                    alpha[ap, k, c] -= work[k, j] * alpha[ap, j, c]
+            for j in range(size):  # z = D^+ y
+                alpha[ap, j, c] *= pivot_inverse[j]
+            for j in range(size - 1, -1, -1):  # L^T alpha = z
+                value = alpha[ap, j, c]
+                for k in range(j + 1, size):
+                    value -= work[k, j] * alpha[ap, k, c]
+                alpha[ap, j, c] = value
+
+    @_kernel
+    def _ldl_solve_batch(matrix, columns, rcond, alpha):  # pragma: no cover - compiled
+        """:func:`_ldl_solve_one` for every problem: ``matrix [B, N, N]``, ``columns [B, N, C]`` -> ``alpha``."""
+        problems, size = matrix.shape[0], matrix.shape[1]
+        work = np.empty((size, size), dtype=matrix.dtype)
+        pivot_inverse = np.empty(size, dtype=matrix.dtype)
+        for p in range(problems):
+            _ldl_solve_one(matrix, p, columns, p, rcond, 0.0, work, pivot_inverse, alpha, p)
+
+
+def ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
+    """The pivot-dropping LDL^T solve of :mod:`mislab.estimators.solve` (same order, same pivot test),
+    ``matrix [*, N, N]``, ``columns [*, N, C]`` (same batch shape) -> ``alpha [*, N, C]``. Only when :func:`usable`."""
+    batch, size, channels = matrix.shape[:-2], matrix.shape[-1], columns.shape[-1]
+    problems = int(np.prod(batch, dtype=np.int64))
+    alpha = columns.new_empty(problems, size, channels)
+    if problems and size:
+        _ldl_solve_batch(matrix.detach().reshape(problems, size, size).contiguous().numpy(),
+                         columns.detach().reshape(problems, size, channels).contiguous().numpy(), float(rcond),
+                         alpha.numpy())
+    return alpha.reshape(*batch, size, channels)
+
+
+if numba is not None:
+
+    @_kernel
+    def _progressive_kernel(pdf, f, counts, constants, is_update, is_decision, start, rcond, regularization,
+                            matrix, contributions, outer, deviation_balance, alpha, plain,
+                            estimates):  # pragma: no cover - compiled
+        """Alg. 1 with the safe early solves (:func:`mislab.estimators.progressive.progressive_chunk`, same
+        rule) over a chunk of k iterations of every problem, sequentially per problem.
+
+        ``pdf [B, k, M, N]``, ``f [B, k, M, C]``; ``is_update``/``is_decision [k]`` (chunk positions);
+        fold state (global parity), updated in place: ``matrix, outer [B, 2, N, N]``, ``contributions,
+        deviation_balance [B, 2, N, C]``, ``alpha [B, N, C]``, ``plain [B, C]`` (uint8);
+        out: ``estimates [B, k, C]`` (Eq. 16 per iteration)."""
+        problems, chunk, samples, size = pdf.shape
+        channels = f.shape[3]
+        count = size + channels + 1
+        one = constants[0]
+        zero = 0 * one
+        rows = np.empty((count, chunk * samples), dtype=pdf.dtype)
+        reciprocal = np.empty(chunk * samples, dtype=pdf.dtype)
+        scaled_sum = np.empty(size, dtype=pdf.dtype)
+        balance = np.empty(channels, dtype=pdf.dtype)
+        work = np.empty((size, size), dtype=pdf.dtype)
+        pivot_inverse = np.empty(size, dtype=pdf.dtype)
+        system = np.empty((2, size, size), dtype=pdf.dtype)  # [plain, ridge] or the two folds
+        right = np.empty((2, size, channels), dtype=pdf.dtype)
+        solution = np.empty((2, size, channels), dtype=pdf.dtype)
+        deviation = np.empty((2, size), dtype=pdf.dtype)
+        balance_mean = np.empty((2, channels), dtype=pdf.dtype)
+        product = np.empty(size, dtype=pdf.dtype)
+        flat_pdf = pdf.reshape(problems, chunk * samples, size)
+        flat_f = f.reshape(problems, chunk * samples, channels)
+        for p in range(problems):
+            _pooled_rows(flat_pdf, flat_f, p, counts, constants, rows, reciprocal)  # W, f S of all k M samples
+            for position in range(chunk):
+                t = start + position
+                if is_update[position]:
+                    if is_decision[position]:
+                        # plain solve of each fold; cross-fitted excess over balance (progressive._cross_fitted_excess)
+                        for q in range(2):
+                            _ldl_solve_one(matrix[p], q, contributions[p], q, rcond, regularization, work,
+                                           pivot_inverse, solution, q)
+                        fold_iterations = ((t + 1) // 2, t // 2)
+                        for q in range(2):
+                            for i in range(size):
+                                value = fold_iterations[q] * one
+                                for j in range(size):
+                                    value -= matrix[p, q, max(i, j), min(i, j)] * counts[j]
+                                deviation[q, i] = value
+                            for c in range(channels):
+                                value = zero
+                                for i in range(size):
+                                    value += counts[i] * contributions[p, q, i, c]
+                                balance_mean[q, c] = value / fold_iterations[q]
+                        for c in range(channels):
+                            scale = zero
+                            for q in range(2):
+                                for i in range(size):
+                                    scale = max(scale, abs(solution[q, i, c]))
+                            if not scale > 0:
+                                scale = one
+                            total = zero
+                            for fit in range(2):
+                                held = 1 - fit
+                                for i in range(size):
+                                    value = zero
+                                    for j in range(size):
+                                        value += outer[p, held, max(i, j), min(i, j)] * (solution[fit, j, c] / scale)
+                                    product[i] = value
+                                quadratic = zero
+                                linear = zero
+                                for i in range(size):
+                                    a_i = solution[fit, i, c] / scale
+                                    quadratic += a_i * product[i]
+                                    centred = (deviation_balance[p, held, i, c] / scale
+                                               - deviation[held, i] * (balance_mean[fit, c] / scale))
+                                    linear += a_i * centred
+                                total += quadratic + 2 * linear
+                            plain[p, c] = total < 0
+                    # full sums before t; ridge lambda = sum n_k A_kk / (sum_live n_k * n^T A n) (progressive._ridge)
+                    weighted_diagonal = zero
+                    live = zero
+                    total_samples = zero
+                    for i in range(size):
+                        for j in range(size):
+                            value = matrix[p, 0, max(i, j), min(i, j)] + matrix[p, 1, max(i, j), min(i, j)]
+                            system[0, i, j] = value
+                            system[1, i, j] = value
+                            total_samples += value * counts[i] * counts[j]
+                        weighted_diagonal += system[0, i, i] * counts[i]
+                        live += (system[0, i, i] > 0) * counts[i]
+                        for c in range(channels):
+                            right[0, i, c] = contributions[p, 0, i, c] + contributions[p, 1, i, c]
+                    ridge = weighted_diagonal / (max(live, one) * max(total_samples, one))
+                    for i in range(size):
+                        system[1, i, i] = system[1, i, i] + ridge / counts[i]
+                    any_plain = False
+                    any_ridge = False
+                    for c in range(channels):
+                        if plain[p, c]:
+                            any_plain = True
+                        else:
+                            any_ridge = True
+                    if any_plain:
+                        _ldl_solve_one(system, 0, right, 0, rcond, regularization, work, pivot_inverse, solution, 0)
+                    if any_ridge:
+                        _ldl_solve_one(system, 1, right, 0, rcond, regularization, work, pivot_inverse, solution, 1)
+                    for c in range(channels):
+                        chosen = 0 if plain[p, c] else 1
+                        for i in range(size):
+                            alpha[p, i, c] = solution[chosen, i, c]
+                # this iteration's sums (Eq. 21-22 over its M samples; lower triangles, mirrored after the
+                # problem) and its Eq. 16 estimate F^b + alpha . (1 - g)
+                fold = t % 2
+                first = position * samples
+                for i in range(size):
+                    value = zero
+                    for s in range(first, first + samples):
+                        value += rows[i, s]
+                    scaled_sum[i] = one - value  # 1 - g
+                for c in range(channels):
+                    value = zero
+                    for s in range(first, first + samples):
+                        value += rows[size + c, s]
+                    balance[c] = value  # F^b
+                    estimate_value = value
+                    for i in range(size):
+                        estimate_value += alpha[p, i, c] * scaled_sum[i]
+                    estimates[p, position, c] = estimate_value
+                for s in range(first, first + samples):
+                    for i in range(size):
+                        w_i = rows[i, s]
+                        for j in range(i + 1):
+                            matrix[p, fold, i, j] += w_i * rows[j, s]
+                        for c in range(channels):
+                            contributions[p, fold, i, c] += w_i * rows[size + c, s]
+                for i in range(size):
+                    for j in range(i + 1):
+                        outer[p, fold, i, j] += scaled_sum[i] * scaled_sum[j]
+                    for c in range(channels):
+                        deviation_balance[p, fold, i, c] += scaled_sum[i] * balance[c]
+            for q in range(2):
+                for i in range(size):
+                    for j in range(i):
+                        matrix[p, q, j, i] = matrix[p, q, i, j]
+                        outer[p, q, j, i] = outer[p, q, i, j]
+
+
+def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, is_update: Sequence[bool],
+                      is_decision: Sequence[bool], fields: Sequence[Tensor], alpha: Tensor, plain: Tensor,
+                      rcond: float, regularization: float) -> tuple[Tensor, list[Tensor], Tensor, Tensor]:
+    """The kernel above on torch tensors: ``fields`` are the fold sums ``[*, 2, N, N | C]`` (matrix,
+    contributions, deviation outer, deviation balance) before the chunk; returns ``(estimates [*, k, C],
+    fields after, alpha after [*, N, C], plain after [*, C])``. Only when :func:`usable`."""
+    batch, chunk, samples, size = pdf.shape[:-3], pdf.shape[-3], pdf.shape[-2], pdf.shape[-1]
+    channels = f.shape[-1]
+    problems = int(np.prod(batch, dtype=np.int64))
+    state = [field.detach().reshape(problems, *field.shape[-3:]).clone(memory_format=torch.contiguous_format)
+             for field in fields]
+    alpha_state = alpha.detach().reshape(problems, size, channels).clone(memory_format=torch.contiguous_format)
+    plain_state = plain.reshape(problems, channels).to(torch.uint8).contiguous()
+    estimates = pdf.new_zeros(problems, chunk, channels)
+    if problems and chunk and samples:
+        constants = _constants(pdf.dtype)
+        _progressive_kernel(
+            pdf.detach().reshape(problems, chunk, samples, size).contiguous().numpy(),
+            f.detach().reshape(problems, chunk, samples, channels).contiguous().numpy(),
+            np.asarray(counts, dtype=constants.dtype), constants, np.asarray(is_update, dtype=np.bool_),
+            np.asarray(is_decision, dtype=np.bool_), int(start), float(rcond), float(regularization),
+            *[tensor.numpy() for tensor in state], alpha_state.numpy(), plain_state.numpy(), estimates.numpy())
+    return (estimates.reshape(*batch, chunk, channels), [tensor.reshape(*batch, *tensor.shape[1:]) for tensor in state],
+            alpha_state.reshape(*batch, size, channels), plain_state.bool().reshape(*batch, channels))

@@ -56,10 +56,11 @@ from torch import Tensor
 
 from mislab.registry import Options
 
+from . import numba_kernels
 from .accumulate import per_iteration_technique_matrix
 from .pooled import counts_tensor, f_over_pooled, large_value_scale, pooled_terms, zero_undrawable
 from .registry import WEIGHTINGS, Index, Samples, SolverOptions, WeightingContext, WeightingMethod
-from .solve import solve_alpha
+from .solve import default_rcond, solve_alpha
 from .validate import check_chunk_against_state, check_counts, check_estimator_dtype, check_sample_arrays
 
 
@@ -294,6 +295,10 @@ def progressive_chunk(
     """
     uncorrelated = paired_matrix is not None
     layout = FoldLayout(pdf.shape[-1], f.shape[-1], uncorrelated)
+    if (not uncorrelated and solver_options.get("method", "ldl") == "ldl"
+            and numba_kernels.usable(f, pdf, sums_before, alpha_before)):  # same rule, one pass per problem
+        return _compiled_chunk(f, pdf, counts, start, update_step, sums_before, alpha_before, plain_before,
+                               solver_options, layout)
     fields, scaled_sum_k, balance_k = _chunk_statistics(f, pdf, counts, paired_matrix)  # [*, k, N, N | C]
     before = layout.unpack(sums_before)  # [*, 2, N, N | C]
     chunk = pdf.shape[-3]
@@ -342,6 +347,26 @@ def progressive_chunk(
     # Eq. (16) per iteration: F^b + alpha . (1 - g)
     estimates = balance_k + torch.einsum("...kic,...ki->...kc", alpha_per_iteration, 1.0 - scaled_sum_k)
     return estimates, sums_after, alpha_table[..., -1, :, :], plain_table[..., -1, :]
+
+
+def _compiled_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, update_step: int, sums_before: Tensor,
+                    alpha_before: Tensor, plain_before: Tensor, solver_options: dict[str, Any],
+                    layout: FoldLayout) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`progressive_chunk` (correlated) by the numba kernel: the same updates, decisions and solves."""
+    chunk = pdf.shape[-3]
+    is_update = [start + p >= 1 and (start + p) % update_step == 0 for p in range(chunk)]
+    updates = [p for p in range(chunk) if is_update[p]]
+    decisions = dict(zip(updates, decision_iterations([start + p for p in updates], update_step)))
+    is_decision = [decisions.get(p, False) for p in range(chunk)]
+    rcond = solver_options.get("rcond")
+    regularization = solver_options.get("regularization") or 0.0
+    if regularization < 0:
+        raise ValueError(f"regularization: must be >= 0, got {regularization}")
+    fields = [field.contiguous() for field in layout.unpack(sums_before)[:4]]
+    estimates, fields_after, alpha, plain = numba_kernels.progressive_chunk(
+        f, pdf, counts, start, is_update, is_decision, fields, alpha_before, plain_before,
+        default_rcond(pdf.dtype) if rcond is None else rcond, regularization)
+    return estimates, layout.pack(fields_after), alpha, plain
 
 
 def progressive_estimates(

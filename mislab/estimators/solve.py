@@ -41,6 +41,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from . import numba_kernels
+
 SOLVERS = ("ldl", "pinv")
 
 
@@ -99,7 +101,9 @@ def solve_alpha(
     batch_shape = torch.broadcast_shapes(matrix.shape[:-2], columns.shape[:-2])
     matrix = matrix.expand(*batch_shape, size, size)
     columns = columns.expand(*batch_shape, *columns.shape[-2:])
-    if method == "ldl":
+    if method == "ldl" and numba_kernels.usable(matrix, columns):  # same elimination, one fused pass per problem
+        alpha = numba_kernels.ldl_solve(matrix, columns, rcond)
+    elif method == "ldl":
         alpha = _cholesky_then_ldl(matrix, columns, rcond) if size >= _CHOLESKY_MIN_SIZE else _ldl_solve(matrix, columns, rcond)
     else:
         alpha = _PseudoInverseSolve.apply(matrix, columns, rcond)
