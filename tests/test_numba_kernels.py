@@ -1,0 +1,158 @@
+"""The numba kernels (mislab.estimators.numba_kernels) against the eager torch code they replace.
+
+Every comparison runs the same public call twice, kernels on and off, on random and adversarial
+inputs (zero pdfs, all-zero samples, a duplicated technique = singular A, K = 1, f = 0, overflow-scale
+pdfs, subnormal pdfs, colour channels, batch dims, float32 and float64): equal to rounding. Autograd
+through estimate must bypass the kernels and keep working.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from mislab.estimators import OptimalMISAccumulator, ProgressiveMISAccumulator, estimate, solve_alpha
+from mislab.estimators import numba_kernels
+from mislab.estimators.numba_kernels import compiled_kernels
+
+pytestmark = pytest.mark.skipif(numba_kernels.numba is None, reason="numba not installed")
+
+TOLERANCE = {torch.float64: 1e-10, torch.float32: 2e-4}
+
+
+def both(function):
+    with compiled_kernels(True):
+        fast = function()
+    with compiled_kernels(False):
+        eager = function()
+    return fast, eager
+
+
+def assert_close(fast: torch.Tensor, eager: torch.Tensor, dtype: torch.dtype) -> None:
+    assert fast.shape == eager.shape and fast.dtype == eager.dtype
+    assert bool(torch.isfinite(fast).all())
+    scale = eager.abs().amax().clamp(min=1e-30)
+    assert float((fast - eager).abs().amax() / scale) < TOLERANCE[dtype]
+
+
+def samples(dtype, batch=(5, 3), iterations=6, techniques=3, channels=None, seed=0, case="random"):
+    generator = torch.Generator().manual_seed(seed)
+    pdf = 0.05 + torch.rand(*batch, iterations, techniques, techniques, generator=generator, dtype=torch.float64)
+    shape = (*batch, iterations, techniques) + ((channels,) if channels else ())
+    f = torch.rand(shape, generator=generator, dtype=torch.float64) + 0.1
+    if case == "zero-pdfs":  # some other techniques' pdfs 0, and whole samples with every pdf 0 (f 0 there)
+        pdf = torch.where(torch.rand(pdf.shape, generator=generator, dtype=torch.float64) < 0.3, 0.0, pdf)
+        pdf[..., 0, 0, :] = 0.0
+    elif case == "duplicate" and techniques > 1:  # technique N duplicates technique 1: <A> singular
+        pdf[..., -1] = pdf[..., 0]
+    elif case == "f-zero":
+        f = torch.zeros_like(f)
+    elif case == "huge":
+        pdf = pdf * 1e300 if dtype == torch.float64 else pdf * 1e36
+    elif case == "subnormal":  # subnormal pdfs and f of the same scale (estimates of order 1)
+        factor = 1e-310 if dtype == torch.float64 else 1e-40
+        pdf, f = pdf * factor, f * factor
+    return f.to(dtype), pdf.to(dtype)
+
+
+CASES = ["random", "zero-pdfs", "duplicate", "f-zero", "huge", "subnormal"]
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("techniques,channels", [(1, None), (2, None), (3, 3), (7, None)])
+def test_direct_and_accumulator_match_eager(dtype, case, techniques, channels):
+    f, pdf = samples(dtype, techniques=techniques, channels=channels, case=case)
+    counts = (1,) * techniques
+    fast, eager = both(lambda: estimate("direct", f, pdf, counts))
+    assert_close(fast, eager, dtype)
+    fast, eager = both(lambda: estimate("direct", f, pdf, counts, regularization=0.05))
+    assert_close(fast, eager, dtype)
+
+    def streamed():
+        accumulator = OptimalMISAccumulator(counts)
+        accumulator.update(f[..., :2, :, :] if channels else f[..., :2, :], pdf[..., :2, :, :])
+        accumulator.update(f[..., 2:, :, :] if channels else f[..., 2:, :], pdf[..., 2:, :, :])
+        return torch.cat([accumulator.technique_matrix().flatten(), accumulator.contributions().flatten(),
+                          accumulator.estimate().flatten(), accumulator.balance_estimate().flatten()])
+
+    fast, eager = both(streamed)
+    assert_close(fast, eager, dtype)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_direct_other_counts_and_k1(dtype):
+    f, pdf = samples(dtype, batch=(4,), iterations=1, techniques=3)
+    pdf = torch.cat([pdf, pdf[..., :1, :]], -2)  # M = 4 samples: counts (2, 1, 1)
+    f = torch.cat([f, f[..., :1]], -1)
+    fast, eager = both(lambda: estimate("direct", f, pdf, (2, 1, 1)))
+    assert_close(fast, eager, dtype)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("size", [1, 2, 5, 12])
+def test_solve_matches_eager(dtype, size):
+    generator = torch.Generator().manual_seed(size)
+    points = torch.rand(64, 3 * size, size, generator=generator, dtype=torch.float64)
+    matrix = points.transpose(-1, -2) @ points
+    matrix[:8, :, -1] = matrix[:8, :, 0]  # singular: a duplicated technique
+    matrix[:8, -1, :] = matrix[:8, 0, :]
+    matrix[8:12] = 0.0  # all-zero system -> alpha 0
+    columns = torch.rand(64, size, 2, generator=generator, dtype=torch.float64)
+    columns[:8, -1] = columns[:8, 0]  # consistent
+    matrix, columns = matrix.to(dtype), columns.to(dtype)
+    for options in ({}, {"regularization": 0.1}, {"rcond": 1e-3}):
+        fast, eager = both(lambda: solve_alpha(matrix, columns, **options))
+        assert bool((fast[8:12] == 0).all())
+        # the Direct estimate sum(alpha) is what must agree (singular systems: alpha itself is not unique)
+        assert_close(fast.sum(-2), eager.sum(-2), dtype)
+        assert_close(fast[12:], eager[12:], dtype)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("case", ["random", "zero-pdfs", "duplicate", "f-zero", "huge"])
+@pytest.mark.parametrize("techniques,channels", [(2, None), (3, 3), (5, None)])
+@pytest.mark.parametrize("update_step", [1, 4])
+def test_progressive_matches_eager(dtype, case, techniques, channels, update_step):
+    f, pdf = samples(dtype, iterations=16, techniques=techniques, channels=channels, case=case, seed=3)
+    counts = (1,) * techniques
+    fast, eager = both(lambda: estimate("progressive", f, pdf, counts, update_step=update_step))
+    assert_close(fast, eager, dtype)
+
+    def streamed():
+        accumulator = ProgressiveMISAccumulator(counts, update_step=update_step)
+        parts = []
+        for low, high in ((0, 3), (3, 10), (10, 16)):
+            chunk_f = f[..., low:high, :, :] if channels else f[..., low:high, :]
+            parts.append(accumulator.update(chunk_f, pdf[..., low:high, :, :]).flatten())
+        # alpha itself only where it is unique and the plain/ridge decision no exact tie (random input);
+        # duplicates make <A> singular and 1 - g = 0, so the estimate does not depend on alpha there
+        alpha = [accumulator.current_alpha().flatten()] if case == "random" else []
+        return torch.cat(parts + [accumulator.estimate().flatten()] + alpha)
+
+    fast, eager = both(streamed)
+    assert_close(fast, eager, dtype)
+
+
+def test_autograd_bypasses_the_kernels():
+    f, pdf = samples(torch.float64, techniques=3)
+    f.requires_grad_(True)
+    pdf.requires_grad_(True)
+    assert not numba_kernels.usable(f, pdf)
+    for method in ("direct", "progressive"):
+        value = estimate(method, f, pdf, (1, 1, 1)).sum()
+        gradient_f, gradient_pdf = torch.autograd.grad(value, (f, pdf))
+        assert bool(torch.isfinite(gradient_f).all()) and bool(torch.isfinite(gradient_pdf).all())
+        assert float(gradient_f.abs().sum()) > 0
+
+
+def test_validation_errors_unchanged():
+    f, pdf = samples(torch.float64, techniques=3)
+    for enabled in (True, False):
+        with compiled_kernels(enabled):
+            with pytest.raises(ValueError, match="counts"):
+                estimate("direct", f, pdf, (1, 1))
+            with pytest.raises(ValueError, match="pdf"):
+                estimate("direct", f, -pdf, (1, 1, 1))
+            with pytest.raises(ValueError, match="regularization"):
+                estimate("progressive", f, pdf, (1, 1, 1), regularization=-1.0)
