@@ -14,10 +14,14 @@ Every config text the lab reads (a config file, the value of a ``--set``) goes t
   are for;
 * every error is one line naming the file (or the ``--set``), the line and the column.
 
-Overrides (``--set KEY.PATH=VALUE``): dot-separated keys; a list index is written in brackets or as
-an integer part (``methods[0].label=x`` and ``methods.0.label=x`` are the same key); missing mapping
-levels are created; VALUE is read by :func:`load_yaml`. (A later change may move this grammar to
-OmegaConf's dot-list; keep it in this module.)
+Overrides (``--set KEY.PATH=VALUE``, :func:`apply_override`): OmegaConf's dot-list grammar and merge
+rules (``OmegaConf.update``). Dot-separated keys; a list index is written in brackets or as an
+integer part (``methods[0].label=x`` and ``methods.0.label=x`` are the same key); a list entry is also
+selected by its ``label`` (or ``name``) in quotes: ``methods.'Direct Train+Uni'.weighting.beta=3``,
+``methods['Direct Train+Uni'].weighting.beta=3`` (shell: wrap the whole argument in double quotes).
+Missing mapping levels are created; a mapping value is merged into the mapping already there, any
+other value replaces. VALUE is read by :func:`load_yaml` (these YAML 1.2 rules, not OmegaConf's YAML
+1.1 ones). Errors are one line naming the override and the key path.
 
 Each experiment kind validates its own schema with pydantic; :func:`validation_error`
 turns a pydantic error into a :class:`ConfigError` whose message names the key path. Key paths are
@@ -35,7 +39,7 @@ import yaml
 from yaml.constructor import ConstructorError
 from yaml.nodes import MappingNode, ScalarNode, SequenceNode
 
-__all__ = ["ConfigError", "load_config", "load_yaml", "apply_override", "validation_error", "key_path"]
+__all__ = ["ConfigError", "load_config", "load_yaml", "apply_override", "override_keys", "validation_error", "key_path"]
 
 
 class ConfigError(ValueError):
@@ -178,48 +182,129 @@ def load_config(path: Path | str, overrides: list[str] | tuple[str, ...] = ()) -
     return raw
 
 
-def _override_keys(text: str, source: str) -> list[str]:
-    """``"methods[0].weighting.beta"`` or ``"methods.0.weighting.beta"`` -> ``["methods", "0", "weighting", "beta"]``."""
-    keys = [key.strip() for key in re.sub(r"\[\s*([^\]]*?)\s*\]", r".\1", text).split(".")]
-    if not all(keys) or any("[" in key or "]" in key for key in keys):
-        raise ConfigError(f"{source}: empty key in {text.strip()!r} (expected e.g. scene.width=64 or "
-                          "methods[0].label=x)")
+_PART = re.compile(r"""\s*(?:'(?P<single>[^']*)'|"(?P<double>[^"]*)"|(?P<plain>[^.\[\]'"]*))\s*""")
+
+
+def override_keys(text: str, source: str = "--set") -> list[tuple[str, bool]]:
+    """The parts of an override's key path, each ``(part, quoted)``: mapping keys and list indices
+    separated by dots or written in brackets (``methods[0].weighting.beta`` == ``methods.0.weighting.beta``);
+    a part in quotes (``methods.'Direct Train+Uni'.weighting`` or ``methods['Direct Train+Uni']``)
+    selects a list entry by its ``label`` (or ``name``) and may hold dots, spaces and brackets.
+    ConfigError (one line) on an empty part or an unbalanced bracket or quote."""
+    parts: list[tuple[str, bool]] = []
+    position, length, expect_part = 0, len(text), True
+    while position <= length:
+        in_bracket = position < length and text[position] == "["
+        if in_bracket:
+            position += 1
+        match = _PART.match(text, position)
+        part = match.group("plain")
+        quoted = part is None
+        if quoted:
+            part = match.group("single") if match.group("single") is not None else match.group("double")
+        position = match.end()
+        if in_bracket:
+            if position >= length or text[position] != "]":
+                break
+            position += 1
+        if not quoted and not part.strip():
+            break
+        parts.append((part if quoted else part.strip(), quoted))
+        if position == length:
+            return parts
+        if text[position] == ".":
+            position += 1
+        elif text[position] != "[":
+            break
+    raise ConfigError(f"{source}: empty key in {text.strip()!r} (expected e.g. scene.width=64, methods[0].label=x "
+                      "or methods.'Direct Train+Uni'.weighting.beta=3)")
+
+
+def _entry_labels(items: list[Any]) -> list[str]:
+    return [str(item.get("label", item.get("name"))) for item in items
+            if isinstance(item, dict) and (item.get("label") or item.get("name"))]
+
+
+def _resolve_override_path(raw: dict[str, Any], parts: list[tuple[str, bool]], source: str) -> list[str | int]:
+    """Check the key path against ``raw`` and resolve it: list indices to ints (range-checked), a
+    quoted part against a list to the index of the one entry with that ``label`` (or ``name``).
+    Mapping levels that do not exist yet are fine (they are created); a scalar in the way is not."""
+    keys: list[str | int] = []
+    node: Any = raw
+    for part, quoted in parts:
+        where = key_path(*keys) or "the config"
+        if isinstance(node, list):
+            if quoted:
+                found = [index for index, item in enumerate(node)
+                         if isinstance(item, dict) and part in (item.get("label"), item.get("name"))]
+                if len(found) != 1:
+                    labels = ", ".join(repr(label) for label in _entry_labels(node)) or "none"
+                    raise ConfigError(f"{source}: {where!r}: {'no' if not found else 'more than one'} entry has the "
+                                      f"label {part!r} (labels: {labels})")
+                index = found[0]
+            elif re.fullmatch(r"[0-9]+", part):
+                index = int(part)
+                if index >= len(node):
+                    raise ConfigError(f"{source}: {key_path(*keys, index)!r}: index {index} out of range (the list "
+                                      f"has {len(node)} entries)")
+            else:
+                raise ConfigError(f"{source}: {where!r} is a list; {part!r} is not an index (write an index, "
+                                  f"methods.0, or a label in quotes, methods.'my label')")
+            keys.append(index)
+            node = node[index]
+            continue
+        if node is not None and not isinstance(node, dict):
+            raise ConfigError(f"{source}: {where!r} holds {node!r}, not a mapping")
+        if any(character in part for character in ".[]'\""):
+            raise ConfigError(f"{source}: key {part!r} under {where!r}: a mapping key with dots, brackets or "
+                              "quotes cannot be overridden")
+        keys.append(part)
+        node = node.get(part) if isinstance(node, dict) else None
     return keys
 
 
 def apply_override(raw: dict[str, Any], override: str) -> None:
-    """Set ``raw[a][b][c] = value`` from the string ``"a.b.c=value"`` (in place; see the module docstring)."""
+    """Apply one ``KEY.PATH=VALUE`` override to ``raw`` in place (the module docstring): the key path
+    is checked and resolved here (labels, index ranges; errors name the path), VALUE is read by
+    :func:`load_yaml` (YAML 1.2 core schema, duplicate keys refused), and the value is set with
+    OmegaConf's ``update`` -- its dot-list path grammar and merge rules: missing mapping levels are
+    created, a mapping VALUE is MERGED into a mapping already there (``methods.0.weighting={beta: 3}``
+    keeps ``method``; write ``KEY=null`` first to replace it whole), any other value replaces."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
     source = f"--set {override!r}"
     if "=" not in override:
         raise ConfigError(f"{source}: expected KEY.PATH=VALUE")
-    path_text, value_text = override.split("=", 1)
-    keys = _override_keys(path_text, source)
+    path_text, value_text = _split_override(override)
+    keys = _resolve_override_path(raw, override_keys(path_text, source), source)
     value = load_yaml(value_text, source)
-    node: Any = raw
-    for depth, key in enumerate(keys):
-        where = key_path(*keys[:depth + 1])
-        last = depth == len(keys) - 1
-        if isinstance(node, list):
-            if not re.fullmatch(r"[0-9]+", key):
-                raise ConfigError(f"{source}: {key_path(*keys[:depth]) or 'the config'!r} is a list; "
-                                  f"{key!r} is not an index")
-            index = int(key)
-            if index >= len(node):
-                raise ConfigError(f"{source}: {where!r}: index {index} out of range (the list has {len(node)} "
-                                  "entries)")
-            if last:
-                node[index] = value
-            else:
-                node = node[index]
-            continue
-        if not isinstance(node, dict):
-            raise ConfigError(f"{source}: {key_path(*keys[:depth])!r} holds {node!r}, not a mapping")
-        if last:
-            node[key] = value
-        else:
-            if node.get(key) is None:
-                node[key] = {}
-            node = node[key]
+    omega_path = "".join(f"[{key}]" if isinstance(key, int) else (f".{key}" if position else key)
+                         for position, key in enumerate(keys))
+    try:
+        container = OmegaConf.create(raw)
+        OmegaConf.update(container, omega_path, value, merge=True)
+        updated = OmegaConf.to_container(container, resolve=False)
+    except OmegaConfBaseException as error:
+        reason = " ".join(str(error).split("\n")[0].split())
+        raise ConfigError(f"{source}: {key_path(*keys)!r}: {reason}") from None
+    raw.clear()
+    raw.update(updated)
+
+
+def _split_override(override: str) -> tuple[str, str]:
+    """``KEY.PATH=VALUE`` at the first ``=`` outside quotes (a quoted label may hold ``=``)."""
+    quote = None
+    for position, character in enumerate(override):
+        if quote:
+            quote = None if character == quote else quote
+        elif character in "'\"":
+            quote = character
+        elif character == "=":
+            return override[:position], override[position + 1:]
+    if quote:
+        raise ConfigError(f"--set {override!r}: unbalanced {quote} in the key path")
+    raise ConfigError(f"--set {override!r}: expected KEY.PATH=VALUE")
 
 
 _DOTTED_INDEX = re.compile(r"(?:^|\.)([0-9]+)(?=\.|\[|$)")

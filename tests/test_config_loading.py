@@ -98,7 +98,27 @@ def test_overrides_set_nested_keys_and_list_entries():
     ("methods[5].label=x", r"'methods\[5\]': index 5 out of range \(the list has 2 entries\)"),
     ("methods]0[.label=x", r"empty key in 'methods\]0\[\.label'"),
     ("seed.x=1", r"'seed' holds 3, not a mapping"),
+    ("methods.'c'.label=x", r"'methods': no entry has the label 'c' \(labels: 'a', 'b'\)"),
+    ("methods.'a.label=x", r"unbalanced ' in the key path"),
+    ("seed.'a'=1", r"'seed' holds 3, not a mapping"),
 ])
+def test_overrides_select_list_entries_by_label_and_merge_mappings():
+    """OmegaConf's update: a list entry by its label in quotes, a mapping value merged, lists replaced."""
+    raw = {"methods": [{"label": "Direct Train+Uni", "weighting": {"method": "direct", "solver": "pinv"}},
+                       {"label": "power", "weighting": {"method": "power"}}],
+           "comparisons": [{"name": "a vs b", "method": "x"}], "budget": {"ladder": [2, 4]}}
+    apply_override(raw, "methods.'Direct Train+Uni'.weighting.method=progressive")
+    apply_override(raw, 'methods["power"].weighting={beta: 3}')
+    apply_override(raw, "comparisons['a vs b'].method=y")
+    apply_override(raw, "budget.ladder=[8]")
+    assert raw["methods"][0]["weighting"] == {"method": "progressive", "solver": "pinv"}
+    assert raw["methods"][1]["weighting"] == {"method": "power", "beta": 3}
+    assert raw["comparisons"][0] == {"name": "a vs b", "method": "y"} and raw["budget"] == {"ladder": [8]}
+    apply_override(raw, "methods.0.weighting=null")            # replace a mapping whole: null first
+    apply_override(raw, "methods.0.weighting={method: balance}")
+    assert raw["methods"][0]["weighting"] == {"method": "balance"}
+
+
 def test_malformed_overrides_are_one_line_errors(override, message):
     raw = {"seed": 3, "methods": [{"label": "a"}, {"label": "b"}]}
     with pytest.raises(ConfigError, match=message) as error:
