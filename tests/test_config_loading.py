@@ -85,23 +85,6 @@ def test_overrides_set_nested_keys_and_list_entries():
     assert raw["budget"] == {"ladder": [2, 8]}
 
 
-@pytest.mark.parametrize("override, message", [
-    ("scene={width: 3", r"--set 'scene=\{width: 3': line 1, column \d+: not valid YAML"),
-    ("seed=@x", r"--set 'seed=@x': line 1, column 1: not valid YAML"),
-    ("scene={type: a, type: b}", r"duplicate key 'type'"),
-    ("=3", r"--set '=3': empty key"),
-    ("scene..width=3", r"empty key in 'scene..width'"),
-    ("seed", r"expected KEY.PATH=VALUE"),
-    ("methods.5.label=x", r"'methods\[5\]': index 5 out of range \(the list has 2 entries\)"),
-    ("methods.first.label=x", r"'methods' is a list; 'first' is not an index"),
-    ("methods[first].label=x", r"'methods' is a list; 'first' is not an index"),
-    ("methods[5].label=x", r"'methods\[5\]': index 5 out of range \(the list has 2 entries\)"),
-    ("methods]0[.label=x", r"empty key in 'methods\]0\[\.label'"),
-    ("seed.x=1", r"'seed' holds 3, not a mapping"),
-    ("methods.'c'.label=x", r"'methods': no entry has the label 'c' \(labels: 'a', 'b'\)"),
-    ("methods.'a.label=x", r"unbalanced ' in the key path"),
-    ("seed.'a'=1", r"'seed' holds 3, not a mapping"),
-])
 def test_overrides_select_list_entries_by_label_and_merge_mappings():
     """OmegaConf's update: a list entry by its label in quotes, a mapping value merged, lists replaced."""
     raw = {"methods": [{"label": "Direct Train+Uni", "weighting": {"method": "direct", "solver": "pinv"}},
@@ -119,6 +102,23 @@ def test_overrides_select_list_entries_by_label_and_merge_mappings():
     assert raw["methods"][0]["weighting"] == {"method": "balance"}
 
 
+@pytest.mark.parametrize("override, message", [
+    ("scene={width: 3", r"--set 'scene=\{width: 3': line 1, column \d+: not valid YAML"),
+    ("seed=@x", r"--set 'seed=@x': line 1, column 1: not valid YAML"),
+    ("scene={type: a, type: b}", r"duplicate key 'type'"),
+    ("=3", r"--set '=3': empty key"),
+    ("scene..width=3", r"empty key in 'scene..width'"),
+    ("seed", r"expected KEY.PATH=VALUE"),
+    ("methods.5.label=x", r"'methods\[5\]': index 5 out of range \(the list has 2 entries\)"),
+    ("methods.first.label=x", r"'methods' is a list; 'first' is not an index"),
+    ("methods[first].label=x", r"'methods' is a list; 'first' is not an index"),
+    ("methods[5].label=x", r"'methods\[5\]': index 5 out of range \(the list has 2 entries\)"),
+    ("methods]0[.label=x", r"empty key in 'methods\]0\[\.label'"),
+    ("seed.x=1", r"'seed' holds 3, not a mapping"),
+    ("methods.'c'.label=x", r"'methods': no entry has the label 'c' \(labels: 'a', 'b'\)"),
+    ("methods.'a.label=x", r"unbalanced ' in the key path"),
+    ("seed.'a'=1", r"'seed' holds 3, not a mapping"),
+])
 def test_malformed_overrides_are_one_line_errors(override, message):
     raw = {"seed": 3, "methods": [{"label": "a"}, {"label": "b"}]}
     with pytest.raises(ConfigError, match=message) as error:
