@@ -1,5 +1,8 @@
-"""Command line: ``mislab run CONFIG``, ``mislab report RUN_DIR...``, ``mislab design CONFIG``,
-``mislab list [TOPIC] [--json]``.
+"""Command line: ``mislab run CONFIG``, ``mislab sweep CONFIG --grid KEY=V1,V2 ...``,
+``mislab report RUN_DIR...|SWEEP_DIR``, ``mislab design CONFIG``, ``mislab list [TOPIC] [--json]``.
+
+``sweep`` runs many configs from one (:mod:`mislab.sweep`): a grid / zip of overrides, each run in
+its own folder under ``--out``, on a local process pool or a Dask cluster; rerunning resumes.
 
 ``run`` dispatches on the config: a config with a top-level ``problem`` key is a 1-D lab
 experiment (:mod:`mislab.lab1d`), one with a ``scene`` key a rendering experiment
@@ -35,9 +38,35 @@ def _parser() -> argparse.ArgumentParser:
                      help="override a config value (YAML-parsed), e.g. --set seed=3")
     _folder_options(run)
 
-    report = sub.add_parser("report", help="write a Markdown report from run directories")
+    sweep = sub.add_parser("sweep", help="many runs from one config: a grid (and zip) of overrides, on a local "
+                           "process pool or a Dask cluster; rerun to resume")
+    sweep.add_argument("config", type=Path)
+    sweep.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                       help="sweep KEY over the values (every combination with the other --grid keys); repeatable")
+    sweep.add_argument("--zip", dest="zipped", action="append", default=[], metavar="KEY=V1,V2,...",
+                       help="keys swept together (the i-th values in one run; same count for every --zip key)")
+    sweep.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
+                       help="override a config value for every run")
+    sweep.add_argument("--out", type=Path, default=None, help="sweep folder (default: the sweep block's out, "
+                       "else runs/sweep-<config name>)")
+    sweep.add_argument("--engine", choices=["local", "dask"], default=None,
+                       help="local: a process pool (default); dask: a Dask scheduler (--address) or a LocalCluster")
+    sweep.add_argument("--workers", type=int, default=None, help="worker processes (default 2; local pool or "
+                       "LocalCluster)")
+    sweep.add_argument("--address", default=None, help="address of a running Dask scheduler, e.g. "
+                       "tls://head-node:8786 (engine dask)")
+    sweep.add_argument("--tls-ca-file", default=None, help="TLS to the scheduler: the CA certificate (with --tls-cert, "
+                       "--tls-key)")
+    sweep.add_argument("--tls-cert", default=None, help="TLS: this client's certificate")
+    sweep.add_argument("--tls-key", default=None, help="TLS: this client's private key")
+    sweep.add_argument("--cache-root", default=None, help="shared reference cache folder (absolute; on a cluster a "
+                       "shared filesystem; default <cache folder>/references)")
+
+    report = sub.add_parser("report", help="write a Markdown report from run directories, or an aggregated report "
+                            "from a sweep folder")
     report.add_argument("runs", type=Path, nargs="+")
-    report.add_argument("--out", type=Path, required=True)
+    report.add_argument("--out", type=Path, default=None, help="report folder (required for run folders; for a "
+                        "sweep folder default SWEEP_DIR/report)")
 
     design = sub.add_parser("design", help="learn sampling techniques by autograd from a YAML config")
     design.add_argument("config", type=Path)
@@ -113,30 +142,34 @@ def _main(args: argparse.Namespace) -> int:
 
     try:
         if args.command == "run":
+            from mislab.kinds import config_kind, run_kind_config
+            from mislab.runs import provenance
+
             raw = load_config(args.config, args.overrides)
+            raw.pop("sweep", None)      # a config's sweep block is for `mislab sweep`
             out = args.out or Path("runs") / args.config.stem
-            if "design" in raw:
+            if config_kind(raw) == "design":
                 raise ConfigError("config: key 'design': a technique-design config; run it with `mislab design`")
-            if "problem" in raw:
-                from mislab.lab1d import run_config
-            elif "scene" in raw:
-                from mislab.experiments import run_config
-            else:
-                hint = " (this looks like a scene block: put it under 'scene:')" if "type" in raw else ""
-                raise ConfigError(f"config: needs a top-level 'problem' (1-D lab) or 'scene' (rendering) key{hint}")
-            result = run_config(raw, out, overwrite=args.overwrite, resume=args.resume)
+            with provenance(args.overrides):
+                result = run_kind_config(raw, out, overwrite=args.overwrite, resume=args.resume)
             print(f"run written to {out}" if result is None else str(result))
+        elif args.command == "sweep":
+            return _sweep(args)
         elif args.command == "report":
             from mislab.report import write_report
 
             path = write_report(args.runs, args.out)
             print(f"report written to {path}")
         elif args.command == "design":
+            from mislab.runs import provenance
+
             raw = load_config(args.config, args.overrides)
+            raw.pop("sweep", None)
             out = args.out or Path("runs") / ("design-" + args.config.stem)
             from mislab.design.run import run_config as run_design
 
-            run_design(raw, out, overwrite=args.overwrite, resume=args.resume)
+            with provenance(args.overrides):
+                run_design(raw, out, overwrite=args.overwrite, resume=args.resume)
             print(f"design run written to {out}")
         elif args.command == "list":
             from mislab.listing import listing
@@ -162,3 +195,37 @@ def _main(args: argparse.Namespace) -> int:
         print(f"mislab: {error}", file=sys.stderr)
         return 2
     return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    """``mislab sweep``: one line per finished run, a summary; exit 1 when a run failed."""
+    from mislab.sweep import run_sweep
+    from mislab.sweep.engines import dask_security
+
+    if args.workers is not None and args.workers < 1:
+        print("mislab: sweep --workers: must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        security = dask_security(args.tls_ca_file, args.tls_cert, args.tls_key)
+    except ValueError as error:
+        print(f"mislab: sweep: {error}", file=sys.stderr)
+        return 2
+
+    def report(result: dict) -> None:
+        line = f"  {result['status']:<6} {result['name']}"
+        if result.get("seconds") is not None:
+            line += f"  ({result['seconds']:.1f} s)"
+        if result.get("error"):
+            line += f": {result['error']}"
+        print(line, flush=True)
+
+    try:
+        outcome = run_sweep(args.config, args.out, args.overrides, args.grid, args.zipped, engine=args.engine,
+                            workers=args.workers, address=args.address, security=security,
+                            cache_root=args.cache_root, report=report)
+    except KeyboardInterrupt:
+        print("mislab: sweep interrupted; finished runs are kept, unfinished ones left nothing behind: rerun the "
+              "same command to resume", file=sys.stderr)
+        return 130
+    print(outcome.summary())
+    return 1 if outcome.count("failed") else 0

@@ -20,7 +20,8 @@ host, is never touched.
 
 Reusable pieces: :func:`staged_run` (a run folder with marker, ``overwrite`` / ``resume``),
 :func:`staged_folder` (any folder, replaced as a whole), :func:`is_complete`, :func:`read_marker`,
-:func:`run_info` (what every run kind writes to ``run_info.json``: versions, commit, plugins).
+:func:`run_info` (what every run kind writes to ``run_info.json``: versions, commit, dirty flag,
+overrides, sweep id, plugins) and :func:`provenance` (sets the overrides and sweep id it records).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ import subprocess
 import sys
 import time
 from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
@@ -327,25 +329,58 @@ def staged_run(out: str | os.PathLike, kind: str, config: Any = None, overwrite:
         run.marker = marker
 
 
-def git_commit(directory: Path | None = None) -> str:
-    """``git rev-parse HEAD`` of the source tree, or 'unknown'."""
+def _git(arguments: list[str], directory: Path | None) -> str | None:
     try:
-        result = subprocess.run(["git", "rev-parse", "HEAD"], cwd=directory or Path(__file__).resolve().parent,
+        result = subprocess.run(["git", *arguments], cwd=directory or Path(__file__).resolve().parent,
                                 capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return result.stdout.strip() if result.returncode == 0 and result.stdout.strip() else "unknown"
+        return None
+    return result.stdout if result.returncode == 0 else None
+
+
+def git_commit(directory: Path | None = None) -> str:
+    """``git rev-parse HEAD`` of the source tree, or 'unknown'."""
+    output = _git(["rev-parse", "HEAD"], directory)
+    return output.strip() if output and output.strip() else "unknown"
+
+
+def git_dirty(directory: Path | None = None) -> bool | None:
+    """Whether the source tree has uncommitted changes to tracked files (``git status --porcelain``);
+    None when it is not a git checkout (an installed package)."""
+    output = _git(["status", "--porcelain", "--untracked-files=no"], directory)
+    return None if output is None else bool(output.strip())
+
+
+_PROVENANCE: ContextVar[dict[str, Any]] = ContextVar("mislab_run_provenance", default={})
+
+
+@contextmanager
+def provenance(overrides: list[str] | tuple[str, ...] = (), sweep_id: str | None = None,
+               sweep_run: str | None = None) -> Iterator[None]:
+    """Within the block, :func:`run_info` records these: the ``--set`` overrides (in order), and for a
+    run of a sweep the sweep's id and the run's name in it. A context variable: each thread (a Dask
+    worker's task) and each process sets its own."""
+    token = _PROVENANCE.set({"overrides": list(overrides), "sweep_id": sweep_id, "sweep_run": sweep_run})
+    try:
+        yield
+    finally:
+        _PROVENANCE.reset(token)
 
 
 def run_info(run_id: str | None, plugins: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
     """Provenance every run kind writes to ``run_info.json``: ``mislab_version``, ``git_commit``,
-    ``torch_version``, ``python``, ``started_utc``, ``run_id`` and ``plugins`` -- the plugins loaded
-    (:func:`mislab.plugins.plugin_records`: the installed entry points and the config's ``plugins``,
-    each with module, version, file and route)."""
+    ``git_dirty`` (uncommitted changes to tracked files; None outside a git checkout), ``torch_version``,
+    ``python``, ``host``, ``started_utc``, ``run_id``, ``overrides`` (the ``--set`` / sweep overrides that
+    made this run's config), ``sweep_id`` and ``sweep_run`` (None outside a sweep; see :func:`provenance`)
+    and ``plugins`` -- the plugins loaded (:func:`mislab.plugins.plugin_records`: the installed entry
+    points and the config's ``plugins``, each with module, version, file and route)."""
     import torch  # every run has it loaded; kept out of this module's import (reports do not need it)
 
-    return {"mislab_version": _version(), "git_commit": git_commit(), "torch_version": torch.__version__,
-            "python": platform.python_version(), "started_utc": _utc(), "run_id": run_id,
+    context = _PROVENANCE.get()
+    return {"mislab_version": _version(), "git_commit": git_commit(), "git_dirty": git_dirty(),
+            "torch_version": torch.__version__, "python": platform.python_version(), "host": socket.gethostname(),
+            "started_utc": _utc(), "run_id": run_id, "overrides": list(context.get("overrides", [])),
+            "sweep_id": context.get("sweep_id"), "sweep_run": context.get("sweep_run"),
             "plugins": plugin_records(plugins)}
 
 

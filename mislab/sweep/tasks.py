@@ -1,0 +1,111 @@
+"""The tasks a sweep sends to its workers (a local process pool or Dask workers): plain picklable
+data and two module-level functions, so any engine can run them.
+
+* :func:`ensure_reference` -- one per distinct (scene config, reference settings, cache root): the
+  reference image in the shared cache (:func:`mislab.scenes.reference.load_or_make_reference`);
+  the rendering runs that need it depend on it and then load it from the cache.
+* :func:`execute_run` -- one run into its folder, all or nothing (:func:`mislab.runs.staged_run`
+  with ``resume``: a complete run of the same config is kept, an incomplete one -- a killed worker's
+  staging folder -- is redone). Its ``run_info.json`` records the overrides and the sweep id.
+
+Both set torch's intra-op threads for their own duration (a Dask task runs on a worker thread, and
+threads do not inherit torch's settings) so that every engine computes with the same threads and
+gives bit-identical metrics.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+__all__ = ["RunTask", "ReferenceTask", "execute_run", "ensure_reference", "one_line"]
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """name: the run's folder name; config: its full config mapping; out: its folder (absolute);
+    overrides: the ``--set`` and sweep overrides (provenance); sweep_id; reference_entry: the cache
+    entry of the reference it reads (a :class:`ReferenceTask`'s ``entry``; None: none); threads: torch
+    threads."""
+
+    name: str
+    config: dict[str, Any]
+    out: str
+    overrides: tuple[str, ...]
+    sweep_id: str
+    reference_entry: str | None = None
+    threads: int = 1
+
+
+@dataclass(frozen=True)
+class ReferenceTask:
+    """scene: the scene block; reference: the reference block (its ``root`` absolute); entry: the
+    cache entry folder it makes (its key)."""
+
+    scene: dict[str, Any]
+    reference: dict[str, Any]
+    entry: str
+    threads: int = 1
+
+
+def one_line(error: BaseException) -> str:
+    """``Type: message`` on one line."""
+    text = " ".join(str(error).split())
+    return f"{type(error).__name__}: {text}" if text else type(error).__name__
+
+
+class _Threads:
+    def __init__(self, threads: int) -> None:
+        self.threads = threads
+
+    def __enter__(self):
+        import torch
+
+        self.previous = torch.get_num_threads()
+        torch.set_num_threads(self.threads)
+
+    def __exit__(self, *exc) -> None:
+        import torch
+
+        torch.set_num_threads(self.previous)
+
+
+def ensure_reference(task: ReferenceTask) -> str:
+    """Make (or verify) the cached reference of ``task``; returns its entry folder."""
+    from mislab.scenes.reference import load_or_make_reference, reference_settings_from_config
+
+    settings, root = reference_settings_from_config(task.reference)
+    with _Threads(task.threads):
+        load_or_make_reference(task.scene, settings, root=root, progress=False)
+    return task.entry
+
+
+def execute_run(task: RunTask, *dependencies: Any) -> dict[str, Any]:
+    """Run ``task`` (after its ``dependencies``: the references it reads, already made). Returns
+    ``{name, status, seconds, host, pid, run_id, error}``: status ``done`` (written now), ``kept`` (a
+    complete run of the same config was there) or ``failed`` (``error``: one line; ``traceback``).
+    Never leaves a half-written folder: the staging of :mod:`mislab.runs` is the unit of atomicity."""
+    from mislab.kinds import run_kind_config
+    from mislab.runs import provenance, read_marker
+
+    out = Path(task.out)
+    before = read_marker(out)
+    started = time.perf_counter()
+    result = {"name": task.name, "host": socket.gethostname(), "pid": os.getpid(), "error": None}
+    try:
+        with _Threads(task.threads), provenance(task.overrides, task.sweep_id, task.name):
+            run_kind_config(task.config, out, resume=True)
+    except Exception as error:   # noqa: BLE001 - reported per run; the sweep goes on with the others
+        result.update(status="failed", error=one_line(error), traceback=traceback.format_exc(),
+                      seconds=time.perf_counter() - started, run_id=None)
+        return result
+    after = read_marker(out)
+    kept = before is not None and after is not None and before.get("run_id") == after.get("run_id")
+    result.update(status="kept" if kept else "done", seconds=time.perf_counter() - started,
+                  run_id=None if after is None else after.get("run_id"))
+    return result
