@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from mislab.config import ConfigError, load_config
-from mislab.runs import RunFolderError, is_complete, is_staging_folder
+from mislab.runs import RunFolderError, is_complete, is_staging_folder, remove_stale_staging
 from mislab.sweep.plan import SweepPlan, make_plan, parse_sweep_block
 from mislab.sweep.tasks import ReferenceTask, RunTask
 
@@ -171,6 +171,7 @@ def run_sweep(config: Path | str, out: Path | str | None = None, overrides: list
     else:
         results = run_dask(references, runs, workers, report, address=address, security=security, client=client)
     for result in results:   # nothing half-written is reported: a run is done only with its marker
+        remove_stale_staging(out / result["name"])   # a killed process's staging folder (kept runs too)
         if result.get("status") in ("done", "kept") and not is_complete(out / result["name"]):
             result.update(status="failed", error="no completion marker after the run")
     return SweepOutcome(out, plan.sweep_id, sorted(results, key=lambda result: result["name"]))

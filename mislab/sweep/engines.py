@@ -36,13 +36,28 @@ def _worker_start() -> None:
     torch.set_num_threads(1)
 
 
+_PRELOAD = ["torch", "mislab.sweep.tasks", "mislab.kinds", "mislab.lab1d.run", "mislab.experiments.runner"]
+
+
+def _pool_context():
+    """Pool processes forked from a fork server that imported torch and the runners once (a fresh
+    single-threaded process: safe to fork; each pool process then starts in milliseconds instead of
+    re-importing torch); ``spawn`` where there is no fork server."""
+    try:
+        context = multiprocessing.get_context("forkserver")
+    except ValueError:
+        return multiprocessing.get_context("spawn")
+    context.set_forkserver_preload(_PRELOAD)
+    return context
+
+
 def run_local(references: list[ReferenceTask], runs: list[RunTask], workers: int, report: Report) -> list[dict]:
-    """Run on a pool of ``workers`` processes (spawned: a clean interpreter each). The references
+    """Run on a pool of ``workers`` processes (:func:`_pool_context`). The references
     first, then the runs. ``report`` is called with each run's result as it finishes. On an
     interrupt the pool is stopped (every process unwinds its staging folder) and the interrupt
     re-raised: rerunning the sweep resumes it."""
     results = []
-    context = multiprocessing.get_context("spawn")
+    context = _pool_context()
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_start)
     try:
         failed_entries = {}

@@ -1,0 +1,219 @@
+"""Sweeps (mislab.sweep): plans, run folders, resume, the local and Dask engines, faults.
+
+The Dask tests use a real LocalCluster of 2 worker processes (no mock); one is killed by its pid
+mid-sweep."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from mislab.config import ConfigError
+from mislab.runs import MARKER, is_complete, is_staging_folder
+from mislab.sweep import SWEEP_FILE, plan_sweep, read_sweep, run_sweep
+from mislab.sweep.plan import run_name, split_values
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TINY = """\
+name: tiny
+problem:
+  domain: [0.0, 1.0]
+  integrand:
+    terms:
+      - {type: gaussian, loc: 0.5, scale: 0.06}
+  techniques:
+    - {name: p1, type: truncated_normal, loc: 0.25, scale: 0.11, low: 0.0, high: 1.0}
+    - {name: p2, type: truncated_normal, loc: 0.5, scale: 0.3, low: 0.0, high: 1.0}
+  counts: [1, 1]
+methods:
+  - {method: balance}
+  - {method: power, beta: 2, label: power}
+  - {method: direct}
+iterations: [1, 4, 16]
+replicas: 100
+seed: 0
+charts: false
+"""
+
+TIMING_KEYS = {"seconds", "sampling_seconds", "time_s", "wall_time_s", "cpu_time_s", "total_s", "setup_s",
+               "started_utc", "completed_utc"}
+
+
+def _without_timings(value):
+    if isinstance(value, dict):
+        return {key: _without_timings(item) for key, item in value.items() if key not in TIMING_KEYS}
+    if isinstance(value, list):
+        return [_without_timings(item) for item in value]
+    return value
+
+
+def _metrics(folder: Path) -> dict:
+    return _without_timings(json.loads((folder / "metrics.json").read_text()))
+
+
+@pytest.fixture
+def tiny(tmp_path) -> Path:
+    path = tmp_path / "tiny.yaml"
+    path.write_text(TINY)
+    return path
+
+
+def test_plan_grid_times_zip_with_readable_names_and_checked_keys(tiny):
+    plan, _ = plan_sweep(tiny, ["replicas=50"], ["seed=1,2", "methods.'power'.beta=2,3"], ["iterations=[1],[1, 4]"])
+    assert len(plan.runs) == 2 * 2 * 2                         # grid 2 x 2, times the 2 zipped rows ...
+    plan, _ = plan_sweep(tiny, [], ["seed=1,2,3"], ["methods.'power'.beta=2,3", "replicas=40,60"])
+    assert len(plan.runs) == 3 * 2                                # ... grid x zipped rows
+    first = plan.runs[0]
+    assert first.overrides == ("seed=1", "methods.'power'.beta=2", "replicas=40")
+    assert first.name.startswith("seed-1_power.beta-2_replicas-40-") and len(first.name.rsplit("-", 1)[1]) == 8
+    assert plan.run_config(first)["methods"][1] == {"method": "power", "beta": 2, "label": "power"}
+    assert len({run.name for run in plan.runs}) == 6
+    assert split_values("1,[2, 3],{a: 1, b: 2},'x,y'") == ["1", "[2, 3]", "{a: 1, b: 2}", "'x,y'"]
+    assert run_name([("seed", "1")]) != run_name([("seed", "01")])
+    # the same command gives the same sweep id (what makes a rerun resume); another grid another id
+    assert plan_sweep(tiny, [], ["seed=1,2,3"], ["methods.'power'.beta=2,3", "replicas=40,60"])[0].sweep_id == plan.sweep_id
+    assert plan_sweep(tiny, [], ["seed=1,2"])[0].sweep_id != plan.sweep_id
+    with pytest.raises(ConfigError, match="same number of values"):
+        plan_sweep(tiny, [], [], ["seed=1,2", "replicas=3"])
+    with pytest.raises(ConfigError, match="no entry has the label 'nope'"):
+        plan_sweep(tiny, [], ["methods.'nope'.beta=1,2"])
+    with pytest.raises(ConfigError, match="empty value"):
+        plan_sweep(tiny, [], ["seed=1,,2"])
+
+
+def test_sweep_block_in_yaml_and_config_errors_before_any_work(tiny, tmp_path):
+    tiny.write_text(TINY + "sweep:\n  grid: {seed: [1, 2]}\n  zip: {replicas: [20, 30]}\n")
+    plan, block = plan_sweep(tiny, [], ["seed=5,6,7"])           # the command line replaces the block's key
+    assert [run.overrides for run in plan.runs][:2] == [("seed=5", "replicas=20"), ("seed=5", "replicas=30")]
+    assert "sweep" not in plan.base and len(plan.runs) == 6
+    tiny.write_text(TINY + "sweep:\n  grid: {seed: []}\n")
+    with pytest.raises(ConfigError, match=r"key 'sweep.grid.seed': needs at least one value"):
+        plan_sweep(tiny)
+    tiny.write_text(TINY)
+    out = tmp_path / "bad"
+    with pytest.raises(ConfigError, match=r"sweep run replicas-0-\w+ \(replicas=0\): .*key 'replicas'"):
+        run_sweep(tiny, out, grid=["replicas=10,0"], workers=1)
+    assert not out.exists()                                       # nothing written
+
+
+def test_local_sweep_resumes_and_redoes_only_unfinished_runs(tiny, tmp_path):
+    out = tmp_path / "sweep"
+    first = run_sweep(tiny, out, ["replicas=50"], ["seed=1,2", "methods.'power'.beta=2,3"], workers=2)
+    assert first.count("done") == 4 and first.count("failed") == 0
+    names = sorted(run["name"] for run in read_sweep(out)["runs"])
+    assert sorted(path.name for path in out.iterdir() if path.is_dir()) == names
+    info = json.loads((out / names[0] / "run_info.json").read_text())
+    assert info["sweep_id"] == first.sweep_id and info["sweep_run"] == names[0]
+    assert info["overrides"][0] == "replicas=50" and len(info["overrides"]) == 3 and "git_dirty" in info
+    before = {name: _metrics(out / name) for name in names}
+    # an interrupted run: its marker missing (half-written), and a dead process's staging folder beside it
+    (out / names[1] / MARKER).unlink()
+    stale = out / f".{names[2]}.staging.{os.uname().nodename}.999999999.deadbeef"
+    stale.mkdir()
+    (stale / "metrics.json").write_text("{")
+    again = run_sweep(tiny, out, ["replicas=50"], ["seed=1,2", "methods.'power'.beta=2,3"], workers=2)
+    statuses = {result["name"]: result["status"] for result in again.results}
+    assert statuses == {name: ("done" if name == names[1] else "kept") for name in names}
+    assert not stale.exists() and all(is_complete(out / name) for name in names)
+    assert {name: _metrics(out / name) for name in names} == before      # the redone run: identical numbers
+
+
+def test_interrupted_local_sweep_resumes(tiny, tmp_path):
+    """A real SIGINT to `mislab sweep` mid-sweep: exit 130, no run half-written; the rerun finishes it."""
+    out = tmp_path / "sweep"
+    tiny.write_text(TINY.replace("replicas: 100", "replicas: 4000").replace("[1, 4, 16]", "[1, 4, 16, 64]"))
+    command = [sys.executable, "-m", "mislab", "sweep", str(tiny), "--grid", "seed=1,2,3,4,5,6", "--out", str(out),
+               "--workers", "1"]
+    environment = dict(os.environ, PYTHONPATH=str(ROOT))
+    process = subprocess.Popen(command, cwd=ROOT, env=environment, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not any(is_complete(path) for path in out.glob("seed-*")):
+        time.sleep(0.05)
+    os.killpg(process.pid, signal.SIGINT)            # like Ctrl-C: the whole process group
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130, stderr
+    assert "rerun the same command to resume" in stderr
+    folders = [path for path in out.iterdir() if path.is_dir()]
+    assert not any(is_staging_folder(path) for path in folders)
+    finished = [path for path in folders if is_complete(path)]
+    assert 1 <= len(finished) < 6 and len(finished) == len(folders)
+    rerun = subprocess.run(command, cwd=ROOT, env=environment, capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stderr
+    assert f"{len(finished)} kept" in rerun.stdout and f"{6 - len(finished)} done" in rerun.stdout
+    assert sum(is_complete(path) for path in out.iterdir()) == 6
+
+
+def test_sweep_out_that_is_not_a_sweep_folder_is_refused(tiny, tmp_path):
+    from mislab.runs import RunFolderError
+
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(RunFolderError, match="holds no sweep.json"):
+        run_sweep(tiny, other, grid=["seed=1,2"], workers=1)
+    assert sorted(path.name for path in other.iterdir()) == ["notes.txt"]
+
+
+@pytest.fixture(scope="module")
+def dask_client():
+    distributed = pytest.importorskip("distributed")
+    from mislab.sweep.engines import local_cluster
+
+    cluster = local_cluster(2)
+    client = distributed.Client(cluster)
+    yield client
+    client.close()
+    cluster.close()
+
+
+def test_dask_and_local_engines_give_identical_metrics(tiny, tmp_path, dask_client):
+    assert all(address.startswith("tcp://127.0.0.1:") for address in dask_client.scheduler_info()["workers"])
+    assert dask_client.scheduler.address.startswith("tcp://127.0.0.1:")      # localhost only
+    grid = ["seed=1,2", "methods.'power'.beta=2,3"]
+    local = run_sweep(tiny, tmp_path / "local", grid=grid, workers=2)
+    dask = run_sweep(tiny, tmp_path / "dask", grid=grid, engine="dask", client=dask_client)
+    assert local.sweep_id == dask.sweep_id and dask.count("done") == 4
+    for result in local.results:
+        assert _metrics(tmp_path / "local" / result["name"]) == _metrics(tmp_path / "dask" / result["name"])
+
+
+def test_dask_worker_killed_mid_sweep_has_its_runs_redone_elsewhere(tiny, tmp_path, dask_client):
+    """Kill (SIGKILL) the worker process that is writing a run: the scheduler reschedules its task on
+    the other worker; every run is present once, complete, and nothing half-written is left or reported."""
+    tiny.write_text(TINY.replace("replicas: 100", "replicas: 4000").replace("[1, 4, 16]", "[1, 4, 16, 64]"))
+    out = tmp_path / "sweep"
+    pids = set(dask_client.run(os.getpid).values())
+    killed = []
+
+    def kill_a_busy_worker():
+        deadline = time.time() + 120
+        while time.time() < deadline and not killed:
+            for path in out.glob(".*.staging.*") if out.exists() else ():
+                pid = int(path.name.split(".staging.", 1)[1].split(".")[1])
+                if pid in pids:
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append((pid, path.name))
+                    return
+            time.sleep(0.02)
+
+    killer = threading.Thread(target=kill_a_busy_worker)
+    killer.start()
+    outcome = run_sweep(tiny, out, grid=["seed=1,2,3,4,5,6"], engine="dask", client=dask_client)
+    killer.join()
+    assert killed, "no run was seen in progress"
+    names = [run["name"] for run in read_sweep(out)["runs"]]
+    assert sorted(result["name"] for result in outcome.results) == sorted(names)     # each run reported once
+    assert outcome.count("done") == 6, outcome.results
+    folders = sorted(path.name for path in out.iterdir() if path.is_dir())
+    assert folders == sorted(names) and all(is_complete(out / name) for name in names)   # no staging left
+    killed_run = killed[0][1][1:].split(".staging.")[0]
+    assert json.loads((out / killed_run / "run_info.json").read_text())["sweep_run"] == killed_run
+    assert killed[0][0] not in {result["pid"] for result in outcome.results}
