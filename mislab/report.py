@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from mislab.runs import MARKER, RunFolderError, is_staging_folder, read_marker, staged_folder
+from mislab.sweep.report import same_total_samples
 
 __all__ = ["write_report", "load_run", "REPORTED_KINDS"]
 
@@ -176,12 +177,15 @@ def _table1(runs: list[tuple[Path, dict[str, Any]]]) -> list[str]:
                 ratio = comparison["equal_sample_improvement"]      # design runs: ratio +- 1.96 standard errors
                 interval = [max(ratio - 1.96 * stderr, 0.0), ratio + 1.96 * stderr]
             interval_text = f"{_fmt(interval[0])}-{_fmt(interval[1])}" if interval else "n/a"
+            equal_sample = _times(comparison.get("equal_sample_improvement"))
+            if same_total_samples(comparison, data["methods"]) is not True:
+                equal_sample, interval_text = "n/a (unequal samples)", "n/a"
             lines.append(
-                f"| {data['name']} | {comparison['name']} | {_times(comparison.get('equal_sample_improvement'))} | "
+                f"| {data['name']} | {comparison['name']} | {equal_sample} | "
                 f"{_times(comparison.get('paper'))} | {interval_text} | {_times(comparison.get('equal_time_speedup'))} | "
                 f"{_times(comparison.get('paper_equal_time'))} | {_percent(comparison.get('overhead'))} | "
                 f"{_percent(comparison.get('paper_overhead'))} | {_fmt(comparison.get('target_reached'))} |")
-            if comparison.get("target_reached") is False:
+            if comparison.get("target_reached") is False and equal_sample != "n/a (unequal samples)":
                 misses.append(f"- **{data['name']} / {comparison['name']}**: measured "
                               f"{_fmt(comparison.get('equal_sample_improvement'))}x against the target "
                               f"{_fmt(comparison.get('target'))}x (short by a factor "
@@ -342,12 +346,26 @@ def _prepare_report_folder(out: Path) -> None:
             raise RunFolderError(f"report --out {str(out)!r}: is not empty and holds no report; not replaced")
 
 
-def write_report(runs: list[Path], out: Path) -> Path:
+def write_report(runs: list[Path], out: Path | None) -> Path:
     """Write ``out/report.md`` (plus copied images/charts) from complete rendering and scene-design
     run directories; returns its path. Every run is checked before anything is written
-    (:func:`load_run`); the report folder replaces an earlier report as a whole."""
+    (:func:`load_run`); the report folder replaces an earlier report as a whole. One sweep folder
+    (``mislab sweep``; it holds ``sweep.json``) gets the aggregated report instead
+    (:func:`mislab.sweep.report.write_sweep_report`; ``out`` default ``SWEEP_DIR/report``)."""
     if not runs:
         raise RunFolderError("runs: at least one run directory is needed")
+    from mislab.sweep import SWEEP_FILE
+
+    sweeps = [Path(run_dir) for run_dir in runs if (Path(run_dir) / SWEEP_FILE).is_file()]
+    if sweeps:
+        if len(runs) != 1:
+            raise RunFolderError(f"cannot report {str(sweeps[0])!r} with other folders: a sweep folder is "
+                                 "reported on its own (mislab report SWEEP_DIR)")
+        from mislab.sweep.report import write_sweep_report
+
+        return write_sweep_report(sweeps[0], out)
+    if out is None:
+        raise RunFolderError("report --out: required for run folders (only a sweep folder has a default)")
     out = Path(out)
     loaded = [(Path(run_dir), load_run(Path(run_dir))) for run_dir in runs]
     _prepare_report_folder(out)
@@ -362,8 +380,11 @@ def _write_report(loaded: list[tuple[Path, dict[str, Any]]], out: Path) -> Path:
              f"Generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} from {len(loaded)} run(s): "
              + ", ".join(f"`{run_dir}`" for run_dir, _ in loaded) + ".", ""]
     commits = sorted({(data.get("run_info") or {}).get("git_commit", "unknown") for _, data in loaded})
-    lines += [f"Source commits: {', '.join(commits)}. Timings were taken on a shared 2-core machine; ratios "
-              "within one run are what count.", ""]
+    dirty = any((data.get("run_info") or {}).get("git_dirty") for _, data in loaded)
+    hosts = sorted({str((data.get("run_info") or {}).get("host", "unknown")) for _, data in loaded})
+    lines += [f"Source commits: {', '.join(commits)}{' (some with uncommitted changes)' if dirty else ''}; hosts: "
+              f"{', '.join(hosts)} (each run's run_info.json records its own). Ratios within one run are what "
+              "count.", ""]
     lines += _table1(loaded) + [""]
     lines += ["### Run times", "", "| run | total [s] | of which setup (scene, reference, techniques) [s] | pixels | "
               "non-finite pixels (all methods) | own-pdf-zero samples |", "|---|---|---|---|---|---|"]
