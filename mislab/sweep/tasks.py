@@ -16,6 +16,7 @@ gives bit-identical metrics.
 from __future__ import annotations
 
 import os
+import resource
 import socket
 import time
 import traceback
@@ -93,6 +94,7 @@ def execute_run(task: RunTask, *dependencies: Any) -> dict[str, Any]:
     from mislab.kinds import run_kind_config
     from mislab.runs import provenance, read_marker
 
+    os.environ.setdefault("TQDM_DISABLE", "1")       # no progress bars from the workers' runs
     out = Path(task.out)
     before = read_marker(out)
     started = time.perf_counter()
@@ -105,6 +107,7 @@ def execute_run(task: RunTask, *dependencies: Any) -> dict[str, Any]:
                       seconds=time.perf_counter() - started, run_id=None)
         return result
     after = read_marker(out)
+    result["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024   # this worker's peak so far
     kept = before is not None and after is not None and before.get("run_id") == after.get("run_id")
     result.update(status="kept" if kept else "done", seconds=time.perf_counter() - started,
                   run_id=None if after is None else after.get("run_id"))
