@@ -28,7 +28,10 @@ def test_plane_design_run_on_tilted_quad(tmp_path):
     # for this config, t = 1.0132226067560877 and a last objective 4.6034179890309807e-07
     learned = torch.load(tmp_path / "run" / "learned.pt")["fraction"]
     assert learned.tolist() == [1.0132226067560877]
-    assert metrics["training"]["last"] == 4.6034179890309807e-07 < metrics["training"]["first"]
+    # the objective after the last step is evaluated without gradients, where the estimators' numba kernels
+    # reassociate sums (equal to the eager path to rounding): pinned to 1e-12, the parameters bit-identical
+    assert metrics["training"]["last"] == pytest.approx(4.6034179890309807e-07, rel=1e-12)
+    assert metrics["training"]["last"] < metrics["training"]["first"]
     # the rendering schema: methods with MSEs and times, comparisons with 95% intervals, images, charts
     assert metrics["schema_version"] == 1 and metrics["design"] == "plane_orientation"
     assert metrics["pixels_evaluated"] == metrics["pixels"]["held_out"] == 64
@@ -71,7 +74,7 @@ def test_selection_design_run_and_report(tmp_path, capsys):
     assert logits.sum().item() == -16.699863955386583 and logits.abs().sum().item() == 53.21362903222686
     assert logits[0].tolist() == [0.4656504846909493, 0.46923105025744594, -0.11441165781672392, -0.2906349567461825,
                                   -0.46790624793418656, -0.45174304352655]
-    assert metrics["training"]["last"] == 5.312263515914012e-05
+    assert metrics["training"]["last"] == pytest.approx(5.312263515914012e-05, rel=1e-12)  # see above
     assert set(metrics["methods"]) == {"Direct Train+Uni", "Direct Train+NoMax", "Direct Train+Learned"}
     assert metrics["learned"]["cells_with_training_samples"] > 0
     report = tmp_path / "report"
