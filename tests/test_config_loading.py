@@ -134,3 +134,19 @@ def test_union_alternatives_are_reported_at_the_key_itself():
            "methods": [{"method": "balance"}], "iterations": "many"}
     with pytest.raises(ConfigError, match=r"^config: key 'iterations': Input should be a valid list, or Input should"):
         parse_config(raw)
+
+
+def test_an_override_through_a_yaml_alias_changes_only_the_entry_it_names(tmp_path):
+    """Methods that share a technique through a YAML anchor are independent after loading: an override of
+    one method's technique must not reach the other methods (before OmegaConf it reached all of them)."""
+    path = tmp_path / "anchors.yaml"
+    path.write_text(
+        "x-techniques:\n"
+        "  trained: &trained {type: light, selection: {type: trained, grid: 8}, point: spherical}\n"
+        "methods:\n"
+        "  - {label: a, techniques: [*trained], weighting: {method: direct}}\n"
+        "  - {label: b, techniques: [*trained], weighting: {method: power}}\n")
+    raw = load_config(path, ["methods[0].techniques[0].selection.grid=16"])
+    assert raw["methods"][0]["techniques"][0]["selection"]["grid"] == 16
+    assert raw["methods"][1]["techniques"][0]["selection"]["grid"] == 8
+    assert raw["x-techniques"]["trained"]["selection"]["grid"] == 8
