@@ -85,6 +85,23 @@ def test_overrides_set_nested_keys_and_list_entries():
     assert raw["budget"] == {"ladder": [2, 8]}
 
 
+def test_overrides_select_list_entries_by_label_and_merge_mappings():
+    """OmegaConf's update: a list entry by its label in quotes, a mapping value merged, lists replaced."""
+    raw = {"methods": [{"label": "Direct Train+Uni", "weighting": {"method": "direct", "solver": "pinv"}},
+                       {"label": "power", "weighting": {"method": "power"}}],
+           "comparisons": [{"name": "a vs b", "method": "x"}], "budget": {"ladder": [2, 4]}}
+    apply_override(raw, "methods.'Direct Train+Uni'.weighting.method=progressive")
+    apply_override(raw, 'methods["power"].weighting={beta: 3}')
+    apply_override(raw, "comparisons['a vs b'].method=y")
+    apply_override(raw, "budget.ladder=[8]")
+    assert raw["methods"][0]["weighting"] == {"method": "progressive", "solver": "pinv"}
+    assert raw["methods"][1]["weighting"] == {"method": "power", "beta": 3}
+    assert raw["comparisons"][0] == {"name": "a vs b", "method": "y"} and raw["budget"] == {"ladder": [8]}
+    apply_override(raw, "methods.0.weighting=null")            # replace a mapping whole: null first
+    apply_override(raw, "methods.0.weighting={method: balance}")
+    assert raw["methods"][0]["weighting"] == {"method": "balance"}
+
+
 @pytest.mark.parametrize("override, message", [
     ("scene={width: 3", r"--set 'scene=\{width: 3': line 1, column \d+: not valid YAML"),
     ("seed=@x", r"--set 'seed=@x': line 1, column 1: not valid YAML"),
@@ -98,6 +115,9 @@ def test_overrides_set_nested_keys_and_list_entries():
     ("methods[5].label=x", r"'methods\[5\]': index 5 out of range \(the list has 2 entries\)"),
     ("methods]0[.label=x", r"empty key in 'methods\]0\[\.label'"),
     ("seed.x=1", r"'seed' holds 3, not a mapping"),
+    ("methods.'c'.label=x", r"'methods': no entry has the label 'c' \(labels: 'a', 'b'\)"),
+    ("methods.'a.label=x", r"unbalanced ' in the key path"),
+    ("seed.'a'=1", r"'seed' holds 3, not a mapping"),
 ])
 def test_malformed_overrides_are_one_line_errors(override, message):
     raw = {"seed": 3, "methods": [{"label": "a"}, {"label": "b"}]}
@@ -114,3 +134,19 @@ def test_union_alternatives_are_reported_at_the_key_itself():
            "methods": [{"method": "balance"}], "iterations": "many"}
     with pytest.raises(ConfigError, match=r"^config: key 'iterations': Input should be a valid list, or Input should"):
         parse_config(raw)
+
+
+def test_an_override_through_a_yaml_alias_changes_only_the_entry_it_names(tmp_path):
+    """Methods that share a technique through a YAML anchor are independent after loading: an override of
+    one method's technique must not reach the other methods (before OmegaConf it reached all of them)."""
+    path = tmp_path / "anchors.yaml"
+    path.write_text(
+        "x-techniques:\n"
+        "  trained: &trained {type: light, selection: {type: trained, grid: 8}, point: spherical}\n"
+        "methods:\n"
+        "  - {label: a, techniques: [*trained], weighting: {method: direct}}\n"
+        "  - {label: b, techniques: [*trained], weighting: {method: power}}\n")
+    raw = load_config(path, ["methods[0].techniques[0].selection.grid=16"])
+    assert raw["methods"][0]["techniques"][0]["selection"]["grid"] == 16
+    assert raw["methods"][1]["techniques"][0]["selection"]["grid"] == 8
+    assert raw["x-techniques"]["trained"]["selection"]["grid"] == 8
