@@ -179,21 +179,34 @@ def load_config(path: Path | str, overrides: list[str] | tuple[str, ...] = ()) -
         raise ConfigError(f"{path}: the top level must be a mapping, got {type(raw).__name__}")
     for override in overrides:
         apply_override(raw, override)
-    _fill_base_directory(raw, path)
+    _resolve_files(raw, path)
     return raw
 
 
-def _fill_base_directory(raw: dict[str, Any], path: Path) -> None:
-    """Scene blocks whose type reads files (an option ``base_directory``, e.g. ``type: mesh``) resolve
-    relative paths against the config file's directory: filled in here unless the config sets it.
-    The scene block is ``raw['scene']`` (experiments, designs) or the file itself (configs/scenes)."""
-    for block in (raw.get("scene"), raw):
-        if not isinstance(block, dict) or not isinstance(block.get("type"), str) or "base_directory" in block:
-            continue
-        from mislab.scenes.config import SCENES  # the built-in scene types (a lazy import: scenes need trimesh)
+def _resolve_files(raw: dict[str, Any], path: Path) -> None:
+    """Relative paths in a scene block are relative to the config file: every string value of a key
+    named ``file`` inside ``raw['scene']`` (experiments, designs) or inside the file itself when it is a
+    scene block (a top-level ``type``, configs/scenes) is made absolute against the config file's
+    directory (``~`` expanded). Scene types that read files (``type: mesh``, ``type: mitsuba``) call
+    their path options ``file``."""
+    directory = path.resolve().parent
 
-        if block["type"] in SCENES and "base_directory" in SCENES.entry(block["type"]).options.model_fields:
-            block["base_directory"] = str(path.resolve().parent)
+    def visit(node: Any) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                if key == "file" and isinstance(value, str) and value.strip():
+                    file = Path(value).expanduser()
+                    node[key] = str(file if file.is_absolute() else directory / file)
+                else:
+                    visit(value)
+        elif isinstance(node, list):
+            for item in node:
+                visit(item)
+
+    if isinstance(raw.get("scene"), dict):
+        visit(raw["scene"])
+    elif isinstance(raw.get("type"), str):
+        visit(raw)
 
 
 _PART = re.compile(r"""\s*(?:'(?P<single>[^']*)'|"(?P<double>[^"]*)"|(?P<plain>[^.\[\]'"]*))\s*""")

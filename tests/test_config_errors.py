@@ -66,13 +66,19 @@ def test_a_light_index_out_of_range_names_its_config_path(no_scene, scene, light
 
 
 def test_every_scene_model_reports_the_lights_its_builder_makes():
-    from mislab.scenes import SCENE_TYPES, build_scene
+    """Every registered scene type, built from its first example (the defaults for the procedural
+    scenes; the file-based types need files: the mesh type's example uses the shipped meshes, and a
+    type without examples -- mitsuba -- is covered by tests/test_mitsuba_scenes.py)."""
+    from mislab.scenes import SCENES, build_scene
     from mislab.scenes.config import parse_scene_config
 
-    for scene_type in SCENE_TYPES:
-        scene = build_scene({"type": scene_type, "width": 4, "height": 3}, workers=1)   # checks the count itself
+    for entry in SCENES:
+        if not entry.examples:
+            continue
+        example = dict(entry.examples[0])
+        scene = build_scene({"type": entry.name, **example, "width": 4, "height": 3}, workers=1)   # checks the count
         try:
-            assert scene.lights.count == parse_scene_config({"type": scene_type}).count_lights()
+            assert scene.lights.count == parse_scene_config({"type": entry.name, **example}).count_lights()
         finally:
             scene.close()
 

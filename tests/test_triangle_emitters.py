@@ -176,7 +176,7 @@ def test_mesh_scene_loads_files_relative_to_the_config_and_counts_triangle_emitt
         {"center": [0, 2, 0], "normal": [0, -1, 0], "size": [0.3, 0.3], "radiance": [2, 2, 2]}])))
     monkeypatch.chdir(ROOT)  # not the config's directory
     raw = load_config(tmp_path / "scene.yaml")
-    assert raw["base_directory"] == str(tmp_path.resolve())
+    assert raw["meshes"][0]["file"] == str(tmp_path.resolve() / "floor.stl")  # made absolute by the loader
     model = parse_scene_config(raw)
     assert model.count_lights() == 2 + 20  # a rectangle is two triangle emitters, the lamp twenty
     scene = build_scene(model, workers=1)

@@ -202,7 +202,7 @@ def intersect_lights(position: Tensor, directions: Tensor, lights: QuadLights) -
 
     position:   [P, 3] ray origins (shading points).
     directions: [P, S, 3] unit ray directions.
-    lights:     L parallelogram lights.
+    lights:     L parallelogram lights (QuadLights; a TriangleLights gets :func:`intersect_triangle_lights`).
     Returns :class:`LightHits` with [P, S, L] fields. Only front-side hits count (one-sided emitters).
     The (u, v) test accepts a band of :func:`parallelogram_tolerance` around the light's edges, taken
     at the farthest point of the light (|corner - x| + |e_u| + |e_v|), so float32 light samples aimed
@@ -215,6 +215,8 @@ def intersect_lights(position: Tensor, directions: Tensor, lights: QuadLights) -
         raise ValueError(f"position must be [P, 3], got {tuple(position.shape)}")
     if directions.ndim != 3 or directions.shape[-1] != 3 or directions.shape[0] != position.shape[0]:
         raise ValueError(f"directions must be [P, S, 3] with P = {position.shape[0]}, got {tuple(directions.shape)}")
+    if isinstance(lights, TriangleLights):  # the dense triangle test (few emitters; many: emitter_crossings)
+        return intersect_triangle_lights(position, directions, lights)
     light_count = lights.count
     matrix, cross_sq, length_u, length_v = _light_frames(lights)
     offset = lights.corner[None, :, :] - position[:, None, :]  # [P, L, 3] corner - x

@@ -99,8 +99,10 @@ __all__ = [
 ]
 
 
-TRIANGLE_CHUNK_NUMBERS = 1 << 21
+TRIANGLE_CHUNK_NUMBERS = 1 << 18
 """Numbers per temporary when a per (point, triangle emitter) table is built in chunks of emitters."""
+
+_AREA_CACHE = threading.local()  # the last Parallel [P, L] projected-area table of triangle emitters, per thread
 
 
 def _gather_lights(lights: QuadLights, light_index: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -759,11 +761,22 @@ class ParallelSampler(LightPointSampler):
         """[P, L] area A_proj of each light's clipped projection (0: cannot sample)."""
         lights = self.lights_for(points)
         if isinstance(lights, TriangleLights):  # in chunks of emitters: [P, chunk, 6, 3] temporaries
-            plane_normal = self.plane_normal(points)[:, None]
+            plane_normal = self.plane_normal(points)
+            memo = getattr(_AREA_CACHE, "entry", None)
+            key = (id(self), id(points.position), points.position._version, id(plane_normal),  # noqa: SLF001
+                   plane_normal._version, points.position.dtype)  # noqa: SLF001
+            # only the plain Parallel plane (the points' own normals): a subclass's computed normals may change
+            cacheable = plane_normal is points.normal and not (plane_normal.requires_grad
+                                                               or points.position.requires_grad)
+            if cacheable and memo is not None and memo[0] == key and memo[1]() is points.position:
+                return memo[2]
             chunk = max(1, TRIANGLE_CHUNK_NUMBERS // max(1, 18 * points.count))
-            areas = [projected_polygon(points.position[:, None], plane_normal, lights.vertices[None, start:start + chunk],
-                                       self.clip_epsilon)[2].sum(-1) for start in range(0, lights.count, chunk)]
-            return torch.cat(areas, dim=1)
+            areas = torch.cat([projected_polygon(points.position[:, None], plane_normal[:, None],
+                                                 lights.vertices[None, start:start + chunk], self.clip_epsilon)[2].sum(-1)
+                               for start in range(0, lights.count, chunk)], dim=1)
+            if cacheable:  # sample, light weights and pdf of a block need the same [P, L] table
+                _AREA_CACHE.entry = (key, weakref.ref(points.position), areas)
+            return areas
         _, _, areas = projected_light_polygon(points.position[:, None], self.plane_normal(points)[:, None],
                                               lights.corner[None], lights.edge_u[None], lights.edge_v[None],
                                               self.clip_epsilon)

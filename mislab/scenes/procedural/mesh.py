@@ -16,8 +16,9 @@ Not procedural: the geometry comes from files, everything else from the YAML blo
         - {center: [0, 2.4, 0], normal: [0, -1, 0], size: [0.4, 0.4], radiance: [8, 8, 8]}
       camera: {position: [0, 1.2, 3.5], look_at: [0, 0.8, 0], vertical_fov: 55}
 
-* ``file``: a path, relative to the config file's directory (:func:`mislab.config.load_config` fills
-  in ``base_directory``; without a config file, the current directory). Every node of the file's
+* ``file``: a path, relative to the config file's directory (:func:`mislab.config.load_config` makes
+  every ``file`` of a scene block absolute; from Python, relative to ``base_directory`` or the current
+  directory). Every node of the file's
   scene graph is placed with its transform, then ``scale`` and ``translate`` of the entry apply.
 * A material per mesh (``material``) or per material name in the file (``materials``: OBJ ``usemtl``
   names, glTF material names; every name in the file must be in the map). A material is Lambertian
@@ -157,8 +158,9 @@ class MeshSceneOptions(SceneOptions):
 
     meshes: list[MeshEntry] = Field(min_length=1, description="mesh files with a material or a radiance each")
     lights: list[RectangleLight] = Field([], description="rectangular emitters")
-    base_directory: str | None = Field(None, description="directory relative files are resolved against (filled "
-                                       "in from the config file; default: the current directory)")
+    base_directory: str | None = Field(None, description="directory relative files are resolved against (default: "
+                                       "the current directory; a config file's own paths are made absolute against "
+                                       "its directory when it is loaded)")
     digest: str = Field("", description="sha256 of the mesh files (computed at validation; keys the reference cache)")
 
     def _path(self, number: int) -> Path:

@@ -251,8 +251,9 @@ class MitsubaSceneOptions(SceneOptions):
     file: str = Field(description="the Mitsuba 3 scene file (XML), relative to the config file")
     width: Annotated[int, Field(ge=1, le=4096)] | None = Field(None, description="image width (default: the film's)")
     height: Annotated[int, Field(ge=1, le=4096)] | None = Field(None, description="image height (default: the film's)")
-    base_directory: str | None = Field(None, description="directory relative files are resolved against (filled "
-                                       "in from the config file; default: the current directory)")
+    base_directory: str | None = Field(None, description="directory relative files are resolved against (default: "
+                                       "the current directory; a config file's own paths are made absolute against "
+                                       "its directory when it is loaded)")
     digest: str = Field("", description="sha256 of the scene file (computed at validation; keys the reference cache)")
 
     def path(self) -> Path:
