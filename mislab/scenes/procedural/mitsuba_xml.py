@@ -340,6 +340,7 @@ def write_mitsuba_xml(scene, path: str | os.PathLike, phong: str = "roughconduct
     written with 17 digits (Mitsuba stores float32). Returns the path."""
     import trimesh
 
+    from mislab.outputs import atomic_write, write_text
     from mislab.techniques.geometry import QuadLights
 
     if not isinstance(scene.lights, QuadLights):
@@ -347,7 +348,6 @@ def write_mitsuba_xml(scene, path: str | os.PathLike, phong: str = "roughconduct
     if phong not in ("roughconductor", "black"):
         raise ValueError(f"phong: expected 'roughconductor' or 'black', got {phong!r}")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     lines = ['<scene version="3.0.0">']
     surface = scene.triangle_light < 0
     for material in np.unique(scene.material_index[surface]):
@@ -355,7 +355,7 @@ def write_mitsuba_xml(scene, path: str | os.PathLike, phong: str = "roughconduct
         triangles = scene.triangles[chosen]
         mesh = trimesh.Trimesh(triangles.reshape(-1, 3), np.arange(len(triangles) * 3).reshape(-1, 3), process=False)
         mesh_name = f"{path.stem}_material_{material}.ply"
-        mesh.export(path.parent / mesh_name)
+        atomic_write(path.parent / mesh_name, mesh.export)  # binary PLY (from the suffix)
         albedo, exponent = scene.albedo[material], float(scene.exponent[material])
         if exponent == 0:
             bsdf = (f'<bsdf type="twosided"><bsdf type="diffuse"><rgb name="reflectance" value="{_vector(albedo)}"/>'
@@ -396,5 +396,4 @@ def write_mitsuba_xml(scene, path: str | os.PathLike, phong: str = "roughconduct
               '  <integrator type="direct"><integer name="emitter_samples" value="1"/>'
               '<integer name="bsdf_samples" value="1"/></integrator>',
               "</scene>"]
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_text(path, "\n".join(lines) + "\n")
