@@ -1,0 +1,287 @@
+"""The Python side of the compiled render path: which blocks take it, and the tables it needs.
+
+:func:`compiled_plan` decides once per call of the assembly (:mod:`mislab.scenes.integrand`) whether a
+technique list takes the compiled path (:mod:`mislab.scenes.kernel`): the scene offers a
+:class:`KernelScene` (``Scene.kernel_scene()``), every technique declares a
+:class:`~mislab.techniques.protocols.CompiledTechnique` form, and every light-mixture technique samples
+the scene's lights, and no technique's pdf has to carry a gradient (grad mode on and a parameter that
+requires grad: the design module's training). Otherwise the torch path runs, with the same results.
+``MISLAB_RENDER_PATH=torch`` forces the torch path (benchmarks, debugging).
+
+:meth:`CompiledPlan.sample_block` is the compiled ``_sample_block``: the techniques draw their
+uniforms from the block's generator (``kernel_uniforms``, the same draws as their ``sample``), the
+light-mixture techniques give their light weights (``light_weights``, torch, [P, L] per technique),
+and one kernel call, with the GIL released, does the rest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from mislab.techniques.geometry import QuadLights, ShadingPoints
+from mislab.techniques.kernel_forms import TECHNIQUE_BSDF, TECHNIQUE_PARALLEL, TECHNIQUE_SPHERICAL, KernelForm
+from mislab.techniques.protocols import LightMixtureTechnique
+
+__all__ = ["KernelScene", "CompiledPlan", "compiled_plan", "RENDER_PATH_VARIABLE", "render_path"]
+
+EMITTER_QUERY_MARGIN = 0.01
+"""The emitter query's quads are enlarged by this fraction of each edge on every side: a superset of the
+directions the ray/emitter tests accept (their edge band is < 1e-3 of an edge for emitters seen from
+less than ~500 times their size in float32); the exact test then decides."""
+
+EMITTER_QUERY_FROM = 40
+"""Emitters from which the kernel queries embree for the emitters a direction crosses instead of testing
+every emitter for every sample. Measured crossover (``scripts/bench_emitter_query.py``, grid of small
+lights, 4 techniques, float64, one thread, shared machine): query / walk cost 1.47 at 4 emitters, 1.17
+at 16, 1.00 at 36, 0.85 at 64."""
+
+SHADOW_EPSILON = 1e-4
+"""A shadow ray towards an emitter at distance t ends at (1 - SHADOW_EPSILON) t (it must not hit the emitter)."""
+
+RENDER_PATH_VARIABLE = "MISLAB_RENDER_PATH"
+"""Environment variable: ``compiled`` (default) or ``torch`` (the reference path everywhere)."""
+
+
+def render_path() -> str:
+    """``compiled`` or ``torch``, from ``$MISLAB_RENDER_PATH`` (read at every call); ValueError naming
+    the variable otherwise."""
+    value = os.environ.get(RENDER_PATH_VARIABLE, "compiled").strip() or "compiled"
+    if value not in ("compiled", "torch"):
+        raise ValueError(f"environment variable {RENDER_PATH_VARIABLE}={value!r}: expected 'compiled' or 'torch'")
+    return value
+
+
+@dataclasses.dataclass(frozen=True)
+class KernelScene:
+    """What the kernel needs of a scene (built once per scene by ``Scene.kernel_scene()``).
+
+    embree: :class:`mislab.scenes.embree.EmbreeTriangles` of the scene's triangles;
+    triangle_light [T] int64: the light of a triangle, -1 for a surface;
+    lights: the emitters (QuadLights, float64); emitter_normal32 [L, 3] float32 (the facing test).
+    emitter_query: an EmbreeTriangles of the emitters alone, each enlarged by EMITTER_QUERY_MARGIN of
+    its edges (so it covers the edge band of the ray/emitter tests), built to collect every hit;
+    emitter_of_triangle [2 L] int64: its triangles' emitters.
+    """
+
+    embree: Any
+    triangle_light: np.ndarray
+    lights: QuadLights
+    emitter_normal32: np.ndarray
+    emitter_query: Any = None
+    emitter_of_triangle: np.ndarray | None = None
+
+
+def _same_lights(a: QuadLights, b: QuadLights) -> bool:
+    return a is b or (a.count == b.count and all(
+        torch.equal(x.double(), y.double()) for x, y in ((a.corner, b.corner), (a.edge_u, b.edge_u),
+                                                          (a.edge_v, b.edge_v))))
+
+
+class CompiledPlan:
+    """The compiled ``_sample_block`` for one technique list (see the module docstring)."""
+
+    def __init__(self, kernel_scene: KernelScene, techniques: Sequence[Any], forms: Sequence[KernelForm],
+                 emitter_lights: QuadLights, emitter_query: bool | None = None) -> None:
+        from mislab.scenes import embree
+        from mislab.techniques.kernels import emitter_table
+
+        self.scene = kernel_scene
+        # emitter query: from EMITTER_QUERY_FROM emitters on, or as asked (tests)
+        use_query = emitter_lights.count >= EMITTER_QUERY_FROM if emitter_query is None else emitter_query
+        self.emitter_query = np.uint64(kernel_scene.emitter_query.handle) if use_query else np.uint64(0)
+        self.filter_address = np.uint64(embree.collect_hits_filter()) if use_query else np.uint64(0)
+        self.techniques = list(techniques)
+        self.codes = np.asarray([form.code for form in forms], dtype=np.int64)
+        self.parameters = np.asarray([form.parameter for form in forms], dtype=np.float64)
+        # set-up caches: one per distinct set-up (Spherical: per min_solid_angle; Parallel: per group key,
+        # i.e. equal spec and so equal plane normals)
+        keys: dict = {}
+        slots = []
+        for technique, form in zip(self.techniques, forms):
+            if form.code == TECHNIQUE_SPHERICAL:
+                key = ("spherical", form.parameter)
+            elif form.code == TECHNIQUE_PARALLEL:
+                key = ("parallel", technique.point_sampler.group_key)
+            else:
+                key = ("none",)
+            slots.append(keys.setdefault(key, len(keys)))
+        self.slots = np.asarray(slots, dtype=np.int64)
+        self.emitter_kind, self.emitter, _ = emitter_table(emitter_lights)
+        self.radiance = np.ascontiguousarray(kernel_scene.lights.radiance.double().numpy())
+
+    def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int,
+                     generator: torch.Generator, light: int | None = None, keep_directions: bool = False,
+                     torch_streams: bool = False, given: np.ndarray | None = None, trace: bool = True,
+                     timings: dict | None = None, out: tuple[Tensor, Tensor] | None = None,
+                     ) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
+        """(f [P, K, M, 3], pdf [P, K, M, N]) of one block, as integrand._sample_block; with
+        ``keep_directions`` also the directions [P, K, M, 3].
+
+        Random numbers: by default ONE seed is drawn from ``generator`` and the kernel draws the uniforms
+        (SplitMix64, 3 per sample, one stream per point: ~1 ns per number against ~7 ns for torch.rand);
+        ``torch_streams`` draws them with the techniques' ``kernel_uniforms`` instead -- the torch path's
+        numbers, so both paths give the same samples (tests). ``trace=False`` skips the rays (f = 0; the
+        stage split of scripts/bench_render.py); ``timings``: adds the thread CPU seconds of the kernel
+        (``kernel``) and of the rest (``prepare``). ``out``: (f, pdf) tensors of the result's shapes and
+        the points' dtype, C-contiguous (e.g. row slices of the whole chunk's outputs), written in place
+        and returned (the pipeline's blocks then need no concatenation)."""
+        start = time.thread_time()
+        from mislab.scenes.kernel import render_block
+        from mislab.techniques.kernels import band_epsilon
+
+        dtype = points.position.dtype
+        count_points = points.count
+        samples_per_iteration = sum(counts)
+        technique_count = len(self.techniques)
+        light_count = self.emitter.shape[0]
+        slots = []
+        for number, count in enumerate(counts):
+            slots += [number] * count
+        if torch_streams and given is None:
+            blocks = []
+            for technique, count in zip(self.techniques, counts):
+                if count == 0:
+                    continue
+                drawn = technique.kernel_uniforms(points, count * iterations, generator)
+                if drawn.shape != (count_points, count * iterations, 3):
+                    raise ValueError(f"techniques: {getattr(technique, 'name', technique)!r}.kernel_uniforms "
+                                     f"returned shape {tuple(drawn.shape)}, expected "
+                                     f"{(count_points, count * iterations, 3)}")
+                blocks.append(drawn.reshape(count_points, iterations, count, 3))
+            uniforms = np.ascontiguousarray(torch.cat(blocks, dim=2).reshape(
+                count_points, iterations * samples_per_iteration, 3).double().numpy())
+            seed = 0
+        else:
+            uniforms = np.zeros((0, iterations * samples_per_iteration, 3))
+            seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+        weights = np.zeros((technique_count, count_points, light_count))
+        restrict = np.zeros(technique_count, dtype=np.bool_)
+        plane_normal = np.zeros((technique_count, count_points, 3))
+        for number, technique in enumerate(self.techniques):
+            if self.codes[number] == TECHNIQUE_BSDF:
+                continue
+            selection = getattr(technique, "kernel_selection", None)
+            if callable(selection):  # the kernel restricts it to the samplable emitters and renormalizes
+                weights[number] = selection(points).detach().double().numpy()
+                restrict[number] = True
+            else:
+                weights[number] = technique.light_weights(points).detach().double().numpy()
+            if self.codes[number] == TECHNIQUE_PARALLEL:
+                plane_normal[number] = technique.point_sampler.kernel_plane_normal(points).double().numpy()
+
+        def array(tensor: Tensor) -> np.ndarray:
+            return np.ascontiguousarray(tensor.detach().double().numpy())
+
+        f_shape = (count_points, iterations, samples_per_iteration, 3)
+        pdf_shape = (count_points, iterations, samples_per_iteration, technique_count)
+        if out is None:
+            f, pdf = torch.empty(f_shape, dtype=dtype), torch.empty(pdf_shape, dtype=dtype)
+        else:
+            f, pdf = out
+            for name, tensor, shape in (("f", f, f_shape), ("pdf", pdf, pdf_shape)):
+                if tuple(tensor.shape) != shape or tensor.dtype != dtype or not tensor.is_contiguous():
+                    raise ValueError(f"out: {name} must be a contiguous {dtype} tensor of shape {shape}, got "
+                                     f"{tensor.dtype} {tuple(tensor.shape)} (contiguous: {tensor.is_contiguous()})")
+        directions = torch.empty((count_points if keep_directions else 0), iterations, samples_per_iteration, 3,
+                                 dtype=dtype)
+        if not trace:
+            f.zero_()
+        kernel_start = time.thread_time()
+        render_block(array(points.position), array(points.normal), array(points.wo), array(points.albedo),
+                     array(points.exponent), uniforms, np.uint64(seed),
+                     np.asarray(slots, dtype=np.int64), self.codes, self.parameters, self.slots, weights, restrict,
+                     plane_normal, self.emitter_kind, self.emitter, self.radiance, np.uint64(self.scene.embree.handle),
+                     band_epsilon(torch.finfo(dtype).eps), dtype == torch.float32, -1 if light is None else int(light),
+                     trace, SHADOW_EPSILON, f.numpy().reshape(count_points, -1, 3),
+                     pdf.numpy().reshape(count_points, -1, technique_count),
+                     directions.numpy().reshape(directions.shape[0], iterations * samples_per_iteration, 3),
+                     given.reshape(given.shape[0], -1, 3) if given is not None
+                     else np.zeros((0, iterations * samples_per_iteration, 3)),
+                     self.emitter_query, self.filter_address, self.scene.emitter_of_triangle)
+        if timings is not None:
+            end = time.thread_time()
+            timings["kernel"] = timings.get("kernel", 0.0) + end - kernel_start
+            timings["prepare"] = timings.get("prepare", 0.0) + kernel_start - start
+        if keep_directions:
+            return f, pdf, directions
+        return f, pdf
+
+    def evaluate(self, points: ShadingPoints, directions: Tensor, light: int | None = None) -> tuple[Tensor, Tensor]:
+        """(f [P, S, 3], pdf [P, S, N]) at given directions [P, S, 3] (unit, the points' dtype): the
+        compiled counterparts of ``evaluate_direct_integrand`` and every technique's ``pdf`` (tests)."""
+        count_points, samples = directions.shape[:2]
+        f, pdf = self.sample_block(points, [samples] + [0] * (len(self.techniques) - 1), 1, torch.Generator(),
+                                   light, given=np.ascontiguousarray(directions.detach().double().numpy()))
+        return f.reshape(count_points, samples, 3), pdf.reshape(count_points, samples, len(self.techniques))
+
+
+def _needs_gradients(technique: Any) -> bool:
+    """Does a pdf of ``technique`` carry a gradient (grad mode on and a parameter or light tensor of the
+    technique or its parts requires grad)? The compiled path computes no gradients."""
+    if not torch.is_grad_enabled():
+        return False
+    parts = [technique, getattr(technique, "point_sampler", None), getattr(technique, "selection", None)]
+    for part in parts:
+        if isinstance(part, torch.nn.Module) and any(p.requires_grad for p in part.parameters()):
+            return True
+        lights = getattr(part, "lights", None)
+        if isinstance(lights, QuadLights) and any(t.requires_grad for t in (lights.corner, lights.edge_u,
+                                                                             lights.edge_v)):
+            return True
+    return False
+
+
+def emitter_query_triangles(lights: QuadLights, margin: float = EMITTER_QUERY_MARGIN) -> tuple[np.ndarray, np.ndarray]:
+    """(triangles [2 L, 3, 3] float32 of the lights enlarged by ``margin`` of each edge on every side,
+    emitter of each triangle [2 L] int64) for :attr:`KernelScene.emitter_query`."""
+    corner, edge_u, edge_v = (t.detach().double().numpy() for t in (lights.corner, lights.edge_u, lights.edge_v))
+    corner = corner - margin * (edge_u + edge_v)
+    edge_u, edge_v = (1 + 2 * margin) * edge_u, (1 + 2 * margin) * edge_v
+    first = np.stack([corner, corner + edge_u, corner + edge_u + edge_v], axis=1)
+    second = np.stack([corner, corner + edge_u + edge_v, corner + edge_v], axis=1)
+    triangles = np.stack([first, second], axis=1).reshape(-1, 3, 3)
+    return triangles.astype(np.float32), np.repeat(np.arange(lights.count, dtype=np.int64), 2)
+
+
+def compiled_plan(scene: Any, techniques: Sequence[Any], emitter_query: bool | None = None) -> CompiledPlan | None:
+    """A :class:`CompiledPlan` for the techniques in the scene, or None (the torch path; see the
+    module docstring for when; also when a technique's pdf must carry a gradient). ``emitter_query``:
+    None -- from EMITTER_QUERY_FROM emitters on; True / False -- always / never (tests, benchmarks)."""
+    if render_path() != "compiled" or not techniques:
+        return None
+    if any(_needs_gradients(technique) for technique in techniques):
+        return None
+    make_kernel_scene = getattr(scene, "kernel_scene", None)
+    if make_kernel_scene is None:
+        return None
+    forms = []
+    emitter_lights = None
+    for technique in techniques:
+        form_of = getattr(technique, "kernel_form", None)
+        form = form_of() if callable(form_of) else None
+        if form is None or not callable(getattr(technique, "kernel_uniforms", None)):
+            return None
+        if form.code != TECHNIQUE_BSDF:
+            if not isinstance(technique, LightMixtureTechnique):
+                return None
+            lights = technique.point_sampler.lights
+            if emitter_lights is None:
+                emitter_lights = lights
+            elif not _same_lights(emitter_lights, lights):
+                return None
+        forms.append(form)
+    kernel_scene = make_kernel_scene()
+    if kernel_scene is None:
+        return None
+    if emitter_lights is None:
+        emitter_lights = kernel_scene.lights
+    elif not _same_lights(emitter_lights, kernel_scene.lights.to(emitter_lights.corner.dtype)):
+        return None
+    return CompiledPlan(kernel_scene, techniques, forms, emitter_lights, emitter_query=emitter_query)
