@@ -198,7 +198,8 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    """``mislab sweep``: one line per finished run, a summary; exit 1 when a run failed."""
+    """``mislab sweep``: one line per run done or failed now, a summary (which counts the runs kept
+    from an earlier sweep: no line each); exit 1 when a run failed."""
     from mislab.sweep import run_sweep
     from mislab.sweep.engines import dask_security
 
@@ -212,6 +213,8 @@ def _sweep(args: argparse.Namespace) -> int:
         return 2
 
     def report(result: dict) -> None:
+        if result["status"] == "kept":
+            return
         line = f"  {result['status']:<6} {result['name']}"
         if result.get("seconds") is not None:
             line += f"  ({result['seconds']:.1f} s)"

@@ -34,9 +34,15 @@ def config_kind(raw: dict[str, Any]) -> str:
 
 def validate_kind_config(raw: dict[str, Any]) -> str:
     """Validate ``raw`` by its kind's schema without any work (ConfigError naming the key); its kind.
-    (A design config is validated when it runs, before its folder is touched.)"""
+    A design config is checked in full (:func:`mislab.design.config.parse_design_config`: its
+    rendering part, ``learned``, ``training``, the techniques against the scene's light count)
+    without building its scene or rendering its reference."""
     kind = config_kind(raw)
-    if kind == "lab1d":
+    if kind == "design":
+        from mislab.design.config import parse_design_config
+
+        parse_design_config(raw)
+    elif kind == "lab1d":
         from mislab.lab1d.config import parse_config
 
         parse_config(raw)
@@ -47,9 +53,12 @@ def validate_kind_config(raw: dict[str, Any]) -> str:
     return kind
 
 
-def run_kind_config(raw: dict[str, Any], out: Path | str, overwrite: bool = False, resume: bool = False) -> Any:
+def run_kind_config(raw: dict[str, Any], out: Path | str, overwrite: bool = False, resume: bool = False,
+                    show_progress: bool | None = None, announce_kept: bool = True) -> Any:
     """Run the config by its kind into the run folder ``out`` (all or nothing, :mod:`mislab.runs`);
-    returns what the kind's ``run_config`` returns (a summary, the metrics path, the metrics)."""
+    returns what the kind's ``run_config`` returns (a summary, the metrics path, the metrics).
+    show_progress: the run's progress bars (None: the kind's default; False: none, as in a sweep's
+    workers); announce_kept: log a run kept by ``resume`` (a sweep counts them in its summary)."""
     kind = config_kind(raw)
     if kind == "lab1d":
         from mislab.lab1d import run_config
@@ -57,4 +66,5 @@ def run_kind_config(raw: dict[str, Any], out: Path | str, overwrite: bool = Fals
         from mislab.experiments import run_config
     else:
         from mislab.design.run import run_config
-    return run_config(raw, Path(out), overwrite=overwrite, resume=resume)
+    return run_config(raw, Path(out), overwrite=overwrite, resume=resume, show_progress=show_progress,
+                      announce_kept=announce_kept)

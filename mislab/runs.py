@@ -295,7 +295,7 @@ def _check_target(target: Path, kind: str, sha: str | None, overwrite: bool, res
 
 @contextmanager
 def staged_run(out: str | os.PathLike, kind: str, config: Any = None, overwrite: bool = False,
-               resume: bool = False) -> Iterator[StagedRun]:
+               resume: bool = False, announce_kept: bool = True) -> Iterator[StagedRun]:
     """Write a run folder all or nothing (module docstring). Call after validating the config and
     before any expensive work: the target is checked first.
 
@@ -305,13 +305,16 @@ def staged_run(out: str | os.PathLike, kind: str, config: Any = None, overwrite:
     unless ``overwrite`` (a run, complete or not, is replaced once the new one is complete) or
     ``resume`` (a complete run of the same kind and config is kept: ``kept`` is set and nothing is
     written; an incomplete one is redone). A folder holding anything but run files is never replaced.
+    announce_kept: log a warning naming a kept run (``mislab run --resume``); a sweep passes False
+    and counts its kept runs in its own summary instead.
     """
     target = Path(out)
     sha = None if config is None else config_sha256(config)
     kept = _check_target(target, kind, sha, overwrite, resume)
     if kept is not None:
-        _log.warning("%s: holds a complete %s run of this config (completed %s); kept (--resume)",
-                     target, kind, kept.get("completed_utc"))
+        if announce_kept:
+            _log.warning("%s: holds a complete %s run of this config (completed %s); kept (--resume)",
+                         target, kind, kept.get("completed_utc"))
         yield StagedRun(target, target, str(kept.get("run_id")), kept=True, marker=kept)
         return
     started = time.time()

@@ -217,3 +217,81 @@ def test_dask_worker_killed_mid_sweep_has_its_runs_redone_elsewhere(tiny, tmp_pa
     killed_run = killed[0][1][1:].split(".staging.")[0]
     assert json.loads((out / killed_run / "run_info.json").read_text())["sweep_run"] == killed_run
     assert killed[0][0] not in {result["pid"] for result in outcome.results}
+
+
+def _sweep_cli(arguments: list[str], timeout: float = 300) -> subprocess.CompletedProcess:
+    environment = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", "mislab", *arguments], cwd=ROOT, env=environment,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_design_configs_sweep_end_to_end_without_progress_bars_and_report(tmp_path):
+    """A scene design (2 seeds, tiny training, several pixel blocks in training and rendering) and the
+    1-D design config swept by `mislab sweep` on the local engine, then `mislab report SWEEP_DIR`.
+    The designs keep ``show_progress: true`` (their default): the workers show no bar all the same,
+    and a rerun counts its kept runs in the summary instead of one warning line per run."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from design_configs import selection_design
+
+    from mislab.outputs import write_yaml
+
+    raw = selection_design({"type": "staircase-2", "width": 24, "height": 18}, show_progress=True, chunk_pixels=16)
+    raw["training"].update(steps=3, chunk_pixels=16)            # 64 training pixels: 4 blocks; 64 held out: 4
+    scene_config = tmp_path / "selection.yaml"
+    write_yaml(scene_config, raw)
+    out = tmp_path / "sweep-selection"
+    command = ["sweep", str(scene_config), "--grid", "seed=1,2", "--out", str(out), "--workers", "2"]
+    first = _sweep_cli(command)
+    assert first.returncode == 0, first.stderr
+    assert "2 done" in first.stdout and "0 failed" in first.stdout
+    assert "design light selection" not in first.stderr and "it/s" not in first.stderr    # no tqdm bar
+    runs = sorted(path for path in out.iterdir() if path.name.startswith("seed-"))
+    assert len(runs) == 2 and all(is_complete(path) for path in runs)
+    metrics = [json.loads((path / "metrics.json").read_text()) for path in runs]
+    assert [m["seed"] for m in metrics] == [1, 2] and metrics[0]["training"]["steps"] == 3
+    assert metrics[0]["pixels"] == {"training": 64, "held_out": 64}
+    info = json.loads((runs[0] / "run_info.json").read_text())
+    assert info["overrides"] == ["seed=1"] and info["sweep_run"] == runs[0].name
+    again = _sweep_cli(command)
+    assert again.returncode == 0 and "2 kept" in again.stdout, again.stderr
+    assert "kept (--resume)" not in again.stderr and runs[0].name not in again.stdout    # one summary line only
+    report = _sweep_cli(["report", str(out)])
+    assert report.returncode == 0, report.stderr
+    text = (out / "report" / "report.md").read_text()
+    assert "of kind design/light_selection in 1 group(s)" in text
+    for name in ("learned-vs-nomax", "nomax-vs-uniform"):
+        assert f"## equal-sample improvement: {name}" in text
+    assert "| 2 |" in text                                           # the 2 seeds of the one group
+
+    out_oned = tmp_path / "sweep-oned"
+    oned = _sweep_cli(["sweep", "configs/design/oned.yaml", "--set", "training.samples=256", "--set",
+                       "training.steps=3", "--set", "objectives=[optimal]", "--grid", "seed=1,2",
+                       "--grid", "learned.scale=[0.3, 0.3],[0.2, 0.2]", "--out", str(out_oned)])
+    assert oned.returncode == 0, oned.stderr
+    assert "4 done" in oned.stdout and "design 1-D" not in oned.stderr
+    report = _sweep_cli(["report", str(out_oned)])
+    assert report.returncode == 0, report.stderr
+    text = (out_oned / "report" / "report.md").read_text()
+    assert "design/oned" in text and "in 2 group(s)" in text
+
+
+def test_design_config_errors_name_the_run_and_key_before_any_work(tmp_path):
+    sys.path.insert(0, str(ROOT / "tests"))
+    from design_configs import selection_design
+
+    from mislab.outputs import write_yaml
+
+    path = tmp_path / "selection.yaml"
+    write_yaml(path, selection_design({"type": "staircase-2", "width": 24, "height": 18}))
+    out = tmp_path / "bad"
+    with pytest.raises(ConfigError, match=r"sweep run training.pixel-fraction-1.5-\w+ \(training.pixel_fraction=1.5\)"
+                                          r": .*key 'training.pixel_fraction'"):
+        run_sweep(path, out, grid=["training.pixel_fraction=0.5,1.5"], workers=1)
+    with pytest.raises(ConfigError, match=r"\(learned.technique.selection.grid=5\): .*key 'training.fixed\[0\]'"):
+        run_sweep(path, out, grid=["learned.technique.selection.grid=4,5"], workers=1)
+    assert not out.exists()                                       # nothing written, no reference rendered
+    oned = tmp_path / "oned.yaml"
+    oned.write_text((ROOT / "configs/design/oned.yaml").read_text())
+    with pytest.raises(ConfigError, match=r"\(counts=\[1, 1\]\): .*key 'counts'"):
+        run_sweep(oned, out, zipped=["counts=[1, 1, 1],[1, 1]"], workers=1)
+    assert not out.exists()

@@ -69,8 +69,10 @@ def exact_variances(integrands: BumpIntegrands, techniques: list, counts: list[i
     return {"optimal": float(optimal.sum()), "balance": float(balance.sum())}
 
 
-def run_oned(config: OneDDesignConfig, out: Path) -> dict:
-    """Train one learned technique per objective, evaluate exactly, write outputs into ``out``."""
+def run_oned(config: OneDDesignConfig, out: Path, show_progress: bool | None = None) -> dict:
+    """Train one learned technique per objective, evaluate exactly, write outputs into ``out``;
+    show_progress: the training bars (None: the config's ``show_progress``)."""
+    show_progress = config.show_progress if show_progress is None else show_progress
     out.mkdir(parents=True, exist_ok=True)
     if config.threads is not None:   # intra-op torch threads of this process
         torch.set_num_threads(config.threads)
@@ -112,7 +114,7 @@ def run_oned(config: OneDDesignConfig, out: Path) -> dict:
 
         start = time.perf_counter()
         history = fit(objective, learned.parameters(), config.training.steps, config.training.learning_rate,
-                      description=f"design 1-D ({objective_name})", show_progress=config.show_progress)
+                      description=f"design 1-D ({objective_name})", show_progress=show_progress)
         seconds = time.perf_counter() - start
         histories[objective_name] = history
         states[objective_name] = learned.state_dict()

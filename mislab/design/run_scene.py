@@ -40,22 +40,25 @@ from mislab.outputs import atomic_write, write_json, write_text, write_yaml
 __all__ = ["run_scene_design"]
 
 
-def run_scene_design(config: SceneDesignConfig, out: Path, info: dict[str, Any]) -> dict[str, Any]:
+def run_scene_design(config: SceneDesignConfig, out: Path, info: dict[str, Any],
+                     show_progress: bool | None = None) -> dict[str, Any]:
     """Run a light_selection or plane_orientation design (module docstring) into the folder ``out``;
-    ``info`` is the run's run_info (also recorded in metrics.json). Returns the metrics dict."""
+    ``info`` is the run's run_info (also recorded in metrics.json); show_progress: the bars of
+    training and rendering (None: the config's ``show_progress``). Returns the metrics dict."""
+    show_progress = config.show_progress if show_progress is None else show_progress
     started = time.time()
     out = Path(out)
     write_yaml(out / "config.resolved.yaml", config.model_dump(mode="json"))
     generator = torch.Generator().manual_seed(config.seed)
-    experiment = Experiment(config)
+    experiment = Experiment(config, show_progress=None if show_progress else False)   # None: on a terminal
     try:
-        return _run(config, experiment, generator, out, info, started)
+        return _run(config, experiment, generator, out, info, started, show_progress)
     finally:
         experiment.close()
 
 
 def _run(config: SceneDesignConfig, experiment: Experiment, generator: torch.Generator, out: Path,
-         info: dict[str, Any], started: float) -> dict[str, Any]:
+         info: dict[str, Any], started: float, show_progress: bool) -> dict[str, Any]:
     settings = config.training
     view = experiment.view
     points = view.points
@@ -73,9 +76,11 @@ def _run(config: SceneDesignConfig, experiment: Experiment, generator: torch.Gen
                                         generator, settings.chunk_pixels)
     phases["training_set_s"] = time.perf_counter() - tick
     if isinstance(config, LightSelectionDesignConfig):
-        trained, learned_block, charts = _train_selection(config, learned, fixed, train_points, data, out)
+        trained, learned_block, charts = _train_selection(config, learned, fixed, train_points, data, out,
+                                                                  show_progress)
     else:
-        trained, learned_block, charts = _train_plane(config, learned, fixed, train_points, test_points, data, out)
+        trained, learned_block, charts = _train_plane(config, learned, fixed, train_points, test_points, data,
+                                                              out, show_progress)
     phases["training_s"] = trained["time_s"]
 
     tick = time.perf_counter()
@@ -97,12 +102,13 @@ def _run(config: SceneDesignConfig, experiment: Experiment, generator: torch.Gen
     return metrics
 
 
-def _train(config: SceneDesignConfig, objective, parameters, out: Path, label: str) -> dict[str, Any]:
+def _train(config: SceneDesignConfig, objective, parameters, out: Path, label: str,
+           show_progress: bool = True) -> dict[str, Any]:
     """Adam on ``objective``; the ``training`` block of metrics.json; writes objective.png."""
     settings = config.training
     start = time.perf_counter()
     history = training.fit(objective, parameters, settings.steps, settings.learning_rate,
-                           description=f"design {label}", show_progress=config.show_progress)
+                           description=f"design {label}", show_progress=show_progress)
     seconds = time.perf_counter() - start
     plots.objective_history(out / "objective.png", {f"{settings.objective} objective": history},
                             f"{config.name}: training objective (mean over training pixels)")
@@ -116,13 +122,13 @@ def _save_parameters(module: torch.nn.Module, out: Path) -> None:
 
 
 def _train_selection(config: LightSelectionDesignConfig, learned, fixed: list, points, data: training.TrainingSet,
-                     out: Path) -> tuple[dict[str, Any], dict[str, Any], dict[str, str]]:
+                     out: Path, show_progress: bool = True) -> tuple[dict[str, Any], dict[str, Any], dict[str, str]]:
     selection = learned.selection
     trained_table = fixed[0].selection.table          # training.fixed[0]: Trained on the same grid (config)
     if config.learned.init == "trained":
         selection.start_from(trained_table)
     objective, problem = training.selection_objective(learned, fixed, points, data, config.training.objective)
-    trained = _train(config, objective, selection.parameters(), out, "light selection")
+    trained = _train(config, objective, selection.parameters(), out, "light selection", show_progress)
     trained["samples_per_pixel"] = data.samples_per_pixel
     _save_parameters(selection, out)
     statistics = analysis.selection_statistics(selection.table, trained_table, data.f, problem.hits, problem.cells)
@@ -134,7 +140,7 @@ def _train_selection(config: LightSelectionDesignConfig, learned, fixed: list, p
 
 
 def _train_plane(config: PlaneDesignConfig, learned, fixed: list, points, test_points, data: training.TrainingSet,
-                 out: Path) -> tuple[dict[str, Any], dict[str, Any], dict[str, str]]:
+                 out: Path, show_progress: bool = True) -> tuple[dict[str, Any], dict[str, Any], dict[str, str]]:
     sampler = learned.point_sampler
     objective = training.plane_objective(learned, fixed, points, data, config.training.objective)
     charts = {"objective": "objective.png"}
@@ -150,7 +156,7 @@ def _train_plane(config: PlaneDesignConfig, learned, fixed: list, points, test_p
         charts["objective_scan"] = "objective_scan.png"
     initial_angles = analysis.plane_angles(sampler, test_points)
     initial_fraction = config.learned.technique.options.initial_fraction
-    trained = _train(config, objective, sampler.parameters(), out, "plane orientation")
+    trained = _train(config, objective, sampler.parameters(), out, "plane orientation", show_progress)
     trained["samples_per_pixel"] = data.samples_per_pixel
     _save_parameters(sampler, out)
     summary, angles, light_angle = analysis.plane_statistics(sampler, test_points, initial_angles, initial_fraction)

@@ -133,11 +133,13 @@ def primary_view(scene, dtype: torch.dtype) -> View:
                 valid=torch.as_tensor(hits.shading_mask).bool(), height=int(hits.height), width=int(hits.width))
 
 
-def load_reference(scene_config: dict[str, Any], reference_config: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+def load_reference(scene_config: dict[str, Any], reference_config: dict[str, Any],
+                   progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """(reference [H, W, 3], per-pixel standard error [H, W, 3]) of the scene, from the reference cache
-    (:func:`mislab.scenes.reference.load_or_make_reference`; the ``reference`` block: budget and root)."""
+    (:func:`mislab.scenes.reference.load_or_make_reference`; the ``reference`` block: budget and root);
+    ``progress``: a progress bar while a missing reference is rendered."""
     settings, root = reference_settings_from_config(reference_config)
-    result = load_or_make_reference(scene_config, settings, root=root, progress=True)
+    result = load_or_make_reference(scene_config, settings, root=root, progress=progress)
     return result.image.numpy().astype(np.float64), result.standard_error.numpy().astype(np.float64)
 
 
@@ -180,9 +182,12 @@ class Rendered:
 
 @dataclass
 class Experiment:
-    """A scene, its view and reference, and cached technique instances."""
+    """A scene, its view and reference, and cached technique instances. show_progress: progress bars
+    of the renders and of a reference rendered on the way (None: tqdm's default, only on a terminal;
+    False: never, as in a sweep's workers)."""
 
     config: ExperimentConfig
+    show_progress: bool | None = None
     setup_time_s: float = 0.0
     own_pdf_zero_samples: int = 0      # replayed samples with f != 0 but pdf 0 under their own technique
     _techniques: dict[str, Any] = field(default_factory=dict)
@@ -195,7 +200,8 @@ class Experiment:
         if self.view.points.count == 0:  # before the reference is rendered
             raise ConfigError("config: key 'scene.camera': no primary ray hits a shading surface (the camera sees "
                               "only lights or the background); point the camera at the scene")
-        self.reference, self.reference_stderr = load_reference(self.config.scene, self.config.reference)
+        self.reference, self.reference_stderr = load_reference(self.config.scene, self.config.reference,
+                                                               progress=self.show_progress is not False)
         expected = (self.view.height, self.view.width)
         if self.reference.shape[:2] != expected:
             raise ValueError(f"reference: shape {self.reference.shape} does not match the view {expected}")
@@ -321,7 +327,8 @@ class Experiment:
         names = ", ".join(m.label for m in active)
         chunks = range(0, total_points, chunk)
         for chunk_index, start in enumerate(tqdm(chunks, desc=f"{pass_name} K={samples} [{names}]", leave=False,
-                                                 unit="chunk", disable=None)):
+                                                 unit="chunk",
+                                                 disable=None if self.show_progress is None else not self.show_progress)):
             stop = min(start + chunk, total_points)
             chunk_points = points.index(slice(start, stop))
             seed = _derive_seed(config.seed, key, chunk_index)
@@ -480,7 +487,8 @@ RUN_KIND = "rendering"
 """Run kind of a rendering run in its completion marker (:mod:`mislab.runs`)."""
 
 
-def run_config(raw: dict[str, Any], out: Path, overwrite: bool = False, resume: bool = False) -> Path:
+def run_config(raw: dict[str, Any], out: Path, overwrite: bool = False, resume: bool = False,
+               show_progress: bool | None = None, announce_kept: bool = True) -> Path:
     """Validate ``raw``, run the experiment and write the run directory ``out``; returns metrics.json.
 
     Files: config.resolved.yaml, run_info.json, metrics.json (schema: docs/metrics-schema.md),
@@ -489,25 +497,27 @@ def run_config(raw: dict[str, Any], out: Path, overwrite: bool = False, resume: 
     (:func:`mislab.runs.staged_run`): it is written into a staging folder next to ``out`` and moved
     into place when complete. A non-empty ``out`` raises :class:`mislab.runs.RunFolderError` unless
     ``overwrite`` (replace it once the new run is complete) or ``resume`` (keep a complete run of
-    the same config and return its metrics.json; redo an incomplete one).
+    the same config and return its metrics.json; redo an incomplete one; ``announce_kept``: log that
+    it was kept). show_progress: progress bars (:class:`Experiment`; False in a sweep's workers).
     """
     config = parse_config(raw)
     out = Path(out)
     if config.name is None:   # the run's name is its folder's, not the staging folder's
         config = config.model_copy(update={"name": out.name})
-    with staged_run(out, RUN_KIND, config.model_dump(mode="json"), overwrite=overwrite, resume=resume) as run:
+    with staged_run(out, RUN_KIND, config.model_dump(mode="json"), overwrite=overwrite, resume=resume,
+                    announce_kept=announce_kept) as run:
         if run.kept:
             return out / "metrics.json"
         previous_threads = torch.get_num_threads()
         torch.set_num_threads(config.threads)
         try:
-            _run(config, run.path, run.run_id)
+            _run(config, run.path, run.run_id, show_progress)
         finally:
             torch.set_num_threads(previous_threads)
     return out / "metrics.json"
 
 
-def _run(config: ExperimentConfig, out: Path, run_id: str | None = None) -> Path:
+def _run(config: ExperimentConfig, out: Path, run_id: str | None = None, show_progress: bool | None = None) -> Path:
     """The body of :func:`run_config` (threads already set), writing into the folder ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()
@@ -515,7 +525,7 @@ def _run(config: ExperimentConfig, out: Path, run_id: str | None = None) -> Path
     info = dict(run_info(run_id, config.plugins), torch_threads=torch.get_num_threads())
     write_json(out / "run_info.json", info)
 
-    experiment = Experiment(config)
+    experiment = Experiment(config, show_progress=show_progress)
     try:
         evaluated = evaluate(experiment, out)
     finally:

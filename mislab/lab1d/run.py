@@ -168,7 +168,8 @@ RUN_KIND = "lab1d"
 """Run kind of a 1-D lab run in its completion marker (:mod:`mislab.runs`)."""
 
 
-def run_config(raw: dict[str, Any], out: Path | str, overwrite: bool = False, resume: bool = False) -> str:
+def run_config(raw: dict[str, Any], out: Path | str, overwrite: bool = False, resume: bool = False,
+               show_progress: bool | None = None, announce_kept: bool = True) -> str:
     """Validate ``raw`` (a 1-D lab config with a top-level ``problem`` key), run it, and write to ``out``:
     ``config.yaml`` (the resolved config), ``run_info.json`` (:func:`mislab.runs.run_info`: versions,
     commit, plugins), ``metrics.json``, PNG charts, ``summary.txt`` and last the
@@ -176,19 +177,22 @@ def run_config(raw: dict[str, Any], out: Path | str, overwrite: bool = False, re
 
     The folder is all or nothing (:func:`mislab.runs.staged_run`); a non-empty ``out`` raises
     :class:`mislab.runs.RunFolderError` unless ``overwrite`` or ``resume`` (a complete run of the same
-    config is kept and its summary returned). Raises :class:`mislab.config.ConfigError` naming the
-    key for an invalid config (before the folder is touched)."""
+    config is kept and its summary returned; ``announce_kept``: log that it was, :func:`mislab.runs.staged_run`).
+    show_progress: the progress bar (None: only for long runs, :func:`run_experiment`; False: never,
+    as in a sweep's workers). Raises :class:`mislab.config.ConfigError` naming the key for an invalid
+    config (before the folder is touched)."""
     from mislab.runs import run_info, staged_run
 
     config = parse_config(raw)
     out = Path(out)
-    with staged_run(out, RUN_KIND, config.model_dump(mode="json"), overwrite=overwrite, resume=resume) as run:
+    with staged_run(out, RUN_KIND, config.model_dump(mode="json"), overwrite=overwrite, resume=resume,
+                    announce_kept=announce_kept) as run:
         if run.kept:
             return (out / "summary.txt").read_text().rstrip("\n")
         folder = run.path
         write_yaml(folder / "config.yaml", config.model_dump(mode="json"))
         write_json(folder / "run_info.json", run_info(run.run_id, config.plugins))
-        metrics = run_experiment(config)
+        metrics = run_experiment(config, show_progress=show_progress)
         problem = metrics.pop("_problem")
         if config.charts:
             metrics["charts"] = write_charts(metrics, problem, folder)

@@ -56,7 +56,7 @@ class SweepOutcome:
 
     def summary(self) -> str:
         return (f"sweep {self.sweep_id}: {len(self.results)} runs: {self.count('done')} done, {self.count('kept')} kept "
-                f"(already complete), {self.count('failed')} failed; in {self.out}")
+                f"(already complete: resumed), {self.count('failed')} failed; in {self.out}")
 
 
 def plan_sweep(config: Path | str, overrides: list[str] = (), grid: list[str] = (), zipped: list[str] = ()
@@ -70,8 +70,8 @@ def plan_sweep(config: Path | str, overrides: list[str] = (), grid: list[str] = 
 
 def _prepare(plan: SweepPlan, out: Path, cache_root: str | None, threads: int
              ) -> tuple[list[ReferenceTask], list[RunTask]]:
-    """Validate every run's config (before any work) and make the tasks: rendering runs get the
-    absolute shared reference root and depend on one reference task per distinct entry."""
+    """Validate every run's config (before any work) and make the tasks: rendering runs and scene
+    designs get the absolute shared reference root and depend on one reference task per distinct entry."""
     from mislab.kinds import validate_kind_config
 
     references: dict[str, ReferenceTask] = {}
@@ -84,7 +84,7 @@ def _prepare(plan: SweepPlan, out: Path, cache_root: str | None, threads: int
         except ConfigError as error:
             raise ConfigError(f"sweep run {run.name} ({where}): {error}") from None
         entry = None
-        if kind == "rendering":
+        if "scene" in config:   # a rendering run or a scene design: both read the scene's reference
             from mislab.scenes.config import parse_scene_config
             from mislab.scenes.reference import entry_name, reference_root, reference_settings_from_config
 
@@ -117,7 +117,7 @@ def read_sweep(out: Path | str) -> dict[str, Any] | None:
 def _write_sweep_file(plan: SweepPlan, out: Path, config: Path | str) -> None:
     """``sweep.json``: this plan, with the runs of earlier sweeps into the same folder kept (a grid
     extended later: the report still sees every run)."""
-    from mislab.imageio import atomic_write
+    from mislab.outputs import atomic_write
 
     if out.exists() and not out.is_dir():
         raise RunFolderError(f"sweep --out {str(out)!r}: is an existing file, not a folder")

@@ -57,7 +57,6 @@ def run_local(references: list[ReferenceTask], runs: list[RunTask], workers: int
     interrupt the pool is stopped (every process unwinds its staging folder) and the interrupt
     re-raised: rerunning the sweep resumes it."""
     results = []
-    os.environ.setdefault("TQDM_DISABLE", "1")   # inherited by the pool (and its fork server): no progress bars
     context = _pool_context()
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_start)
     try:

@@ -3,8 +3,9 @@
 Runs are grouped by their non-seed overrides (:func:`mislab.sweep.plan.is_seed_key`: the seeds are
 the replicas of one configuration). For every figure of a run -- a comparison's equal-sample MSE
 improvement and equal-time speedup (rendering and scene-design runs), a method's MSE at the largest
-K and its MSE over the exact variance (1-D lab runs), a method's MSE (other runs with per-method
-MSEs) -- each group gets
+K and its MSE over the exact variance (1-D lab runs), the exact variances of each trained technique
+set and the variance reduction by training (1-D design runs), a method's MSE (other runs with
+per-method MSEs) -- each group gets
 
 * the mean over its seeds and a 95% interval across seeds (Student t, n - 1 degrees of freedom;
   n/a with one seed), beside
@@ -67,6 +68,20 @@ def run_figures(kind: str, data: dict[str, Any]) -> dict[str, tuple[float, float
                 exact = last.get("exact_variance")
                 figures[f"MSE / exact variance of {label} at K = {last.get('iterations')}"] = (
                     last["mse_over_exact"], error / exact if error is not None and exact else None)
+        return figures
+    if kind == "design/oned":   # exact quadrature variances (mislab.design.run_oned): no standard errors
+        results = data.get("results") or {}
+        initial = (results.get("fixed_plus_initial") or {}).get("optimal")
+        for objective, entry in (results.get("trained") or {}).items():
+            exact = (entry.get("exact") or {}) if isinstance(entry, dict) else {}
+            for weighting in ("optimal", "balance"):
+                if isinstance(exact.get(weighting), (int, float)):
+                    figures[f"exact {weighting}-weight variance, fixed + learned ({objective} objective)"] = (
+                        exact[weighting], None)
+            learned = exact.get("optimal")
+            if isinstance(initial, (int, float)) and isinstance(learned, (int, float)) and learned > 0:
+                figures[f"optimal-weight variance reduction by training ({objective} objective)"] = (
+                    initial / learned, None)
         return figures
     for comparison in data.get("comparisons") or []:
         name = comparison.get("name")

@@ -94,14 +94,14 @@ def execute_run(task: RunTask, *dependencies: Any) -> dict[str, Any]:
     from mislab.kinds import run_kind_config
     from mislab.runs import provenance, read_marker
 
-    os.environ.setdefault("TQDM_DISABLE", "1")       # no progress bars from the workers' runs
     out = Path(task.out)
     before = read_marker(out)
     started = time.perf_counter()
     result = {"name": task.name, "host": socket.gethostname(), "pid": os.getpid(), "error": None}
     try:
         with _Threads(task.threads), provenance(task.overrides, task.sweep_id, task.name):
-            run_kind_config(task.config, out, resume=True)
+            # no progress bars from a worker; a kept run is counted in the sweep's summary, not logged here
+            run_kind_config(task.config, out, resume=True, show_progress=False, announce_kept=False)
     except Exception as error:   # noqa: BLE001 - reported per run; the sweep goes on with the others
         result.update(status="failed", error=one_line(error), traceback=traceback.format_exc(),
                       seconds=time.perf_counter() - started, run_id=None)
