@@ -368,10 +368,10 @@ def write_report(runs: list[Path], out: Path | None) -> Path:
         from mislab.sweep.report import write_sweep_report
 
         return write_sweep_report(sweeps[0], out)
+    loaded = [(Path(run_dir), load_run(Path(run_dir))) for run_dir in runs]   # a missing or 1-D run: its own line
     if out is None:
         raise RunFolderError("report --out: required for run folders (only a sweep folder has a default)")
     out = Path(out)
-    loaded = [(Path(run_dir), load_run(Path(run_dir))) for run_dir in runs]
     _prepare_report_folder(out)
     with staged_folder(out, replace=True) as folder:
         _write_report(loaded, folder)

@@ -4,6 +4,7 @@ The Dask tests use a real LocalCluster of 2 worker processes (no mock); one is k
 mid-sweep."""
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -295,3 +296,46 @@ def test_design_config_errors_name_the_run_and_key_before_any_work(tmp_path):
     with pytest.raises(ConfigError, match=r"\(counts=\[1, 1\]\): .*key 'counts'"):
         run_sweep(oned, out, zipped=["counts=[1, 1, 1],[1, 1]"], workers=1)
     assert not out.exists()
+
+
+def test_sweep_report_of_ratios_across_seeds_on_the_log_scale(tmp_path):
+    """A rendering sweep: 2 seeds x a swept numeric technique parameter (hand-made runs with known
+    ratios). The improvement's mean and both intervals are on the log scale, as the runs' own ratio
+    intervals are (the arithmetic interval across 2 seeds went below 0 for a ratio of about 10)."""
+    from scipy import stats
+
+    from mislab.sweep.report import write_sweep_report
+
+    key = "methods.0.techniques.0.selection.grid"
+    ratios = {(1, 4): (12.0, 7.5, 19.2), (2, 4): (8.0, 5.0, 12.8), (1, 8): (6.0, 4.0, 9.0), (2, 8): (6.0, 3.0, 12.0)}
+    runs = []
+    for (seed, grid), (ratio, low, high) in ratios.items():
+        name = f"seed-{seed}_grid-{grid}"
+        folder = tmp_path / "sweep" / name
+        folder.mkdir(parents=True)
+        method = {"mse": 1.0, "mse_stderr": 0.1, "total_samples_per_pixel": 16}
+        metrics = {"methods": {"a": method, "b": dict(method, mse=ratio)},
+                   "comparisons": [{"name": "a-vs-b", "method": "a", "baseline": "b", "equal_sample_improvement": ratio,
+                                    "equal_sample_improvement_ci95": [low, high], "same_total_samples": True,
+                                    "equal_time_speedup": ratio / 2}]}
+        (folder / "metrics.json").write_text(json.dumps(metrics))
+        (folder / "run_info.json").write_text(json.dumps({"git_commit": "abc", "host": "h"}))
+        (folder / MARKER).write_text(json.dumps({"marker_version": 1, "kind": "rendering"}))
+        runs.append({"name": name, "overrides": [f"seed={seed}", f"{key}={grid}"], "values": {"seed": seed, key: grid}})
+    (tmp_path / "sweep" / SWEEP_FILE).write_text(json.dumps({"sweep_id": "x", "swept_keys": ["seed", key], "runs": runs}))
+    text = write_sweep_report(tmp_path / "sweep").read_text()
+    assert f"| `{key}` | seeds | geometric mean | 95% across seeds | pooled per-run 95% |" in text
+    t = stats.t.ppf(0.975, 1)
+    # grid 4: ln 12 and ln 8; the runs' se of ln ratio = ln(high / low) / 3.92 (ln 2.56 for both)
+    centre, spread = (math.log(12) + math.log(8)) / 2, abs(math.log(12) - math.log(8)) / math.sqrt(2)
+    across = (math.exp(centre - t * spread / math.sqrt(2)), math.exp(centre + t * spread / math.sqrt(2)))
+    pooled_half = 1.96 * math.sqrt(2 * (math.log(2.56) / 3.92) ** 2) / 2
+    pooled = (math.exp(centre - pooled_half), math.exp(centre + pooled_half))
+    row = (f"| 4 | 2 | {math.sqrt(96):.4g} | {across[0]:.4g} to {across[1]:.4g} | "
+           f"{pooled[0]:.4g} to {pooled[1]:.4g} |")
+    assert row in text, text
+    # grid 8: the same ratio for both seeds -> a zero-width interval across seeds, the pooled one is not
+    assert "| 8 | 2 | 6 | 6 to 6 |" in text
+    charts = sorted(path.name for path in (tmp_path / "sweep" / "report" / "charts").iterdir())
+    assert charts == ["equal-sample-improvement-a-vs-b--methods-0-techniques-0-selection-grid.png",
+                      "equal-time-speedup-a-vs-b--methods-0-techniques-0-selection-grid.png"]

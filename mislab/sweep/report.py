@@ -10,7 +10,11 @@ per-method MSEs) -- each group gets
 * the mean over its seeds and a 95% interval across seeds (Student t, n - 1 degrees of freedom;
   n/a with one seed), beside
 * the pooled per-run interval: the mean +- 1.96 sqrt(sum se_i^2) / n from the runs' own standard
-  errors (a rendering run's 95% ratio interval gives se_i = width / 3.92).
+  errors.
+
+Ratios (improvements, speedups, variance reductions) are summarised on the log scale: the geometric
+mean, both intervals symmetric in ln ratio (a rendering run's 95% ratio interval is symmetric there:
+se_i of ln ratio = (ln high - ln low) / 3.92), so they stay positive.
 
 An equal-sample improvement is shown only for comparisons whose two methods used the same total
 samples (``same_total_samples``, or for design runs the methods' counts x iterations); others say so.
@@ -51,9 +55,26 @@ def same_total_samples(comparison: dict[str, Any], methods: dict[str, Any]) -> b
     return None if first is None or second is None else first == second
 
 
-def run_figures(kind: str, data: dict[str, Any]) -> dict[str, tuple[float, float | None]]:
-    """``{figure name: (value, its standard error or None)}`` of one run's metrics.json."""
-    figures: dict[str, tuple[float, float | None]] = {}
+Figure = tuple[float, float | None, bool]
+"""(value, its standard error or None, ratio): a ratio's standard error is that of its natural log."""
+
+
+def _ratio_figure(ratio: float, interval: Any, stderr: Any) -> Figure:
+    """A ratio with the standard error of its log: from its 95% interval (symmetric on the log scale,
+    as the rendering runs' ratio intervals are: se = (ln high - ln low) / 3.92), else from its
+    standard error by the delta method (se / ratio)."""
+    error = None
+    if interval and len(interval) == 2 and all(isinstance(v, (int, float)) and v > 0 for v in interval):
+        error = (math.log(interval[1]) - math.log(interval[0])) / 3.92
+    elif isinstance(stderr, (int, float)) and ratio > 0:
+        error = stderr / ratio
+    return (ratio, error, True)
+
+
+def run_figures(kind: str, data: dict[str, Any]) -> dict[str, Figure]:
+    """``{figure name: (value, its standard error or None, whether it is a ratio)}`` of one run's
+    metrics.json (a ratio's standard error is that of its log, :func:`_ratio_figure`)."""
+    figures: dict[str, Figure] = {}
     methods = data.get("methods") or {}
     if kind == "lab1d":
         for label, entry in methods.items():
@@ -62,12 +83,13 @@ def run_figures(kind: str, data: dict[str, Any]) -> dict[str, tuple[float, float
                 continue
             last = rows[-1]
             if isinstance(last.get("mse"), (int, float)):
-                figures[f"MSE of {label} at K = {last.get('iterations')}"] = (last["mse"], last.get("mse_standard_error"))
+                figures[f"MSE of {label} at K = {last.get('iterations')}"] = (last["mse"], last.get("mse_standard_error"),
+                                                                              False)
             if isinstance(last.get("mse_over_exact"), (int, float)):
                 error = last.get("mse_standard_error")
                 exact = last.get("exact_variance")
                 figures[f"MSE / exact variance of {label} at K = {last.get('iterations')}"] = (
-                    last["mse_over_exact"], error / exact if error is not None and exact else None)
+                    last["mse_over_exact"], error / exact if error is not None and exact else None, False)
         return figures
     if kind == "design/oned":   # exact quadrature variances (mislab.design.run_oned): no standard errors
         results = data.get("results") or {}
@@ -77,11 +99,11 @@ def run_figures(kind: str, data: dict[str, Any]) -> dict[str, tuple[float, float
             for weighting in ("optimal", "balance"):
                 if isinstance(exact.get(weighting), (int, float)):
                     figures[f"exact {weighting}-weight variance, fixed + learned ({objective} objective)"] = (
-                        exact[weighting], None)
+                        exact[weighting], None, False)
             learned = exact.get("optimal")
             if isinstance(initial, (int, float)) and isinstance(learned, (int, float)) and learned > 0:
                 figures[f"optimal-weight variance reduction by training ({objective} objective)"] = (
-                    initial / learned, None)
+                    initial / learned, None, True)
         return figures
     for comparison in data.get("comparisons") or []:
         name = comparison.get("name")
@@ -89,18 +111,15 @@ def run_figures(kind: str, data: dict[str, Any]) -> dict[str, tuple[float, float
         if name is None:
             continue
         if isinstance(ratio, (int, float)) and same_total_samples(comparison, methods):
-            error = comparison.get("equal_sample_improvement_stderr")
-            interval = comparison.get("equal_sample_improvement_ci95")
-            if error is None and interval:
-                error = (interval[1] - interval[0]) / 3.92
-            figures[f"equal-sample improvement: {name}"] = (ratio, error)
+            figures[f"equal-sample improvement: {name}"] = _ratio_figure(
+                ratio, comparison.get("equal_sample_improvement_ci95"), comparison.get("equal_sample_improvement_stderr"))
         speedup = comparison.get("equal_time_speedup")
         if isinstance(speedup, (int, float)):
-            figures[f"equal-time speedup: {name}"] = (speedup, None)
+            figures[f"equal-time speedup: {name}"] = (speedup, None, True)
     if not figures:
         for label, entry in methods.items():
             if isinstance(entry, dict) and isinstance(entry.get("mse"), (int, float)):
-                figures[f"MSE of {label}"] = (entry["mse"], entry.get("mse_stderr"))
+                figures[f"MSE of {label}"] = (entry["mse"], entry.get("mse_stderr"), False)
     return figures
 
 
@@ -110,21 +129,30 @@ def _unequal_comparisons(data: dict[str, Any]) -> list[str]:
             if same_total_samples(comparison, methods) is not True]
 
 
-def _summary(values: list[float], errors: list[float | None]) -> dict[str, Any]:
+def _summary(values: list[float], errors: list[float | None], ratio: bool = False) -> dict[str, Any]:
+    """n, mean, the 95% interval across the values (Student t, n - 1 degrees of freedom; None for
+    n = 1) and the pooled one (mean +- 1.96 sqrt(sum se_i^2) / n; None without every se_i).
+    ``ratio`` (all values positive and finite): all of it on the log scale -- the geometric mean,
+    intervals exp(mean ln +- ...) with the se_i those of ln value_i -- so a ratio's interval stays
+    positive and keeps the multiplicative symmetry of the runs' own ratio intervals
+    (``log_scale`` says which was used)."""
     from scipy import stats
 
     count = len(values)
-    mean = sum(values) / count
+    log_scale = ratio and all(math.isfinite(value) and value > 0 for value in values)
+    points = [math.log(value) for value in values] if log_scale else list(values)
+    centre = sum(points) / count
+    back = math.exp if log_scale else (lambda value: value)
     across = None
     if count > 1:
-        spread = math.sqrt(sum((value - mean) ** 2 for value in values) / (count - 1))
+        spread = math.sqrt(sum((point - centre) ** 2 for point in points) / (count - 1))
         half = float(stats.t.ppf(0.975, count - 1)) * spread / math.sqrt(count)
-        across = (mean - half, mean + half)
+        across = (back(centre - half), back(centre + half))
     pooled = None
-    if errors and all(error is not None and math.isfinite(error) for error in errors):
+    if errors and all(error is not None and math.isfinite(error) for error in errors) and (log_scale or not ratio):
         half = 1.96 * math.sqrt(sum(error ** 2 for error in errors)) / count
-        pooled = (mean - half, mean + half)
-    return {"n": count, "mean": mean, "across": across, "pooled": pooled}
+        pooled = (back(centre - half), back(centre + half))
+    return {"n": count, "mean": back(centre), "across": across, "pooled": pooled, "log_scale": log_scale}
 
 
 def _fmt(value: Any) -> str:
@@ -147,7 +175,8 @@ def _slug(text: str) -> str:
 
 def _chart(path: Path, figure: str, key: str, other_keys: list[str], groups: list[tuple[dict, dict]]) -> bool:
     """A chart of ``figure`` against the numeric swept ``key``: one line per value of the other keys,
-    error bars the interval across seeds (else the pooled per-run one)."""
+    error bars the interval across seeds (else the pooled per-run one); a log y axis for ratios
+    summarised on the log scale (their intervals are symmetric there)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -169,9 +198,16 @@ def _chart(path: Path, figure: str, key: str, other_keys: list[str], groups: lis
         points.sort()
         axes.errorbar([p[0] for p in points], [p[1] for p in points], yerr=[[p[2] for p in points], [p[3] for p in points]],
                       marker="o", capsize=3, label=label)
+    if all(summary.get("log_scale") for _, summary in groups):
+        axes.set_yscale("log")
+    xs = sorted({p[0] for points in lines.values() for p in points})
+    if len(xs) <= 12 and all(x == int(x) for x in xs):
+        axes.set_xticks(xs)
+        axes.xaxis.set_minor_locator(plt.NullLocator())
+    across = any(summary["across"] is not None for _, summary in groups)
     axes.set_xlabel(key)
-    axes.set_ylabel(figure)
-    axes.set_title(figure, fontsize=9)
+    axes.set_ylabel(figure.split(":")[0])
+    axes.set_title(f"{figure}\n(error bars: 95% {'across seeds' if across else 'pooled per-run'})", fontsize=9)
     if len(lines) > 1 or other_keys:
         axes.legend(fontsize=7)
     figure_handle.tight_layout()
@@ -195,7 +231,7 @@ def write_sweep_report(sweep_dir: Path | str, out: Path | str | None = None) -> 
     group_keys = [key for key in swept if not is_seed_key(key)]
     seed_keys = [key for key in swept if is_seed_key(key)]
     notes: list[str] = []
-    rows: list[tuple[dict[str, Any], dict[str, tuple[float, float | None]]]] = []
+    rows: list[tuple[dict[str, Any], dict[str, Figure]]] = []
     kinds, commits, hosts, dirty = set(), set(), set(), False
     unequal: set[str] = set()
     for run in sweep["runs"]:
@@ -244,14 +280,18 @@ def write_sweep_report(sweep_dir: Path | str, out: Path | str | None = None) -> 
                  f"{', '.join(sorted(commits)) or 'n/a'}{' (some with uncommitted changes)' if dirty else ''}; hosts: "
                  f"{', '.join(sorted(hosts)) or 'n/a'} (each run's run_info.json records its own).", "",
                  "Each row: the mean over the group's seeds, a 95% interval across seeds (Student t) and the pooled "
-                 "95% interval of the runs' own standard errors.", ""]
+                 "95% interval of the runs' own standard errors. Ratios (improvements, speedups, variance "
+                 "reductions) are summarised on the log scale: their geometric mean, and intervals symmetric in "
+                 "log ratio, as the runs' own ratio intervals are.", ""]
         if unequal:
             lines += ["Comparisons with unequal total samples (no equal-sample figure shown): "
                       + ", ".join(f"`{name}`" for name in sorted(unequal)) + ".", ""]
         charts = folder / "charts"
         for figure in figure_names:
+            ratio = any(figures.get(figure, (0, None, False))[2] for _, figures in rows)
             lines += [f"## {figure}", "",
-                      "| " + " | ".join([f"`{key}`" for key in group_keys] + ["seeds", "mean", "95% across seeds",
+                      "| " + " | ".join([f"`{key}`" for key in group_keys] + ["seeds", "geometric mean" if ratio else "mean",
+                                                                             "95% across seeds",
                                                                              "pooled per-run 95%"]) + " |",
                       "|" + "---|" * (len(group_keys) + 4)]
             summaries = []
@@ -259,7 +299,7 @@ def write_sweep_report(sweep_dir: Path | str, out: Path | str | None = None) -> 
                 pairs = collected.get(figure)
                 if not pairs:
                     continue
-                summary = _summary([pair[0] for pair in pairs], [pair[1] for pair in pairs])
+                summary = _summary([pair[0] for pair in pairs], [pair[1] for pair in pairs], ratio)
                 summaries.append((group_values, summary))
                 lines.append("| " + " | ".join([_fmt(group_values.get(key)) for key in group_keys]
                                               + [str(summary["n"]), _fmt(summary["mean"]), _interval(summary["across"]),
