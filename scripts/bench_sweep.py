@@ -9,8 +9,12 @@
 
     PYTHONPATH=$PWD python scripts/bench_sweep.py [--replicas 4000] [--runs 16]
 
-Every sweep writes into a fresh temporary folder and cache. Timings on a shared machine: read the
-ratios, which are measured in one invocation.
+Every sweep writes into a fresh temporary folder and cache. Besides the wall-clock figures it prints
+the load average (1, 5, 15 min) before and after each throughput sweep and the CPU time per run
+(each worker's process CPU time during the run, all threads): on an idle machine the CPU time per
+run is the same with 1 and 2 workers and so is a run's wall time; when other jobs hold the cores, a
+run's wall time grows while its CPU time does not, and the throughput ratio says nothing about the
+engine. Run it when the load average is well below the core count.
 """
 
 from __future__ import annotations
@@ -36,9 +40,14 @@ def sweep(folder: Path, name: str, overrides: list[str], runs: int, engine: str,
     if outcome.count("done") != runs:
         raise SystemExit(f"{name}: {outcome.summary()}")
     own = sum(result["seconds"] for result in outcome.results)
+    cpu = sum(result.get("cpu_seconds") or 0.0 for result in outcome.results)
     return {"wall": wall, "own": own, "overhead": (wall * workers - own) / runs,
             "maxrss_mb": max(result.get("max_rss_mb") or 0 for result in outcome.results),
-            "cpu_per_run": own / runs}
+            "wall_per_run": own / runs, "cpu_per_run": cpu / runs}
+
+
+def load() -> str:
+    return "/".join(f"{value:.2f}" for value in os.getloadavg())
 
 
 def main() -> None:
@@ -51,13 +60,16 @@ def main() -> None:
     tiny = ["replicas=10", "iterations=[1]", "charts=false"]
     with tempfile.TemporaryDirectory(prefix="mislab-bench-sweep-") as temporary:
         folder = Path(temporary)
-        print(f"cpus: {os.cpu_count()}, load average {os.getloadavg()[0]:.2f} (a shared machine: read the ratios)")
+        print(f"cpus: {os.cpu_count()}; load average (1/5/15 min) before: {load()}")
         one = sweep(folder, "one", small, args.runs, "local", 1)
+        print(f"load average after the 1-worker sweep: {load()}")
         two = sweep(folder, "two", small, args.runs, "local", 2)
+        print(f"load average after the 2-worker sweep: {load()}")
         print(f"throughput, {args.runs} runs of demo.yaml with {args.replicas} replicas: 1 worker {one['wall']:.1f} s, "
-              f"2 workers {two['wall']:.1f} s -> {one['wall'] / two['wall']:.2f}x (target >= 1.7x); a run's own wall "
-              f"time {one['own'] / args.runs:.2f} s with 1 worker, {two['own'] / args.runs:.2f} s with 2 (equal when the "
-              "2 cores are free)")
+              f"2 workers {two['wall']:.1f} s -> {one['wall'] / two['wall']:.2f}x (target >= 1.7x on 2 idle cores)")
+        print(f"per run: wall {one['wall_per_run']:.2f} s, CPU {one['cpu_per_run']:.2f} s with 1 worker; wall "
+              f"{two['wall_per_run']:.2f} s, CPU {two['cpu_per_run']:.2f} s with 2 (on free cores the wall times are "
+              "equal and close to the CPU times)")
         rss_few = sweep(folder, "few", small, 4, "local", 2)["maxrss_mb"]
         for engine in ("local", "dask"):
             figures = sweep(folder, f"tiny-{engine}", tiny, args.runs, engine, 2)

@@ -88,7 +88,8 @@ def ensure_reference(task: ReferenceTask) -> str:
 
 def execute_run(task: RunTask, *dependencies: Any) -> dict[str, Any]:
     """Run ``task`` (after its ``dependencies``: the references it reads, already made). Returns
-    ``{name, status, seconds, host, pid, run_id, error}``: status ``done`` (written now), ``kept`` (a
+    ``{name, status, seconds, cpu_seconds, host, pid, run_id, error}`` (seconds: the run's wall time;
+    cpu_seconds: this worker process's CPU time during it, all its threads): status ``done`` (written now), ``kept`` (a
     complete run of the same config was there) or ``failed`` (``error``: one line; ``traceback``).
     Never leaves a half-written folder: the staging of :mod:`mislab.runs` is the unit of atomicity."""
     from mislab.kinds import run_kind_config
@@ -96,7 +97,7 @@ def execute_run(task: RunTask, *dependencies: Any) -> dict[str, Any]:
 
     out = Path(task.out)
     before = read_marker(out)
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     result = {"name": task.name, "host": socket.gethostname(), "pid": os.getpid(), "error": None}
     try:
         with _Threads(task.threads), provenance(task.overrides, task.sweep_id, task.name):
@@ -104,11 +105,13 @@ def execute_run(task: RunTask, *dependencies: Any) -> dict[str, Any]:
             run_kind_config(task.config, out, resume=True, show_progress=False, announce_kept=False)
     except Exception as error:   # noqa: BLE001 - reported per run; the sweep goes on with the others
         result.update(status="failed", error=one_line(error), traceback=traceback.format_exc(),
-                      seconds=time.perf_counter() - started, run_id=None)
+                      seconds=time.perf_counter() - started, cpu_seconds=time.process_time() - cpu_started,
+                      run_id=None)
         return result
     after = read_marker(out)
     result["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024   # this worker's peak so far
     kept = before is not None and after is not None and before.get("run_id") == after.get("run_id")
     result.update(status="kept" if kept else "done", seconds=time.perf_counter() - started,
+                  cpu_seconds=time.process_time() - cpu_started,
                   run_id=None if after is None else after.get("run_id"))
     return result
