@@ -69,7 +69,7 @@ def fake_backend(monkeypatch):
     monkeypatch.setattr(runner, "scene_light_count", lambda config: None)
     monkeypatch.setattr(runner, "primary_view", lambda s, dtype: runner.View(_Points(amplitude), pixel_index, emitter,
                                                                              valid, HEIGHT, WIDTH))
-    monkeypatch.setattr(runner, "load_reference", lambda s, r: (reference.numpy(), np.zeros((HEIGHT, WIDTH, 3))))
+    monkeypatch.setattr(runner, "load_reference", lambda s, r, progress=True: (reference.numpy(), np.zeros((HEIGHT, WIDTH, 3))))
     monkeypatch.setattr(runner, "make_techniques", lambda specs, s, g, per_light=False, dtype=None: list(specs))
     monkeypatch.setattr(runner, "draw_samples", _fake_sample)
     return built

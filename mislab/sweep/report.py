@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mislab.outputs import write_text
 from mislab.runs import MARKER, RunFolderError, read_marker, staged_folder
 from mislab.sweep.plan import is_seed_key
 
@@ -211,7 +212,9 @@ def _chart(path: Path, figure: str, key: str, other_keys: list[str], groups: lis
     if len(lines) > 1 or other_keys:
         axes.legend(fontsize=7)
     figure_handle.tight_layout()
-    figure_handle.savefig(path, dpi=100)
+    from mislab.outputs import atomic_write
+
+    atomic_write(path, lambda temporary: figure_handle.savefig(temporary, format="png", dpi=100))
     plt.close(figure_handle)
     return True
 
@@ -313,5 +316,5 @@ def write_sweep_report(sweep_dir: Path | str, out: Path | str | None = None) -> 
         if notes:
             lines += ["## Runs not aggregated", ""] + notes + [""]
         text = "\n".join(lines) + "\n"
-        (folder / "report.md").write_text(text)
+        write_text(folder / "report.md", text)
     return out / "report.md"
