@@ -1,5 +1,5 @@
 """Estimators for multiple importance sampling (paper Sec. 3-7): heuristics, optimal weights, Direct,
-Progressive, Fan et al. 2006, streaming A/b accumulators and a robust solve.
+Progressive, cross-fitting (beyond the paper), Fan et al. 2006, streaming A/b accumulators and a robust solve.
 
 API
 ---
@@ -50,6 +50,12 @@ required)                           ``[*batch, N, C]``, or ``exact`` (the 1-D la
 (update_step=1)                     iterations of ``matrix_pdf`` (or of the even iterations; the estimate
                                     then averages Eq. 16 over the odd iterations only); the same safe early
                                     solves (folds of the paired iterations). Unbiased.
+``cross-fit`` (folds=8,              Beyond the paper: iteration j in fold ``j mod folds``; each fold's alpha
+safeguard=true)                     solved (Eq. 12, 21-22) from the OTHER folds, Eq. (16) per iteration with it,
+                                    averaged. Unbiased for every K, MSE -> V_opt / K. ``safeguard``: per fold
+                                    the plain solve only where it beats balance in an inner cross-validation
+                                    over the other folds, else the Progressive ridge
+                                    (:mod:`mislab.estimators.crossfit`). Streamed by the global index.
 ``fan2006`` (skip=null,             Sec. 7.5 / 8.4: Owen-Zhou regression with regressor ``skip`` dropped (null:
 batch_size=null,                    the last technique, N - 1), solved per batch of ``batch_size`` samples
 regularization=0)                   (null: 8 rounded up to whole iterations dividing K), batch intercepts
@@ -119,6 +125,7 @@ from .accumulate import (
 )
 from . import api as _api
 from .api import average_weights, contribution_shares, estimate, weights
+from .crossfit import crossfit_estimate
 from .fan import fan2006_estimate
 from .optimal import (
     control_variate_estimate,
@@ -151,6 +158,7 @@ __all__ = [
     "average_weights",
     "contribution_shares",
     "control_variate_estimate",
+    "crossfit_estimate",
     "direct_estimate",
     "direct_running_estimates",
     "estimate",
