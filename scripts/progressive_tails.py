@@ -1,5 +1,5 @@
-"""MSE and largest errors of Progressive and Progressive-uncorrelated (U = 1, 2, 4) and Direct against exact
-theory on 1-D problems (the uncorrelated variant with an independent sample set for <A>, as the 1-D lab runs it).
+"""MSE and largest errors of Progressive and Progressive-uncorrelated (U = 1, 2, 4), Direct and cross-fit
+(default F = 8, F = 4, and F = 8 without the safeguard) against exact theory on 1-D problems (the uncorrelated variant with an independent sample set for <A>, as the 1-D lab runs it).
 
 The Sec. 4 rows (configs/1d/sec4-row1.yaml, sec4-row2.yaml) and three harder three-technique problems
 whose <A> from one or two iterations is nearly singular (near-duplicate techniques, very different
@@ -12,7 +12,8 @@ Judge by the MSE and the largest error, not the median. The estimators only see 
 script measures whatever rule mislab.estimators implements (run it on two checkouts to compare).
 
     PYTHONPATH=$PWD .venv/bin/python scripts/progressive_tails.py                # 20,000 replicas, K = 16
-    PYTHONPATH=$PWD .venv/bin/python scripts/progressive_tails.py --replicas 4000 --problems row2
+    PYTHONPATH=$PWD .venv/bin/python scripts/progressive_tails.py --replicas 4000 --problems sec4-row2
+    PYTHONPATH=$PWD .venv/bin/python scripts/progressive_tails.py --replicas 4000 --iterations 256
 """
 
 from __future__ import annotations
@@ -62,7 +63,10 @@ def load_problems(names: list[str] | None) -> dict[str, Problem]:
 
 METHODS = [("balance", "balance", {}), ("direct", "direct", {})] + [
     (f"progressive U={u}", "progressive", {"update_step": u}) for u in (1, 2, 4)
-] + [(f"prog-uncorr U={u}", "progressive-uncorrelated", {"update_step": u}) for u in (1, 2, 4)]
+] + [(f"prog-uncorr U={u}", "progressive-uncorrelated", {"update_step": u}) for u in (1, 2, 4)] + [
+    ("cross-fit", "cross-fit", {}), ("cross-fit F=4", "cross-fit", {"folds": 4}),
+    ("cross-fit plain", "cross-fit", {"safeguard": False}),
+]
 
 
 def measure(problem: Problem, replicas: int, iterations: int, seed: int) -> dict:
@@ -102,7 +106,7 @@ def main() -> None:
     for name, problem in load_problems(args.problems).items():
         result = measure(problem, args.replicas, args.iterations, args.seed)
         results[name] = result
-        print(f"{name}: V_bal/V_opt = {result['balance_over_optimal']:.2f}, cond(A) = {result['condition']:.1e}")
+        print(f"{name} (K = {args.iterations}, {args.replicas} replicas): V_bal/V_opt = {result['balance_over_optimal']:.2f}, cond(A) = {result['condition']:.1e}")
         for label, row in result["methods"].items():
             print(f"  {label:16s} MSE/(V_opt/K) {row['mse_over_vopt_k']:10.3g} +- {row['standard_error']:8.2g}"
                   f"   max|err| {row['max_abs_error']:9.3g}   bias z {row['bias_z']:6.2f}")
