@@ -1,7 +1,15 @@
-"""Benchmark the estimator hot path: balance, power vs Direct (accumulate + solve) vs Progressive (U = 1, 4).
+"""Benchmark the estimator hot path: balance, power vs Direct (accumulate + solve) vs Progressive (U = 1, 4)
+vs cross-fit (folds 8), and how Direct's time and memory grow with the number of techniques N.
 
 Default: 2^18 problems, K = 16 iterations, one sample per technique per iteration (M = N),
-N in {2, 4, 8, 16}, float32 and float64. The batch is processed in chunks so peak memory stays
+N in {2, 3, 4, 8, 16, 32, 64}, float32 and float64. Above N = 16 the batch shrinks by (16/N)^3
+(Direct's work per problem grows like K N^3: K M = K N samples of N^2 / 2 FMAs each), so every N
+costs about the same time; times are reported per problem and per sample.
+Memory (``--memory``, on by default): for each N a fresh subprocess measures the peak resident
+memory added by one Direct call on one chunk (``ru_maxrss`` after minus before; the input arrays
+are allocated before), per problem, beside the input pdf bytes per problem (K M N numbers) and the
+streaming state per problem of Direct (N^2 + N C), Progressive (4 N (N + C)) and cross-fit
+(folds x 2 N (N + C)), read from the combiners' tensors after one block. The batch is processed in chunks so peak memory stays
 bounded (``--chunk-mb`` caps the pdf array of one chunk; intermediates are a few times that).
 Every chunk reuses the same synthetic data (the work per chunk is identical), so data generation is
 not timed. Times are the best of ``--repeats`` runs over the whole batch (methods measured
@@ -18,6 +26,7 @@ are printed beside ours with the physical limit estimated for this machine: byte
 against a measured memory bandwidth, FLOPs per sample against the FMA rate from ``lscpu``'s flags).
 
     .venv/bin/python scripts/bench_estimators.py --threads 1 --clock cpu   # the README's figures
+    .venv/bin/python scripts/bench_estimators.py --threads 1 --clock cpu --batch-log2 14 --techniques 2 4 8 16 32 64 --dtypes float64
 """
 
 from __future__ import annotations
@@ -29,12 +38,13 @@ import platform
 import re
 import resource
 import subprocess
+import sys
 import time
 from pathlib import Path
 
 import torch
 
-from mislab.estimators import estimate, set_fused_accumulation, solve_alpha
+from mislab.estimators import WEIGHTINGS, WeightingContext, estimate, set_fused_accumulation, solve_alpha
 from mislab.estimators.accumulate import _sums
 from mislab.estimators.validate import check_sample_arrays
 
@@ -93,11 +103,11 @@ def timed(function, clock: str) -> float:
 
 def run(args: argparse.Namespace) -> list[dict]:
     rows = []
-    problems = 2**args.batch_log2
     for dtype_name in args.dtypes:
         dtype = getattr(torch, dtype_name)
         itemsize = torch.finfo(dtype).bits // 8
         for techniques in args.techniques:
+            problems = problems_for(args.batch_log2, techniques)
             counts = (1,) * techniques
             pdf_bytes_per_problem = args.iterations * techniques * techniques * itemsize
             chunk = min(problems, max(1, int(args.chunk_mb * 2**20 // pdf_bytes_per_problem)))
@@ -147,6 +157,7 @@ def run(args: argparse.Namespace) -> list[dict]:
                 "direct:solve": lambda: solve_alpha(matrix, contributions),
                 "progressive U=1": lambda: estimate("progressive", f, pdf, counts, update_step=1, validate=False),
                 "progressive U=4": lambda: estimate("progressive", f, pdf, counts, update_step=4, validate=False),
+                "cross-fit": lambda: estimate("cross-fit", f, pdf, counts, validate=False),
                 "validation": lambda: check_sample_arrays(f, pdf, counts, check_values=True),
                 **compiled,
             }
@@ -162,9 +173,11 @@ def run(args: argparse.Namespace) -> list[dict]:
             limit_seconds_per_sample = max(bytes_per_sample / limits["read_bandwidth_bytes_per_s"],
                                            fmas_per_sample / limits["fma_per_second"])
             samples = problems * args.iterations * techniques  # technique samples: K x M per problem
+            memory = memory_probe(techniques, dtype_name, chunk, args.iterations) if args.memory else {}
             for name, seconds in timings.items():
                 rows.append(
                     dict(
+                        **memory,
                         dtype=dtype_name,
                         N=techniques,
                         method=name,
@@ -187,6 +200,64 @@ def run(args: argparse.Namespace) -> list[dict]:
     return rows
 
 
+def problems_for(batch_log2: int, techniques: int) -> int:
+    """2^batch_log2 problems up to N = 16, then fewer by (16/N)^3 (at least 2^8): about equal work per N."""
+    if techniques <= 16:
+        return 2**batch_log2
+    shrink = (techniques // 16) ** 3
+    return max(2**8, 2**batch_log2 // shrink)
+
+
+def state_numbers(techniques: int, dtype: torch.dtype, channels: int = 1) -> dict:
+    """Numbers of streaming state per problem of Direct, Progressive and cross-fit, read from their
+    combiners' tensors after one block of 2 iterations on 4 problems."""
+    f, pdf = synthetic_chunk(4, 2, techniques, dtype)
+    counts = (1,) * techniques
+    numbers = {}
+    for label, raw in (("direct", {"method": "direct"}), ("progressive", {"method": "progressive"}),
+                       ("cross-fit", {"method": "cross-fit"})):
+        spec = WEIGHTINGS.parse(raw)
+        combiner = spec.entry.combiner(spec, WeightingContext(techniques=techniques, counts=counts))
+        combiner.update(f[..., None].expand(*f.shape, channels), pdf)
+        tensors = [value for value in _tensors(combiner) if value.shape[:1] == (4,)]
+        numbers[f"state_numbers_{label}"] = sum(value.numel() for value in tensors) // 4
+    return numbers
+
+
+def _tensors(obj, depth: int = 0) -> list[torch.Tensor]:
+    """Every tensor attribute of a combiner (and of its accumulator), once."""
+    found = []
+    for value in vars(obj).values():
+        if isinstance(value, torch.Tensor):
+            found.append(value)
+        elif depth < 2 and hasattr(value, "__dict__") and not isinstance(value, type):
+            found += _tensors(value, depth + 1)
+    return found
+
+
+def memory_probe(techniques: int, dtype_name: str, chunk: int, iterations: int) -> dict:
+    """Peak resident memory added by one Direct call on ``chunk`` problems, per problem, in a fresh
+    subprocess (so earlier allocations do not hide it; the inputs are filled in place, without
+    temporaries, so the high-water mark before the call is the inputs themselves -- a call that
+    allocates less than the import-time peak reads as 0); with the input bytes and the streaming state."""
+    code = (f"import json, resource, torch, sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); "
+            f"from mislab.estimators import estimate; torch.set_num_threads(1); "
+            f"pdf = torch.empty({chunk}, {iterations}, {techniques}, {techniques}, dtype=torch.{dtype_name}).uniform_(0.1, 1.1); "
+            f"f = torch.empty({chunk}, {iterations}, {techniques}, dtype=torch.{dtype_name}).uniform_(); "
+            f"estimate('direct', f[:1], pdf[:1], (1,) * {techniques}, validate=False); "
+            f"before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss; "
+            f"estimate('direct', f, pdf, (1,) * {techniques}, validate=False); "
+            f"after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss; print(json.dumps([before, after]))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=os.environ)
+    if result.returncode:
+        raise RuntimeError(f"memory probe for N = {techniques} failed: {result.stderr[-2000:]}")
+    before, after = json.loads(result.stdout.strip().splitlines()[-1])
+    itemsize = torch.finfo(getattr(torch, dtype_name)).bits // 8
+    return dict(direct_peak_bytes_per_problem=(after - before) * 1024 / chunk,
+                input_pdf_bytes_per_problem=iterations * techniques * techniques * itemsize,
+                **state_numbers(techniques, getattr(torch, dtype_name)))
+
+
 def print_rows(rows: list[dict], header: bool) -> None:
     if header:
         print(f"{'dtype':8} {'N':>3} {'method':34} {'seconds':>9} {'ns/problem':>11} {'x balance':>9} "
@@ -199,6 +270,11 @@ def print_rows(rows: list[dict], header: bool) -> None:
         )
     direct = [row for row in rows if row["method"] == "direct"]
     for row in direct:
+        if "direct_peak_bytes_per_problem" in row:
+            print(f"  memory N={row['N']} {row['dtype']}: Direct call peak +{row['direct_peak_bytes_per_problem'] / 1024:.1f} KiB "
+                  f"per problem (input pdf {row['input_pdf_bytes_per_problem'] / 1024:.1f} KiB); streaming state per "
+                  f"problem (numbers): direct {row['state_numbers_direct']}, progressive {row['state_numbers_progressive']}, "
+                  f"cross-fit {row['state_numbers_cross-fit']}")
         authors = row["authors_samples_per_second"]
         versus = f", {row['samples_per_second'] / authors:.2f}x the authors' C++/Eigen {authors:.1e}" if authors else ""
         print(f"  direct {row['dtype']} N={row['N']}: {row['samples_per_second']:.2e} samples/s{versus}; physical "
@@ -211,7 +287,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--batch-log2", type=int, default=18, help="number of problems = 2^this (default 18)")
     parser.add_argument("--iterations", type=int, default=16, help="K (default 16)")
-    parser.add_argument("--techniques", type=int, nargs="+", default=[2, 3, 4, 8, 16], help="values of N")
+    parser.add_argument("--techniques", type=int, nargs="+", default=[2, 3, 4, 8, 16, 32, 64], help="values of N")
+    parser.add_argument("--no-memory", dest="memory", action="store_false", help="skip the memory probes")
     parser.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
     parser.add_argument("--repeats", type=int, default=3, help="best of this many runs (default 3)")
     parser.add_argument("--chunk-mb", type=float, default=128.0, help="max MB of the pdf array per chunk")
@@ -232,7 +309,7 @@ def main() -> None:
     uptime = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip() if os.path.exists("/usr/bin/uptime") else ""
     print(f"shared machine, load at start: {uptime}")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.clock} clock, "
-          f"2^{args.batch_log2} problems, K = {args.iterations}, M = N")
+          f"2^{args.batch_log2} problems (fewer by (16/N)^3 above N = 16), K = {args.iterations}, M = N")
     rows = run(args)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     n2 = [r for r in rows if r["N"] == 2 and r["method"] == "direct"]

@@ -32,7 +32,8 @@ the plain solve is used, else the ridge solve of :mod:`mislab.estimators.progres
 estimate stays unbiased. Fewer than two non-empty other folds (K < 3): the ridge solve;
 K = 1: alpha = 0, the balance heuristic.
 
-Cost: per problem ``F^2 + 2F`` solves of N x N after the last block (inner pairs, plain and ridge);
+Cost: per problem ``F (F - 1) / 2 + 2 F`` solves of N x N after the last block (one per inner pair of
+folds -- the pairs (k, l) and (l, k) share their fit set -- plus plain and ridge per fold);
 memory ``F x 2 N (N + C)`` numbers per problem (the fold sums), independent of K.
 """
 
@@ -89,29 +90,36 @@ def _inner_excess(sums: FoldSums, fold_iterations: Tensor, counts: Sequence[int]
     ``sums``: fold sums ``[*, F, ...]``; ``fold_iterations [F]``."""
     counts_vector = counts_tensor(counts, sums.matrix)
     folds = fold_iterations.shape[0]
-    total_matrix, total_contributions = sums.matrix.sum(-3), sums.contributions.sum(-3)  # [*, N, N | C]
-    # fit set of the pair (k, l): every fold but k and l (k == l: no pair; masked below)
-    pair = torch.eye(folds, dtype=sums.matrix.dtype, device=sums.matrix.device)
-    fold = torch.arange(folds, device=sums.matrix.device)
-    excluded = ((fold[:, None, None] == fold) | (fold[None, :, None] == fold)).to(sums.matrix.dtype)  # [k, l, m]
-    fit_matrix = total_matrix[..., None, None, :, :] - torch.einsum("klm,...mij->...klij", excluded, sums.matrix)
-    fit_contributions = (total_contributions[..., None, None, :, :]
-                         - torch.einsum("klm,...mic->...klic", excluded, sums.contributions))
-    alpha = _safe_solve(fit_matrix, fit_contributions, counts, solver_options, ridge=False)  # [*, F, F, N, C]
-    fit_iterations = fold_iterations.sum() - excluded @ fold_iterations  # [F, F]
-    fit_balance = (counts_vector @ fit_contributions) / fit_iterations.clamp(min=1)[..., None]  # [*, F, F, C]
+    device = sums.matrix.device
+    # the fit set of the pairs (k, l) and (l, k) is the same -- every fold but k and l: one solve per pair k < l
+    first, second = torch.triu_indices(folds, folds, 1, device=device)  # [P], P = F (F - 1) / 2
+    fold = torch.arange(folds, device=device)
+    excluded = ((first[:, None] == fold) | (second[:, None] == fold)).to(sums.matrix.dtype)  # [P, F]
+    fit_matrix = sums.matrix.sum(-3, keepdim=True) - torch.einsum("pm,...mij->...pij", excluded, sums.matrix)
+    fit_contributions = (sums.contributions.sum(-3, keepdim=True)
+                         - torch.einsum("pm,...mic->...pic", excluded, sums.contributions))
+    alpha = _safe_solve(fit_matrix, fit_contributions, counts, solver_options, ridge=False)  # [*, P, N, C]
+    fit_iterations = fold_iterations.sum() - excluded @ fold_iterations  # [P]
+    fit_balance = (counts_vector @ fit_contributions) / fit_iterations.clamp(min=1)[:, None]  # [*, P, C]
     # the sign is all that is used: divide alpha and the f-proportional sums by max |alpha| per channel
-    scale = alpha.detach().abs().amax((-4, -3, -2))  # [*, C]
+    scale = alpha.detach().abs().amax((-3, -2))  # [*, C]
     scale = torch.where(scale > 0, scale, torch.ones_like(scale))
-    alpha = alpha / scale[..., None, None, None, :]
-    fit_balance = fit_balance / scale[..., None, None, :]
-    held_out_r = sums.deviation_balance / scale[..., None, None, :]  # [*, F, N, C] (fold l)
+    alpha = alpha / scale[..., None, None, :]
+    fit_balance = fit_balance / scale[..., None, :]
     deviation = fold_iterations[:, None] - sums.matrix @ counts_vector  # d_l = K_l - A_l n, [*, F, N]
-    centred = held_out_r[..., None, :, :, :] - deviation[..., None, :, :, None] * fit_balance[..., None, :]
-    quadratic = (alpha * (sums.deviation_outer[..., None, :, :, :] @ alpha)).sum(-2)  # [*, F, F, C]
-    excess = quadratic + 2.0 * (alpha * centred).sum(-2)
-    off_diagonal = (1.0 - pair)[..., None]  # [F, F, 1]
-    return (excess * off_diagonal).sum(-2)  # [*, F, C]
+
+    def held_out(index: Tensor) -> Tensor:
+        """excess of each pair's alpha on fold ``index[p]`` (one member of pair p): ``[*, P, C]``."""
+        r = sums.deviation_balance.index_select(-3, index) / scale[..., None, None, :]
+        centred = r - deviation.index_select(-2, index)[..., None] * fit_balance[..., None, :]
+        quadratic = (alpha * (sums.deviation_outer.index_select(-3, index) @ alpha)).sum(-2)
+        return quadratic + 2.0 * (alpha * centred).sum(-2)
+
+    # fold k collects its pairs' excess on the OTHER member: on `second` for k = first, on `first` for k = second
+    membership_first = torch.nn.functional.one_hot(first, folds).to(alpha.dtype)  # [P, F]
+    membership_second = torch.nn.functional.one_hot(second, folds).to(alpha.dtype)
+    return (torch.einsum("...pc,pk->...kc", held_out(second), membership_first)
+            + torch.einsum("...pc,pk->...kc", held_out(first), membership_second))  # [*, F, C]
 
 
 _CHUNK_NUMBERS = 1 << 22  # numbers of the inner-pair systems solved at once (memory bound of the final solves)
@@ -121,7 +129,7 @@ def crossfit_from_folds(packed: Tensor, fold_iterations: Sequence[int], counts: 
                         safeguard: bool = True, solver_options: dict[str, Any] | None = None) -> Tensor:
     """The cross-fitted estimate from fold sums ``packed [*, F, 2 N (N + C)]`` (:func:`fold_statistics`)
     with ``fold_iterations`` (K_k, the iterations of each fold): ``[*, C]`` (module docstring). The
-    problems are processed in chunks so the ``F^2`` inner systems use bounded memory."""
+    problems are processed in chunks so the ``F (F - 1) / 2`` inner systems use bounded memory."""
     solver_options = solver_options or {}
     batch, width = tuple(packed.shape[:-2]), packed.shape[-2:]
     per_problem = width[0] * width[0] * width[1]  # the inner systems of one problem (with the ridge pair)
