@@ -4,6 +4,7 @@ The Dask tests use a real LocalCluster of 2 worker processes (no mock); one is k
 mid-sweep."""
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -217,3 +218,124 @@ def test_dask_worker_killed_mid_sweep_has_its_runs_redone_elsewhere(tiny, tmp_pa
     killed_run = killed[0][1][1:].split(".staging.")[0]
     assert json.loads((out / killed_run / "run_info.json").read_text())["sweep_run"] == killed_run
     assert killed[0][0] not in {result["pid"] for result in outcome.results}
+
+
+def _sweep_cli(arguments: list[str], timeout: float = 300) -> subprocess.CompletedProcess:
+    environment = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", "mislab", *arguments], cwd=ROOT, env=environment,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_design_configs_sweep_end_to_end_without_progress_bars_and_report(tmp_path):
+    """A scene design (2 seeds, tiny training, several pixel blocks in training and rendering) and the
+    1-D design config swept by `mislab sweep` on the local engine, then `mislab report SWEEP_DIR`.
+    The designs keep ``show_progress: true`` (their default): the workers show no bar all the same,
+    and a rerun counts its kept runs in the summary instead of one warning line per run."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from design_configs import selection_design
+
+    from mislab.outputs import write_yaml
+
+    raw = selection_design({"type": "staircase-2", "width": 24, "height": 18}, show_progress=True, chunk_pixels=16)
+    raw["training"].update(steps=3, chunk_pixels=16)            # 64 training pixels: 4 blocks; 64 held out: 4
+    scene_config = tmp_path / "selection.yaml"
+    write_yaml(scene_config, raw)
+    out = tmp_path / "sweep-selection"
+    command = ["sweep", str(scene_config), "--grid", "seed=1,2", "--out", str(out), "--workers", "2"]
+    first = _sweep_cli(command)
+    assert first.returncode == 0, first.stderr
+    assert "2 done" in first.stdout and "0 failed" in first.stdout
+    assert "design light selection" not in first.stderr and "it/s" not in first.stderr    # no tqdm bar
+    runs = sorted(path for path in out.iterdir() if path.name.startswith("seed-"))
+    assert len(runs) == 2 and all(is_complete(path) for path in runs)
+    metrics = [json.loads((path / "metrics.json").read_text()) for path in runs]
+    assert [m["seed"] for m in metrics] == [1, 2] and metrics[0]["training"]["steps"] == 3
+    assert metrics[0]["pixels"] == {"training": 64, "held_out": 64}
+    info = json.loads((runs[0] / "run_info.json").read_text())
+    assert info["overrides"] == ["seed=1"] and info["sweep_run"] == runs[0].name
+    again = _sweep_cli(command)
+    assert again.returncode == 0 and "2 kept" in again.stdout, again.stderr
+    assert "kept (--resume)" not in again.stderr and runs[0].name not in again.stdout    # one summary line only
+    report = _sweep_cli(["report", str(out)])
+    assert report.returncode == 0, report.stderr
+    text = (out / "report" / "report.md").read_text()
+    assert "of kind design/light_selection in 1 group(s)" in text
+    for name in ("learned-vs-nomax", "nomax-vs-uniform"):
+        assert f"## equal-sample improvement: {name}" in text
+    assert "| 2 |" in text                                           # the 2 seeds of the one group
+
+    out_oned = tmp_path / "sweep-oned"
+    oned = _sweep_cli(["sweep", "configs/design/oned.yaml", "--set", "training.samples=256", "--set",
+                       "training.steps=3", "--set", "objectives=[optimal]", "--grid", "seed=1,2",
+                       "--grid", "learned.scale=[0.3, 0.3],[0.2, 0.2]", "--out", str(out_oned)])
+    assert oned.returncode == 0, oned.stderr
+    assert "4 done" in oned.stdout and "design 1-D" not in oned.stderr
+    report = _sweep_cli(["report", str(out_oned)])
+    assert report.returncode == 0, report.stderr
+    text = (out_oned / "report" / "report.md").read_text()
+    assert "design/oned" in text and "in 2 group(s)" in text
+
+
+def test_design_config_errors_name_the_run_and_key_before_any_work(tmp_path):
+    sys.path.insert(0, str(ROOT / "tests"))
+    from design_configs import selection_design
+
+    from mislab.outputs import write_yaml
+
+    path = tmp_path / "selection.yaml"
+    write_yaml(path, selection_design({"type": "staircase-2", "width": 24, "height": 18}))
+    out = tmp_path / "bad"
+    with pytest.raises(ConfigError, match=r"sweep run training.pixel-fraction-1.5-\w+ \(training.pixel_fraction=1.5\)"
+                                          r": .*key 'training.pixel_fraction'"):
+        run_sweep(path, out, grid=["training.pixel_fraction=0.5,1.5"], workers=1)
+    with pytest.raises(ConfigError, match=r"\(learned.technique.selection.grid=5\): .*key 'training.fixed\[0\]'"):
+        run_sweep(path, out, grid=["learned.technique.selection.grid=4,5"], workers=1)
+    assert not out.exists()                                       # nothing written, no reference rendered
+    oned = tmp_path / "oned.yaml"
+    oned.write_text((ROOT / "configs/design/oned.yaml").read_text())
+    with pytest.raises(ConfigError, match=r"\(counts=\[1, 1\]\): .*key 'counts'"):
+        run_sweep(oned, out, zipped=["counts=[1, 1, 1],[1, 1]"], workers=1)
+    assert not out.exists()
+
+
+def test_sweep_report_of_ratios_across_seeds_on_the_log_scale(tmp_path):
+    """A rendering sweep: 2 seeds x a swept numeric technique parameter (hand-made runs with known
+    ratios). The improvement's mean and both intervals are on the log scale, as the runs' own ratio
+    intervals are (the arithmetic interval across 2 seeds went below 0 for a ratio of about 10)."""
+    from scipy import stats
+
+    from mislab.sweep.report import write_sweep_report
+
+    key = "methods.0.techniques.0.selection.grid"
+    ratios = {(1, 4): (12.0, 7.5, 19.2), (2, 4): (8.0, 5.0, 12.8), (1, 8): (6.0, 4.0, 9.0), (2, 8): (6.0, 3.0, 12.0)}
+    runs = []
+    for (seed, grid), (ratio, low, high) in ratios.items():
+        name = f"seed-{seed}_grid-{grid}"
+        folder = tmp_path / "sweep" / name
+        folder.mkdir(parents=True)
+        method = {"mse": 1.0, "mse_stderr": 0.1, "total_samples_per_pixel": 16}
+        metrics = {"methods": {"a": method, "b": dict(method, mse=ratio)},
+                   "comparisons": [{"name": "a-vs-b", "method": "a", "baseline": "b", "equal_sample_improvement": ratio,
+                                    "equal_sample_improvement_ci95": [low, high], "same_total_samples": True,
+                                    "equal_time_speedup": ratio / 2}]}
+        (folder / "metrics.json").write_text(json.dumps(metrics))
+        (folder / "run_info.json").write_text(json.dumps({"git_commit": "abc", "host": "h"}))
+        (folder / MARKER).write_text(json.dumps({"marker_version": 1, "kind": "rendering"}))
+        runs.append({"name": name, "overrides": [f"seed={seed}", f"{key}={grid}"], "values": {"seed": seed, key: grid}})
+    (tmp_path / "sweep" / SWEEP_FILE).write_text(json.dumps({"sweep_id": "x", "swept_keys": ["seed", key], "runs": runs}))
+    text = write_sweep_report(tmp_path / "sweep").read_text()
+    assert f"| `{key}` | seeds | geometric mean | 95% across seeds | pooled per-run 95% |" in text
+    t = stats.t.ppf(0.975, 1)
+    # grid 4: ln 12 and ln 8; the runs' se of ln ratio = ln(high / low) / 3.92 (ln 2.56 for both)
+    centre, spread = (math.log(12) + math.log(8)) / 2, abs(math.log(12) - math.log(8)) / math.sqrt(2)
+    across = (math.exp(centre - t * spread / math.sqrt(2)), math.exp(centre + t * spread / math.sqrt(2)))
+    pooled_half = 1.96 * math.sqrt(2 * (math.log(2.56) / 3.92) ** 2) / 2
+    pooled = (math.exp(centre - pooled_half), math.exp(centre + pooled_half))
+    row = (f"| 4 | 2 | {math.sqrt(96):.4g} | {across[0]:.4g} to {across[1]:.4g} | "
+           f"{pooled[0]:.4g} to {pooled[1]:.4g} |")
+    assert row in text, text
+    # grid 8: the same ratio for both seeds -> a zero-width interval across seeds, the pooled one is not
+    assert "| 8 | 2 | 6 | 6 to 6 |" in text
+    charts = sorted(path.name for path in (tmp_path / "sweep" / "report" / "charts").iterdir())
+    assert charts == ["equal-sample-improvement-a-vs-b--methods-0-techniques-0-selection-grid.png",
+                      "equal-time-speedup-a-vs-b--methods-0-techniques-0-selection-grid.png"]

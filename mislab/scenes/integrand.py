@@ -14,9 +14,11 @@ a legal sample with f = 0 and is kept (Sec. 7.3).
 The boundary to scenes and techniques is declared, not discovered:
 
 * a scene is an :class:`IntegrandScene` (``lights``, the first-light-hit query, ray workers);
-* a technique is a :class:`~mislab.techniques.protocols.DirectionTechnique`; a
-  :class:`~mislab.techniques.protocols.LightMixtureTechnique` takes the fast path (pdfs of all
-  techniques sharing a point sampler from one ``pdf_per_light`` evaluation, grouped by the
+* a technique is a :class:`~mislab.techniques.protocols.DirectionTechnique`; one that declares a
+  :class:`~mislab.techniques.protocols.CompiledTechnique` form takes the compiled path
+  (:mod:`mislab.scenes.compiled`: one numba kernel per pixel block, GIL released) when all do; otherwise
+  a :class:`~mislab.techniques.protocols.LightMixtureTechnique` takes the torch fast path (pdfs of
+  all techniques sharing a point sampler from one ``pdf_per_light`` evaluation, grouped by the
   samplers' declared ``group_key``);
 * per-light problems (:func:`sample_per_light_problems`) wrap the one-problem path per light;
 * pixel blocks and their threads are scheduled by :func:`mislab.parallel.map_blocks`.
@@ -30,6 +32,7 @@ import torch
 from torch import Tensor
 
 from mislab.parallel import map_blocks
+from mislab.scenes.compiled import CompiledPlan, compiled_plan
 from mislab.techniques.bsdf import brdf_lobe
 from mislab.techniques.geometry import LightHits, QuadLights, ShadingPoints, intersect_lights
 from mislab.techniques.protocols import LightMixtureTechnique, check_points_directions
@@ -57,6 +60,9 @@ class IntegrandScene(Protocol):
 
     def prepare_concurrent_queries(self) -> None:
         """Get ready for ``ray_workers`` threads querying at once (before the block threads start)."""
+
+    # Optional: ``kernel_scene() -> mislab.scenes.compiled.KernelScene | None`` -- what the compiled path
+    # needs (an embree scene of the same triangles); a scene without it gets the torch path.
 
 
 def _check_counts(counts: Sequence[int], technique_count: int) -> list[int]:
@@ -166,13 +172,22 @@ def _all_pdfs(techniques: Sequence[Any], points: ShadingPoints, directions: Tens
 
 
 def _sample_block(scene: IntegrandScene, points: ShadingPoints, techniques: Sequence[Any], counts: list[int],
-                  iterations: int, generator: torch.Generator, light: int | None = None) -> tuple[Tensor, Tensor]:
+                  iterations: int, generator: torch.Generator, light: int | None = None,
+                  plan: CompiledPlan | None = None, out: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
     """(f [P, K, M, 3], pdf [P, K, M, N]) of one block of pixels (arguments validated); ``light``:
-    light ``light``'s problem (f restricted to it)."""
+    light ``light``'s problem (f restricted to it); ``plan``: the compiled path for these techniques
+    (:func:`mislab.scenes.compiled.compiled_plan`), None: the torch path. ``out``: (f, pdf) to write
+    into (contiguous, those shapes), returned."""
+    if plan is not None:
+        return plan.sample_block(points, counts, iterations, generator, light, out=out)
     directions = _draw(techniques, points, counts, iterations, generator)  # [P, K, M, 3]
     pdf = _all_pdfs(techniques, points, directions)
     flat = directions.reshape(points.count, directions.shape[1] * directions.shape[2], 3)
     f = _integrand(scene, points, flat, light).reshape(*directions.shape[:3], 3)
+    if out is not None:
+        out[0].copy_(f)
+        out[1].copy_(pdf)
+        return out
     return f, pdf
 
 
@@ -192,13 +207,26 @@ def _check_run(iterations: int, generator: torch.Generator, block_samples: int, 
 
 
 def _in_blocks(scene: IntegrandScene, points: ShadingPoints, block_function, samples_per_pixel: int,
-               generator: torch.Generator, block_samples: int, workers: int) -> tuple[Tensor, Tensor]:
+               generator: torch.Generator, block_samples: int, workers: int,
+               compiled: bool = False, outputs: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
     """Run ``block_function(points of a block, generator) -> (f, pdf)`` over pixel blocks of about
-    ``block_samples`` samples (at least one pixel) on ``workers`` threads; concatenated results."""
+    ``block_samples`` samples (at least one pixel) on ``workers`` threads; concatenated results.
+    ``compiled``: every block takes the compiled path (it traces in the calling thread, GIL released:
+    no ray-tracing helper processes are started). ``outputs``: (f, pdf) of all the points (first
+    dimension P, contiguous): each block writes its rows in place (``block_function(points, generator,
+    out=(f[rows], pdf[rows]))``) and they are returned -- no concatenation (a serial copy of every
+    output after the threads: ~10% of the compiled path's time, measured)."""
     block_pixels = max(1, block_samples // samples_per_pixel)
+    before_threads = None if compiled else scene.prepare_concurrent_queries
+    if outputs is not None:
+        map_blocks(lambda rows, block_generator: block_function(points.index(rows), block_generator,
+                                                                out=(outputs[0][rows], outputs[1][rows])),
+                   points.count, block_pixels, generator, workers=workers, torch_threads=1,
+                   before_threads=before_threads)
+        return outputs
     results = map_blocks(lambda rows, block_generator: block_function(points.index(rows), block_generator),
                          points.count, block_pixels, generator, workers=workers, torch_threads=1,
-                         before_threads=scene.prepare_concurrent_queries)
+                         before_threads=before_threads)
     if len(results) == 1:
         return results[0]
     return torch.cat([result[0] for result in results]), torch.cat([result[1] for result in results])
@@ -235,18 +263,31 @@ def sample_direct_illumination(scene: IntegrandScene, points: ShadingPoints, tec
     temporaries of one block (~block_samples * (L + a few) * 3 numbers). Chunk pixels so that
     P * K * M stays near 1-4 million (e.g. P = 4096 pixels for K = 20 iterations of M = 2 samples).
 
-    Cost (staircase-2, 6 lights, float64, 1 worker, measured by scripts/bench_render.py on a loaded
-    machine): ~1 us per sample -- sampling ~0.4, all pdfs ~0.3-0.5 (one shared ray/light
-    intersection + one bmm), closest-hit rays ~0.2 (embree itself ~0.12), f ~0.04.
+    Paths: the compiled path (:mod:`mislab.scenes.compiled`) whenever every technique declares a
+    compiled form (every built-in technique does), else the torch path (the reference implementation).
+    The compiled path draws its own uniforms (one seed per block from the block's generator), so for
+    the same seed its samples differ from the torch path's; it gives the same distribution (and the
+    same numbers for the same uniforms: tests/test_render_kernels.py).
+
+    Cost (staircase-2, 6 lights, Trained + Uniform spherical, float64, 1 worker, thread CPU time,
+    scripts/bench_render.py on a loaded machine): compiled ~180 ns per sample -- preparation ~15
+    (seed, light selections), sampling and every pdf ~100, shadow rays + f ~65; torch path ~1 us.
     """
     workers = _check_run(iterations, generator, block_samples, workers, scene)
     techniques = list(techniques)
     counts = _check_counts(counts, len(techniques))
+    plan = compiled_plan(scene, techniques)
 
-    def block(sub: ShadingPoints, block_generator: torch.Generator) -> tuple[Tensor, Tensor]:
-        return _sample_block(scene, sub, techniques, counts, iterations, block_generator)
+    def block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
+        return _sample_block(scene, sub, techniques, counts, iterations, block_generator, plan=plan, out=out)
 
-    f, pdf = _in_blocks(scene, points, block, iterations * sum(counts), generator, block_samples, workers)
+    outputs = None
+    if plan is not None:  # the blocks write into the outputs (the torch path's blocks are concatenated)
+        dtype = points.position.dtype
+        outputs = (torch.empty(points.count, iterations, sum(counts), 3, dtype=dtype),
+                   torch.empty(points.count, iterations, sum(counts), len(techniques), dtype=dtype))
+    f, pdf = _in_blocks(scene, points, block, iterations * sum(counts), generator, block_samples, workers,
+                        compiled=plan is not None, outputs=outputs)
     return f, pdf, counts
 
 
@@ -271,14 +312,16 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
     if any(len(group) != technique_count for group in groups):
         raise ValueError("techniques_per_light: every light needs the same number of techniques")
     counts = _check_counts(counts, technique_count)
+    plans = [compiled_plan(scene, group) for group in groups]
 
     def block(sub: ShadingPoints, block_generator: torch.Generator) -> tuple[Tensor, Tensor]:
-        results = [_sample_block(scene, sub, group, counts, iterations, block_generator, light=light)
-                   for light, group in enumerate(groups)]
+        results = [_sample_block(scene, sub, group, counts, iterations, block_generator, light=light, plan=plan)
+                   for light, (group, plan) in enumerate(zip(groups, plans))]
         return torch.stack([r[0] for r in results], dim=1), torch.stack([r[1] for r in results], dim=1)
 
     samples_per_pixel = iterations * sum(counts) * len(groups)
-    f, pdf = _in_blocks(scene, points, block, samples_per_pixel, generator, block_samples, workers)
+    f, pdf = _in_blocks(scene, points, block, samples_per_pixel, generator, block_samples, workers,
+                        compiled=all(plan is not None for plan in plans))
     return f, pdf, counts
 
 
