@@ -20,7 +20,8 @@ Cache (:func:`load_or_make_reference`): one folder per scene config AND referenc
 budgets no longer evict each other), holding ``reference.exr`` (radiance; emitters show their
 emission), ``stderr.exr``, ``reference.png``, ``reference.npz`` (float64 image, stderr, masks) and
 ``meta.json`` (scene config, its hash, settings, code version, size and the SHA-256 of the npz
-arrays). An entry is written as a whole (a staging folder moved into place, :mod:`mislab.runs`), so
+arrays). The entry mechanism is :mod:`mislab.cache` (shared with the trained-table cache): an
+entry is written as a whole (a staging folder moved into place, :mod:`mislab.runs`), so
 concurrent writers never mix two entries; the last one wins. Loading checks the parameters, the
 checksum, the shapes and that every value is finite; an entry that fails (stale, truncated,
 emptied, garbled, edited, wrong shape, NaN/inf) is rendered again with a one-line warning. A freshly
@@ -50,6 +51,7 @@ import torch
 from torch import Tensor
 
 from mislab import outputs
+from mislab.cache import CacheEntryError, arrays_sha256, cache_folder, cache_root, check_entry, load_or_make, read_entry, write_entry
 from mislab.config import ConfigError
 from mislab.scenes.config import SCENES, parse_scene_config, scene_config_hash
 from mislab.scenes.registry import ReferenceSettings
@@ -224,7 +226,7 @@ def render_reference(scene, settings: ReferenceSettings | None = None, chunk_ray
 
 
 # ------------------------------------------------------------------------------------ cache
-class ReferenceCacheError(ValueError):
+class ReferenceCacheError(CacheEntryError):
     """A cache entry that cannot be used (missing, stale, damaged); the message names the reason."""
 
 
@@ -235,23 +237,11 @@ class NonFiniteReferenceError(ValueError):
 _ARRAYS = ("image", "standard_error", "shading_mask", "emitter_mask")
 
 
-def cache_folder() -> Path:
-    """mislab's cache folder: ``$MISLAB_CACHE_DIR``, else ``$XDG_CACHE_HOME/mislab``, else ``~/.cache/mislab``."""
-    if os.environ.get("MISLAB_CACHE_DIR"):
-        return Path(os.environ["MISLAB_CACHE_DIR"]).expanduser()
-    if os.environ.get("XDG_CACHE_HOME"):
-        return Path(os.environ["XDG_CACHE_HOME"]).expanduser() / "mislab"
-    return Path.home() / ".cache" / "mislab"
-
-
 def reference_root(root: str | os.PathLike | None = None) -> Path:
     """The folder of cached references: ``root`` when absolute (``~`` expanded), ``cache_folder() / root``
     when relative, ``cache_folder() / "references"`` when None. Never relative to the working directory,
     so one config finds the same cache from any folder and never writes into a source tree."""
-    if root is None:
-        return cache_folder() / "references"
-    path = Path(root).expanduser()
-    return path if path.is_absolute() else cache_folder() / path
+    return cache_root(root, "references")
 
 
 def settings_hash(settings: ReferenceSettings) -> str:
@@ -266,77 +256,14 @@ def entry_name(scene_config, settings: ReferenceSettings | None = None) -> str:
     return f"{model.type}-{scene_config_hash(model)}-r{settings_hash(settings)}"
 
 
-def arrays_sha256(arrays: dict[str, np.ndarray]) -> str:
-    """SHA-256 over the named arrays (name, dtype, shape and C-order bytes, names sorted)."""
-    digest = hashlib.sha256()
-    for name in sorted(arrays):
-        array = np.ascontiguousarray(arrays[name])
-        digest.update(f"{name}|{array.dtype.str}|{array.shape}|".encode())
-        digest.update(array.tobytes())
-    return digest.hexdigest()
-
-
 def _expected_meta(scene_config, settings: ReferenceSettings) -> dict[str, Any]:
     model = parse_scene_config(scene_config)
     return {"scene_hash": scene_config_hash(model), "settings": settings.as_dict(),
             "code_version": REFERENCE_CODE_VERSION}
 
 
-def _mismatches(meta: dict[str, Any], expected: dict[str, Any]) -> list[str]:
-    return [f"{key}: cached {meta.get(key)!r} != wanted {value!r}" for key, value in expected.items()
-            if meta.get(key) != value]
-
-
 def _nonfinite_count(image: np.ndarray, standard_error: np.ndarray) -> int:
     return int((~np.isfinite(image)).any(-1).sum() + (~np.isfinite(standard_error)).any(-1).sum())
-
-
-def _parse_entry(read) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """meta.json and the npz arrays from ``read(file name) -> bytes``."""
-    import io
-
-    meta = json.loads(read("meta.json").decode())
-    if not isinstance(meta, dict):
-        raise ValueError("meta.json is not a JSON object")
-    with np.load(io.BytesIO(read("reference.npz")), allow_pickle=False) as data:
-        arrays = {name: np.asarray(data[name]) for name in _ARRAYS}
-    return meta, arrays
-
-
-def _read_entry(directory: Path, attempts: int = 3) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """meta.json and the npz arrays, both read through ONE open folder descriptor, so a concurrent
-    writer that swaps the entry cannot mix two versions; if it deleted the old copy mid-read, the new
-    one is read (up to ``attempts`` times). Raises ReferenceCacheError on any read or parse error."""
-    for attempt in range(attempts):
-        folder = None
-        try:
-            if os.open not in os.supports_dir_fd or not hasattr(os, "O_DIRECTORY"):
-                return _parse_entry(lambda name: (directory / name).read_bytes())
-            folder = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
-
-            def read(name: str) -> bytes:
-                with open(name, "rb", opener=lambda path, flags: os.open(path, flags, dir_fd=folder)) as handle:
-                    return handle.read()
-
-            return _parse_entry(read)
-        except Exception as error:   # noqa: BLE001 -- any failure to parse the files means a damaged entry
-            if isinstance(error, FileNotFoundError) and folder is not None and attempt + 1 < attempts \
-                    and _replaced(directory, folder):
-                continue
-            reason = f"{type(error).__name__}: {error}".splitlines()[0]
-            raise ReferenceCacheError(f"unreadable ({reason})") from error
-        finally:
-            if folder is not None:
-                os.close(folder)
-    raise AssertionError("unreachable")
-
-
-def _replaced(directory: Path, folder: int) -> bool:
-    """Whether ``directory`` now names another folder than the open descriptor ``folder``."""
-    try:
-        return os.stat(directory).st_ino != os.fstat(folder).st_ino
-    except OSError:
-        return False
 
 
 def load_reference(directory: str | os.PathLike, scene_config=None, settings: ReferenceSettings | None = None,
@@ -347,19 +274,13 @@ def load_reference(directory: str | os.PathLike, scene_config=None, settings: Re
     scene's), non-finite values, negative standard errors, and -- with ``scene_config`` (and ``settings``,
     default for its type) -- every parameter that does not match (scene hash, settings, code version)."""
     directory = Path(directory)
-    if not (directory / "meta.json").is_file() or not (directory / "reference.npz").is_file():
-        raise ReferenceCacheError(f"directory: {str(directory)!r} holds no reference (meta.json / reference.npz missing)")
-    meta, arrays = _read_entry(directory)
+    meta, arrays = read_entry(directory, "reference.npz", _ARRAYS, error=ReferenceCacheError)
+    expected = None
     if scene_config is not None:
         model = parse_scene_config(scene_config)
         settings = settings or default_reference_settings(model.type)
-        problems = _mismatches(meta, _expected_meta(model, settings))
-        if problems:
-            raise ReferenceCacheError(f"reference {str(directory)!r} does not match: " + "; ".join(problems))
-    if "arrays_sha256" not in meta:
-        raise ReferenceCacheError("meta.json has no checksum of the arrays (written by an older mislab)")
-    if meta["arrays_sha256"] != arrays_sha256(arrays):
-        raise ReferenceCacheError("checksum of the arrays does not match meta.json (edited or damaged)")
+        expected = _expected_meta(model, settings)
+    check_entry(directory, meta, arrays, expected, error=ReferenceCacheError)
     height, width = meta.get("height"), meta.get("width")
     if scene_config is not None:
         height, width = model.options.height, model.options.width
@@ -383,8 +304,6 @@ def save_reference(reference: Reference, directory: str | os.PathLike) -> Path:
     SHA-256) as ONE entry: into a staging folder moved onto ``directory`` when complete (the last of
     concurrent writers wins, with a complete entry). Raises :class:`NonFiniteReferenceError` (nothing
     written) when the image or standard error holds NaN/inf."""
-    from mislab.runs import staged_folder
-
     directory = Path(directory)
     arrays = dict(image=reference.image.numpy(), standard_error=reference.standard_error.numpy(),
                   shading_mask=reference.shading_mask.numpy(), emitter_mask=reference.emitter_mask.numpy())
@@ -392,13 +311,13 @@ def save_reference(reference: Reference, directory: str | os.PathLike) -> Path:
     if nonfinite:
         scene = (reference.meta.get("scene") or {}).get("type", "scene")
         raise NonFiniteReferenceError(f"reference of {scene}: {nonfinite} pixels hold NaN/inf; not cached")
-    meta = dict(reference.meta, seconds=reference.seconds, arrays_sha256=arrays_sha256(arrays))
-    with staged_folder(directory, replace=True) as folder:
+
+    def previews(folder: Path) -> None:
         outputs.write_exr(folder / "reference.exr", reference.image, comment=json.dumps(reference.meta["settings"]))
         outputs.write_exr(folder / "stderr.exr", reference.standard_error)
         outputs.write_png(folder / "reference.png", reference.image)
-        outputs.write_npz(folder / "reference.npz", compressed=False, **arrays)
-        outputs.write_json(folder / "meta.json", meta, sort_keys=True)
+
+    meta = write_entry(directory, dict(reference.meta, seconds=reference.seconds), "reference.npz", arrays, previews)
     reference.meta = meta
     reference.directory = directory
     return directory
@@ -420,18 +339,18 @@ def load_or_make_reference(scene_config, settings: ReferenceSettings | None = No
     model = parse_scene_config(scene_config)
     settings = settings or default_reference_settings(model.type)
     directory = reference_root(root) / entry_name(model, settings)
-    if not force and directory.exists():
+
+    def make() -> Reference:
+        scene = build_scene(model, workers=workers or DEFAULT_WORKERS)
         try:
-            return load_reference(directory, model, settings)
-        except ReferenceCacheError as error:
-            _log.warning("reference cache %s: %s; rendering it again", directory, str(error).splitlines()[0])
-    scene = build_scene(model, workers=workers or DEFAULT_WORKERS)
-    try:
-        reference = render_reference(scene, settings, progress=progress)
-    finally:
-        scene.close()
-    save_reference(reference, directory)
-    return reference
+            reference = render_reference(scene, settings, progress=progress)
+        finally:
+            scene.close()
+        save_reference(reference, directory)
+        return reference
+
+    return load_or_make(directory, lambda folder: load_reference(folder, model, settings), make,
+                        "reference cache", "rendering it again", _log, force=force)
 
 
 def reference_settings_from_config(block: dict[str, Any], path: str = "reference"
