@@ -61,6 +61,8 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--tls-key", default=None, help="TLS: this client's private key")
     sweep.add_argument("--cache-root", default=None, help="shared reference cache folder (absolute; on a cluster a "
                        "shared filesystem; default <cache folder>/references)")
+    sweep.add_argument("--tables-root", default=None, help="shared trained light-table cache folder (absolute; on a "
+                       "cluster a shared filesystem; default the config's tables.root, else <cache folder>/tables)")
 
     report = sub.add_parser("report", help="write a Markdown report from run directories, or an aggregated report "
                             "from a sweep folder")
@@ -225,7 +227,7 @@ def _sweep(args: argparse.Namespace) -> int:
     try:
         outcome = run_sweep(args.config, args.out, args.overrides, args.grid, args.zipped, engine=args.engine,
                             workers=args.workers, address=args.address, security=security,
-                            cache_root=args.cache_root, report=report)
+                            cache_root=args.cache_root, tables_root=args.tables_root, report=report)
     except KeyboardInterrupt:
         print("mislab: sweep interrupted; finished runs are kept, unfinished ones left nothing behind: rerun the "
               "same command to resume", file=sys.stderr)

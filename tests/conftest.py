@@ -23,3 +23,16 @@ def private_cache_folder(tmp_path_factory):
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("MISLAB_CACHE_DIR", str(folder))
         yield folder
+
+
+@pytest.fixture(scope="module")
+def dask_client():
+    """A real Dask ``LocalCluster`` of 2 worker processes on 127.0.0.1 (mislab's) and its client."""
+    distributed = pytest.importorskip("distributed")
+    from mislab.sweep.engines import local_cluster
+
+    cluster = local_cluster(2)
+    client = distributed.Client(cluster)
+    yield client
+    client.close()
+    cluster.close()

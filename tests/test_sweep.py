@@ -163,18 +163,6 @@ def test_sweep_out_that_is_not_a_sweep_folder_is_refused(tiny, tmp_path):
     assert sorted(path.name for path in other.iterdir()) == ["notes.txt"]
 
 
-@pytest.fixture(scope="module")
-def dask_client():
-    distributed = pytest.importorskip("distributed")
-    from mislab.sweep.engines import local_cluster
-
-    cluster = local_cluster(2)
-    client = distributed.Client(cluster)
-    yield client
-    client.close()
-    cluster.close()
-
-
 def test_dask_and_local_engines_give_identical_metrics(tiny, tmp_path, dask_client):
     assert all(address.startswith("tcp://127.0.0.1:") for address in dask_client.scheduler_info()["workers"])
     assert dask_client.scheduler.address.startswith("tcp://127.0.0.1:")      # localhost only

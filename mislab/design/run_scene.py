@@ -88,7 +88,8 @@ def _run(config: SceneDesignConfig, experiment: Experiment, generator: torch.Gen
     phases["evaluation_s"] = time.perf_counter() - tick
     evaluated["charts"] = dict(evaluated["charts"], **charts)
     metrics = metrics_head(config, out) | evaluated | {
-        "timing": {"setup_s": experiment.setup_time_s, "total_s": time.time() - started},
+        "timing": {"setup_s": experiment.setup_time_s, "total_s": time.time() - started,
+                   "light_tables": experiment.light_tables},
         "own_pdf_zero_samples": experiment.own_pdf_zero_samples,
         "design": config.design,
         "training": trained,

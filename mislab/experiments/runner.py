@@ -46,6 +46,7 @@ from mislab.scenes.integrand import (
 from mislab.scenes.reference import load_or_make_reference, reference_settings_from_config
 from mislab.scenes.scene import build_scene, default_ray_workers
 from mislab.techniques.registry import check_technique_for_scene, seed_form, training_form
+from mislab.techniques.table_cache import TableCache, use_table_cache
 
 METRICS_SCHEMA_VERSION = 1
 
@@ -205,7 +206,14 @@ class Experiment:
         expected = (self.view.height, self.view.width)
         if self.reference.shape[:2] != expected:
             raise ValueError(f"reference: shape {self.reference.shape} does not match the view {expected}")
+        self.table_cache = TableCache.from_options(self.config.tables)   # None: cache off
         self.setup_time_s = time.perf_counter() - start
+
+    @property
+    def light_tables(self) -> list[dict[str, Any]]:
+        """What the trained-table cache did for this experiment: ``{entry, source: trained | cache,
+        seconds}`` per table (empty with the cache off)."""
+        return list(self.table_cache.events) if self.table_cache is not None else []
 
     def close(self) -> None:
         """Release the scene's ray-tracing workers (the experiment renders nothing afterwards)."""
@@ -237,8 +245,9 @@ class Experiment:
             if key not in self._techniques:
                 start = time.perf_counter()
                 generator = torch.Generator().manual_seed(technique_seed(self.config.seed, spec))
-                made = make_techniques([spec], self.scene, generator, per_light=self.config.per_light,
-                                       dtype=self.dtype)
+                with use_table_cache(self.table_cache):   # Trained / NoMax tables: trained once per key
+                    made = make_techniques([spec], self.scene, generator, per_light=self.config.per_light,
+                                           dtype=self.dtype)
                 self._techniques[key] = [group[0] for group in made] if self.config.per_light else made[0]
                 self.setup_time_s += time.perf_counter() - start
             per_spec.append(self._techniques[key])
@@ -531,7 +540,8 @@ def _run(config: ExperimentConfig, out: Path, run_id: str | None = None, show_pr
     finally:
         experiment.close()
     result = metrics_head(config, out) | evaluated | {
-        "timing": {"setup_s": experiment.setup_time_s, "total_s": time.time() - started},
+        "timing": {"setup_s": experiment.setup_time_s, "total_s": time.time() - started,
+                   "light_tables": experiment.light_tables},
         "own_pdf_zero_samples": experiment.own_pdf_zero_samples,
         "run_info": info,
     }

@@ -22,6 +22,9 @@ seed. Example (see ``configs/table1/*.yaml``)::
 ``samples_per_technique`` is the number of iterations K with one sample per technique per
 iteration (n_i = 1, paper Sec. 8.1); ``counts`` changes n_i per technique. Top-level keys starting
 with ``x-`` are ignored (a place for YAML anchors, e.g. ``x-techniques: {pair: &pair [...]}``).
+``tables: {cache: true, root: null}`` (the defaults): trained light-selection tables are kept in
+the trained-table cache (:mod:`mislab.techniques.table_cache`; results are bit-identical with
+``cache: false``).
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from mislab.estimators.registry import WEIGHTINGS, Weighting, WeightingContext, 
 from mislab.plugins import PluginsKey
 from mislab.registry import Options
 from mislab.techniques.registry import TECHNIQUES
+from mislab.techniques.table_cache import TableCacheOptions
 
 __all__ = ["Weighting", "WEIGHTING_METHODS", "MethodConfig", "Comparison", "Budget", "ExperimentConfig",
            "cross_reference_errors", "weighting_context"]
@@ -143,6 +147,7 @@ class ExperimentConfig(PluginsKey, Options):
     description: str = ""
     scene: dict[str, Any]
     reference: dict[str, Any] = Field(default_factory=dict)
+    tables: TableCacheOptions = Field(default_factory=TableCacheOptions)
     seed: int = 0
     dtype: Literal["float32", "float64"] = "float32"
     chunk_pixels: int = Field(8192, ge=1)

@@ -1,9 +1,9 @@
 """Where a sweep's tasks run: ``local`` (a process pool, the default: nothing to start) or ``dask``
 (:mod:`distributed`: an existing scheduler at ``address``, else a ``LocalCluster`` on this machine).
 
-Both run the same tasks (:mod:`mislab.sweep.tasks`): first the shared inputs (references), then the
-runs, each run after the shared inputs it reads (Dask: the runs' futures depend on the reference
-futures; local: the reference tasks run in the pool first). Both run every task with one torch
+Both run the same tasks (:mod:`mislab.sweep.tasks`): first the shared inputs (references, trained
+light tables), then the runs, each run after the shared inputs it reads (Dask: the runs' futures
+depend on the reference and table futures; local: the shared-input tasks run in the pool first). Both run every task with one torch
 thread per worker process, so their metrics are bit-identical.
 
 Security: a Dask scheduler runs whatever it is sent. The ``LocalCluster`` made here listens on
@@ -20,7 +20,8 @@ import os
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, Callable
 
-from mislab.sweep.tasks import ReferenceTask, RunTask, ensure_reference, execute_run, one_line
+from mislab.sweep.tasks import (ReferenceTask, RunTask, TableTask, ensure_light_table, ensure_reference, execute_run,
+                                one_line)
 
 __all__ = ["run_local", "run_dask", "dask_security", "ENGINES"]
 
@@ -51,9 +52,10 @@ def _pool_context():
     return context
 
 
-def run_local(references: list[ReferenceTask], runs: list[RunTask], workers: int, report: Report) -> list[dict]:
-    """Run on a pool of ``workers`` processes (:func:`_pool_context`). The references
-    first, then the runs. ``report`` is called with each run's result as it finishes. On an
+def run_local(references: list[ReferenceTask], runs: list[RunTask], workers: int, report: Report,
+              tables: list[TableTask] = (), shared: list[dict] | None = None) -> list[dict]:
+    """Run on a pool of ``workers`` processes (:func:`_pool_context`). The shared inputs (references,
+    ``tables``; each table's ``{key, source}`` appended to ``shared``) first, then the runs. ``report`` is called with each run's result as it finishes. On an
     interrupt the pool is stopped (every process unwinds its staging folder) and the interrupt
     re-raised: rerunning the sweep resumes it."""
     results = []
@@ -61,16 +63,22 @@ def run_local(references: list[ReferenceTask], runs: list[RunTask], workers: int
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_start)
     try:
         failed_entries = {}
-        pending = {pool.submit(ensure_reference, task): task for task in references}
+        pending = {pool.submit(ensure_reference, task): (task.entry, "reference") for task in references}
+        pending.update({pool.submit(ensure_light_table, task): (task.key, "light table") for task in tables})
         for future in pending:
+            key, what = pending[future]
             try:
-                future.result()
+                made = future.result()
             except Exception as error:  # noqa: BLE001 - the runs that need it fail with this line
-                failed_entries[pending[future].entry] = f"its reference failed: {one_line(error)}"
+                failed_entries[key] = f"its {what} failed: {one_line(error)}"
+                continue
+            if what == "light table" and shared is not None:
+                shared.append(made)
         futures = {}
         for task in runs:
-            if task.reference_entry in failed_entries:
-                result = {"name": task.name, "status": "failed", "error": failed_entries[task.reference_entry]}
+            failed = [failed_entries[key] for key in (task.reference_entry, *task.table_keys) if key in failed_entries]
+            if failed:
+                result = {"name": task.name, "status": "failed", "error": failed[0]}
                 results.append(result)
                 report(result)
                 continue
@@ -117,10 +125,12 @@ def local_cluster(workers: int):
 
 
 def run_dask(references: list[ReferenceTask], runs: list[RunTask], workers: int, report: Report,
-             address: str | None = None, security: Any = None, client: Any = None) -> list[dict]:
+             address: str | None = None, security: Any = None, client: Any = None,
+             tables: list[TableTask] = (), shared: list[dict] | None = None) -> list[dict]:
     """Run on Dask: ``client`` if given, else a client of the scheduler at ``address`` (with
     ``security``), else of a new :func:`local_cluster` of ``workers`` processes (closed at the end).
-    Each run is a task depending on its reference's task. A worker that dies mid-run has its tasks
+    Each run is a task depending on its reference's task and its light tables' tasks (each table's
+    ``{key, source}`` appended to ``shared``). A worker that dies mid-run has its tasks
     rescheduled by the scheduler on another worker (the run's staging folder of the dead process is
     removed when the retry stages the same folder); a run is reported once, from the task that
     finished it."""
@@ -137,10 +147,13 @@ def run_dask(references: list[ReferenceTask], runs: list[RunTask], workers: int,
     try:
         reference_futures = {task.entry: client.submit(ensure_reference, task, key=f"mislab-reference-{_key(task.entry)}",
                                                        pure=False) for task in references}
+        table_futures = {task.key: client.submit(ensure_light_table, task, key=f"mislab-table-{_key(task.key)}",
+                                                 pure=False) for task in tables}
         futures = {}
         for task in runs:
             dependency = reference_futures.get(task.reference_entry)
             arguments = (dependency,) if dependency is not None else ()
+            arguments += tuple(table_futures[key] for key in task.table_keys if key in table_futures)
             future = client.submit(execute_run, task, *arguments, key=f"mislab-run-{task.sweep_id}-{_key(task.name)}",
                                    pure=False)
             futures[future] = task
@@ -152,6 +165,9 @@ def run_dask(references: list[ReferenceTask], runs: list[RunTask], workers: int,
                 result = {"name": task.name, "status": "failed", "error": one_line(error)}
             results.append(result)
             report(result)
+        for future in table_futures.values():
+            if shared is not None and future.status == "finished":
+                shared.append(future.result())
     finally:
         if own_client is not None:
             own_client.close()

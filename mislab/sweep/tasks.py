@@ -4,6 +4,10 @@ data and two module-level functions, so any engine can run them.
 * :func:`ensure_reference` -- one per distinct (scene config, reference settings, cache root): the
   reference image in the shared cache (:func:`mislab.scenes.reference.load_or_make_reference`);
   the rendering runs that need it depend on it and then load it from the cache.
+* :func:`ensure_light_table` -- one per distinct trained light-selection table (scene config, dtype,
+  the selection's grid / training_samples / floor and its training seed, cache root): the table in
+  the shared table cache (:mod:`mislab.techniques.table_cache`), built exactly as the run builds it;
+  the runs that use it depend on it and then load it from the cache.
 * :func:`execute_run` -- one run into its folder, all or nothing (:func:`mislab.runs.staged_run`
   with ``resume``: a complete run of the same config is kept, an incomplete one -- a killed worker's
   staging folder -- is redone). Its ``run_info.json`` records the overrides and the sweep id.
@@ -24,7 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["RunTask", "ReferenceTask", "execute_run", "ensure_reference", "one_line"]
+__all__ = ["RunTask", "ReferenceTask", "TableTask", "execute_run", "ensure_reference", "ensure_light_table",
+           "one_line"]
 
 
 @dataclass(frozen=True)
@@ -32,7 +37,7 @@ class RunTask:
     """name: the run's folder name; config: its full config mapping; out: its folder (absolute);
     overrides: the ``--set`` and sweep overrides (provenance); sweep_id; reference_entry: the cache
     entry of the reference it reads (a :class:`ReferenceTask`'s ``entry``; None: none); threads: torch
-    threads."""
+    threads; table_keys: the :class:`TableTask` keys of the light tables it reads."""
 
     name: str
     config: dict[str, Any]
@@ -41,6 +46,7 @@ class RunTask:
     sweep_id: str
     reference_entry: str | None = None
     threads: int = 1
+    table_keys: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -51,6 +57,22 @@ class ReferenceTask:
     scene: dict[str, Any]
     reference: dict[str, Any]
     entry: str
+    threads: int = 1
+
+
+@dataclass(frozen=True)
+class TableTask:
+    """A trained light-selection table to make in the shared table cache: scene: the scene block;
+    dtype: the run's (``float32`` / ``float64``); spec: the technique spec whose selection trains it;
+    seed: the run seed (its training seed is derived from it as in the run); root: the table cache
+    folder (absolute); key: the task's key (JSON of what determines the table)."""
+
+    scene: dict[str, Any]
+    dtype: str
+    spec: dict[str, Any]
+    seed: int
+    root: str
+    key: str
     threads: int = 1
 
 
@@ -84,6 +106,29 @@ def ensure_reference(task: ReferenceTask) -> str:
     with _Threads(task.threads):
         load_or_make_reference(task.scene, settings, root=root, progress=False)
     return task.entry
+
+
+def ensure_light_table(task: TableTask) -> dict[str, Any]:
+    """Make (or verify) the cached table of ``task``, built as the run builds it (the scene's lights and
+    bounds, the generator of :func:`mislab.experiments.runner.technique_seed`); returns ``{key,
+    source}`` (source: ``trained`` now or found in the ``cache``)."""
+    import torch
+
+    from mislab.experiments.runner import make_techniques, technique_seed
+    from mislab.scenes.scene import build_scene
+    from mislab.techniques.table_cache import TableCache, use_table_cache
+
+    cache = TableCache(Path(task.root))
+    with _Threads(task.threads), torch.no_grad():
+        scene = build_scene(task.scene, workers=1)
+        try:
+            generator = torch.Generator().manual_seed(technique_seed(task.seed, task.spec))
+            with use_table_cache(cache):
+                make_techniques([task.spec], scene, generator, per_light=False, dtype=getattr(torch, task.dtype))
+        finally:
+            scene.close()
+    sources = [event["source"] for event in cache.events]
+    return {"key": task.key, "source": "trained" if "trained" in sources else "cache"}
 
 
 def execute_run(task: RunTask, *dependencies: Any) -> dict[str, Any]:

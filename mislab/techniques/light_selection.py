@@ -42,6 +42,7 @@ from mislab.techniques.geometry import LightHits, QuadLights, ShadingPoints, int
 from mislab.techniques.kernel_forms import KernelForm
 from mislab.techniques.light_points import LightPointSampler, make_point_sampler
 from mislab.techniques.protocols import LightMixtureTechnique, check_points_directions
+from mislab.techniques.table_cache import train_or_load_table
 from mislab.techniques.registry import (
     LIGHT_SELECTIONS,
     POINT_SAMPLERS,
@@ -261,10 +262,11 @@ def nomax_table(table: Tensor) -> Tensor:
 def trained_selection(lights: QuadLights, bounds: Tensor, resolution: int | Sequence[int] = 8,
                       training_samples: int = 64, generator: torch.Generator | None = None,
                       floor: float = 1e-3) -> GridLightSelection:
-    """*Trained* light selection (see :func:`train_light_table`)."""
+    """*Trained* light selection (see :func:`train_light_table`); the table comes from the active
+    trained-table cache when there is one (:mod:`mislab.techniques.table_cache`: same numbers)."""
     if generator is None:
         raise ValueError("generator is required to train the light selection (training is random)")
-    table = train_light_table(lights, bounds, resolution, training_samples, generator, floor)
+    table = train_or_load_table(lights, bounds, resolution, training_samples, generator, floor)
     return GridLightSelection(bounds, resolution, table, name="trained")
 
 
