@@ -266,7 +266,8 @@ def trained_selection(lights: QuadLights, bounds: Tensor, resolution: int | Sequ
     trained-table cache when there is one (:mod:`mislab.techniques.table_cache`: same numbers)."""
     if generator is None:
         raise ValueError("generator is required to train the light selection (training is random)")
-    table = train_or_load_table(lights, bounds, resolution, training_samples, generator, floor)
+    table = train_or_load_table(train_light_table, lights, bounds, _resolution(resolution), training_samples,
+                                generator, floor)
     return GridLightSelection(bounds, resolution, table, name="trained")
 
 

@@ -1,4 +1,5 @@
-"""The trained light-selection table cache (*Trained* and *NoMax*, :func:`train_light_table`).
+"""The trained light-selection table cache (*Trained* and *NoMax*,
+:func:`~mislab.techniques.light_selection.train_light_table`).
 
 A Trained table is a deterministic function of its inputs, so it is computed once and kept on disk
 with the entry mechanism of :mod:`mislab.cache` (the one the reference cache uses: staged atomic
@@ -41,7 +42,7 @@ import logging
 import math
 import os
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -69,6 +70,8 @@ CHUNK_CELLS = 4096
 """The cell chunk of :func:`train_light_table` (its default; part of the key: it orders the draws)."""
 
 _ARRAYS = ("table", "generator_after")
+Trainer = Callable[..., Tensor]
+"""``train_light_table(lights, bounds, resolution, training_samples, generator, floor[, chunk_cells])``."""
 _ARRAY_FILE = "table.npz"
 
 
@@ -152,12 +155,11 @@ class TableCache:
         options = TableCacheOptions.model_validate(options or {})
         return cls(table_root(options.root)) if options.cache else None
 
-    def table(self, lights: QuadLights, bounds: Tensor, resolution: tuple[int, int, int], training_samples: int,
-              generator: torch.Generator, floor: float) -> Tensor:
+    def table(self, train: Trainer, lights: QuadLights, bounds: Tensor, resolution: tuple[int, int, int],
+              training_samples: int, generator: torch.Generator, floor: float) -> Tensor:
         """The Trained table [cells, L] of these inputs: loaded (and ``generator`` set to its state after
-        training) or trained and written. Bit-identical to :func:`train_light_table`'s."""
-        from mislab.techniques.light_selection import train_light_table
-
+        training) or made by ``train`` (:func:`train_light_table`) and written. Bit-identical to
+        ``train``'s."""
         key = table_key(lights, bounds, resolution, training_samples, generator, floor)
         directory = self.root / table_entry_name(key)
         started = time.perf_counter()
@@ -169,7 +171,7 @@ class TableCache:
             return table
 
         def make() -> Tensor:
-            table = train_light_table(lights, bounds, resolution, training_samples, generator, floor, CHUNK_CELLS)
+            table = train(lights, bounds, resolution, training_samples, generator, floor, CHUNK_CELLS)
             seconds = time.perf_counter() - started
             arrays = {"table": table.detach().cpu().numpy(), "generator_after": _generator_state(generator)}
             try:
@@ -200,14 +202,13 @@ def active_table_cache() -> TableCache | None:
     return _ACTIVE.get()
 
 
-def train_or_load_table(lights: QuadLights, bounds: Tensor, resolution: int | Sequence[int], training_samples: int,
-                        generator: torch.Generator, floor: float) -> Tensor:
+def train_or_load_table(train: Trainer, lights: QuadLights, bounds: Tensor, resolution: tuple[int, int, int],
+                        training_samples: int, generator: torch.Generator, floor: float) -> Tensor:
     """The Trained table [cells, L]: from the active :class:`TableCache` when there is one, else
-    :func:`train_light_table` (same arguments, same numbers)."""
-    from mislab.techniques.light_selection import grid_resolution, train_light_table
-
+    ``train(lights, bounds, resolution, training_samples, generator, floor)`` (:func:`train_light_table`,
+    passed by its module: this one does not import it). Same numbers either way."""
     cache = active_table_cache()
     valid = int(training_samples) >= 1 and floor >= 0 and math.isfinite(floor)
-    if cache is None or not valid:   # (invalid options: train_light_table's error names them)
-        return train_light_table(lights, bounds, resolution, training_samples, generator, floor)
-    return cache.table(lights, bounds, grid_resolution(resolution), training_samples, generator, floor)
+    if cache is None or not valid:   # (invalid options: the trainer's error names them)
+        return train(lights, bounds, resolution, training_samples, generator, floor)
+    return cache.table(train, lights, bounds, resolution, training_samples, generator, floor)
