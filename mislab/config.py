@@ -303,7 +303,7 @@ def apply_override(raw: dict[str, Any], override: str) -> None:
     source = f"--set {override!r}"
     if "=" not in override:
         raise ConfigError(f"{source}: expected KEY.PATH=VALUE")
-    path_text, value_text = _split_override(override)
+    path_text, value_text = split_key_value(override)
     keys = _resolve_override_path(raw, override_keys(path_text, source), source)
     value = load_yaml(value_text, source)
     omega_path = "".join(f"[{key}]" if isinstance(key, int) else (f".{key}" if position else key)
@@ -319,19 +319,20 @@ def apply_override(raw: dict[str, Any], override: str) -> None:
     raw.update(updated)
 
 
-def _split_override(override: str) -> tuple[str, str]:
-    """``KEY.PATH=VALUE`` at the first ``=`` outside quotes (a quoted label may hold ``=``)."""
+def split_key_value(text: str, source: str = "--set", expected: str = "KEY.PATH=VALUE") -> tuple[str, str]:
+    """``KEY=VALUE`` split at the first ``=`` outside quotes (a quoted label may hold ``=``); a
+    :class:`ConfigError` naming ``source`` and the text when there is none or a quote is unbalanced."""
     quote = None
-    for position, character in enumerate(override):
+    for position, character in enumerate(text):
         if quote:
             quote = None if character == quote else quote
         elif character in "'\"":
             quote = character
         elif character == "=":
-            return override[:position], override[position + 1:]
+            return text[:position], text[position + 1:]
     if quote:
-        raise ConfigError(f"--set {override!r}: unbalanced {quote} in the key path")
-    raise ConfigError(f"--set {override!r}: expected KEY.PATH=VALUE")
+        raise ConfigError(f"{source} {text!r}: unbalanced {quote} in the key path")
+    raise ConfigError(f"{source} {text!r}: expected {expected}")
 
 
 _DOTTED_INDEX = re.compile(r"(?:^|\.)([0-9]+)(?=\.|\[|$)")

@@ -32,7 +32,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from mislab.config import ConfigError, apply_override, key_path, load_yaml, override_keys, validation_error
+from mislab.config import (ConfigError, apply_override, key_path, load_yaml, override_keys, split_key_value,
+                           validation_error)
 
 __all__ = ["SweepRun", "SweepPlan", "SweepBlock", "split_values", "parse_axis", "make_plan", "run_name",
            "is_seed_key"]
@@ -102,22 +103,10 @@ def split_values(text: str) -> list[str]:
     return [value.strip() for value in values]
 
 
-def _key_of(text: str, option: str) -> tuple[str, str]:
-    """``KEY=V1,...`` -> (KEY, ``V1,...``), split at the first ``=`` outside quotes."""
-    quote = None
-    for position, character in enumerate(text):
-        if quote:
-            quote = None if character == quote else quote
-        elif character in "'\"":
-            quote = character
-        elif character == "=":
-            return text[:position].strip(), text[position + 1:]
-    raise ConfigError(f"{option} {text!r}: expected KEY=V1,V2,...")
-
-
 def parse_axis(text: str, option: str = "--grid") -> tuple[str, list[str]]:
     """``"seed=1,2,3"`` -> ``("seed", ["1", "2", "3"])`` (values kept as YAML text; checked here)."""
-    key, rest = _key_of(text, option)
+    key, rest = split_key_value(text, option, "KEY=V1,V2,...")
+    key = key.strip()
     values = split_values(rest)
     override_keys(key, f"{option} {text!r}")
     if not values or any(value == "" for value in values):
