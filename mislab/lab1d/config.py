@@ -27,6 +27,11 @@ A config has a top-level ``problem`` key (that is how ``mislab run`` routes it h
     seed: 0
     dtype: float64                   # or float32
     charts: true
+    allocation:                      # optional: optimal sample allocation (mislab.allocation)
+      total: 6                       # samples per iteration to allocate (default: sum of counts)
+      costs: [1.0, 2.0, 1.0]         # per-technique cost of a sample; null: all 1; measured: timed
+      minimum: 1                     # least count per technique after rounding (>= 1 in the lab)
+      run: true                      # also run the methods with the optimal counts
 
 A method is ``{method: NAME, <its options>}`` -- the one weighting form of every config kind -- plus an
 optional ``label`` (its name in metrics.json and the charts; default: the method with the options as
@@ -53,7 +58,7 @@ from mislab.estimators.registry import WEIGHTINGS, WeightingContext, WeightingMe
 from mislab.plugins import PluginsKey
 from mislab.registry import Options, Spec
 
-__all__ = ["LabConfig", "LabMethod", "parse_config", "lab_context"]
+__all__ = ["LabConfig", "LabMethod", "Allocation", "parse_config", "lab_context", "allocation_total"]
 
 class GaussianTerm(Options):
     type: Literal["gaussian"]
@@ -208,6 +213,24 @@ def lab_context(config: "LabConfig", iterations: int) -> WeightingContext:
                             matrix_set=True, exact_alpha=True)
 
 
+class Allocation(Options):
+    """``allocation:`` block: choose the counts n_i minimising V_opt x cost (:mod:`mislab.allocation`) and
+    report them beside the configured counts (exact V_opt at uniform / optimal fractions, He and Owen's
+    balance-heuristic optimum); ``run``: run the methods again with the rounded optimal counts."""
+
+    total: int | None = Field(None, ge=1)
+    costs: list[float] | Literal["measured"] | None = None
+    minimum: int = Field(1, ge=1)
+    run: StrictBool = True
+
+    @field_validator("costs")
+    @classmethod
+    def _positive(cls, value):
+        if isinstance(value, list) and any(not c > 0 for c in value):
+            raise ValueError(f"every cost must be positive, got {value}")
+        return value
+
+
 class LabConfig(PluginsKey, Options):
     name: str = "lab1d"
     description: str = ""
@@ -219,6 +242,7 @@ class LabConfig(PluginsKey, Options):
     dtype: Literal["float32", "float64"] = "float64"
     charts: StrictBool = True
     max_batch_elements: int = Field(1 << 23, ge=1 << 10)
+    allocation: Allocation | None = None
 
     @field_validator("iterations")
     @classmethod
@@ -246,7 +270,29 @@ def parse_config(raw: dict[str, Any], source: str = "config") -> LabConfig:
     except ValidationError as error:
         raise validation_error(error, source) from error
     _check_method_options(config, source)
+    _check_allocation(config, source)
     return config
+
+
+def allocation_total(config: LabConfig) -> int:
+    """Samples per iteration the ``allocation`` block shares out (its ``total``, default sum of counts)."""
+    block = config.allocation
+    return sum(config.problem.counts) if block is None or block.total is None else block.total
+
+
+def _check_allocation(config: LabConfig, source: str) -> None:
+    """The ``allocation`` block against the problem (a cost per technique, room for the minimum counts)."""
+    block = config.allocation
+    if block is None:
+        return
+    n_techniques = len(config.problem.techniques)
+    if isinstance(block.costs, list) and len(block.costs) != n_techniques:
+        raise ConfigError(f"{source}: key 'allocation.costs': expected {n_techniques} costs (one per technique), "
+                          f"got {len(block.costs)}")
+    total = allocation_total(config)
+    if total < block.minimum * n_techniques:
+        raise ConfigError(f"{source}: key 'allocation.total': {total} samples cannot give each of the "
+                          f"{n_techniques} techniques minimum = {block.minimum}")
 
 
 def _check_method_options(config: LabConfig, source: str) -> None:

@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from mislab.config import ConfigError
 from mislab.estimators.registry import WEIGHTINGS, estimate_spec
-from mislab.lab1d.config import LabConfig, LabMethod, parse_config
+from mislab.lab1d.config import LabConfig, LabMethod, allocation_total, parse_config
 from mislab.lab1d.problem import LabProblem, build_problem, draw
 from mislab.outputs import write_json, write_text, write_yaml
 
@@ -134,6 +134,7 @@ def run_experiment(config: LabConfig, show_progress: bool | None = None) -> dict
     theory_block["technique_labels"] = problem.labels
     theory_block["optimal_below_veach_floor"] = theory_block["variance"]["optimal"] < theory_block["veach_nonnegative_floor"]
     theory_block["eq18_abs_difference"] = abs(theory_block["optimal_variance_eq18"] - theory_block["optimal_variance_control_form"])
+    allocation = None if config.allocation is None else _allocation_block(config, problem, show_progress)
     return {
         "name": config.name,
         "description": config.description,
@@ -145,8 +146,65 @@ def run_experiment(config: LabConfig, show_progress: bool | None = None) -> dict
         "sampling_seconds": sampling_seconds,
         "theory": theory_block,
         "methods": results,
+        **({} if allocation is None else {"allocation": allocation}),
         "_problem": problem,
     }
+
+
+def _allocation_block(config: LabConfig, problem: LabProblem, show_progress: bool | None) -> dict[str, Any]:
+    """The ``allocation`` block of metrics.json (:func:`mislab.allocation.allocation_report` for the
+    configured total and costs; ``costs: measured`` times each technique, :func:`mislab.allocation.measure_costs`),
+    V_opt at the configured counts, and -- with ``run`` -- every method's results with the rounded optimal
+    counts (the same methods, seed and replicas; ``methods`` as in the top level)."""
+    from mislab.allocation import allocation_report, measure_costs
+
+    block = config.allocation
+    theory = problem.theory
+    costs = block.costs
+    if costs == "measured":
+        costs = measure_costs(problem.techniques, problem.integrand)   # the run dtype: what the run pays
+    report = allocation_report(theory, allocation_total(config), costs, block.minimum)
+    report["costs_source"] = "measured" if block.costs == "measured" else ("given" if block.costs else "unit")
+    report["configured"] = {"counts": list(problem.counts), "optimal_variance": theory.optimal_variance(),
+                            "balance_variance": theory.variance("balance"),
+                            "optimal_variance_x_cost": theory.optimal_variance()
+                            * sum(n * c for n, c in zip(problem.counts, report["costs"]))}
+    if block.run:
+        raw = config.model_dump(mode="json")
+        raw["problem"]["counts"] = report["optimal"]["counts"]
+        raw.update(allocation=None, charts=False)
+        try:
+            allocated = parse_config(raw, source="allocation")
+        except ConfigError as error:
+            raise ConfigError(f"config: key 'allocation': the methods do not accept the optimal counts "
+                              f"{report['optimal']['counts']}: {error}") from error
+        metrics = run_experiment(allocated, show_progress=show_progress)
+        report["methods"] = metrics["methods"]
+        report["run_counts"] = report["optimal"]["counts"]
+    return report
+
+
+def _allocation_text(metrics: dict[str, Any]) -> list[str]:
+    block = metrics["allocation"]
+    optimal, balance, uniform = block["optimal"], block["balance"], block["uniform"]
+    fractions = lambda values: "[" + ", ".join(f"{v:.3f}" for v in values) + "]"
+    lines = [f"allocation of {block['total']} samples/iteration ({block['costs_source']} costs "
+             f"{fractions(block['costs'])}): V_opt x cost uniform {optimal['uniform_value']:.4g}, optimal "
+             f"{optimal['objective_value']:.4g} (gain {optimal['uniform_value'] / optimal['objective_value']:.3g}x) at "
+             f"fractions {fractions(optimal['fractions'])}",
+             f"  V_opt: configured counts {block['configured']['counts']} {block['configured']['optimal_variance']:.4g}, "
+             f"uniform {uniform['optimal_variance']:.4g}, optimal fractions {optimal['variance']:.4g}, rounded "
+             f"{optimal['counts']} {optimal['optimal_variance']:.4g}",
+             f"  He-Owen balance optimum: fractions {fractions(balance['fractions'])}, mixture variance uniform "
+             f"{uniform['mixture_variance']:.4g} -> {balance['variance']:.4g}; V_opt there "
+             f"{block['optimal_variance_at_balance_optimum']:.4g}"]
+    if "methods" in block:
+        k = metrics["iterations"][-1]
+        for name, result in block["methods"].items():
+            row, base = result["by_iterations"][-1], metrics["methods"][name]["by_iterations"][-1]
+            lines.append(f"  K={k:<5d} {name:<28s} mse counts {block['run_counts']} {row['mse']:.4g} +- "
+                         f"{row['mse_standard_error']:.2g} vs configured {base['mse']:.4g}")
+    return lines
 
 
 def _summary_text(metrics: dict[str, Any]) -> str:
@@ -161,6 +219,8 @@ def _summary_text(metrics: dict[str, Any]) -> str:
         exact = "n/a" if row["exact_variance"] is None else f"{row['exact_variance']:.4g}"
         lines.append(f"  K={k:<5d} {name:<28s} mse {row['mse']:.4g} +- {row['mse_standard_error']:.2g}  "
                      f"exact/{result['exact_variance_kind']} {exact}  bias {row['bias']:+.3g} +- {row['bias_standard_error']:.2g}")
+    if "allocation" in metrics:
+        lines += _allocation_text(metrics)
     return "\n".join(lines)
 
 
