@@ -270,19 +270,14 @@ def optimal_counts(problem: IntervalProblem, total: int, costs: Sequence[float] 
     uniform = torch.full((n_techniques,), 1.0 / n_techniques, dtype=torch.float64)
     uniform_value = float(allocation_objective(problem, uniform, costs_t, objective))
     notes: list[str] = []
+    scale = uniform_value if math.isfinite(uniform_value) and uniform_value > 0 else 1.0
 
     def counts_of(logits: Tensor) -> Tensor:        # n on {c . n = 1}: n = mu / c, mu = softmax(z)
         return torch.softmax(logits, -1) / costs_t
 
-    scale = uniform_value if math.isfinite(uniform_value) and uniform_value > 0 else 1.0
-    logits = torch.log(costs_t / costs_t.sum()).clone().requires_grad_(True)   # start: uniform fractions
-    iterations, gradient_norm = 0, 0.0
-    if n_techniques == 1:
-        notes.append("N = 1: the only allocation is fraction 1")
-    elif not (math.isfinite(uniform_value) and uniform_value > 0):
-        notes.append(f"the objective is {uniform_value} at uniform fractions (f = 0, or f not reachable): "
-                     "uniform fractions returned")
-    else:
+    def solve(start: Tensor) -> tuple[Tensor, int, float]:
+        """L-BFGS in the softmax coordinates from start fractions [N]: (fractions, iterations, |gradient|)."""
+        logits = torch.log(costs_t * start).clone().requires_grad_(True)      # mu ~ c lambda
         solver = torch.optim.LBFGS([logits], lr=1.0, max_iter=max_iterations, tolerance_grad=1e-13,
                                    tolerance_change=1e-16, history_size=20, line_search_fn="strong_wolfe")
 
@@ -295,15 +290,35 @@ def optimal_counts(problem: IntervalProblem, total: int, costs: Sequence[float] 
             return value
 
         solver.step(closure)
-        state = solver.state[logits]
-        iterations = int(state.get("n_iter", 0))
+        steps = int(solver.state[logits].get("n_iter", 0))
         closure()
-        gradient_norm = float(logits.grad.norm())
-    with torch.no_grad():
-        fractions = counts_of(logits.detach())
-        fractions = fractions / fractions.sum()
-        if not (n_techniques > 1 and math.isfinite(uniform_value) and uniform_value > 0):
-            fractions = uniform.clone()
+        with torch.no_grad():
+            fractions = counts_of(logits.detach())
+        return fractions / fractions.sum(), steps, float(logits.grad.norm())
+
+    iterations, gradient_norm = 0, 0.0
+    fractions = uniform.clone()
+    if n_techniques == 1:
+        notes.append("N = 1: the only allocation is fraction 1")
+    elif not (math.isfinite(uniform_value) and uniform_value > 0):
+        notes.append(f"the objective is {uniform_value} at uniform fractions (f = 0, or f not reachable): "
+                     "uniform fractions returned")
+    else:
+        starts = [uniform]
+        if objective == "balance" and bool((costs_t != costs_t[0]).any()):
+            # V_mix x cost need not be convex with unequal costs: also start near every vertex, keep the best
+            notes.append("balance objective with unequal costs (not convex): best of N + 1 starts")
+            for i in range(n_techniques):
+                start = torch.full((n_techniques,), 0.1 / (n_techniques - 1), dtype=torch.float64)
+                start[i] = 0.9
+                starts.append(start)
+        best = math.inf
+        for start in starts:
+            candidate, steps, norm = solve(start)
+            candidate_value = float(allocation_objective(problem, candidate, costs_t, objective))
+            iterations += steps
+            if candidate_value < best:
+                best, fractions, gradient_norm = candidate_value, candidate, norm
     value = float(allocation_objective(problem, fractions, costs_t, objective))
     if not value <= uniform_value:       # never worse than the start (the solver only accepts descents)
         fractions, value = uniform.clone(), uniform_value
@@ -365,6 +380,8 @@ def allocation_report(problem: IntervalProblem, total: int, costs: Sequence[floa
         "optimal": optimal.as_dict(),
         "balance": balance.as_dict(),
         "optimal_variance_at_balance_optimum": at_balance,
+        "optimal_objective_at_balance_optimum": float(allocation_objective(problem, torch.tensor(balance.fractions),
+                                                                           costs, "optimal")),
         "gain_optimal_over_uniform": optimal.uniform_value / optimal.objective_value if optimal.objective_value > 0
         else None,
         "gain_balance_over_uniform": balance.uniform_value / balance.objective_value if balance.objective_value > 0

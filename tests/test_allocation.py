@@ -211,3 +211,46 @@ def test_largest_remainder_rounding():
         counts = largest_remainder_counts(fractions, total)
         assert sum(counts) == total
         assert all(abs(n - total * p) < 1 for n, p in zip(counts, fractions))
+
+
+# ---------------------------------------------------------------------------------------------- 1-D lab
+def lab_raw(**allocation):
+    import yaml
+    from pathlib import Path
+    raw = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "1d" / "allocation.yaml").read_text())
+    raw.update(replicas=200, iterations=[1, 4], charts=False)
+    raw["problem"]["quadrature"] = {"order": 12, "panels": 8}
+    raw["allocation"] = allocation
+    return raw
+
+
+def test_lab_allocation_block_reports_and_runs_the_optimal_counts():
+    from mislab.lab1d import parse_config, run_experiment
+    config = parse_config(lab_raw(total=12, costs=[1.0, 2.0, 1.0]))
+    metrics = run_experiment(config, show_progress=False)
+    block = metrics["allocation"]
+    assert block["costs_source"] == "given" and block["costs"] == [1.0, 2.0, 1.0]
+    assert sum(block["optimal"]["counts"]) == 12 and min(block["optimal"]["counts"]) >= 1
+    assert block["run_counts"] == block["optimal"]["counts"]
+    assert set(block["methods"]) == set(metrics["methods"])
+    row = block["methods"]["optimal"]["by_iterations"][-1]
+    assert row["samples_per_technique"] == [n * 4 for n in block["run_counts"]]
+    # the optimal method's exact variance at the run counts is the allocation's V_opt of the rounded counts
+    assert block["methods"]["optimal"]["exact_variance_per_iteration"] == pytest.approx(
+        block["optimal"]["optimal_variance"], rel=1e-9)
+    assert block["configured"]["optimal_variance"] == pytest.approx(metrics["theory"]["variance"]["optimal"], rel=1e-12)
+    assert block["optimal"]["objective_value"] <= block["optimal"]["uniform_value"]
+    assert block["optimal"]["objective_value"] <= block["optimal_objective_at_balance_optimum"] * (1 + 1e-9)
+
+
+def test_lab_allocation_errors_name_the_key():
+    from mislab.config import ConfigError
+    from mislab.lab1d import parse_config
+    with pytest.raises(ConfigError, match=r"allocation\.costs"):
+        parse_config(lab_raw(costs=[1.0, 2.0]))
+    with pytest.raises(ConfigError, match=r"allocation\.costs"):
+        parse_config(lab_raw(costs=[1.0, 0.0, 1.0]))
+    with pytest.raises(ConfigError, match=r"allocation\.total"):
+        parse_config(lab_raw(total=2))
+    with pytest.raises(ConfigError, match=r"allocation\.budget"):
+        parse_config(lab_raw(budget=3))
