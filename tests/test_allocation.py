@@ -254,3 +254,12 @@ def test_lab_allocation_errors_name_the_key():
         parse_config(lab_raw(total=2))
     with pytest.raises(ConfigError, match=r"allocation\.budget"):
         parse_config(lab_raw(budget=3))
+
+
+def test_lab_measured_costs_are_positive_and_used():
+    from mislab.lab1d import parse_config, run_experiment
+    config = parse_config(lab_raw(total=6, costs="measured", run=False))
+    block = run_experiment(config, show_progress=False)["allocation"]
+    assert block["costs_source"] == "measured" and "methods" not in block
+    assert len(block["costs"]) == 3 and all(0 < c < 1e-3 for c in block["costs"])   # seconds per sample
+    assert sum(block["optimal"]["counts"]) == 6
