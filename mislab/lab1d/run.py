@@ -14,7 +14,9 @@ reference, flagged ``exact_variance_kind = "asymptotic"``; for Direct-uncorrelat
 ``2 V_bal - V_opt``, see :func:`mislab.theory.direct_asymptotic_variance`; fan2006 has none, it
 is not consistent), and wall time of the estimator call
 (noisy on a shared machine). The ``theory`` block holds A, b, alpha, every strategy's exact
-variance, Eq. 18 check and Veach's bound.
+variance, Eq. 18 check and Veach's bound. With an ``allocation`` block, an ``allocation`` block of
+metrics.json holds the optimal and He-Owen sample allocations (:func:`mislab.allocation.allocation_report`)
+and, with ``run: true``, every method's results at the rounded optimal counts (same seed and replicas).
 """
 
 from __future__ import annotations
