@@ -156,3 +156,60 @@ def test_validation_errors_unchanged():
                 estimate("direct", f, -pdf, (1, 1, 1))
             with pytest.raises(ValueError, match="regularization"):
                 estimate("progressive", f, pdf, (1, 1, 1), regularization=-1.0)
+
+
+HEURISTICS = [("balance", {}), ("power", {}), ("power", {"beta": 3.0}), ("power", {"beta": 0.5}), ("maximum", {}),
+              ("cutoff", {}), ("cutoff", {"alpha": 1.0}), ("cutoff", {"alpha": 0.0})]
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("case", CASES + ["ties", "undrawable"])
+@pytest.mark.parametrize("techniques,channels", [(1, None), (2, None), (3, 3), (7, None)])
+def test_heuristics_match_eager(dtype, case, techniques, channels):
+    f, pdf = samples(dtype, techniques=techniques, channels=channels,
+                     case="zero-pdfs" if case in ("ties", "undrawable") else case)
+    if case == "ties":  # exact ties of n_k p_k: maximum picks the first, cutoff at alpha = 1 shares
+        pdf[..., 1::2, :, :] = pdf[..., 1::2, :, :1].expand_as(pdf[..., 1::2, :, :])
+    if case == "undrawable":  # own pdf 0 where f != 0 (an inconsistent sampler): counts with f = 0
+        pdf[..., 1, :, :].diagonal(dim1=-2, dim2=-1).zero_()
+    counts = (1,) * techniques
+    for method, options in HEURISTICS:
+        fast, eager = both(lambda: estimate(method, f, pdf, counts, **options))
+        assert_close(fast, eager, dtype)
+    if case != "undrawable":  # validate=False trusts the input: the same numbers without the value checks
+        for method, options in HEURISTICS:
+            fast, eager = both(lambda: estimate(method, f, pdf, counts, validate=False, **options))
+            assert_close(fast, eager, dtype)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_heuristics_other_counts_k1_and_streaming(dtype):
+    f, pdf = samples(dtype, batch=(4,), iterations=1, techniques=3, case="zero-pdfs")
+    pdf = torch.cat([pdf, pdf[..., :1, :]], -2)  # M = 4 samples: counts (2, 1, 1)
+    f = torch.cat([f, f[..., :1]], -1)
+    for method, options in HEURISTICS:
+        fast, eager = both(lambda: estimate(method, f, pdf, (2, 1, 1), **options))
+        assert_close(fast, eager, dtype)
+    from mislab.experiments.combine import Combiner
+    from mislab.estimators.registry import parse_weighting
+
+    f, pdf = samples(dtype, batch=(6,), iterations=8, techniques=2, channels=3, case="zero-pdfs")
+    for method, options in HEURISTICS:
+        def streamed():
+            combiner = Combiner(parse_weighting(method, options), [1, 1], 8)
+            combiner.update(f[:, :3], pdf[:, :3])
+            combiner.update(f[:, 3:], pdf[:, 3:])
+            return combiner.result()
+
+        fast, eager = both(streamed)
+        assert_close(fast, eager, dtype)
+        assert_close(fast, estimate(method, f, pdf, [1, 1], **options), dtype)
+
+
+def test_heuristics_autograd_bypasses_the_kernels():
+    f, pdf = samples(torch.float64, techniques=3)
+    pdf.requires_grad_(True)
+    for method, options in HEURISTICS:
+        value = estimate(method, f, pdf, (1, 1, 1), **options).sum()
+        (gradient,) = torch.autograd.grad(value, (pdf,))
+        assert bool(torch.isfinite(gradient).all())

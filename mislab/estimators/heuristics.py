@@ -26,7 +26,7 @@ from torch import Tensor
 
 from mislab.registry import Options
 
-from . import exact
+from . import exact, numba_kernels
 from .registry import (WEIGHTINGS, Index, NoOptions, Real, Samples, WeightingContext, WeightingMethod,
                        block_mean_combiner)
 from .pooled import (  # noqa: F401 - re-exported: part of this module's interface
@@ -126,6 +126,8 @@ def balance_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> Tensor:
     Each sample contributes ``f S = f / sum_k n_k p_k`` (Eq. 17, ``<F>^b``); 0 where its own pdf is 0.
     ``f [*batch, K, M, C], pdf [*batch, K, M, N] -> [*batch, C]``.
     """
+    if numba_kernels.usable(f, pdf):  # one fused pass per problem; the same per-sample arithmetic
+        return numba_kernels.heuristic_estimate("balance", f, pdf, counts)
     return balance_sum(f, pooled_terms(pdf, counts, with_scaled=False)) / pdf.shape[-3]
 
 
@@ -152,6 +154,8 @@ def power_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], beta: float = 
     in beta (beta = 1 is :func:`balance_estimate`), 0 for undrawable samples at every beta."""
     if beta == 1:
         return balance_estimate(f, pdf, counts)
+    if numba_kernels.usable(f, pdf):
+        return numba_kernels.heuristic_estimate("power", f, pdf, counts, beta)
     ratios, largest = weighted_ratios(pdf, counts)
     total = (ratios**beta).sum(-1)  # >= 1 where l > 0
     own = own_values(ratios, counts)
@@ -165,6 +169,8 @@ def power_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], beta: float = 
 def maximum_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> Tensor:
     """Maximum-heuristic estimate: a sample counts ``f / (n_t p_t)`` if its own technique t has the largest
     ``n_k p_k`` (ties: the first), else 0. ``-> [*batch, C]``."""
+    if numba_kernels.usable(f, pdf):
+        return numba_kernels.heuristic_estimate("maximum", f, pdf, counts)
     weighted = pdf * counts_tensor(counts, pdf)
     largest = weighted.amax(-1)
     techniques = technique_of_sample(counts, pdf.device)
@@ -175,6 +181,8 @@ def maximum_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> Tensor:
 def cutoff_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], alpha: float = 0.1) -> Tensor:
     """Cutoff-heuristic estimate: a sample whose own technique is kept counts ``f / sum_{k kept} n_k p_k``.
     ``-> [*batch, C]``."""
+    if numba_kernels.usable(f, pdf):
+        return numba_kernels.heuristic_estimate("cutoff", f, pdf, counts, alpha)
     kept_ratios = _kept_ratios(pdf, counts, alpha)
     largest = (pdf * counts_tensor(counts, pdf)).amax(-1)
     own_kept = own_values(kept_ratios, counts) > 0  # kept and p_t > 0 (undrawable samples drop out)

@@ -467,3 +467,143 @@ def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int,
             *[tensor.numpy() for tensor in state], alpha_state.numpy(), plain_state.numpy(), estimates.numpy())
     return (estimates.reshape(*batch, chunk, channels), [tensor.reshape(*batch, *tensor.shape[1:]) for tensor in state],
             alpha_state.reshape(*batch, size, channels), plain_state.bool().reshape(*batch, channels))
+
+
+# --------------------------------------------------------------------------------------------
+# the heuristics' estimates (Eq. 1 + Eq. 5; maximum, cutoff) and the undrawable-sample test
+# --------------------------------------------------------------------------------------------
+
+HEURISTIC_KINDS = {"balance": 0, "power": 1, "maximum": 2, "cutoff": 3}
+"""Kernel codes of the heuristics :func:`heuristic_estimate` computes."""
+
+if numba is not None:
+
+    @_kernel
+    def _heuristic_kernel(pdf, f, counts, technique, constants, kind, parameter, out):  # pragma: no cover
+        """Eq. 1 with a heuristic's weights, ``sum_{K, M} w_t f / (n_t p_t)`` per problem (divided by K by the
+        caller), same per-sample arithmetic as :mod:`mislab.estimators.heuristics`:
+
+        with ``l = max_k n_k p_k`` and ``r_k = n_k p_k / l``, a sample of technique ``t = technique[m]``
+        contributes ``f factor / l``: balance ``factor = l / q`` (``f / q`` with ``q = sum_k n_k p_k`` when q is
+        a normal finite number, else the ratio form ``(f / l) / sum_k r_k``); power ``r_t^(beta - 1) /
+        sum_k r_k^beta``; maximum 1 if t is the first technique with the largest ``n_k p_k``, else 0; cutoff
+        ``1 / sum_{kept} r_k`` if t is kept (``n_t p_t >= alpha l``), else 0. ``f factor / l`` is one product
+        with ``factor / l`` where that is finite, else ``(f factor) / l`` (a subnormal l). A sample with
+        every pdf 0 contributes 0, and so does one whose own pdf is 0 (balance: its f, zeroed by the value
+        checks as for the eager code). ``pdf [B, K, M, N]``, ``f [B, K, M, C]``, ``technique [M]``, ``parameter``: beta or alpha; -> ``out [B, C]``.
+        """
+        problems, iterations, samples, size = pdf.shape
+        channels = f.shape[3]
+        one, tiny, infinity = constants[0], constants[1], constants[2]
+        zero = 0 * one
+        weighted = np.empty(size, dtype=pdf.dtype)
+        total = np.empty(channels, dtype=pdf.dtype)
+        for p in range(problems):
+            for c in range(channels):
+                total[c] = zero
+            for k in range(iterations):
+                for m in range(samples):
+                    t = technique[m]
+                    largest = zero
+                    pooled = zero
+                    first = 0
+                    for j in range(size):
+                        value = counts[j] * pdf[p, k, m, j]
+                        weighted[j] = value
+                        pooled += value
+                        if value > largest:
+                            largest = value
+                            first = j
+                    if not largest > 0:  # every pdf 0: contributes 0
+                        continue
+                    own = weighted[t]
+                    if kind != 0 and not own > 0:  # own pdf 0 (undrawable): w_t = 0 (balance: f is zeroed by
+                        continue                   # the callers' value checks, as for the eager code)
+                    factor = one
+                    if kind == 0:  # balance: f / q
+                        if pooled >= tiny and pooled < infinity:
+                            combined = one / pooled
+                            for c in range(channels):
+                                total[c] += f[p, k, m, c] * combined
+                        else:
+                            ratio_sum = zero
+                            for j in range(size):
+                                ratio_sum += weighted[j] / largest
+                            reciprocal = one / ratio_sum
+                            for c in range(channels):
+                                total[c] += (f[p, k, m, c] / largest) * reciprocal
+                        continue
+                    if kind == 1:  # power: r_t^(beta - 1) / sum_k r_k^beta
+                        powered = zero
+                        if parameter == 2:
+                            for j in range(size):
+                                ratio = weighted[j] / largest
+                                powered += ratio * ratio
+                            factor = (own / largest) / powered
+                        else:
+                            for j in range(size):
+                                powered += (weighted[j] / largest) ** parameter
+                            factor = (own / largest) ** (parameter - one) / powered
+                    elif kind == 2:  # maximum: the first largest n_k p_k wins
+                        if first != t:
+                            continue
+                    else:  # cutoff: the kept techniques share balance-style
+                        threshold = parameter * largest
+                        kept = zero
+                        for j in range(size):
+                            if weighted[j] >= threshold:
+                                kept += weighted[j] / largest
+                        if not own >= threshold:
+                            continue
+                        factor = one / kept
+                    combined = factor / largest
+                    if combined < infinity:
+                        for c in range(channels):
+                            total[c] += f[p, k, m, c] * combined
+                    else:  # a subnormal l: divide per sample
+                        for c in range(channels):
+                            total[c] += (f[p, k, m, c] * factor) / largest
+            for c in range(channels):
+                out[p, c] = total[c]
+
+    @_kernel
+    def _undrawable_count(pdf, technique):  # pragma: no cover - compiled
+        """Number of samples whose own technique's pdf is 0 (``pdf [B, M, N]``, ``technique [M]``)."""
+        problems, samples = pdf.shape[0], pdf.shape[1]
+        count = 0
+        for p in range(problems):
+            for m in range(samples):
+                count += not pdf[p, m, technique[m]] > 0
+        return count
+
+
+def _technique_array(counts: Sequence[int]) -> np.ndarray:
+    """The technique that drew each sample of an iteration, ``[M]`` (int64)."""
+    return np.repeat(np.arange(len(counts), dtype=np.int64), np.asarray(counts, dtype=np.int64))
+
+
+def heuristic_estimate(kind: str, f: Tensor, pdf: Tensor, counts: Sequence[int], parameter: float = 0.0) -> Tensor:
+    """A heuristic's Eq. 1 estimate averaged over K (``kind`` in :data:`HEURISTIC_KINDS`; ``parameter``: power's
+    beta, cutoff's alpha): ``f [*, K, M, C]``, ``pdf [*, K, M, N]`` -> ``[*, C]``, one pass per problem. Only
+    when :func:`usable`."""
+    batch, iterations, samples, size = pdf.shape[:-3], pdf.shape[-3], pdf.shape[-2], pdf.shape[-1]
+    channels = f.shape[-1]
+    problems = int(np.prod(batch, dtype=np.int64))
+    out = pdf.new_zeros(problems, channels)
+    if problems and iterations and samples and channels:
+        constants = _constants(pdf.dtype)
+        _heuristic_kernel(pdf.detach().reshape(problems, iterations, samples, size).contiguous().numpy(),
+                          f.detach().reshape(problems, iterations, samples, channels).contiguous().numpy(),
+                          np.asarray(counts, dtype=constants.dtype), _technique_array(counts), constants,
+                          HEURISTIC_KINDS[kind], constants.dtype.type(parameter), out.numpy())
+    return out.reshape(*batch, channels) / iterations
+
+
+def any_undrawable(pdf: Tensor, counts: Sequence[int]) -> bool:
+    """Has some sample of ``pdf [*, M, N]`` its own technique's pdf 0? One pass. Only when :func:`usable`."""
+    samples, size = pdf.shape[-2], pdf.shape[-1]
+    problems = int(np.prod(pdf.shape[:-2], dtype=np.int64))
+    if not problems or not samples:
+        return False
+    return bool(_undrawable_count(pdf.detach().reshape(problems, samples, size).contiguous().numpy(),
+                                  _technique_array(counts)))

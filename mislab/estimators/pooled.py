@@ -32,6 +32,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from . import numba_kernels
+
 
 def counts_tensor(counts: Sequence[int], like: Tensor) -> Tensor:
     """``counts`` as a float tensor ``[N]`` with the dtype/device of ``like``."""
@@ -56,7 +58,12 @@ def own_values(values: Tensor, counts: Sequence[int]) -> Tensor:
 def drawable(pdf: Tensor, counts: Sequence[int]) -> Tensor | None:
     """Mask ``[*batch, K, M]``: the sample's own technique has pdf > 0 there; None when every sample is
     drawable (a min-reduction over pdf decides first; the own pdfs are read only if some pdf is 0)."""
-    if pdf.numel() == 0 or bool(pdf.detach().amin() > 0):
+    if pdf.numel() == 0:
+        return None
+    if numba_kernels.usable(pdf):  # one pass over the own pdfs (numba)
+        if not numba_kernels.any_undrawable(pdf, counts):
+            return None
+    elif bool(pdf.detach().amin() > 0):
         return None
     mask = own_values(pdf.detach(), counts) > 0
     return None if bool(mask.all()) else mask
