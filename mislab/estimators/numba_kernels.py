@@ -251,11 +251,13 @@ if numba is not None:
             else:
                 inverse = zero
             pivot_inverse[j] = inverse
+            for k in range(j + 1, size):  # column j below the pivot, copied into the unused upper triangle
+                work[j, k] = work[k, j]   # (row j: a contiguous inner loop; the same numbers)
             for i in range(j + 1, size):
                 below = work[i, j]
                 multiplier = below * inverse
                 for k in range(j + 1, i + 1):
-                    work[i, k] -= multiplier * work[k, j]
+                    work[i, k] -= multiplier * work[j, k]
             for i in range(j + 1, size):
                 work[i, j] = work[i, j] * inverse  # column j of L
         for c in range(channels):
@@ -297,26 +299,60 @@ def ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
 
 if numba is not None:
 
+    @_inlined
+    def _flush_fold(ordered, ordered_stats, samples, size, low, high, pair, gram, state, p, q):  # pragma: no cover
+        """Add iterations ``[low, high)`` of the fold-ordered columns to fold q's sums: pair 0, ``state[p, q, 0]``
+        += the Gram blocks of ``r = [W, f S]`` over their samples (``<A>`` lower triangle, ``<b>``); pair 1,
+        ``state[p, q, 1]`` += those of ``d = [1 - g, F^b]`` over their iterations (``sum (1-g)(1-g)^T`` lower
+        triangle, ``sum (1-g) F^b``). Contiguous columns, four rows per pass (:func:`_gram_lower`); ``gram`` is
+        scratch."""
+        if high <= low:
+            return
+        width = ordered.shape[0]
+        if pair == 0:
+            rows, first, last = ordered, low * samples, high * samples
+        else:
+            rows, first, last = ordered_stats, low, high
+        if last - first < 16:  # a few columns: add them one by one (a Gram pass costs more to set up)
+            for s in range(first, last):
+                for i in range(size):
+                    r_i = rows[i, s]
+                    for j in range(i + 1):
+                        state[p, q, pair, i, j] += r_i * rows[j, s]
+                    for j in range(size, width):
+                        state[p, q, pair, i, j] += r_i * rows[j, s]
+            return
+        _gram_lower(rows[:, first:last], gram)
+        for i in range(size):
+            for j in range(i + 1):
+                state[p, q, pair, i, j] += gram[i, j]
+            for j in range(size, width):
+                state[p, q, pair, i, j] += gram[j, i]
+
     @_kernel
     def _progressive_kernel(pdf, f, counts, constants, is_update, is_decision, start, rcond, regularization,
-                            matrix, contributions, outer, deviation_balance, alpha, plain,
-                            estimates):  # pragma: no cover - compiled
+                            state, alpha, plain, estimates):  # pragma: no cover - compiled
         """Alg. 1 with the safe early solves (:func:`mislab.estimators.progressive.progressive_chunk`, same
         rule) over a chunk of k iterations of every problem, sequentially per problem.
 
         ``pdf [B, k, M, N]``, ``f [B, k, M, C]``; ``is_update``/``is_decision [k]`` (chunk positions);
-        fold state (global parity), updated in place: ``matrix, outer [B, 2, N, N]``, ``contributions,
-        deviation_balance [B, 2, N, C]``, ``alpha [B, N, C]``, ``plain [B, C]`` (uint8);
-        out: ``estimates [B, k, C]`` (Eq. 16 per iteration)."""
+        fold state (global parity) in :class:`~mislab.estimators.progressive.FoldLayout`'s packed layout,
+        updated in place: ``state [B, 2 (fold), 2, N, N + C]`` (``[<A> | <b>]`` and ``[Q | r]`` per fold; the
+        N x N blocks hold their lower triangle while a problem is processed, mirrored after it),
+        ``alpha [B, N, C]``, ``plain [B, C]`` (uint8); out: ``estimates [B, k, C]`` (Eq. 16 per iteration).
+        The fold sums are added lazily, just before an update reads them (and at the end), from the
+        samples of each fold's iterations laid out contiguously."""
         problems, chunk, samples, size = pdf.shape
         channels = f.shape[3]
-        count = size + channels + 1
+        width = size + channels
+        count = width + 1
         one = constants[0]
         zero = 0 * one
         rows = np.empty((count, chunk * samples), dtype=pdf.dtype)
         reciprocal = np.empty(chunk * samples, dtype=pdf.dtype)
-        scaled_sum = np.empty(size, dtype=pdf.dtype)
-        balance = np.empty(channels, dtype=pdf.dtype)
+        ordered = np.empty((width, chunk * samples), dtype=pdf.dtype)  # [W, f S], fold 0's iterations first
+        stats = np.empty((width, chunk), dtype=pdf.dtype)  # [1 - g, F^b] per iteration
+        ordered_stats = np.empty((width, chunk), dtype=pdf.dtype)
         work = np.empty((size, size), dtype=pdf.dtype)
         pivot_inverse = np.empty(size, dtype=pdf.dtype)
         system = np.empty((2, size, size), dtype=pdf.dtype)  # [plain, ridge] or the two folds
@@ -327,27 +363,70 @@ if numba is not None:
         product = np.empty(size, dtype=pdf.dtype)
         flat_pdf = pdf.reshape(problems, chunk * samples, size)
         flat_f = f.reshape(problems, chunk * samples, channels)
+        gram = np.empty((width, width), dtype=pdf.dtype)
+        slot = np.empty(chunk, dtype=np.int64)  # fold-ordered column of each chunk position
+        base = np.zeros(2, dtype=np.int64)  # first fold-ordered column of each fold
+        fold_size = np.zeros(2, dtype=np.int64)
+        for position in range(chunk):
+            fold_size[(start + position) % 2] += 1
+        base[1] = fold_size[0]
+        filled = np.zeros(2, dtype=np.int64)
+        for position in range(chunk):
+            fold = (start + position) % 2
+            slot[position] = base[fold] + filled[fold]
+            filled[fold] += 1
+        seen = np.zeros(2, dtype=np.int64)
+        flushed = np.zeros(2, dtype=np.int64)
+        flushed_stats = np.zeros(2, dtype=np.int64)
         for p in range(problems):
             _pooled_rows(flat_pdf, flat_f, p, counts, constants, rows, reciprocal)  # W, f S of all k M samples
+            for position in range(chunk):  # per iteration 1 - g, F^b; the samples in fold order
+                first = position * samples
+                target = slot[position] * samples
+                for i in range(width):
+                    value = zero
+                    for s in range(samples):
+                        entry = rows[i, first + s]
+                        value += entry
+                        ordered[i, target + s] = entry
+                    stats[i, position] = one - value if i < size else value
+                    ordered_stats[i, slot[position]] = stats[i, position]
+            for q in range(2):
+                seen[q] = 0
+                flushed[q] = 0
+                flushed_stats[q] = 0
             for position in range(chunk):
                 t = start + position
                 if is_update[position]:
+                    for q in range(2):  # the folds' sums of every iteration before t (the statistics of the
+                        _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q],  # rule: for a
+                                    base[q] + seen[q], 0, gram, state, p, q)                    # decision only)
+                        flushed[q] = seen[q]
+                        if is_decision[position]:
+                            _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed_stats[q],
+                                        base[q] + seen[q], 1, gram, state, p, q)
+                            flushed_stats[q] = seen[q]
                     if is_decision[position]:
                         # plain solve of each fold; cross-fitted excess over balance (progressive._cross_fitted_excess)
                         for q in range(2):
-                            _ldl_solve_one(matrix[p], q, contributions[p], q, rcond, regularization, work,
-                                           pivot_inverse, solution, q)
+                            for i in range(size):
+                                for j in range(i + 1):
+                                    system[q, i, j] = state[p, q, 0, i, j]
+                                for c in range(channels):
+                                    right[q, i, c] = state[p, q, 0, i, size + c]
+                            _ldl_solve_one(system, q, right, q, rcond, regularization, work, pivot_inverse,
+                                           solution, q)
                         fold_iterations = ((t + 1) // 2, t // 2)
                         for q in range(2):
                             for i in range(size):
                                 value = fold_iterations[q] * one
                                 for j in range(size):
-                                    value -= matrix[p, q, max(i, j), min(i, j)] * counts[j]
+                                    value -= state[p, q, 0, max(i, j), min(i, j)] * counts[j]
                                 deviation[q, i] = value
                             for c in range(channels):
                                 value = zero
                                 for i in range(size):
-                                    value += counts[i] * contributions[p, q, i, c]
+                                    value += counts[i] * state[p, q, 0, i, size + c]
                                 balance_mean[q, c] = value / fold_iterations[q]
                         for c in range(channels):
                             scale = zero
@@ -362,14 +441,14 @@ if numba is not None:
                                 for i in range(size):
                                     value = zero
                                     for j in range(size):
-                                        value += outer[p, held, max(i, j), min(i, j)] * (solution[fit, j, c] / scale)
+                                        value += state[p, held, 1, max(i, j), min(i, j)] * (solution[fit, j, c] / scale)
                                     product[i] = value
                                 quadratic = zero
                                 linear = zero
                                 for i in range(size):
                                     a_i = solution[fit, i, c] / scale
                                     quadratic += a_i * product[i]
-                                    centred = (deviation_balance[p, held, i, c] / scale
+                                    centred = (state[p, held, 1, i, size + c] / scale
                                                - deviation[held, i] * (balance_mean[fit, c] / scale))
                                     linear += a_i * centred
                                 total += quadratic + 2 * linear
@@ -380,14 +459,14 @@ if numba is not None:
                     total_samples = zero
                     for i in range(size):
                         for j in range(size):
-                            value = matrix[p, 0, max(i, j), min(i, j)] + matrix[p, 1, max(i, j), min(i, j)]
+                            value = state[p, 0, 0, max(i, j), min(i, j)] + state[p, 1, 0, max(i, j), min(i, j)]
                             system[0, i, j] = value
                             system[1, i, j] = value
                             total_samples += value * counts[i] * counts[j]
                         weighted_diagonal += system[0, i, i] * counts[i]
                         live += (system[0, i, i] > 0) * counts[i]
                         for c in range(channels):
-                            right[0, i, c] = contributions[p, 0, i, c] + contributions[p, 1, i, c]
+                            right[0, i, c] = state[p, 0, 0, i, size + c] + state[p, 1, 0, i, size + c]
                     ridge = weighted_diagonal / (max(live, one) * max(total_samples, one))
                     for i in range(size):
                         system[1, i, i] = system[1, i, i] + ridge / counts[i]
@@ -406,54 +485,35 @@ if numba is not None:
                         chosen = 0 if plain[p, c] else 1
                         for i in range(size):
                             alpha[p, i, c] = solution[chosen, i, c]
-                # this iteration's sums (Eq. 21-22 over its M samples; lower triangles, mirrored after the
-                # problem) and its Eq. 16 estimate F^b + alpha . (1 - g)
-                fold = t % 2
-                first = position * samples
-                for i in range(size):
-                    value = zero
-                    for s in range(first, first + samples):
-                        value += rows[i, s]
-                    scaled_sum[i] = one - value  # 1 - g
+                # this iteration's Eq. 16 estimate F^b + alpha . (1 - g)
                 for c in range(channels):
-                    value = zero
-                    for s in range(first, first + samples):
-                        value += rows[size + c, s]
-                    balance[c] = value  # F^b
-                    estimate_value = value
+                    estimate_value = stats[size + c, position]
                     for i in range(size):
-                        estimate_value += alpha[p, i, c] * scaled_sum[i]
+                        estimate_value += alpha[p, i, c] * stats[i, position]
                     estimates[p, position, c] = estimate_value
-                for s in range(first, first + samples):
-                    for i in range(size):
-                        w_i = rows[i, s]
-                        for j in range(i + 1):
-                            matrix[p, fold, i, j] += w_i * rows[j, s]
-                        for c in range(channels):
-                            contributions[p, fold, i, c] += w_i * rows[size + c, s]
-                for i in range(size):
-                    for j in range(i + 1):
-                        outer[p, fold, i, j] += scaled_sum[i] * scaled_sum[j]
-                    for c in range(channels):
-                        deviation_balance[p, fold, i, c] += scaled_sum[i] * balance[c]
+                seen[t % 2] += 1
             for q in range(2):
-                for i in range(size):
-                    for j in range(i):
-                        matrix[p, q, j, i] = matrix[p, q, i, j]
-                        outer[p, q, j, i] = outer[p, q, i, j]
+                _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q], base[q] + seen[q], 0, gram,
+                            state, p, q)
+                _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed_stats[q], base[q] + seen[q], 1,
+                            gram, state, p, q)
+                for pair in range(2):
+                    for i in range(size):
+                        for j in range(i):
+                            state[p, q, pair, j, i] = state[p, q, pair, i, j]
 
 
 def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, is_update: Sequence[bool],
-                      is_decision: Sequence[bool], fields: Sequence[Tensor], alpha: Tensor, plain: Tensor,
-                      rcond: float, regularization: float) -> tuple[Tensor, list[Tensor], Tensor, Tensor]:
-    """The kernel above on torch tensors: ``fields`` are the fold sums ``[*, 2, N, N | C]`` (matrix,
-    contributions, deviation outer, deviation balance) before the chunk; returns ``(estimates [*, k, C],
-    fields after, alpha after [*, N, C], plain after [*, C])``. Only when :func:`usable`."""
+                      is_decision: Sequence[bool], sums: Tensor, alpha: Tensor, plain: Tensor,
+                      rcond: float, regularization: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The kernel above on torch tensors: ``sums [*, 2, D]`` are the fold sums before the chunk in
+    :class:`~mislab.estimators.progressive.FoldLayout`'s packed layout (``D = 2 N (N + C)``); returns
+    ``(estimates [*, k, C], sums after [*, 2, D], alpha after [*, N, C], plain after [*, C])``. Only when
+    :func:`usable`."""
     batch, chunk, samples, size = pdf.shape[:-3], pdf.shape[-3], pdf.shape[-2], pdf.shape[-1]
     channels = f.shape[-1]
     problems = int(np.prod(batch, dtype=np.int64))
-    state = [field.detach().reshape(problems, *field.shape[-3:]).clone(memory_format=torch.contiguous_format)
-             for field in fields]
+    state = sums.detach().reshape(problems, 2, 2, size, size + channels).clone(memory_format=torch.contiguous_format)
     alpha_state = alpha.detach().reshape(problems, size, channels).clone(memory_format=torch.contiguous_format)
     plain_state = plain.reshape(problems, channels).to(torch.uint8).contiguous()
     estimates = pdf.new_zeros(problems, chunk, channels)
@@ -464,8 +524,8 @@ def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int,
             f.detach().reshape(problems, chunk, samples, channels).contiguous().numpy(),
             np.asarray(counts, dtype=constants.dtype), constants, np.asarray(is_update, dtype=np.bool_),
             np.asarray(is_decision, dtype=np.bool_), int(start), float(rcond), float(regularization),
-            *[tensor.numpy() for tensor in state], alpha_state.numpy(), plain_state.numpy(), estimates.numpy())
-    return (estimates.reshape(*batch, chunk, channels), [tensor.reshape(*batch, *tensor.shape[1:]) for tensor in state],
+            state.numpy(), alpha_state.numpy(), plain_state.numpy(), estimates.numpy())
+    return (estimates.reshape(*batch, chunk, channels), state.reshape(*batch, 2, 2 * size * (size + channels)),
             alpha_state.reshape(*batch, size, channels), plain_state.bool().reshape(*batch, channels))
 
 

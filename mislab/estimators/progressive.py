@@ -362,11 +362,9 @@ def _compiled_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, u
     regularization = solver_options.get("regularization") or 0.0
     if regularization < 0:
         raise ValueError(f"regularization: must be >= 0, got {regularization}")
-    fields = [field.contiguous() for field in layout.unpack(sums_before)[:4]]
-    estimates, fields_after, alpha, plain = numba_kernels.progressive_chunk(
-        f, pdf, counts, start, is_update, is_decision, fields, alpha_before, plain_before,
+    return numba_kernels.progressive_chunk(  # on the packed fold sums: no unpacking
+        f, pdf, counts, start, is_update, is_decision, sums_before, alpha_before, plain_before,
         default_rcond(pdf.dtype) if rcond is None else rcond, regularization)
-    return estimates, layout.pack(fields_after), alpha, plain
 
 
 def progressive_estimates(
