@@ -113,7 +113,9 @@ def test_solve_matches_eager(dtype, size):
 @pytest.mark.parametrize("case", ["random", "zero-pdfs", "duplicate", "f-zero", "huge"])
 @pytest.mark.parametrize("techniques,channels", [(2, None), (3, 3), (5, None)])
 @pytest.mark.parametrize("update_step", [1, 4])
-def test_progressive_matches_eager(dtype, case, techniques, channels, update_step):
+@pytest.mark.parametrize("gram_from", [1, 100])  # the fold sums by Gram passes / iteration by iteration
+def test_progressive_matches_eager(dtype, case, techniques, channels, update_step, gram_from, monkeypatch):
+    monkeypatch.setattr(numba_kernels, "FOLD_GRAM_FROM", gram_from)
     f, pdf = samples(dtype, iterations=16, techniques=techniques, channels=channels, case=case, seed=3)
     counts = (1,) * techniques
     fast, eager = both(lambda: estimate("progressive", f, pdf, counts, update_step=update_step))

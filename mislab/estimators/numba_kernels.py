@@ -1,4 +1,5 @@
-"""Fused per-problem kernels (numba) for the estimator hot path: Eq. 21-22 sums and Alg. 1.
+"""Fused per-problem kernels (numba) for the estimator hot path: Eq. 21-22 sums, Alg. 1, and the heuristics'
+Eq. 1 estimates (balance, power, maximum, cutoff) with the undrawable-sample test of the value checks.
 
 The eager torch code makes one pass over memory per operation (``q = p . n``, ``1/q``, ``W = S p``,
 two batched matrix products); these kernels read each problem's ``pdf [K*M, N]`` and ``f [K*M, C]``
@@ -331,7 +332,7 @@ if numba is not None:
 
     @_kernel
     def _progressive_kernel(pdf, f, counts, constants, is_update, is_decision, start, rcond, regularization,
-                            state, alpha, plain, estimates):  # pragma: no cover - compiled
+                            lazy, state, alpha, plain, estimates):  # pragma: no cover - compiled
         """Alg. 1 with the safe early solves (:func:`mislab.estimators.progressive.progressive_chunk`, same
         rule) over a chunk of k iterations of every problem, sequentially per problem.
 
@@ -340,8 +341,9 @@ if numba is not None:
         updated in place: ``state [B, 2 (fold), 2, N, N + C]`` (``[<A> | <b>]`` and ``[Q | r]`` per fold; the
         N x N blocks hold their lower triangle while a problem is processed, mirrored after it),
         ``alpha [B, N, C]``, ``plain [B, C]`` (uint8); out: ``estimates [B, k, C]`` (Eq. 16 per iteration).
-        The fold sums are added lazily, just before an update reads them (and at the end), from the
-        samples of each fold's iterations laid out contiguously."""
+        ``lazy``: the fold sums are added just before an update reads them (and at the end) by Gram passes
+        over the samples of each fold's iterations laid out contiguously (SIMD: from a few techniques on);
+        else each iteration's samples are added after its estimate (fewer loop set-ups for small N, C)."""
         problems, chunk, samples, size = pdf.shape
         channels = f.shape[3]
         width = size + channels
@@ -385,10 +387,14 @@ if numba is not None:
                 target = slot[position] * samples
                 for i in range(width):
                     value = zero
-                    for s in range(samples):
-                        entry = rows[i, first + s]
-                        value += entry
-                        ordered[i, target + s] = entry
+                    if lazy:
+                        for s in range(samples):
+                            entry = rows[i, first + s]
+                            value += entry
+                            ordered[i, target + s] = entry
+                    else:
+                        for s in range(samples):
+                            value += rows[i, first + s]
                     stats[i, position] = one - value if i < size else value
                     ordered_stats[i, slot[position]] = stats[i, position]
             for q in range(2):
@@ -397,7 +403,7 @@ if numba is not None:
                 flushed_stats[q] = 0
             for position in range(chunk):
                 t = start + position
-                if is_update[position]:
+                if is_update[position] and lazy:
                     for q in range(2):  # the folds' sums of every iteration before t (the statistics of the
                         _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q],  # rule: for a
                                     base[q] + seen[q], 0, gram, state, p, q)                    # decision only)
@@ -406,6 +412,7 @@ if numba is not None:
                             _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed_stats[q],
                                         base[q] + seen[q], 1, gram, state, p, q)
                             flushed_stats[q] = seen[q]
+                if is_update[position]:
                     if is_decision[position]:
                         # plain solve of each fold; cross-fitted excess over balance (progressive._cross_fitted_excess)
                         for q in range(2):
@@ -491,25 +498,49 @@ if numba is not None:
                     for i in range(size):
                         estimate_value += alpha[p, i, c] * stats[i, position]
                     estimates[p, position, c] = estimate_value
-                seen[t % 2] += 1
+                fold = t % 2
+                seen[fold] += 1
+                if not lazy:  # this iteration's sums into its fold (lower triangles)
+                    first = position * samples
+                    for s in range(first, first + samples):
+                        for i in range(size):
+                            r_i = rows[i, s]
+                            for j in range(i + 1):
+                                state[p, fold, 0, i, j] += r_i * rows[j, s]
+                            for j in range(size, width):
+                                state[p, fold, 0, i, j] += r_i * rows[j, s]
+                    for i in range(size):
+                        d_i = stats[i, position]
+                        for j in range(i + 1):
+                            state[p, fold, 1, i, j] += d_i * stats[j, position]
+                        for j in range(size, width):
+                            state[p, fold, 1, i, j] += d_i * stats[j, position]
             for q in range(2):
-                _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q], base[q] + seen[q], 0, gram,
-                            state, p, q)
-                _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed_stats[q], base[q] + seen[q], 1,
-                            gram, state, p, q)
+                if lazy:
+                    _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q], base[q] + seen[q], 0,
+                                gram, state, p, q)
+                    _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed_stats[q],
+                                base[q] + seen[q], 1, gram, state, p, q)
                 for pair in range(2):
                     for i in range(size):
                         for j in range(i):
                             state[p, q, pair, j, i] = state[p, q, pair, i, j]
 
 
+FOLD_GRAM_FROM = 8
+"""From this many techniques on the Progressive kernel adds the fold sums by Gram passes (``lazy``); below,
+iteration by iteration. Measured (one thread, CPU time, U = 4): iteration by iteration 10-30% faster at
+N = 2-6, the Gram passes 1.45x faster at N = 8 and 1.5x at N = 16."""
+
+
 def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, is_update: Sequence[bool],
                       is_decision: Sequence[bool], sums: Tensor, alpha: Tensor, plain: Tensor,
-                      rcond: float, regularization: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+                      rcond: float, regularization: float, lazy: bool | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """The kernel above on torch tensors: ``sums [*, 2, D]`` are the fold sums before the chunk in
     :class:`~mislab.estimators.progressive.FoldLayout`'s packed layout (``D = 2 N (N + C)``); returns
-    ``(estimates [*, k, C], sums after [*, 2, D], alpha after [*, N, C], plain after [*, C])``. Only when
-    :func:`usable`."""
+    ``(estimates [*, k, C], sums after [*, 2, D], alpha after [*, N, C], plain after [*, C])``. ``lazy``: how the
+    fold sums are added (default: from :data:`FOLD_GRAM_FROM` techniques on; the same numbers to rounding).
+    Only when :func:`usable`."""
     batch, chunk, samples, size = pdf.shape[:-3], pdf.shape[-3], pdf.shape[-2], pdf.shape[-1]
     channels = f.shape[-1]
     problems = int(np.prod(batch, dtype=np.int64))
@@ -524,7 +555,8 @@ def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int,
             f.detach().reshape(problems, chunk, samples, channels).contiguous().numpy(),
             np.asarray(counts, dtype=constants.dtype), constants, np.asarray(is_update, dtype=np.bool_),
             np.asarray(is_decision, dtype=np.bool_), int(start), float(rcond), float(regularization),
-            state.numpy(), alpha_state.numpy(), plain_state.numpy(), estimates.numpy())
+            bool(size >= FOLD_GRAM_FROM if lazy is None else lazy), state.numpy(), alpha_state.numpy(),
+            plain_state.numpy(), estimates.numpy())
     return (estimates.reshape(*batch, chunk, channels), state.reshape(*batch, 2, 2 * size * (size + channels)),
             alpha_state.reshape(*batch, size, channels), plain_state.bool().reshape(*batch, channels))
 
