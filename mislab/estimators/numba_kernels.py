@@ -1,4 +1,5 @@
-"""Fused per-problem kernels (numba) for the estimator hot path: Eq. 21-22 sums and Alg. 1.
+"""Fused per-problem kernels (numba) for the estimator hot path: Eq. 21-22 sums, Alg. 1, and the heuristics'
+Eq. 1 estimates (balance, power, maximum, cutoff) with the undrawable-sample test of the value checks.
 
 The eager torch code makes one pass over memory per operation (``q = p . n``, ``1/q``, ``W = S p``,
 two batched matrix products); these kernels read each problem's ``pdf [K*M, N]`` and ``f [K*M, C]``
@@ -251,11 +252,13 @@ if numba is not None:
             else:
                 inverse = zero
             pivot_inverse[j] = inverse
+            for k in range(j + 1, size):  # column j below the pivot, copied into the unused upper triangle
+                work[j, k] = work[k, j]   # (row j: a contiguous inner loop; the same numbers)
             for i in range(j + 1, size):
                 below = work[i, j]
                 multiplier = below * inverse
                 for k in range(j + 1, i + 1):
-                    work[i, k] -= multiplier * work[k, j]
+                    work[i, k] -= multiplier * work[j, k]
             for i in range(j + 1, size):
                 work[i, j] = work[i, j] * inverse  # column j of L
         for c in range(channels):
@@ -297,26 +300,61 @@ def ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
 
 if numba is not None:
 
+    @_inlined
+    def _flush_fold(ordered, ordered_stats, samples, size, low, high, pair, gram, state, p, q):  # pragma: no cover
+        """Add iterations ``[low, high)`` of the fold-ordered columns to fold q's sums: pair 0, ``state[p, q, 0]``
+        += the Gram blocks of ``r = [W, f S]`` over their samples (``<A>`` lower triangle, ``<b>``); pair 1,
+        ``state[p, q, 1]`` += those of ``d = [1 - g, F^b]`` over their iterations (``sum (1-g)(1-g)^T`` lower
+        triangle, ``sum (1-g) F^b``). Contiguous columns, four rows per pass (:func:`_gram_lower`); ``gram`` is
+        scratch."""
+        if high <= low:
+            return
+        width = ordered.shape[0]
+        if pair == 0:
+            rows, first, last = ordered, low * samples, high * samples
+        else:
+            rows, first, last = ordered_stats, low, high
+        if last - first < 16:  # a few columns: add them one by one (a Gram pass costs more to set up)
+            for s in range(first, last):
+                for i in range(size):
+                    r_i = rows[i, s]
+                    for j in range(i + 1):
+                        state[p, q, pair, i, j] += r_i * rows[j, s]
+                    for j in range(size, width):
+                        state[p, q, pair, i, j] += r_i * rows[j, s]
+            return
+        _gram_lower(rows[:, first:last], gram)
+        for i in range(size):
+            for j in range(i + 1):
+                state[p, q, pair, i, j] += gram[i, j]
+            for j in range(size, width):
+                state[p, q, pair, i, j] += gram[j, i]
+
     @_kernel
     def _progressive_kernel(pdf, f, counts, constants, is_update, is_decision, start, rcond, regularization,
-                            matrix, contributions, outer, deviation_balance, alpha, plain,
-                            estimates):  # pragma: no cover - compiled
+                            lazy, state, alpha, plain, estimates):  # pragma: no cover - compiled
         """Alg. 1 with the safe early solves (:func:`mislab.estimators.progressive.progressive_chunk`, same
         rule) over a chunk of k iterations of every problem, sequentially per problem.
 
         ``pdf [B, k, M, N]``, ``f [B, k, M, C]``; ``is_update``/``is_decision [k]`` (chunk positions);
-        fold state (global parity), updated in place: ``matrix, outer [B, 2, N, N]``, ``contributions,
-        deviation_balance [B, 2, N, C]``, ``alpha [B, N, C]``, ``plain [B, C]`` (uint8);
-        out: ``estimates [B, k, C]`` (Eq. 16 per iteration)."""
+        fold state (global parity) in :class:`~mislab.estimators.progressive.FoldLayout`'s packed layout,
+        updated in place: ``state [B, 2 (fold), 2, N, N + C]`` (``[<A> | <b>]`` and ``[Q | r]`` per fold; the
+        N x N blocks hold their lower triangle while a problem is processed, mirrored after it),
+        ``alpha [B, N, C]``, ``plain [B, C]`` (uint8); out: ``estimates [B, k, C]`` (Eq. 16 per iteration).
+        ``lazy``: the fold sums are added just before an update reads them (and at the end) by Gram passes
+        over the samples of each fold's iterations laid out contiguously (SIMD: from a few techniques on);
+        else each iteration's samples are added after its estimate (fewer loop set-ups for small N, C)."""
         problems, chunk, samples, size = pdf.shape
         channels = f.shape[3]
-        count = size + channels + 1
+        width = size + channels
+        count = width + 1
         one = constants[0]
         zero = 0 * one
         rows = np.empty((count, chunk * samples), dtype=pdf.dtype)
         reciprocal = np.empty(chunk * samples, dtype=pdf.dtype)
-        scaled_sum = np.empty(size, dtype=pdf.dtype)
-        balance = np.empty(channels, dtype=pdf.dtype)
+        ordered = np.empty((width, chunk * samples), dtype=pdf.dtype)  # [W, f S], fold 0's iterations first
+        stats = np.empty((width, chunk), dtype=pdf.dtype)  # [1 - g, F^b] per iteration
+        ordered_stats = np.empty((width, chunk), dtype=pdf.dtype)
         work = np.empty((size, size), dtype=pdf.dtype)
         pivot_inverse = np.empty(size, dtype=pdf.dtype)
         system = np.empty((2, size, size), dtype=pdf.dtype)  # [plain, ridge] or the two folds
@@ -327,27 +365,75 @@ if numba is not None:
         product = np.empty(size, dtype=pdf.dtype)
         flat_pdf = pdf.reshape(problems, chunk * samples, size)
         flat_f = f.reshape(problems, chunk * samples, channels)
+        gram = np.empty((width, width), dtype=pdf.dtype)
+        slot = np.empty(chunk, dtype=np.int64)  # fold-ordered column of each chunk position
+        base = np.zeros(2, dtype=np.int64)  # first fold-ordered column of each fold
+        fold_size = np.zeros(2, dtype=np.int64)
+        for position in range(chunk):
+            fold_size[(start + position) % 2] += 1
+        base[1] = fold_size[0]
+        filled = np.zeros(2, dtype=np.int64)
+        for position in range(chunk):
+            fold = (start + position) % 2
+            slot[position] = base[fold] + filled[fold]
+            filled[fold] += 1
+        seen = np.zeros(2, dtype=np.int64)
+        flushed = np.zeros(2, dtype=np.int64)
+        flushed_stats = np.zeros(2, dtype=np.int64)
         for p in range(problems):
             _pooled_rows(flat_pdf, flat_f, p, counts, constants, rows, reciprocal)  # W, f S of all k M samples
+            for position in range(chunk):  # per iteration 1 - g, F^b; the samples in fold order
+                first = position * samples
+                target = slot[position] * samples
+                for i in range(width):
+                    value = zero
+                    if lazy:
+                        for s in range(samples):
+                            entry = rows[i, first + s]
+                            value += entry
+                            ordered[i, target + s] = entry
+                    else:
+                        for s in range(samples):
+                            value += rows[i, first + s]
+                    stats[i, position] = one - value if i < size else value
+                    ordered_stats[i, slot[position]] = stats[i, position]
+            for q in range(2):
+                seen[q] = 0
+                flushed[q] = 0
+                flushed_stats[q] = 0
             for position in range(chunk):
                 t = start + position
+                if is_update[position] and lazy:
+                    for q in range(2):  # the folds' sums of every iteration before t (the statistics of the
+                        _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q],  # rule: for a
+                                    base[q] + seen[q], 0, gram, state, p, q)                    # decision only)
+                        flushed[q] = seen[q]
+                        if is_decision[position]:
+                            _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed_stats[q],
+                                        base[q] + seen[q], 1, gram, state, p, q)
+                            flushed_stats[q] = seen[q]
                 if is_update[position]:
                     if is_decision[position]:
                         # plain solve of each fold; cross-fitted excess over balance (progressive._cross_fitted_excess)
                         for q in range(2):
-                            _ldl_solve_one(matrix[p], q, contributions[p], q, rcond, regularization, work,
-                                           pivot_inverse, solution, q)
+                            for i in range(size):
+                                for j in range(i + 1):
+                                    system[q, i, j] = state[p, q, 0, i, j]
+                                for c in range(channels):
+                                    right[q, i, c] = state[p, q, 0, i, size + c]
+                            _ldl_solve_one(system, q, right, q, rcond, regularization, work, pivot_inverse,
+                                           solution, q)
                         fold_iterations = ((t + 1) // 2, t // 2)
                         for q in range(2):
                             for i in range(size):
                                 value = fold_iterations[q] * one
                                 for j in range(size):
-                                    value -= matrix[p, q, max(i, j), min(i, j)] * counts[j]
+                                    value -= state[p, q, 0, max(i, j), min(i, j)] * counts[j]
                                 deviation[q, i] = value
                             for c in range(channels):
                                 value = zero
                                 for i in range(size):
-                                    value += counts[i] * contributions[p, q, i, c]
+                                    value += counts[i] * state[p, q, 0, i, size + c]
                                 balance_mean[q, c] = value / fold_iterations[q]
                         for c in range(channels):
                             scale = zero
@@ -362,14 +448,14 @@ if numba is not None:
                                 for i in range(size):
                                     value = zero
                                     for j in range(size):
-                                        value += outer[p, held, max(i, j), min(i, j)] * (solution[fit, j, c] / scale)
+                                        value += state[p, held, 1, max(i, j), min(i, j)] * (solution[fit, j, c] / scale)
                                     product[i] = value
                                 quadratic = zero
                                 linear = zero
                                 for i in range(size):
                                     a_i = solution[fit, i, c] / scale
                                     quadratic += a_i * product[i]
-                                    centred = (deviation_balance[p, held, i, c] / scale
+                                    centred = (state[p, held, 1, i, size + c] / scale
                                                - deviation[held, i] * (balance_mean[fit, c] / scale))
                                     linear += a_i * centred
                                 total += quadratic + 2 * linear
@@ -380,14 +466,14 @@ if numba is not None:
                     total_samples = zero
                     for i in range(size):
                         for j in range(size):
-                            value = matrix[p, 0, max(i, j), min(i, j)] + matrix[p, 1, max(i, j), min(i, j)]
+                            value = state[p, 0, 0, max(i, j), min(i, j)] + state[p, 1, 0, max(i, j), min(i, j)]
                             system[0, i, j] = value
                             system[1, i, j] = value
                             total_samples += value * counts[i] * counts[j]
                         weighted_diagonal += system[0, i, i] * counts[i]
                         live += (system[0, i, i] > 0) * counts[i]
                         for c in range(channels):
-                            right[0, i, c] = contributions[p, 0, i, c] + contributions[p, 1, i, c]
+                            right[0, i, c] = state[p, 0, 0, i, size + c] + state[p, 1, 0, i, size + c]
                     ridge = weighted_diagonal / (max(live, one) * max(total_samples, one))
                     for i in range(size):
                         system[1, i, i] = system[1, i, i] + ridge / counts[i]
@@ -406,54 +492,59 @@ if numba is not None:
                         chosen = 0 if plain[p, c] else 1
                         for i in range(size):
                             alpha[p, i, c] = solution[chosen, i, c]
-                # this iteration's sums (Eq. 21-22 over its M samples; lower triangles, mirrored after the
-                # problem) and its Eq. 16 estimate F^b + alpha . (1 - g)
-                fold = t % 2
-                first = position * samples
-                for i in range(size):
-                    value = zero
-                    for s in range(first, first + samples):
-                        value += rows[i, s]
-                    scaled_sum[i] = one - value  # 1 - g
+                # this iteration's Eq. 16 estimate F^b + alpha . (1 - g)
                 for c in range(channels):
-                    value = zero
-                    for s in range(first, first + samples):
-                        value += rows[size + c, s]
-                    balance[c] = value  # F^b
-                    estimate_value = value
+                    estimate_value = stats[size + c, position]
                     for i in range(size):
-                        estimate_value += alpha[p, i, c] * scaled_sum[i]
+                        estimate_value += alpha[p, i, c] * stats[i, position]
                     estimates[p, position, c] = estimate_value
-                for s in range(first, first + samples):
+                fold = t % 2
+                seen[fold] += 1
+                if not lazy:  # this iteration's sums into its fold (lower triangles)
+                    first = position * samples
+                    for s in range(first, first + samples):
+                        for i in range(size):
+                            r_i = rows[i, s]
+                            for j in range(i + 1):
+                                state[p, fold, 0, i, j] += r_i * rows[j, s]
+                            for j in range(size, width):
+                                state[p, fold, 0, i, j] += r_i * rows[j, s]
                     for i in range(size):
-                        w_i = rows[i, s]
+                        d_i = stats[i, position]
                         for j in range(i + 1):
-                            matrix[p, fold, i, j] += w_i * rows[j, s]
-                        for c in range(channels):
-                            contributions[p, fold, i, c] += w_i * rows[size + c, s]
-                for i in range(size):
-                    for j in range(i + 1):
-                        outer[p, fold, i, j] += scaled_sum[i] * scaled_sum[j]
-                    for c in range(channels):
-                        deviation_balance[p, fold, i, c] += scaled_sum[i] * balance[c]
+                            state[p, fold, 1, i, j] += d_i * stats[j, position]
+                        for j in range(size, width):
+                            state[p, fold, 1, i, j] += d_i * stats[j, position]
             for q in range(2):
-                for i in range(size):
-                    for j in range(i):
-                        matrix[p, q, j, i] = matrix[p, q, i, j]
-                        outer[p, q, j, i] = outer[p, q, i, j]
+                if lazy:
+                    _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q], base[q] + seen[q], 0,
+                                gram, state, p, q)
+                    _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed_stats[q],
+                                base[q] + seen[q], 1, gram, state, p, q)
+                for pair in range(2):
+                    for i in range(size):
+                        for j in range(i):
+                            state[p, q, pair, j, i] = state[p, q, pair, i, j]
+
+
+FOLD_GRAM_FROM = 8
+"""From this many techniques on the Progressive kernel adds the fold sums by Gram passes (``lazy``); below,
+iteration by iteration. Measured (one thread, CPU time, U = 4): iteration by iteration 10-30% faster at
+N = 2-6, the Gram passes 1.45x faster at N = 8 and 1.5x at N = 16."""
 
 
 def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, is_update: Sequence[bool],
-                      is_decision: Sequence[bool], fields: Sequence[Tensor], alpha: Tensor, plain: Tensor,
-                      rcond: float, regularization: float) -> tuple[Tensor, list[Tensor], Tensor, Tensor]:
-    """The kernel above on torch tensors: ``fields`` are the fold sums ``[*, 2, N, N | C]`` (matrix,
-    contributions, deviation outer, deviation balance) before the chunk; returns ``(estimates [*, k, C],
-    fields after, alpha after [*, N, C], plain after [*, C])``. Only when :func:`usable`."""
+                      is_decision: Sequence[bool], sums: Tensor, alpha: Tensor, plain: Tensor,
+                      rcond: float, regularization: float, lazy: bool | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The kernel above on torch tensors: ``sums [*, 2, D]`` are the fold sums before the chunk in
+    :class:`~mislab.estimators.progressive.FoldLayout`'s packed layout (``D = 2 N (N + C)``); returns
+    ``(estimates [*, k, C], sums after [*, 2, D], alpha after [*, N, C], plain after [*, C])``. ``lazy``: how the
+    fold sums are added (default: from :data:`FOLD_GRAM_FROM` techniques on; the same numbers to rounding).
+    Only when :func:`usable`."""
     batch, chunk, samples, size = pdf.shape[:-3], pdf.shape[-3], pdf.shape[-2], pdf.shape[-1]
     channels = f.shape[-1]
     problems = int(np.prod(batch, dtype=np.int64))
-    state = [field.detach().reshape(problems, *field.shape[-3:]).clone(memory_format=torch.contiguous_format)
-             for field in fields]
+    state = sums.detach().reshape(problems, 2, 2, size, size + channels).clone(memory_format=torch.contiguous_format)
     alpha_state = alpha.detach().reshape(problems, size, channels).clone(memory_format=torch.contiguous_format)
     plain_state = plain.reshape(problems, channels).to(torch.uint8).contiguous()
     estimates = pdf.new_zeros(problems, chunk, channels)
@@ -464,6 +555,147 @@ def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int,
             f.detach().reshape(problems, chunk, samples, channels).contiguous().numpy(),
             np.asarray(counts, dtype=constants.dtype), constants, np.asarray(is_update, dtype=np.bool_),
             np.asarray(is_decision, dtype=np.bool_), int(start), float(rcond), float(regularization),
-            *[tensor.numpy() for tensor in state], alpha_state.numpy(), plain_state.numpy(), estimates.numpy())
-    return (estimates.reshape(*batch, chunk, channels), [tensor.reshape(*batch, *tensor.shape[1:]) for tensor in state],
+            bool(size >= FOLD_GRAM_FROM if lazy is None else lazy), state.numpy(), alpha_state.numpy(),
+            plain_state.numpy(), estimates.numpy())
+    return (estimates.reshape(*batch, chunk, channels), state.reshape(*batch, 2, 2 * size * (size + channels)),
             alpha_state.reshape(*batch, size, channels), plain_state.bool().reshape(*batch, channels))
+
+
+# --------------------------------------------------------------------------------------------
+# the heuristics' estimates (Eq. 1 + Eq. 5; maximum, cutoff) and the undrawable-sample test
+# --------------------------------------------------------------------------------------------
+
+HEURISTIC_KINDS = {"balance": 0, "power": 1, "maximum": 2, "cutoff": 3}
+"""Kernel codes of the heuristics :func:`heuristic_estimate` computes."""
+
+if numba is not None:
+
+    @_kernel
+    def _heuristic_kernel(pdf, f, counts, technique, constants, kind, parameter, out):  # pragma: no cover
+        """Eq. 1 with a heuristic's weights, ``sum_{K, M} w_t f / (n_t p_t)`` per problem (divided by K by the
+        caller), same per-sample arithmetic as :mod:`mislab.estimators.heuristics`:
+
+        with ``l = max_k n_k p_k`` and ``r_k = n_k p_k / l``, a sample of technique ``t = technique[m]``
+        contributes ``f factor / l``: balance ``factor = l / q`` (``f / q`` with ``q = sum_k n_k p_k`` when q is
+        a normal finite number, else the ratio form ``(f / l) / sum_k r_k``); power ``r_t^(beta - 1) /
+        sum_k r_k^beta``; maximum 1 if t is the first technique with the largest ``n_k p_k``, else 0; cutoff
+        ``1 / sum_{kept} r_k`` if t is kept (``n_t p_t >= alpha l``), else 0. ``f factor / l`` is one product
+        with ``factor / l`` where that is finite, else ``(f factor) / l`` (a subnormal l). A sample with
+        every pdf 0 contributes 0, and so does one whose own pdf is 0 (balance: its f, zeroed by the value
+        checks as for the eager code). ``pdf [B, K, M, N]``, ``f [B, K, M, C]``, ``technique [M]``, ``parameter``: beta or alpha; -> ``out [B, C]``.
+        """
+        problems, iterations, samples, size = pdf.shape
+        channels = f.shape[3]
+        one, tiny, infinity = constants[0], constants[1], constants[2]
+        zero = 0 * one
+        weighted = np.empty(size, dtype=pdf.dtype)
+        total = np.empty(channels, dtype=pdf.dtype)
+        for p in range(problems):
+            for c in range(channels):
+                total[c] = zero
+            for k in range(iterations):
+                for m in range(samples):
+                    t = technique[m]
+                    largest = zero
+                    pooled = zero
+                    first = 0
+                    for j in range(size):
+                        value = counts[j] * pdf[p, k, m, j]
+                        weighted[j] = value
+                        pooled += value
+                        if value > largest:
+                            largest = value
+                            first = j
+                    if not largest > 0:  # every pdf 0: contributes 0
+                        continue
+                    own = weighted[t]
+                    if kind != 0 and not own > 0:  # own pdf 0 (undrawable): w_t = 0 (balance: f is zeroed by
+                        continue                   # the callers' value checks, as for the eager code)
+                    factor = one
+                    if kind == 0:  # balance: f / q
+                        if pooled >= tiny and pooled < infinity:
+                            combined = one / pooled
+                            for c in range(channels):
+                                total[c] += f[p, k, m, c] * combined
+                        else:
+                            ratio_sum = zero
+                            for j in range(size):
+                                ratio_sum += weighted[j] / largest
+                            reciprocal = one / ratio_sum
+                            for c in range(channels):
+                                total[c] += (f[p, k, m, c] / largest) * reciprocal
+                        continue
+                    if kind == 1:  # power: r_t^(beta - 1) / sum_k r_k^beta
+                        powered = zero
+                        if parameter == 2:
+                            for j in range(size):
+                                ratio = weighted[j] / largest
+                                powered += ratio * ratio
+                            factor = (own / largest) / powered
+                        else:
+                            for j in range(size):
+                                powered += (weighted[j] / largest) ** parameter
+                            factor = (own / largest) ** (parameter - one) / powered
+                    elif kind == 2:  # maximum: the first largest n_k p_k wins
+                        if first != t:
+                            continue
+                    else:  # cutoff: the kept techniques share balance-style
+                        threshold = parameter * largest
+                        kept = zero
+                        for j in range(size):
+                            if weighted[j] >= threshold:
+                                kept += weighted[j] / largest
+                        if not own >= threshold:
+                            continue
+                        factor = one / kept
+                    combined = factor / largest
+                    if combined < infinity:
+                        for c in range(channels):
+                            total[c] += f[p, k, m, c] * combined
+                    else:  # a subnormal l: divide per sample
+                        for c in range(channels):
+                            total[c] += (f[p, k, m, c] * factor) / largest
+            for c in range(channels):
+                out[p, c] = total[c]
+
+    @_kernel
+    def _undrawable_count(pdf, technique):  # pragma: no cover - compiled
+        """Number of samples whose own technique's pdf is 0 (``pdf [B, M, N]``, ``technique [M]``)."""
+        problems, samples = pdf.shape[0], pdf.shape[1]
+        count = 0
+        for p in range(problems):
+            for m in range(samples):
+                count += not pdf[p, m, technique[m]] > 0
+        return count
+
+
+def _technique_array(counts: Sequence[int]) -> np.ndarray:
+    """The technique that drew each sample of an iteration, ``[M]`` (int64)."""
+    return np.repeat(np.arange(len(counts), dtype=np.int64), np.asarray(counts, dtype=np.int64))
+
+
+def heuristic_estimate(kind: str, f: Tensor, pdf: Tensor, counts: Sequence[int], parameter: float = 0.0) -> Tensor:
+    """A heuristic's Eq. 1 estimate averaged over K (``kind`` in :data:`HEURISTIC_KINDS`; ``parameter``: power's
+    beta, cutoff's alpha): ``f [*, K, M, C]``, ``pdf [*, K, M, N]`` -> ``[*, C]``, one pass per problem. Only
+    when :func:`usable`."""
+    batch, iterations, samples, size = pdf.shape[:-3], pdf.shape[-3], pdf.shape[-2], pdf.shape[-1]
+    channels = f.shape[-1]
+    problems = int(np.prod(batch, dtype=np.int64))
+    out = pdf.new_zeros(problems, channels)
+    if problems and iterations and samples and channels:
+        constants = _constants(pdf.dtype)
+        _heuristic_kernel(pdf.detach().reshape(problems, iterations, samples, size).contiguous().numpy(),
+                          f.detach().reshape(problems, iterations, samples, channels).contiguous().numpy(),
+                          np.asarray(counts, dtype=constants.dtype), _technique_array(counts), constants,
+                          HEURISTIC_KINDS[kind], constants.dtype.type(parameter), out.numpy())
+    return out.reshape(*batch, channels) / iterations
+
+
+def any_undrawable(pdf: Tensor, counts: Sequence[int]) -> bool:
+    """Has some sample of ``pdf [*, M, N]`` its own technique's pdf 0? One pass. Only when :func:`usable`."""
+    samples, size = pdf.shape[-2], pdf.shape[-1]
+    problems = int(np.prod(pdf.shape[:-2], dtype=np.int64))
+    if not problems or not samples:
+        return False
+    return bool(_undrawable_count(pdf.detach().reshape(problems, samples, size).contiguous().numpy(),
+                                  _technique_array(counts)))
