@@ -61,6 +61,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="mislab-bench-sweep-") as temporary:
         folder = Path(temporary)
         print(f"cpus: {os.cpu_count()}; load average (1/5/15 min) before: {load()}")
+        # warm-up: the pool's fork server (torch imported once) starts once per process; without this the
+        # first timed sweep pays its start and the 1-worker figure looks worse than it is
+        sweep(folder, "warm-up", tiny, 2, "local", 2)
         one = sweep(folder, "one", small, args.runs, "local", 1)
         print(f"load average after the 1-worker sweep: {load()}")
         two = sweep(folder, "two", small, args.runs, "local", 2)
