@@ -17,30 +17,20 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mislab.scenes import make_scene_techniques  # noqa: E402
-from mislab.scenes.camera import PinholeCamera  # noqa: E402
 from mislab.scenes.compiled import compiled_plan  # noqa: E402
-from mislab.scenes.description import Light, SceneDescription  # noqa: E402
 from mislab.scenes.scene import Scene  # noqa: E402
+from mislab.testing.scenes import many_emitters_scene  # noqa: E402
 
 
 def grid_scene(grid: int) -> Scene:
-    description = SceneDescription()
-    floor = description.material((0.7, 0.7, 0.7))
-    description.add_rectangle((-3, 0, -3), (0, 0, 6), (6, 0, 0), floor)
-    size = 4.0 / grid
-    for i in range(grid):
-        for j in range(grid):
-            corner = np.array([-2 + (i + 0.25) * size, 2.0, -2 + (j + 0.25) * size])
-            description.lights.append(Light(corner, np.array([size / 2, 0, 0]), np.array([0, 0, size / 2]),
-                                            (5.0, 4.0, 3.0)))
-    return Scene(description, PinholeCamera((0, 1.2, 3.4), (0, 0, -0.2), (0, 1, 0), 60.0, 96, 72), workers=1)
+    """``grid`` x ``grid`` small lights over a floor, 96x72 (:func:`mislab.testing.scenes.many_emitters_scene`)."""
+    return many_emitters_scene(grid, width=96, height=72)
 
 
 def main(argv=None) -> int:

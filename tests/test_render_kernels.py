@@ -209,28 +209,11 @@ def test_kernel_uniforms_are_what_sample_draws():
 
 
 def _many_lights_scene(grid: int, stacked: int):
-    """A floor under ``grid`` x ``grid`` small lights at height 2 and ``stacked`` lights stacked above
-    each other over the floor's centre (a vertical ray crosses all of them: more than the emitter
-    query's hit buffer holds), all emitting downwards."""
-    import numpy as np
+    """See :func:`mislab.testing.scenes.many_emitters_scene` (more stacked lights than the emitter query's
+    hit buffer holds)."""
+    from mislab.testing.scenes import many_emitters_scene
 
-    from mislab.scenes.camera import PinholeCamera
-    from mislab.scenes.description import Light, SceneDescription
-    from mislab.scenes.scene import Scene
-
-    description = SceneDescription()
-    floor = description.material((0.7, 0.7, 0.7))
-    description.add_rectangle((-3, 0, -3), (0, 0, 6), (6, 0, 0), floor)
-    size = 4.0 / grid
-    for i in range(grid):
-        for j in range(grid):
-            corner = np.array([-2 + (i + 0.25) * size, 2.0, -2 + (j + 0.25) * size])
-            description.lights.append(Light(corner, np.array([size / 2, 0, 0]), np.array([0, 0, size / 2]),
-                                            (5.0, 4.0, 3.0)))
-    for level in range(stacked):
-        corner = np.array([-0.5, 2.5 + 0.01 * level, -0.5])
-        description.lights.append(Light(corner, np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), (1.0, 1.0, 1.0)))
-    return Scene(description, PinholeCamera((0, 1.2, 3.4), (0, 0, -0.2), (0, 1, 0), 60.0, 24, 18), workers=1)
+    return many_emitters_scene(grid, stacked)
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])

@@ -35,7 +35,7 @@ import torch
 from mislab.config import ConfigError
 from mislab.scenes.camera import PinholeCamera
 from mislab.scenes.config import SCENES, SceneConfig, parse_scene_config, scene_config_hash
-from mislab.scenes.description import SceneDescription
+from mislab.scenes.description import Light, SceneDescription
 from mislab.scenes.reference import render_reference
 from mislab.scenes.registry import ReferenceSettings, SceneType
 from mislab.scenes.scene import Scene
@@ -176,3 +176,22 @@ def _built(entry: SceneType, config: SceneConfig, label: str) -> SceneDescriptio
     if not bright:
         raise AssertionError(f"{label}: every light is black")
     return description
+
+
+def many_emitters_scene(grid: int, stacked: int = 0, width: int = 24, height: int = 18) -> Scene:
+    """A floor under ``grid`` x ``grid`` small rectangular lights at height 2 (metres) and ``stacked`` lights
+    stacked above each other over the floor's centre (a vertical ray crosses all of them), all emitting
+    downwards: ``grid**2 + stacked`` emitters, for many-emitter tests and benchmarks (one ray worker)."""
+    description = SceneDescription()
+    floor = description.material((0.7, 0.7, 0.7))
+    description.add_rectangle((-3, 0, -3), (0, 0, 6), (6, 0, 0), floor)
+    size = 4.0 / grid
+    for i in range(grid):
+        for j in range(grid):
+            corner = np.array([-2 + (i + 0.25) * size, 2.0, -2 + (j + 0.25) * size])
+            description.lights.append(Light(corner, np.array([size / 2, 0, 0]), np.array([0, 0, size / 2]),
+                                            (5.0, 4.0, 3.0)))
+    for level in range(stacked):
+        corner = np.array([-0.5, 2.5 + 0.01 * level, -0.5])
+        description.lights.append(Light(corner, np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), (1.0, 1.0, 1.0)))
+    return Scene(description, PinholeCamera((0, 1.2, 3.4), (0, 0, -0.2), (0, 1, 0), 60.0, width, height), workers=1)
