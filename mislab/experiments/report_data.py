@@ -98,6 +98,8 @@ def method_entries(experiment, main: dict, out: Path) -> dict[str, Any]:
         entry.update(time_s=rendered.time_s, sampling_time_s=rendered.sampling_time_s,
                      estimator_time_s=rendered.estimator_time_s, wall_time_s=rendered.wall_time_s,
                      cpu_time_s=rendered.cpu_time_s, clock=config.clock)
+        if rendered.allocation is not None:     # per-pixel counts chosen by a pilot (experiments.allocation)
+            entry["allocation"] = rendered.allocation
         stem = slug(method.label)
         files = _write_image_pair(out, stem, rendered.image, exposure)
         error_map = metrics.relative_error_map(rendered.image, experiment.reference)

@@ -33,6 +33,7 @@ from mislab.config import ConfigError, validation_error
 from mislab.outputs import write_json, write_yaml
 from mislab.experiments import metrics, report_data
 from mislab.estimators.registry import check_spec
+from mislab.experiments.allocation import render_allocated
 from mislab.experiments.combine import Combiner, WeightMapAccumulator, has_weight_map
 from mislab.experiments.schema import ExperimentConfig, MethodConfig, cross_reference_errors, weighting_context
 from mislab.runs import run_info, staged_run
@@ -179,6 +180,7 @@ class Rendered:
     wall_time_s: float = math.nan              # wall-clock time (time_s is this or the CPU time, config.clock)
     cpu_time_s: float = math.nan               # CPU time of this process (all threads)
     pixel_fraction: float = 1.0                # rendered shading points / all shading points
+    allocation: dict | None = None             # what a method with an allocation block chose (JSON-ready)
 
 
 @dataclass
@@ -257,15 +259,21 @@ class Experiment:
 
     # ---------------------------------------------------------------- rendering
     def render(self, jobs: list[tuple[MethodConfig, int]], pass_name: str, weight_maps: bool = False,
-               stride: int = 1) -> dict:
+               stride: int = 1, salt: str = "") -> dict:
         """Render every (method, K) job; returns {(label, K): Rendered}.
 
         Jobs with the same techniques, counts and K form a group drawing one set of samples.
         ``stride`` > 1 renders only every stride-th shading point (a regular subset of the image:
         its MSE estimates the full image's; its time is for the subset, see ``pixel_fraction``).
+        ``salt`` is appended to the groups' seed keys (other samples for the same jobs). A method
+        with an ``allocation`` block is rendered by :func:`mislab.experiments.allocation.render_allocated`
+        (pilot, per-pixel counts, groups; no weight maps).
         """
         groups: dict[str, list[tuple[MethodConfig, int]]] = {}
+        allocated = [(method, samples) for method, samples in jobs if method.allocation is not None]
         for method, samples in jobs:
+            if method.allocation is not None:
+                continue
             key = sample_group_key(method, samples)
             groups.setdefault(key, []).append((method, samples))
         full_view = self.view
@@ -281,8 +289,10 @@ class Experiment:
         results = {}
         try:
             for key, members in groups.items():
-                results.update(self._render_group(key + (f"|stride{stride}" if stride > 1 else ""), members,
+                results.update(self._render_group(key + salt + (f"|stride{stride}" if stride > 1 else ""), members,
                                                   pass_name, weight_maps))
+            for method, samples in allocated:
+                results[(method.label, samples)] = render_allocated(self, method, samples, pass_name)
         finally:
             fraction = self.view.points.count / full_view.points.count
             self.view = full_view
@@ -483,6 +493,11 @@ def technique_seed(seed: int, spec: Any) -> int:
     of staircase-2 at grid 8, up to 0.87), breaking the complementary span of Train + NoMax.
     """
     return _derive_seed(seed, "technique", json.dumps(training_form(spec), sort_keys=True))
+
+
+def derive_seed(seed: int, *parts: Any) -> int:
+    """A 63-bit generator seed from the run seed and a key (public form of the runner's derivation)."""
+    return _derive_seed(seed, *parts)
 
 
 def _derive_seed(seed: int, *parts: Any) -> int:

@@ -33,6 +33,7 @@ from typing import Any, Literal
 
 from pydantic import Field, StrictBool, field_validator, model_validator
 
+from mislab.experiments.allocation import AllocationOptions
 from mislab.estimators.registry import WEIGHTINGS, Weighting, WeightingContext, spec_problem
 from mislab.plugins import PluginsKey
 from mislab.registry import Options
@@ -76,6 +77,7 @@ class MethodConfig(Options):
     weighting: Weighting
     samples_per_technique: int | None = Field(None, ge=1)
     weight_map: StrictBool = True
+    allocation: AllocationOptions | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> "MethodConfig":
@@ -89,6 +91,10 @@ class MethodConfig(Options):
         problem = spec_problem(self.weighting, weighting_context(self), "weighting")
         if problem is not None:
             raise ValueError(f"{problem[0]}: {problem[1]}")
+        if self.allocation is not None:   # per-pixel counts from a pilot pass (mislab.experiments.allocation)
+            problem = self.allocation.problem(count, list(self.counts))
+            if problem is not None:
+                raise ValueError(f"allocation.{problem[0]}: {problem[1]}")
         return self
 
 
