@@ -67,6 +67,19 @@ def test_pilot_variance_float32_and_shapes():
     assert torch.allclose(pixels, 3 * pilot_variances(f, pdf, [1, 1], CANDIDATES), rtol=1e-5)   # channels summed
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_pilot_sums_match_the_torch_path(dtype):
+    from mislab.estimators.numba_kernels import compiled_kernels
+    f, pdf = _pilot_draws(5, 7, seed=4, dtype=dtype)
+    f = torch.cat([f, 2 * f, f * 0], dim=-1)
+    pdf[0, 0, 0] = 0.0                                                      # a sample no candidate reaches
+    with compiled_kernels(False):
+        eager = pilot_variances(f, pdf, [1, 1], CANDIDATES)
+    with compiled_kernels(True):
+        compiled = pilot_variances(f, pdf, [1, 1], CANDIDATES)
+    assert torch.allclose(compiled, eager, rtol=1e-5 if dtype == torch.float32 else 1e-10, atol=0)
+
+
 def test_degenerate_pilot_is_finite_and_keeps_the_pilot_counts():
     """f = 0 at a pixel (every <V> is 0: a tie, n0 kept); K0 = 1 (A from 2 samples: singular, still finite)."""
     f, pdf = _pilot_draws(4, 1, seed=3)
@@ -172,3 +185,15 @@ def test_single_iteration_budget_is_the_pilot(fake_backend):  # noqa: F811
 def test_bad_allocation_options_name_the_key(fake_backend, options, key):  # noqa: F811
     with pytest.raises(ConfigError, match=key.replace("[", r"\[").replace("]", r"\]")):
         runner.parse_config(_allocated_config({"method": "direct"}, **options))
+
+
+def test_measured_costs_and_image_region(fake_backend):  # noqa: F811
+    """cost: measured times each technique on the first pilot chunk (positive seconds per sample, reported);
+    region: image makes one choice for every pixel (one group)."""
+    config = runner.parse_config(_allocated_config({"method": "balance"}, cost="measured", region="image"))
+    experiment = runner.Experiment(config, show_progress=False)
+    rendered = experiment.render([(config.methods[0], 8)], "test")[("allocated", 8)]
+    info = rendered.allocation
+    assert info["cost"] == "measured" and len(info["technique_costs"]) == 2
+    assert all(c > 0 and math.isfinite(c) for c in info["technique_costs"])
+    assert len(info["groups"]) == 1 and info["groups"][0]["pixels"] == experiment.view.points.count

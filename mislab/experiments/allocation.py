@@ -64,15 +64,21 @@ import torch
 from pydantic import Field, StrictBool, field_validator
 from torch import Tensor
 
+from mislab.estimators import numba_kernels
 from mislab.estimators.solve import solve_alpha
 from mislab.registry import Options
+
+try:  # numba is a dependency (mislab.estimators.numba_kernels); without it the torch path runs
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
 
 if TYPE_CHECKING:  # pragma: no cover
     from mislab.experiments.runner import Experiment, Rendered
     from mislab.experiments.schema import MethodConfig
 
 __all__ = ["AllocationOptions", "candidate_counts", "pilot_variances", "PilotAccumulator", "choose_counts",
-           "region_index", "render_allocated", "MAX_CANDIDATES"]
+           "region_index", "Pilot", "pilot_pass", "render_allocated", "MAX_CANDIDATES"]
 
 MAX_CANDIDATES = 256
 """At most this many candidate count vectors (more: list them explicitly)."""
@@ -85,7 +91,8 @@ class AllocationOptions(Options):
     the optimal weights) or ``balance`` (Eq. 7); candidates: count vectors (each N integers >= 1), or null
     for all directions with entries 1..max_count; cost: ``samples`` | ``measured`` | [c_1..c_N] (cost of
     one sample of each technique, any unit); region: side in pixels of the square regions that share one
-    choice (1: per pixel); reuse_pilot: combine the pilot's estimate with the render's (cost-share weights).
+    choice (1: per pixel; ``image``: one choice for the whole image, from the summed estimates);
+    reuse_pilot: combine the pilot's estimate with the render's (cost-share weights).
     """
 
     pilot_iterations: int = Field(4, ge=1)
@@ -93,8 +100,15 @@ class AllocationOptions(Options):
     candidates: list[list[int]] | None = None
     max_count: int = Field(4, ge=1, le=16)
     cost: Literal["samples", "measured"] | list[float] = "samples"
-    region: int = Field(1, ge=1)
+    region: int | Literal["image"] = 1
     reuse_pilot: StrictBool = True
+
+    @field_validator("region")
+    @classmethod
+    def _region(cls, region):
+        if isinstance(region, int) and region < 1:
+            raise ValueError(f"expected a tile side >= 1 (pixels) or 'image', got {region}")
+        return region
 
     @field_validator("cost")
     @classmethod
@@ -138,6 +152,77 @@ def candidate_counts(options: AllocationOptions, pilot_counts: list[int]) -> lis
 # ----------------------------------------------------------------------------------------------
 # pilot statistics (Eq. 10-12, 16 at other counts, by re-weighting)
 # ----------------------------------------------------------------------------------------------
+def _pilot_sums(f: Tensor, pdf: Tensor, pilot_counts: Tensor, candidates: Tensor) -> Tensor:
+    """Sums over the block's samples of ``(p_i p_j, p_i f_c, f_c^2) / (S_n S_n0)`` per candidate n:
+    [*batch, G, N*N + N*C + C] float64 (torch path; f, pdf float64)."""
+    pilot_mixture = pdf @ pilot_counts                                      # S_n0 [*b, k, M]
+    mixtures = pdf @ candidates.T                                           # S_n  [*b, k, M, G]
+    product = pilot_mixture.unsqueeze(-1) * mixtures
+    weight = torch.where(product > 0, 1.0 / torch.where(product > 0, product, 1.0), 0.0)   # 1 / (S_n S_n0)
+    # one batched matmul over the samples: features [*b, kM, F] (p_i p_j, p_i f_c, f_c^2) x weight [*b, kM, G]
+    features = torch.cat([(pdf.unsqueeze(-1) * pdf.unsqueeze(-2)).flatten(-2),
+                          (pdf.unsqueeze(-1) * f.unsqueeze(-2)).flatten(-2), f * f], dim=-1)
+    batch = features.shape[:-3]
+    sums = features.reshape(*batch, -1, features.shape[-1]).transpose(-1, -2) @ weight.reshape(
+        *batch, -1, weight.shape[-1])                                       # [*b, F, G]
+    return sums.transpose(-1, -2)
+
+
+if numba is not None:
+    @numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"})
+    def _pilot_sums_kernel(f, pdf, pilot_counts, candidates, out):          # pragma: no cover - compiled
+        problems, samples, techniques = pdf.shape
+        channels = f.shape[2]
+        groups = candidates.shape[0]
+        features = out.shape[2]
+        feature = np.zeros(features)
+        weight = np.zeros(groups)
+        for problem in range(problems):
+            for sample in range(samples):
+                pilot_mixture = 0.0
+                for i in range(techniques):
+                    pilot_mixture += pilot_counts[i] * pdf[problem, sample, i]
+                if not pilot_mixture > 0.0:
+                    continue
+                any_weight = False
+                for g in range(groups):                                   # 1 / (S_n S_n0) per candidate
+                    mixture = 0.0
+                    for i in range(techniques):
+                        mixture += candidates[g, i] * pdf[problem, sample, i]
+                    product = mixture * pilot_mixture
+                    weight[g] = 1.0 / product if product > 0.0 else 0.0
+                    any_weight = any_weight or product > 0.0
+                if not any_weight:
+                    continue
+                column = 0                                                # (p_i p_j, p_i f_c, f_c^2)
+                for i in range(techniques):
+                    for j in range(techniques):
+                        feature[column] = pdf[problem, sample, i] * pdf[problem, sample, j]
+                        column += 1
+                for i in range(techniques):
+                    for c in range(channels):
+                        feature[column] = pdf[problem, sample, i] * f[problem, sample, c]
+                        column += 1
+                for c in range(channels):
+                    feature[column] = f[problem, sample, c] * f[problem, sample, c]
+                    column += 1
+                for g in range(groups):
+                    w = weight[g]
+                    for column in range(features):
+                        out[problem, g, column] += w * feature[column]
+
+
+def _pilot_sums_compiled(f: Tensor, pdf: Tensor, pilot_counts: Tensor, candidates: Tensor) -> Tensor:
+    """The sums of :func:`_pilot_sums` by one fused pass per problem (numba; float64 accumulation)."""
+    batch, channels, techniques = f.shape[:-3], f.shape[-1], pdf.shape[-1]
+    flat_f = f.detach().reshape(-1, f.shape[-3] * f.shape[-2], channels).contiguous().numpy()
+    flat_pdf = pdf.detach().reshape(-1, pdf.shape[-3] * pdf.shape[-2], techniques).to(f.dtype).contiguous().numpy()
+    features = techniques * techniques + techniques * channels + channels
+    out = np.zeros((flat_f.shape[0], candidates.shape[0], features))
+    _pilot_sums_kernel(flat_f, flat_pdf, pilot_counts.numpy(), candidates.contiguous().numpy(), out)
+    return torch.from_numpy(out).reshape(*batch, candidates.shape[0], features)
+
+
 class PilotAccumulator:
     """Streams pilot blocks into the re-weighted <A(n)>, <b(n)>, <c(n)> of every candidate n.
 
@@ -155,41 +240,39 @@ class PilotAccumulator:
         if bool((self.candidates <= 0).any()) or bool((self.pilot_counts <= 0).any()):
             raise ValueError("candidates, pilot_counts: every count must be >= 1 (see mislab.experiments.allocation)")
         self.iterations = 0
-        self.matrix = self.vector = self.square = None
+        self.sums: Tensor | None = None      # [*batch, G, N*N + N*C + C], x K0
 
     def update(self, f: Tensor, pdf: Tensor) -> None:
         """Add one block: f [*batch, k, M, C], pdf [*batch, k, M, N]."""
         if pdf.shape[-1] != self.pilot_counts.numel() or f.shape[:-1] != pdf.shape[:-1]:
             raise ValueError(f"f, pdf: shapes {tuple(f.shape)}, {tuple(pdf.shape)} do not match "
                              f"[*batch, k, M, C] and [*batch, k, M, {self.pilot_counts.numel()}]")
-        f, pdf = f.double(), pdf.double()
-        pilot_mixture = pdf @ self.pilot_counts                                 # S_n0 [*b, k, M]
-        mixtures = pdf @ self.candidates.T                                      # S_n  [*b, k, M, G]
-        product = pilot_mixture.unsqueeze(-1) * mixtures
-        weight = torch.where(product > 0, 1.0 / torch.where(product > 0, product, 1.0), 0.0)   # 1 / (S_n S_n0)
-        matrix = torch.einsum("...kmi,...kmj,...kmg->...gij", pdf, pdf, weight)   # Eq. 10 at n, x K0
-        vector = torch.einsum("...kmi,...kmc,...kmg->...gic", pdf, f, weight)     # Eq. 11 at n, x K0
-        square = torch.einsum("...kmc,...kmg->...gc", f * f, weight)              # int f^2 / S_n, x K0
-        if self.matrix is None:
-            self.matrix, self.vector, self.square = matrix, vector, square
+        techniques, channels = pdf.shape[-1], f.shape[-1]
+        if numba is not None and numba_kernels.usable(f, pdf):
+            sums = _pilot_sums_compiled(f, pdf, self.pilot_counts, self.candidates)     # [*b, G, F]
         else:
-            self.matrix += matrix
-            self.vector += vector
-            self.square += square
+            sums = _pilot_sums(f.double(), pdf.double(), self.pilot_counts, self.candidates)
+        self.sums = sums if self.sums is None else self.sums + sums
+        self.shape = techniques, channels
         self.iterations += f.shape[-3]
 
     def result(self, rule: str = "optimal") -> Tensor:
         """<V(n)> [*batch, G] (one iteration at counts n; channels summed; >= 0, finite)."""
-        if self.matrix is None:
+        if self.sums is None:
             raise ValueError("PilotAccumulator.result: no samples were added")
-        matrix, vector, square = (t / self.iterations for t in (self.matrix, self.vector, self.square))
+        techniques, channels = self.shape
+        sums, split = self.sums, techniques * techniques
+        matrix = sums[..., :split].reshape(*sums.shape[:-1], techniques, techniques)           # Eq. 10 at n, x K0
+        vector = sums[..., split:split + techniques * channels].reshape(*sums.shape[:-1], techniques, channels)
+        square = sums[..., split + techniques * channels:]                    # int f^2 / S_n, x K0 (alpha: scale-free)
         if rule == "optimal":
-            alpha = solve_alpha(matrix, vector)                                  # Eq. 12 per candidate, [*b, G, N, C]
+            alpha = solve_alpha(matrix.contiguous(), vector.contiguous())        # Eq. 12 per candidate, [*b, G, N, C]
             variance = square - (vector * alpha).sum(-2)                         # int f^2/S - b.alpha (Eq. 16)
         elif rule == "balance":
-            variance = square - (self.candidates[:, :, None] * vector ** 2).sum(-2)   # Eq. 7, balance weights
+            variance = square - (self.candidates[:, :, None] * vector ** 2).sum(-2) / self.iterations   # Eq. 7
         else:
             raise ValueError(f"rule: expected 'optimal' or 'balance', got {rule!r}")
+        variance = variance / self.iterations
         variance = variance.sum(-1).clamp_min(0.0)
         return torch.where(torch.isfinite(variance), variance, torch.full_like(variance, math.inf))
 
@@ -241,7 +324,11 @@ def choose_counts(variances: Tensor, costs: Tensor, regions: Tensor | None = Non
 # the render
 # ----------------------------------------------------------------------------------------------
 @dataclass
-class _Pilot:
+class Pilot:
+    """What :func:`pilot_pass` measured: variances [P, G] (<V(n)> per shading point and candidate, per-light
+    problems summed), estimate [P, 3] (the method's own estimate from the pilot samples, or None), time /
+    sampling_time / estimator_time (wall, cpu) seconds, measured_costs [N] (seconds per sample, or None)."""
+
     variances: Tensor          # [P, G]
     estimate: Tensor | None    # [P, C] the method's pilot estimate (reuse_pilot)
     time: np.ndarray           # (wall, cpu)
@@ -250,8 +337,12 @@ class _Pilot:
     measured_costs: list[float] | None
 
 
-def _pilot(experiment: "Experiment", method: "MethodConfig", options: AllocationOptions, candidates: list[list[int]],
-           iterations: int, reuse: bool, seed_key: str) -> _Pilot:
+def pilot_pass(experiment: "Experiment", method: "MethodConfig", options: AllocationOptions, candidates: list[list[int]],
+           iterations: int, reuse: bool, seed_key: str) -> Pilot:
+    """The pilot of ``method`` on the experiment's current view: ``iterations`` iterations at the method's
+    counts, streamed in blocks per chunk of points (memory bounded per chunk), into :class:`PilotAccumulator`
+    (rule ``options.rule``) and, with ``reuse``, the method's own combiner. ``seed_key`` names the pilot's
+    generator streams (derived from the run seed, independent of every render's)."""
     from mislab.experiments import runner
     from mislab.experiments.combine import Combiner
 
@@ -308,7 +399,7 @@ def _pilot(experiment: "Experiment", method: "MethodConfig", options: Allocation
                 measured.append((time.perf_counter() - began) / (chunk_points.count * iterations * sum(counts)
                                                                   * light_count))
             sampling += experiment.clock() - tick
-    return _Pilot(variances, estimate, sampling + estimating, sampling, estimating, measured)
+    return Pilot(variances, estimate, sampling + estimating, sampling, estimating, measured)
 
 
 def render_allocated(experiment: "Experiment", method: "MethodConfig", samples: int, pass_name: str) -> "Rendered":
@@ -330,7 +421,7 @@ def render_allocated(experiment: "Experiment", method: "MethodConfig", samples: 
     remaining = samples - pilot_iterations
     reuse = options.reuse_pilot or remaining == 0
     seed_key = runner.sample_group_key(method, samples) + f"|{pass_name}"
-    pilot = _pilot(experiment, method, options, candidates, pilot_iterations, reuse, seed_key)
+    pilot = pilot_pass(experiment, method, options, candidates, pilot_iterations, reuse, seed_key)
     if isinstance(options.cost, list):
         technique_costs = list(options.cost)
     elif options.cost == "measured":
@@ -340,7 +431,10 @@ def render_allocated(experiment: "Experiment", method: "MethodConfig", samples: 
     per_technique = torch.tensor(technique_costs, dtype=torch.float64)
     candidate_costs = torch.tensor(candidates, dtype=torch.float64) @ per_technique
     tick = experiment.clock()
-    regions = region_index(view.pixel_index, view.width, options.region) if options.region > 1 else None
+    if options.region == "image":
+        regions = torch.zeros(view.points.count, dtype=torch.long)
+    else:
+        regions = region_index(view.pixel_index, view.width, options.region) if options.region > 1 else None
     choice = choose_counts(pilot.variances, candidate_costs, regions) if remaining > 0 \
         else torch.zeros(view.points.count, dtype=torch.long)
     rule_time = experiment.clock() - tick
