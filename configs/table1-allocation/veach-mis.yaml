@@ -1,6 +1,6 @@
 # Issue 13, item 2 on scenes: per-pixel sample allocation from a pilot pass (mislab.experiments.allocation)
-# on the Table-1 scene veach-mis (configs/table1/veach-mis.yaml, its technique pair BSDF+Light), at 128 x 96 instead
-# of 192 x 144 (cheaper; the cached 128 x 96 reference). Direct with allocation: K0 = 4 pilot iterations at
+# on the Table-1 scene veach-mis (configs/table1/veach-mis.yaml, its technique pair BSDF+Light), at the Table-1 resolution
+# (192 x 144). Direct with allocation: K0 = 4 pilot iterations at
 # n = (1, 1), per 4 x 4-pixel region (or once for the image) the count vector with the least estimated
 # V_opt(n) x C(n) among the directions with entries 1..3, the remaining budget rendered at it; the pilot's
 # estimate kept at its cost share (K0 / K). The power heuristic with allocation uses the balance heuristic's
@@ -8,8 +8,8 @@
 name: veach-mis-allocation
 description: >
   veach-mis: Direct and power with per-region sample allocation (pilot of 4 iterations) against
-  Direct and the power heuristic at n_i = 1, BSDF+Light, 10 samples per light per technique per pixel, 128 x 96.
-scene: {type: veach-mis, width: 128, height: 96}
+  Direct and the power heuristic at n_i = 1, BSDF+Light, 10 samples per light per technique per pixel, 192 x 144.
+scene: {type: veach-mis, width: 192, height: 144}
 seed: 4
 per_light: true
 dtype: float64

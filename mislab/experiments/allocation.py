@@ -80,6 +80,9 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["AllocationOptions", "candidate_counts", "pilot_variances", "PilotAccumulator", "choose_counts",
            "region_index", "Pilot", "pilot_pass", "render_allocated", "MAX_CANDIDATES"]
 
+WARM_UP_PASS = "warm-up"
+"""Name of the runner's untimed warm-up pass (:meth:`~mislab.experiments.runner.Experiment.warm_up`)."""
+
 MAX_CANDIDATES = 256
 """At most this many candidate count vectors (more: list them explicitly)."""
 
@@ -417,6 +420,9 @@ def render_allocated(experiment: "Experiment", method: "MethodConfig", samples: 
     view = experiment.view
     counts = list(method.counts)
     candidates = candidate_counts(options, counts)
+    if pass_name == WARM_UP_PASS:   # untimed: every candidate's counts once, so no timed group pays first calls
+        experiment.render([(method.model_copy(update={"counts": list(c), "allocation": None}), 1)
+                           for c in candidates], pass_name, salt="|allocation")
     pilot_iterations = min(options.pilot_iterations, max(1, samples - 1))
     remaining = samples - pilot_iterations
     reuse = options.reuse_pilot or remaining == 0

@@ -33,7 +33,7 @@ from mislab.config import ConfigError, validation_error
 from mislab.outputs import write_json, write_yaml
 from mislab.experiments import metrics, report_data
 from mislab.estimators.registry import check_spec
-from mislab.experiments.allocation import render_allocated
+from mislab.experiments.allocation import WARM_UP_PASS, render_allocated
 from mislab.experiments.combine import Combiner, WeightMapAccumulator, has_weight_map
 from mislab.experiments.schema import ExperimentConfig, MethodConfig, cross_reference_errors, weighting_context
 from mislab.runs import run_info, staged_run
@@ -318,7 +318,7 @@ class Experiment:
             for method in methods:
                 multiple = Combiner(method.weighting, method.counts).batch_iterations
                 jobs.append((method, -(-method.weighting.entry.min_iterations // multiple) * multiple))
-            self.render(jobs, "warm-up")
+            self.render(jobs, WARM_UP_PASS)
         finally:
             self.view = saved_view
 
