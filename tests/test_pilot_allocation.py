@@ -73,11 +73,18 @@ def test_compiled_pilot_sums_match_the_torch_path(dtype):
     f, pdf = _pilot_draws(5, 7, seed=4, dtype=dtype)
     f = torch.cat([f, 2 * f, f * 0], dim=-1)
     pdf[0, 0, 0] = 0.0                                                      # a sample no candidate reaches
-    with compiled_kernels(False):
-        eager = pilot_variances(f, pdf, [1, 1], CANDIDATES)
-    with compiled_kernels(True):
-        compiled = pilot_variances(f, pdf, [1, 1], CANDIDATES)
-    assert torch.allclose(compiled, eager, rtol=1e-5 if dtype == torch.float32 else 1e-10, atol=0)
+    rows = torch.cat([pdf, pdf[..., :1, :]], dim=-2)                      # a third sample: a copy of the first ...
+    pdf3 = torch.cat([rows, rows[..., :1]], dim=-1)                         # ... from a duplicated technique: A singular
+    f3_all = torch.cat([f, f[..., :1, :]], dim=-2)
+    three = [c + [1] for c in CANDIDATES]
+    for rule in ("optimal", "balance"):
+        for f3, draws, counts, candidates in ((f, pdf, [1, 1], CANDIDATES), (f3_all, pdf3, [1, 1, 1], three)):
+            with compiled_kernels(False):
+                eager = pilot_variances(f3, draws, counts, candidates, rule)
+            with compiled_kernels(True):
+                compiled = pilot_variances(f3, draws, counts, candidates, rule)
+            assert torch.allclose(compiled, eager, rtol=1e-4 if dtype == torch.float32 else 1e-8,
+                                  atol=1e-9 * float(eager.abs().max())), (rule, counts)
 
 
 def test_degenerate_pilot_is_finite_and_keeps_the_pilot_counts():

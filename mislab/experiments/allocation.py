@@ -65,7 +65,7 @@ from pydantic import Field, StrictBool, field_validator
 from torch import Tensor
 
 from mislab.estimators import numba_kernels
-from mislab.estimators.solve import solve_alpha
+from mislab.estimators.solve import default_rcond, solve_alpha
 from mislab.registry import Options
 
 try:  # numba is a dependency (mislab.estimators.numba_kernels); without it the torch path runs
@@ -215,15 +215,77 @@ if numba is not None:
                         out[problem, g, column] += w * feature[column]
 
 
-def _pilot_sums_compiled(f: Tensor, pdf: Tensor, pilot_counts: Tensor, candidates: Tensor) -> Tensor:
-    """The sums of :func:`_pilot_sums` by one fused pass per problem (numba; float64 accumulation)."""
+if numba is not None:
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def _variances_kernel(sums, techniques, channels, candidates, iterations, optimal, rcond, out):  # pragma: no cover
+        """<V(n)> per problem and candidate from the sums (Eq. 16 with a pivot-dropping LDL^T solve of
+        Eq. 12, as :func:`mislab.estimators.solve.solve_alpha` does; or Eq. 7 for the balance rule)."""
+        problems, groups, _ = sums.shape
+        split = techniques * techniques
+        matrix = np.zeros((techniques, techniques))
+        alpha = np.zeros((techniques, channels))
+        pivots = np.zeros(techniques)
+        for problem in range(problems):
+            for g in range(groups):
+                variance = 0.0
+                for c in range(channels):
+                    variance += sums[problem, g, split + techniques * channels + c]
+                if optimal:
+                    largest = 0.0
+                    for i in range(techniques):
+                        for j in range(techniques):
+                            matrix[i, j] = sums[problem, g, i * techniques + j]
+                        largest = max(largest, abs(matrix[i, i]))
+                        for c in range(channels):
+                            alpha[i, c] = sums[problem, g, split + i * channels + c]
+                    # LDL^T elimination; a pivot below rcond x the largest diagonal entry is dropped (alpha_i = 0)
+                    for k in range(techniques):
+                        pivot = matrix[k, k]
+                        if not pivot > rcond * largest:
+                            pivots[k] = 0.0
+                            continue
+                        pivots[k] = pivot
+                        for i in range(k + 1, techniques):
+                            factor = matrix[i, k] / pivot
+                            for j in range(k + 1, techniques):
+                                matrix[i, j] -= factor * matrix[k, j]
+                            for c in range(channels):
+                                alpha[i, c] -= factor * alpha[k, c]
+                            matrix[i, k] = factor
+                    for k in range(techniques - 1, -1, -1):      # back substitution (L^T)
+                        for c in range(channels):
+                            if pivots[k] == 0.0:
+                                alpha[k, c] = 0.0
+                                continue
+                            value = alpha[k, c] / pivots[k]
+                            for i in range(k + 1, techniques):
+                                value -= matrix[i, k] * alpha[i, c]
+                            alpha[k, c] = value
+                    for i in range(techniques):
+                        for c in range(channels):
+                            variance -= sums[problem, g, split + i * channels + c] * alpha[i, c]
+                else:
+                    for i in range(techniques):
+                        for c in range(channels):
+                            value = sums[problem, g, split + i * channels + c]
+                            variance -= candidates[g, i] * value * value / iterations
+                variance /= iterations
+                out[problem, g] = variance if variance > 0.0 else 0.0
+
+
+def _pilot_sums_compiled(f: Tensor, pdf: Tensor, pilot_counts: Tensor, candidates: Tensor,
+                         into: Tensor | None = None) -> Tensor:
+    """The sums of :func:`_pilot_sums` by one fused pass per problem (numba; float64 accumulation), added
+    to ``into`` ([*batch, G, F] float64, contiguous) in place when given."""
     batch, channels, techniques = f.shape[:-3], f.shape[-1], pdf.shape[-1]
     flat_f = f.detach().reshape(-1, f.shape[-3] * f.shape[-2], channels).contiguous().numpy()
     flat_pdf = pdf.detach().reshape(-1, pdf.shape[-3] * pdf.shape[-2], techniques).to(f.dtype).contiguous().numpy()
     features = techniques * techniques + techniques * channels + channels
-    out = np.zeros((flat_f.shape[0], candidates.shape[0], features))
-    _pilot_sums_kernel(flat_f, flat_pdf, pilot_counts.numpy(), candidates.contiguous().numpy(), out)
-    return torch.from_numpy(out).reshape(*batch, candidates.shape[0], features)
+    if into is None:
+        into = torch.zeros(*batch, candidates.shape[0], features, dtype=torch.float64)
+    _pilot_sums_kernel(flat_f, flat_pdf, pilot_counts.numpy(), candidates.contiguous().numpy(),
+                       into.view(-1, candidates.shape[0], features).numpy())
+    return into
 
 
 class PilotAccumulator:
@@ -252,10 +314,10 @@ class PilotAccumulator:
                              f"[*batch, k, M, C] and [*batch, k, M, {self.pilot_counts.numel()}]")
         techniques, channels = pdf.shape[-1], f.shape[-1]
         if numba is not None and numba_kernels.usable(f, pdf):
-            sums = _pilot_sums_compiled(f, pdf, self.pilot_counts, self.candidates)     # [*b, G, F]
+            self.sums = _pilot_sums_compiled(f, pdf, self.pilot_counts, self.candidates, into=self.sums)  # [*b, G, F]
         else:
             sums = _pilot_sums(f.double(), pdf.double(), self.pilot_counts, self.candidates)
-        self.sums = sums if self.sums is None else self.sums + sums
+            self.sums = sums if self.sums is None else self.sums + sums
         self.shape = techniques, channels
         self.iterations += f.shape[-3]
 
@@ -264,6 +326,15 @@ class PilotAccumulator:
         if self.sums is None:
             raise ValueError("PilotAccumulator.result: no samples were added")
         techniques, channels = self.shape
+        if rule not in ("optimal", "balance"):
+            raise ValueError(f"rule: expected 'optimal' or 'balance', got {rule!r}")
+        if numba is not None and numba_kernels.usable(self.sums):
+            sums = self.sums.reshape(-1, *self.sums.shape[-2:]).contiguous()
+            out = torch.empty(sums.shape[:2], dtype=torch.float64)
+            _variances_kernel(sums.numpy(), techniques, channels, self.candidates.contiguous().numpy(),
+                              float(self.iterations), rule == "optimal", default_rcond(torch.float64), out.numpy())
+            variance = out.reshape(self.sums.shape[:-1])
+            return torch.where(torch.isfinite(variance), variance, torch.full_like(variance, math.inf))
         sums, split = self.sums, techniques * techniques
         matrix = sums[..., :split].reshape(*sums.shape[:-1], techniques, techniques)           # Eq. 10 at n, x K0
         vector = sums[..., split:split + techniques * channels].reshape(*sums.shape[:-1], techniques, channels)
