@@ -54,6 +54,7 @@ consistent scene) add nothing.
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import time
 from dataclasses import dataclass
@@ -65,8 +66,10 @@ from pydantic import Field, StrictBool, field_validator
 from torch import Tensor
 
 from mislab.estimators import numba_kernels
+from mislab.experiments.combine import Combiner
 from mislab.estimators.solve import default_rcond, solve_alpha
 from mislab.registry import Options
+from mislab.techniques.registry import seed_form
 
 try:  # numba is a dependency (mislab.estimators.numba_kernels); without it the torch path runs
     import numba
@@ -74,7 +77,7 @@ except ImportError:  # pragma: no cover
     numba = None
 
 if TYPE_CHECKING:  # pragma: no cover
-    from mislab.experiments.runner import Experiment, Rendered
+    from mislab.experiments.runner import Experiment
     from mislab.experiments.schema import MethodConfig
 
 __all__ = ["AllocationOptions", "candidate_counts", "pilot_variances", "PilotAccumulator", "choose_counts",
@@ -417,9 +420,6 @@ def pilot_pass(experiment: "Experiment", method: "MethodConfig", options: Alloca
     counts, streamed in blocks per chunk of points (memory bounded per chunk), into :class:`PilotAccumulator`
     (rule ``options.rule``) and, with ``reuse``, the method's own combiner. ``seed_key`` names the pilot's
     generator streams (derived from the run seed, independent of every render's)."""
-    from mislab.experiments import runner
-    from mislab.experiments.combine import Combiner
-
     config = experiment.config
     counts = list(method.counts)
     techniques = experiment.techniques(method.techniques)
@@ -434,8 +434,7 @@ def pilot_pass(experiment: "Experiment", method: "MethodConfig", options: Alloca
     for chunk_index, start in enumerate(range(0, points.count, chunk)):
         stop = min(start + chunk, points.count)
         chunk_points = points.index(slice(start, stop))
-        generator = torch.Generator().manual_seed(runner.derive_seed(config.seed, "allocation-pilot", seed_key,
-                                                                     chunk_index))
+        generator = torch.Generator().manual_seed(experiment.derive_seed("allocation-pilot", seed_key, chunk_index))
         accumulator = PilotAccumulator(counts, candidates)
         combiner = Combiner(method.weighting, counts, iterations) if reuse else None
         multiple = combiner.batch_iterations if combiner is not None else 1
@@ -444,8 +443,7 @@ def pilot_pass(experiment: "Experiment", method: "MethodConfig", options: Alloca
         while remaining > 0:
             step = min(block, remaining)
             tick = experiment.clock()
-            f, pdf = runner.draw_samples(experiment.scene, chunk_points, techniques, counts, step, generator,
-                                         per_light, block_samples=config.block_samples)
+            f, pdf = experiment.draw(chunk_points, techniques, counts, step, generator)
             sampling += experiment.clock() - tick
             tick = experiment.clock()
             accumulator.update(f, pdf)
@@ -468,24 +466,22 @@ def pilot_pass(experiment: "Experiment", method: "MethodConfig", options: Alloca
                 alone = [0] * len(counts)
                 alone[technique] = sum(counts)
                 began = time.perf_counter()
-                runner.draw_samples(experiment.scene, chunk_points, techniques, alone, iterations, generator, per_light,
-                                    block_samples=config.block_samples)
+                experiment.draw(chunk_points, techniques, alone, iterations, generator)
                 measured.append((time.perf_counter() - began) / (chunk_points.count * iterations * sum(counts)
                                                                   * light_count))
             sampling += experiment.clock() - tick
     return Pilot(variances, estimate, sampling + estimating, sampling, estimating, measured)
 
 
-def render_allocated(experiment: "Experiment", method: "MethodConfig", samples: int, pass_name: str) -> "Rendered":
+def render_allocated(experiment: "Experiment", method: "MethodConfig", samples: int, pass_name: str) -> dict[str, Any]:
     """Render ``method`` (it has an ``allocation`` block) with the budget of ``samples`` iterations at its
     counts, on the experiment's current view: pilot, per-pixel rule, one render per chosen count vector.
 
-    Returns a :class:`~mislab.experiments.runner.Rendered` whose times include the pilot and every group
+    Returns the fields of a :class:`~mislab.experiments.runner.Rendered` (the runner builds it: this module
+    uses only the experiment's public methods, no runner import) whose times include the pilot and every group
     and whose ``allocation`` dict says what was chosen (JSON-ready: candidates, pixels per candidate,
     iterations per candidate, costs, the pilot's time share, the mean samples per pixel).
     """
-    from mislab.experiments import runner
-
     options: AllocationOptions = method.allocation
     config = experiment.config
     view = experiment.view
@@ -497,7 +493,7 @@ def render_allocated(experiment: "Experiment", method: "MethodConfig", samples: 
     pilot_iterations = min(options.pilot_iterations, max(1, samples - 1))
     remaining = samples - pilot_iterations
     reuse = options.reuse_pilot or remaining == 0
-    seed_key = runner.sample_group_key(method, samples) + f"|{pass_name}"
+    seed_key = json.dumps([method.label, [seed_form(spec) for spec in method.techniques], counts, samples, pass_name])
     pilot = pilot_pass(experiment, method, options, candidates, pilot_iterations, reuse, seed_key)
     if isinstance(options.cost, list):
         technique_costs = list(options.cost)
@@ -526,16 +522,13 @@ def render_allocated(experiment: "Experiment", method: "MethodConfig", samples: 
         members = torch.nonzero(choice == index).squeeze(-1)
         group_iterations = max(1, int(round(budget / float(candidate_costs[index]))))
         group_method = method.model_copy(update={"counts": list(candidates[index]), "allocation": None})
-        experiment.view = runner.View(view.points.index(members), view.pixel_index[members], view.emitter, view.valid,
-                                      view.height, view.width)
-        try:
+        with experiment.points_subset(members):
             rendered = experiment.render([(group_method, group_iterations)], pass_name, salt="|allocation")
-        finally:
-            experiment.view = view
         run = rendered[(method.label, group_iterations)]
         if run.skipped:
-            return runner.Rendered(method.label, samples, np.full((1,), np.nan), math.nan, math.nan, math.nan,
-                                   skipped=f"counts {candidates[index]}: {run.skipped}")
+            return dict(label=method.label, samples_per_technique=samples, image=np.full((1,), np.nan),
+                        time_s=math.nan, sampling_time_s=math.nan, estimator_time_s=math.nan,
+                        skipped=f"counts {candidates[index]}: {run.skipped}")
         pixels = view.pixel_index[members]
         estimate[members] = torch.as_tensor(run.image.reshape(-1, 3))[pixels] - emitter[pixels]
         total_time += np.array([run.wall_time_s, run.cpu_time_s])
@@ -559,7 +552,7 @@ def render_allocated(experiment: "Experiment", method: "MethodConfig", samples: 
         "mean_samples_per_pixel": (pilot_iterations * sum(counts) + spent / max(1, view.points.count)) * (
             int(experiment.scene.lights.count) if config.per_light else 1),
     }
-    return runner.Rendered(method.label, samples, image, float(total_time[pick]), sampling_time, estimator_time,
-                           wall_time_s=float(total_time[0]),
-                           cpu_time_s=float(total_time[1]), allocation=info)
+    return dict(label=method.label, samples_per_technique=samples, image=image, time_s=float(total_time[pick]),
+                sampling_time_s=sampling_time, estimator_time_s=estimator_time, wall_time_s=float(total_time[0]),
+                cpu_time_s=float(total_time[1]), allocation=info)
 

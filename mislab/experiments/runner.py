@@ -20,6 +20,8 @@ import json
 import math
 import time
 import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -292,7 +294,7 @@ class Experiment:
                 results.update(self._render_group(key + salt + (f"|stride{stride}" if stride > 1 else ""), members,
                                                   pass_name, weight_maps))
             for method, samples in allocated:
-                results[(method.label, samples)] = render_allocated(self, method, samples, pass_name)
+                results[(method.label, samples)] = Rendered(**render_allocated(self, method, samples, pass_name))
         finally:
             fraction = self.view.points.count / full_view.points.count
             self.view = full_view
@@ -300,6 +302,29 @@ class Experiment:
             rendered.valid = valid
             rendered.pixel_fraction = fraction
         return results
+
+    def draw(self, points, techniques: list[Any], counts: list[int], iterations: int,
+             generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """(f, pdf) of ``iterations`` iterations at ``points`` (:func:`draw_samples` with this experiment's
+        scene, per-light setting and pixel blocks)."""
+        return draw_samples(self.scene, points, techniques, counts, iterations, generator, self.config.per_light,
+                            block_samples=self.config.block_samples)
+
+    def derive_seed(self, *parts: Any) -> int:
+        """A generator seed from the run seed and a key (the derivation of the chunk seeds)."""
+        return _derive_seed(self.config.seed, *parts)
+
+    @contextmanager
+    def points_subset(self, index: torch.Tensor) -> Iterator[None]:
+        """Within the block, render only the shading points ``index`` ([P'] long, into the current view's
+        points); the images stay full size (other pixels hold the emission seen directly). Restores the view."""
+        saved = self.view
+        self.view = View(saved.points.index(index), saved.pixel_index[index], saved.emitter, saved.valid,
+                         saved.height, saved.width)
+        try:
+            yield
+        finally:
+            self.view = saved
 
     def clock(self) -> np.ndarray:
         """(wall, cpu) time stamps in seconds: perf_counter, and the CPU time of this process (all
@@ -493,11 +518,6 @@ def technique_seed(seed: int, spec: Any) -> int:
     of staircase-2 at grid 8, up to 0.87), breaking the complementary span of Train + NoMax.
     """
     return _derive_seed(seed, "technique", json.dumps(training_form(spec), sort_keys=True))
-
-
-def derive_seed(seed: int, *parts: Any) -> int:
-    """A 63-bit generator seed from the run seed and a key (public form of the runner's derivation)."""
-    return _derive_seed(seed, *parts)
 
 
 def _derive_seed(seed: int, *parts: Any) -> int:
