@@ -28,6 +28,7 @@ methods:
   - {label: balance Par+Sp, techniques: *par_sp, weighting: {method: balance}}
   - {label: Direct Par+Sp, techniques: *par_sp, weighting: {method: direct}}
   - {label: Progressive U=1 Par+Sp, techniques: *par_sp, weighting: {method: progressive, update_step: 1}}
+  - {label: cross-fit Par+Sp, techniques: *par_sp, weighting: {method: cross-fit, folds: 8}}
   - {label: Progressive U=2 Par+Sp, techniques: *par_sp, weighting: {method: progressive, update_step: 2}}
   - {label: Progressive U=4 Par+Sp, techniques: *par_sp, weighting: {method: progressive, update_step: 4}}
   - {label: power UniArea+Sp, techniques: *uni_sp, weighting: {method: power, beta: 2}}
@@ -52,3 +53,5 @@ comparisons:
      paper: 3.50, paper_equal_time: 4.40, paper_overhead: 0.1270}
   - {name: Direct UniArea+Sp vs Spherical alone, method: Direct UniArea+Sp, baseline: Spherical alone}
   - {name: Direct Par+Sp vs Direct UniArea+Sp, method: Direct Par+Sp, baseline: Direct UniArea+Sp}
+  - {name: cross-fit Par+Sp vs power Par+Sp, method: cross-fit Par+Sp, baseline: power Par+Sp}
+  - {name: cross-fit Par+Sp vs Spherical alone, method: cross-fit Par+Sp, baseline: Spherical alone}

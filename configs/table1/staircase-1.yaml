@@ -23,6 +23,7 @@ methods:
   - {label: balance Train+Uni, techniques: *train_uni, weighting: {method: balance}}
   - {label: Direct Train+Uni, techniques: *train_uni, weighting: {method: direct}}
   - {label: Progressive U=1 Train+Uni, techniques: *train_uni, weighting: {method: progressive, update_step: 1}}
+  - {label: cross-fit Train+Uni, techniques: *train_uni, weighting: {method: cross-fit, folds: 8}}
   - {label: Progressive U=2 Train+Uni, techniques: *train_uni, weighting: {method: progressive, update_step: 2}}
   - {label: Progressive U=4 Train+Uni, techniques: *train_uni, weighting: {method: progressive, update_step: 4}}
   - label: Trained alone
@@ -40,3 +41,4 @@ comparisons:
      paper: 2.33, paper_equal_time: 2.03, paper_overhead: 0.1244}
   - {name: balance vs power Train+Uni, method: balance Train+Uni, baseline: power Train+Uni}
   - {name: Direct Train+Uni vs Trained alone (40), method: Direct Train+Uni, baseline: Trained alone}
+  - {name: cross-fit Train+Uni vs power Train+Uni, method: cross-fit Train+Uni, baseline: power Train+Uni}

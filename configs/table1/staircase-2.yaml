@@ -28,6 +28,7 @@ methods:
   - {label: balance Train+Uni, techniques: *train_uni, weighting: {method: balance}}
   - {label: Direct Train+Uni, techniques: *train_uni, weighting: {method: direct}}
   - {label: Progressive U=1 Train+Uni, techniques: *train_uni, weighting: {method: progressive, update_step: 1}}
+  - {label: cross-fit Train+Uni, techniques: *train_uni, weighting: {method: cross-fit, folds: 8}}
   - {label: Progressive U=2 Train+Uni, techniques: *train_uni, weighting: {method: progressive, update_step: 2}}
   - {label: Progressive U=4 Train+Uni, techniques: *train_uni, weighting: {method: progressive, update_step: 4}}
   - {label: fan2006 skip Uni, techniques: *train_uni, weighting: {method: fan2006, skip: 1, batch_size: 8}}
@@ -36,6 +37,7 @@ methods:
   - {label: balance Train+NoMax, techniques: *train_nomax, weighting: {method: balance}}
   - {label: Direct Train+NoMax, techniques: *train_nomax, weighting: {method: direct}}
   - {label: Progressive U=1 Train+NoMax, techniques: *train_nomax, weighting: {method: progressive, update_step: 1}}
+  - {label: cross-fit Train+NoMax, techniques: *train_nomax, weighting: {method: cross-fit, folds: 8}}
   - {label: Progressive U=2 Train+NoMax, techniques: *train_nomax, weighting: {method: progressive, update_step: 2}}
   - {label: Progressive U=4 Train+NoMax, techniques: *train_nomax, weighting: {method: progressive, update_step: 4}}
   - label: Trained alone
@@ -67,3 +69,6 @@ comparisons:
   - {name: Progressive U=4 Train+NoMax vs power Train+NoMax, method: Progressive U=4 Train+NoMax,
      baseline: power Train+NoMax, paper: 3.09, paper_equal_time: 3.25, paper_overhead: 0.0973}
   - {name: balance Train+Uni vs power Train+Uni, method: balance Train+Uni, baseline: power Train+Uni}
+  - {name: cross-fit Train+Uni vs power Train+Uni, method: cross-fit Train+Uni, baseline: power Train+Uni}
+  - {name: cross-fit Train+NoMax vs power Train+NoMax, method: cross-fit Train+NoMax, baseline: power Train+NoMax}
+  - {name: cross-fit Train+NoMax vs power Train+Uni, method: cross-fit Train+NoMax, baseline: power Train+Uni}

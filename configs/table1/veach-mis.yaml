@@ -24,6 +24,7 @@ methods:
   - {label: balance BSDF+Light, techniques: *bsdf_light, weighting: {method: balance}}
   - {label: Direct BSDF+Light, techniques: *bsdf_light, weighting: {method: direct}}
   - {label: Progressive U=1 BSDF+Light, techniques: *bsdf_light, weighting: {method: progressive, update_step: 1}}
+  - {label: cross-fit BSDF+Light, techniques: *bsdf_light, weighting: {method: cross-fit, folds: 8}}
   - {label: Progressive U=2 BSDF+Light, techniques: *bsdf_light, weighting: {method: progressive, update_step: 2}}
   - {label: Progressive U=4 BSDF+Light, techniques: *bsdf_light, weighting: {method: progressive, update_step: 4}}
 comparisons:
@@ -36,3 +37,4 @@ comparisons:
   - {name: Progressive U=4 vs power BSDF+Light, method: Progressive U=4 BSDF+Light, baseline: power BSDF+Light,
      paper: 1.03, paper_equal_time: 0.94, paper_overhead: 0.1471}
   - {name: balance vs power BSDF+Light, method: balance BSDF+Light, baseline: power BSDF+Light}
+  - {name: cross-fit BSDF+Light vs power BSDF+Light, method: cross-fit BSDF+Light, baseline: power BSDF+Light}
