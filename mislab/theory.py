@@ -58,6 +58,7 @@ __all__ = [
     "balance_minus_control_variance",
     "single_technique_variance",
     "direct_asymptotic_variance",
+    "block_diagonal_alpha",
     "veach_bound",
     "one_sample_variance",
     "IntervalProblem",
@@ -316,6 +317,19 @@ def direct_asymptotic_variance(balance_variance: float, optimal_variance: float,
     return float(optimal_variance if correlated else 2.0 * balance_variance - optimal_variance)
 
 
+def block_diagonal_alpha(matrix: Tensor, vector: Tensor, block_size: int, rcond: float = 1e-12) -> Tensor:
+    """``alpha_B* = A_B^+ b`` [N]: each diagonal block of ``matrix`` [N, N] (consecutive techniques,
+    ``block_size`` each, the last one shorter) solved against its rows of ``vector`` [N]
+    (:func:`optimal_alpha` per block, minimum-norm) -- the limit of the ``direct-block`` estimator's
+    alpha (:mod:`mislab.estimators.blockwise`). ``block_size >= N`` gives :func:`optimal_alpha`."""
+    if isinstance(block_size, bool) or not isinstance(block_size, int) or block_size < 1:
+        raise ValueError(f"block_size: expected an int >= 1, got {block_size!r}")
+    size = matrix.shape[-1]
+    parts = [optimal_alpha(matrix[start:start + block_size, start:start + block_size],
+                           vector[start:start + block_size], rcond) for start in range(0, size, block_size)]
+    return torch.cat(parts)
+
+
 def single_technique_variance(f_values: Tensor, pdf_values: Tensor, counts: Sequence[int] | Tensor,
                               quadrature_weights: Tensor, index: int, use_all_samples: bool = False) -> float:
     """Variance of the best-technique heuristic for technique ``index`` (footnote 6 of the paper):
@@ -485,6 +499,15 @@ class IntervalProblem:
     def direct_asymptotic_variance(self, correlated: bool = True) -> float:
         """:func:`direct_asymptotic_variance` of this problem: V_opt (correlated) or 2 V_bal - V_opt."""
         return direct_asymptotic_variance(self.variance("balance"), self.optimal_variance(), correlated)
+
+    def block_direct_asymptotic_variance(self, block_size: int) -> float:
+        """``V`` with ``MSE ~ V / K`` of the ``direct-block`` estimator (:mod:`mislab.estimators.blockwise`):
+        the variance of Eq. 16 with the fixed alpha :func:`block_diagonal_alpha` (its alpha's limit;
+        the alpha's own fluctuation enters the error only as a product of two ``O(K^-1/2)`` factors,
+        i.e. in the bias ``O(1/K)`` and in the ``O(1/K^2)`` variance). ``>= V_opt``; equal for
+        ``block_size >= N``."""
+        alpha = block_diagonal_alpha(self.technique_matrix(), self.contribution_vector(), block_size)
+        return self.control_variate_variance(alpha)
 
     def optimal_variance(self) -> float:
         """V[F^o] = int (f - g)^2 / sum n p (Sec. 6.3)."""

@@ -56,6 +56,10 @@ safeguard=true)                     solved (Eq. 12, 21-22) from the OTHER folds,
                                     the plain solve only where it beats balance in an inner cross-validation
                                     over the other folds, else the Progressive ridge
                                     (:mod:`mislab.estimators.crossfit`). Streamed by the global index.
+``direct-block`` (block_size=8)     Beyond the paper: Direct with only the diagonal blocks of ``<A>`` (consecutive
+                                    techniques, ``block_size`` each), Eq. (16) with that alpha: ``N B`` instead
+                                    of ``N^2 / 2`` products per sample. Biased ~1/K like Direct; MSE ->
+                                    ``V_cv(A_B^+ b) / K >= V_opt / K`` (:mod:`mislab.estimators.blockwise`).
 ``fan2006`` (skip=null,             Sec. 7.5 / 8.4: Owen-Zhou regression with regressor ``skip`` dropped (null:
 batch_size=null,                    the last technique, N - 1), solved per batch of ``batch_size`` samples
 regularization=0)                   (null: 8 rounded up to whole iterations dividing K), batch intercepts

@@ -18,6 +18,7 @@ from torch import Tensor
 from mislab.registry import Spec
 
 from . import heuristics, optimal, progressive, fan  # noqa: F401,I001  (register the built-ins, in this order)
+from . import blockwise  # noqa: F401,I001  (registers direct-block, beyond the paper)
 from .pooled import zero_undrawable
 from .registry import (WEIGHTINGS, Samples, WeightingContext, WeightingMethod, channel_alpha, estimate_spec,
                        has_weights, overflow_safe, parse_weighting)
