@@ -59,6 +59,8 @@ __all__ = [
     "single_technique_variance",
     "direct_asymptotic_variance",
     "block_diagonal_alpha",
+    "crossfit_coefficients",
+    "crossfit_mse",
     "veach_bound",
     "one_sample_variance",
     "IntervalProblem",
@@ -330,6 +332,69 @@ def block_diagonal_alpha(matrix: Tensor, vector: Tensor, block_size: int, rcond:
     return torch.cat(parts)
 
 
+def crossfit_coefficients(f_values: Tensor, pdf_values: Tensor, counts: Sequence[int] | Tensor,
+                          quadrature_weights: Tensor, alpha: Tensor) -> tuple[float, float]:
+    """The two second-order constants ``(c_same, c_cross)`` of the cross-fit estimator's MSE
+    (:func:`crossfit_mse`; :mod:`mislab.estimators.crossfit`), at the exact ``alpha`` [N] (Eq. 12).
+
+    Per iteration j let ``u_j = 1 - g_j`` (``g_j = sum_s W_s``, Eq. 17) and ``r_j = <b>_j - <A>_j alpha``
+    (Eq. 21-22 of one iteration: ``sum_s W_s (f - alpha . p) / q``, ``q = sum_k n_k p_k``); both have
+    mean 0. With ``Sigma_u = Cov(u) = A - A N A`` (Eq. 37), ``Sigma_r = Cov(r)`` and
+    ``C = A^+ Cov(r, u)`` (covariances of one iteration, sums over its independent samples: ``sum_i n_i
+    Cov_{x ~ p_i}``, by the quadrature rule):
+
+    ``c_same = tr(Sigma_u A^+ Sigma_r A^+)``, ``c_cross = tr(C C)``.
+    """
+    counts_t = _counts_tensor(counts, pdf_values.shape[-1])
+    pdf_values = pdf_values.double()
+    weights = quadrature_weights.double()
+    mixture = pdf_values @ counts_t  # q, [Q]
+    scaled = _safe_ratio(pdf_values, mixture[:, None])  # W per sample, [Q, N]
+    residual = _safe_ratio(f_values.double() - pdf_values @ alpha.double(), mixture)  # (f - g) / q, [Q]
+    contribution = scaled * residual[:, None]  # the sample's term of r, [Q, N]
+
+    def covariance(first: Tensor, second: Tensor) -> Tensor:
+        """sum_i n_i Cov_{p_i}(first, second) [N, N] of per-sample terms [Q, N]."""
+        second_moment = torch.einsum("q,qa,qb->ab", mixture * weights, first, second)  # sum_i n_i E_i[x y^T]
+        first_means = torch.einsum("qi,qa->ia", pdf_values * weights[:, None], first)  # E_i[x], [N, N]
+        second_means = torch.einsum("qi,qb->ib", pdf_values * weights[:, None], second)
+        return second_moment - torch.einsum("i,ia,ib->ab", counts_t, first_means, second_means)
+
+    inverse = torch.linalg.pinv(technique_matrix(pdf_values, counts_t, weights), rtol=1e-12, hermitian=True)
+    sigma_u = covariance(scaled, scaled)  # u = 1 - g: Cov(u) = Cov(g)
+    sigma_r = covariance(contribution, contribution)
+    cross = inverse @ -covariance(contribution, scaled)  # A^+ Cov(r, u), u = 1 - g
+    return float(torch.trace(sigma_u @ inverse @ sigma_r @ inverse)), float(torch.trace(cross @ cross))
+
+
+def crossfit_mse(optimal_variance_value: float, coefficients: tuple[float, float], fold_iterations: Sequence[int]) -> float:
+    """The cross-fit estimator's MSE to order ``1/K^2`` from the fold sizes ``K_k`` (``K = sum K_k``,
+    ``K_-k = K - K_k``; :mod:`mislab.estimators.crossfit`, plain solve, i.e. ``safeguard: false`` or
+    K large enough that the plain solve wins):
+
+    ``MSE = V_opt / K + [c_same sum_k t_k + c_cross sum_{k != l} t_k t_l] / K^2 + O(K^-3)``,
+    ``t_k = K_k / K_-k`` (equal folds: ``t_k = 1 / (F - 1)``, bracket ``F/(F-1) (c_same + c_cross)``).
+
+    Derivation (``e_j`` the known-alpha Eq. 16 error of iteration j, ``d_k = alpha_k - alpha``,
+    ``U_k = sum_{j in k} u_j``): the error is ``(1/K) [sum_j e_j + sum_k d_k . U_k]``. ``d_k`` depends
+    only on the other folds and ``E[u] = 0``, so ``E[(sum_j e_j) d_k . U_k] = K_k E[d_k] . E[u e] = 0``
+    (``E[u e] = 0`` is the normal equation of the optimal control variate) and
+    ``E[(d_k . U_k)^2] = K_k E[d_k^T Sigma_u d_k] = K_k tr(Sigma_u Cov d_k) + O(1/K)``, with
+    ``d_k = <A>_-k^+ <r>_-k ~ A^+ <r>_-k`` (``Cov d_k ~ A^+ Sigma_r A^+ / K_-k``); for k != l the only
+    pairing with non-zero mean in ``E[(d_k . U_k)(d_l . U_l)]`` is fold l's iterations in ``d_k`` with
+    ``U_l`` and fold k's in ``d_l`` with ``U_k``: ``K_k K_l tr(C C) / (K_-k K_-l)``. Higher orders of the
+    expansion of ``<A>_-k^+`` and ``E[d_k]^2`` are ``O(K^-3)``. K >= 2 with two non-empty folds needed
+    (ValueError otherwise)."""
+    sizes = [int(size) for size in fold_iterations]
+    total = sum(sizes)
+    if total < 2 or sum(1 for size in sizes if size > 0) < 2:
+        raise ValueError(f"fold_iterations: the expansion needs two non-empty folds, got {sizes}")
+    ratios = [size / (total - size) for size in sizes if size > 0]
+    same, cross = coefficients
+    second = same * sum(ratios) + cross * (sum(ratios) ** 2 - sum(r * r for r in ratios))
+    return optimal_variance_value / total + second / total**2
+
+
 def single_technique_variance(f_values: Tensor, pdf_values: Tensor, counts: Sequence[int] | Tensor,
                               quadrature_weights: Tensor, index: int, use_all_samples: bool = False) -> float:
     """Variance of the best-technique heuristic for technique ``index`` (footnote 6 of the paper):
@@ -508,6 +573,17 @@ class IntervalProblem:
         ``block_size >= N``."""
         alpha = block_diagonal_alpha(self.technique_matrix(), self.contribution_vector(), block_size)
         return self.control_variate_variance(alpha)
+
+    def crossfit_coefficients(self) -> tuple[float, float]:
+        """:func:`crossfit_coefficients` of this problem (at its exact alpha)."""
+        return crossfit_coefficients(self.f_values, self.pdf_values, self.counts, self.quadrature_weights,
+                                     self.optimal_alpha())
+
+    def crossfit_mse(self, iterations: int, folds: int) -> float:
+        """:func:`crossfit_mse` of the cross-fit estimator with ``folds`` folds (iteration j in fold
+        ``j mod folds``) after ``iterations`` iterations: ``V_opt / K + c / K^2``."""
+        sizes = [len(range(fold, iterations, folds)) for fold in range(folds)]
+        return crossfit_mse(self.optimal_variance(), self.crossfit_coefficients(), sizes)
 
     def optimal_variance(self) -> float:
         """V[F^o] = int (f - g)^2 / sum n p (Sec. 6.3)."""
