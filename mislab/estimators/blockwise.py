@@ -35,12 +35,19 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import torch
 from pydantic import Field
 from torch import Tensor
 
+try:  # the compiled block sums (as mislab.estimators.numba_kernels; without numba the torch path runs)
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
 from mislab.registry import Spec
 
+from . import numba_kernels
 from .pooled import f_over_pooled, large_value_scale, pooled_terms
 from .registry import WEIGHTINGS, Index, Samples, SolverOptions, WeightingContext, WeightingMethod
 from .solve import solve_alpha
@@ -61,7 +68,10 @@ def block_sums(f: Tensor, pdf: Tensor, counts: Sequence[int], block_size: int) -
     ``(A_blocks [*, nb, B, B], b [*, N, C], g [*, N], F^b [*, C])`` -- the diagonal blocks of Eq. 21's
     ``sum W W^T`` (techniques zero-padded to ``nb B``), Eq. 22's ``sum f S W``, ``sum W`` and
     ``sum f S`` (``W = p / sum_k n_k p_k``, ``S = 1 / sum_k n_k p_k``). One batched matrix product per
-    block: ``N B`` products per sample, never ``[.., M, N, N]``."""
+    block: ``N B`` products per sample, never ``[.., M, N, N]``. CPU float32/float64 without gradients:
+    one fused numba pass per problem (:func:`_compiled_block_sums`), equal to rounding."""
+    if numba is not None and numba_kernels.usable(f, pdf):
+        return _compiled_block_sums(f, pdf, counts, block_size)
     terms = pooled_terms(pdf, counts)
     scaled = terms.scaled  # W, [*, K, M, N]
     f_scaled = f_over_pooled(f, terms)  # f S, [*, K, M, C]
@@ -75,6 +85,111 @@ def block_sums(f: Tensor, pdf: Tensor, counts: Sequence[int], block_size: int) -
     f_rows = f_scaled.reshape(*batch, samples, f_scaled.shape[-1])
     contributions = rows.transpose(-1, -2) @ f_rows  # Eq. 22 (sum), [*, N, C]
     return matrix, contributions, rows.sum(-2), f_rows.sum(-2)
+
+
+if numba is not None:
+    @numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy", nogil=True)
+    def _block_sums_kernel(pdf, f, counts, block_size, matrix, contributions, scaled_sum, balance):  # pragma: no cover
+        """Per problem g of ``pdf [G, S, N]``, ``f [G, S, C]``: the rows ``W [N, S]``, ``f S [C, S]``
+        (``S = 1/q`` where every ``q`` of the problem is normal and finite, else the ratio form
+        ``l = max_k n_k p_k``, ``W = (p / l) / sum_k n_k (p_k / l)``, 0 where every pdf is 0, as
+        :mod:`mislab.estimators.pooled`), then ``matrix[g, b] = sum_s W_b W_b^T`` per block b,
+        ``contributions[g] = sum_s W (f S)^T``, ``scaled_sum[g] = sum_s W``, ``balance[g] = sum_s f S``."""
+        groups, samples, size = pdf.shape
+        channels = f.shape[2]
+        blocks = matrix.shape[1]
+        rows = np.zeros((blocks * block_size, samples), dtype=pdf.dtype)
+        f_rows = np.empty((channels, samples), dtype=pdf.dtype)
+        reciprocal = np.empty(samples, dtype=pdf.dtype)
+        zero = pdf.dtype.type(0)
+        one = pdf.dtype.type(1)
+        tiny = np.finfo(pdf.dtype).tiny
+        for g in range(groups):
+            for tile in range(0, samples, 64):  # transposed copy by tiles of 64 samples (in L1)
+                stop = min(tile + 64, samples)
+                for k in range(size):
+                    for s in range(tile, stop):
+                        rows[k, s] = pdf[g, s, k]
+            for s in range(samples):
+                reciprocal[s] = counts[0] * rows[0, s]
+            for k in range(1, size):
+                for s in range(samples):
+                    reciprocal[s] += counts[k] * rows[k, s]
+            outside = 0
+            for s in range(samples):
+                pooled = reciprocal[s]
+                outside += (pooled < tiny) | (pooled >= np.inf) | (pooled != pooled)
+                reciprocal[s] = one / pooled
+            if outside == 0:  # every q normal and finite: S = 1 / q
+                for k in range(size):
+                    for s in range(samples):
+                        rows[k, s] *= reciprocal[s]
+                for c in range(channels):
+                    for s in range(samples):
+                        f_rows[c, s] = f[g, s, c] * reciprocal[s]
+            else:  # the ratio form, per sample
+                for s in range(samples):
+                    largest = counts[0] * pdf[g, s, 0]
+                    for k in range(1, size):
+                        largest = max(largest, counts[k] * pdf[g, s, k])
+                    if not largest > 0:
+                        for k in range(size):
+                            rows[k, s] = zero
+                        for c in range(channels):
+                            f_rows[c, s] = zero
+                        continue
+                    ratio_sum = zero
+                    for k in range(size):
+                        ratio_sum += counts[k] * (pdf[g, s, k] / largest)
+                    inverse = one / ratio_sum
+                    for k in range(size):
+                        rows[k, s] = (pdf[g, s, k] / largest) * inverse
+                    for c in range(channels):
+                        f_rows[c, s] = (f[g, s, c] / largest) * inverse
+            for b in range(blocks):
+                start = b * block_size
+                for i in range(block_size):
+                    for j in range(i + 1):
+                        total = zero
+                        for s in range(samples):
+                            total += rows[start + i, s] * rows[start + j, s]
+                        matrix[g, b, i, j] = total
+                        matrix[g, b, j, i] = total
+            for i in range(size):
+                total = zero
+                for s in range(samples):
+                    total += rows[i, s]
+                scaled_sum[g, i] = total
+                for c in range(channels):
+                    total = zero
+                    for s in range(samples):
+                        total += rows[i, s] * f_rows[c, s]
+                    contributions[g, i, c] = total
+            for c in range(channels):
+                total = zero
+                for s in range(samples):
+                    total += f_rows[c, s]
+                balance[g, c] = total
+
+
+def _compiled_block_sums(f: Tensor, pdf: Tensor, counts: Sequence[int], block_size: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`block_sums` by :func:`_block_sums_kernel` (CPU, float32/float64, no gradients)."""
+    batch, techniques, channels = pdf.shape[:-3], pdf.shape[-1], f.shape[-1]
+    size, count = _blocks(techniques, block_size)
+    groups = int(np.prod(batch, dtype=np.int64))
+    samples = pdf.shape[-3] * pdf.shape[-2]
+    matrix = pdf.new_zeros(groups, count, size, size)
+    contributions = pdf.new_zeros(groups, techniques, channels)
+    scaled_sum = pdf.new_zeros(groups, techniques)
+    balance = pdf.new_zeros(groups, channels)
+    if groups and samples:
+        numpy_dtype = np.float32 if pdf.dtype == torch.float32 else np.float64
+        _block_sums_kernel(pdf.detach().reshape(groups, samples, techniques).contiguous().numpy(),
+                           f.detach().reshape(groups, samples, channels).contiguous().numpy(),
+                           np.asarray(counts, dtype=numpy_dtype), size, matrix.numpy(), contributions.numpy(),
+                           scaled_sum.numpy(), balance.numpy())
+    return (matrix.reshape(*batch, count, size, size), contributions.reshape(*batch, techniques, channels),
+            scaled_sum.reshape(*batch, techniques), balance.reshape(*batch, channels))
 
 
 def block_alpha(matrix: Tensor, contributions: Tensor, techniques: int, **solver_options: Any) -> Tensor:
@@ -115,7 +230,8 @@ class BlockDirectCombiner:
         self.block_size, self.solver_options = block_size, solver_options
         self.iterations = 0
         self.has_channels = True
-        self.sums: list[Tensor] | None = None
+        self.sums: list[Tensor] | None = None  # [A_blocks, b, g, F^b] (:func:`block_sums`), also by name below
+        self.matrix_blocks = self.contributions = self.scaled_sum = self.balance = None
         self.f_scale: Tensor | None = None
         self._alpha: Tensor | None = None
 
@@ -132,6 +248,7 @@ class BlockDirectCombiner:
         self.f_scale = new_scale
         block = block_sums(f_channels / new_scale[..., None, None, None], pdf, self.counts, self.block_size)
         self.sums = list(block) if self.sums is None else [s + b for s, b in zip(self.sums, block)]
+        self.matrix_blocks, self.contributions, self.scaled_sum, self.balance = self.sums
         self.iterations += pdf.shape[-3]
 
     def result(self) -> Tensor:
