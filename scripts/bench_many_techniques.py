@@ -106,8 +106,9 @@ def synthetic_part(techniques: int, blocks: list[int], iterations: int, problems
     for label, method, options in _methods([b for b in blocks if b < techniques]):
         estimate(method, f[:2], pdf[:2], counts, validate=False, **options)  # compile / warm up
         seconds = _cpu_time(lambda: estimate(method, f, pdf, counts, validate=False, **options), repeats)
-        rows[label] = {"cpu_us_per_problem": 1e6 * seconds / problems,
-                       "state_numbers": _state_numbers({"method": method, **options}, techniques)}
+        rows[label] = {"cpu_us_per_problem": 1e6 * seconds / problems}
+        if method in ("direct", "direct-block"):  # the heuristics' block-mean combiner keeps one [*, C] sum
+            rows[label]["state_numbers"] = _state_numbers({"method": method, **options}, techniques)
     for row in rows.values():
         row["time_vs_direct"] = row["cpu_us_per_problem"] / rows["Direct"]["cpu_us_per_problem"]
     return {"techniques": techniques, "iterations": iterations, "problems": problems, "methods": rows}
@@ -147,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nsynthetic N = {techniques}, K = 16, M = N, {problems} problems")
         print(f"  {'method':18s} {'CPU us/problem':>15s} {'time/Direct':>12s} {'state numbers':>14s}")
         for label, row in part["methods"].items():
-            print(f"  {label:18s} {row['cpu_us_per_problem']:15.2f} {row['time_vs_direct']:12.3f} {row['state_numbers']:14d}")
+            print(f"  {label:18s} {row['cpu_us_per_problem']:15.2f} {row['time_vs_direct']:12.3f} "
+                  f"{row.get('state_numbers', '-'):>14}")
     print(f"\nload average before: {result['load_average']}, after: {os.getloadavg()}")
     output = Path(args.output)
     output.parent.mkdir(parents=True, exist_ok=True)

@@ -2,7 +2,9 @@
 # single-light technique per light plus BSDF sampling: N = 64 techniques, n_i = 1, K = 8 iterations.
 # Direct solves an 64 x 64 system per pixel; direct-block (mislab.estimators.blockwise) keeps only the
 # diagonal blocks of <A> (block_size techniques each) and applies Eq. 16 with that alpha -- the
-# variance it loses and the time it saves are the comparisons below and scripts/bench_many_techniques.py.
+# variance it loses and the time it saves are the comparisons below and scripts/bench_many_techniques.py
+# (same samples, 256 pixels x 8 replicas: variance / Direct 1.000 for B = 1..16, power 1.003, balance 1.54;
+# estimator CPU time 0.36-0.48 x Direct's: the BSDF technique barely couples the lights here).
 # No weight maps: 32 or 64 panels per method are unreadable (and cost ~6 s of plotting per method).
 name: staircase-many-64
 description: >
