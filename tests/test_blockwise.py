@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from mislab.estimators import estimate, weights
-from mislab.estimators.blockwise import BlockDirectCombiner, block_direct_estimate
+from mislab.estimators import estimate, numba_kernels, weights
+from mislab.estimators.blockwise import BlockDirectCombiner, block_direct_estimate, block_sums
 from mislab.lab1d.config import Problem
 from mislab.theory import block_diagonal_alpha
 
@@ -118,8 +118,8 @@ def test_degenerate_inputs_give_finite_documented_answers(lab):
         assert torch.allclose(with_silent, without, rtol=1e-9), size
 
 
-def test_many_techniques_run_and_the_time_is_linear_in_the_block(lab):
-    """N = 64 works (and block_size >= N is Direct there too); the accumulation touches N B, not N^2, entries."""
+def test_many_techniques_run_and_block_n_is_direct_there_too():
+    """N = 64 works for every block size, and block_size >= N is Direct."""
     generator = torch.Generator().manual_seed(7)
     pdf = torch.rand(4, 4, 64, 64, generator=generator, dtype=torch.float64) + 0.01
     f = torch.rand(4, 4, 64, 3, generator=generator, dtype=torch.float64)
@@ -127,3 +127,22 @@ def test_many_techniques_run_and_the_time_is_linear_in_the_block(lab):
         assert torch.isfinite(estimate("direct-block", f, pdf, [1] * 64, block_size=size)).all()
     assert torch.allclose(estimate("direct-block", f, pdf, [1] * 64, block_size=64), estimate("direct", f, pdf, [1] * 64),
                           rtol=1e-9)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_compiled_block_sums_equal_the_torch_path(dtype):
+    """The numba kernel against the eager torch code: the 1/q path, a problem whose q is tiny (the ratio
+    form), a sample whose pdfs are all 0, N not a multiple of B."""
+    generator = torch.Generator().manual_seed(9)
+    pdf = torch.rand(6, 5, 9, 9, generator=generator, dtype=dtype)
+    pdf[0, 0, 0] = 0.0
+    pdf[1] *= 1e-20 if dtype == torch.float32 else 1e-200
+    f = torch.rand(6, 5, 9, 2, generator=generator, dtype=dtype)
+    compiled = block_sums(f, pdf, [1] * 9, 4)
+    with numba_kernels.compiled_kernels(False):
+        eager = block_sums(f, pdf, [1] * 9, 4)
+    tolerance = 1e-6 if dtype == torch.float32 else 1e-13
+    for fast, slow in zip(compiled, eager):
+        assert fast.shape == slow.shape and torch.isfinite(fast).all()
+        per_problem = (fast - slow).reshape(6, -1).abs().amax(-1) / slow.reshape(6, -1).abs().amax(-1)
+        assert float(per_problem.max()) < tolerance, per_problem
