@@ -51,6 +51,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 from mislab.config import load_config  # noqa: E402
 from mislab.estimators import estimate  # noqa: E402
 from mislab.experiments.metrics import image_metrics  # noqa: E402
+from mislab.experiments.schema import ExperimentConfig  # noqa: E402
 from mislab.scenes import build_scene, load_or_make_reference  # noqa: E402
 from mislab.scenes.integrand import (make_per_light_techniques, make_scene_techniques,  # noqa: E402
                                      sample_direct_illumination, sample_per_light_problems)
@@ -108,7 +109,7 @@ class MitsubaRenderer:
         from validate_mitsuba import export_scene
 
         self.mi, self.dr = mi, dr
-        self.scene = mi.load_dict(export_scene(scene, folder))
+        self.scene = mi.load_file(str(export_scene(scene, folder)))  # the exporter writes an XML file
         self.pixels = scene.camera.width * scene.camera.height
 
     def render(self, spp: int, threads: int, seed: int = 0) -> np.ndarray:
@@ -121,7 +122,8 @@ class MislabRenderer:
     """The Table-1 config's headline techniques in mislab's scene: samples, then estimators."""
 
     def __init__(self, config: dict, scene) -> None:
-        self.dtype = getattr(torch, config.get("dtype", "float64"))
+        # the config's dtype as the runner resolves it (float32 unless the config says otherwise)
+        self.dtype = getattr(torch, config.get("dtype", ExperimentConfig.model_fields["dtype"].default))
         self.per_light = bool(config.get("per_light", False))
         # the techniques of the method of the config's first comparison (Table 1's headline pair)
         label = config["comparisons"][0]["method"]

@@ -288,3 +288,25 @@ def test_blocks_write_into_the_outputs(dtype):
                               out=(out[0], torch.empty(10, 3, 2, 3, dtype=dtype)))
     finally:
         scene.close()
+
+
+def test_branch_free_sincos_is_within_two_ulp_of_libm():
+    """kernels.sincos (the vectorizable sincos of the spherical sampler) against numpy over the angles the
+    sampler uses (-2 pi, 0) and beyond, quadrant boundaries included."""
+    import numpy as np
+    from numba import njit
+
+    from mislab.techniques.kernels import sincos
+
+    @njit(cache=True)
+    def both(x, sine, cosine):
+        for i in range(x.shape[0]):
+            sine[i], cosine[i] = sincos(x[i])
+
+    quarter = np.pi / 2 * np.arange(-8, 9)
+    x = np.concatenate([np.linspace(-7.0, 7.0, 200_001), quarter, np.nextafter(quarter, 10), np.nextafter(quarter, -10)])
+    sine, cosine = np.empty_like(x), np.empty_like(x)
+    both(x, sine, cosine)
+    assert np.abs(sine - np.sin(x)).max() <= 2.3e-16 and np.abs(cosine - np.cos(x)).max() <= 2.3e-16
+    big = np.abs(np.sin(x)) > 1e-3
+    assert (np.abs(sine - np.sin(x))[big] <= 2 * np.spacing(np.abs(np.sin(x)))[big]).all()

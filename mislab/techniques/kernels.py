@@ -197,18 +197,51 @@ def spherical_setup(kind, table, e, px, py, pz, out, t, light):
     out[t, light, 16], out[t, light, 17], out[t, light, 18] = azx, azy, azz
 
 
+# Cody-Waite split of pi / 2 (fdlibm's pio2_1, pio2_1t: q * _PIO2_HIGH is exact for |q| < 2^20) and the
+# minimax polynomials of sin and cos on [-pi/4, pi/4] (Cephes sin.c, sincof / coscof; ~1 ulp)
+_PIO2_HIGH = 1.57079632673412561417e+00
+_PIO2_LOW = 6.07710050650619224932e-11
+_TWO_OVER_PI = 0.63661977236758134308
+_SIN_COEFFICIENTS = (1.58962301576546568060e-10, -2.50507477628578072866e-8, 2.75573136213857245213e-6,
+                     -1.98412698295895385996e-4, 8.33333333332211858878e-3, -1.66666666666666307295e-1)
+_COS_COEFFICIENTS = (-1.13585365213876817300e-11, 2.08757008419747316778e-9, -2.75573141792967388112e-7,
+                     2.48015872888517045348e-5, -1.38888888888730564116e-3, 4.16666666666665929218e-2)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def sincos(x):
+    """(sin x, cos x) to ~1 ulp for |x| < 2^20, without a library call and without branches, so a loop of
+    them vectorizes (libm's sincos does not): x = q pi/2 + r with |r| <= pi/4 (Cody-Waite), the Cephes
+    polynomials at r, then the quadrant q mod 4 by selects."""
+    q = math.floor(x * _TWO_OVER_PI + 0.5)
+    r = (x - q * _PIO2_HIGH) - q * _PIO2_LOW
+    r2 = r * r
+    s0, s1, s2, s3, s4, s5 = _SIN_COEFFICIENTS
+    c0, c1, c2, c3, c4, c5 = _COS_COEFFICIENTS
+    sine = r + r * r2 * (((((s0 * r2 + s1) * r2 + s2) * r2 + s3) * r2 + s4) * r2 + s5)
+    cosine = 1.0 - 0.5 * r2 + r2 * r2 * (((((c0 * r2 + c1) * r2 + c2) * r2 + c3) * r2 + c4) * r2 + c5)
+    quadrant = np.int64(q) & 3
+    odd = (quadrant & 1) != 0
+    sin_out = cosine if odd else sine
+    cos_out = sine if odd else cosine
+    sin_out = -sin_out if quadrant >= 2 else sin_out
+    cos_out = -cos_out if (quadrant == 1 or quadrant == 2) else cos_out
+    return sin_out, cos_out
+
+
 @njit(cache=True, error_model="numpy")
 def spherical_local_batch(count, terms, u0, u1, xu_out, yv_out):
     """SphericalSampler.sample's Urena et al. 2013 Algorithm 1 for ``count`` samples at once, structure of
-    arrays (a short loop without branches on data, so it runs at the float64 units' throughput rather than
-    their latency): terms [9, >= count] = x0 x1 y0 y1 z0 b0 b1 angle_low angle_high per sample (set-up words
-    0:9), u0 u1 [>= count]; writes the local coordinates (xu, yv) of the sampled point y - x = (xu, yv, z0)."""
+    arrays (a loop without branches or library calls, so it vectorizes): terms [9, >= count] = x0 x1 y0
+    y1 z0 b0 b1 angle_low angle_high per sample (set-up words 0:9), u0 u1 [>= count]; writes the local
+    coordinates (xu, yv) of the sampled point y - x = (xu, yv, z0)."""
     for i in range(count):
         x0, x1, y0, y1, z0 = terms[0, i], terms[1, i], terms[2, i], terms[3, i], terms[4, i]
         b0, b1 = terms[5, i], terms[6, i]
         uu = u0[i]
         au = uu * terms[7, i] + (uu - 1.0) * terms[8, i]
-        fu = (math.cos(au) * b0 - b1) / math.sin(au)
+        sin_au, cos_au = sincos(au)
+        fu = (cos_au * b0 - b1) / sin_au
         cu = math.copysign(1.0 / math.sqrt(fu * fu + b0 * b0), fu)
         cu = min(max(cu, -1.0 + 1e-15), 1.0 - 1e-15)
         xu = -(cu * z0) / math.sqrt(max(1.0 - cu * cu, 1e-300))
@@ -219,7 +252,8 @@ def spherical_local_batch(count, terms, u0, u1, xu_out, yv_out):
         h1 = y1 / math.sqrt(dd_sq + y1 * y1)
         hv = h0 + u1[i] * (h1 - h0)
         hv2 = hv * hv
-        yv = hv * dd / math.sqrt(max(1.0 - hv2, 1e-300)) if hv2 < 1.0 - 1e-14 else y1
+        yv = hv * dd / math.sqrt(max(1.0 - hv2, 1e-300))
+        yv = yv if hv2 < 1.0 - 1e-14 else y1
         xu_out[i] = xu
         yv_out[i] = min(max(yv, y0), y1)
 
