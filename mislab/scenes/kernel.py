@@ -62,7 +62,7 @@ from mislab.techniques.kernels import (
     sample_lobe,
     sample_parallel,
     safe_normalize,
-    spherical_local_batch,
+    spherical_directions_batch,
     uniform_area_direction,
     spherical_setup,
 )
@@ -215,11 +215,15 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
     batch_sample = np.empty(samples, dtype=np.int64)
     batch_slot = np.empty(samples, dtype=np.int64)
     batch_light = np.empty(samples, dtype=np.int64)
-    batch_terms = np.empty((9, samples))
+    batch_terms = np.empty((18, samples))
     batch_u0 = np.empty(samples)
     batch_u1 = np.empty(samples)
-    batch_xu = np.empty(samples)
-    batch_yv = np.empty(samples)
+    batch_x = np.empty(samples)
+    batch_y = np.empty(samples)
+    batch_z = np.empty(samples)
+    technique_of_sample = np.empty(samples, dtype=np.int64)
+    for s in range(samples):
+        technique_of_sample[s] = sample_technique[s % per_iteration]
     # one 64-byte aligned RTCRay8 and valid mask
     packet_storage = np.zeros(_PACKET_WORDS + 16, dtype=np.float32)
     offset = (16 - (packet_storage.ctypes.data // 4) % 16) % 16
@@ -230,6 +234,12 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
     valid = valid_storage[valid_offset:valid_offset + PACKET]
     valid_address = valid.ctypes.data
     packet_address = packet.ctypes.data
+    for lane in range(PACKET):  # the fields that stay the same for every ray (embree writes only tfar)
+        packet[_TNEAR + lane] = 0.0
+        packet[_TIME + lane] = 0.0
+        packet_bits[_MASK + lane] = _INVALID
+        packet_bits[_ID + lane] = 0
+        packet_bits[_FLAGS + lane] = 0
     for p in range(points):
         stamp = p + 1
         state = _stream_start(seed, p)
@@ -290,7 +300,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                 direction_x[s], direction_y[s], direction_z[s] = directions_in[p, s, 0], directions_in[p, s, 1], \
                     directions_in[p, s, 2]
                 continue
-            t = sample_technique[s % per_iteration]
+            t = technique_of_sample[s]
             code = technique_code[t]
             if draw:
                 state, u0 = _uniform(state)
@@ -342,6 +352,8 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                             batch_light[batched] = light
                             for word in range(9):
                                 batch_terms[word, batched] = caches[slot, light, word]
+                            for word in range(9):
+                                batch_terms[9 + word, batched] = caches[slot, light, 10 + word]
                             batch_u0[batched] = u1
                             batch_u1[batched] = u2
                             batched += 1
@@ -352,17 +364,12 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                             emitter[light, 8], px, py, pz, nx, ny, nz, u1, u2)
             direction_x[s], direction_y[s], direction_z[s] = wx, wy, wz
         if batched > 0:
-            spherical_local_batch(batched, batch_terms, batch_u0, batch_u1, batch_xu, batch_yv)
+            spherical_directions_batch(batched, batch_terms, batch_u0, batch_u1, nx, ny, nz, batch_x, batch_y, batch_z)
             for j in range(batched):
                 s = batch_sample[j]
-                slot = batch_slot[j]
-                light = batch_light[j]
-                xu, yv, z0 = batch_xu[j], batch_yv[j], batch_terms[4, j]
-                ox = xu * caches[slot, light, 10] + yv * caches[slot, light, 13] + z0 * caches[slot, light, 16]
-                oy = xu * caches[slot, light, 11] + yv * caches[slot, light, 14] + z0 * caches[slot, light, 17]
-                oz = xu * caches[slot, light, 12] + yv * caches[slot, light, 15] + z0 * caches[slot, light, 18]
-                wx, wy, wz = safe_normalize(ox, oy, oz, nx, ny, nz)
+                wx, wy, wz = batch_x[j], batch_y[j], batch_z[j]
                 if not (math.isfinite(wx) and math.isfinite(wy) and math.isfinite(wz)):
+                    light = batch_light[j]
                     wx, wy, wz = sample_uniform_area(emitter_kind[light], emitter, light, px, py, pz, nx, ny, nz,
                                                      batch_u0[j], batch_u1[j])
                 direction_x[s], direction_y[s], direction_z[s] = wx, wy, wz
@@ -548,24 +555,21 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
             if cosine > 0.0 and light >= 0 and (restrict_light < 0 or light == restrict_light):
                 queue[queued] = s
                 queued += 1
-        ox, oy, oz = np.float32(px), np.float32(py), np.float32(pz)
+        if queued > 0:  # the origin of every lane (embree writes only tfar)
+            ox, oy, oz = np.float32(px), np.float32(py), np.float32(pz)
+            for lane in range(PACKET):
+                packet[_ORG + lane] = ox
+                packet[_ORG + PACKET + lane] = oy
+                packet[_ORG + 2 * PACKET + lane] = oz
         for start in range(0, queued, PACKET):
             lanes = min(PACKET, queued - start)
             for lane in range(PACKET):
                 s = queue[start + min(lane, lanes - 1)]
                 valid[lane] = -1 if lane < lanes else 0
-                packet[_ORG + lane] = ox
-                packet[_ORG + PACKET + lane] = oy
-                packet[_ORG + 2 * PACKET + lane] = oz
-                packet[_TNEAR + lane] = 0.0
                 packet[_DIR + lane] = direction_x[s]
                 packet[_DIR + PACKET + lane] = direction_y[s]
                 packet[_DIR + 2 * PACKET + lane] = direction_z[s]
-                packet[_TIME + lane] = 0.0
                 packet[_TFAR + lane] = nearest_distance[s] * (1.0 - shadow_epsilon)
-                packet_bits[_MASK + lane] = _INVALID
-                packet_bits[_ID + lane] = 0
-                packet_bits[_FLAGS + lane] = 0
             rtc_occluded8(valid_address, scene_handle, packet_address, 0)
             for lane in range(lanes):
                 if not packet[_TFAR + lane] >= 0.0:

@@ -230,11 +230,13 @@ def sincos(x):
 
 
 @njit(cache=True, error_model="numpy")
-def spherical_local_batch(count, terms, u0, u1, xu_out, yv_out):
-    """SphericalSampler.sample's Urena et al. 2013 Algorithm 1 for ``count`` samples at once, structure of
-    arrays (a loop without branches or library calls, so it vectorizes): terms [9, >= count] = x0 x1 y0
-    y1 z0 b0 b1 angle_low angle_high per sample (set-up words 0:9), u0 u1 [>= count]; writes the local
-    coordinates (xu, yv) of the sampled point y - x = (xu, yv, z0)."""
+def spherical_directions_batch(count, terms, u0, u1, nx, ny, nz, out_x, out_y, out_z):
+    """SphericalSampler.sample's Urena et al. 2013 Algorithm 1 for ``count`` samples of one point at once,
+    structure of arrays (a loop without branches or library calls, so it vectorizes): terms [18, >= count]
+    per sample = set-up words 0:9 (x0 x1 y0 y1 z0 b0 b1 angle_low angle_high) then 10:19 (the frame axes
+    x, y, z), u0 u1 [>= count]; writes the unit direction to y = x + xu axis_x + yv axis_y + z0 axis_z,
+    or the normal n where that is not finite (safe_normalize; the caller falls back to uniform area
+    sampling wherever a component is not finite)."""
     for i in range(count):
         x0, x1, y0, y1, z0 = terms[0, i], terms[1, i], terms[2, i], terms[3, i], terms[4, i]
         b0, b1 = terms[5, i], terms[6, i]
@@ -254,8 +256,15 @@ def spherical_local_batch(count, terms, u0, u1, xu_out, yv_out):
         hv2 = hv * hv
         yv = hv * dd / math.sqrt(max(1.0 - hv2, 1e-300))
         yv = yv if hv2 < 1.0 - 1e-14 else y1
-        xu_out[i] = xu
-        yv_out[i] = min(max(yv, y0), y1)
+        yv = min(max(yv, y0), y1)
+        ox = xu * terms[9, i] + yv * terms[12, i] + z0 * terms[15, i]
+        oy = xu * terms[10, i] + yv * terms[13, i] + z0 * terms[16, i]
+        oz = xu * terms[11, i] + yv * terms[14, i] + z0 * terms[17, i]
+        length = math.sqrt(ox * ox + oy * oy + oz * oz)
+        usable = (length > 2.2250738585072014e-308) & (length < math.inf)  # safe_normalize's test
+        out_x[i] = ox / length if usable else nx
+        out_y[i] = oy / length if usable else ny
+        out_z[i] = oz / length if usable else nz
 
 
 # ------------------------------------------------------------------------------------ parallel
