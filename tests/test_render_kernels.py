@@ -310,3 +310,38 @@ def test_branch_free_sincos_is_within_two_ulp_of_libm():
     assert np.abs(sine - np.sin(x)).max() <= 2.3e-16 and np.abs(cosine - np.cos(x)).max() <= 2.3e-16
     big = np.abs(np.sin(x)) > 1e-3
     assert (np.abs(sine - np.sin(x))[big] <= 2 * np.spacing(np.abs(np.sin(x)))[big]).all()
+
+
+def test_no_false_shadows_at_grazing_angles_on_a_light():
+    """A shadow ray towards a light seen at a grazing angle (veach-mis: the (point, light) pairs with the
+    smallest |cos| at the light, directions to uniform points on it) is never blocked where the torch
+    path's closest hit sees the light: the ray must end far enough before the emitter that embree's float32
+    intersection (whose error in t grows as 1 / |cos|) does not report the emitter itself. Ending at
+    (1 - 1e-4) of the distance, it did (robust or not)."""
+    scene = build_scene({"type": "veach-mis", "width": 128, "height": 96}, workers=1)
+    try:
+        dtype = torch.float32
+        points = scene.shading_points(dtype).points
+        lights = scene.lights.to(dtype)
+        centre = lights.corner + 0.5 * (lights.edge_u + lights.edge_v)  # [L, 3]
+        towards = torch.nn.functional.normalize(centre[None] - points.position[:, None], dim=-1)  # [P, L, 3]
+        cos_light = (towards * lights.normal[None]).sum(-1)  # < 0: x in front
+        cos_surface = (towards * points.normal[:, None]).sum(-1)
+        usable = (cos_light < 0) & (cos_surface > 0.05)
+        grazing = torch.where(usable, -cos_light, torch.full_like(cos_light, 2.0)).reshape(-1).argsort()[:256]
+        point, light = grazing // lights.count, grazing % lights.count
+        near = points.index(point)
+        uv = torch.rand(near.count, 32, 2, generator=torch.Generator().manual_seed(4), dtype=dtype)
+        light = light[:, None].expand(-1, 32)
+        target = lights.corner[light] + uv[..., :1] * lights.edge_u[light] + uv[..., 1:] * lights.edge_v[light]
+        directions = torch.nn.functional.normalize(target - near.position[:, None], dim=-1)
+        techniques = make_scene_techniques(scene, [{"type": "light", "selection": "uniform", "point": "uniform-area"}],
+                                           torch.Generator().manual_seed(2), dtype=dtype)
+        f, _ = compiled_plan(scene, techniques).evaluate(near, directions)
+        reference_f = integrand.evaluate_direct_integrand(scene, near, directions, None)
+        lit = reference_f.sum(-1) > 0
+        assert int(lit.sum()) > 1000
+        false_shadows = lit & (f.sum(-1) == 0)
+        assert int(false_shadows.sum()) == 0, f"{int(false_shadows.sum())} false shadows of {int(lit.sum())} lit samples"
+    finally:
+        scene.close()

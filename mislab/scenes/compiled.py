@@ -42,8 +42,11 @@ every emitter for every sample. Measured crossover (``scripts/bench_emitter_quer
 lights, 4 techniques, float64, one thread, shared machine): query / walk cost 1.47 at 4 emitters, 1.17
 at 16, 1.00 at 36, 0.85 at 64."""
 
-SHADOW_EPSILON = 1e-4
-"""A shadow ray towards an emitter at distance t ends at (1 - SHADOW_EPSILON) t (it must not hit the emitter)."""
+SHADOW_EPSILON = 1e-3
+"""A shadow ray towards an emitter at distance t ends at (1 - SHADOW_EPSILON) t (it must not hit the emitter;
+Mitsuba 3's ShadowEpsilon is 8.9e-4). At 1e-4 embree's float32 intersection reported the emitter itself for
+directions grazing a small light (veach-mis: 16 of 8189 such samples falsely shadowed, robust mode or not;
+tests/test_render_kernels.py); geometry closer than this fraction in front of an emitter does not occlude."""
 
 RENDER_PATH_VARIABLE = "MISLAB_RENDER_PATH"
 """Environment variable: ``compiled`` (default) or ``torch`` (the reference path everywhere)."""

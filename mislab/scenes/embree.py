@@ -6,8 +6,11 @@ embree (measured on staircase-2: 125 ns per closest-hit ray through ``run`` agai
 rays of one pixel). The render fast path (:mod:`mislab.scenes.kernel`) therefore calls embree itself:
 
 * :class:`EmbreeTriangles` builds a scene from a triangle soup [T, 3, 3] with ``ctypes`` (device,
-  one triangle geometry, the robust scene flag that embreex sets, so hits are identical to
-  :class:`mislab.scenes.tracing.RayTracer`'s) and exposes its handle as an integer;
+  one triangle geometry; by default WITHOUT the robust scene flag that embreex sets, as Mitsuba 3 builds
+  its embree scenes: the kernel's shadow rays cost 25% less -- staircase-1/2, 33 -> 22 and 46 -> 33 ns
+  per sample, thread CPU -- and miss an occluder only within rounding of a shared triangle edge;
+  ``robust=True`` gives hits identical to :class:`mislab.scenes.tracing.RayTracer`'s) and exposes its
+  handle as an integer;
 * :data:`rtc_intersect8` is ``rtcIntersect8`` declared as a numba external function (resolved by name
   in the loaded library, so kernels that call it can be cached on disk). Pointer arguments are passed
   as uint64 (same calling convention on the 64-bit platforms embreex supports).
@@ -128,9 +131,11 @@ class EmbreeTriangles:
     collection or :meth:`close`); a kernel must not use the handle after that.
     collect_hits: allow a filter function passed with the query (:func:`collect_hits_filter`: every
     triangle a ray crosses, the emitter query of the render kernel).
+    robust: embree's robust mode (RTC_SCENE_FLAG_ROBUST: watertight triangle tests, conservative box
+    tests; embreex's setting, ~1.3x the cost of a shadow ray); off by default (see the module docstring).
     """
 
-    def __init__(self, triangles: np.ndarray, collect_hits: bool = False) -> None:
+    def __init__(self, triangles: np.ndarray, collect_hits: bool = False, robust: bool = False) -> None:
         triangles = np.ascontiguousarray(triangles, dtype=np.float32)
         if triangles.ndim != 3 or triangles.shape[1:] != (3, 3) or triangles.shape[0] == 0:
             raise ValueError(f"triangles: expected shape [T>0, 3, 3], got {tuple(triangles.shape)}")
@@ -142,7 +147,7 @@ class EmbreeTriangles:
         if not device:
             raise RuntimeError("embree: rtcNewDevice failed")
         scene = library.rtcNewScene(device)
-        library.rtcSetSceneFlags(scene, _RTC_SCENE_FLAG_ROBUST
+        library.rtcSetSceneFlags(scene, (_RTC_SCENE_FLAG_ROBUST if robust else 0)
                                  | (_RTC_SCENE_FLAG_FILTER_FUNCTION_IN_ARGUMENTS if collect_hits else 0))
         geometry = library.rtcNewGeometry(device, _RTC_GEOMETRY_TYPE_TRIANGLE)
         vertices = np.ascontiguousarray(triangles.reshape(-1, 3))

@@ -23,7 +23,7 @@ For every shading point of a block and every one of its K * M samples, :func:`re
    and is not traced. The ray/emitter test is the pdfs' (with its edge band around each emitter, a
    superset of embree's triangle hits), so f agrees with the torch path's closest-hit f except for
    directions within the edge band (relative width ~1e-14 in float64, ~1e-5 in float32) and for
-   geometry within 1e-4 relative distance in front of an emitter;
+   geometry within SHADOW_EPSILON (1e-3) relative distance in front of an emitter;
 4. f(w) = Le(that emitter) * brdf(w) * (n . w) when the shadow ray is not blocked
    (:mod:`mislab.scenes.integrand`).
 
