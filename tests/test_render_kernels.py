@@ -283,9 +283,17 @@ def test_blocks_write_into_the_outputs(dtype):
         out = (torch.empty(10, 3, 2, 3, dtype=dtype), torch.empty(10, 3, 2, 2, dtype=dtype))
         returned = plan.sample_block(sub, [1, 1], 3, torch.Generator().manual_seed(1), out=out)
         assert returned[0] is out[0] and returned[1] is out[1]
-        with pytest.raises(ValueError, match="out: pdf must be a contiguous"):
+        with pytest.raises(ValueError, match="out: pdf must be a torch.float.. tensor of shape"):
             plan.sample_block(sub, [1, 1], 3, torch.Generator().manual_seed(1),
                               out=(out[0], torch.empty(10, 3, 2, 3, dtype=dtype)))
+        # one problem of [P, L, K, M, C] outputs (rows strided, each contiguous): the same numbers, in place
+        wide = (torch.zeros(10, 2, 3, 2, 3, dtype=dtype), torch.zeros(10, 2, 3, 2, 2, dtype=dtype))
+        plan.sample_block(sub, [1, 1], 3, torch.Generator().manual_seed(1), out=(wide[0][:, 1], wide[1][:, 1]))
+        assert torch.equal(wide[0][:, 1], out[0]) and torch.equal(wide[1][:, 1], out[1])
+        assert not bool(wide[0][:, 0].any()) and not bool(wide[1][:, 0].any())
+        with pytest.raises(ValueError, match="whose rows .one per point. are contiguous"):
+            plan.sample_block(sub, [1, 1], 3, torch.Generator().manual_seed(1),
+                              out=(torch.empty(10, 2, 3, 3, dtype=dtype).transpose(1, 2), out[1]))
     finally:
         scene.close()
 

@@ -133,7 +133,8 @@ class CompiledPlan:
         numbers, so both paths give the same samples (tests). ``trace=False`` skips the rays (f = 0; the
         stage split of scripts/bench_render.py); ``timings``: adds the thread CPU seconds of the kernel
         (``kernel``) and of the rest (``prepare``). ``out``: (f, pdf) tensors of the result's shapes and
-        the points' dtype, C-contiguous (e.g. row slices of the whole chunk's outputs), written in place
+        the points' dtype, each row (point) contiguous (e.g. row slices of the whole chunk's outputs, or one
+        light's problem of [P, L, K, M, C] outputs), written in place
         and returned (the pipeline's blocks then need no concatenation)."""
         start = time.thread_time()
         from mislab.scenes.kernel import render_block
@@ -189,9 +190,10 @@ class CompiledPlan:
         else:
             f, pdf = out
             for name, tensor, shape in (("f", f, f_shape), ("pdf", pdf, pdf_shape)):
-                if tuple(tensor.shape) != shape or tensor.dtype != dtype or not tensor.is_contiguous():
-                    raise ValueError(f"out: {name} must be a contiguous {dtype} tensor of shape {shape}, got "
-                                     f"{tensor.dtype} {tuple(tensor.shape)} (contiguous: {tensor.is_contiguous()})")
+                if tuple(tensor.shape) != shape or tensor.dtype != dtype or not _rows_contiguous(tensor):
+                    raise ValueError(f"out: {name} must be a {dtype} tensor of shape {shape} whose rows (one per "
+                                     f"point) are contiguous, got {tensor.dtype} {tuple(tensor.shape)} with strides "
+                                     f"{tensor.stride()}")
         directions = torch.empty((count_points if keep_directions else 0), iterations, samples_per_iteration, 3,
                                  dtype=dtype)
         if not trace:
@@ -202,8 +204,7 @@ class CompiledPlan:
                      np.asarray(slots, dtype=np.int64), self.codes, self.parameters, self.slots, weights, restrict,
                      plane_normal, self.emitter_kind, self.emitter, self.radiance, np.uint64(self.scene.embree.handle),
                      band_epsilon(torch.finfo(dtype).eps), dtype == torch.float32, -1 if light is None else int(light),
-                     trace, SHADOW_EPSILON, f.numpy().reshape(count_points, -1, 3),
-                     pdf.numpy().reshape(count_points, -1, technique_count),
+                     trace, SHADOW_EPSILON, *_flat(f), *_flat(pdf),
                      directions.numpy().reshape(directions.shape[0], iterations * samples_per_iteration, 3),
                      given.reshape(given.shape[0], -1, 3) if given is not None
                      else np.zeros((0, iterations * samples_per_iteration, 3)),
@@ -223,6 +224,19 @@ class CompiledPlan:
         f, pdf = self.sample_block(points, [samples] + [0] * (len(self.techniques) - 1), 1, torch.Generator(),
                                    light, given=np.ascontiguousarray(directions.detach().double().numpy()))
         return f.reshape(count_points, samples, 3), pdf.reshape(count_points, samples, len(self.techniques))
+
+
+def _rows_contiguous(tensor: Tensor) -> bool:
+    """Is every row ``tensor[p]`` contiguous (any stride between rows, e.g. one light's problem of a
+    [P, L, K, M, C] output)?"""
+    return tensor[0].is_contiguous() if tensor.shape[0] > 0 else True
+
+
+def _flat(tensor: Tensor) -> tuple[np.ndarray, int, int]:
+    """(the 1-D numpy buffer of the tensor's storage, offset of element [0, ...], stride between rows) for
+    the kernel's in-place writes (no copy: the kernel writes into the tensor's memory)."""
+    buffer = torch.empty(0, dtype=tensor.dtype).set_(tensor.untyped_storage())
+    return buffer.numpy(), tensor.storage_offset(), tensor.stride(0) if tensor.dim() > 0 else 0
 
 
 def _needs_gradients(technique: Any) -> bool:

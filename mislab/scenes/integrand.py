@@ -326,14 +326,25 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
     counts = _check_counts(counts, technique_count)
     plans = [compiled_plan(scene, group) for group in groups]
 
-    def block(sub: ShadingPoints, block_generator: torch.Generator) -> tuple[Tensor, Tensor]:
+    def block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
+        if out is not None:  # compiled: each light's problem written in place into its rows of the outputs
+            for light, (group, plan) in enumerate(zip(groups, plans)):
+                _sample_block(scene, sub, group, counts, iterations, block_generator, light=light, plan=plan,
+                              out=(out[0][:, light], out[1][:, light]))
+            return out
         results = [_sample_block(scene, sub, group, counts, iterations, block_generator, light=light, plan=plan)
                    for light, (group, plan) in enumerate(zip(groups, plans))]
         return torch.stack([r[0] for r in results], dim=1), torch.stack([r[1] for r in results], dim=1)
 
     samples_per_pixel = iterations * sum(counts) * len(groups)
+    compiled = all(plan is not None for plan in plans)
+    outputs = None
+    if compiled:  # no stack per block, no concatenation of the blocks (copies of every output)
+        dtype = points.position.dtype
+        outputs = (torch.empty(points.count, len(groups), iterations, sum(counts), 3, dtype=dtype),
+                   torch.empty(points.count, len(groups), iterations, sum(counts), technique_count, dtype=dtype))
     f, pdf = _in_blocks(scene, points, block, samples_per_pixel, generator, block_samples, workers,
-                        compiled=all(plan is not None for plan in plans))
+                        compiled=compiled, outputs=outputs)
     return f, pdf, counts
 
 

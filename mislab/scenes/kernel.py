@@ -129,7 +129,8 @@ def _compute_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py,
 @njit(cache=True, nogil=True, error_model="numpy")
 def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_technique, technique_code,
                  technique_parameter, technique_slot, weights, restrict_weights, plane_normal, emitter_kind, emitter,
-                 radiance, scene_handle, band, round32, restrict_light, trace, shadow_epsilon, f_out, pdf_out,
+                 radiance, scene_handle, band, round32, restrict_light, trace, shadow_epsilon, f_out, f_offset,
+                 f_point_stride, pdf_out, pdf_offset, pdf_point_stride,
                  directions_out, directions_in, emitter_query, filter_address, emitter_of_triangle):
     """Samples, pdfs and f of one pixel block (see the module docstring).
 
@@ -149,9 +150,12 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
     scene_handle: the embree scene (EmbreeTriangles.handle: every triangle, emitters included).
     band: the edge band (kernels.band_epsilon of the output dtype); round32: output dtype is float32;
     restrict_light: -1, or the emitter whose contribution alone f keeps (per-light problems);
-    trace: False skips the rays and f (f_out is left untouched; for pdf tests); shadow_epsilon: the
+    trace: False skips the rays and f (f is left untouched; for pdf tests); shadow_epsilon: the
         shadow ray ends at (1 - shadow_epsilon) x the distance of the emitter.
-    f_out [P, S, 3], pdf_out [P, S, N] (float32 or float64), directions_out [P, S, 3] or [0, S, 3].
+    f_out, pdf_out: flat buffers (float32 or float64) holding f [P, S, 3] and pdf [P, S, N] with any stride
+        between points: f of sample s of point p at f_out[f_offset + p f_point_stride + 3 s + c], its pdfs
+        at pdf_out[pdf_offset + p pdf_point_stride + N s + t] (rows of a larger output, e.g. one light's
+        problem inside [P, L, S, ...], written in place); directions_out [P, S, 3] or [0, S, 3].
     directions_in [P, S, 3] float64: evaluate pdfs and f at these directions instead of sampling (the
         uniforms are then not used; tests), or [0, S, 3].
     emitter_query: 0 -- walk every emitter for every sample (few emitters); or an embree scene of the
@@ -162,7 +166,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
         emitter order: the same numbers.
     """
     points = position.shape[0]
-    samples = f_out.shape[1]
+    samples = uniforms.shape[1]
     draw = uniforms.shape[0] == 0
     given = directions_in.shape[0] > 0
     per_iteration = sample_technique.shape[0]
@@ -242,6 +246,8 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
         packet_bits[_FLAGS + lane] = 0
     for p in range(points):
         stamp = p + 1
+        f_base = f_offset + p * f_point_stride
+        pdf_base = pdf_offset + p * pdf_point_stride
         state = _stream_start(seed, p)
         px, py, pz = position[p, 0], position[p, 1], position[p, 2]
         nx, ny, nz = normal[p, 0], normal[p, 1], normal[p, 2]
@@ -535,7 +541,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                                                                distance, cosine)
         for s in range(samples):
             for t in range(techniques):
-                pdf_out[p, s, t] = pdf[t, s]
+                pdf_out[pdf_base + techniques * s + t] = pdf[t, s]
         if not trace:
             continue
         # 3. f: a shadow ray towards the nearest emitter crossed (if it is the problem's and x sees it)
@@ -548,9 +554,9 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
             else:
                 cosine = wx * nx + wy * ny + wz * nz
             cosines[s] = cosine
-            f_out[p, s, 0] = 0.0
-            f_out[p, s, 1] = 0.0
-            f_out[p, s, 2] = 0.0
+            f_out[f_base + 3 * s] = 0.0
+            f_out[f_base + 3 * s + 1] = 0.0
+            f_out[f_base + 3 * s + 2] = 0.0
             light = nearest_light[s]
             if cosine > 0.0 and light >= 0 and (restrict_light < 0 or light == restrict_light):
                 queue[queued] = s
@@ -582,5 +588,5 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                 if round32:
                     scalar = float(np.float32(scalar))
                 for c in range(3):
-                    f_out[p, s, c] = radiance[light, c] * scalar * albedo[p, c]
+                    f_out[f_base + 3 * s + c] = radiance[light, c] * scalar * albedo[p, c]
     return 0
