@@ -353,3 +353,38 @@ def test_no_false_shadows_at_grazing_angles_on_a_light():
         assert int(false_shadows.sum()) == 0, f"{int(false_shadows.sum())} false shadows of {int(lit.sum())} lit samples"
     finally:
         scene.close()
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_kernel_grid_cell_is_the_selection_cell(dtype):
+    """The compiled path's own cell look-up (kernel._grid_row) gives GridLightSelection.cell_index's cell at
+    random points, at every cell boundary (where the rounding of (x - low) / extent * resolution decides),
+    outside the box and on an axis of zero extent."""
+    import numpy as np
+    from numba import njit
+
+    from mislab.scenes.kernel import _grid_row
+    from mislab.techniques.light_selection import GridLightSelection
+
+    @njit(cache=True)
+    def rows(cells, bounds, position, round32, out):
+        for p in range(position.shape[0]):
+            out[p] = _grid_row(cells, bounds, 0, position[p, 0], position[p, 1], position[p, 2], round32)
+
+    for box, resolution in (([[-1.3, 0.1, 2.0], [4.7, 3.1, 9.0]], (7, 5, 3)), ([[0.0, 1.0, 2.0], [1.0, 1.0, 3.0]], (4, 3, 2))):
+        bounds = torch.tensor(box, dtype=torch.float64)
+        grid = GridLightSelection(bounds, resolution, torch.ones(int(np.prod(resolution)), 2))
+        generator = torch.Generator().manual_seed(3)
+        low, high = bounds.to(dtype)
+        random = low + (high - low) * (1.4 * torch.rand(4000, 3, generator=generator, dtype=dtype) - 0.2)
+        edges = [low[a] + (high[a] - low[a]) * torch.arange(resolution[a] + 1, dtype=dtype) / resolution[a]
+                 for a in range(3)]
+        boundary = torch.stack(torch.meshgrid(*edges, indexing="ij"), dim=-1).reshape(-1, 3)
+        near = torch.cat([boundary, torch.nextafter(boundary, boundary + 1), torch.nextafter(boundary, boundary - 1)])
+        positions = torch.cat([random, near])
+        bounds_out, resolution_out, _ = grid.kernel_grid(dtype)
+        cells = np.zeros((1, 4), dtype=np.int64)
+        cells[0, :3] = resolution_out
+        out = np.zeros(positions.shape[0], dtype=np.int64)
+        rows(cells, bounds_out[None], positions.double().numpy(), dtype == torch.float32, out)
+        assert np.array_equal(out, grid.cell_index(positions).numpy())

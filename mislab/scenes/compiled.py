@@ -118,6 +118,38 @@ class CompiledPlan:
         self.slots = np.asarray(slots, dtype=np.int64)
         self.emitter_kind, self.emitter, _ = emitter_table(emitter_lights)
         self.radiance = np.ascontiguousarray(kernel_scene.lights.radiance.double().numpy())
+        self._grid_cache: dict = {}
+
+    def _grids(self, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(grid_cells [N, 4], grid_bounds [N, 2, 3], grid_table [rows, L]) of the techniques whose selection
+        is a grid of cells (``kernel_selection_grid``), in ``dtype`` (cached per dtype): the kernel then
+        looks each point's cell up itself (no torch per block)."""
+        cached = self._grid_cache.get(dtype)
+        if cached is not None:
+            return cached
+        technique_count, light_count = len(self.techniques), self.emitter.shape[0]
+        cells = np.zeros((technique_count, 4), dtype=np.int64)
+        bounds = np.zeros((technique_count, 2, 3))
+        tables = [np.zeros((0, light_count))]
+        rows = 0
+        for number, technique in enumerate(self.techniques):
+            grid_of = getattr(technique, "kernel_selection_grid", None)
+            grid = grid_of(dtype) if self.codes[number] != TECHNIQUE_BSDF and callable(grid_of) else None
+            if grid is None:
+                continue
+            grid_bounds, resolution, table = grid
+            if table.shape[1] != light_count or table.shape[0] != int(np.prod(resolution)):
+                raise ValueError(f"techniques: {getattr(technique, 'name', technique)!r}.kernel_selection_grid "
+                                 f"returned a table of shape {table.shape}, expected ({int(np.prod(resolution))}, "
+                                 f"{light_count})")
+            cells[number, :3] = resolution
+            cells[number, 3] = rows
+            bounds[number] = grid_bounds
+            tables.append(np.asarray(table, dtype=np.float64))
+            rows += table.shape[0]
+        result = (cells, bounds, np.ascontiguousarray(np.concatenate(tables)))
+        self._grid_cache[dtype] = result
+        return result
 
     def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int,
                      generator: torch.Generator, light: int | None = None, keep_directions: bool = False,
@@ -165,6 +197,7 @@ class CompiledPlan:
         else:
             uniforms = np.zeros((0, iterations * samples_per_iteration, 3))
             seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+        grid_cells, grid_bounds, grid_table = self._grids(dtype)
         weights = np.zeros((technique_count, count_points, light_count))
         restrict = np.zeros(technique_count, dtype=np.bool_)
         plane_normal = np.zeros((technique_count, count_points, 3))
@@ -172,7 +205,9 @@ class CompiledPlan:
             if self.codes[number] == TECHNIQUE_BSDF:
                 continue
             selection = getattr(technique, "kernel_selection", None)
-            if callable(selection):  # the kernel restricts it to the samplable emitters and renormalizes
+            if grid_cells[number, 0] > 0:  # the kernel looks the cell up itself
+                restrict[number] = True
+            elif callable(selection):  # the kernel restricts it to the samplable emitters and renormalizes
                 weights[number] = selection(points).detach().double().numpy()
                 restrict[number] = True
             else:
@@ -202,7 +237,7 @@ class CompiledPlan:
         render_block(array(points.position), array(points.normal), array(points.wo), array(points.albedo),
                      array(points.exponent), uniforms, np.uint64(seed),
                      np.asarray(slots, dtype=np.int64), self.codes, self.parameters, self.slots, weights, restrict,
-                     plane_normal, self.emitter_kind, self.emitter, self.radiance, np.uint64(self.scene.embree.handle),
+                     grid_cells, grid_bounds, grid_table, plane_normal, self.emitter_kind, self.emitter, self.radiance, np.uint64(self.scene.embree.handle),
                      band_epsilon(torch.finfo(dtype).eps), dtype == torch.float32, -1 if light is None else int(light),
                      trace, SHADOW_EPSILON, *_flat(f), *_flat(pdf),
                      directions.numpy().reshape(directions.shape[0], iterations * samples_per_iteration, 3),

@@ -116,6 +116,28 @@ def _light_terms(emitter, light, px, py, pz, band, light_terms, term_stamps, sta
 
 
 @njit(cache=True, error_model="numpy")
+def _grid_row(grid_cells, grid_bounds, t, px, py, pz, round32):
+    """Row of grid_table of the cell of x in technique t's grid (GridLightSelection.cell_index, with the
+    same arithmetic in the output dtype: (x - low) / extent * resolution, floored, clamped; an axis of
+    zero extent is cell 0)."""
+    index = 0
+    for axis in range(3):
+        resolution = grid_cells[t, axis]
+        coordinate = px if axis == 0 else (py if axis == 1 else pz)
+        low, high = grid_bounds[t, 0, axis], grid_bounds[t, 1, axis]
+        if round32:
+            extent32 = np.float32(high) - np.float32(low)
+            scaled = float((np.float32(coordinate) - np.float32(low)) / extent32 * np.float32(resolution)) \
+                if extent32 > 0 else 0.0
+        else:
+            extent = high - low
+            scaled = (coordinate - low) / extent * resolution if extent > 0 else 0.0
+        cell = min(max(int(math.floor(scaled)), 0), resolution - 1) if scaled == scaled else 0
+        index = index * resolution + cell
+    return grid_cells[t, 3] + index
+
+
+@njit(cache=True, error_model="numpy")
 def _compute_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py, pz, mx, my, mz, parameter):
     """Fill caches[t, light] with the (point, emitter) set-up of cache slot t (a cache miss: the kernel
     checks ``stamps[t, light] == stamp`` before calling, so arrays cross a call only on a miss)."""
@@ -128,7 +150,8 @@ def _compute_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py,
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_technique, technique_code,
-                 technique_parameter, technique_slot, weights, restrict_weights, plane_normal, emitter_kind, emitter,
+                 technique_parameter, technique_slot, weights, restrict_weights, grid_cells, grid_bounds, grid_table,
+                 plane_normal, emitter_kind, emitter,
                  radiance, scene_handle, band, round32, restrict_light, trace, shadow_epsilon, f_out, f_offset,
                  f_point_stride, pdf_out, pdf_offset, pdf_point_stride,
                  directions_out, directions_in, emitter_query, filter_address, emitter_of_triangle):
@@ -145,6 +168,11 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
         techniques' light weights), restrict_weights [N] bool: technique t's weights are its light
         selection, to be restricted to the emitters its sampler can sample from x (x in front; Parallel:
         a non-empty projection) and renormalized (LightTechnique.effective_probabilities), else final;
+        grid_cells [N, 4] int64: technique t's selection is a grid of cells (GridLightSelection) when
+        grid_cells[t, 0] > 0 -- resolution rx ry rz in words 0:3, its first row in grid_table in word 3 --;
+        the kernel then looks the point's cell up itself (:func:`_grid_row`; weights[t] is not read);
+        grid_bounds [N, 2, 3] float64 (the grid's box, in the output dtype), grid_table [rows, L] float64
+        (every grid's rows, in the output dtype).
         plane_normal [N, P, 3] (parallel techniques' projection-plane normals).
     emitter_kind [L], emitter [L, EMITTER_COLUMNS], radiance [L, 3] float64.
     scene_handle: the embree scene (EmbreeTriangles.handle: every triangle, emitters included).
@@ -270,8 +298,9 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                 length = max(math.sqrt(mx * mx + my * my + mz * mz), 1e-12)
                 plane_unit[t, 0], plane_unit[t, 1], plane_unit[t, 2] = mx / length, my / length, mz / length
             restricted_total = 0.0
+            row = _grid_row(grid_cells, grid_bounds, t, px, py, pz, round32) if grid_cells[t, 0] > 0 else -1
             for light in range(lights):
-                value = weights[t, p, light]
+                value = weights[t, p, light] if row < 0 else grid_table[row, light]
                 if restrict_weights[t]:
                     able = light_terms[light, 5] != 0.0
                     if able and code == TECHNIQUE_PARALLEL and value != 0.0:

@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from pydantic import Field
 from torch import Tensor
@@ -193,6 +194,15 @@ class GridLightSelection(LightSelection):
         """[P, L] the row of the point's cell."""
         return self.table.to(points.position.dtype)[self.cell_index(points.position)]
 
+    def kernel_grid(self, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(bounds [2, 3], resolution [3] int64, table [cells, L]) as float64 arrays of the values in
+        ``dtype``, for the compiled render path's own cell look-up (:meth:`cell_index`'s arithmetic in
+        ``dtype``); None for a subclass (it may change :meth:`probabilities`: torch code)."""
+        if type(self) is not GridLightSelection:
+            return None
+        return (self.bounds.to(dtype).double().numpy().copy(), np.asarray(self.resolution, dtype=np.int64),
+                self.table.detach().to(dtype).double().numpy().copy())
+
 
 TRAINING_CHUNK_NUMBERS = 1 << 23
 """Largest temporary (numbers) of the Trained table's training: cells are processed in chunks of at most
@@ -348,6 +358,12 @@ class LightTechnique(LightMixtureTechnique):
         if type(self) is not LightTechnique:
             return None
         return self.point_sampler.kernel_form()
+
+    def kernel_selection_grid(self, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """:meth:`kernel_selection` as a grid of cells the compiled path looks up itself
+        (GridLightSelection.kernel_grid: bounds, resolution, table), or None (then ``kernel_selection``)."""
+        grid_of = getattr(self.selection, "kernel_grid", None)
+        return grid_of(dtype) if type(self) is LightTechnique and callable(grid_of) else None
 
     def sample(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
         """[P, count, 3] unit directions: light by P_eff, then a direction by the point sampler."""
