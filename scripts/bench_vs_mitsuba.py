@@ -2,7 +2,8 @@
 
 Usage:
     .venv/bin/python scripts/bench_vs_mitsuba.py [staircase-1 staircase-2 dining-room veach-mis]
-        [--width 128 --height 96] [--rounds 3] [--threads 1 2] [--reference-spp 1024] [--json out.json]
+        [--width 128 --height 96] [--rounds 3] [--threads 1 2] [--reference-spp 1024] [--dtype config]
+        [--json out.json]
 
 Mitsuba is an optional extra (``pip install mitsuba``). Its ``llvm_ad_rgb`` variant needs an LLVM
 shared library (Debian: ``apt-get install libllvm19``; LLVM 15 aborts the process): the script looks
@@ -201,6 +202,8 @@ def main(argv=None) -> int:
     parser.add_argument("--reference-spp", type=int, default=1024)
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_vs_mitsuba")
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--dtype", choices=("config", "float32", "float64"), default="config",
+                        help="mislab's dtype: the config's as the runner resolves it (default), or this one")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     mi, dr, variant, note = setup_mitsuba()
@@ -212,7 +215,8 @@ def main(argv=None) -> int:
     results = {"variant": variant, "note": note, "load_average_start": os.getloadavg(), "scenes": {}}
     for name in args.scenes:
         config = load_config(ROOT / "configs" / "table1" / f"{name}.yaml",
-                             [f"scene.width={args.width}", f"scene.height={args.height}"])
+                             [f"scene.width={args.width}", f"scene.height={args.height}"]
+                             + ([] if args.dtype == "config" else [f"dtype={args.dtype}"]))
         scene = build_scene(config["scene"], workers=max(args.threads))
         try:
             from validate_mitsuba import comparison_mask
@@ -262,6 +266,17 @@ def main(argv=None) -> int:
               + ", ".join(f"{m} {e['rel_mse']:.3g} in {e['time_s']:.3f} s" for m, e in efficiency.items()) + ")",
               flush=True)
     results["load_average_end"] = os.getloadavg()
+    print(f"\nmislab / Mitsuba per technique sample, process CPU time (wall clock in brackets); load "
+          f"{results['load_average_start'][0]:.2f} -> {results['load_average_end'][0]:.2f}")
+    print("| scene | threads | Mitsuba ns CPU (wall) | render | power | Direct | Progressive U=2 |")
+    print("|---|---|---|---|---|---|---|")
+    for name, row in results["scenes"].items():
+        ns, cpu = row["ns_per_technique_sample"], row["cpu_ns_per_technique_sample"]
+        for threads in args.threads:
+            mitsuba_wall, mitsuba_cpu = ns[f"mitsuba_{threads}"], cpu[f"mitsuba_{threads}"]
+            cells = [f"{cpu[f'{key}_{threads}'] / mitsuba_cpu:.2f} ({ns[f'{key}_{threads}'] / mitsuba_wall:.2f})"
+                     for key in ("render", "power", "direct", "progressive")]
+            print(f"| {name} | {threads} | {mitsuba_cpu:.0f} ({mitsuba_wall:.0f}) | " + " | ".join(cells) + " |")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

@@ -8,10 +8,11 @@ the scene's lights, and no technique's pdf has to carry a gradient (grad mode on
 requires grad: the design module's training). Otherwise the torch path runs, with the same results.
 ``MISLAB_RENDER_PATH=torch`` forces the torch path (benchmarks, debugging).
 
-:meth:`CompiledPlan.sample_block` is the compiled ``_sample_block``: the techniques draw their
-uniforms from the block's generator (``kernel_uniforms``, the same draws as their ``sample``), the
-light-mixture techniques give their light weights (``light_weights``, torch, [P, L] per technique),
-and one kernel call, with the GIL released, does the rest.
+:meth:`CompiledPlan.sample_block` is the compiled ``_sample_block``: one seed from the block's generator
+(or, with ``torch_streams``, the techniques' ``kernel_uniforms``: the same draws as their ``sample``),
+the light-mixture techniques' light weights (``light_weights`` or the raw ``kernel_selection``, torch,
+[P, L] per technique -- or, for a grid of cells, ``kernel_selection_grid``: the table, looked up by the
+kernel itself, no torch per block), and one kernel call, with the GIL released, does the rest.
 """
 
 from __future__ import annotations
