@@ -388,3 +388,60 @@ def test_kernel_grid_cell_is_the_selection_cell(dtype):
         out = np.zeros(positions.shape[0], dtype=np.int64)
         rows(cells, bounds_out[None], positions.double().numpy(), dtype == torch.float32, out)
         assert np.array_equal(out, grid.cell_index(positions).numpy())
+
+
+MESH_EXAMPLE = __import__("pathlib").Path(__file__).resolve().parents[1] / "configs" / "scenes" / "mesh-example.yaml"
+TRIANGLE_SPECS = [{"type": "light", "selection": "uniform", "point": "uniform-area"},
+                  {"type": "light", "selection": "power", "point": "uniform-area"},
+                  {"type": "bsdf"}]
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_triangle_emitters_same_uniforms_same_samples_pdfs_and_f(dtype):
+    """Triangle emitters (configs/scenes/mesh-example.yaml: 22 triangle emitters) take the compiled path for
+    uniform-area light sampling and the BSDF, and give the torch path's directions, pdfs and f for the
+    same uniforms (and its pdfs and f at directions uniform on the sphere); spherical sampling of triangle
+    emitters keeps the torch path."""
+    import yaml
+
+    spec = yaml.safe_load(MESH_EXAMPLE.read_text())
+    for key in ("meshes",):
+        for mesh in spec[key]:
+            mesh["file"] = str((MESH_EXAMPLE.parent / mesh["file"]).resolve())
+    spec.update(width=32, height=24)
+    scene = build_scene(spec, workers=1)
+    try:
+        assert type(scene.lights).__name__ == "TriangleLights"
+        techniques = make_scene_techniques(scene, TRIANGLE_SPECS, torch.Generator().manual_seed(2), dtype=dtype)
+        points = scene.shading_points(dtype).points
+        counts, iterations = [1] * len(techniques), 4
+        plan = compiled_plan(scene, techniques)
+        assert plan is not None
+        f, pdf, directions = plan.sample_block(points, counts, iterations, torch.Generator().manual_seed(5),
+                                               keep_directions=True, torch_streams=True)
+        reference_directions = integrand._draw(techniques, points, counts, iterations, torch.Generator().manual_seed(5))
+        reference_pdf = integrand._all_pdfs(techniques, points, reference_directions)
+        flat = reference_directions.reshape(points.count, -1, 3)
+        reference_f = integrand._integrand(scene, points, flat, None).reshape(f.shape)
+        direction_tolerance, rtol, flips = _tolerances(dtype)
+        assert float((directions - reference_directions).abs().max()) < direction_tolerance
+        assert float((reference_pdf[..., 0] > 0).double().mean()) > 0.2 and float((reference_f > 0).double().mean()) > 0.05
+        _assert_close_but_flips(pdf, reference_pdf, rtol, flips, "pdf")
+        _assert_close_but_flips(f, reference_f, rtol, flips, "f")
+        sphere = torch.nn.functional.normalize(torch.randn(points.count, 32, 3, generator=torch.Generator().manual_seed(7),
+                                                           dtype=dtype), dim=-1)
+        f_any, pdf_any = plan.evaluate(points, sphere)
+        reference_any = torch.stack([technique.pdf(points, sphere) for technique in techniques], dim=-1)
+        _assert_close_but_flips(pdf_any, reference_any, rtol, flips, "pdf at any direction")
+        _assert_close_but_flips(f_any, integrand.evaluate_direct_integrand(scene, points, sphere, None), rtol, flips,
+                                "f at any direction")
+        # the emitter query (many emitters; forced here) tests the same candidates: the same numbers
+        query = compiled_plan(scene, techniques, emitter_query=True)
+        f_query, pdf_query = query.sample_block(points, counts, iterations, torch.Generator().manual_seed(5),
+                                                torch_streams=True)
+        assert torch.equal(f_query, f) and torch.equal(pdf_query, pdf)
+        spherical = make_scene_techniques(scene, [{"type": "light", "selection": "uniform", "point": "spherical"}],
+                                          torch.Generator().manual_seed(2), dtype=dtype)
+        assert compiled_plan(scene, spherical) is None
+    finally:
+        scene.close()

@@ -2,8 +2,8 @@
 
 Exact checks: a triangle emitter over an unoccluded floor against Lambert's polygon formula at every
 pixel (z-scores, as the quad-over-floor test), for every point sampler; the crossing-based pdf of
-1,280 emissive triangles against the dense all-emitters pdf; the compiled path declines triangle
-emitters. Config checks: every error of a mesh scene names its key or file before any work.
+1,280 emissive triangles against the dense all-emitters pdf; the compiled path takes triangle emitters
+only for uniform-area and BSDF sampling. Config checks: every error of a mesh scene names its key or file before any work.
 """
 
 from __future__ import annotations
@@ -125,17 +125,22 @@ def test_many_triangle_emitters_crossings_equal_the_dense_test(dtype):
         assert bool((technique.pdf(points, own) > 0).all()), spec
 
 
-def test_a_scene_with_triangle_emitters_declines_the_compiled_path_and_renders_through_torch():
-    """The compiled kernel has no triangle emitter row layout yet: the scene offers no kernel scene and
-    compiled_plan is None for every technique list (light and BSDF alike); a quad-light scene keeps it."""
+def test_triangle_emitters_take_the_compiled_path_only_where_a_triangle_form_exists():
+    """The compiled kernel has a triangle emitter row and a triangle branch of uniform-area sampling only:
+    spherical sampling of triangle emitters declines the compiled path (the torch path renders it), the
+    BSDF and uniform-area light sampling take it (tests/test_render_kernels.py checks their numbers); a
+    quad-light scene keeps the compiled spherical sampler."""
     scene = _triangle_over_floor()
-    techniques = make_scene_techniques(scene, [{"type": "light", "point": "spherical"}, {"type": "bsdf"}])
-    assert scene.kernel_scene() is None
-    assert compiled_plan(scene, techniques) is None and compiled_plan(scene, techniques[1:]) is None
-    assert all(t.kernel_form() is None for t in techniques[:1])
-    quads = build_scene({"type": "quad-over-floor", "width": 8, "height": 6}, workers=1)
+    techniques = make_scene_techniques(scene, [{"type": "light", "point": "spherical"}, {"type": "bsdf"},
+                                               {"type": "light", "point": "uniform-area"}])
     from mislab.scenes import embree
 
+    if embree.available():
+        assert scene.kernel_scene() is not None
+        assert compiled_plan(scene, techniques) is None and compiled_plan(scene, techniques[:1]) is None
+        assert compiled_plan(scene, techniques[1:]) is not None
+    assert techniques[0].kernel_form() is None and techniques[2].kernel_form() is not None
+    quads = build_scene({"type": "quad-over-floor", "width": 8, "height": 6}, workers=1)
     if embree.available():
         assert compiled_plan(quads, make_scene_techniques(quads, [{"type": "light", "point": "spherical"}])) is not None
     quads.close()

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from mislab.techniques.geometry import QuadLights, ShadingPoints
+from mislab.techniques.geometry import QuadLights, ShadingPoints, TriangleLights
 from mislab.techniques.kernel_forms import TECHNIQUE_BSDF, TECHNIQUE_PARALLEL, TECHNIQUE_SPHERICAL, KernelForm
 from mislab.techniques.protocols import LightMixtureTechnique
 
@@ -68,7 +68,7 @@ class KernelScene:
 
     embree: :class:`mislab.scenes.embree.EmbreeTriangles` of the scene's triangles;
     triangle_light [T] int64: the light of a triangle, -1 for a surface;
-    lights: the emitters (QuadLights, float64); emitter_normal32 [L, 3] float32 (the facing test).
+    lights: the emitters (QuadLights or TriangleLights, float64); emitter_normal32 [L, 3] float32 (the facing test).
     emitter_query: an EmbreeTriangles of the emitters alone, each enlarged by EMITTER_QUERY_MARGIN of
     its edges (so it covers the edge band of the ray/emitter tests), built to collect every hit;
     emitter_of_triangle [2 L] int64: its triangles' emitters.
@@ -76,13 +76,13 @@ class KernelScene:
 
     embree: Any
     triangle_light: np.ndarray
-    lights: QuadLights
+    lights: QuadLights | TriangleLights
     emitter_normal32: np.ndarray
     emitter_query: Any = None
     emitter_of_triangle: np.ndarray | None = None
 
 
-def _same_lights(a: QuadLights, b: QuadLights) -> bool:
+def _same_lights(a, b) -> bool:
     return a is b or (a.count == b.count and all(
         torch.equal(x.double(), y.double()) for x, y in ((a.corner, b.corner), (a.edge_u, b.edge_u),
                                                           (a.edge_v, b.edge_v))))
@@ -92,7 +92,7 @@ class CompiledPlan:
     """The compiled ``_sample_block`` for one technique list (see the module docstring)."""
 
     def __init__(self, kernel_scene: KernelScene, techniques: Sequence[Any], forms: Sequence[KernelForm],
-                 emitter_lights: QuadLights, emitter_query: bool | None = None) -> None:
+                 emitter_lights, emitter_query: bool | None = None) -> None:
         from mislab.scenes import embree
         from mislab.techniques.kernels import emitter_table
 
@@ -285,16 +285,22 @@ def _needs_gradients(technique: Any) -> bool:
         if isinstance(part, torch.nn.Module) and any(p.requires_grad for p in part.parameters()):
             return True
         lights = getattr(part, "lights", None)
-        if isinstance(lights, QuadLights) and any(t.requires_grad for t in (lights.corner, lights.edge_u,
-                                                                             lights.edge_v)):
+        if isinstance(lights, (QuadLights, TriangleLights)) and any(
+                t.requires_grad for t in (lights.corner, lights.edge_u, lights.edge_v)):
             return True
     return False
 
 
-def emitter_query_triangles(lights: QuadLights, margin: float = EMITTER_QUERY_MARGIN) -> tuple[np.ndarray, np.ndarray]:
-    """(triangles [2 L, 3, 3] float32 of the lights enlarged by ``margin`` of each edge on every side,
-    emitter of each triangle [2 L] int64) for :attr:`KernelScene.emitter_query`."""
+def emitter_query_triangles(lights, margin: float = EMITTER_QUERY_MARGIN) -> tuple[np.ndarray, np.ndarray]:
+    """(triangles [2 L, 3, 3] float32 of the quad lights enlarged by ``margin`` of each edge on every side,
+    emitter of each triangle [2 L] int64) for :attr:`KernelScene.emitter_query`; triangle lights: each
+    triangle enlarged about its centroid by 3 ``margin`` ([L, 3, 3], [L])."""
     corner, edge_u, edge_v = (t.detach().double().numpy() for t in (lights.corner, lights.edge_u, lights.edge_v))
+    if isinstance(lights, TriangleLights):  # each triangle enlarged about its centroid
+        vertices = np.stack([corner, corner + edge_u, corner + edge_v], axis=1)  # [L, 3, 3]
+        centroid = vertices.mean(axis=1, keepdims=True)
+        enlarged = centroid + (1 + 3 * margin) * (vertices - centroid)
+        return enlarged.astype(np.float32), np.arange(lights.count, dtype=np.int64)
     corner = corner - margin * (edge_u + edge_v)
     edge_u, edge_v = (1 + 2 * margin) * edge_u, (1 + 2 * margin) * edge_v
     first = np.stack([corner, corner + edge_u, corner + edge_u + edge_v], axis=1)

@@ -48,6 +48,7 @@ from mislab.scenes.embree import (HIT_CONTEXT_WORDS, PACKET, RTC_FEATURE_FLAG_AL
                                   rtc_intersect1, rtc_occluded8)
 from mislab.techniques.kernels import (
     CACHE_COLUMNS,
+    EMITTER_TRIANGLE,
     TECHNIQUE_BSDF,
     TECHNIQUE_PARALLEL,
     TECHNIQUE_SPHERICAL,
@@ -103,15 +104,19 @@ def _uniform(state):
 
 
 @njit(cache=True, error_model="numpy")
-def _light_terms(emitter, light, px, py, pz, band, light_terms, term_stamps, stamp):
+def _light_terms(kind, emitter, light, px, py, pz, band, light_terms, term_stamps, stamp):
     """Words 1-4 of light_terms[light] at x (the offsets along grad_u, grad_v and the edge band),
     on the emitter's first test at a point (``term_stamps[light] != stamp``)."""
     ox, oy, oz = emitter[light, 0] - px, emitter[light, 1] - py, emitter[light, 2] - pz
     light_terms[light, 1] = ox * emitter[light, 12] + oy * emitter[light, 13] + oz * emitter[light, 14]
     light_terms[light, 2] = ox * emitter[light, 15] + oy * emitter[light, 16] + oz * emitter[light, 17]
     reach = math.sqrt(ox * ox + oy * oy + oz * oz) + emitter[light, 19] + emitter[light, 20]
-    light_terms[light, 3] = band * reach / emitter[light, 19]
-    light_terms[light, 4] = band * reach / emitter[light, 20]
+    if kind == EMITTER_TRIANGLE:  # one band for the three edges: that of the shortest (emitter_crossings)
+        light_terms[light, 3] = band * reach / emitter[light, 26]
+        light_terms[light, 4] = light_terms[light, 3]
+    else:
+        light_terms[light, 3] = band * reach / emitter[light, 19]
+        light_terms[light, 4] = band * reach / emitter[light, 20]
     term_stamps[light] = stamp
 
 
@@ -430,7 +435,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
             if light_terms[light, 5] == 0.0:
                 continue  # x is not in front of the emitter: no direction hits its front
             if term_stamps[light] != stamp:
-                _light_terms(emitter, light, px, py, pz, band, light_terms, term_stamps, stamp)
+                _light_terms(emitter_kind[light], emitter, light, px, py, pz, band, light_terms, term_stamps, stamp)
             kind = emitter_kind[light]
             cx, cy, cz = emitter[light, 9], emitter[light, 10], emitter[light, 11]
             gux, guy, guz = emitter[light, 12], emitter[light, 13], emitter[light, 14]
@@ -527,7 +532,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                     if light_terms[light, 5] == 0.0:
                         continue
                     if term_stamps[light] != stamp:
-                        _light_terms(emitter, light, px, py, pz, band, light_terms, term_stamps, stamp)
+                        _light_terms(emitter_kind[light], emitter, light, px, py, pz, band, light_terms, term_stamps, stamp)
                     kind = emitter_kind[light]
                     denom = wx * emitter[light, 9] + wy * emitter[light, 10] + wz * emitter[light, 11]
                     distance = light_terms[light, 0] / denom

@@ -191,11 +191,9 @@ class Scene:
     def kernel_scene(self):
         """The :class:`mislab.scenes.compiled.KernelScene` of the compiled render path (its own embree scene
         of the same triangles, built on first use; identical hits to :attr:`tracer`), or None when the
-        embree library cannot be loaded for compiled kernels, and None for triangle emitters
-        (:class:`TriangleLights`: the kernel's emitter table has no triangle row layout yet, so such a
-        scene is rendered by the torch path)."""
-        if not isinstance(self.lights, QuadLights):
-            return None
+        embree library cannot be loaded for compiled kernels. Quad and triangle emitters (the kernel's
+        emitter table has a row layout for each; only uniform-area sampling and the BSDF have compiled
+        forms for triangle emitters -- other techniques keep the scene on the torch path)."""
         with self._kernel_lock:
             if self._kernel_scene is None:
                 from mislab.scenes import embree

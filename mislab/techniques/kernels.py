@@ -17,6 +17,12 @@ Row layout of an emitter (float64 words)::
 
     0:3 corner   3:6 edge_u   6:9 edge_v   9:12 cross = edge_u x edge_v   12:15 grad_u   15:18 grad_v
     18 |cross|^2   19 |edge_u|   20 |edge_v|   21 area   22:25 unit normal   25 1 / |cross|
+    26 the shortest edge (a triangle's edge band: every edge's tolerance uses it, as emitter_crossings)
+
+Kind :data:`EMITTER_TRIANGLE` is a triangle of :class:`~mislab.techniques.geometry.TriangleLights`
+(corner = vertex0, edges edge1, edge2: y = corner + u edge_u + v edge_v with u, v >= 0, u + v <= 1;
+area |cross| / 2); only uniform-area sampling has a triangle branch (the spherical and parallel
+samplers of triangle emitters keep their torch code).
 
 Technique codes (:data:`TECHNIQUE_BSDF`, ...): a technique declares its code through
 ``kernel_form()`` (see :mod:`mislab.techniques.protocols`); the code of a light-mixture technique is
@@ -33,15 +39,16 @@ import math
 import numpy as np
 from numba import njit
 
-from mislab.techniques.geometry import EDGE_TOLERANCE, QuadLights
+from mislab.techniques.geometry import EDGE_TOLERANCE, QuadLights, TriangleLights
 from mislab.techniques.kernel_forms import (TECHNIQUE_BSDF, TECHNIQUE_PARALLEL, TECHNIQUE_SPHERICAL,
                                             TECHNIQUE_UNIFORM_AREA)
 
-__all__ = ["EMITTER_QUAD", "EMITTER_COLUMNS", "TECHNIQUE_BSDF", "TECHNIQUE_UNIFORM_AREA", "TECHNIQUE_SPHERICAL",
+__all__ = ["EMITTER_QUAD", "EMITTER_TRIANGLE", "EMITTER_COLUMNS", "TECHNIQUE_BSDF", "TECHNIQUE_UNIFORM_AREA", "TECHNIQUE_SPHERICAL",
            "TECHNIQUE_PARALLEL", "CACHE_COLUMNS", "emitter_table", "band_epsilon"]
 
 EMITTER_QUAD = 0
-EMITTER_COLUMNS = 26
+EMITTER_TRIANGLE = 1
+EMITTER_COLUMNS = 27
 
 
 CACHE_COLUMNS = 40
@@ -52,8 +59,10 @@ _INV_PI = 1.0 / math.pi
 _TINY = 1e-12  # torch.nn.functional.normalize's eps
 
 
-def emitter_table(lights: QuadLights) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(kinds [L] int64, rows [L, EMITTER_COLUMNS] float64, radiance [L, 3] float64) of the lights."""
+def emitter_table(lights) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(kinds [L] int64, rows [L, EMITTER_COLUMNS] float64, radiance [L, 3] float64) of the lights
+    (QuadLights: EMITTER_QUAD rows; TriangleLights: EMITTER_TRIANGLE rows)."""
+    triangles = isinstance(lights, TriangleLights)
     corner, edge_u, edge_v = (t.detach().to("cpu").double().numpy() for t in (lights.corner, lights.edge_u,
                                                                              lights.edge_v))
     cross = np.cross(edge_u, edge_v)
@@ -61,10 +70,14 @@ def emitter_table(lights: QuadLights) -> tuple[np.ndarray, np.ndarray, np.ndarra
     grad_u = np.cross(edge_v, cross) / cross_sq[:, None]
     grad_v = np.cross(cross, edge_u) / cross_sq[:, None]
     length = np.sqrt(cross_sq)
+    length_u, length_v = np.linalg.norm(edge_u, axis=1), np.linalg.norm(edge_v, axis=1)
+    shortest = np.minimum(np.minimum(length_u, length_v), np.linalg.norm(edge_v - edge_u, axis=1)) if triangles \
+        else np.minimum(length_u, length_v)
+    area = 0.5 * length if triangles else length
     rows = np.concatenate([corner, edge_u, edge_v, cross, grad_u, grad_v, cross_sq[:, None],
-                           np.linalg.norm(edge_u, axis=1)[:, None], np.linalg.norm(edge_v, axis=1)[:, None],
-                           length[:, None], cross / length[:, None], (1.0 / length)[:, None]], axis=1)
-    kinds = np.full(corner.shape[0], EMITTER_QUAD, dtype=np.int64)
+                           length_u[:, None], length_v[:, None], area[:, None], cross / length[:, None],
+                           (1.0 / length)[:, None], shortest[:, None]], axis=1)
+    kinds = np.full(corner.shape[0], EMITTER_TRIANGLE if triangles else EMITTER_QUAD, dtype=np.int64)
     radiance = lights.radiance.detach().double().numpy().copy()
     return kinds, np.ascontiguousarray(rows), np.ascontiguousarray(radiance)
 
@@ -107,7 +120,8 @@ def emitter_contains(kind, u, v, tol_u, tol_v):
     """The hit's surface coordinates (u, v) lie on the emitter, within the edge band: [0, 1]^2 for a quad."""
     if kind == EMITTER_QUAD:
         return (u >= -tol_u) and (u <= 1.0 + tol_u) and (v >= -tol_v) and (v <= 1.0 + tol_v)
-    return False  # pragma: no cover - no other kind yet
+    # EMITTER_TRIANGLE (geometry.emitter_crossings: one tolerance, that of the shortest edge)
+    return (u >= -tol_u) and (v >= -tol_u) and (u + v <= 1.0 + tol_u)
 
 
 # ------------------------------------------------------------------------------------ uniform area
@@ -123,7 +137,14 @@ def sample_uniform_area(kind, table, e, px, py, pz, nx, ny, nz, u0, u1):
 @njit(cache=True, error_model="numpy")
 def uniform_area_direction(kind, c0, c1, c2, u0_, u1_, u2_, v0_, v1_, v2_, px, py, pz, nx, ny, nz, u0, u1):
     """:func:`sample_uniform_area` from the emitter's corner (c) and edges (u_, v_) as scalars (no array
-    arguments: a call in a compiled loop then costs no reference counting)."""
+    arguments: a call in a compiled loop then costs no reference counting). A triangle:
+    y = corner + sqrt(u0) ((1 - u1) edge_u + u1 edge_v) (light_points._uniform_triangle_directions)."""
+    if kind == EMITTER_TRIANGLE:
+        root = math.sqrt(u0)
+        tx = c0 + root * ((1.0 - u1) * u0_ + u1 * v0_) - px
+        ty = c1 + root * ((1.0 - u1) * u1_ + u1 * v1_) - py
+        tz = c2 + root * ((1.0 - u1) * u2_ + u1 * v2_) - pz
+        return safe_normalize(tx, ty, tz, nx, ny, nz)
     tx = c0 + u0 * u0_ + u1 * v0_ - px
     ty = c1 + u0 * u1_ + u1 * v1_ - py
     tz = c2 + u0 * u2_ + u1 * v2_ - pz

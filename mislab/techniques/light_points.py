@@ -143,8 +143,8 @@ class LightPointSampler:
 
     @property
     def triangles(self) -> bool:
-        """True for triangle emitters (:class:`TriangleLights`): pdfs through :meth:`pdf_per_crossing`, no
-        compiled form (the compiled kernel has no triangle branch yet)."""
+        """True for triangle emitters (:class:`TriangleLights`): pdfs through :meth:`pdf_per_crossing`; of the
+        compiled forms only uniform-area sampling has a triangle branch."""
         return isinstance(self.lights, TriangleLights)
 
     def dense_hits(self, points: ShadingPoints, directions: Tensor) -> LightHits:
@@ -231,9 +231,8 @@ class UniformAreaSampler(LightPointSampler):
         return _uniform_area_directions(points.position[:, None], corner, edge_u, edge_v, u, points.normal[:, None])
 
     def kernel_form(self) -> KernelForm | None:
-        """TECHNIQUE_UNIFORM_AREA for this class and subclasses that change none of its maths (quad emitters)."""
-        if self.triangles:
-            return None
+        """TECHNIQUE_UNIFORM_AREA for this class and subclasses that change none of its maths (quad and
+        triangle emitters)."""
         return KernelForm(TECHNIQUE_UNIFORM_AREA) if _own_methods(self, UniformAreaSampler, _SAMPLER_METHODS) else None
 
     def pdf_per_light(self, points: ShadingPoints, directions: Tensor, hits: LightHits | None = None) -> Tensor:
