@@ -2,7 +2,8 @@
 
 Usage:
     .venv/bin/python scripts/bench_vs_mitsuba.py [staircase-1 staircase-2 dining-room veach-mis]
-        [--width 128 --height 96] [--rounds 3] [--threads 1 2] [--reference-spp 1024] [--json out.json]
+        [--width 128 --height 96] [--rounds 3] [--threads 1 2] [--reference-spp 1024] [--dtype config]
+        [--json out.json]
 
 Mitsuba is an optional extra (``pip install mitsuba``). Its ``llvm_ad_rgb`` variant needs an LLVM
 shared library (Debian: ``apt-get install libllvm19``; LLVM 15 aborts the process): the script looks
@@ -51,6 +52,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 from mislab.config import load_config  # noqa: E402
 from mislab.estimators import estimate  # noqa: E402
 from mislab.experiments.metrics import image_metrics  # noqa: E402
+from mislab.experiments.schema import ExperimentConfig  # noqa: E402
 from mislab.scenes import build_scene, load_or_make_reference  # noqa: E402
 from mislab.scenes.integrand import (make_per_light_techniques, make_scene_techniques,  # noqa: E402
                                      sample_direct_illumination, sample_per_light_problems)
@@ -108,7 +110,7 @@ class MitsubaRenderer:
         from validate_mitsuba import export_scene
 
         self.mi, self.dr = mi, dr
-        self.scene = mi.load_dict(export_scene(scene, folder))
+        self.scene = mi.load_file(str(export_scene(scene, folder)))  # the exporter writes an XML file
         self.pixels = scene.camera.width * scene.camera.height
 
     def render(self, spp: int, threads: int, seed: int = 0) -> np.ndarray:
@@ -121,7 +123,8 @@ class MislabRenderer:
     """The Table-1 config's headline techniques in mislab's scene: samples, then estimators."""
 
     def __init__(self, config: dict, scene) -> None:
-        self.dtype = getattr(torch, config.get("dtype", "float64"))
+        # the config's dtype as the runner resolves it (float32 unless the config says otherwise)
+        self.dtype = getattr(torch, config.get("dtype", ExperimentConfig.model_fields["dtype"].default))
         self.per_light = bool(config.get("per_light", False))
         # the techniques of the method of the config's first comparison (Table 1's headline pair)
         label = config["comparisons"][0]["method"]
@@ -199,6 +202,8 @@ def main(argv=None) -> int:
     parser.add_argument("--reference-spp", type=int, default=1024)
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_vs_mitsuba")
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--dtype", choices=("config", "float32", "float64"), default="config",
+                        help="mislab's dtype: the config's as the runner resolves it (default), or this one")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     mi, dr, variant, note = setup_mitsuba()
@@ -210,7 +215,8 @@ def main(argv=None) -> int:
     results = {"variant": variant, "note": note, "load_average_start": os.getloadavg(), "scenes": {}}
     for name in args.scenes:
         config = load_config(ROOT / "configs" / "table1" / f"{name}.yaml",
-                             [f"scene.width={args.width}", f"scene.height={args.height}"])
+                             [f"scene.width={args.width}", f"scene.height={args.height}"]
+                             + ([] if args.dtype == "config" else [f"dtype={args.dtype}"]))
         scene = build_scene(config["scene"], workers=max(args.threads))
         try:
             from validate_mitsuba import comparison_mask
@@ -260,6 +266,17 @@ def main(argv=None) -> int:
               + ", ".join(f"{m} {e['rel_mse']:.3g} in {e['time_s']:.3f} s" for m, e in efficiency.items()) + ")",
               flush=True)
     results["load_average_end"] = os.getloadavg()
+    print(f"\nmislab / Mitsuba per technique sample, process CPU time (wall clock in brackets); load "
+          f"{results['load_average_start'][0]:.2f} -> {results['load_average_end'][0]:.2f}")
+    print("| scene | threads | Mitsuba ns CPU (wall) | render | power | Direct | Progressive U=2 |")
+    print("|---|---|---|---|---|---|---|")
+    for name, row in results["scenes"].items():
+        ns, cpu = row["ns_per_technique_sample"], row["cpu_ns_per_technique_sample"]
+        for threads in args.threads:
+            mitsuba_wall, mitsuba_cpu = ns[f"mitsuba_{threads}"], cpu[f"mitsuba_{threads}"]
+            cells = [f"{cpu[f'{key}_{threads}'] / mitsuba_cpu:.2f} ({ns[f'{key}_{threads}'] / mitsuba_wall:.2f})"
+                     for key in ("render", "power", "direct", "progressive")]
+            print(f"| {name} | {threads} | {mitsuba_cpu:.0f} ({mitsuba_wall:.0f}) | " + " | ".join(cells) + " |")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

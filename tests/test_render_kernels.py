@@ -283,8 +283,165 @@ def test_blocks_write_into_the_outputs(dtype):
         out = (torch.empty(10, 3, 2, 3, dtype=dtype), torch.empty(10, 3, 2, 2, dtype=dtype))
         returned = plan.sample_block(sub, [1, 1], 3, torch.Generator().manual_seed(1), out=out)
         assert returned[0] is out[0] and returned[1] is out[1]
-        with pytest.raises(ValueError, match="out: pdf must be a contiguous"):
+        with pytest.raises(ValueError, match="out: pdf must be a torch.float.. tensor of shape"):
             plan.sample_block(sub, [1, 1], 3, torch.Generator().manual_seed(1),
                               out=(out[0], torch.empty(10, 3, 2, 3, dtype=dtype)))
+        # one problem of [P, L, K, M, C] outputs (rows strided, each contiguous): the same numbers, in place
+        wide = (torch.zeros(10, 2, 3, 2, 3, dtype=dtype), torch.zeros(10, 2, 3, 2, 2, dtype=dtype))
+        plan.sample_block(sub, [1, 1], 3, torch.Generator().manual_seed(1), out=(wide[0][:, 1], wide[1][:, 1]))
+        assert torch.equal(wide[0][:, 1], out[0]) and torch.equal(wide[1][:, 1], out[1])
+        assert not bool(wide[0][:, 0].any()) and not bool(wide[1][:, 0].any())
+        with pytest.raises(ValueError, match="whose rows .one per point. are contiguous"):
+            plan.sample_block(sub, [1, 1], 3, torch.Generator().manual_seed(1),
+                              out=(torch.empty(10, 2, 3, 3, dtype=dtype).transpose(1, 2), out[1]))
+    finally:
+        scene.close()
+
+
+def test_branch_free_sincos_is_within_two_ulp_of_libm():
+    """kernels.sincos (the vectorizable sincos of the spherical sampler) against numpy over the angles the
+    sampler uses (-2 pi, 0) and beyond, quadrant boundaries included."""
+    import numpy as np
+    from numba import njit
+
+    from mislab.techniques.kernels import sincos
+
+    @njit(cache=True)
+    def both(x, sine, cosine):
+        for i in range(x.shape[0]):
+            sine[i], cosine[i] = sincos(x[i])
+
+    quarter = np.pi / 2 * np.arange(-8, 9)
+    x = np.concatenate([np.linspace(-7.0, 7.0, 200_001), quarter, np.nextafter(quarter, 10), np.nextafter(quarter, -10)])
+    sine, cosine = np.empty_like(x), np.empty_like(x)
+    both(x, sine, cosine)
+    assert np.abs(sine - np.sin(x)).max() <= 2.3e-16 and np.abs(cosine - np.cos(x)).max() <= 2.3e-16
+    big = np.abs(np.sin(x)) > 1e-3
+    assert (np.abs(sine - np.sin(x))[big] <= 2 * np.spacing(np.abs(np.sin(x)))[big]).all()
+
+
+def test_no_false_shadows_at_grazing_angles_on_a_light():
+    """A shadow ray towards a light seen at a grazing angle (veach-mis: the (point, light) pairs with the
+    smallest |cos| at the light, directions to uniform points on it) is never blocked where the torch
+    path's closest hit sees the light: the ray must end far enough before the emitter that embree's float32
+    intersection (whose error in t grows as 1 / |cos|) does not report the emitter itself. Ending at
+    (1 - 1e-4) of the distance, it did (robust or not)."""
+    scene = build_scene({"type": "veach-mis", "width": 128, "height": 96}, workers=1)
+    try:
+        dtype = torch.float32
+        points = scene.shading_points(dtype).points
+        lights = scene.lights.to(dtype)
+        centre = lights.corner + 0.5 * (lights.edge_u + lights.edge_v)  # [L, 3]
+        towards = torch.nn.functional.normalize(centre[None] - points.position[:, None], dim=-1)  # [P, L, 3]
+        cos_light = (towards * lights.normal[None]).sum(-1)  # < 0: x in front
+        cos_surface = (towards * points.normal[:, None]).sum(-1)
+        usable = (cos_light < 0) & (cos_surface > 0.05)
+        grazing = torch.where(usable, -cos_light, torch.full_like(cos_light, 2.0)).reshape(-1).argsort()[:256]
+        point, light = grazing // lights.count, grazing % lights.count
+        near = points.index(point)
+        uv = torch.rand(near.count, 32, 2, generator=torch.Generator().manual_seed(4), dtype=dtype)
+        light = light[:, None].expand(-1, 32)
+        target = lights.corner[light] + uv[..., :1] * lights.edge_u[light] + uv[..., 1:] * lights.edge_v[light]
+        directions = torch.nn.functional.normalize(target - near.position[:, None], dim=-1)
+        techniques = make_scene_techniques(scene, [{"type": "light", "selection": "uniform", "point": "uniform-area"}],
+                                           torch.Generator().manual_seed(2), dtype=dtype)
+        f, _ = compiled_plan(scene, techniques).evaluate(near, directions)
+        reference_f = integrand.evaluate_direct_integrand(scene, near, directions, None)
+        lit = reference_f.sum(-1) > 0
+        assert int(lit.sum()) > 1000
+        false_shadows = lit & (f.sum(-1) == 0)
+        assert int(false_shadows.sum()) == 0, f"{int(false_shadows.sum())} false shadows of {int(lit.sum())} lit samples"
+    finally:
+        scene.close()
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_kernel_grid_cell_is_the_selection_cell(dtype):
+    """The compiled path's own cell look-up (kernel._grid_row) gives GridLightSelection.cell_index's cell at
+    random points, at every cell boundary (where the rounding of (x - low) / extent * resolution decides),
+    outside the box and on an axis of zero extent."""
+    import numpy as np
+    from numba import njit
+
+    from mislab.scenes.kernel import _grid_row
+    from mislab.techniques.light_selection import GridLightSelection
+
+    @njit(cache=True)
+    def rows(cells, bounds, position, round32, out):
+        for p in range(position.shape[0]):
+            out[p] = _grid_row(cells, bounds, 0, position[p, 0], position[p, 1], position[p, 2], round32)
+
+    for box, resolution in (([[-1.3, 0.1, 2.0], [4.7, 3.1, 9.0]], (7, 5, 3)), ([[0.0, 1.0, 2.0], [1.0, 1.0, 3.0]], (4, 3, 2))):
+        bounds = torch.tensor(box, dtype=torch.float64)
+        grid = GridLightSelection(bounds, resolution, torch.ones(int(np.prod(resolution)), 2))
+        generator = torch.Generator().manual_seed(3)
+        low, high = bounds.to(dtype)
+        random = low + (high - low) * (1.4 * torch.rand(4000, 3, generator=generator, dtype=dtype) - 0.2)
+        edges = [low[a] + (high[a] - low[a]) * torch.arange(resolution[a] + 1, dtype=dtype) / resolution[a]
+                 for a in range(3)]
+        boundary = torch.stack(torch.meshgrid(*edges, indexing="ij"), dim=-1).reshape(-1, 3)
+        near = torch.cat([boundary, torch.nextafter(boundary, boundary + 1), torch.nextafter(boundary, boundary - 1)])
+        positions = torch.cat([random, near])
+        bounds_out, resolution_out, _ = grid.kernel_grid(dtype)
+        cells = np.zeros((1, 4), dtype=np.int64)
+        cells[0, :3] = resolution_out
+        out = np.zeros(positions.shape[0], dtype=np.int64)
+        rows(cells, bounds_out[None], positions.double().numpy(), dtype == torch.float32, out)
+        assert np.array_equal(out, grid.cell_index(positions).numpy())
+
+
+MESH_EXAMPLE = __import__("pathlib").Path(__file__).resolve().parents[1] / "configs" / "scenes" / "mesh-example.yaml"
+TRIANGLE_SPECS = [{"type": "light", "selection": "uniform", "point": "uniform-area"},
+                  {"type": "light", "selection": "power", "point": "uniform-area"},
+                  {"type": "bsdf"}]
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_triangle_emitters_same_uniforms_same_samples_pdfs_and_f(dtype):
+    """Triangle emitters (configs/scenes/mesh-example.yaml: 22 triangle emitters) take the compiled path for
+    uniform-area light sampling and the BSDF, and give the torch path's directions, pdfs and f for the
+    same uniforms (and its pdfs and f at directions uniform on the sphere); spherical sampling of triangle
+    emitters keeps the torch path."""
+    import yaml
+
+    spec = yaml.safe_load(MESH_EXAMPLE.read_text())
+    for key in ("meshes",):
+        for mesh in spec[key]:
+            mesh["file"] = str((MESH_EXAMPLE.parent / mesh["file"]).resolve())
+    spec.update(width=32, height=24)
+    scene = build_scene(spec, workers=1)
+    try:
+        assert type(scene.lights).__name__ == "TriangleLights"
+        techniques = make_scene_techniques(scene, TRIANGLE_SPECS, torch.Generator().manual_seed(2), dtype=dtype)
+        points = scene.shading_points(dtype).points
+        counts, iterations = [1] * len(techniques), 4
+        plan = compiled_plan(scene, techniques)
+        assert plan is not None
+        f, pdf, directions = plan.sample_block(points, counts, iterations, torch.Generator().manual_seed(5),
+                                               keep_directions=True, torch_streams=True)
+        reference_directions = integrand._draw(techniques, points, counts, iterations, torch.Generator().manual_seed(5))
+        reference_pdf = integrand._all_pdfs(techniques, points, reference_directions)
+        flat = reference_directions.reshape(points.count, -1, 3)
+        reference_f = integrand._integrand(scene, points, flat, None).reshape(f.shape)
+        direction_tolerance, rtol, flips = _tolerances(dtype)
+        assert float((directions - reference_directions).abs().max()) < direction_tolerance
+        assert float((reference_pdf[..., 0] > 0).double().mean()) > 0.2 and float((reference_f > 0).double().mean()) > 0.05
+        _assert_close_but_flips(pdf, reference_pdf, rtol, flips, "pdf")
+        _assert_close_but_flips(f, reference_f, rtol, flips, "f")
+        sphere = torch.nn.functional.normalize(torch.randn(points.count, 32, 3, generator=torch.Generator().manual_seed(7),
+                                                           dtype=dtype), dim=-1)
+        f_any, pdf_any = plan.evaluate(points, sphere)
+        reference_any = torch.stack([technique.pdf(points, sphere) for technique in techniques], dim=-1)
+        _assert_close_but_flips(pdf_any, reference_any, rtol, flips, "pdf at any direction")
+        _assert_close_but_flips(f_any, integrand.evaluate_direct_integrand(scene, points, sphere, None), rtol, flips,
+                                "f at any direction")
+        # the emitter query (many emitters; forced here) tests the same candidates: the same numbers
+        query = compiled_plan(scene, techniques, emitter_query=True)
+        f_query, pdf_query = query.sample_block(points, counts, iterations, torch.Generator().manual_seed(5),
+                                                torch_streams=True)
+        assert torch.equal(f_query, f) and torch.equal(pdf_query, pdf)
+        spherical = make_scene_techniques(scene, [{"type": "light", "selection": "uniform", "point": "spherical"}],
+                                          torch.Generator().manual_seed(2), dtype=dtype)
+        assert compiled_plan(scene, spherical) is None
     finally:
         scene.close()

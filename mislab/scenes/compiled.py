@@ -8,10 +8,11 @@ the scene's lights, and no technique's pdf has to carry a gradient (grad mode on
 requires grad: the design module's training). Otherwise the torch path runs, with the same results.
 ``MISLAB_RENDER_PATH=torch`` forces the torch path (benchmarks, debugging).
 
-:meth:`CompiledPlan.sample_block` is the compiled ``_sample_block``: the techniques draw their
-uniforms from the block's generator (``kernel_uniforms``, the same draws as their ``sample``), the
-light-mixture techniques give their light weights (``light_weights``, torch, [P, L] per technique),
-and one kernel call, with the GIL released, does the rest.
+:meth:`CompiledPlan.sample_block` is the compiled ``_sample_block``: one seed from the block's generator
+(or, with ``torch_streams``, the techniques' ``kernel_uniforms``: the same draws as their ``sample``),
+the light-mixture techniques' light weights (``light_weights`` or the raw ``kernel_selection``, torch,
+[P, L] per technique -- or, for a grid of cells, ``kernel_selection_grid``: the table, looked up by the
+kernel itself, no torch per block), and one kernel call, with the GIL released, does the rest.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from mislab.techniques.geometry import QuadLights, ShadingPoints
+from mislab.techniques.geometry import QuadLights, ShadingPoints, TriangleLights
 from mislab.techniques.kernel_forms import TECHNIQUE_BSDF, TECHNIQUE_PARALLEL, TECHNIQUE_SPHERICAL, KernelForm
 from mislab.techniques.protocols import LightMixtureTechnique
 
@@ -42,8 +43,11 @@ every emitter for every sample. Measured crossover (``scripts/bench_emitter_quer
 lights, 4 techniques, float64, one thread, shared machine): query / walk cost 1.47 at 4 emitters, 1.17
 at 16, 1.00 at 36, 0.85 at 64."""
 
-SHADOW_EPSILON = 1e-4
-"""A shadow ray towards an emitter at distance t ends at (1 - SHADOW_EPSILON) t (it must not hit the emitter)."""
+SHADOW_EPSILON = 1e-3
+"""A shadow ray towards an emitter at distance t ends at (1 - SHADOW_EPSILON) t (it must not hit the emitter;
+Mitsuba 3's ShadowEpsilon is 8.9e-4). At 1e-4 embree's float32 intersection reported the emitter itself for
+directions grazing a small light (veach-mis: 16 of 8189 such samples falsely shadowed, robust mode or not;
+tests/test_render_kernels.py); geometry closer than this fraction in front of an emitter does not occlude."""
 
 RENDER_PATH_VARIABLE = "MISLAB_RENDER_PATH"
 """Environment variable: ``compiled`` (default) or ``torch`` (the reference path everywhere)."""
@@ -64,7 +68,7 @@ class KernelScene:
 
     embree: :class:`mislab.scenes.embree.EmbreeTriangles` of the scene's triangles;
     triangle_light [T] int64: the light of a triangle, -1 for a surface;
-    lights: the emitters (QuadLights, float64); emitter_normal32 [L, 3] float32 (the facing test).
+    lights: the emitters (QuadLights or TriangleLights, float64); emitter_normal32 [L, 3] float32 (the facing test).
     emitter_query: an EmbreeTriangles of the emitters alone, each enlarged by EMITTER_QUERY_MARGIN of
     its edges (so it covers the edge band of the ray/emitter tests), built to collect every hit;
     emitter_of_triangle [2 L] int64: its triangles' emitters.
@@ -72,13 +76,13 @@ class KernelScene:
 
     embree: Any
     triangle_light: np.ndarray
-    lights: QuadLights
+    lights: QuadLights | TriangleLights
     emitter_normal32: np.ndarray
     emitter_query: Any = None
     emitter_of_triangle: np.ndarray | None = None
 
 
-def _same_lights(a: QuadLights, b: QuadLights) -> bool:
+def _same_lights(a, b) -> bool:
     return a is b or (a.count == b.count and all(
         torch.equal(x.double(), y.double()) for x, y in ((a.corner, b.corner), (a.edge_u, b.edge_u),
                                                           (a.edge_v, b.edge_v))))
@@ -88,7 +92,7 @@ class CompiledPlan:
     """The compiled ``_sample_block`` for one technique list (see the module docstring)."""
 
     def __init__(self, kernel_scene: KernelScene, techniques: Sequence[Any], forms: Sequence[KernelForm],
-                 emitter_lights: QuadLights, emitter_query: bool | None = None) -> None:
+                 emitter_lights, emitter_query: bool | None = None) -> None:
         from mislab.scenes import embree
         from mislab.techniques.kernels import emitter_table
 
@@ -115,6 +119,38 @@ class CompiledPlan:
         self.slots = np.asarray(slots, dtype=np.int64)
         self.emitter_kind, self.emitter, _ = emitter_table(emitter_lights)
         self.radiance = np.ascontiguousarray(kernel_scene.lights.radiance.double().numpy())
+        self._grid_cache: dict = {}
+
+    def _grids(self, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(grid_cells [N, 4], grid_bounds [N, 2, 3], grid_table [rows, L]) of the techniques whose selection
+        is a grid of cells (``kernel_selection_grid``), in ``dtype`` (cached per dtype): the kernel then
+        looks each point's cell up itself (no torch per block)."""
+        cached = self._grid_cache.get(dtype)
+        if cached is not None:
+            return cached
+        technique_count, light_count = len(self.techniques), self.emitter.shape[0]
+        cells = np.zeros((technique_count, 4), dtype=np.int64)
+        bounds = np.zeros((technique_count, 2, 3))
+        tables = [np.zeros((0, light_count))]
+        rows = 0
+        for number, technique in enumerate(self.techniques):
+            grid_of = getattr(technique, "kernel_selection_grid", None)
+            grid = grid_of(dtype) if self.codes[number] != TECHNIQUE_BSDF and callable(grid_of) else None
+            if grid is None:
+                continue
+            grid_bounds, resolution, table = grid
+            if table.shape[1] != light_count or table.shape[0] != int(np.prod(resolution)):
+                raise ValueError(f"techniques: {getattr(technique, 'name', technique)!r}.kernel_selection_grid "
+                                 f"returned a table of shape {table.shape}, expected ({int(np.prod(resolution))}, "
+                                 f"{light_count})")
+            cells[number, :3] = resolution
+            cells[number, 3] = rows
+            bounds[number] = grid_bounds
+            tables.append(np.asarray(table, dtype=np.float64))
+            rows += table.shape[0]
+        result = (cells, bounds, np.ascontiguousarray(np.concatenate(tables)))
+        self._grid_cache[dtype] = result
+        return result
 
     def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int,
                      generator: torch.Generator, light: int | None = None, keep_directions: bool = False,
@@ -130,7 +166,8 @@ class CompiledPlan:
         numbers, so both paths give the same samples (tests). ``trace=False`` skips the rays (f = 0; the
         stage split of scripts/bench_render.py); ``timings``: adds the thread CPU seconds of the kernel
         (``kernel``) and of the rest (``prepare``). ``out``: (f, pdf) tensors of the result's shapes and
-        the points' dtype, C-contiguous (e.g. row slices of the whole chunk's outputs), written in place
+        the points' dtype, each row (point) contiguous (e.g. row slices of the whole chunk's outputs, or one
+        light's problem of [P, L, K, M, C] outputs), written in place
         and returned (the pipeline's blocks then need no concatenation)."""
         start = time.thread_time()
         from mislab.scenes.kernel import render_block
@@ -161,6 +198,7 @@ class CompiledPlan:
         else:
             uniforms = np.zeros((0, iterations * samples_per_iteration, 3))
             seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+        grid_cells, grid_bounds, grid_table = self._grids(dtype)
         weights = np.zeros((technique_count, count_points, light_count))
         restrict = np.zeros(technique_count, dtype=np.bool_)
         plane_normal = np.zeros((technique_count, count_points, 3))
@@ -168,7 +206,9 @@ class CompiledPlan:
             if self.codes[number] == TECHNIQUE_BSDF:
                 continue
             selection = getattr(technique, "kernel_selection", None)
-            if callable(selection):  # the kernel restricts it to the samplable emitters and renormalizes
+            if grid_cells[number, 0] > 0:  # the kernel looks the cell up itself
+                restrict[number] = True
+            elif callable(selection):  # the kernel restricts it to the samplable emitters and renormalizes
                 weights[number] = selection(points).detach().double().numpy()
                 restrict[number] = True
             else:
@@ -186,9 +226,10 @@ class CompiledPlan:
         else:
             f, pdf = out
             for name, tensor, shape in (("f", f, f_shape), ("pdf", pdf, pdf_shape)):
-                if tuple(tensor.shape) != shape or tensor.dtype != dtype or not tensor.is_contiguous():
-                    raise ValueError(f"out: {name} must be a contiguous {dtype} tensor of shape {shape}, got "
-                                     f"{tensor.dtype} {tuple(tensor.shape)} (contiguous: {tensor.is_contiguous()})")
+                if tuple(tensor.shape) != shape or tensor.dtype != dtype or not _rows_contiguous(tensor):
+                    raise ValueError(f"out: {name} must be a {dtype} tensor of shape {shape} whose rows (one per "
+                                     f"point) are contiguous, got {tensor.dtype} {tuple(tensor.shape)} with strides "
+                                     f"{tensor.stride()}")
         directions = torch.empty((count_points if keep_directions else 0), iterations, samples_per_iteration, 3,
                                  dtype=dtype)
         if not trace:
@@ -197,10 +238,9 @@ class CompiledPlan:
         render_block(array(points.position), array(points.normal), array(points.wo), array(points.albedo),
                      array(points.exponent), uniforms, np.uint64(seed),
                      np.asarray(slots, dtype=np.int64), self.codes, self.parameters, self.slots, weights, restrict,
-                     plane_normal, self.emitter_kind, self.emitter, self.radiance, np.uint64(self.scene.embree.handle),
+                     grid_cells, grid_bounds, grid_table, plane_normal, self.emitter_kind, self.emitter, self.radiance, np.uint64(self.scene.embree.handle),
                      band_epsilon(torch.finfo(dtype).eps), dtype == torch.float32, -1 if light is None else int(light),
-                     trace, SHADOW_EPSILON, f.numpy().reshape(count_points, -1, 3),
-                     pdf.numpy().reshape(count_points, -1, technique_count),
+                     trace, SHADOW_EPSILON, *_flat(f), *_flat(pdf),
                      directions.numpy().reshape(directions.shape[0], iterations * samples_per_iteration, 3),
                      given.reshape(given.shape[0], -1, 3) if given is not None
                      else np.zeros((0, iterations * samples_per_iteration, 3)),
@@ -222,6 +262,19 @@ class CompiledPlan:
         return f.reshape(count_points, samples, 3), pdf.reshape(count_points, samples, len(self.techniques))
 
 
+def _rows_contiguous(tensor: Tensor) -> bool:
+    """Is every row ``tensor[p]`` contiguous (any stride between rows, e.g. one light's problem of a
+    [P, L, K, M, C] output)?"""
+    return tensor[0].is_contiguous() if tensor.shape[0] > 0 else True
+
+
+def _flat(tensor: Tensor) -> tuple[np.ndarray, int, int]:
+    """(the 1-D numpy buffer of the tensor's storage, offset of element [0, ...], stride between rows) for
+    the kernel's in-place writes (no copy: the kernel writes into the tensor's memory)."""
+    buffer = torch.empty(0, dtype=tensor.dtype).set_(tensor.untyped_storage())
+    return buffer.numpy(), tensor.storage_offset(), tensor.stride(0) if tensor.dim() > 0 else 0
+
+
 def _needs_gradients(technique: Any) -> bool:
     """Does a pdf of ``technique`` carry a gradient (grad mode on and a parameter or light tensor of the
     technique or its parts requires grad)? The compiled path computes no gradients."""
@@ -232,16 +285,22 @@ def _needs_gradients(technique: Any) -> bool:
         if isinstance(part, torch.nn.Module) and any(p.requires_grad for p in part.parameters()):
             return True
         lights = getattr(part, "lights", None)
-        if isinstance(lights, QuadLights) and any(t.requires_grad for t in (lights.corner, lights.edge_u,
-                                                                             lights.edge_v)):
+        if isinstance(lights, (QuadLights, TriangleLights)) and any(
+                t.requires_grad for t in (lights.corner, lights.edge_u, lights.edge_v)):
             return True
     return False
 
 
-def emitter_query_triangles(lights: QuadLights, margin: float = EMITTER_QUERY_MARGIN) -> tuple[np.ndarray, np.ndarray]:
-    """(triangles [2 L, 3, 3] float32 of the lights enlarged by ``margin`` of each edge on every side,
-    emitter of each triangle [2 L] int64) for :attr:`KernelScene.emitter_query`."""
+def emitter_query_triangles(lights, margin: float = EMITTER_QUERY_MARGIN) -> tuple[np.ndarray, np.ndarray]:
+    """(triangles [2 L, 3, 3] float32 of the quad lights enlarged by ``margin`` of each edge on every side,
+    emitter of each triangle [2 L] int64) for :attr:`KernelScene.emitter_query`; triangle lights: each
+    triangle enlarged about its centroid by 3 ``margin`` ([L, 3, 3], [L])."""
     corner, edge_u, edge_v = (t.detach().double().numpy() for t in (lights.corner, lights.edge_u, lights.edge_v))
+    if isinstance(lights, TriangleLights):  # each triangle enlarged about its centroid
+        vertices = np.stack([corner, corner + edge_u, corner + edge_v], axis=1)  # [L, 3, 3]
+        centroid = vertices.mean(axis=1, keepdims=True)
+        enlarged = centroid + (1 + 3 * margin) * (vertices - centroid)
+        return enlarged.astype(np.float32), np.arange(lights.count, dtype=np.int64)
     corner = corner - margin * (edge_u + edge_v)
     edge_u, edge_v = (1 + 2 * margin) * edge_u, (1 + 2 * margin) * edge_v
     first = np.stack([corner, corner + edge_u, corner + edge_u + edge_v], axis=1)

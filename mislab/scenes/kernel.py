@@ -23,7 +23,7 @@ For every shading point of a block and every one of its K * M samples, :func:`re
    and is not traced. The ray/emitter test is the pdfs' (with its edge band around each emitter, a
    superset of embree's triangle hits), so f agrees with the torch path's closest-hit f except for
    directions within the edge band (relative width ~1e-14 in float64, ~1e-5 in float32) and for
-   geometry within 1e-4 relative distance in front of an emitter;
+   geometry within SHADOW_EPSILON (1e-3) relative distance in front of an emitter;
 4. f(w) = Le(that emitter) * brdf(w) * (n . w) when the shadow ray is not blocked
    (:mod:`mislab.scenes.integrand`).
 
@@ -48,6 +48,7 @@ from mislab.scenes.embree import (HIT_CONTEXT_WORDS, PACKET, RTC_FEATURE_FLAG_AL
                                   rtc_intersect1, rtc_occluded8)
 from mislab.techniques.kernels import (
     CACHE_COLUMNS,
+    EMITTER_TRIANGLE,
     TECHNIQUE_BSDF,
     TECHNIQUE_PARALLEL,
     TECHNIQUE_SPHERICAL,
@@ -62,7 +63,7 @@ from mislab.techniques.kernels import (
     sample_lobe,
     sample_parallel,
     safe_normalize,
-    spherical_local_batch,
+    spherical_directions_batch,
     uniform_area_direction,
     spherical_setup,
 )
@@ -103,16 +104,42 @@ def _uniform(state):
 
 
 @njit(cache=True, error_model="numpy")
-def _light_terms(emitter, light, px, py, pz, band, light_terms, term_stamps, stamp):
+def _light_terms(kind, emitter, light, px, py, pz, band, light_terms, term_stamps, stamp):
     """Words 1-4 of light_terms[light] at x (the offsets along grad_u, grad_v and the edge band),
     on the emitter's first test at a point (``term_stamps[light] != stamp``)."""
     ox, oy, oz = emitter[light, 0] - px, emitter[light, 1] - py, emitter[light, 2] - pz
     light_terms[light, 1] = ox * emitter[light, 12] + oy * emitter[light, 13] + oz * emitter[light, 14]
     light_terms[light, 2] = ox * emitter[light, 15] + oy * emitter[light, 16] + oz * emitter[light, 17]
     reach = math.sqrt(ox * ox + oy * oy + oz * oz) + emitter[light, 19] + emitter[light, 20]
-    light_terms[light, 3] = band * reach / emitter[light, 19]
-    light_terms[light, 4] = band * reach / emitter[light, 20]
+    if kind == EMITTER_TRIANGLE:  # one band for the three edges: that of the shortest (emitter_crossings)
+        light_terms[light, 3] = band * reach / emitter[light, 26]
+        light_terms[light, 4] = light_terms[light, 3]
+    else:
+        light_terms[light, 3] = band * reach / emitter[light, 19]
+        light_terms[light, 4] = band * reach / emitter[light, 20]
     term_stamps[light] = stamp
+
+
+@njit(cache=True, error_model="numpy")
+def _grid_row(grid_cells, grid_bounds, t, px, py, pz, round32):
+    """Row of grid_table of the cell of x in technique t's grid (GridLightSelection.cell_index, with the
+    same arithmetic in the output dtype: (x - low) / extent * resolution, floored, clamped; an axis of
+    zero extent is cell 0)."""
+    index = 0
+    for axis in range(3):
+        resolution = grid_cells[t, axis]
+        coordinate = px if axis == 0 else (py if axis == 1 else pz)
+        low, high = grid_bounds[t, 0, axis], grid_bounds[t, 1, axis]
+        if round32:
+            extent32 = np.float32(high) - np.float32(low)
+            scaled = float((np.float32(coordinate) - np.float32(low)) / extent32 * np.float32(resolution)) \
+                if extent32 > 0 else 0.0
+        else:
+            extent = high - low
+            scaled = (coordinate - low) / extent * resolution if extent > 0 else 0.0
+        cell = min(max(int(math.floor(scaled)), 0), resolution - 1) if scaled == scaled else 0
+        index = index * resolution + cell
+    return grid_cells[t, 3] + index
 
 
 @njit(cache=True, error_model="numpy")
@@ -128,8 +155,10 @@ def _compute_setup(code, kind, emitter, caches, stamps, t, light, stamp, px, py,
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_technique, technique_code,
-                 technique_parameter, technique_slot, weights, restrict_weights, plane_normal, emitter_kind, emitter,
-                 radiance, scene_handle, band, round32, restrict_light, trace, shadow_epsilon, f_out, pdf_out,
+                 technique_parameter, technique_slot, weights, restrict_weights, grid_cells, grid_bounds, grid_table,
+                 plane_normal, emitter_kind, emitter,
+                 radiance, scene_handle, band, round32, restrict_light, trace, shadow_epsilon, f_out, f_offset,
+                 f_point_stride, pdf_out, pdf_offset, pdf_point_stride,
                  directions_out, directions_in, emitter_query, filter_address, emitter_of_triangle):
     """Samples, pdfs and f of one pixel block (see the module docstring).
 
@@ -144,14 +173,22 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
         techniques' light weights), restrict_weights [N] bool: technique t's weights are its light
         selection, to be restricted to the emitters its sampler can sample from x (x in front; Parallel:
         a non-empty projection) and renormalized (LightTechnique.effective_probabilities), else final;
+        grid_cells [N, 4] int64: technique t's selection is a grid of cells (GridLightSelection) when
+        grid_cells[t, 0] > 0 -- resolution rx ry rz in words 0:3, its first row in grid_table in word 3 --;
+        the kernel then looks the point's cell up itself (:func:`_grid_row`; weights[t] is not read);
+        grid_bounds [N, 2, 3] float64 (the grid's box, in the output dtype), grid_table [rows, L] float64
+        (every grid's rows, in the output dtype).
         plane_normal [N, P, 3] (parallel techniques' projection-plane normals).
     emitter_kind [L], emitter [L, EMITTER_COLUMNS], radiance [L, 3] float64.
     scene_handle: the embree scene (EmbreeTriangles.handle: every triangle, emitters included).
     band: the edge band (kernels.band_epsilon of the output dtype); round32: output dtype is float32;
     restrict_light: -1, or the emitter whose contribution alone f keeps (per-light problems);
-    trace: False skips the rays and f (f_out is left untouched; for pdf tests); shadow_epsilon: the
+    trace: False skips the rays and f (f is left untouched; for pdf tests); shadow_epsilon: the
         shadow ray ends at (1 - shadow_epsilon) x the distance of the emitter.
-    f_out [P, S, 3], pdf_out [P, S, N] (float32 or float64), directions_out [P, S, 3] or [0, S, 3].
+    f_out, pdf_out: flat buffers (float32 or float64) holding f [P, S, 3] and pdf [P, S, N] with any stride
+        between points: f of sample s of point p at f_out[f_offset + p f_point_stride + 3 s + c], its pdfs
+        at pdf_out[pdf_offset + p pdf_point_stride + N s + t] (rows of a larger output, e.g. one light's
+        problem inside [P, L, S, ...], written in place); directions_out [P, S, 3] or [0, S, 3].
     directions_in [P, S, 3] float64: evaluate pdfs and f at these directions instead of sampling (the
         uniforms are then not used; tests), or [0, S, 3].
     emitter_query: 0 -- walk every emitter for every sample (few emitters); or an embree scene of the
@@ -162,7 +199,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
         emitter order: the same numbers.
     """
     points = position.shape[0]
-    samples = f_out.shape[1]
+    samples = uniforms.shape[1]
     draw = uniforms.shape[0] == 0
     given = directions_in.shape[0] > 0
     per_iteration = sample_technique.shape[0]
@@ -215,11 +252,15 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
     batch_sample = np.empty(samples, dtype=np.int64)
     batch_slot = np.empty(samples, dtype=np.int64)
     batch_light = np.empty(samples, dtype=np.int64)
-    batch_terms = np.empty((9, samples))
+    batch_terms = np.empty((18, samples))
     batch_u0 = np.empty(samples)
     batch_u1 = np.empty(samples)
-    batch_xu = np.empty(samples)
-    batch_yv = np.empty(samples)
+    batch_x = np.empty(samples)
+    batch_y = np.empty(samples)
+    batch_z = np.empty(samples)
+    technique_of_sample = np.empty(samples, dtype=np.int64)
+    for s in range(samples):
+        technique_of_sample[s] = sample_technique[s % per_iteration]
     # one 64-byte aligned RTCRay8 and valid mask
     packet_storage = np.zeros(_PACKET_WORDS + 16, dtype=np.float32)
     offset = (16 - (packet_storage.ctypes.data // 4) % 16) % 16
@@ -230,8 +271,16 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
     valid = valid_storage[valid_offset:valid_offset + PACKET]
     valid_address = valid.ctypes.data
     packet_address = packet.ctypes.data
+    for lane in range(PACKET):  # the fields that stay the same for every ray (embree writes only tfar)
+        packet[_TNEAR + lane] = 0.0
+        packet[_TIME + lane] = 0.0
+        packet_bits[_MASK + lane] = _INVALID
+        packet_bits[_ID + lane] = 0
+        packet_bits[_FLAGS + lane] = 0
     for p in range(points):
         stamp = p + 1
+        f_base = f_offset + p * f_point_stride
+        pdf_base = pdf_offset + p * pdf_point_stride
         state = _stream_start(seed, p)
         px, py, pz = position[p, 0], position[p, 1], position[p, 2]
         nx, ny, nz = normal[p, 0], normal[p, 1], normal[p, 2]
@@ -254,8 +303,9 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                 length = max(math.sqrt(mx * mx + my * my + mz * mz), 1e-12)
                 plane_unit[t, 0], plane_unit[t, 1], plane_unit[t, 2] = mx / length, my / length, mz / length
             restricted_total = 0.0
+            row = _grid_row(grid_cells, grid_bounds, t, px, py, pz, round32) if grid_cells[t, 0] > 0 else -1
             for light in range(lights):
-                value = weights[t, p, light]
+                value = weights[t, p, light] if row < 0 else grid_table[row, light]
                 if restrict_weights[t]:
                     able = light_terms[light, 5] != 0.0
                     if able and code == TECHNIQUE_PARALLEL and value != 0.0:
@@ -290,7 +340,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                 direction_x[s], direction_y[s], direction_z[s] = directions_in[p, s, 0], directions_in[p, s, 1], \
                     directions_in[p, s, 2]
                 continue
-            t = sample_technique[s % per_iteration]
+            t = technique_of_sample[s]
             code = technique_code[t]
             if draw:
                 state, u0 = _uniform(state)
@@ -342,6 +392,8 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                             batch_light[batched] = light
                             for word in range(9):
                                 batch_terms[word, batched] = caches[slot, light, word]
+                            for word in range(9):
+                                batch_terms[9 + word, batched] = caches[slot, light, 10 + word]
                             batch_u0[batched] = u1
                             batch_u1[batched] = u2
                             batched += 1
@@ -352,17 +404,12 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                             emitter[light, 8], px, py, pz, nx, ny, nz, u1, u2)
             direction_x[s], direction_y[s], direction_z[s] = wx, wy, wz
         if batched > 0:
-            spherical_local_batch(batched, batch_terms, batch_u0, batch_u1, batch_xu, batch_yv)
+            spherical_directions_batch(batched, batch_terms, batch_u0, batch_u1, nx, ny, nz, batch_x, batch_y, batch_z)
             for j in range(batched):
                 s = batch_sample[j]
-                slot = batch_slot[j]
-                light = batch_light[j]
-                xu, yv, z0 = batch_xu[j], batch_yv[j], batch_terms[4, j]
-                ox = xu * caches[slot, light, 10] + yv * caches[slot, light, 13] + z0 * caches[slot, light, 16]
-                oy = xu * caches[slot, light, 11] + yv * caches[slot, light, 14] + z0 * caches[slot, light, 17]
-                oz = xu * caches[slot, light, 12] + yv * caches[slot, light, 15] + z0 * caches[slot, light, 18]
-                wx, wy, wz = safe_normalize(ox, oy, oz, nx, ny, nz)
+                wx, wy, wz = batch_x[j], batch_y[j], batch_z[j]
                 if not (math.isfinite(wx) and math.isfinite(wy) and math.isfinite(wz)):
+                    light = batch_light[j]
                     wx, wy, wz = sample_uniform_area(emitter_kind[light], emitter, light, px, py, pz, nx, ny, nz,
                                                      batch_u0[j], batch_u1[j])
                 direction_x[s], direction_y[s], direction_z[s] = wx, wy, wz
@@ -388,7 +435,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
             if light_terms[light, 5] == 0.0:
                 continue  # x is not in front of the emitter: no direction hits its front
             if term_stamps[light] != stamp:
-                _light_terms(emitter, light, px, py, pz, band, light_terms, term_stamps, stamp)
+                _light_terms(emitter_kind[light], emitter, light, px, py, pz, band, light_terms, term_stamps, stamp)
             kind = emitter_kind[light]
             cx, cy, cz = emitter[light, 9], emitter[light, 10], emitter[light, 11]
             gux, guy, guz = emitter[light, 12], emitter[light, 13], emitter[light, 14]
@@ -485,7 +532,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                     if light_terms[light, 5] == 0.0:
                         continue
                     if term_stamps[light] != stamp:
-                        _light_terms(emitter, light, px, py, pz, band, light_terms, term_stamps, stamp)
+                        _light_terms(emitter_kind[light], emitter, light, px, py, pz, band, light_terms, term_stamps, stamp)
                     kind = emitter_kind[light]
                     denom = wx * emitter[light, 9] + wy * emitter[light, 10] + wz * emitter[light, 11]
                     distance = light_terms[light, 0] / denom
@@ -528,7 +575,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                                                                distance, cosine)
         for s in range(samples):
             for t in range(techniques):
-                pdf_out[p, s, t] = pdf[t, s]
+                pdf_out[pdf_base + techniques * s + t] = pdf[t, s]
         if not trace:
             continue
         # 3. f: a shadow ray towards the nearest emitter crossed (if it is the problem's and x sees it)
@@ -541,31 +588,28 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
             else:
                 cosine = wx * nx + wy * ny + wz * nz
             cosines[s] = cosine
-            f_out[p, s, 0] = 0.0
-            f_out[p, s, 1] = 0.0
-            f_out[p, s, 2] = 0.0
+            f_out[f_base + 3 * s] = 0.0
+            f_out[f_base + 3 * s + 1] = 0.0
+            f_out[f_base + 3 * s + 2] = 0.0
             light = nearest_light[s]
             if cosine > 0.0 and light >= 0 and (restrict_light < 0 or light == restrict_light):
                 queue[queued] = s
                 queued += 1
-        ox, oy, oz = np.float32(px), np.float32(py), np.float32(pz)
+        if queued > 0:  # the origin of every lane (embree writes only tfar)
+            ox, oy, oz = np.float32(px), np.float32(py), np.float32(pz)
+            for lane in range(PACKET):
+                packet[_ORG + lane] = ox
+                packet[_ORG + PACKET + lane] = oy
+                packet[_ORG + 2 * PACKET + lane] = oz
         for start in range(0, queued, PACKET):
             lanes = min(PACKET, queued - start)
             for lane in range(PACKET):
                 s = queue[start + min(lane, lanes - 1)]
                 valid[lane] = -1 if lane < lanes else 0
-                packet[_ORG + lane] = ox
-                packet[_ORG + PACKET + lane] = oy
-                packet[_ORG + 2 * PACKET + lane] = oz
-                packet[_TNEAR + lane] = 0.0
                 packet[_DIR + lane] = direction_x[s]
                 packet[_DIR + PACKET + lane] = direction_y[s]
                 packet[_DIR + 2 * PACKET + lane] = direction_z[s]
-                packet[_TIME + lane] = 0.0
                 packet[_TFAR + lane] = nearest_distance[s] * (1.0 - shadow_epsilon)
-                packet_bits[_MASK + lane] = _INVALID
-                packet_bits[_ID + lane] = 0
-                packet_bits[_FLAGS + lane] = 0
             rtc_occluded8(valid_address, scene_handle, packet_address, 0)
             for lane in range(lanes):
                 if not packet[_TFAR + lane] >= 0.0:
@@ -578,5 +622,5 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                 if round32:
                     scalar = float(np.float32(scalar))
                 for c in range(3):
-                    f_out[p, s, c] = radiance[light, c] * scalar * albedo[p, c]
+                    f_out[f_base + 3 * s + c] = radiance[light, c] * scalar * albedo[p, c]
     return 0

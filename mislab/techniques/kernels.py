@@ -17,6 +17,12 @@ Row layout of an emitter (float64 words)::
 
     0:3 corner   3:6 edge_u   6:9 edge_v   9:12 cross = edge_u x edge_v   12:15 grad_u   15:18 grad_v
     18 |cross|^2   19 |edge_u|   20 |edge_v|   21 area   22:25 unit normal   25 1 / |cross|
+    26 the shortest edge (a triangle's edge band: every edge's tolerance uses it, as emitter_crossings)
+
+Kind :data:`EMITTER_TRIANGLE` is a triangle of :class:`~mislab.techniques.geometry.TriangleLights`
+(corner = vertex0, edges edge1, edge2: y = corner + u edge_u + v edge_v with u, v >= 0, u + v <= 1;
+area |cross| / 2); only uniform-area sampling has a triangle branch (the spherical and parallel
+samplers of triangle emitters keep their torch code).
 
 Technique codes (:data:`TECHNIQUE_BSDF`, ...): a technique declares its code through
 ``kernel_form()`` (see :mod:`mislab.techniques.protocols`); the code of a light-mixture technique is
@@ -33,15 +39,16 @@ import math
 import numpy as np
 from numba import njit
 
-from mislab.techniques.geometry import EDGE_TOLERANCE, QuadLights
+from mislab.techniques.geometry import EDGE_TOLERANCE, QuadLights, TriangleLights
 from mislab.techniques.kernel_forms import (TECHNIQUE_BSDF, TECHNIQUE_PARALLEL, TECHNIQUE_SPHERICAL,
                                             TECHNIQUE_UNIFORM_AREA)
 
-__all__ = ["EMITTER_QUAD", "EMITTER_COLUMNS", "TECHNIQUE_BSDF", "TECHNIQUE_UNIFORM_AREA", "TECHNIQUE_SPHERICAL",
+__all__ = ["EMITTER_QUAD", "EMITTER_TRIANGLE", "EMITTER_COLUMNS", "TECHNIQUE_BSDF", "TECHNIQUE_UNIFORM_AREA", "TECHNIQUE_SPHERICAL",
            "TECHNIQUE_PARALLEL", "CACHE_COLUMNS", "emitter_table", "band_epsilon"]
 
 EMITTER_QUAD = 0
-EMITTER_COLUMNS = 26
+EMITTER_TRIANGLE = 1
+EMITTER_COLUMNS = 27
 
 
 CACHE_COLUMNS = 40
@@ -52,8 +59,10 @@ _INV_PI = 1.0 / math.pi
 _TINY = 1e-12  # torch.nn.functional.normalize's eps
 
 
-def emitter_table(lights: QuadLights) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(kinds [L] int64, rows [L, EMITTER_COLUMNS] float64, radiance [L, 3] float64) of the lights."""
+def emitter_table(lights) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(kinds [L] int64, rows [L, EMITTER_COLUMNS] float64, radiance [L, 3] float64) of the lights
+    (QuadLights: EMITTER_QUAD rows; TriangleLights: EMITTER_TRIANGLE rows)."""
+    triangles = isinstance(lights, TriangleLights)
     corner, edge_u, edge_v = (t.detach().to("cpu").double().numpy() for t in (lights.corner, lights.edge_u,
                                                                              lights.edge_v))
     cross = np.cross(edge_u, edge_v)
@@ -61,10 +70,14 @@ def emitter_table(lights: QuadLights) -> tuple[np.ndarray, np.ndarray, np.ndarra
     grad_u = np.cross(edge_v, cross) / cross_sq[:, None]
     grad_v = np.cross(cross, edge_u) / cross_sq[:, None]
     length = np.sqrt(cross_sq)
+    length_u, length_v = np.linalg.norm(edge_u, axis=1), np.linalg.norm(edge_v, axis=1)
+    shortest = np.minimum(np.minimum(length_u, length_v), np.linalg.norm(edge_v - edge_u, axis=1)) if triangles \
+        else np.minimum(length_u, length_v)
+    area = 0.5 * length if triangles else length
     rows = np.concatenate([corner, edge_u, edge_v, cross, grad_u, grad_v, cross_sq[:, None],
-                           np.linalg.norm(edge_u, axis=1)[:, None], np.linalg.norm(edge_v, axis=1)[:, None],
-                           length[:, None], cross / length[:, None], (1.0 / length)[:, None]], axis=1)
-    kinds = np.full(corner.shape[0], EMITTER_QUAD, dtype=np.int64)
+                           length_u[:, None], length_v[:, None], area[:, None], cross / length[:, None],
+                           (1.0 / length)[:, None], shortest[:, None]], axis=1)
+    kinds = np.full(corner.shape[0], EMITTER_TRIANGLE if triangles else EMITTER_QUAD, dtype=np.int64)
     radiance = lights.radiance.detach().double().numpy().copy()
     return kinds, np.ascontiguousarray(rows), np.ascontiguousarray(radiance)
 
@@ -107,7 +120,8 @@ def emitter_contains(kind, u, v, tol_u, tol_v):
     """The hit's surface coordinates (u, v) lie on the emitter, within the edge band: [0, 1]^2 for a quad."""
     if kind == EMITTER_QUAD:
         return (u >= -tol_u) and (u <= 1.0 + tol_u) and (v >= -tol_v) and (v <= 1.0 + tol_v)
-    return False  # pragma: no cover - no other kind yet
+    # EMITTER_TRIANGLE (geometry.emitter_crossings: one tolerance, that of the shortest edge)
+    return (u >= -tol_u) and (v >= -tol_u) and (u + v <= 1.0 + tol_u)
 
 
 # ------------------------------------------------------------------------------------ uniform area
@@ -123,7 +137,14 @@ def sample_uniform_area(kind, table, e, px, py, pz, nx, ny, nz, u0, u1):
 @njit(cache=True, error_model="numpy")
 def uniform_area_direction(kind, c0, c1, c2, u0_, u1_, u2_, v0_, v1_, v2_, px, py, pz, nx, ny, nz, u0, u1):
     """:func:`sample_uniform_area` from the emitter's corner (c) and edges (u_, v_) as scalars (no array
-    arguments: a call in a compiled loop then costs no reference counting)."""
+    arguments: a call in a compiled loop then costs no reference counting). A triangle:
+    y = corner + sqrt(u0) ((1 - u1) edge_u + u1 edge_v) (light_points._uniform_triangle_directions)."""
+    if kind == EMITTER_TRIANGLE:
+        root = math.sqrt(u0)
+        tx = c0 + root * ((1.0 - u1) * u0_ + u1 * v0_) - px
+        ty = c1 + root * ((1.0 - u1) * u1_ + u1 * v1_) - py
+        tz = c2 + root * ((1.0 - u1) * u2_ + u1 * v2_) - pz
+        return safe_normalize(tx, ty, tz, nx, ny, nz)
     tx = c0 + u0 * u0_ + u1 * v0_ - px
     ty = c1 + u0 * u1_ + u1 * v1_ - py
     tz = c2 + u0 * u2_ + u1 * v2_ - pz
@@ -197,18 +218,53 @@ def spherical_setup(kind, table, e, px, py, pz, out, t, light):
     out[t, light, 16], out[t, light, 17], out[t, light, 18] = azx, azy, azz
 
 
+# Cody-Waite split of pi / 2 (fdlibm's pio2_1, pio2_1t: q * _PIO2_HIGH is exact for |q| < 2^20) and the
+# minimax polynomials of sin and cos on [-pi/4, pi/4] (Cephes sin.c, sincof / coscof; ~1 ulp)
+_PIO2_HIGH = 1.57079632673412561417e+00
+_PIO2_LOW = 6.07710050650619224932e-11
+_TWO_OVER_PI = 0.63661977236758134308
+_SIN_COEFFICIENTS = (1.58962301576546568060e-10, -2.50507477628578072866e-8, 2.75573136213857245213e-6,
+                     -1.98412698295895385996e-4, 8.33333333332211858878e-3, -1.66666666666666307295e-1)
+_COS_COEFFICIENTS = (-1.13585365213876817300e-11, 2.08757008419747316778e-9, -2.75573141792967388112e-7,
+                     2.48015872888517045348e-5, -1.38888888888730564116e-3, 4.16666666666665929218e-2)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def sincos(x):
+    """(sin x, cos x) to ~1 ulp for |x| < 2^20, without a library call and without branches, so a loop of
+    them vectorizes (libm's sincos does not): x = q pi/2 + r with |r| <= pi/4 (Cody-Waite), the Cephes
+    polynomials at r, then the quadrant q mod 4 by selects."""
+    q = math.floor(x * _TWO_OVER_PI + 0.5)
+    r = (x - q * _PIO2_HIGH) - q * _PIO2_LOW
+    r2 = r * r
+    s0, s1, s2, s3, s4, s5 = _SIN_COEFFICIENTS
+    c0, c1, c2, c3, c4, c5 = _COS_COEFFICIENTS
+    sine = r + r * r2 * (((((s0 * r2 + s1) * r2 + s2) * r2 + s3) * r2 + s4) * r2 + s5)
+    cosine = 1.0 - 0.5 * r2 + r2 * r2 * (((((c0 * r2 + c1) * r2 + c2) * r2 + c3) * r2 + c4) * r2 + c5)
+    quadrant = np.int64(q) & 3
+    odd = (quadrant & 1) != 0
+    sin_out = cosine if odd else sine
+    cos_out = sine if odd else cosine
+    sin_out = -sin_out if quadrant >= 2 else sin_out
+    cos_out = -cos_out if (quadrant == 1 or quadrant == 2) else cos_out
+    return sin_out, cos_out
+
+
 @njit(cache=True, error_model="numpy")
-def spherical_local_batch(count, terms, u0, u1, xu_out, yv_out):
-    """SphericalSampler.sample's Urena et al. 2013 Algorithm 1 for ``count`` samples at once, structure of
-    arrays (a short loop without branches on data, so it runs at the float64 units' throughput rather than
-    their latency): terms [9, >= count] = x0 x1 y0 y1 z0 b0 b1 angle_low angle_high per sample (set-up words
-    0:9), u0 u1 [>= count]; writes the local coordinates (xu, yv) of the sampled point y - x = (xu, yv, z0)."""
+def spherical_directions_batch(count, terms, u0, u1, nx, ny, nz, out_x, out_y, out_z):
+    """SphericalSampler.sample's Urena et al. 2013 Algorithm 1 for ``count`` samples of one point at once,
+    structure of arrays (a loop without branches or library calls, so it vectorizes): terms [18, >= count]
+    per sample = set-up words 0:9 (x0 x1 y0 y1 z0 b0 b1 angle_low angle_high) then 10:19 (the frame axes
+    x, y, z), u0 u1 [>= count]; writes the unit direction to y = x + xu axis_x + yv axis_y + z0 axis_z,
+    or the normal n where that is not finite (safe_normalize; the caller falls back to uniform area
+    sampling wherever a component is not finite)."""
     for i in range(count):
         x0, x1, y0, y1, z0 = terms[0, i], terms[1, i], terms[2, i], terms[3, i], terms[4, i]
         b0, b1 = terms[5, i], terms[6, i]
         uu = u0[i]
         au = uu * terms[7, i] + (uu - 1.0) * terms[8, i]
-        fu = (math.cos(au) * b0 - b1) / math.sin(au)
+        sin_au, cos_au = sincos(au)
+        fu = (cos_au * b0 - b1) / sin_au
         cu = math.copysign(1.0 / math.sqrt(fu * fu + b0 * b0), fu)
         cu = min(max(cu, -1.0 + 1e-15), 1.0 - 1e-15)
         xu = -(cu * z0) / math.sqrt(max(1.0 - cu * cu, 1e-300))
@@ -219,9 +275,17 @@ def spherical_local_batch(count, terms, u0, u1, xu_out, yv_out):
         h1 = y1 / math.sqrt(dd_sq + y1 * y1)
         hv = h0 + u1[i] * (h1 - h0)
         hv2 = hv * hv
-        yv = hv * dd / math.sqrt(max(1.0 - hv2, 1e-300)) if hv2 < 1.0 - 1e-14 else y1
-        xu_out[i] = xu
-        yv_out[i] = min(max(yv, y0), y1)
+        yv = hv * dd / math.sqrt(max(1.0 - hv2, 1e-300))
+        yv = yv if hv2 < 1.0 - 1e-14 else y1
+        yv = min(max(yv, y0), y1)
+        ox = xu * terms[9, i] + yv * terms[12, i] + z0 * terms[15, i]
+        oy = xu * terms[10, i] + yv * terms[13, i] + z0 * terms[16, i]
+        oz = xu * terms[11, i] + yv * terms[14, i] + z0 * terms[17, i]
+        length = math.sqrt(ox * ox + oy * oy + oz * oz)
+        usable = (length > 2.2250738585072014e-308) & (length < math.inf)  # safe_normalize's test
+        out_x[i] = ox / length if usable else nx
+        out_y[i] = oy / length if usable else ny
+        out_z[i] = oz / length if usable else nz
 
 
 # ------------------------------------------------------------------------------------ parallel
