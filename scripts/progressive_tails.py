@@ -1,9 +1,10 @@
 """MSE and largest errors of Progressive and Progressive-uncorrelated (U = 1, 2, 4), Direct and cross-fit
 (default F = 8, F = 4, and F = 8 without the safeguard) against exact theory on 1-D problems (the uncorrelated variant with an independent sample set for <A>, as the 1-D lab runs it).
 
-The Sec. 4 rows (configs/1d/sec4-row1.yaml, sec4-row2.yaml) and three harder three-technique problems
+The Sec. 4 rows (configs/1d/sec4-row1.yaml, sec4-row2.yaml), three harder three-technique problems
 whose <A> from one or two iterations is nearly singular (near-duplicate techniques, very different
-scales). Per problem: R replicas of K iterations (one sample per technique per iteration), the
+scales), and two techniques proportional on most of the support but not all of it (its <A> is nearly
+singular whenever the bin where they differ gets few samples, at any K). Per problem: R replicas of K iterations (one sample per technique per iteration), the
 exact V_opt from mislab.theory, and for each method
 
     MSE / (V_opt / K)  +- its standard error,   max |error|,   bias z = mean error / SE(mean).
@@ -39,6 +40,23 @@ def _bump(loc: float, scale: float) -> dict:
     return {"terms": [{"type": "gaussian", "loc": loc, "scale": scale}], "integral": 0.866}
 
 
+_SIX_BINS = [i / 6 for i in range(7)]
+
+
+def _steps(edges: list[float], values: list[float]) -> dict:
+    return {"terms": [{"type": "step", "low": low, "high": high, "value": value}
+                      for low, high, value in zip(edges[:-1], edges[1:], values)]}
+
+
+def _bins(masses: list[float]) -> dict:
+    return {"type": "piecewise_constant", "edges": _SIX_BINS, "values": masses}
+
+
+_PROPORTIONAL_P0 = [0.08, 0.11, 0.15, 0.16, 0.24, 0.26]
+_PROPORTIONAL_P1 = [mass * 1.3 * (1 + eps) for mass, eps in zip(_PROPORTIONAL_P0, [0.01, -0.012, 0.004, 0.008, -0.006])]
+_PROPORTIONAL_P1.append(1.0 - sum(_PROPORTIONAL_P1))
+
+
 HARD_PROBLEMS = {
     # two near-duplicate techniques whose difference (a derivative in the scale) is a USEFUL control
     "near-duplicates-useful": dict(domain=[0.0, 1.0], integrand=_bump(0.5, 0.06), counts=[1, 1, 1],
@@ -49,6 +67,12 @@ HARD_PROBLEMS = {
     # very different scales: a narrow, a broad and a uniform technique
     "different-scales": dict(domain=[0.0, 1.0], integrand=_bump(0.55, 0.05), counts=[1, 1, 1],
                              techniques=[_normal(0.5, 0.01), _normal(0.5, 0.3), {"type": "uniform", "low": 0.0, "high": 1.0}]),
+    # two techniques proportional on most of the support but not all of it (a renderer's light selection
+    # trained from two random sets): p1 = 1.3 (1 + eps_i) p0 on bins 1-5, the rest of p1's mass on bin 6,
+    # where f = 0. cond(A) = 10 only, but when bin 6 gets no or few samples <A> is nearly singular along a
+    # null vector whose components do not sum to 0 (V_bal/V_opt = 1.56)
+    "proportional-on-most": dict(domain=[0.0, 1.0], integrand=_steps(_SIX_BINS, [1.3, 8.1, 8.8, 3.7, 7.9, 0.0]),
+                                 counts=[1, 1], techniques=[_bins(_PROPORTIONAL_P0), _bins(_PROPORTIONAL_P1)]),
 }
 
 
