@@ -1,4 +1,5 @@
-"""MSE and largest errors of Progressive and Progressive-uncorrelated (U = 1, 2, 4), Direct and cross-fit
+"""MSE and largest errors of Progressive and Progressive-uncorrelated (U = 1, 2, 4), Direct (plain and with
+its safeguard) and cross-fit
 (default F = 8, F = 4, and F = 8 without the safeguard) against exact theory on 1-D problems (the uncorrelated variant with an independent sample set for <A>, as the 1-D lab runs it).
 
 The Sec. 4 rows (configs/1d/sec4-row1.yaml, sec4-row2.yaml), three harder three-technique problems
@@ -85,7 +86,8 @@ def load_problems(names: list[str] | None) -> dict[str, Problem]:
     return {name: problem for name, problem in problems.items() if not names or name in names}
 
 
-METHODS = [("balance", "balance", {}), ("direct", "direct", {})] + [
+METHODS = [("balance", "balance", {}), ("direct", "direct", {"safeguard": False}),
+           ("direct safeguard", "direct", {"safeguard": True})] + [
     (f"progressive U={u}", "progressive", {"update_step": u}) for u in (1, 2, 4)
 ] + [(f"prog-uncorr U={u}", "progressive-uncorrelated", {"update_step": u}) for u in (1, 2, 4)] + [
     ("cross-fit", "cross-fit", {}), ("cross-fit F=4", "cross-fit", {"folds": 4}),

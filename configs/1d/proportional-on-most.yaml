@@ -27,6 +27,7 @@ methods:
   - {method: balance}
   - {method: control-variate, alpha: exact, label: optimal}
   - {method: direct}
+  - {method: direct, safeguard: true, label: direct safeguard}
   - {method: progressive, update_step: 1, label: progressive U=1}
   - {method: progressive, update_step: 2, label: progressive U=2}
   - {method: progressive, update_step: 4, label: progressive U=4}

@@ -5,6 +5,8 @@
   ``alpha`` is the exact solution of Eq. 12).
 * :func:`direct_estimate` -- Alg. 2: ``<A>, <b>`` from all iterations (Eq. 21-22), one solve,
   ``sum(alpha)`` (Eq. 24). Biased, consistent (bias ~ 1/K, Sec. 7.4).
+* :func:`direct_safeguarded_estimate` -- Direct with ``safeguard: true`` (beyond the paper; see
+  "Direct's safeguard" below).
 * :func:`direct_uncorrelated_estimate` -- Sec. 7.4's *uncorrelated* Direct: ``<A>`` from a sample set
   independent of the one for ``<b>``.
 * Alg. 1 (Progressive, its uncorrelated variant, their streaming accumulators) is in
@@ -18,6 +20,24 @@ Inside this module ``f`` always carries a channel dim ``[*batch, K, M, C]`` and 
 Useful identity (per iteration, ``g = sum_samples W`` and ``F^b = sum_samples f S``):
 Eq. (16) = ``sum(alpha) + F^b - alpha . g = F^b + alpha . (1 - g)``, so every per-iteration
 Eq. (16) evaluation needs only the N-vector ``g`` and the balance estimate ``F^b``.
+
+Direct's safeguard (``{method: direct, safeguard: true}``, beyond the paper). ``<A>`` can be nearly
+singular along a null vector v whose components do not sum to 0 although the exact A is well
+conditioned (cond 10): two techniques proportional on most of the support, differing on a part that a
+replica happened to sample rarely (scripts/progressive_tails.py, problem proportional-on-most). The
+solve then puts a large alpha along v, and ``sum(alpha)`` (Eq. 24) explodes (measured at K = 20:
+MSE 19 x V_opt/K, largest error 30 x balance's). The safeguard decides per problem and channel, by a
+cross-validation over ``folds`` folds of the iterations (iteration j in fold ``j mod F``, the fold
+sums of :func:`mislab.estimators.crossfit.fold_statistics`), whether the plain solve beats the balance
+heuristic out of sample: for each fold l the plain solve of the other folds is scored on fold l by the
+unbiased excess squared error over balance ``a^T Q_l a + 2 a . (r_l - d_l F_fit)`` (as the cross-fit
+estimator's inner cross-validation; a sum within rounding of 0 -- a tie -- counts as not better). If the
+summed excess is negative the estimate is Direct's ``sum(alpha)`` of the plain solve of all iterations
+(Alg. 2 unchanged); otherwise it is Eq. 16 with the ridge alpha ``(<A> + lambda diag(1/n)) alpha = <b>``
+of :mod:`mislab.estimators.progressive` on all iterations (lambda one average sample's diagonal;
+``sum(alpha)`` of a shrunk alpha would shrink the estimate itself, Eq. 16 shrinks towards balance).
+Still biased ~1/K like Direct (alpha and the decision see every sample). K = 1 (no fit set): the ridge
+form. Cost: F + 2 solves of N x N per problem and memory ``F x 2 N (N + C)`` per problem when streaming.
 """
 
 from __future__ import annotations
@@ -34,8 +54,8 @@ from mislab.registry import Options, Spec
 from . import exact
 from .accumulate import OptimalMISAccumulator, _sums, per_iteration_sums, technique_matrix
 from .heuristics import balance_weights
-from .pooled import balance_sum, pooled_terms
-from .registry import (WEIGHTINGS, AlphaValue, BlockMeanCombiner, Samples, SolverOptions, WeightingContext,
+from .pooled import balance_sum, counts_tensor, pooled_terms
+from .registry import (WEIGHTINGS, AlphaValue, BlockMeanCombiner, Index, Samples, SolverOptions, WeightingContext,
                        WeightingMethod, channel_alpha)
 from .solve import solve_alpha
 
@@ -107,6 +127,84 @@ def direct_running_estimates(f: Tensor, pdf: Tensor, counts: Sequence[int], **so
     return solve_alpha(matrix_cum, contributions_cum, **solver_options).sum(-2)
 
 
+def _held_out_excess(sums: Any, fold_iterations: Tensor, counts: Sequence[int],
+                     solver_options: dict[str, Any]) -> Tensor:
+    """Direct's safeguard (module docstring): per channel, the summed held-out excess squared error over
+    balance of the plain solve of the folds ``!= l`` on each fold l, up to a positive factor, plus its
+    rounding bound: ``[*, C]`` (negative: the plain solve beats balance out of sample). ``sums``: fold
+    sums ``[*, F, ...]`` (:class:`mislab.estimators.progressive.FoldSums`); ``fold_iterations [F]``."""
+    counts_vector = counts_tensor(counts, sums.matrix)
+    fit_matrix = sums.matrix.sum(-3, keepdim=True) - sums.matrix  # every fold but l, [*, F, N, N]
+    fit_contributions = sums.contributions.sum(-3, keepdim=True) - sums.contributions
+    alpha = solve_alpha(fit_matrix, fit_contributions, **solver_options)  # [*, F, N, C]
+    fit_iterations = fold_iterations.sum() - fold_iterations  # [F]
+    fit_balance = (counts_vector @ fit_contributions) / fit_iterations.clamp(min=1)[:, None]  # F_fit, [*, F, C]
+    # the sign is all that is used: divide alpha and the f-proportional sums by max |alpha| per channel
+    scale = alpha.detach().abs().amax((-3, -2))  # [*, C]
+    scale = torch.where(scale > 0, scale, torch.ones_like(scale))
+    alpha = alpha / scale[..., None, None, :]
+    fit_balance = fit_balance / scale[..., None, :]
+    r = sums.deviation_balance / scale[..., None, None, :]
+    deviation = (fold_iterations[:, None] - sums.matrix @ counts_vector)[..., None]  # d_l = K_l - A_l n, [*, F, N, 1]
+    centred = r - deviation * fit_balance[..., None, :]
+    excess = (alpha * (sums.deviation_outer @ alpha)).sum(-2) + 2.0 * (alpha * centred).sum(-2)  # [*, F, C]
+    with torch.no_grad():  # rounding bound of the dot products: a tie goes to the ridge form
+        size = alpha.detach().abs()
+        magnitude = ((size * (sums.deviation_outer.detach().abs() @ size)).sum(-2)
+                     + 2.0 * (size * (r.detach().abs() + deviation.detach().abs() * fit_balance.detach().abs()[..., None, :])).sum(-2))
+    rounding = (len(counts) + 2 * fold_iterations.shape[0]) * torch.finfo(alpha.dtype).eps
+    return (excess + rounding * magnitude).sum(-2)
+
+
+def direct_safeguarded_from_folds(packed: Tensor, fold_iterations: Sequence[int], counts: Sequence[int], *,
+                                  solver_options: dict[str, Any] | None = None) -> tuple[Tensor, Tensor]:
+    """Direct with the safeguard (module docstring) from fold sums ``packed [*, F, 2 N (N + C)]``
+    (:func:`mislab.estimators.crossfit.fold_statistics`) with ``fold_iterations`` (iterations per fold).
+
+    Returns ``(estimate [*, C], alpha [*, N, C])``: per channel Direct's ``sum(alpha)`` of the plain solve
+    of all iterations where it beats balance out of sample, else Eq. 16 with the ridge alpha (the alpha
+    returned is the one used: Eq. 13's weights with it sum to the estimate)."""
+    from .progressive import FoldLayout, _ridge, _with_ridge  # progressive registers after optimal (api.py)
+
+    solver_options = solver_options or {}
+    size = len(counts)
+    channels = packed.shape[-1] // (2 * size) - size
+    sums = FoldLayout(size, channels).unpack(packed)
+    iterations_per_fold = torch.tensor(list(fold_iterations), dtype=packed.dtype, device=packed.device)  # [F]
+    iterations = int(sum(fold_iterations))
+    if iterations < 1:
+        raise ValueError("folds: no iterations were added (K = 0)")
+    counts_vector = counts_tensor(counts, packed)
+    matrix, contributions = sums.matrix.sum(-3), sums.contributions.sum(-3)  # K <A>, K <b> (Eq. 21-22)
+    plain = _held_out_excess(sums, iterations_per_fold, counts, solver_options) < 0  # [*, C]
+    systems = torch.stack([matrix / iterations, _with_ridge(matrix, _ridge(matrix, counts), counts) / iterations], -3)
+    both = solve_alpha(systems, (contributions / iterations)[..., None, :, :].expand(*systems.shape[:-1], channels),
+                       **solver_options)  # [*, 2, N, C]: plain and ridge
+    ridge_alpha = both[..., 1, :, :]
+    # Eq. 16 with the ridge alpha: F^b + alpha . (1 - g), averaged over the iterations (g = A n)
+    ridge_value = (counts_vector @ contributions + torch.einsum("...ic,...i->...c", ridge_alpha,
+                                                                 iterations - matrix @ counts_vector)) / iterations
+    alpha = torch.where(plain[..., None, :], both[..., 0, :, :], ridge_alpha)
+    return torch.where(plain, both[..., 0, :, :].sum(-2), ridge_value), alpha  # Eq. 24 where plain
+
+
+def _fold_iterations(iterations: int, folds: int) -> list[int]:
+    """Iterations of each fold ``j mod folds`` among ``j = 0 .. iterations - 1``."""
+    return [len(range(fold, iterations, folds)) for fold in range(folds)]
+
+
+def direct_safeguarded_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], *, folds: int = 8,
+                                return_alpha: bool = False, **solver_options: Any) -> Tensor | tuple[Tensor, Tensor]:
+    """Direct with the safeguard (module docstring): ``f [*batch, K, M, C]``, ``pdf [*batch, K, M, N]`` ->
+    ``[*batch, C]`` (and the alpha used, ``[*batch, N, C]``, if ``return_alpha``)."""
+    from .crossfit import fold_statistics  # crossfit registers after optimal (api.py)
+
+    packed = fold_statistics(f, pdf, counts, folds)
+    estimate, alpha = direct_safeguarded_from_folds(packed, _fold_iterations(pdf.shape[-3], folds), counts,
+                                                    solver_options=solver_options)
+    return (estimate, alpha) if return_alpha else estimate
+
+
 def split_iterations(f: Tensor, pdf: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """Split for the uncorrelated variants: even iterations -> ``matrix_pdf`` (for <A>),
     odd iterations -> ``(f, pdf)`` (for <b> and the estimate). Needs K >= 2."""
@@ -149,6 +247,38 @@ class DirectCombiner:
     def result(self) -> Tensor:
         self._alpha = self.accumulator.solve(**self.solver_options)  # Eq. 12 on the streamed <A>, <b> (Eq. 21)
         return self._alpha.sum(dim=-2 if self.accumulator.has_channels else -1)  # Eq. 24: sum_i alpha_i
+
+    def alpha(self) -> Tensor | None:
+        return self._alpha
+
+
+class DirectSafeguardedCombiner:
+    """Direct with the safeguard (module docstring) over a stream of blocks: the fold sums of the
+    cross-fit estimator's streaming state (iterations in folds by their GLOBAL index, f rescaled near the
+    dtype's maximum), ``O(F (N^2 + N C))`` per problem; after the last block the decision and the solves
+    of :func:`direct_safeguarded_from_folds`."""
+
+    def __init__(self, counts: Sequence[int], folds: int, solver_options: dict[str, Any]):
+        from .crossfit import CrossFitCombiner  # crossfit registers after optimal (api.py)
+
+        self.folds = CrossFitCombiner(counts, folds, True, solver_options)  # the fold sums only
+        self.solver_options = solver_options
+        self._alpha: Tensor | None = None
+
+    def update(self, f: Tensor, pdf: Tensor) -> None:
+        self.folds.update(f, pdf)
+
+    def result(self) -> Tensor:
+        state = self.folds
+        if state.sums is None:
+            raise ValueError("combiner: no samples were added (call update first)")
+        value, alpha = direct_safeguarded_from_folds(state.sums, _fold_iterations(state.iterations, state.folds),
+                                                     state.counts, solver_options=self.solver_options)
+        scale = state.f_scale[..., None]  # the sums are of f / f_scale: alpha and the estimate scale with f
+        value, self._alpha = value * scale, alpha * scale[..., None]
+        if not state.has_channels:
+            value, self._alpha = value.squeeze(-1), self._alpha.squeeze(-1)
+        return value
 
     def alpha(self) -> Tensor | None:
         return self._alpha
@@ -227,16 +357,35 @@ def _control_variate_combiner(spec: Spec[Any], context: WeightingContext) -> Blo
     return BlockMeanCombiner(spec, counts, alpha=spec.options.alpha)
 
 
-def _direct(options: SolverOptions, samples: Samples) -> Tensor:
+class DirectOptions(SolverOptions):
+    """The solver options plus Direct's safeguard (module docstring)."""
+
+    safeguard: bool = Field(False, description="per problem and channel, the plain solve only where it beats balance "
+                                               "in a cross-validation over folds of the iterations, else Eq. 16 with "
+                                               "a ridge alpha (towards balance)")
+    folds: Index = Field(8, ge=2, description="folds of the safeguard's cross-validation (iteration j in fold j mod F; "
+                                              "streaming memory F x 2N(N+C) per problem)")
+
+
+def _direct(options: DirectOptions, samples: Samples) -> Tensor:
+    if options.safeguard:
+        return direct_safeguarded_estimate(samples.f, samples.pdf, samples.counts, folds=options.folds,
+                                           **options.solver_options())
     return direct_estimate(samples.f, samples.pdf, samples.counts, **options.solver_options())
 
 
-def _direct_alpha(options: SolverOptions, samples: Samples) -> Tensor:
+def _direct_alpha(options: DirectOptions, samples: Samples) -> Tensor:
+    if options.safeguard:
+        return direct_safeguarded_estimate(samples.f, samples.pdf, samples.counts, folds=options.folds,
+                                           return_alpha=True, **options.solver_options())[1]
     return direct_estimate(samples.f, samples.pdf, samples.counts, return_alpha=True, **options.solver_options())[1]
 
 
-def _direct_combiner(spec: Spec[Any], context: WeightingContext) -> DirectCombiner:
-    return DirectCombiner(context.counts or (1,) * context.techniques, spec.options.solver_options())
+def _direct_combiner(spec: Spec[Any], context: WeightingContext) -> DirectCombiner | DirectSafeguardedCombiner:
+    counts = context.counts or (1,) * context.techniques
+    if spec.options.safeguard:
+        return DirectSafeguardedCombiner(counts, spec.options.folds, spec.options.solver_options())
+    return DirectCombiner(counts, spec.options.solver_options())
 
 
 def uncorrelated_sets(samples: Samples) -> tuple[Tensor, Tensor, Tensor]:
@@ -277,9 +426,10 @@ WEIGHTINGS.register(WeightingMethod(
     optimal=True,
 ))
 WEIGHTINGS.register(WeightingMethod(
-    name="direct", options=SolverOptions,
+    name="direct", options=DirectOptions,
     summary="Alg. 2: <A>, <b> (Eq. 21-22) over all K iterations, one solve of Eq. 12, sum(alpha); bias ~1/K",
-    examples=({}, {"solver": "pinv"}, {"regularization": 0.01}),
+    examples=({}, {"solver": "pinv"}, {"regularization": 0.01}, {"safeguard": True}, {"safeguard": True, "folds": 3},
+              {"safeguard": False}),
     estimate=_direct, alpha=_direct_alpha, combiner=_direct_combiner, asymptotic_variance=_optimal_variance,
     optimal=True, unbiased=False, estimates_alpha=True,
 ))
