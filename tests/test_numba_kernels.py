@@ -113,10 +113,13 @@ def test_solve_matches_eager(dtype, size):
 @pytest.mark.parametrize("case", ["random", "zero-pdfs", "duplicate", "f-zero", "huge"])
 @pytest.mark.parametrize("techniques,channels", [(2, None), (3, 3), (5, None)])
 @pytest.mark.parametrize("update_step", [1, 4])
-@pytest.mark.parametrize("gram_from", [1, 100])  # the fold sums by Gram passes / iteration by iteration
-def test_progressive_matches_eager(dtype, case, techniques, channels, update_step, gram_from, monkeypatch):
-    monkeypatch.setattr(numba_kernels, "FOLD_GRAM_FROM", gram_from)
-    f, pdf = samples(dtype, iterations=16, techniques=techniques, channels=channels, case=case, seed=3)
+# batch: one padded block of LANES problems, or two full blocks and a padded one; gram_from: the fold sums by
+# Gram passes (1) / iteration by iteration (100) / the default for these N (iteration by iteration)
+@pytest.mark.parametrize("batch,gram_from", [((5, 3), 1), ((5, 3), 100), ((37,), None)])
+def test_progressive_matches_eager(dtype, case, techniques, channels, update_step, batch, gram_from, monkeypatch):
+    if gram_from is not None:
+        monkeypatch.setattr(numba_kernels, "FOLD_GRAM_FROM", gram_from)
+    f, pdf = samples(dtype, batch=batch, iterations=16, techniques=techniques, channels=channels, case=case, seed=3)
     counts = (1,) * techniques
     fast, eager = both(lambda: estimate("progressive", f, pdf, counts, update_step=update_step))
     assert_close(fast, eager, dtype)
@@ -134,6 +137,17 @@ def test_progressive_matches_eager(dtype, case, techniques, channels, update_ste
 
     fast, eager = both(streamed)
     assert_close(fast, eager, dtype)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("case", ["random", "huge"])
+def test_progressive_many_techniques_match_eager(dtype, case):
+    """N = 9 >= FOLD_GRAM_FROM (the fold sums by Gram passes per lane), 2 full blocks of LANES and a padded one."""
+    f, pdf = samples(dtype, batch=(37,), iterations=16, techniques=9, case=case, seed=5)
+    counts = (1,) * 9
+    for update_step in (1, 4):
+        fast, eager = both(lambda: estimate("progressive", f, pdf, counts, update_step=update_step))
+        assert_close(fast, eager, dtype)
 
 
 def test_autograd_bypasses_the_kernels():

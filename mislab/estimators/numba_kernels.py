@@ -298,74 +298,141 @@ def ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
     return alpha.reshape(*batch, size, channels)
 
 
+LANES = 16
+"""Problems processed together by the Progressive kernel, one per SIMD lane: every loop over techniques,
+channels, samples and iterations has a body of LANES independent operations (a compile-time count), so
+small N and C cost no loop set-up per operation; the last block is padded (pdf 1, f 0, state 0)."""
+
 if numba is not None:
 
     @_inlined
-    def _flush_fold(ordered, ordered_stats, samples, size, low, high, pair, gram, state, p, q):  # pragma: no cover
-        """Add iterations ``[low, high)`` of the fold-ordered columns to fold q's sums: pair 0, ``state[p, q, 0]``
-        += the Gram blocks of ``r = [W, f S]`` over their samples (``<A>`` lower triangle, ``<b>``); pair 1,
-        ``state[p, q, 1]`` += those of ``d = [1 - g, F^b]`` over their iterations (``sum (1-g)(1-g)^T`` lower
-        triangle, ``sum (1-g) F^b``). Contiguous columns, four rows per pass (:func:`_gram_lower`); ``gram`` is
-        scratch."""
+    def _ldl_solve_lanes(matrix, mp, columns, cp, rcond, regularization, work, pivot_inverse, column, alpha, ap):  # pragma: no cover
+        """:func:`_ldl_solve_one` for LANES problems at once (same order and pivot test per lane):
+        ``matrix[mp] [N, N, L]`` (lower triangle read), ``columns[cp] [N, C, L]`` -> ``alpha[ap] [N, C, L]``;
+        ``work [N, N, L]``, ``pivot_inverse [N, L]``, ``column [N, L]`` scratch."""
+        size = matrix.shape[1]
+        channels = columns.shape[2]
+        zero = 0 * matrix[mp, 0, 0, 0]
+        one = zero + 1
+        for i in range(size):
+            for j in range(i + 1):
+                for b in range(LANES):
+                    work[i, j, b] = matrix[mp, i, j, b]
+        if regularization > 0:
+            for b in range(LANES):
+                scale = zero
+                for i in range(size):
+                    scale += matrix[mp, i, i, b]
+                shift = regularization * (scale / size)
+                for i in range(size):
+                    work[i, i, b] = work[i, i, b] + shift
+        for i in range(size):
+            for b in range(LANES):
+                pivot_inverse[i, b] = work[i, i, b]  # the (regularized) diagonal, read by step i before it is replaced
+        for j in range(size):  # right-looking elimination on the trailing Schur complement (lower part)
+            for b in range(LANES):
+                pivot = work[j, j, b]
+                # else technique j is in the span of those before: dropped (inverse 0)
+                pivot_inverse[j, b] = one / pivot if pivot > rcond * pivot_inverse[j, b] else zero
+            for k in range(j + 1, size):  # column j below the pivot: kept unscaled, replaced by column j of L
+                for b in range(LANES):
+                    column[k, b] = work[k, j, b]
+                    work[k, j, b] = work[k, j, b] * pivot_inverse[j, b]
+            for i in range(j + 1, size):
+                for k in range(j + 1, i + 1):
+                    for b in range(LANES):
+                        work[i, k, b] -= work[i, j, b] * column[k, b]
+        for c in range(channels):
+            for i in range(size):
+                for b in range(LANES):
+                    alpha[ap, i, c, b] = columns[cp, i, c, b]
+            for j in range(size):  # L y = b
+                for k in range(j + 1, size):
+                    for b in range(LANES):
+                        alpha[ap, k, c, b] -= work[k, j, b] * alpha[ap, j, c, b]
+            for j in range(size):  # z = D^+ y
+                for b in range(LANES):
+                    alpha[ap, j, c, b] *= pivot_inverse[j, b]
+            for j in range(size - 1, -1, -1):  # L^T alpha = z
+                for k in range(j + 1, size):
+                    for b in range(LANES):
+                        alpha[ap, j, c, b] -= work[k, j, b] * alpha[ap, k, c, b]
+
+    @_inlined
+    def _flush_fold(ordered, ordered_stats, samples, size, low, high, pair, gram, sums, b, q):  # pragma: no cover
+        """Add iterations ``[low, high)`` of lane b's fold-ordered columns to fold q's sums: pair 0,
+        ``sums[q, 0, :, :, b]`` += the Gram blocks of ``r = [W, f S]`` over their samples (``<A>`` lower triangle,
+        ``<b>``); pair 1, ``sums[q, 1, :, :, b]`` += those of ``d = [1 - g, F^b]`` over their iterations
+        (``sum (1-g)(1-g)^T`` lower triangle, ``sum (1-g) F^b``). Contiguous columns, four rows per pass
+        (:func:`_gram_lower`); ``gram`` is scratch."""
         if high <= low:
             return
-        width = ordered.shape[0]
+        width = ordered.shape[1]
         if pair == 0:
-            rows, first, last = ordered, low * samples, high * samples
+            rows, first, last = ordered[b], low * samples, high * samples
         else:
-            rows, first, last = ordered_stats, low, high
+            rows, first, last = ordered_stats[b], low, high
         if last - first < 16:  # a few columns: add them one by one (a Gram pass costs more to set up)
             for s in range(first, last):
                 for i in range(size):
                     r_i = rows[i, s]
                     for j in range(i + 1):
-                        state[p, q, pair, i, j] += r_i * rows[j, s]
+                        sums[q, pair, i, j, b] += r_i * rows[j, s]
                     for j in range(size, width):
-                        state[p, q, pair, i, j] += r_i * rows[j, s]
+                        sums[q, pair, i, j, b] += r_i * rows[j, s]
             return
         _gram_lower(rows[:, first:last], gram)
         for i in range(size):
             for j in range(i + 1):
-                state[p, q, pair, i, j] += gram[i, j]
+                sums[q, pair, i, j, b] += gram[i, j]
             for j in range(size, width):
-                state[p, q, pair, i, j] += gram[j, i]
+                sums[q, pair, i, j, b] += gram[j, i]
 
     @_kernel
     def _progressive_kernel(pdf, f, counts, constants, is_update, is_decision, start, rcond, regularization,
                             lazy, state, alpha, plain, estimates):  # pragma: no cover - compiled
         """Alg. 1 with the safe early solves (:func:`mislab.estimators.progressive.progressive_chunk`, same
-        rule) over a chunk of k iterations of every problem, sequentially per problem.
+        rule) over a chunk of k iterations of every problem, LANES problems at a time (one per SIMD lane).
 
         ``pdf [B, k, M, N]``, ``f [B, k, M, C]``; ``is_update``/``is_decision [k]`` (chunk positions);
         fold state (global parity) in :class:`~mislab.estimators.progressive.FoldLayout`'s packed layout,
-        updated in place: ``state [B, 2 (fold), 2, N, N + C]`` (``[<A> | <b>]`` and ``[Q | r]`` per fold; the
-        N x N blocks hold their lower triangle while a problem is processed, mirrored after it),
-        ``alpha [B, N, C]``, ``plain [B, C]`` (uint8); out: ``estimates [B, k, C]`` (Eq. 16 per iteration).
-        ``lazy``: the fold sums are added just before an update reads them (and at the end) by Gram passes
-        over the samples of each fold's iterations laid out contiguously (SIMD: from a few techniques on);
-        else each iteration's samples are added after its estimate (fewer loop set-ups for small N, C)."""
+        updated in place: ``state [B, 2 (fold), 2, N, N + C]`` (``[<A> | <b>]`` and ``[Q | r]`` per fold;
+        symmetric N x N blocks; inside the kernel only their lower triangles are updated, mirrored at the
+        end), ``alpha [B, N, C]``, ``plain [B, C]`` (uint8); out: ``estimates [B, k, C]`` (Eq. 16 per
+        iteration). ``lazy`` (many techniques): the fold sums are added just before an update reads them (and
+        at the end) by Gram passes over each lane's samples laid out contiguously per fold (SIMD over the
+        samples); else each iteration's samples are added to its fold's sums after its estimate (lane by lane
+        operations: no loop set-up per operation for small N, C)."""
         problems, chunk, samples, size = pdf.shape
         channels = f.shape[3]
         width = size + channels
-        count = width + 1
-        one = constants[0]
+        total = chunk * samples
+        one, tiny, infinity = constants[0], constants[1], constants[2]
         zero = 0 * one
-        rows = np.empty((count, chunk * samples), dtype=pdf.dtype)
-        reciprocal = np.empty(chunk * samples, dtype=pdf.dtype)
-        ordered = np.empty((width, chunk * samples), dtype=pdf.dtype)  # [W, f S], fold 0's iterations first
-        stats = np.empty((width, chunk), dtype=pdf.dtype)  # [1 - g, F^b] per iteration
-        ordered_stats = np.empty((width, chunk), dtype=pdf.dtype)
-        work = np.empty((size, size), dtype=pdf.dtype)
-        pivot_inverse = np.empty(size, dtype=pdf.dtype)
-        system = np.empty((2, size, size), dtype=pdf.dtype)  # [plain, ridge] or the two folds
-        right = np.empty((2, size, channels), dtype=pdf.dtype)
-        solution = np.empty((2, size, channels), dtype=pdf.dtype)
-        deviation = np.empty((2, size), dtype=pdf.dtype)
-        balance_mean = np.empty((2, channels), dtype=pdf.dtype)
-        product = np.empty(size, dtype=pdf.dtype)
-        flat_pdf = pdf.reshape(problems, chunk * samples, size)
-        flat_f = f.reshape(problems, chunk * samples, channels)
-        gram = np.empty((width, width), dtype=pdf.dtype)
+        dtype = pdf.dtype
+        rows = np.empty((0 if lazy else total, width, LANES), dtype=dtype)  # [W, f S] of every sample
+        stats = np.empty((chunk, width, LANES), dtype=dtype)  # [1 - g, F^b] of every iteration
+        sums = np.empty((2, 2, size, width, LANES), dtype=dtype)  # the block's fold state
+        lane_alpha = np.empty((size, channels, LANES), dtype=dtype)
+        lane_plain = np.empty((channels, LANES), dtype=np.bool_)
+        lane_estimates = np.empty((chunk, channels, LANES), dtype=dtype)
+        work = np.empty((size, size, LANES), dtype=dtype)
+        pivot_inverse = np.empty((size, LANES), dtype=dtype)
+        column = np.empty((size, LANES), dtype=dtype)
+        system = np.empty((2, size, size, LANES), dtype=dtype)  # [plain, ridge] or the two folds
+        right = np.empty((2, size, channels, LANES), dtype=dtype)
+        solution = np.zeros((2, size, channels, LANES), dtype=dtype)  # zeros: padding lanes may read an unsolved one
+        deviation = np.empty((2, size, LANES), dtype=dtype)
+        balance_mean = np.empty((2, channels, LANES), dtype=dtype)
+        product = np.empty(size, dtype=dtype)
+        pooled = np.empty(LANES, dtype=dtype)
+        lazy_lanes = LANES if lazy else 0
+        lazy_total = total if lazy else 0
+        natural = np.empty((width + 1, lazy_total), dtype=dtype)  # one problem's [W, f S, 1] (lazy)
+        reciprocal = np.empty(lazy_total, dtype=dtype)
+        ordered = np.empty((lazy_lanes, width, lazy_total), dtype=dtype)  # per lane [W, f S], fold 0 first
+        ordered_stats = np.empty((lazy_lanes, width, chunk), dtype=dtype)
+        gram = np.empty((width, width), dtype=dtype)
         slot = np.empty(chunk, dtype=np.int64)  # fold-ordered column of each chunk position
         base = np.zeros(2, dtype=np.int64)  # first fold-ordered column of each fold
         fold_size = np.zeros(2, dtype=np.int64)
@@ -380,23 +447,112 @@ if numba is not None:
         seen = np.zeros(2, dtype=np.int64)
         flushed = np.zeros(2, dtype=np.int64)
         flushed_stats = np.zeros(2, dtype=np.int64)
-        for p in range(problems):
-            _pooled_rows(flat_pdf, flat_f, p, counts, constants, rows, reciprocal)  # W, f S of all k M samples
-            for position in range(chunk):  # per iteration 1 - g, F^b; the samples in fold order
-                first = position * samples
-                target = slot[position] * samples
-                for i in range(width):
-                    value = zero
-                    if lazy:
-                        for s in range(samples):
-                            entry = rows[i, first + s]
-                            value += entry
-                            ordered[i, target + s] = entry
+        flat_pdf = pdf.reshape(problems, total, size)
+        flat_f = f.reshape(problems, total, channels)
+        for first_problem in range(0, problems, LANES):
+            lanes = min(LANES, problems - first_problem)
+            if lanes < LANES:  # padding: every pdf 1, f 0, state 0 (finite; discarded)
+                for b in range(lanes, LANES):
+                    for s in range(0 if lazy else total):
+                        for k in range(size):
+                            rows[s, k, b] = one
+                        for c in range(channels):
+                            rows[s, size + c, b] = zero
+                    for q in range(2):
+                        for pair in range(2):
+                            for i in range(size):
+                                for j in range(width):
+                                    sums[q, pair, i, j, b] = zero
+                    for c in range(channels):
+                        lane_plain[c, b] = False
+                        for i in range(size):
+                            lane_alpha[i, c, b] = zero
+            for b in range(lanes):  # the block's samples and state, problem by problem (contiguous reads)
+                p = first_problem + b
+                if not lazy:
+                    for s in range(total):
+                        for k in range(size):
+                            rows[s, k, b] = flat_pdf[p, s, k]
+                        for c in range(channels):
+                            rows[s, size + c, b] = flat_f[p, s, c]
+                for q in range(2):
+                    for pair in range(2):
+                        for i in range(size):
+                            for j in range(width):
+                                sums[q, pair, i, j, b] = state[p, q, pair, i, j]
+                for c in range(channels):
+                    lane_plain[c, b] = plain[p, c] != 0
+                    for i in range(size):
+                        lane_alpha[i, c, b] = alpha[p, i, c]
+            if lazy:  # per lane: Eq. 22 (as Direct), 1 - g and F^b per iteration, the samples in fold order
+                for b in range(LANES):
+                    if b < lanes:
+                        _pooled_rows(flat_pdf, flat_f, first_problem + b, counts, constants, natural, reciprocal)
                     else:
-                        for s in range(samples):
-                            value += rows[i, first + s]
-                    stats[i, position] = one - value if i < size else value
-                    ordered_stats[i, slot[position]] = stats[i, position]
+                        for i in range(width):
+                            for s in range(total):
+                                natural[i, s] = zero
+                    for position in range(chunk):
+                        first = position * samples
+                        target = slot[position] * samples
+                        for i in range(width):
+                            value = zero
+                            for s in range(samples):
+                                entry = natural[i, first + s]
+                                value += entry
+                                ordered[b, i, target + s] = entry
+                            stats[position, i, b] = one - value if i < size else value
+                            ordered_stats[b, i, slot[position]] = stats[position, i, b]
+            else:
+                # Eq. 22 per sample: S = 1/q, W = S p, f S (q normal and finite; else the ratio form, below)
+                for s in range(total):
+                    for b in range(LANES):
+                        pooled[b] = counts[0] * rows[s, 0, b]
+                    for k in range(1, size):
+                        for b in range(LANES):
+                            pooled[b] += counts[k] * rows[s, k, b]
+                    outside = 0
+                    for b in range(LANES):
+                        value = pooled[b]
+                        outside += (value < tiny) | (value >= infinity) | (value != value)
+                        pooled[b] = one / value
+                    for k in range(width):
+                        for b in range(LANES):
+                            rows[s, k, b] *= pooled[b]
+                    if outside:  # some lane's q is 0, subnormal or overflows: the ratio form for those lanes
+                        for b in range(lanes):
+                            p = first_problem + b
+                            value = counts[0] * flat_pdf[p, s, 0]
+                            for k in range(1, size):
+                                value += counts[k] * flat_pdf[p, s, k]
+                            if value >= tiny and value < infinity:
+                                continue
+                            largest = counts[0] * flat_pdf[p, s, 0]
+                            for k in range(1, size):
+                                largest = max(largest, counts[k] * flat_pdf[p, s, k])
+                            if not largest > 0:  # every pdf 0: the sample contributes nothing (0/0 := 0)
+                                for k in range(width):
+                                    rows[s, k, b] = zero
+                                continue
+                            ratio_sum = counts[0] * (flat_pdf[p, s, 0] / largest)
+                            for k in range(1, size):
+                                ratio_sum += counts[k] * (flat_pdf[p, s, k] / largest)
+                            inverse_sum = one / ratio_sum
+                            for k in range(size):
+                                rows[s, k, b] = (flat_pdf[p, s, k] / largest) * inverse_sum
+                            for c in range(channels):
+                                rows[s, size + c, b] = (flat_f[p, s, c] / largest) * inverse_sum
+                for position in range(chunk):  # per iteration 1 - g and F^b
+                    first = position * samples
+                    for i in range(width):
+                        for b in range(LANES):
+                            stats[position, i, b] = rows[first, i, b]
+                        for s in range(first + 1, first + samples):
+                            for b in range(LANES):
+                                stats[position, i, b] += rows[s, i, b]
+                        if i < size:
+                            for b in range(LANES):
+                                stats[position, i, b] = one - stats[position, i, b]
             for q in range(2):
                 seen[q] = 0
                 flushed[q] = 0
@@ -405,12 +561,14 @@ if numba is not None:
                 t = start + position
                 if is_update[position] and lazy:
                     for q in range(2):  # the folds' sums of every iteration before t (the statistics of the
-                        _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q],  # rule: for a
-                                    base[q] + seen[q], 0, gram, state, p, q)                    # decision only)
+                        for b in range(LANES):  # rule: for a decision only)
+                            _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q],
+                                        base[q] + seen[q], 0, gram, sums, b, q)
+                            if is_decision[position]:
+                                _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed_stats[q],
+                                            base[q] + seen[q], 1, gram, sums, b, q)
                         flushed[q] = seen[q]
                         if is_decision[position]:
-                            _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed_stats[q],
-                                        base[q] + seen[q], 1, gram, state, p, q)
                             flushed_stats[q] = seen[q]
                 if is_update[position]:
                     if is_decision[position]:
@@ -418,119 +576,140 @@ if numba is not None:
                         for q in range(2):
                             for i in range(size):
                                 for j in range(i + 1):
-                                    system[q, i, j] = state[p, q, 0, i, j]
+                                    for b in range(LANES):
+                                        system[q, i, j, b] = sums[q, 0, i, j, b]
                                 for c in range(channels):
-                                    right[q, i, c] = state[p, q, 0, i, size + c]
-                            _ldl_solve_one(system, q, right, q, rcond, regularization, work, pivot_inverse,
-                                           solution, q)
-                        fold_iterations = ((t + 1) // 2, t // 2)
-                        for q in range(2):
-                            for i in range(size):
-                                value = fold_iterations[q] * one
-                                for j in range(size):
-                                    value -= state[p, q, 0, max(i, j), min(i, j)] * counts[j]
-                                deviation[q, i] = value
-                            for c in range(channels):
-                                value = zero
-                                for i in range(size):
-                                    value += counts[i] * state[p, q, 0, i, size + c]
-                                balance_mean[q, c] = value / fold_iterations[q]
-                        for c in range(channels):
-                            scale = zero
+                                    for b in range(LANES):
+                                        right[q, i, c, b] = sums[q, 0, i, size + c, b]
+                            _ldl_solve_lanes(system, q, right, q, rcond, regularization, work, pivot_inverse,
+                                             column, solution, q)
+                        for b in range(LANES):  # per lane: the same scalar code as the one-problem rule
+                            fold_iterations = ((t + 1) // 2, t // 2)
                             for q in range(2):
                                 for i in range(size):
-                                    scale = max(scale, abs(solution[q, i, c]))
-                            if not scale > 0:
-                                scale = one
-                            total = zero
-                            for fit in range(2):
-                                held = 1 - fit
-                                for i in range(size):
-                                    value = zero
+                                    value = fold_iterations[q] * one
                                     for j in range(size):
-                                        value += state[p, held, 1, max(i, j), min(i, j)] * (solution[fit, j, c] / scale)
-                                    product[i] = value
-                                quadratic = zero
-                                linear = zero
-                                for i in range(size):
-                                    a_i = solution[fit, i, c] / scale
-                                    quadratic += a_i * product[i]
-                                    centred = (state[p, held, 1, i, size + c] / scale
-                                               - deviation[held, i] * (balance_mean[fit, c] / scale))
-                                    linear += a_i * centred
-                                total += quadratic + 2 * linear
-                            plain[p, c] = total < 0
+                                        value -= sums[q, 0, max(i, j), min(i, j), b] * counts[j]
+                                    deviation[q, i, b] = value
+                                for c in range(channels):
+                                    value = zero
+                                    for i in range(size):
+                                        value += counts[i] * sums[q, 0, i, size + c, b]
+                                    balance_mean[q, c, b] = value / fold_iterations[q]
+                            for c in range(channels):
+                                scale = zero
+                                for q in range(2):
+                                    for i in range(size):
+                                        scale = max(scale, abs(solution[q, i, c, b]))
+                                if not scale > 0:
+                                    scale = one
+                                excess = zero
+                                for fit in range(2):
+                                    held = 1 - fit
+                                    for i in range(size):
+                                        value = zero
+                                        for j in range(size):
+                                            value += sums[held, 1, max(i, j), min(i, j), b] * (solution[fit, j, c, b] / scale)
+                                        product[i] = value
+                                    quadratic = zero
+                                    linear = zero
+                                    for i in range(size):
+                                        a_i = solution[fit, i, c, b] / scale
+                                        quadratic += a_i * product[i]
+                                        centred = (sums[held, 1, i, size + c, b] / scale
+                                                   - deviation[held, i, b] * (balance_mean[fit, c, b] / scale))
+                                        linear += a_i * centred
+                                    excess += quadratic + 2 * linear
+                                lane_plain[c, b] = excess < 0
                     # full sums before t; ridge lambda = sum n_k A_kk / (sum_live n_k * n^T A n) (progressive._ridge)
-                    weighted_diagonal = zero
-                    live = zero
-                    total_samples = zero
-                    for i in range(size):
-                        for j in range(size):
-                            value = state[p, 0, 0, max(i, j), min(i, j)] + state[p, 1, 0, max(i, j), min(i, j)]
-                            system[0, i, j] = value
-                            system[1, i, j] = value
-                            total_samples += value * counts[i] * counts[j]
-                        weighted_diagonal += system[0, i, i] * counts[i]
-                        live += (system[0, i, i] > 0) * counts[i]
-                        for c in range(channels):
-                            right[0, i, c] = state[p, 0, 0, i, size + c] + state[p, 1, 0, i, size + c]
-                    ridge = weighted_diagonal / (max(live, one) * max(total_samples, one))
-                    for i in range(size):
-                        system[1, i, i] = system[1, i, i] + ridge / counts[i]
+                    for b in range(LANES):
+                        weighted_diagonal = zero
+                        live = zero
+                        total_samples = zero
+                        for i in range(size):
+                            for j in range(size):
+                                value = sums[0, 0, max(i, j), min(i, j), b] + sums[1, 0, max(i, j), min(i, j), b]
+                                system[0, i, j, b] = value
+                                system[1, i, j, b] = value
+                                total_samples += value * counts[i] * counts[j]
+                            weighted_diagonal += system[0, i, i, b] * counts[i]
+                            live += (system[0, i, i, b] > 0) * counts[i]
+                            for c in range(channels):
+                                right[0, i, c, b] = sums[0, 0, i, size + c, b] + sums[1, 0, i, size + c, b]
+                        ridge = weighted_diagonal / (max(live, one) * max(total_samples, one))
+                        for i in range(size):
+                            system[1, i, i, b] = system[1, i, i, b] + ridge / counts[i]
                     any_plain = False
                     any_ridge = False
                     for c in range(channels):
-                        if plain[p, c]:
-                            any_plain = True
-                        else:
-                            any_ridge = True
+                        for b in range(lanes):
+                            if lane_plain[c, b]:
+                                any_plain = True
+                            else:
+                                any_ridge = True
                     if any_plain:
-                        _ldl_solve_one(system, 0, right, 0, rcond, regularization, work, pivot_inverse, solution, 0)
+                        _ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 0)
                     if any_ridge:
-                        _ldl_solve_one(system, 1, right, 0, rcond, regularization, work, pivot_inverse, solution, 1)
+                        _ldl_solve_lanes(system, 1, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 1)
                     for c in range(channels):
-                        chosen = 0 if plain[p, c] else 1
                         for i in range(size):
-                            alpha[p, i, c] = solution[chosen, i, c]
+                            for b in range(LANES):
+                                lane_alpha[i, c, b] = solution[0, i, c, b] if lane_plain[c, b] else solution[1, i, c, b]
                 # this iteration's Eq. 16 estimate F^b + alpha . (1 - g)
                 for c in range(channels):
-                    estimate_value = stats[size + c, position]
+                    for b in range(LANES):
+                        lane_estimates[position, c, b] = stats[position, size + c, b]
                     for i in range(size):
-                        estimate_value += alpha[p, i, c] * stats[i, position]
-                    estimates[p, position, c] = estimate_value
+                        for b in range(LANES):
+                            lane_estimates[position, c, b] += lane_alpha[i, c, b] * stats[position, i, b]
                 fold = t % 2
                 seen[fold] += 1
-                if not lazy:  # this iteration's sums into its fold (lower triangles)
-                    first = position * samples
-                    for s in range(first, first + samples):
-                        for i in range(size):
-                            r_i = rows[i, s]
-                            for j in range(i + 1):
-                                state[p, fold, 0, i, j] += r_i * rows[j, s]
-                            for j in range(size, width):
-                                state[p, fold, 0, i, j] += r_i * rows[j, s]
-                    for i in range(size):
-                        d_i = stats[i, position]
-                        for j in range(i + 1):
-                            state[p, fold, 1, i, j] += d_i * stats[j, position]
-                        for j in range(size, width):
-                            state[p, fold, 1, i, j] += d_i * stats[j, position]
-            for q in range(2):
                 if lazy:
-                    _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q], base[q] + seen[q], 0,
-                                gram, state, p, q)
-                    _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed_stats[q],
-                                base[q] + seen[q], 1, gram, state, p, q)
-                for pair in range(2):
+                    continue
+                # this iteration's sums into its fold (lower triangles)
+                for s in range(position * samples, (position + 1) * samples):
                     for i in range(size):
-                        for j in range(i):
-                            state[p, q, pair, j, i] = state[p, q, pair, i, j]
+                        for j in range(i + 1):
+                            for b in range(LANES):
+                                sums[fold, 0, i, j, b] += rows[s, i, b] * rows[s, j, b]
+                        for j in range(size, width):
+                            for b in range(LANES):
+                                sums[fold, 0, i, j, b] += rows[s, i, b] * rows[s, j, b]
+                for i in range(size):
+                    for j in range(i + 1):
+                        for b in range(LANES):
+                            sums[fold, 1, i, j, b] += stats[position, i, b] * stats[position, j, b]
+                    for j in range(size, width):
+                        for b in range(LANES):
+                            sums[fold, 1, i, j, b] += stats[position, i, b] * stats[position, j, b]
+            if lazy:
+                for q in range(2):
+                    for b in range(LANES):
+                        _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q], base[q] + seen[q], 0,
+                                    gram, sums, b, q)
+                        _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed_stats[q],
+                                    base[q] + seen[q], 1, gram, sums, b, q)
+            for b in range(lanes):  # back to the problems (the N x N blocks mirrored)
+                p = first_problem + b
+                for q in range(2):
+                    for pair in range(2):
+                        for i in range(size):
+                            for j in range(width):
+                                if j < size and j > i:
+                                    state[p, q, pair, i, j] = sums[q, pair, j, i, b]
+                                else:
+                                    state[p, q, pair, i, j] = sums[q, pair, i, j, b]
+                for c in range(channels):
+                    plain[p, c] = lane_plain[c, b]
+                    for i in range(size):
+                        alpha[p, i, c] = lane_alpha[i, c, b]
+                    for position in range(chunk):
+                        estimates[p, position, c] = lane_estimates[position, c, b]
 
 
 FOLD_GRAM_FROM = 8
 """From this many techniques on the Progressive kernel adds the fold sums by Gram passes (``lazy``); below,
-iteration by iteration. Measured (one thread, CPU time, U = 4): iteration by iteration 10-30% faster at
-N = 2-6, the Gram passes 1.45x faster at N = 8 and 1.5x at N = 16."""
+lane by lane, iteration by iteration."""
 
 
 def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, is_update: Sequence[bool],
