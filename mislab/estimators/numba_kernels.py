@@ -399,7 +399,7 @@ if numba is not None:
         updated in place: ``state [B, 2 (fold), 2, N, N + C]`` (``[<A> | <b>]`` and ``[Q | r]`` per fold;
         symmetric N x N blocks; inside the kernel only their lower triangles are updated, mirrored at the
         end), ``alpha [B, N, C]``, ``plain [B, C]`` (uint8); out: ``estimates [B, k, C]`` (Eq. 16 per
-        iteration). ``lazy`` (many techniques): the fold sums are added just before an update reads them (and
+        iteration). ``state``, ``alpha`` and ``plain`` with 0 problems: start from zero state, none kept. ``lazy`` (many techniques): the fold sums are added just before an update reads them (and
         at the end) by Gram passes over each lane's samples laid out contiguously per fold (SIMD over the
         samples); else each iteration's samples are added to its fold's sums after its estimate (lane by lane
         operations: no loop set-up per operation for small N, C)."""
@@ -407,6 +407,7 @@ if numba is not None:
         channels = f.shape[3]
         width = size + channels
         total = chunk * samples
+        with_state = state.shape[0] > 0  # else: from zero state (iteration 0), the state after not wanted
         one, tiny, infinity = constants[0], constants[1], constants[2]
         zero = 0 * one
         dtype = pdf.dtype
@@ -479,11 +480,11 @@ if numba is not None:
                     for pair in range(2):
                         for i in range(size):
                             for j in range(width):
-                                sums[q, pair, i, j, b] = state[p, q, pair, i, j]
+                                sums[q, pair, i, j, b] = state[p, q, pair, i, j] if with_state else zero
                 for c in range(channels):
-                    lane_plain[c, b] = plain[p, c] != 0
+                    lane_plain[c, b] = plain[p, c] != 0 if with_state else False
                     for i in range(size):
-                        lane_alpha[i, c, b] = alpha[p, i, c]
+                        lane_alpha[i, c, b] = alpha[p, i, c] if with_state else zero
             if lazy:  # per lane: Eq. 22 (as Direct), 1 - g and F^b per iteration, the samples in fold order
                 for b in range(LANES):
                     if b < lanes:
@@ -691,6 +692,11 @@ if numba is not None:
                                     base[q] + seen[q], 1, gram, sums, b, q)
             for b in range(lanes):  # back to the problems (the N x N blocks mirrored)
                 p = first_problem + b
+                for position in range(chunk):
+                    for c in range(channels):
+                        estimates[p, position, c] = lane_estimates[position, c, b]
+                if not with_state:
+                    continue
                 for q in range(2):
                     for pair in range(2):
                         for i in range(size):
@@ -703,8 +709,6 @@ if numba is not None:
                     plain[p, c] = lane_plain[c, b]
                     for i in range(size):
                         alpha[p, i, c] = lane_alpha[i, c, b]
-                    for position in range(chunk):
-                        estimates[p, position, c] = lane_estimates[position, c, b]
 
 
 FOLD_GRAM_FROM = 8
@@ -713,20 +717,29 @@ lane by lane, iteration by iteration."""
 
 
 def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, is_update: Sequence[bool],
-                      is_decision: Sequence[bool], sums: Tensor, alpha: Tensor, plain: Tensor,
-                      rcond: float, regularization: float, lazy: bool | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+                      is_decision: Sequence[bool], sums: Tensor | None, alpha: Tensor | None, plain: Tensor | None,
+                      rcond: float, regularization: float,
+                      lazy: bool | None = None) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
     """The kernel above on torch tensors: ``sums [*, 2, D]`` are the fold sums before the chunk in
     :class:`~mislab.estimators.progressive.FoldLayout`'s packed layout (``D = 2 N (N + C)``); returns
-    ``(estimates [*, k, C], sums after [*, 2, D], alpha after [*, N, C], plain after [*, C])``. ``lazy``: how the
-    fold sums are added (default: from :data:`FOLD_GRAM_FROM` techniques on; the same numbers to rounding).
-    Only when :func:`usable`."""
+    ``(estimates [*, k, C], sums after [*, 2, D], alpha after [*, N, C], plain after [*, C])``. ``sums``,
+    ``alpha``, ``plain`` all None: from zero state (``start`` 0), and the state after is not returned (None).
+    ``lazy``: how the fold sums are added (default: from :data:`FOLD_GRAM_FROM` techniques on; the same
+    numbers to rounding). Only when :func:`usable`."""
     batch, chunk, samples, size = pdf.shape[:-3], pdf.shape[-3], pdf.shape[-2], pdf.shape[-1]
     channels = f.shape[-1]
     problems = int(np.prod(batch, dtype=np.int64))
-    state = sums.detach().reshape(problems, 2, 2, size, size + channels).clone(memory_format=torch.contiguous_format)
-    alpha_state = alpha.detach().reshape(problems, size, channels).clone(memory_format=torch.contiguous_format)
-    plain_state = plain.reshape(problems, channels).to(torch.uint8).contiguous()
-    estimates = pdf.new_zeros(problems, chunk, channels)
+    with_state = sums is not None
+    kept = problems if with_state else 0
+    if with_state:
+        state = sums.detach().reshape(problems, 2, 2, size, size + channels).clone(memory_format=torch.contiguous_format)
+        alpha_state = alpha.detach().reshape(problems, size, channels).clone(memory_format=torch.contiguous_format)
+        plain_state = plain.reshape(problems, channels).to(torch.uint8).contiguous()
+    else:
+        state = pdf.new_empty(kept, 2, 2, size, size + channels)
+        alpha_state = pdf.new_empty(kept, size, channels)
+        plain_state = torch.empty(kept, channels, dtype=torch.uint8)
+    estimates = pdf.new_empty(problems, chunk, channels)
     if problems and chunk and samples:
         constants = _constants(pdf.dtype)
         _progressive_kernel(
@@ -736,6 +749,10 @@ def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int,
             np.asarray(is_decision, dtype=np.bool_), int(start), float(rcond), float(regularization),
             bool(size >= FOLD_GRAM_FROM if lazy is None else lazy), state.numpy(), alpha_state.numpy(),
             plain_state.numpy(), estimates.numpy())
+    elif problems:
+        estimates.zero_()
+    if not with_state:
+        return estimates.reshape(*batch, chunk, channels), None, None, None
     return (estimates.reshape(*batch, chunk, channels), state.reshape(*batch, 2, 2 * size * (size + channels)),
             alpha_state.reshape(*batch, size, channels), plain_state.bool().reshape(*batch, channels))
 

@@ -298,7 +298,7 @@ def progressive_chunk(
     if (not uncorrelated and solver_options.get("method", "ldl") == "ldl"
             and numba_kernels.usable(f, pdf, sums_before, alpha_before)):  # same rule, one pass per problem
         return _compiled_chunk(f, pdf, counts, start, update_step, sums_before, alpha_before, plain_before,
-                               solver_options, layout)
+                               solver_options)
     fields, scaled_sum_k, balance_k = _chunk_statistics(f, pdf, counts, paired_matrix)  # [*, k, N, N | C]
     before = layout.unpack(sums_before)  # [*, 2, N, N | C]
     chunk = pdf.shape[-3]
@@ -349,10 +349,11 @@ def progressive_chunk(
     return estimates, sums_after, alpha_table[..., -1, :, :], plain_table[..., -1, :]
 
 
-def _compiled_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, update_step: int, sums_before: Tensor,
-                    alpha_before: Tensor, plain_before: Tensor, solver_options: dict[str, Any],
-                    layout: FoldLayout) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """:func:`progressive_chunk` (correlated) by the numba kernel: the same updates, decisions and solves."""
+def _compiled_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, update_step: int,
+                    sums_before: Tensor | None, alpha_before: Tensor | None, plain_before: Tensor | None,
+                    solver_options: dict[str, Any]) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
+    """:func:`progressive_chunk` (correlated) by the numba kernel: the same updates, decisions and solves. The
+    state before all None: from zero state (``start`` 0), and the state after is not returned (None)."""
     chunk = pdf.shape[-3]
     is_update = [start + p >= 1 and (start + p) % update_step == 0 for p in range(chunk)]
     updates = [p for p in range(chunk) if is_update[p]]
@@ -379,6 +380,8 @@ def progressive_estimates(
     """
     batch = tuple(pdf.shape[:-3])
     size, channels = pdf.shape[-1], f.shape[-1]
+    if solver_options.get("method", "ldl") == "ldl" and numba_kernels.usable(f, pdf):  # from zero state, none kept
+        return _compiled_chunk(f, pdf, counts, 0, update_step, None, None, None, solver_options)[0]
     estimates, _, _, _ = progressive_chunk(
         f, pdf, counts, start=0, update_step=update_step,
         sums_before=pdf.new_zeros(*batch, 2, FoldLayout(size, channels).width),
