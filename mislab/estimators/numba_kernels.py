@@ -425,7 +425,10 @@ if numba is not None:
         solution = np.zeros((2, size, channels, LANES), dtype=dtype)  # zeros: padding lanes may read an unsolved one
         deviation = np.empty((2, size, LANES), dtype=dtype)
         balance_mean = np.empty((2, channels, LANES), dtype=dtype)
-        product = np.empty(size, dtype=dtype)
+        product = np.empty((size, LANES), dtype=dtype)
+        lane_scalars = np.empty((7, LANES), dtype=dtype)
+        lane_scale, excess, quadratic, linear = lane_scalars[0], lane_scalars[1], lane_scalars[2], lane_scalars[3]
+        weighted_diagonal, live, total_samples = lane_scalars[4], lane_scalars[5], lane_scalars[6]  # ridge: -> lambda
         pooled = np.empty(LANES, dtype=dtype)
         lazy_lanes = LANES if lazy else 0
         lazy_total = total if lazy else 0
@@ -584,62 +587,81 @@ if numba is not None:
                                         right[q, i, c, b] = sums[q, 0, i, size + c, b]
                             _ldl_solve_lanes(system, q, right, q, rcond, regularization, work, pivot_inverse,
                                              column, solution, q)
-                        for b in range(LANES):  # per lane: the same scalar code as the one-problem rule
-                            fold_iterations = ((t + 1) // 2, t // 2)
+                        # per lane the arithmetic of the one-problem rule, in the same order
+                        fold_iterations = ((t + 1) // 2, t // 2)
+                        for q in range(2):
+                            for i in range(size):
+                                for b in range(LANES):
+                                    deviation[q, i, b] = fold_iterations[q] * one
+                                for j in range(size):
+                                    high, low, count_j = max(i, j), min(i, j), counts[j]
+                                    for b in range(LANES):
+                                        deviation[q, i, b] -= sums[q, 0, high, low, b] * count_j
+                            for c in range(channels):
+                                for b in range(LANES):
+                                    balance_mean[q, c, b] = zero
+                                for i in range(size):
+                                    for b in range(LANES):
+                                        balance_mean[q, c, b] += counts[i] * sums[q, 0, i, size + c, b]
+                                for b in range(LANES):
+                                    balance_mean[q, c, b] = balance_mean[q, c, b] / fold_iterations[q]
+                        for c in range(channels):
+                            for b in range(LANES):
+                                lane_scale[b] = zero
+                                excess[b] = zero
                             for q in range(2):
                                 for i in range(size):
-                                    value = fold_iterations[q] * one
+                                    for b in range(LANES):
+                                        lane_scale[b] = max(lane_scale[b], abs(solution[q, i, c, b]))
+                            for b in range(LANES):
+                                lane_scale[b] = lane_scale[b] if lane_scale[b] > 0 else one
+                            for fit in range(2):
+                                held = 1 - fit
+                                for i in range(size):
+                                    for b in range(LANES):
+                                        product[i, b] = zero
                                     for j in range(size):
-                                        value -= sums[q, 0, max(i, j), min(i, j), b] * counts[j]
-                                    deviation[q, i, b] = value
-                                for c in range(channels):
-                                    value = zero
-                                    for i in range(size):
-                                        value += counts[i] * sums[q, 0, i, size + c, b]
-                                    balance_mean[q, c, b] = value / fold_iterations[q]
-                            for c in range(channels):
-                                scale = zero
-                                for q in range(2):
-                                    for i in range(size):
-                                        scale = max(scale, abs(solution[q, i, c, b]))
-                                if not scale > 0:
-                                    scale = one
-                                excess = zero
-                                for fit in range(2):
-                                    held = 1 - fit
-                                    for i in range(size):
-                                        value = zero
-                                        for j in range(size):
-                                            value += sums[held, 1, max(i, j), min(i, j), b] * (solution[fit, j, c, b] / scale)
-                                        product[i] = value
-                                    quadratic = zero
-                                    linear = zero
-                                    for i in range(size):
-                                        a_i = solution[fit, i, c, b] / scale
-                                        quadratic += a_i * product[i]
-                                        centred = (sums[held, 1, i, size + c, b] / scale
-                                                   - deviation[held, i, b] * (balance_mean[fit, c, b] / scale))
-                                        linear += a_i * centred
-                                    excess += quadratic + 2 * linear
-                                lane_plain[c, b] = excess < 0
+                                        high, low = max(i, j), min(i, j)
+                                        for b in range(LANES):
+                                            product[i, b] += sums[held, 1, high, low, b] * (solution[fit, j, c, b] / lane_scale[b])
+                                for b in range(LANES):
+                                    quadratic[b] = zero
+                                    linear[b] = zero
+                                for i in range(size):
+                                    for b in range(LANES):
+                                        a_i = solution[fit, i, c, b] / lane_scale[b]
+                                        quadratic[b] += a_i * product[i, b]
+                                        centred = (sums[held, 1, i, size + c, b] / lane_scale[b]
+                                                   - deviation[held, i, b] * (balance_mean[fit, c, b] / lane_scale[b]))
+                                        linear[b] += a_i * centred
+                                for b in range(LANES):
+                                    excess[b] += quadratic[b] + 2 * linear[b]
+                            for b in range(LANES):
+                                lane_plain[c, b] = excess[b] < 0
                     # full sums before t; ridge lambda = sum n_k A_kk / (sum_live n_k * n^T A n) (progressive._ridge)
                     for b in range(LANES):
-                        weighted_diagonal = zero
-                        live = zero
-                        total_samples = zero
-                        for i in range(size):
-                            for j in range(size):
-                                value = sums[0, 0, max(i, j), min(i, j), b] + sums[1, 0, max(i, j), min(i, j), b]
+                        weighted_diagonal[b] = zero
+                        live[b] = zero
+                        total_samples[b] = zero
+                    for i in range(size):
+                        for j in range(size):
+                            high, low, count_i, count_j = max(i, j), min(i, j), counts[i], counts[j]
+                            for b in range(LANES):
+                                value = sums[0, 0, high, low, b] + sums[1, 0, high, low, b]
                                 system[0, i, j, b] = value
                                 system[1, i, j, b] = value
-                                total_samples += value * counts[i] * counts[j]
-                            weighted_diagonal += system[0, i, i, b] * counts[i]
-                            live += (system[0, i, i, b] > 0) * counts[i]
-                            for c in range(channels):
+                                total_samples[b] += value * count_i * count_j
+                        for b in range(LANES):
+                            weighted_diagonal[b] += system[0, i, i, b] * counts[i]
+                            live[b] += (system[0, i, i, b] > 0) * counts[i]
+                        for c in range(channels):
+                            for b in range(LANES):
                                 right[0, i, c, b] = sums[0, 0, i, size + c, b] + sums[1, 0, i, size + c, b]
-                        ridge = weighted_diagonal / (max(live, one) * max(total_samples, one))
-                        for i in range(size):
-                            system[1, i, i, b] = system[1, i, i, b] + ridge / counts[i]
+                    for b in range(LANES):
+                        weighted_diagonal[b] = weighted_diagonal[b] / (max(live[b], one) * max(total_samples[b], one))
+                    for i in range(size):
+                        for b in range(LANES):
+                            system[1, i, i, b] = system[1, i, i, b] + weighted_diagonal[b] / counts[i]
                     any_plain = False
                     any_ridge = False
                     for c in range(channels):
