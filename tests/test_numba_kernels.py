@@ -229,3 +229,46 @@ def test_heuristics_autograd_bypasses_the_kernels():
         value = estimate(method, f, pdf, (1, 1, 1), **options).sum()
         (gradient,) = torch.autograd.grad(value, (pdf,))
         assert bool(torch.isfinite(gradient).all())
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_fused_value_checks_same_errors_and_order(dtype):
+    """The one-pass value checks (kernels on) raise what the separate checks raise (kernels off), in the same
+    order: pdf NaN/Inf, then negative pdf, then f NaN/Inf; a bad f shape after the pdf's value errors."""
+    f, pdf = samples(dtype, techniques=3)
+    nan_pdf, negative_pdf, nan_f, inf_f = pdf.clone(), pdf.clone(), f.clone(), f.clone()
+    nan_pdf[1, 2, 3, 0, 1] = float("nan")
+    negative_pdf[0, 0, 0, 2, 2] = -1e-30
+    nan_f[4, 1, 2, 1] = float("nan")
+    inf_f[0, 0, 0, 0] = -float("inf")
+    cases = [((f, nan_pdf), "pdf: contains NaN or Inf"), ((f, negative_pdf), "pdf: contains negative"),
+             ((nan_f, pdf), "f: contains NaN or Inf"), ((inf_f, pdf), "f: contains NaN or Inf"),
+             ((nan_f, nan_pdf), "pdf: contains NaN or Inf"), ((nan_f, negative_pdf), "pdf: contains negative"),
+             ((f[..., :2], nan_pdf), "pdf: contains NaN or Inf"), ((f[..., :2], pdf), "f: shape")]
+    for enabled in (True, False):
+        with compiled_kernels(enabled):
+            for (values, densities), message in cases:
+                for method in ("direct", "progressive", "balance"):
+                    with pytest.raises(ValueError, match=message):
+                        estimate(method, values, densities, (1, 1, 1))
+                with pytest.raises(ValueError, match=message):
+                    OptimalMISAccumulator((1, 1, 1)).update(values, densities)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_fused_checks_undrawable_samples_follow_the_tensor(dtype):
+    """The one-pass checks remember 'every sample drawable' for that very pdf only: an in-place change after
+    a check (a sample made undrawable) is seen, and so is another tensor; results equal the eager path."""
+    f, pdf = samples(dtype, techniques=3)
+    counts = (1, 1, 1)
+    for method in ("direct", "progressive", "balance", "power"):
+        first = estimate(method, f, pdf, counts)  # all drawable: remembered
+        changed = pdf.clone()
+        estimate(method, f, changed, counts)
+        changed[2, 1, 3].diagonal().zero_()  # in place: own pdfs 0 -> f counts as 0 there
+        fast, eager = both(lambda: estimate(method, f, changed, counts))
+        assert_close(fast, eager, dtype)
+        assert not torch.equal(fast, first)
+        zeroed = f.clone()
+        zeroed[2, 1, 3] = 0.0
+        assert_close(fast, estimate(method, zeroed, changed, counts, validate=False), dtype)

@@ -917,3 +917,55 @@ def any_undrawable(pdf: Tensor, counts: Sequence[int]) -> bool:
         return False
     return bool(_undrawable_count(pdf.detach().reshape(problems, samples, size).contiguous().numpy(),
                                   _technique_array(counts)))
+
+
+# --------------------------------------------------------------------------------------------
+# the value checks of mislab.estimators.validate in one pass
+# --------------------------------------------------------------------------------------------
+
+if numba is not None:
+
+    @_kernel
+    def _value_check_kernel(pdf, f, technique, out):  # pragma: no cover - compiled
+        """One pass over ``pdf [B, M, N]`` and ``f [B, M, C]`` (``technique [M]``: the technique of each sample):
+        ``out = [pdf has NaN/Inf, pdf has a value < 0, f has NaN/Inf, undrawable samples (own pdf not > 0)]``.
+        ``sum (x - x)`` is 0 when every x is finite and NaN otherwise (NaN and +-Inf give NaN), ``sum (x - |x|)``
+        is negative when some finite x is: sums, so that the pass is SIMD."""
+        problems, samples, size = pdf.shape
+        channels = f.shape[2]
+        flat_pdf = pdf.reshape(problems, samples * size)
+        flat_f = f.reshape(problems, samples * channels)
+        zero = 0 * pdf[0, 0, 0]
+        pdf_total = zero
+        pdf_sign = zero
+        f_total = 0 * f.dtype.type(0)
+        undrawable = 0
+        for p in range(problems):
+            for index in range(samples * size):
+                value = flat_pdf[p, index]
+                pdf_total += value - value
+                pdf_sign += value - abs(value)  # 2 x < 0 for x < 0, else 0: a sum of non-positive terms
+            for index in range(samples * channels):
+                value = flat_f[p, index]
+                f_total += value - value
+            for m in range(samples):
+                undrawable += not pdf[p, m, technique[m]] > 0
+        out[0] = not pdf_total == 0
+        out[1] = pdf_sign < 0
+        out[2] = not f_total == 0
+        out[3] = undrawable
+
+
+def value_checks(f: Tensor | None, pdf: Tensor, counts: Sequence[int]) -> tuple[int, int, int, int]:
+    """``(pdf has NaN/Inf, pdf has negative values, f has NaN/Inf, number of undrawable samples)`` of
+    ``pdf [*, K, M, N]`` and ``f [*, K, M, C]`` (None: no f) in one pass (numba). Only when :func:`usable`."""
+    iterations, samples, size = (pdf.shape[-3] if pdf.dim() >= 3 else 1), pdf.shape[-2], pdf.shape[-1]
+    problems = int(np.prod(pdf.shape[:-3], dtype=np.int64)) if pdf.dim() >= 3 else 1
+    out = np.zeros(4, dtype=np.int64)
+    if problems and iterations and samples:  # per problem its K M samples in one row (long SIMD loops)
+        rows = iterations * samples
+        values = (f.detach().reshape(problems, rows, f.shape[-1]) if f is not None
+                  else pdf.new_empty(problems, rows, 0))
+        _value_check_kernel(pdf.detach().reshape(problems, rows, size).contiguous().numpy(),
+                            values.contiguous().numpy(), np.tile(_technique_array(counts), iterations), out)
+    return int(out[0]), int(out[1]), int(out[2]), int(out[3])

@@ -33,6 +33,7 @@ import torch
 from torch import Tensor
 
 from . import numba_kernels
+from .validate import known_drawable
 
 
 def counts_tensor(counts: Sequence[int], like: Tensor) -> Tensor:
@@ -60,8 +61,8 @@ def drawable(pdf: Tensor, counts: Sequence[int]) -> Tensor | None:
     drawable (a min-reduction over pdf decides first; the own pdfs are read only if some pdf is 0)."""
     if pdf.numel() == 0:
         return None
-    if numba_kernels.usable(pdf):  # one pass over the own pdfs (numba)
-        if not numba_kernels.any_undrawable(pdf, counts):
+    if numba_kernels.usable(pdf):  # counted by the fused value checks, else one pass over the own pdfs (numba)
+        if known_drawable(pdf, counts) or not numba_kernels.any_undrawable(pdf, counts):
             return None
     elif bool(pdf.detach().amin() > 0):
         return None

@@ -1,18 +1,24 @@
 """Input validation for the estimators (cheap: shape checks plus one pass over ``f`` and ``pdf``).
 
 Every check raises :class:`ValueError` naming the argument and what is wrong. The value checks
-(NaN/Inf, negative pdf) cost one reduction over each tensor; pass ``validate=False`` to
+(NaN/Inf, negative pdf) cost one reduction over each tensor; where the numba kernels apply
+(:func:`mislab.estimators.numba_kernels.usable`) :func:`check_sample_arrays` makes them and the
+undrawable-sample count of :func:`mislab.estimators.pooled.zero_undrawable` in one pass over pdf and f
+(:func:`~mislab.estimators.numba_kernels.value_checks`; same errors, same order). Pass ``validate=False`` to
 :func:`mislab.estimators.estimate` to skip them on a hot path whose inputs are known good
 (shape and option checks always run: they cost nothing).
 """
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import torch
 from torch import Tensor
+
+from . import numba_kernels
 
 ESTIMATOR_DTYPES = (torch.float32, torch.float64)
 
@@ -67,7 +73,31 @@ def check_sample_arrays(
     """
     if not isinstance(f, Tensor):
         raise ValueError(f"f: expected a torch.Tensor, got {type(f).__name__}")
-    pdf = check_pdf(pdf, counts, check_values=check_values)
+    fused = check_values and isinstance(pdf, Tensor) and numba_kernels.usable(f, pdf)  # one pass, below
+    pdf = check_pdf(pdf, counts, check_values=check_values and not fused)
+    try:
+        f_channels, has_channels, counts = _check_f(f, pdf, counts)
+    except ValueError:
+        if fused:  # the pdf's value errors come first, as without the fused pass
+            check_pdf(pdf, counts, check_values=True)
+        raise
+    if fused:
+        pdf_bad, negative, f_bad, undrawable = numba_kernels.value_checks(f_channels, pdf, counts)
+        if pdf_bad:
+            raise ValueError("pdf: contains NaN or Inf")
+        if negative:
+            raise ValueError("pdf: contains negative densities")
+        if f_bad:
+            raise ValueError("f: contains NaN or Inf")
+        if not undrawable:
+            _remember_drawable(pdf, counts)
+    elif check_values and f.numel() and not _all_finite(f):
+        raise ValueError("f: contains NaN or Inf")
+    return f_channels, has_channels, counts
+
+
+def _check_f(f: Tensor, pdf: Tensor, counts: Sequence[int] | Tensor) -> tuple[Tensor, bool, tuple[int, ...]]:
+    """The shape and dtype checks of ``f`` against a checked ``pdf``: ``(f_with_channel_dim, has_channels, counts)``."""
     counts = check_counts(counts, pdf.shape[-1])
     if not f.is_floating_point():
         raise ValueError(f"f: expected a floating-point tensor, got dtype {f.dtype}")
@@ -94,9 +124,29 @@ def check_sample_arrays(
             f"f: {f.dim()} dimensions, expected {pdf.dim() - 1} ([*batch, K, M]) or {pdf.dim()} "
             f"([*batch, K, M, C]) to match pdf of shape {tuple(pdf.shape)}"
         )
-    if check_values and f.numel() and not _all_finite(f):
-        raise ValueError("f: contains NaN or Inf")
     return f_channels, has_channels, counts
+
+
+_checked_drawable: dict[str, Any] = {"pdf": None, "key": None}
+
+
+def _drawable_key(pdf: Tensor, counts: Sequence[int]) -> tuple:
+    return (pdf.data_ptr(), pdf._version, tuple(pdf.shape), tuple(pdf.stride()), tuple(counts))
+
+
+def _remember_drawable(pdf: Tensor, counts: Sequence[int]) -> None:
+    """Record that the fused value checks found every sample of ``pdf`` drawable (the tensor by weak reference,
+    with its storage address and version: an in-place change or another tensor does not match)."""
+    _checked_drawable["pdf"] = weakref.ref(pdf)
+    _checked_drawable["key"] = _drawable_key(pdf, counts)
+
+
+def known_drawable(pdf: Tensor, counts: Sequence[int]) -> bool:
+    """True when the last fused value checks found every sample of this very ``pdf`` (unchanged since) drawable:
+    :func:`mislab.estimators.pooled.zero_undrawable` then needs no pass of its own."""
+    reference = _checked_drawable["pdf"]
+    return (reference is not None and reference() is pdf
+            and _checked_drawable["key"] == _drawable_key(pdf, counts))
 
 
 def check_pdf(pdf: Tensor, counts: Sequence[int] | Tensor, *, check_values: bool = True, name: str = "pdf") -> Tensor:
