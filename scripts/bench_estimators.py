@@ -14,7 +14,7 @@ bounded (``--chunk-mb`` caps the pdf array of one chunk; intermediates are a few
 Every chunk reuses the same synthetic data (the work per chunk is identical), so data generation is
 not timed. Times are the best of ``--repeats`` runs over the whole batch (methods measured
 round-robin), wall clock or process CPU time (``--clock``), with ``validate=False`` (the value checks
-are timed separately as ``validation``). ``direct:accumulate`` is Eq. 21-22 alone and
+are timed separately as ``validation``, and with Direct and Progressive U = 4 as ``(value checks)``). ``direct:accumulate`` is Eq. 21-22 alone and
 ``direct:solve`` the solve alone (on the accumulated systems).
 
     .venv/bin/python scripts/bench_estimators.py            # full run (a few minutes on 2 cores)
@@ -153,10 +153,12 @@ def run(args: argparse.Namespace) -> list[dict]:
                 "balance": lambda: estimate("balance", f, pdf, counts, validate=False),
                 "power": lambda: estimate("power", f, pdf, counts, validate=False),
                 "direct": lambda: estimate("direct", f, pdf, counts, validate=False),
+                "direct (value checks)": lambda: estimate("direct", f, pdf, counts),
                 "direct:accumulate": accumulate_only,
                 "direct:solve": lambda: solve_alpha(matrix, contributions),
                 "progressive U=1": lambda: estimate("progressive", f, pdf, counts, update_step=1, validate=False),
                 "progressive U=4": lambda: estimate("progressive", f, pdf, counts, update_step=4, validate=False),
+                "progressive U=4 (value checks)": lambda: estimate("progressive", f, pdf, counts, update_step=4),
                 "cross-fit": lambda: estimate("cross-fit", f, pdf, counts, validate=False),
                 "validation": lambda: check_sample_arrays(f, pdf, counts, check_values=True),
                 **compiled,
