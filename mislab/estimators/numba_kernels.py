@@ -1,5 +1,5 @@
-"""Fused per-problem kernels (numba) for the estimator hot path: Eq. 21-22 sums, Alg. 1, and the heuristics'
-Eq. 1 estimates (balance, power, maximum, cutoff) with the undrawable-sample test of the value checks.
+"""Fused per-problem kernels (numba) for the estimator hot path: Eq. 21-22 sums, Alg. 1 (16 problems at a time),
+the heuristics' Eq. 1 estimates (balance, power, maximum, cutoff), and the value checks in one pass.
 
 The eager torch code makes one pass over memory per operation (``q = p . n``, ``1/q``, ``W = S p``,
 two batched matrix products); these kernels read each problem's ``pdf [K*M, N]`` and ``f [K*M, C]``
@@ -299,9 +299,12 @@ def ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
 
 
 LANES = 16
-"""Problems processed together by the Progressive kernel, one per SIMD lane: every loop over techniques,
-channels, samples and iterations has a body of LANES independent operations (a compile-time count), so
-small N and C cost no loop set-up per operation; the last block is padded (pdf 1, f 0, state 0)."""
+"""Problems processed together by the Progressive kernel, one per lane: every loop over techniques, channels,
+samples and iterations has an innermost loop over the LANES problems (a compile-time count, unrolled by LLVM;
+not vectorized: it cannot prove the scratch arrays do not alias), so small N and C cost no loop set-up per
+operation and the index arithmetic is shared by 16 problems; the last block is padded (pdf 1, f 0, state 0).
+Measured (one thread, CPU time, K = 16, U = 4, shared machine): Progressive per problem at N = 2 from 1.5-1.6 us
+to 0.6-0.8 us, N = 16 from 36-37 us to 24-28 us (with :data:`FOLD_GRAM_FROM`)."""
 
 if numba is not None:
 
@@ -735,7 +738,8 @@ if numba is not None:
 
 FOLD_GRAM_FROM = 8
 """From this many techniques on the Progressive kernel adds the fold sums by Gram passes (``lazy``); below,
-lane by lane, iteration by iteration."""
+lane by lane, iteration by iteration. Measured (one thread, CPU time, U = 4, per problem): N = 4 lane by lane
+1.8-2.0 us, Gram passes 2.9-3.3 us; N = 8 7.0-7.7 vs 6.6-6.9 us; N = 16 33-36 vs 24-27 us."""
 
 
 def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, is_update: Sequence[bool],
