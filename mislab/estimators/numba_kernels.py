@@ -476,12 +476,6 @@ if numba is not None:
                             lane_alpha[i, c, b] = zero
             for b in range(lanes):  # the block's samples and state, problem by problem (contiguous reads)
                 p = first_problem + b
-                if not lazy:
-                    for s in range(total):
-                        for k in range(size):
-                            rows[s, k, b] = flat_pdf[p, s, k]
-                        for c in range(channels):
-                            rows[s, size + c, b] = flat_f[p, s, c]
                 for q in range(2):
                     for pair in range(2):
                         for i in range(size):
@@ -491,6 +485,14 @@ if numba is not None:
                     lane_plain[c, b] = plain[p, c] != 0 if with_state else False
                     for i in range(size):
                         lane_alpha[i, c, b] = alpha[p, i, c] if with_state else zero
+            if not lazy:  # the block's samples, lane-minor (one stream per problem)
+                for s in range(total):
+                    for k in range(size):
+                        for b in range(lanes):
+                            rows[s, k, b] = flat_pdf[first_problem + b, s, k]
+                    for c in range(channels):
+                        for b in range(lanes):
+                            rows[s, size + c, b] = flat_f[first_problem + b, s, c]
             if lazy:  # per lane: Eq. 22 (as Direct), 1 - g and F^b per iteration, the samples in fold order
                 for b in range(LANES):
                     if b < lanes:
