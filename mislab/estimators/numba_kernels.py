@@ -304,7 +304,7 @@ samples and iterations has an innermost loop over the LANES problems (a compile-
 not vectorized: it cannot prove the scratch arrays do not alias), so small N and C cost no loop set-up per
 operation and the index arithmetic is shared by 16 problems; the last block is padded (pdf 1, f 0, state 0).
 Measured (one thread, CPU time, K = 16, U = 4, shared machine): Progressive per problem at N = 2 from 1.5-1.6 us
-to 0.6-0.8 us, N = 16 from 36-37 us to 24-28 us (with :data:`FOLD_GRAM_FROM`)."""
+to 0.5-0.8 us, N = 16 from 36-37 us to 24-28 us (with :data:`FOLD_GRAM_FROM`)."""
 
 if numba is not None:
 
