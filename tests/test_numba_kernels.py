@@ -140,6 +140,27 @@ def test_progressive_matches_eager(dtype, case, techniques, channels, update_ste
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("gram_from", [1, 100])
+def test_progressive_dimension_rule_matches_eager(dtype, gram_from, monkeypatch):
+    """Piecewise-constant techniques proportional on most bins (scripts/progressive_tails.py,
+    proportional-on-most): fold solves that drop a pivot the full solve keeps (exactly equal W of two
+    samples in one bin) -- the rule's dimension test decides, the same way in both paths."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from progressive_tails import build_problem, draw, load_problems
+
+    monkeypatch.setattr(numba_kernels, "FOLD_GRAM_FROM", gram_from)
+    lab = build_problem(load_problems(["proportional-on-most"])["proportional-on-most"], torch.float64)
+    f, pdf = draw(lab, 200, 10, torch.Generator().manual_seed(7))
+    f, pdf = f.to(dtype), pdf.to(dtype)
+    for update_step in (1, 2):
+        fast, eager = both(lambda: estimate("progressive", f, pdf, lab.counts, update_step=update_step))
+        assert_close(fast, eager, dtype)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("case", ["random", "huge"])
 def test_progressive_many_techniques_match_eager(dtype, case):
     """N = 9 >= FOLD_GRAM_FROM (the fold sums by Gram passes per lane), 2 full blocks of LANES and a padded one."""

@@ -5,13 +5,21 @@ bins, p1 = 1.3 (1 + eps_i) p0 on bins 1-5, the rest of p1's mass on bin 6 where 
 well conditioned (cond 10, V_bal/V_opt = 1.56), but in replicas whose bin-6 samples are few <A> is nearly
 singular along a null vector whose components do not sum to 0: the plain solve's sum(alpha) (Eq. 24)
 and Eq. 16 explode. Measured with the plain rules (20,000 replicas, seed 7, K = 20): Direct MSE 19.3 x
-V_opt/K (largest error 68 against balance's 2.1), Progressive U = 1 / 2 20.5 / 39.4 x.
+V_opt/K (largest error 68 against balance's 2.1), Progressive U = 1 / 2 20.5 / 39.4 x (largest errors
+41 / 82), progressive-uncorrelated U = 1 / 2 85 / 311 x. Progressive's failure: at t = 2 each parity
+fold's two samples lie in one bin (a pivot dropped, a harmless fold alpha that passes the two-fold
+cross-validation), the full solve keeps both pivots and explodes; the rule now also requires the fold
+solves to keep as many dimensions as the full one.
 
 Checks at K = 20, fixed seed, 10,000 replicas (exact V_opt from mislab.theory; 5 standard errors):
 
 * Direct with ``safeguard: true``: MSE <= 1.2 V_opt/K + 5 SE (measured 1.01; Direct's bias is O(1/K))
   and largest |error| <= 1.5 x balance's (measured 0.86 x); on the same samples plain Direct exceeds
   both bounds (the test can fail);
+* Progressive and progressive-uncorrelated, U = 1, 2, 4: unbiased (|z| < 5), ``L_U - 5 SE <= MSE <=
+  1.5 V_opt/K + 5 SE`` (L_U the exact lower bound of tests/test_progressive_safeguard.py; measured
+  1.10-1.16 V_opt/K) and largest |error| <= 1.5 x balance's (measured 0.89-0.92 x);
+* :func:`mislab.estimators.solve.kept_dimensions` counts the solve's kept pivots / eigenvalues;
 * the safeguarded Direct streams (any split into blocks equals the one-shot estimate, alpha included)
   and its estimate is Eq. 16 with the alpha it reports (the alpha of weights());
 * degenerate input: K = 1 and 2, f = 0, a duplicated technique, a technique with pdf 0 everywhere give
@@ -29,6 +37,7 @@ import torch
 
 from mislab.estimators import estimate
 from mislab.estimators.optimal import control_variate_estimate, direct_safeguarded_estimate
+from mislab.estimators.solve import kept_dimensions
 from mislab.estimators.registry import WEIGHTINGS, WeightingContext
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
@@ -65,6 +74,38 @@ def test_safeguarded_direct_has_no_tail(replicas):
     plain = estimate("direct", f, pdf, lab.counts, safeguard=False) - integral
     plain_ratio, _ = _mse(plain, unit)
     assert plain_ratio > 1.2 + Z * standard_error and float(plain.abs().max()) > 1.5 * largest_balance
+
+
+@pytest.mark.parametrize("method", ["progressive", "progressive-uncorrelated"])
+def test_progressive_has_no_tail(replicas, method):
+    lab, f, pdf, integral, unit, largest_balance = replicas
+    balance = lab.theory.variance("balance")
+    options = {}
+    if method == "progressive-uncorrelated":
+        _, matrix_pdf = draw(lab, REPLICAS, ITERATIONS, torch.Generator().manual_seed(8), with_f=False)
+        options["matrix_pdf"] = matrix_pdf
+    for update_step in (1, 2, 4):
+        errors = estimate(method, f, pdf, lab.counts, update_step=update_step, **options) - integral
+        ratio, standard_error = _mse(errors, unit)
+        bound = (update_step * balance + (ITERATIONS - update_step) * unit * ITERATIONS) / ITERATIONS**2 / unit
+        label = f"{method} U={update_step}: MSE/(V_opt/K) {ratio:.3g} +- {standard_error:.2g}, L_U {bound:.3g}"
+        assert abs(float(errors.mean())) < Z * float(errors.std()) / math.sqrt(REPLICAS), label
+        assert bound - Z * standard_error <= ratio <= 1.5 + Z * standard_error, label
+        largest = float(errors.abs().max())
+        assert largest <= 1.5 * largest_balance, f"{label}, max |error| {largest:.3g} vs balance {largest_balance:.3g}"
+
+
+def test_kept_dimensions():
+    generator = torch.Generator().manual_seed(0)
+    rows = torch.rand(4, 6, 3, generator=generator, dtype=torch.float64)
+    matrix = rows.transpose(-1, -2) @ rows  # [4, 3, 3], full rank
+    duplicated = torch.cat([rows, rows[..., :1]], -1)
+    duplicated = duplicated.transpose(-1, -2) @ duplicated  # [4, 4, 4], rank 3
+    for method in ("ldl", "pinv"):
+        assert kept_dimensions(matrix, method=method).tolist() == [3] * 4
+        assert kept_dimensions(duplicated, method=method).tolist() == [3] * 4
+        assert kept_dimensions(torch.zeros(2, 3, 3, dtype=torch.float64), method=method).tolist() == [0, 0]
+        assert kept_dimensions(duplicated, method=method, regularization=0.1).tolist() == [4] * 4
 
 
 def test_safeguarded_direct_streams_and_is_eq16_with_its_alpha(replicas):

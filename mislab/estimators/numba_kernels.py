@@ -429,6 +429,7 @@ if numba is not None:
         deviation = np.empty((2, size, LANES), dtype=dtype)
         balance_mean = np.empty((2, channels, LANES), dtype=dtype)
         product = np.empty((size, LANES), dtype=dtype)
+        dimensions = np.zeros((3, LANES), dtype=np.int64)  # kept pivots of the two fold solves and the full one
         lane_scalars = np.empty((7, LANES), dtype=dtype)
         lane_scale, excess, quadratic, linear = lane_scalars[0], lane_scalars[1], lane_scalars[2], lane_scalars[3]
         weighted_diagonal, live, total_samples = lane_scalars[4], lane_scalars[5], lane_scalars[6]  # ridge: -> lambda
@@ -592,6 +593,11 @@ if numba is not None:
                                         right[q, i, c, b] = sums[q, 0, i, size + c, b]
                             _ldl_solve_lanes(system, q, right, q, rcond, regularization, work, pivot_inverse,
                                              column, solution, q)
+                            for b in range(LANES):  # kept pivots (solve.kept_dimensions)
+                                dimensions[q, b] = 0
+                            for i in range(size):
+                                for b in range(LANES):
+                                    dimensions[q, b] += pivot_inverse[i, b] != 0
                         # per lane the arithmetic of the one-problem rule, in the same order
                         fold_iterations = ((t + 1) // 2, t // 2)
                         for q in range(2):
@@ -667,6 +673,19 @@ if numba is not None:
                     for i in range(size):
                         for b in range(LANES):
                             system[1, i, i, b] = system[1, i, i, b] + weighted_diagonal[b] / counts[i]
+                    solved_plain = False
+                    if is_decision[position]:  # the plain solve of both folds may keep no more pivots than each fold's
+                        _ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 0)
+                        solved_plain = True
+                        for b in range(LANES):
+                            dimensions[2, b] = 0
+                        for i in range(size):
+                            for b in range(LANES):
+                                dimensions[2, b] += pivot_inverse[i, b] != 0
+                        for c in range(channels):
+                            for b in range(LANES):
+                                lane_plain[c, b] = (lane_plain[c, b] and dimensions[0, b] >= dimensions[2, b]
+                                                    and dimensions[1, b] >= dimensions[2, b])
                     any_plain = False
                     any_ridge = False
                     for c in range(channels):
@@ -675,7 +694,7 @@ if numba is not None:
                                 any_plain = True
                             else:
                                 any_ridge = True
-                    if any_plain:
+                    if any_plain and not solved_plain:
                         _ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 0)
                     if any_ridge:
                         _ldl_solve_lanes(system, 1, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 1)

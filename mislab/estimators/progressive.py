@@ -24,7 +24,17 @@ The rule used here (documented, deterministic given iterations ``< t``, hence un
   ``sum_j D_j^2 + 2 D_j (F^b_j - F_other)`` with ``D_j = alpha . (1 - g_j)`` (``E[1 - g_j] = 0`` and
   ``alpha`` is independent of iteration j, so ``F`` cancels; ``F_other`` is the fitting fold's balance
   mean, a variance reduction). Summed over both folds; decided per channel (RGB = per channel).
-* If that cross-fitted excess is negative (the plain solve beats balance out of sample), ``alpha_t``
+* The fold solves stand in for the plain solve of both folds only if they keep as many dimensions
+  (:func:`mislab.estimators.solve.kept_dimensions`: the LDL pivots not dropped) as it does; else the
+  cross-validation has not tested a direction the full solve uses. Example (problem
+  proportional-on-most of scripts/progressive_tails.py): two techniques proportional except on one
+  rarely sampled bin; at t = 2 each fold's two samples lie in one bin (W equal: one pivot dropped, a
+  harmless fold alpha that passes), but the four samples of both folds span two bins whose pdf ratios
+  differ by 1%, and the full solve puts a huge alpha along a near-null vector whose components do not
+  sum to 0 (measured at K = 20 before this test: MSE 20 / 39 x V_opt/K for U = 1 / 2, largest errors
+  20-40 x balance's).
+* If that cross-fitted excess is negative (the plain solve beats balance out of sample) and the fold
+  solves kept as many dimensions as the full one, ``alpha_t``
   is the plain solve of all iterations ``< t``; otherwise (or while a fold is empty, i.e. at t = 1)
   it is the ridge solve ``(<A> + lambda diag(1/n_k)) alpha = <b>`` with
   ``lambda = sum_k n_k <A>_kk / (sum_live n_k m)``, m the number of samples in ``<A>`` with some
@@ -60,7 +70,7 @@ from . import numba_kernels
 from .accumulate import per_iteration_technique_matrix
 from .pooled import counts_tensor, f_over_pooled, large_value_scale, pooled_terms, zero_undrawable
 from .registry import WEIGHTINGS, Index, Samples, SolverOptions, WeightingContext, WeightingMethod
-from .solve import default_rcond, solve_alpha
+from .solve import default_rcond, kept_dimensions, solve_alpha
 from .validate import check_chunk_against_state, check_counts, check_estimator_dtype, check_sample_arrays
 
 
@@ -210,10 +220,12 @@ def _with_ridge(matrix: Tensor, ridge: Tensor, counts: Sequence[int]) -> Tensor:
 
 
 def _decide(sums: FoldSums, iteration: Tensor, counts: Sequence[int], solver_options: dict[str, Any],
-            matrix_limit: int | None = None) -> Tensor:
-    """Per channel: does the plain solve beat balance out of sample (two-fold cross-fit, module docstring)?
-    Fold sums ``[*, D, 2, ...]`` at decision iterations ``iteration [D]`` (all >= 2) -> ``[*, D, C]`` bool.
-    matrix_limit: (uncorrelated) only iterations ``< matrix_limit`` have a paired matrix iteration."""
+            matrix_limit: int | None = None, full_matrix: Tensor | None = None) -> Tensor:
+    """Per channel: does the plain solve beat balance out of sample (two-fold cross-fit, module docstring),
+    with fold solves that keep as many dimensions as the full solve? Fold sums ``[*, D, 2, ...]`` at decision
+    iterations ``iteration [D]`` (all >= 2) -> ``[*, D, C]`` bool. matrix_limit: (uncorrelated) only
+    iterations ``< matrix_limit`` have a paired matrix iteration. full_matrix ``[*, D, N, N]``: the matrix of
+    the full solve at those updates (None: the sum of the folds'; uncorrelated: with the update's own pair)."""
     fold_iterations = torch.stack([(iteration + 1) // 2, iteration // 2], -1).to(sums.matrix.dtype)  # [D, 2]
     contributions = sums.contributions
     if matrix_limit is not None:  # solve(<A>/count_A, <b>/count_b) per fold: scale the small b
@@ -221,7 +233,13 @@ def _decide(sums: FoldSums, iteration: Tensor, counts: Sequence[int], solver_opt
         matrix_folds = torch.stack([(paired + 1) // 2, paired // 2], -1).to(sums.matrix.dtype)
         contributions = contributions * (matrix_folds / fold_iterations)[..., None, None]
     alpha_folds = solve_alpha(sums.matrix, contributions, **solver_options)  # [*, D, 2, N, C]
-    return _cross_fitted_excess(alpha_folds, sums, fold_iterations, counts) < 0
+    beats_balance = _cross_fitted_excess(alpha_folds, sums, fold_iterations, counts) < 0  # [*, D, C]
+    # the cross-validation tested only the directions the fold solves kept: the full solve must keep no more
+    rank_options = {key: solver_options[key] for key in ("method", "rcond", "regularization") if key in solver_options}
+    fold_dimensions = kept_dimensions(sums.matrix, **rank_options)  # [*, D, 2]
+    full_dimensions = kept_dimensions(sums.matrix.sum(-3) if full_matrix is None else full_matrix, **rank_options)  # [*, D]
+    tested = (fold_dimensions >= full_dimensions[..., None]).all(-1)
+    return beats_balance & tested[..., None]
 
 
 def _update_alpha(matrix: Tensor, contributions: Tensor, plain: Tensor, counts: Sequence[int],
@@ -328,14 +346,16 @@ def progressive_chunk(
     decisions = decision_iterations([start + p for p in updates], update_step)
     plain_table = plain_before[..., None, :]  # [*, 1 + decisions, C]
     if any(decisions):
-        chosen = positions[torch.tensor([j for j, d in enumerate(decisions) if d], dtype=torch.long, device=device)]
+        decision_index = torch.tensor([j for j, d in enumerate(decisions) if d], dtype=torch.long, device=device)
+        chosen = positions[decision_index]
         running.update({index: _lag_two_cumsum(fields[index]) for index in range(2, active)})
         folds_at = FoldSums(*[  # [*, decisions, 2, N, N | C]
             torch.stack([before[index][..., None, fold, :, :] + _before(running[index], parity[fold], chosen)
                          for fold in (0, 1)], -3)
             for index in range(active)
         ])
-        decided = _decide(folds_at, start + chosen, counts, solver_options, matrix_limit)  # [*, decisions, C]
+        decided = _decide(folds_at, start + chosen, counts, solver_options, matrix_limit,
+                          full_matrix=matrix.index_select(-3, decision_index))  # [*, decisions, C]
         plain_table = torch.cat([plain_table, decided], -2)
     which = torch.tensor(decisions, dtype=torch.long, device=device).cumsum(0)  # latest decision per update
     plain = plain_table.index_select(-2, which)  # [*, U, C]

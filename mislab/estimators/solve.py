@@ -110,14 +110,39 @@ def solve_alpha(
     return alpha.squeeze(-1) if vector else alpha
 
 
-def _ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
-    """Pivot-dropping ``L D L^T`` solve; ``matrix [*, N, N]`` symmetric PSD, ``columns [*, N, C]``.
+def kept_dimensions(
+    technique_matrix: Tensor, *, method: str = "ldl", rcond: float | None = None, regularization: float = 0.0
+) -> Tensor:
+    """How many dimensions :func:`solve_alpha` keeps: ``[*batch]`` integers in ``0..N``.
 
-    Right-looking elimination on a shrinking Schur complement (``~N^3/3`` multiply-adds per
-    problem, a loop over the N columns vectorized over the batch), then the substitutions
-    ``L y = b``, ``z = D^+ y``, ``L^T alpha = z`` (unrolled for small N, LAPACK triangular solves above). Dropped pivots have ``1/d := 0``
-    and a zero column of L, so ``alpha_j = 0`` for them.
-    """
+    ``"ldl"``: the pivots that pass the test ``d_j > rcond * A_jj`` (the others are dropped, module
+    docstring) in the same elimination order; ``"pinv"``: the eigenvalues above ``rcond * max|lambda|``.
+    alpha lies in a subspace of this dimension (the span of the kept techniques / eigenvectors). Same
+    arguments as :func:`solve_alpha` (``regularization`` is added first, as there); no gradient."""
+    if method not in SOLVERS:
+        raise ValueError(f"solver: unknown method {method!r}; choose one of {SOLVERS}")
+    if technique_matrix.dim() < 2 or technique_matrix.shape[-1] != technique_matrix.shape[-2]:
+        raise ValueError(f"technique_matrix: expected [*batch, N, N], got {tuple(technique_matrix.shape)}")
+    if regularization < 0:
+        raise ValueError(f"regularization: must be >= 0, got {regularization}")
+    if rcond is None:
+        rcond = default_rcond(technique_matrix.dtype)
+    size = technique_matrix.shape[-1]
+    with torch.no_grad():
+        matrix = technique_matrix.detach()
+        if regularization > 0:
+            scale = matrix.diagonal(dim1=-2, dim2=-1).mean(-1)
+            matrix = matrix + (regularization * scale)[..., None, None] * torch.eye(size, dtype=matrix.dtype,
+                                                                                  device=matrix.device)
+        if method == "pinv":
+            eigenvalues = torch.linalg.eigvalsh(matrix)
+            return (eigenvalues.abs() > rcond * eigenvalues.abs().amax(-1, keepdim=True)).sum(-1)
+        return (_ldl_pivot_inverses(matrix, rcond)[1] != 0).sum(-1)
+
+
+def _ldl_pivot_inverses(matrix: Tensor, rcond: float) -> tuple[list[Tensor], Tensor]:
+    """The elimination of :func:`_ldl_solve`: the columns of L below the diagonal (``[*, N - j - 1]`` each)
+    and the pivot inverses ``[*, N]`` (0 for a dropped pivot)."""
     size = matrix.shape[-1]
     diagonal = matrix.diagonal(dim1=-2, dim2=-1)
     schur = matrix  # trailing Schur complement, [*, N - j, N - j] at step j
@@ -133,7 +158,19 @@ def _ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
         pivot_inverses.append(pivot_inverse)
         if j + 1 < size:
             schur = schur[..., 1:, 1:] - multipliers[..., :, None] * below[..., None, :]
-    pivot_inverse = torch.stack(pivot_inverses, dim=-1)  # [*, N]
+    return lower_columns, torch.stack(pivot_inverses, dim=-1)
+
+
+def _ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
+    """Pivot-dropping ``L D L^T`` solve; ``matrix [*, N, N]`` symmetric PSD, ``columns [*, N, C]``.
+
+    Right-looking elimination on a shrinking Schur complement (``~N^3/3`` multiply-adds per
+    problem, a loop over the N columns vectorized over the batch), then the substitutions
+    ``L y = b``, ``z = D^+ y``, ``L^T alpha = z`` (unrolled for small N, LAPACK triangular solves above). Dropped pivots have ``1/d := 0``
+    and a zero column of L, so ``alpha_j = 0`` for them.
+    """
+    size = matrix.shape[-1]
+    lower_columns, pivot_inverse = _ldl_pivot_inverses(matrix, rcond)  # [*, N - j - 1] each, [*, N]
     if size <= _SUBSTITUTION_LOOP_MAX:
         return _substitute_small(lower_columns, pivot_inverse, columns)
     lower = torch.stack(
