@@ -48,11 +48,12 @@ from torch import Tensor
 
 from mislab.registry import Spec
 
+from . import crossfit_kernels, numba_kernels
 from .accumulate import per_iteration_sums
 from .pooled import counts_tensor, large_value_scale
 from .progressive import FoldLayout, FoldSums, _ridge, _with_ridge
 from .registry import WEIGHTINGS, Index, Samples, SolverOptions, WeightingContext, WeightingMethod
-from .solve import solve_alpha
+from .solve import SOLVERS, default_rcond, solve_alpha
 from .validate import check_counts, check_sample_arrays
 
 __all__ = ["CrossFitOptions", "CrossFitCombiner", "crossfit_estimate", "fold_statistics", "crossfit_from_folds"]
@@ -65,6 +66,8 @@ def fold_statistics(f: Tensor, pdf: Tensor, counts: Sequence[int], folds: int, s
     belongs to fold ``(start + p) mod folds``. Returns ``[*, folds, 2 N (N + C)]``: per fold
     ``[A | b]`` and ``[Q | r]`` (module docstring)."""
     matrix, contributions, scaled_sum, balance = per_iteration_sums(f, pdf, counts)  # Eq. 21-22 per iteration
+    if numba_kernels.usable(matrix, contributions, scaled_sum, balance):  # the same sums, one pass per problem
+        return crossfit_kernels.fold_sums(matrix, contributions, scaled_sum, balance, folds, start)
     deviation = 1.0 - scaled_sum  # 1 - g_j, [*, k, N]
     index = (torch.arange(pdf.shape[-3], device=pdf.device) + start) % folds
     membership = torch.nn.functional.one_hot(index, folds).to(pdf.dtype)  # [k, F]
@@ -129,8 +132,23 @@ def crossfit_from_folds(packed: Tensor, fold_iterations: Sequence[int], counts: 
                         safeguard: bool = True, solver_options: dict[str, Any] | None = None) -> Tensor:
     """The cross-fitted estimate from fold sums ``packed [*, F, 2 N (N + C)]`` (:func:`fold_statistics`)
     with ``fold_iterations`` (K_k, the iterations of each fold): ``[*, C]`` (module docstring). The
-    problems are processed in chunks so the ``F (F - 1) / 2`` inner systems use bounded memory."""
+    problems are processed in chunks so the ``F (F - 1) / 2`` inner systems use bounded memory. Without
+    gradients on the CPU with the ``ldl`` solver, one compiled pass per problem
+    (:func:`mislab.estimators.crossfit_kernels.crossfit_final`, the same math to rounding)."""
     solver_options = solver_options or {}
+    method = solver_options.get("method", "ldl")
+    if method not in SOLVERS:
+        raise ValueError(f"solver: unknown method {method!r}; choose one of {SOLVERS}")
+    regularization = float(solver_options.get("regularization", 0.0))
+    if regularization < 0:
+        raise ValueError(f"regularization: must be >= 0, got {regularization}")
+    if method == "ldl" and numba_kernels.usable(packed):
+        if int(sum(fold_iterations)) < 1:
+            raise ValueError("folds: no iterations were added (K = 0)")
+        rcond = solver_options.get("rcond")
+        return crossfit_kernels.crossfit_final(packed, fold_iterations, counts, safeguard,
+                                               default_rcond(packed.dtype) if rcond is None else float(rcond),
+                                               regularization)
     batch, width = tuple(packed.shape[:-2]), packed.shape[-2:]
     per_problem = width[0] * width[0] * width[1]  # the inner systems of one problem (with the ridge pair)
     chunk = max(1, _CHUNK_NUMBERS // per_problem)

@@ -1,0 +1,302 @@
+"""Fused per-problem kernels (numba) for the cross-fitted estimator (:mod:`mislab.estimators.crossfit`).
+
+Two kernels, one pass per problem each, the same math as the eager torch code of the cross-fit module:
+
+* :func:`fold_sums` -- adding a block's per-iteration sums (Eq. 21-22 per iteration, from
+  :func:`mislab.estimators.numba_kernels.group_sums`) into the fold sums ``[A | b]``, ``[Q | r]`` of
+  the fold ``j mod F`` of each iteration (the eager code: four one-hot einsums);
+* :func:`crossfit_final` -- the final stage after the last block: the other-fold sums, the
+  safeguard's ``F (F - 1) / 2`` inner plain solves and their held-out excess over balance, per fold
+  the plain and / or the ridge solve (``(<A> + lambda diag(1/n)) alpha = <b>``, the ridge of
+  :mod:`mislab.estimators.progressive`), and the Eq. 16 estimate. The eager code spends ~30 torch
+  operations on tensors with trailing dims ``N x C`` (``N = 2``, ``C = 1-3``: overhead and strided
+  reductions, ~15-30 us per problem); here it is a few hundred FLOPs per solve.
+
+The solves are the pivot-dropping ``L D L^T`` of :func:`mislab.estimators.solve._ldl_solve` (same
+order, same pivot test ``d_j > rcond A_jj``, ``solve_alpha``'s ``regularization`` added as
+``lambda mean(diag) I`` first) -- the elimination of ``numba_kernels``' LDL kernel, restated here so
+that this module reads only public names of the others. Results equal the eager path to rounding
+(the sums are reassociated); a plain-or-ridge decision whose excess is within rounding of 0 may
+differ (it is a choice between two unbiased alphas either way).
+
+Used only where :func:`mislab.estimators.numba_kernels.usable` holds (CPU float32 / float64, no
+gradients, the compiled-kernel switch on) and the solver is ``ldl``; everything else runs the eager
+torch code. The kernels compute in the input dtype, release the GIL (``nogil``: render threads run
+them concurrently) and are cached on disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+try:  # numba is a dependency; without it numba_kernels.usable is False and this module is not called
+    import numba
+except ImportError:  # pragma: no cover - exercised only without numba
+    numba = None
+
+__all__ = ["fold_sums", "crossfit_final"]
+
+
+def _constants(dtype: torch.dtype) -> np.ndarray:
+    """``[1]`` in the kernel dtype (numba literals would be float64)."""
+    return np.array([1.0], dtype=np.float32 if dtype == torch.float32 else np.float64)
+
+
+if numba is not None:
+    _kernel = numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy", nogil=True)
+    _inlined = numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy", inline="always")
+
+    @_inlined
+    def _ldl_solve(matrix, mp, columns, cp, rcond, regularization, work, pivot_inverse, alpha, ap):  # pragma: no cover
+        """Pivot-dropping ``L D L^T`` solve of ``matrix[mp] [N, N]`` (lower triangle read) with the right-hand
+        sides ``columns[cp] [N, C]`` into ``alpha[ap]`` (:func:`mislab.estimators.solve._ldl_solve`: same order,
+        pivot test ``d_j > rcond * A_jj``, a dropped pivot gives ``alpha_j = 0``); ``regularization`` adds
+        ``lambda mean(diag) I`` first. ``work [N, N]``, ``pivot_inverse [N]`` are scratch."""
+        size = matrix.shape[1]
+        channels = columns.shape[2]
+        zero = 0 * matrix[mp, 0, 0]
+        for i in range(size):
+            for j in range(i + 1):
+                work[i, j] = matrix[mp, i, j]
+        if regularization > 0:
+            scale = zero
+            for i in range(size):
+                scale += matrix[mp, i, i]
+            shift = regularization * (scale / size)
+            for i in range(size):
+                work[i, i] = work[i, i] + shift
+        for i in range(size):
+            pivot_inverse[i] = work[i, i]  # the (regularized) diagonal, read by step i before it is replaced
+        for j in range(size):  # right-looking elimination on the trailing Schur complement (lower part)
+            pivot = work[j, j]
+            if pivot > rcond * pivot_inverse[j]:  # else technique j is in the span of those before: dropped
+                inverse = 1 / pivot
+            else:
+                inverse = zero
+            pivot_inverse[j] = inverse
+            for k in range(j + 1, size):  # column j below the pivot, copied into the unused upper triangle
+                work[j, k] = work[k, j]
+            for i in range(j + 1, size):
+                multiplier = work[i, j] * inverse
+                for k in range(j + 1, i + 1):
+                    work[i, k] -= multiplier * work[j, k]
+            for i in range(j + 1, size):
+                work[i, j] = work[i, j] * inverse  # column j of L
+        for c in range(channels):
+            for i in range(size):
+                alpha[ap, i, c] = columns[cp, i, c]
+            for j in range(size):  # L y = b
+                for k in range(j + 1, size):
+                    alpha[ap, k, c] -= work[k, j] * alpha[ap, j, c]
+            for j in range(size):  # z = D^+ y
+                alpha[ap, j, c] *= pivot_inverse[j]
+            for j in range(size - 1, -1, -1):  # L^T alpha = z
+                value = alpha[ap, j, c]
+                for k in range(j + 1, size):
+                    value -= work[k, j] * alpha[ap, k, c]
+                alpha[ap, j, c] = value
+
+    @_kernel
+    def _fold_sums_kernel(matrix, contributions, scaled_sum, balance, start, constants, state):  # pragma: no cover
+        """Add the per-iteration sums of a block into ``state [B, F, 2, N, N + C]`` (the packed fold layout):
+        iteration p (global index ``start + p``) into fold ``(start + p) mod F``: ``A += A_p``, ``b += b_p``,
+        ``Q += (1 - g_p)(1 - g_p)^T``, ``r += (1 - g_p) F^b_p``. ``matrix [B, k, N, N]``, ``contributions
+        [B, k, N, C]``, ``scaled_sum [B, k, N]`` (``g_p``), ``balance [B, k, C]`` (``F^b_p``)."""
+        problems, iterations, size = matrix.shape[0], matrix.shape[1], matrix.shape[2]
+        channels = contributions.shape[3]
+        folds = state.shape[1]
+        one = constants[0]
+        deviation = np.empty(size, dtype=matrix.dtype)
+        for b in range(problems):
+            for p in range(iterations):
+                fold = (start + p) % folds
+                for i in range(size):
+                    deviation[i] = one - scaled_sum[b, p, i]
+                for i in range(size):
+                    for j in range(size):
+                        state[b, fold, 0, i, j] += matrix[b, p, i, j]
+                        state[b, fold, 1, i, j] += deviation[i] * deviation[j]
+                    for c in range(channels):
+                        state[b, fold, 0, i, size + c] += contributions[b, p, i, c]
+                        state[b, fold, 1, i, size + c] += deviation[i] * balance[b, p, c]
+
+    @_kernel
+    def _final_kernel(state, fold_iterations, counts, constants, safeguard, rcond, regularization, out):  # pragma: no cover
+        """The cross-fitted estimate per problem (:func:`mislab.estimators.crossfit._from_folds`, same rule):
+        ``state [B, F, 2, N, N + C]`` fold sums (``[A | b]``, ``[Q | r]``, full symmetric blocks),
+        ``fold_iterations [F]`` (K_k), ``counts [N]`` -> ``out [B, C]``."""
+        problems, folds, size = state.shape[0], state.shape[1], state.shape[3]
+        channels = state.shape[4] - size
+        one = constants[0]
+        zero = 0 * one
+        two = one + one
+        pairs = folds * (folds - 1) // 2
+        iterations = zero
+        for k in range(folds):
+            iterations += fold_iterations[k]
+        total = np.empty((size, size + channels), dtype=state.dtype)
+        system = np.empty((2, size, size), dtype=state.dtype)  # [plain, ridge]
+        right = np.empty((1, size, channels), dtype=state.dtype)
+        solution = np.empty((2, size, channels), dtype=state.dtype)
+        pair_alpha = np.empty((pairs, size, channels), dtype=state.dtype)
+        pair_balance = np.empty((pairs, channels), dtype=state.dtype)
+        deviation = np.empty((folds, size), dtype=state.dtype)
+        excess = np.empty((folds, channels), dtype=state.dtype)
+        scale = np.empty(channels, dtype=state.dtype)
+        held_balance = np.empty((folds, size, channels), dtype=state.dtype)
+        work = np.empty((size, size), dtype=state.dtype)
+        pivot_inverse = np.empty(size, dtype=state.dtype)
+        balance_total = np.empty(channels, dtype=state.dtype)
+        for b in range(problems):
+            for i in range(size + channels):  # sums over every fold
+                for j in range(size):
+                    value = zero
+                    for k in range(folds):
+                        value += state[b, k, 0, j, i]
+                    total[j, i] = value
+            for k in range(folds):  # d_k = K_k - A_k n (sum over fold k of 1 - g_j)
+                for i in range(size):
+                    value = fold_iterations[k]
+                    for j in range(size):
+                        value -= state[b, k, 0, i, j] * counts[j]
+                    deviation[k, i] = value
+            for c in range(channels):  # sum_j F^b_j = sum_k n . b_k
+                value = zero
+                for i in range(size):
+                    value += counts[i] * total[i, size + c]
+                balance_total[c] = value
+            if safeguard:
+                # inner cross-validation: one plain solve per pair k < l of the folds != k, l
+                p = 0
+                for k in range(folds):
+                    for l in range(k + 1, folds):
+                        for i in range(size):
+                            for j in range(i + 1):
+                                system[0, i, j] = total[i, j] - (state[b, k, 0, i, j] + state[b, l, 0, i, j])
+                            for c in range(channels):
+                                right[0, i, c] = total[i, size + c] - (state[b, k, 0, i, size + c]
+                                                                       + state[b, l, 0, i, size + c])
+                        _ldl_solve(system, 0, right, 0, rcond, regularization, work, pivot_inverse, pair_alpha, p)
+                        fit_iterations = max(iterations - (fold_iterations[k] + fold_iterations[l]), one)
+                        for c in range(channels):
+                            value = zero
+                            for i in range(size):
+                                value += counts[i] * right[0, i, c]
+                            pair_balance[p, c] = value / fit_iterations
+                        p += 1
+                # only the sign is used: alpha and the f-proportional sums divided by max |alpha| per channel
+                for c in range(channels):
+                    largest = zero
+                    for q in range(pairs):
+                        for i in range(size):
+                            largest = max(largest, abs(pair_alpha[q, i, c]))
+                    scale[c] = largest if largest > 0 else one
+                for q in range(pairs):  # divided once (eager: alpha / scale, fit_balance / scale)
+                    for c in range(channels):
+                        for i in range(size):
+                            pair_alpha[q, i, c] = pair_alpha[q, i, c] / scale[c]
+                        pair_balance[q, c] = pair_balance[q, c] / scale[c]
+                for k in range(folds):
+                    for c in range(channels):
+                        excess[k, c] = zero
+                        for i in range(size):
+                            held_balance[k, i, c] = state[b, k, 1, i, size + c] / scale[c]  # r_k / scale
+                p = 0
+                for k in range(folds):
+                    for l in range(k + 1, folds):
+                        for side in range(2):  # pair (k, l) scored on l for fold k, on k for fold l
+                            held = l if side == 0 else k
+                            owner = k if side == 0 else l
+                            for c in range(channels):
+                                fit_balance = pair_balance[p, c]
+                                quadratic = zero
+                                linear = zero
+                                for i in range(size):  # a^T Q_held a + 2 a . (r_held - d_held F_fit)
+                                    value = zero
+                                    for j in range(size):
+                                        value += state[b, held, 1, i, j] * pair_alpha[p, j, c]
+                                    a_i = pair_alpha[p, i, c]
+                                    quadratic += a_i * value
+                                    linear += a_i * (held_balance[held, i, c] - deviation[held, i] * fit_balance)
+                                excess[owner, c] += quadratic + two * linear
+                        p += 1
+            for c in range(channels):
+                out[b, c] = balance_total[c]
+            for k in range(folds):  # alpha_k from the folds != k; Eq. 16 on fold k
+                weighted_diagonal = zero
+                live = zero
+                total_samples = zero
+                for i in range(size):
+                    for j in range(size):
+                        value = total[i, j] - state[b, k, 0, i, j]
+                        system[0, i, j] = value
+                        system[1, i, j] = value
+                        total_samples += value * (counts[i] * counts[j])
+                    weighted_diagonal += system[0, i, i] * counts[i]
+                    if system[0, i, i] > 0:
+                        live += counts[i]
+                    for c in range(channels):
+                        right[0, i, c] = total[i, size + c] - state[b, k, 0, i, size + c]
+                any_plain = not safeguard
+                any_ridge = False
+                if safeguard:
+                    for c in range(channels):
+                        if excess[k, c] < 0:
+                            any_plain = True
+                        else:
+                            any_ridge = True
+                if any_plain:
+                    _ldl_solve(system, 0, right, 0, rcond, regularization, work, pivot_inverse, solution, 0)
+                if any_ridge:  # ridge lambda = sum n_k A_kk / (sum_live n_k * n^T A n) (progressive._ridge)
+                    ridge = weighted_diagonal / (max(live, one) * max(total_samples, one))
+                    for i in range(size):
+                        system[1, i, i] = system[1, i, i] + ridge / counts[i]
+                    _ldl_solve(system, 1, right, 0, rcond, regularization, work, pivot_inverse, solution, 1)
+                for c in range(channels):
+                    chosen = 0 if (not safeguard) or excess[k, c] < 0 else 1
+                    value = zero
+                    for i in range(size):
+                        value += solution[chosen, i, c] * deviation[k, i]
+                    out[b, c] += value
+            for c in range(channels):
+                out[b, c] = out[b, c] / iterations
+
+
+def fold_sums(matrix: Tensor, contributions: Tensor, scaled_sum: Tensor, balance: Tensor, folds: int,
+              start: int) -> Tensor:
+    """A block's fold sums from its per-iteration sums ``matrix [*, k, N, N]``, ``contributions [*, k, N, C]``,
+    ``scaled_sum [*, k, N]``, ``balance [*, k, C]`` (:func:`mislab.estimators.accumulate.per_iteration_sums`):
+    ``[*, folds, 2 N (N + C)]`` in :class:`~mislab.estimators.progressive.FoldLayout`'s packed layout,
+    iteration p in fold ``(start + p) mod folds``. Only when ``numba_kernels.usable``."""
+    batch, iterations, size, channels = matrix.shape[:-3], matrix.shape[-3], matrix.shape[-1], contributions.shape[-1]
+    problems = int(np.prod(batch, dtype=np.int64))
+    state = matrix.new_zeros(problems, folds, 2, size, size + channels)
+    if problems and iterations:
+        _fold_sums_kernel(matrix.detach().reshape(problems, iterations, size, size).contiguous().numpy(),
+                          contributions.detach().reshape(problems, iterations, size, channels).contiguous().numpy(),
+                          scaled_sum.detach().reshape(problems, iterations, size).contiguous().numpy(),
+                          balance.detach().reshape(problems, iterations, channels).contiguous().numpy(),
+                          int(start), _constants(matrix.dtype), state.numpy())
+    return state.reshape(*batch, folds, 2 * size * (size + channels))
+
+
+def crossfit_final(packed: Tensor, fold_iterations: Sequence[int], counts: Sequence[int], safeguard: bool,
+                   rcond: float, regularization: float) -> Tensor:
+    """The cross-fitted estimate from the fold sums ``packed [*, F, 2 N (N + C)]`` with ``fold_iterations``
+    (K_k): ``[*, C]``, one pass per problem (the ``ldl`` solver; ``rcond`` resolved, ``regularization`` >= 0).
+    Only when ``numba_kernels.usable``."""
+    size = len(counts)
+    batch, folds, width = packed.shape[:-2], packed.shape[-2], packed.shape[-1]
+    channels = width // (2 * size) - size
+    problems = int(np.prod(batch, dtype=np.int64))
+    constants = _constants(packed.dtype)
+    out = packed.new_zeros(problems, channels)
+    if problems and channels:
+        _final_kernel(packed.detach().reshape(problems, folds, 2, size, size + channels).contiguous().numpy(),
+                      np.asarray(fold_iterations, dtype=constants.dtype), np.asarray(counts, dtype=constants.dtype),
+                      constants, bool(safeguard), float(rcond), float(regularization), out.numpy())
+    return out.reshape(*batch, channels)
