@@ -160,3 +160,101 @@ def test_gradients_are_finite():
     pdf = pdf.clone().requires_grad_(True)
     estimate("cross-fit", f, pdf, (1, 1, 1)).sum().backward()
     assert bool(torch.isfinite(f.grad).all()) and bool(torch.isfinite(pdf.grad).all())
+
+
+# --------------------------------------------------------------------------------------------
+# the compiled kernels (mislab.estimators.crossfit_kernels) against the eager torch path
+# --------------------------------------------------------------------------------------------
+
+def _three_channels(f: torch.Tensor) -> torch.Tensor:
+    """[R, K, M] -> [R, K, M, 3]: f, f^2 and a signed channel (C = 3, as in a renderer)."""
+    return torch.stack([f, f**2, f - 0.5], -1)
+
+
+def _compiled_and_eager(f, pdf, counts, **options):
+    """The estimate by the compiled kernels (checked to have run) and by the eager torch code."""
+    from mislab.estimators import crossfit_kernels, numba_kernels
+    calls = []
+    kernel = crossfit_kernels.crossfit_final
+
+    def spy(*arguments):
+        calls.append(1)
+        return kernel(*arguments)
+
+    crossfit_kernels.crossfit_final = spy
+    try:
+        compiled = estimate("cross-fit", f, pdf, counts, **options)
+    finally:
+        crossfit_kernels.crossfit_final = kernel
+    assert calls, "the compiled final stage did not run"
+    with numba_kernels.compiled_kernels(False):
+        eager = estimate("cross-fit", f, pdf, counts, **options)
+    return compiled, eager
+
+
+def _assert_close(compiled, eager, dtype, label):
+    """Equal to rounding (relative to the channel's largest |estimate|). float32: a fold's plain-or-ridge
+    decision whose excess is within rounding of 0 may go the other way (measured: 6 of 300 problems at
+    N = 5, K = 3, where a fit set has one or two iterations; every entry at K = 16), so at most 3 % of the
+    entries may differ more; float64: every entry."""
+    tolerance = 1e-10 if dtype == torch.float64 else 2e-4
+    scale = eager.abs().amax(0, keepdim=True).clamp(min=torch.finfo(dtype).tiny)
+    error = (compiled - eager).abs() / scale
+    assert bool(torch.isfinite(compiled).all()), label
+    if dtype == torch.float64:
+        assert float(error.max()) <= tolerance, (label, float(error.max()))
+    else:
+        assert float((error > tolerance).double().mean()) <= 0.03, (label, float((error > tolerance).double().mean()))
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("size", [2, 3, 5])
+def test_compiled_kernels_equal_the_eager_path(dtype, size):
+    for iterations in (1, 2, 3, 16):
+        f, pdf = _problem_samples(size, 300, iterations, seed=10 * size + iterations)
+        f, pdf = _three_channels(f).to(dtype), pdf.to(dtype)
+        counts = (1,) * size
+        for options in ({}, {"safeguard": False}, {"folds": 3}, {"regularization": 0.01}, {"rcond": 1e-3}):
+            if iterations == 2 and options.get("safeguard") is False:
+                continue  # the plain solve of one iteration: rounding amplified by cond(A) (compared below in float64)
+            compiled, eager = _compiled_and_eager(f, pdf, counts, **options)
+            _assert_close(compiled, eager, dtype, (size, iterations, options))
+
+
+def test_compiled_kernels_equal_the_eager_path_on_the_plain_k2_solve():
+    f, pdf = _problem_samples(3, 300, 2, seed=4)
+    compiled, eager = _compiled_and_eager(_three_channels(f), pdf, (1, 1, 1), safeguard=False)
+    assert torch.allclose(compiled, eager, rtol=1e-7, atol=1e-9 * float(eager.abs().max()))
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_compiled_kernels_on_degenerate_input(dtype):
+    f, pdf = _problem_samples(2, 200, 16, seed=8)
+    f, pdf = _three_channels(f).to(dtype), pdf.to(dtype)
+    # a duplicated technique (singular A): technique 0's pdf twice, its sample drawn twice
+    duplicated_f = torch.cat([f[..., :1, :], f], -2)
+    duplicated_pdf = torch.cat([pdf[..., :1, :], pdf], -2)[..., [0, 0, 1]]
+    for options in ({}, {"safeguard": False}):
+        compiled, eager = _compiled_and_eager(duplicated_f, duplicated_pdf, (1, 1, 1), **options)
+        _assert_close(compiled, eager, dtype, ("duplicated", options))
+    # a technique with pdf 0 everywhere; counts (2, 1); f = 0
+    zero_pdf = torch.cat([pdf, torch.zeros_like(pdf[..., :1])], -1)
+    zero_pdf = torch.cat([zero_pdf, torch.zeros_like(zero_pdf[..., :1, :])], -2)
+    zero_f = torch.cat([f, torch.zeros_like(f[..., :1, :])], -2)
+    compiled, eager = _compiled_and_eager(zero_f, zero_pdf, (1, 1, 1))
+    _assert_close(compiled, eager, dtype, "pdf 0")
+    compiled, eager = _compiled_and_eager(duplicated_f, duplicated_pdf[..., 1:], (2, 1))
+    _assert_close(compiled, eager, dtype, "counts (2, 1)")
+    compiled, _ = _compiled_and_eager(torch.zeros_like(f), pdf, (1, 1))
+    assert bool((compiled == 0).all())
+
+
+def test_compiled_streaming_equals_one_shot():
+    f, pdf = _problem_samples(3, 50, 13, seed=12)
+    f = _three_channels(f)
+    value = estimate("cross-fit", f, pdf, (1, 1, 1))
+    spec = WEIGHTINGS.parse({"method": "cross-fit"})
+    combiner = spec.entry.combiner(spec, WeightingContext(techniques=3, counts=(1, 1, 1)))
+    for start, stop in ((0, 5), (5, 6), (6, 13)):
+        combiner.update(f[:, start:stop], pdf[:, start:stop])
+    assert torch.allclose(combiner.result(), value, rtol=1e-12, atol=1e-14)
