@@ -59,6 +59,22 @@ if numba is not None:
         size = matrix.shape[1]
         channels = columns.shape[2]
         zero = 0 * matrix[mp, 0, 0]
+        if size == 2:  # the same operations in the same order, without the loops (Table-1 technique pairs)
+            a00, a10, a11 = matrix[mp, 0, 0], matrix[mp, 1, 0], matrix[mp, 1, 1]
+            if regularization > 0:
+                shift = regularization * ((a00 + a11) / size)
+                a00 = a00 + shift
+                a11 = a11 + shift
+            inverse0 = 1 / a00 if a00 > rcond * a00 else zero
+            pivot1 = a11 - (a10 * inverse0) * a10
+            inverse1 = 1 / pivot1 if pivot1 > rcond * a11 else zero
+            lower = a10 * inverse0
+            for c in range(channels):
+                y0 = columns[cp, 0, c]
+                alpha1 = (columns[cp, 1, c] - lower * y0) * inverse1
+                alpha[ap, 1, c] = alpha1
+                alpha[ap, 0, c] = y0 * inverse0 - lower * alpha1
+            return
         for i in range(size):
             for j in range(i + 1):
                 work[i, j] = matrix[mp, i, j]
