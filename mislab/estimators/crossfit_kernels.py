@@ -312,7 +312,248 @@ def crossfit_final(packed: Tensor, fold_iterations: Sequence[int], counts: Seque
     constants = _constants(packed.dtype)
     out = packed.new_zeros(problems, channels)
     if problems and channels:
-        _final_kernel(packed.detach().reshape(problems, folds, 2, size, size + channels).contiguous().numpy(),
-                      np.asarray(fold_iterations, dtype=constants.dtype), np.asarray(counts, dtype=constants.dtype),
-                      constants, bool(safeguard), float(rcond), float(regularization), out.numpy())
+        state = packed.detach().reshape(problems, folds, 2, size, size + channels).contiguous().numpy()
+        arguments = (np.asarray(fold_iterations, dtype=constants.dtype), np.asarray(counts, dtype=constants.dtype),
+                     constants, bool(safeguard), float(rcond), float(regularization))
+        blocked = problems - problems % LANES
+        if blocked:  # LANES problems side by side, the rest one by one (the same operations)
+            _final_lanes_kernel(state[:blocked], *arguments, out.numpy()[:blocked])
+        if blocked < problems:
+            _final_kernel(state[blocked:], *arguments, out.numpy()[blocked:])
     return out.reshape(*batch, channels)
+
+
+LANES = 8
+"""Problems the final-stage kernel processes side by side (one SIMD lane each): the small solves of one
+problem are a chain of dependent divisions and short loops; across problems they are independent."""
+
+if numba is not None:
+
+    @_inlined
+    def _ldl_solve_lanes(system, sp, right, rp, rcond, regularization, work, pivot_inverse, multiplier, alpha, ap, zero):  # pragma: no cover
+        """:func:`_ldl_solve` on ``LANES`` systems at once, the lane index last: ``system[sp] [N, N, L]`` (lower
+        triangle read), ``right[rp] [N, C, L]`` -> ``alpha[ap] [N, C, L]``; the same operations per lane (the
+        pivot test is a select). ``work [N, N, L]``, ``pivot_inverse [N, L]``, ``multiplier [L]`` scratch."""
+        size = system.shape[1]
+        channels = right.shape[2]
+        for i in range(size):
+            for j in range(i + 1):
+                for lane in range(LANES):
+                    work[i, j, lane] = system[sp, i, j, lane]
+        if regularization > 0:
+            for lane in range(LANES):
+                scale = zero
+                for i in range(size):
+                    scale += system[sp, i, i, lane]
+                shift = regularization * (scale / size)
+                for i in range(size):
+                    work[i, i, lane] = work[i, i, lane] + shift
+        for i in range(size):
+            for lane in range(LANES):
+                pivot_inverse[i, lane] = work[i, i, lane]
+        for j in range(size):
+            for lane in range(LANES):
+                pivot = work[j, j, lane]
+                kept = pivot > rcond * pivot_inverse[j, lane]
+                pivot_inverse[j, lane] = 1 / (pivot if kept else 1 + zero) if kept else zero
+            for k in range(j + 1, size):
+                for lane in range(LANES):
+                    work[j, k, lane] = work[k, j, lane]
+            for i in range(j + 1, size):
+                for lane in range(LANES):
+                    multiplier[lane] = work[i, j, lane] * pivot_inverse[j, lane]
+                for k in range(j + 1, i + 1):
+                    for lane in range(LANES):
+                        work[i, k, lane] -= multiplier[lane] * work[j, k, lane]
+            for i in range(j + 1, size):
+                for lane in range(LANES):
+                    work[i, j, lane] = work[i, j, lane] * pivot_inverse[j, lane]
+        for c in range(channels):
+            for i in range(size):
+                for lane in range(LANES):
+                    alpha[ap, i, c, lane] = right[rp, i, c, lane]
+            for j in range(size):  # L y = b
+                for k in range(j + 1, size):
+                    for lane in range(LANES):
+                        alpha[ap, k, c, lane] -= work[k, j, lane] * alpha[ap, j, c, lane]
+            for j in range(size):  # z = D^+ y
+                for lane in range(LANES):
+                    alpha[ap, j, c, lane] *= pivot_inverse[j, lane]
+            for j in range(size - 1, -1, -1):  # L^T alpha = z
+                for k in range(j + 1, size):
+                    for lane in range(LANES):
+                        alpha[ap, j, c, lane] -= work[k, j, lane] * alpha[ap, k, c, lane]
+
+    @_kernel
+    def _final_lanes_kernel(state, fold_iterations, counts, constants, safeguard, rcond, regularization, out):  # pragma: no cover
+        """:func:`_final_kernel` on ``LANES`` problems at a time (``state [B, F, 2, N, N + C]`` with B a multiple
+        of ``LANES``): the same operations per problem; both the plain and the ridge solve of every fold are
+        computed and the decision selects (a select per lane instead of a branch)."""
+        problems, folds, size = state.shape[0], state.shape[1], state.shape[3]
+        width = state.shape[4]
+        channels = width - size
+        one = constants[0]
+        zero = 0 * one
+        two = one + one
+        pairs = folds * (folds - 1) // 2
+        iterations = zero
+        for k in range(folds):
+            iterations += fold_iterations[k]
+        dtype = state.dtype
+        sums = np.empty((folds, 2, size, width, LANES), dtype=dtype)  # this block's fold sums, lane last
+        total = np.empty((size, width, LANES), dtype=dtype)
+        system = np.empty((2, size, size, LANES), dtype=dtype)  # [plain, ridge]
+        right = np.empty((1, size, channels, LANES), dtype=dtype)
+        solution = np.empty((2, size, channels, LANES), dtype=dtype)
+        pair_alpha = np.empty((pairs, size, channels, LANES), dtype=dtype)
+        pair_balance = np.empty((pairs, channels, LANES), dtype=dtype)
+        deviation = np.empty((folds, size, LANES), dtype=dtype)
+        excess = np.zeros((folds, channels, LANES), dtype=dtype)
+        held_balance = np.empty((folds, size, channels, LANES), dtype=dtype)
+        scale = np.empty((channels, LANES), dtype=dtype)
+        product = np.empty(LANES, dtype=dtype)
+        quadratic = np.empty(LANES, dtype=dtype)
+        linear = np.empty(LANES, dtype=dtype)
+        work = np.empty((size, size, LANES), dtype=dtype)
+        pivot_inverse = np.empty((size, LANES), dtype=dtype)
+        ridge = np.empty(LANES, dtype=dtype)
+        estimate = np.empty((channels, LANES), dtype=dtype)
+        for block in range(problems // LANES):
+            first = block * LANES
+            for lane in range(LANES):  # transpose the block: lane last
+                for k in range(folds):
+                    for pair in range(2):
+                        for i in range(size):
+                            for j in range(width):
+                                sums[k, pair, i, j, lane] = state[first + lane, k, pair, i, j]
+            for i in range(size):
+                for j in range(width):
+                    for lane in range(LANES):
+                        total[i, j, lane] = sums[0, 0, i, j, lane]
+                    for k in range(1, folds):
+                        for lane in range(LANES):
+                            total[i, j, lane] += sums[k, 0, i, j, lane]
+            for k in range(folds):  # d_k = K_k - A_k n
+                for i in range(size):
+                    for lane in range(LANES):
+                        deviation[k, i, lane] = fold_iterations[k]
+                    for j in range(size):
+                        for lane in range(LANES):
+                            deviation[k, i, lane] -= sums[k, 0, i, j, lane] * counts[j]
+            for c in range(channels):
+                for lane in range(LANES):
+                    estimate[c, lane] = zero
+                for i in range(size):
+                    for lane in range(LANES):
+                        estimate[c, lane] += counts[i] * total[i, size + c, lane]
+            if safeguard:
+                p = 0
+                for k in range(folds):
+                    for l in range(k + 1, folds):
+                        for i in range(size):
+                            for j in range(i + 1):
+                                for lane in range(LANES):
+                                    system[0, i, j, lane] = total[i, j, lane] - (sums[k, 0, i, j, lane] + sums[l, 0, i, j, lane])
+                            for c in range(channels):
+                                for lane in range(LANES):
+                                    right[0, i, c, lane] = total[i, size + c, lane] - (sums[k, 0, i, size + c, lane]
+                                                                                       + sums[l, 0, i, size + c, lane])
+                        _ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, product, pair_alpha, p, zero)
+                        fit_iterations = max(iterations - (fold_iterations[k] + fold_iterations[l]), one)
+                        for c in range(channels):
+                            for lane in range(LANES):
+                                pair_balance[p, c, lane] = zero
+                            for i in range(size):
+                                for lane in range(LANES):
+                                    pair_balance[p, c, lane] += counts[i] * right[0, i, c, lane]
+                            for lane in range(LANES):
+                                pair_balance[p, c, lane] = pair_balance[p, c, lane] / fit_iterations
+                        p += 1
+                for c in range(channels):
+                    for lane in range(LANES):
+                        scale[c, lane] = zero
+                    for q in range(pairs):
+                        for i in range(size):
+                            for lane in range(LANES):
+                                scale[c, lane] = max(scale[c, lane], abs(pair_alpha[q, i, c, lane]))
+                    for lane in range(LANES):
+                        scale[c, lane] = scale[c, lane] if scale[c, lane] > 0 else one
+                for q in range(pairs):
+                    for c in range(channels):
+                        for i in range(size):
+                            for lane in range(LANES):
+                                pair_alpha[q, i, c, lane] = pair_alpha[q, i, c, lane] / scale[c, lane]
+                        for lane in range(LANES):
+                            pair_balance[q, c, lane] = pair_balance[q, c, lane] / scale[c, lane]
+                for k in range(folds):
+                    for c in range(channels):
+                        for lane in range(LANES):
+                            excess[k, c, lane] = zero
+                        for i in range(size):
+                            for lane in range(LANES):
+                                held_balance[k, i, c, lane] = sums[k, 1, i, size + c, lane] / scale[c, lane]
+                p = 0
+                for k in range(folds):
+                    for l in range(k + 1, folds):
+                        for side in range(2):  # pair (k, l) scored on l for fold k, on k for fold l
+                            held = l if side == 0 else k
+                            owner = k if side == 0 else l
+                            for c in range(channels):
+                                for lane in range(LANES):
+                                    quadratic[lane] = zero
+                                    linear[lane] = zero
+                                for i in range(size):
+                                    for lane in range(LANES):
+                                        product[lane] = zero
+                                    for j in range(size):
+                                        for lane in range(LANES):
+                                            product[lane] += sums[held, 1, i, j, lane] * pair_alpha[p, j, c, lane]
+                                    for lane in range(LANES):
+                                        a_i = pair_alpha[p, i, c, lane]
+                                        quadratic[lane] += a_i * product[lane]
+                                        linear[lane] += a_i * (held_balance[held, i, c, lane]
+                                                               - deviation[held, i, lane] * pair_balance[p, c, lane])
+                                for lane in range(LANES):
+                                    excess[owner, c, lane] += quadratic[lane] + two * linear[lane]
+                        p += 1
+            for k in range(folds):  # alpha_k from the folds != k (plain and ridge); Eq. 16 on fold k
+                for i in range(size):
+                    for j in range(size):
+                        for lane in range(LANES):
+                            value = total[i, j, lane] - sums[k, 0, i, j, lane]
+                            system[0, i, j, lane] = value
+                            system[1, i, j, lane] = value
+                    for c in range(channels):
+                        for lane in range(LANES):
+                            right[0, i, c, lane] = total[i, size + c, lane] - sums[k, 0, i, size + c, lane]
+                for lane in range(LANES):  # ridge lambda = sum n_k A_kk / (sum_live n_k * n^T A n) (progressive._ridge)
+                    quadratic[lane] = zero  # sum n_k A_kk
+                    linear[lane] = zero  # sum_live n_k
+                    ridge[lane] = zero  # n^T A n
+                for i in range(size):
+                    for j in range(size):
+                        for lane in range(LANES):
+                            ridge[lane] += system[0, i, j, lane] * (counts[i] * counts[j])
+                    for lane in range(LANES):
+                        quadratic[lane] += system[0, i, i, lane] * counts[i]
+                        linear[lane] += counts[i] if system[0, i, i, lane] > 0 else zero
+                for lane in range(LANES):
+                    ridge[lane] = quadratic[lane] / (max(linear[lane], one) * max(ridge[lane], one))
+                _ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, product, solution, 0, zero)
+                if safeguard:
+                    for i in range(size):
+                        for lane in range(LANES):
+                            system[1, i, i, lane] = system[1, i, i, lane] + ridge[lane] / counts[i]
+                    _ldl_solve_lanes(system, 1, right, 0, rcond, regularization, work, pivot_inverse, product, solution, 1, zero)
+                for c in range(channels):
+                    for lane in range(LANES):
+                        product[lane] = zero
+                    for i in range(size):
+                        for lane in range(LANES):
+                            plain = (not safeguard) or excess[k, c, lane] < 0
+                            product[lane] += (solution[0, i, c, lane] if plain else solution[1, i, c, lane]) * deviation[k, i, lane]
+                    for lane in range(LANES):
+                        estimate[c, lane] += product[lane]
+            for lane in range(LANES):
+                for c in range(channels):
+                    out[first + lane, c] = estimate[c, lane] / iterations
