@@ -65,9 +65,9 @@ def fold_statistics(f: Tensor, pdf: Tensor, counts: Sequence[int], folds: int, s
     ``f [*, k, M, C]``, ``pdf [*, k, M, N]``; the block's iteration p has global index ``start + p`` and
     belongs to fold ``(start + p) mod folds``. Returns ``[*, folds, 2 N (N + C)]``: per fold
     ``[A | b]`` and ``[Q | r]`` (module docstring)."""
+    if numba_kernels.usable(f, pdf):  # the same sums, one pass per problem
+        return crossfit_kernels.fold_statistics(f, pdf, counts, folds, start)
     matrix, contributions, scaled_sum, balance = per_iteration_sums(f, pdf, counts)  # Eq. 21-22 per iteration
-    if numba_kernels.usable(matrix, contributions, scaled_sum, balance):  # the same sums, one pass per problem
-        return crossfit_kernels.fold_sums(matrix, contributions, scaled_sum, balance, folds, start)
     deviation = 1.0 - scaled_sum  # 1 - g_j, [*, k, N]
     index = (torch.arange(pdf.shape[-3], device=pdf.device) + start) % folds
     membership = torch.nn.functional.one_hot(index, folds).to(pdf.dtype)  # [k, F]
@@ -89,8 +89,11 @@ def _safe_solve(matrix: Tensor, contributions: Tensor, counts: Sequence[int], so
 def _inner_excess(sums: FoldSums, fold_iterations: Tensor, counts: Sequence[int],
                   solver_options: dict[str, Any]) -> Tensor:
     """Per fold k and channel, the summed inner cross-validated excess over balance of the plain solve
-    (module docstring), up to a positive factor: ``[*, F, C]`` (negative: the plain solve wins).
-    ``sums``: fold sums ``[*, F, ...]``; ``fold_iterations [F]``."""
+    (module docstring), up to a positive factor, minus its rounding bound: ``[*, F, C]`` (negative: the
+    plain solve wins). The bound is ``(N + 2 F) eps`` times the same sum with every product replaced by its
+    absolute value (the error bound of the dot products): an excess within rounding of 0 -- a tie, e.g.
+    a plain alpha that is balance in every held-out direction -- goes to the ridge, whatever the order
+    of the sums (streaming, compiled). ``sums``: fold sums ``[*, F, ...]``; ``fold_iterations [F]``."""
     counts_vector = counts_tensor(counts, sums.matrix)
     folds = fold_iterations.shape[0]
     device = sums.matrix.device
@@ -110,13 +113,22 @@ def _inner_excess(sums: FoldSums, fold_iterations: Tensor, counts: Sequence[int]
     alpha = alpha / scale[..., None, None, :]
     fit_balance = fit_balance / scale[..., None, :]
     deviation = fold_iterations[:, None] - sums.matrix @ counts_vector  # d_l = K_l - A_l n, [*, F, N]
+    rounding = (len(counts) + 2 * folds) * torch.finfo(alpha.dtype).eps
 
     def held_out(index: Tensor) -> Tensor:
-        """excess of each pair's alpha on fold ``index[p]`` (one member of pair p): ``[*, P, C]``."""
+        """excess of each pair's alpha on fold ``index[p]`` (one member of pair p) minus its rounding bound:
+        ``[*, P, C]``."""
         r = sums.deviation_balance.index_select(-3, index) / scale[..., None, None, :]
-        centred = r - deviation.index_select(-2, index)[..., None] * fit_balance[..., None, :]
-        quadratic = (alpha * (sums.deviation_outer.index_select(-3, index) @ alpha)).sum(-2)
-        return quadratic + 2.0 * (alpha * centred).sum(-2)
+        held_deviation = deviation.index_select(-2, index)[..., None]
+        centred = r - held_deviation * fit_balance[..., None, :]
+        outer = sums.deviation_outer.index_select(-3, index)
+        quadratic = (alpha * (outer @ alpha)).sum(-2)
+        with torch.no_grad():  # |a|^T |Q| |a| + 2 |a| . (|r| + |d| |F_fit|)
+            size = alpha.detach().abs()
+            magnitude = ((size * (outer.detach().abs() @ size)).sum(-2)
+                         + 2.0 * (size * (r.detach().abs() + held_deviation.detach().abs()
+                                          * fit_balance.detach().abs()[..., None, :])).sum(-2))
+        return quadratic + 2.0 * (alpha * centred).sum(-2) + rounding * magnitude
 
     # fold k collects its pairs' excess on the OTHER member: on `second` for k = first, on `first` for k = second
     membership_first = torch.nn.functional.one_hot(first, folds).to(alpha.dtype)  # [P, F]

@@ -2,9 +2,9 @@
 
 Two kernels, one pass per problem each, the same math as the eager torch code of the cross-fit module:
 
-* :func:`fold_sums` -- adding a block's per-iteration sums (Eq. 21-22 per iteration, from
-  :func:`mislab.estimators.numba_kernels.group_sums`) into the fold sums ``[A | b]``, ``[Q | r]`` of
-  the fold ``j mod F`` of each iteration (the eager code: four one-hot einsums);
+* :func:`fold_statistics` -- a block's Eq. 21-22 sums per iteration, added into the fold sums
+  ``[A | b]``, ``[Q | r]`` of the fold ``j mod F`` of each iteration (the eager code: the per-iteration
+  sums, then four one-hot einsums);
 * :func:`crossfit_final` -- the final stage after the last block: the other-fold sums, the
   safeguard's ``F (F - 1) / 2`` inner plain solves and their held-out excess over balance, per fold
   the plain and / or the ridge solve (``(<A> + lambda diag(1/n)) alpha = <b>``, the ridge of
@@ -38,12 +38,13 @@ try:  # numba is a dependency; without it numba_kernels.usable is False and this
 except ImportError:  # pragma: no cover - exercised only without numba
     numba = None
 
-__all__ = ["fold_sums", "crossfit_final"]
+__all__ = ["fold_statistics", "crossfit_final"]
 
 
 def _constants(dtype: torch.dtype) -> np.ndarray:
-    """``[1]`` in the kernel dtype (numba literals would be float64)."""
-    return np.array([1.0], dtype=np.float32 if dtype == torch.float32 else np.float64)
+    """``[1, eps]`` in the kernel dtype (numba literals would be float64)."""
+    numpy_dtype = np.float32 if dtype == torch.float32 else np.float64
+    return np.array([1.0, np.finfo(numpy_dtype).eps], dtype=numpy_dtype)
 
 
 if numba is not None:
@@ -117,28 +118,75 @@ if numba is not None:
                 alpha[ap, j, c] = value
 
     @_kernel
-    def _fold_sums_kernel(matrix, contributions, scaled_sum, balance, start, constants, state):  # pragma: no cover
-        """Add the per-iteration sums of a block into ``state [B, F, 2, N, N + C]`` (the packed fold layout):
-        iteration p (global index ``start + p``) into fold ``(start + p) mod F``: ``A += A_p``, ``b += b_p``,
-        ``Q += (1 - g_p)(1 - g_p)^T``, ``r += (1 - g_p) F^b_p``. ``matrix [B, k, N, N]``, ``contributions
-        [B, k, N, C]``, ``scaled_sum [B, k, N]`` (``g_p``), ``balance [B, k, C]`` (``F^b_p``)."""
-        problems, iterations, size = matrix.shape[0], matrix.shape[1], matrix.shape[2]
-        channels = contributions.shape[3]
+    def _fold_statistics_kernel(pdf, f, counts, constants, start, state):  # pragma: no cover - compiled
+        """Eq. 21-22 per iteration into the fold sums, from the samples: ``pdf [B, k, M, N]``, ``f [B, k, M, C]``
+        -> ``state [B, F, 2, N, N + C]`` (+=). Per sample ``S = 1/q`` (``q = sum_k n_k p_k``) where q is a
+        normal finite number, else the ratio form ``W = (p / l) / sum_k n_k (p_k / l)``, ``l = max_k n_k p_k``
+        (0 where every pdf is 0), as :mod:`mislab.estimators.pooled`; ``W = S p``, ``f S``; iteration p of
+        the block (global index ``start + p``) adds ``sum_s W W^T``, ``sum_s W (f S)^T`` to fold
+        ``(start + p) mod F``'s ``[A | b]`` and ``(1 - g)(1 - g)^T``, ``(1 - g) F^b`` to its ``[Q | r]``."""
+        problems, iterations, samples, size = pdf.shape
+        channels = f.shape[3]
         folds = state.shape[1]
-        one = constants[0]
-        deviation = np.empty(size, dtype=matrix.dtype)
+        one, tiny, infinity = constants[0], constants[1], constants[2]
+        zero = 0 * one
+        weights = np.empty(size, dtype=pdf.dtype)
+        f_scaled = np.empty(channels, dtype=pdf.dtype)
+        matrix = np.empty((size, size), dtype=pdf.dtype)
+        contributions = np.empty((size, channels), dtype=pdf.dtype)
+        deviation = np.empty(size, dtype=pdf.dtype)
+        balance = np.empty(channels, dtype=pdf.dtype)
         for b in range(problems):
             for p in range(iterations):
                 fold = (start + p) % folds
                 for i in range(size):
-                    deviation[i] = one - scaled_sum[b, p, i]
+                    deviation[i] = one
+                    for j in range(size):
+                        matrix[i, j] = zero
+                    for c in range(channels):
+                        contributions[i, c] = zero
+                for c in range(channels):
+                    balance[c] = zero
+                for s in range(samples):
+                    pooled = zero
+                    for k in range(size):
+                        pooled += counts[k] * pdf[b, p, s, k]
+                    if pooled >= tiny and pooled < infinity:
+                        reciprocal = one / pooled
+                        for k in range(size):
+                            weights[k] = pdf[b, p, s, k] * reciprocal
+                        for c in range(channels):
+                            f_scaled[c] = f[b, p, s, c] * reciprocal
+                    else:
+                        largest = counts[0] * pdf[b, p, s, 0]
+                        for k in range(1, size):
+                            largest = max(largest, counts[k] * pdf[b, p, s, k])
+                        if not largest > 0:  # every pdf 0: the sample contributes nothing
+                            continue
+                        ratio_sum = zero
+                        for k in range(size):
+                            ratio_sum += counts[k] * (pdf[b, p, s, k] / largest)
+                        reciprocal = one / ratio_sum
+                        for k in range(size):
+                            weights[k] = (pdf[b, p, s, k] / largest) * reciprocal
+                        for c in range(channels):
+                            f_scaled[c] = (f[b, p, s, c] / largest) * reciprocal
+                    for i in range(size):
+                        w_i = weights[i]
+                        deviation[i] -= w_i
+                        for j in range(size):
+                            matrix[i, j] += w_i * weights[j]
+                        for c in range(channels):
+                            contributions[i, c] += w_i * f_scaled[c]
+                    for c in range(channels):
+                        balance[c] += f_scaled[c]
                 for i in range(size):
                     for j in range(size):
-                        state[b, fold, 0, i, j] += matrix[b, p, i, j]
+                        state[b, fold, 0, i, j] += matrix[i, j]
                         state[b, fold, 1, i, j] += deviation[i] * deviation[j]
                     for c in range(channels):
-                        state[b, fold, 0, i, size + c] += contributions[b, p, i, c]
-                        state[b, fold, 1, i, size + c] += deviation[i] * balance[b, p, c]
+                        state[b, fold, 0, i, size + c] += contributions[i, c]
+                        state[b, fold, 1, i, size + c] += deviation[i] * balance[c]
 
     @_kernel
     def _final_kernel(state, fold_iterations, counts, constants, safeguard, rcond, regularization, out):  # pragma: no cover
@@ -151,6 +199,7 @@ if numba is not None:
         zero = 0 * one
         two = one + one
         pairs = folds * (folds - 1) // 2
+        rounding = (size + 2 * folds) * constants[1]  # the tie tolerance of the decision (crossfit._inner_excess)
         iterations = zero
         for k in range(folds):
             iterations += fold_iterations[k]
@@ -231,14 +280,19 @@ if numba is not None:
                                 fit_balance = pair_balance[p, c]
                                 quadratic = zero
                                 linear = zero
+                                bound = zero  # the same sum with |products| (crossfit._inner_excess)
                                 for i in range(size):  # a^T Q_held a + 2 a . (r_held - d_held F_fit)
                                     value = zero
+                                    value_bound = zero
                                     for j in range(size):
                                         value += state[b, held, 1, i, j] * pair_alpha[p, j, c]
+                                        value_bound += abs(state[b, held, 1, i, j]) * abs(pair_alpha[p, j, c])
                                     a_i = pair_alpha[p, i, c]
                                     quadratic += a_i * value
                                     linear += a_i * (held_balance[held, i, c] - deviation[held, i] * fit_balance)
-                                excess[owner, c] += quadratic + two * linear
+                                    bound += abs(a_i) * (value_bound + two * (abs(held_balance[held, i, c])
+                                                                              + abs(deviation[held, i]) * abs(fit_balance)))
+                                excess[owner, c] += quadratic + two * linear + rounding * bound
                         p += 1
             for c in range(channels):
                 out[b, c] = balance_total[c]
@@ -282,21 +336,19 @@ if numba is not None:
                 out[b, c] = out[b, c] / iterations
 
 
-def fold_sums(matrix: Tensor, contributions: Tensor, scaled_sum: Tensor, balance: Tensor, folds: int,
-              start: int) -> Tensor:
-    """A block's fold sums from its per-iteration sums ``matrix [*, k, N, N]``, ``contributions [*, k, N, C]``,
-    ``scaled_sum [*, k, N]``, ``balance [*, k, C]`` (:func:`mislab.estimators.accumulate.per_iteration_sums`):
-    ``[*, folds, 2 N (N + C)]`` in :class:`~mislab.estimators.progressive.FoldLayout`'s packed layout,
-    iteration p in fold ``(start + p) mod folds``. Only when ``numba_kernels.usable``."""
-    batch, iterations, size, channels = matrix.shape[:-3], matrix.shape[-3], matrix.shape[-1], contributions.shape[-1]
+def fold_statistics(f: Tensor, pdf: Tensor, counts: Sequence[int], folds: int, start: int) -> Tensor:
+    """:func:`mislab.estimators.crossfit.fold_statistics` in one pass per problem: ``f [*, k, M, C]``,
+    ``pdf [*, k, M, N]`` -> ``[*, folds, 2 N (N + C)]`` (packed fold layout). Only when ``numba_kernels.usable``."""
+    batch, iterations, samples, size = pdf.shape[:-3], pdf.shape[-3], pdf.shape[-2], pdf.shape[-1]
+    channels = f.shape[-1]
     problems = int(np.prod(batch, dtype=np.int64))
-    state = matrix.new_zeros(problems, folds, 2, size, size + channels)
+    state = pdf.new_zeros(problems, folds, 2, size, size + channels)
     if problems and iterations:
-        _fold_sums_kernel(matrix.detach().reshape(problems, iterations, size, size).contiguous().numpy(),
-                          contributions.detach().reshape(problems, iterations, size, channels).contiguous().numpy(),
-                          scaled_sum.detach().reshape(problems, iterations, size).contiguous().numpy(),
-                          balance.detach().reshape(problems, iterations, channels).contiguous().numpy(),
-                          int(start), _constants(matrix.dtype), state.numpy())
+        numpy_dtype = np.float32 if pdf.dtype == torch.float32 else np.float64
+        constants = np.array([1.0, np.finfo(numpy_dtype).tiny, np.inf], dtype=numpy_dtype)
+        _fold_statistics_kernel(pdf.detach().reshape(problems, iterations, samples, size).contiguous().numpy(),
+                                f.detach().reshape(problems, iterations, samples, channels).contiguous().numpy(),
+                                np.asarray(counts, dtype=numpy_dtype), constants, int(start), state.numpy())
     return state.reshape(*batch, folds, 2 * size * (size + channels))
 
 
@@ -396,6 +448,7 @@ if numba is not None:
         zero = 0 * one
         two = one + one
         pairs = folds * (folds - 1) // 2
+        rounding = (size + 2 * folds) * constants[1]  # the tie tolerance of the decision (crossfit._inner_excess)
         iterations = zero
         for k in range(folds):
             iterations += fold_iterations[k]
@@ -414,6 +467,8 @@ if numba is not None:
         product = np.empty(LANES, dtype=dtype)
         quadratic = np.empty(LANES, dtype=dtype)
         linear = np.empty(LANES, dtype=dtype)
+        bound = np.empty(LANES, dtype=dtype)
+        product_bound = np.empty(LANES, dtype=dtype)
         work = np.empty((size, size, LANES), dtype=dtype)
         pivot_inverse = np.empty((size, LANES), dtype=dtype)
         ridge = np.empty(LANES, dtype=dtype)
@@ -502,19 +557,25 @@ if numba is not None:
                                 for lane in range(LANES):
                                     quadratic[lane] = zero
                                     linear[lane] = zero
+                                    bound[lane] = zero
                                 for i in range(size):
                                     for lane in range(LANES):
                                         product[lane] = zero
+                                        product_bound[lane] = zero
                                     for j in range(size):
                                         for lane in range(LANES):
                                             product[lane] += sums[held, 1, i, j, lane] * pair_alpha[p, j, c, lane]
+                                            product_bound[lane] += abs(sums[held, 1, i, j, lane]) * abs(pair_alpha[p, j, c, lane])
                                     for lane in range(LANES):
                                         a_i = pair_alpha[p, i, c, lane]
                                         quadratic[lane] += a_i * product[lane]
                                         linear[lane] += a_i * (held_balance[held, i, c, lane]
                                                                - deviation[held, i, lane] * pair_balance[p, c, lane])
+                                        bound[lane] += abs(a_i) * (product_bound[lane] + two * (
+                                            abs(held_balance[held, i, c, lane])
+                                            + abs(deviation[held, i, lane]) * abs(pair_balance[p, c, lane])))
                                 for lane in range(LANES):
-                                    excess[owner, c, lane] += quadratic[lane] + two * linear[lane]
+                                    excess[owner, c, lane] += quadratic[lane] + two * linear[lane] + rounding * bound[lane]
                         p += 1
             for k in range(folds):  # alpha_k from the folds != k (plain and ridge); Eq. 16 on fold k
                 for i in range(size):
