@@ -16,8 +16,13 @@ The solves are the pivot-dropping ``L D L^T`` of :func:`mislab.estimators.solve.
 order, same pivot test ``d_j > rcond A_jj``, ``solve_alpha``'s ``regularization`` added as
 ``lambda mean(diag) I`` first) -- the elimination of ``numba_kernels``' LDL kernel, restated here so
 that this module reads only public names of the others. Results equal the eager path to rounding
-(the sums are reassociated); a plain-or-ridge decision whose excess is within rounding of 0 may
-differ (it is a choice between two unbiased alphas either way).
+(the sums are reassociated). The plain-or-ridge decision subtracts the rounding bound of the excess
+(ties go to the ridge, as in the eager code); a decision whose excess lies just outside that bound can
+still go either way in float32 (a choice between two unbiased alphas either way).
+
+The final stage runs ``LANES`` problems side by side (the lane index last in every scratch array,
+innermost in every loop, so the loops are SIMD; the batch is padded with zero sums to a multiple):
+one problem's small solves are a chain of dependent divisions, independent across problems.
 
 Used only where :func:`mislab.estimators.numba_kernels.usable` holds (CPU float32 / float64, no
 gradients, the compiled-kernel switch on) and the solver is ``ldl``; everything else runs the eager
@@ -50,72 +55,6 @@ def _constants(dtype: torch.dtype) -> np.ndarray:
 if numba is not None:
     _kernel = numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy", nogil=True)
     _inlined = numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy", inline="always")
-
-    @_inlined
-    def _ldl_solve(matrix, mp, columns, cp, rcond, regularization, work, pivot_inverse, alpha, ap):  # pragma: no cover
-        """Pivot-dropping ``L D L^T`` solve of ``matrix[mp] [N, N]`` (lower triangle read) with the right-hand
-        sides ``columns[cp] [N, C]`` into ``alpha[ap]`` (:func:`mislab.estimators.solve._ldl_solve`: same order,
-        pivot test ``d_j > rcond * A_jj``, a dropped pivot gives ``alpha_j = 0``); ``regularization`` adds
-        ``lambda mean(diag) I`` first. ``work [N, N]``, ``pivot_inverse [N]`` are scratch."""
-        size = matrix.shape[1]
-        channels = columns.shape[2]
-        zero = 0 * matrix[mp, 0, 0]
-        if size == 2:  # the same operations in the same order, without the loops (Table-1 technique pairs)
-            a00, a10, a11 = matrix[mp, 0, 0], matrix[mp, 1, 0], matrix[mp, 1, 1]
-            if regularization > 0:
-                shift = regularization * ((a00 + a11) / size)
-                a00 = a00 + shift
-                a11 = a11 + shift
-            inverse0 = 1 / a00 if a00 > rcond * a00 else zero
-            pivot1 = a11 - (a10 * inverse0) * a10
-            inverse1 = 1 / pivot1 if pivot1 > rcond * a11 else zero
-            lower = a10 * inverse0
-            for c in range(channels):
-                y0 = columns[cp, 0, c]
-                alpha1 = (columns[cp, 1, c] - lower * y0) * inverse1
-                alpha[ap, 1, c] = alpha1
-                alpha[ap, 0, c] = y0 * inverse0 - lower * alpha1
-            return
-        for i in range(size):
-            for j in range(i + 1):
-                work[i, j] = matrix[mp, i, j]
-        if regularization > 0:
-            scale = zero
-            for i in range(size):
-                scale += matrix[mp, i, i]
-            shift = regularization * (scale / size)
-            for i in range(size):
-                work[i, i] = work[i, i] + shift
-        for i in range(size):
-            pivot_inverse[i] = work[i, i]  # the (regularized) diagonal, read by step i before it is replaced
-        for j in range(size):  # right-looking elimination on the trailing Schur complement (lower part)
-            pivot = work[j, j]
-            if pivot > rcond * pivot_inverse[j]:  # else technique j is in the span of those before: dropped
-                inverse = 1 / pivot
-            else:
-                inverse = zero
-            pivot_inverse[j] = inverse
-            for k in range(j + 1, size):  # column j below the pivot, copied into the unused upper triangle
-                work[j, k] = work[k, j]
-            for i in range(j + 1, size):
-                multiplier = work[i, j] * inverse
-                for k in range(j + 1, i + 1):
-                    work[i, k] -= multiplier * work[j, k]
-            for i in range(j + 1, size):
-                work[i, j] = work[i, j] * inverse  # column j of L
-        for c in range(channels):
-            for i in range(size):
-                alpha[ap, i, c] = columns[cp, i, c]
-            for j in range(size):  # L y = b
-                for k in range(j + 1, size):
-                    alpha[ap, k, c] -= work[k, j] * alpha[ap, j, c]
-            for j in range(size):  # z = D^+ y
-                alpha[ap, j, c] *= pivot_inverse[j]
-            for j in range(size - 1, -1, -1):  # L^T alpha = z
-                value = alpha[ap, j, c]
-                for k in range(j + 1, size):
-                    value -= work[k, j] * alpha[ap, k, c]
-                alpha[ap, j, c] = value
 
     @_kernel
     def _fold_statistics_kernel(pdf, f, counts, constants, start, state):  # pragma: no cover - compiled
@@ -188,193 +127,6 @@ if numba is not None:
                         state[b, fold, 0, i, size + c] += contributions[i, c]
                         state[b, fold, 1, i, size + c] += deviation[i] * balance[c]
 
-    @_kernel
-    def _final_kernel(state, fold_iterations, counts, constants, safeguard, rcond, regularization, out):  # pragma: no cover
-        """The cross-fitted estimate per problem (:func:`mislab.estimators.crossfit._from_folds`, same rule):
-        ``state [B, F, 2, N, N + C]`` fold sums (``[A | b]``, ``[Q | r]``, full symmetric blocks),
-        ``fold_iterations [F]`` (K_k), ``counts [N]`` -> ``out [B, C]``."""
-        problems, folds, size = state.shape[0], state.shape[1], state.shape[3]
-        channels = state.shape[4] - size
-        one = constants[0]
-        zero = 0 * one
-        two = one + one
-        pairs = folds * (folds - 1) // 2
-        rounding = (size + 2 * folds) * constants[1]  # the tie tolerance of the decision (crossfit._inner_excess)
-        iterations = zero
-        for k in range(folds):
-            iterations += fold_iterations[k]
-        total = np.empty((size, size + channels), dtype=state.dtype)
-        system = np.empty((2, size, size), dtype=state.dtype)  # [plain, ridge]
-        right = np.empty((1, size, channels), dtype=state.dtype)
-        solution = np.empty((2, size, channels), dtype=state.dtype)
-        pair_alpha = np.empty((pairs, size, channels), dtype=state.dtype)
-        pair_balance = np.empty((pairs, channels), dtype=state.dtype)
-        deviation = np.empty((folds, size), dtype=state.dtype)
-        excess = np.empty((folds, channels), dtype=state.dtype)
-        scale = np.empty(channels, dtype=state.dtype)
-        held_balance = np.empty((folds, size, channels), dtype=state.dtype)
-        work = np.empty((size, size), dtype=state.dtype)
-        pivot_inverse = np.empty(size, dtype=state.dtype)
-        balance_total = np.empty(channels, dtype=state.dtype)
-        for b in range(problems):
-            for i in range(size + channels):  # sums over every fold
-                for j in range(size):
-                    value = zero
-                    for k in range(folds):
-                        value += state[b, k, 0, j, i]
-                    total[j, i] = value
-            for k in range(folds):  # d_k = K_k - A_k n (sum over fold k of 1 - g_j)
-                for i in range(size):
-                    value = fold_iterations[k]
-                    for j in range(size):
-                        value -= state[b, k, 0, i, j] * counts[j]
-                    deviation[k, i] = value
-            for c in range(channels):  # sum_j F^b_j = sum_k n . b_k
-                value = zero
-                for i in range(size):
-                    value += counts[i] * total[i, size + c]
-                balance_total[c] = value
-            if safeguard:
-                # inner cross-validation: one plain solve per pair k < l of the folds != k, l
-                p = 0
-                for k in range(folds):
-                    for l in range(k + 1, folds):
-                        for i in range(size):
-                            for j in range(i + 1):
-                                system[0, i, j] = total[i, j] - (state[b, k, 0, i, j] + state[b, l, 0, i, j])
-                            for c in range(channels):
-                                right[0, i, c] = total[i, size + c] - (state[b, k, 0, i, size + c]
-                                                                       + state[b, l, 0, i, size + c])
-                        _ldl_solve(system, 0, right, 0, rcond, regularization, work, pivot_inverse, pair_alpha, p)
-                        fit_iterations = max(iterations - (fold_iterations[k] + fold_iterations[l]), one)
-                        for c in range(channels):
-                            value = zero
-                            for i in range(size):
-                                value += counts[i] * right[0, i, c]
-                            pair_balance[p, c] = value / fit_iterations
-                        p += 1
-                # only the sign is used: alpha and the f-proportional sums divided by max |alpha| per channel
-                for c in range(channels):
-                    largest = zero
-                    for q in range(pairs):
-                        for i in range(size):
-                            largest = max(largest, abs(pair_alpha[q, i, c]))
-                    scale[c] = largest if largest > 0 else one
-                for q in range(pairs):  # divided once (eager: alpha / scale, fit_balance / scale)
-                    for c in range(channels):
-                        for i in range(size):
-                            pair_alpha[q, i, c] = pair_alpha[q, i, c] / scale[c]
-                        pair_balance[q, c] = pair_balance[q, c] / scale[c]
-                for k in range(folds):
-                    for c in range(channels):
-                        excess[k, c] = zero
-                        for i in range(size):
-                            held_balance[k, i, c] = state[b, k, 1, i, size + c] / scale[c]  # r_k / scale
-                p = 0
-                for k in range(folds):
-                    for l in range(k + 1, folds):
-                        for side in range(2):  # pair (k, l) scored on l for fold k, on k for fold l
-                            held = l if side == 0 else k
-                            owner = k if side == 0 else l
-                            for c in range(channels):
-                                fit_balance = pair_balance[p, c]
-                                quadratic = zero
-                                linear = zero
-                                bound = zero  # the same sum with |products| (crossfit._inner_excess)
-                                for i in range(size):  # a^T Q_held a + 2 a . (r_held - d_held F_fit)
-                                    value = zero
-                                    value_bound = zero
-                                    for j in range(size):
-                                        value += state[b, held, 1, i, j] * pair_alpha[p, j, c]
-                                        value_bound += abs(state[b, held, 1, i, j]) * abs(pair_alpha[p, j, c])
-                                    a_i = pair_alpha[p, i, c]
-                                    quadratic += a_i * value
-                                    linear += a_i * (held_balance[held, i, c] - deviation[held, i] * fit_balance)
-                                    bound += abs(a_i) * (value_bound + two * (abs(held_balance[held, i, c])
-                                                                              + abs(deviation[held, i]) * abs(fit_balance)))
-                                excess[owner, c] += quadratic + two * linear + rounding * bound
-                        p += 1
-            for c in range(channels):
-                out[b, c] = balance_total[c]
-            for k in range(folds):  # alpha_k from the folds != k; Eq. 16 on fold k
-                weighted_diagonal = zero
-                live = zero
-                total_samples = zero
-                for i in range(size):
-                    for j in range(size):
-                        value = total[i, j] - state[b, k, 0, i, j]
-                        system[0, i, j] = value
-                        system[1, i, j] = value
-                        total_samples += value * (counts[i] * counts[j])
-                    weighted_diagonal += system[0, i, i] * counts[i]
-                    if system[0, i, i] > 0:
-                        live += counts[i]
-                    for c in range(channels):
-                        right[0, i, c] = total[i, size + c] - state[b, k, 0, i, size + c]
-                any_plain = not safeguard
-                any_ridge = False
-                if safeguard:
-                    for c in range(channels):
-                        if excess[k, c] < 0:
-                            any_plain = True
-                        else:
-                            any_ridge = True
-                if any_plain:
-                    _ldl_solve(system, 0, right, 0, rcond, regularization, work, pivot_inverse, solution, 0)
-                if any_ridge:  # ridge lambda = sum n_k A_kk / (sum_live n_k * n^T A n) (progressive._ridge)
-                    ridge = weighted_diagonal / (max(live, one) * max(total_samples, one))
-                    for i in range(size):
-                        system[1, i, i] = system[1, i, i] + ridge / counts[i]
-                    _ldl_solve(system, 1, right, 0, rcond, regularization, work, pivot_inverse, solution, 1)
-                for c in range(channels):
-                    chosen = 0 if (not safeguard) or excess[k, c] < 0 else 1
-                    value = zero
-                    for i in range(size):
-                        value += solution[chosen, i, c] * deviation[k, i]
-                    out[b, c] += value
-            for c in range(channels):
-                out[b, c] = out[b, c] / iterations
-
-
-def fold_statistics(f: Tensor, pdf: Tensor, counts: Sequence[int], folds: int, start: int) -> Tensor:
-    """:func:`mislab.estimators.crossfit.fold_statistics` in one pass per problem: ``f [*, k, M, C]``,
-    ``pdf [*, k, M, N]`` -> ``[*, folds, 2 N (N + C)]`` (packed fold layout). Only when ``numba_kernels.usable``."""
-    batch, iterations, samples, size = pdf.shape[:-3], pdf.shape[-3], pdf.shape[-2], pdf.shape[-1]
-    channels = f.shape[-1]
-    problems = int(np.prod(batch, dtype=np.int64))
-    state = pdf.new_zeros(problems, folds, 2, size, size + channels)
-    if problems and iterations:
-        numpy_dtype = np.float32 if pdf.dtype == torch.float32 else np.float64
-        constants = np.array([1.0, np.finfo(numpy_dtype).tiny, np.inf], dtype=numpy_dtype)
-        _fold_statistics_kernel(pdf.detach().reshape(problems, iterations, samples, size).contiguous().numpy(),
-                                f.detach().reshape(problems, iterations, samples, channels).contiguous().numpy(),
-                                np.asarray(counts, dtype=numpy_dtype), constants, int(start), state.numpy())
-    return state.reshape(*batch, folds, 2 * size * (size + channels))
-
-
-def crossfit_final(packed: Tensor, fold_iterations: Sequence[int], counts: Sequence[int], safeguard: bool,
-                   rcond: float, regularization: float) -> Tensor:
-    """The cross-fitted estimate from the fold sums ``packed [*, F, 2 N (N + C)]`` with ``fold_iterations``
-    (K_k): ``[*, C]``, one pass per problem (the ``ldl`` solver; ``rcond`` resolved, ``regularization`` >= 0).
-    Only when ``numba_kernels.usable``."""
-    size = len(counts)
-    batch, folds, width = packed.shape[:-2], packed.shape[-2], packed.shape[-1]
-    channels = width // (2 * size) - size
-    problems = int(np.prod(batch, dtype=np.int64))
-    constants = _constants(packed.dtype)
-    out = packed.new_zeros(problems, channels)
-    if problems and channels:
-        state = packed.detach().reshape(problems, folds, 2, size, size + channels).contiguous().numpy()
-        arguments = (np.asarray(fold_iterations, dtype=constants.dtype), np.asarray(counts, dtype=constants.dtype),
-                     constants, bool(safeguard), float(rcond), float(regularization))
-        blocked = problems - problems % LANES
-        if blocked:  # LANES problems side by side, the rest one by one (the same operations)
-            _final_lanes_kernel(state[:blocked], *arguments, out.numpy()[:blocked])
-        if blocked < problems:
-            _final_kernel(state[blocked:], *arguments, out.numpy()[blocked:])
-    return out.reshape(*batch, channels)
-
-
 LANES = 8
 """Problems the final-stage kernel processes side by side (one SIMD lane each): the small solves of one
 problem are a chain of dependent divisions and short loops; across problems they are independent."""
@@ -383,9 +135,10 @@ if numba is not None:
 
     @_inlined
     def _ldl_solve_lanes(system, sp, right, rp, rcond, regularization, work, pivot_inverse, multiplier, alpha, ap, zero):  # pragma: no cover
-        """:func:`_ldl_solve` on ``LANES`` systems at once, the lane index last: ``system[sp] [N, N, L]`` (lower
-        triangle read), ``right[rp] [N, C, L]`` -> ``alpha[ap] [N, C, L]``; the same operations per lane (the
-        pivot test is a select). ``work [N, N, L]``, ``pivot_inverse [N, L]``, ``multiplier [L]`` scratch."""
+        """Pivot-dropping ``L D L^T`` solves of ``LANES`` systems at once, the lane index last (:func:`mislab.
+        estimators.solve._ldl_solve` per lane: same order, pivot test ``d_j > rcond * A_jj`` -- a select --, a
+        dropped pivot gives ``alpha_j = 0``; ``regularization`` adds ``lambda mean(diag) I`` first):
+        ``system[sp] [N, N, L]`` (lower triangle read), ``right[rp] [N, C, L]`` -> ``alpha[ap] [N, C, L]``. ``work [N, N, L]``, ``pivot_inverse [N, L]``, ``multiplier [L]`` scratch."""
         size = system.shape[1]
         channels = right.shape[2]
         for i in range(size):
@@ -438,9 +191,12 @@ if numba is not None:
 
     @_kernel
     def _final_lanes_kernel(state, fold_iterations, counts, constants, safeguard, rcond, regularization, out):  # pragma: no cover
-        """:func:`_final_kernel` on ``LANES`` problems at a time (``state [B, F, 2, N, N + C]`` with B a multiple
-        of ``LANES``): the same operations per problem; both the plain and the ridge solve of every fold are
-        computed and the decision selects (a select per lane instead of a branch)."""
+        """The cross-fitted estimate (:func:`mislab.estimators.crossfit._from_folds`, same rule), ``LANES``
+        problems at a time: ``state [B, F, 2, N, N + C]`` fold sums (``[A | b]``, ``[Q | r]``, full symmetric
+        blocks; B a multiple of ``LANES``), ``fold_iterations [F]`` (K_k), ``counts [N]`` -> ``out [B, C]``.
+        Per problem: the sums over all folds; the safeguard's plain solve per inner pair k < l (of the folds
+        != k, l) and its held-out excess over balance minus the rounding bound; per fold the plain and the
+        ridge solve of the folds != k, selected per channel; Eq. 16 on fold k."""
         problems, folds, size = state.shape[0], state.shape[1], state.shape[3]
         width = state.shape[4]
         channels = width - size
@@ -618,3 +374,43 @@ if numba is not None:
             for lane in range(LANES):
                 for c in range(channels):
                     out[first + lane, c] = estimate[c, lane] / iterations
+
+
+def fold_statistics(f: Tensor, pdf: Tensor, counts: Sequence[int], folds: int, start: int) -> Tensor:
+    """:func:`mislab.estimators.crossfit.fold_statistics` in one pass per problem: ``f [*, k, M, C]``,
+    ``pdf [*, k, M, N]`` -> ``[*, folds, 2 N (N + C)]`` (packed fold layout). Only when ``numba_kernels.usable``."""
+    batch, iterations, samples, size = pdf.shape[:-3], pdf.shape[-3], pdf.shape[-2], pdf.shape[-1]
+    channels = f.shape[-1]
+    problems = int(np.prod(batch, dtype=np.int64))
+    state = pdf.new_zeros(problems, folds, 2, size, size + channels)
+    if problems and iterations:
+        numpy_dtype = np.float32 if pdf.dtype == torch.float32 else np.float64
+        constants = np.array([1.0, np.finfo(numpy_dtype).tiny, np.inf], dtype=numpy_dtype)
+        _fold_statistics_kernel(pdf.detach().reshape(problems, iterations, samples, size).contiguous().numpy(),
+                                f.detach().reshape(problems, iterations, samples, channels).contiguous().numpy(),
+                                np.asarray(counts, dtype=numpy_dtype), constants, int(start), state.numpy())
+    return state.reshape(*batch, folds, 2 * size * (size + channels))
+
+
+def crossfit_final(packed: Tensor, fold_iterations: Sequence[int], counts: Sequence[int], safeguard: bool,
+                   rcond: float, regularization: float) -> Tensor:
+    """The cross-fitted estimate from the fold sums ``packed [*, F, 2 N (N + C)]`` with ``fold_iterations``
+    (K_k): ``[*, C]``, one pass per problem (the ``ldl`` solver; ``rcond`` resolved, ``regularization`` >= 0).
+    Only when ``numba_kernels.usable``."""
+    size = len(counts)
+    batch, folds, width = packed.shape[:-2], packed.shape[-2], packed.shape[-1]
+    channels = width // (2 * size) - size
+    problems = int(np.prod(batch, dtype=np.int64))
+    constants = _constants(packed.dtype)
+    out = packed.new_zeros(problems, channels)
+    if problems and channels:
+        state = packed.detach().reshape(problems, folds, 2, size, size + channels)
+        padded = -(-problems // LANES) * LANES  # a multiple of LANES: zero sums (finite, discarded) fill the last block
+        if padded > problems:
+            state = torch.cat([state, state.new_zeros(padded - problems, *state.shape[1:])])
+        result = out if padded == problems else packed.new_zeros(padded, channels)
+        _final_lanes_kernel(state.contiguous().numpy(), np.asarray(fold_iterations, dtype=constants.dtype),
+                            np.asarray(counts, dtype=constants.dtype), constants, bool(safeguard), float(rcond),
+                            float(regularization), result.numpy())
+        out = result[:problems]
+    return out.reshape(*batch, channels)
