@@ -25,7 +25,8 @@ problems). Per fold k and channel, alpha_k is the plain solve only if the plain 
 balance heuristic in an inner cross-validation over the other folds: for each other fold l the
 plain solve of the folds ``!= k, l`` is scored on fold l by the unbiased excess squared error over
 balance ``a^T Q_l a + 2 a . (r_l - d_l F_fit)`` (``d_l = K_l - A_l n``, ``F_fit`` the fitting folds'
-balance mean; as in :mod:`mislab.estimators.progressive`), summed over l; if the sum is negative
+balance mean; as in :mod:`mislab.estimators.progressive`), summed over l; if the sum is below minus its
+rounding bound (a tie within rounding goes to the ridge, whatever the order of the sums)
 the plain solve is used, else the ridge solve of :mod:`mislab.estimators.progressive`
 (``(<A> + lambda diag(1/n)) alpha = <b>``, lambda one average sample's diagonal, vanishing as
 1/samples; it shrinks alpha towards 0 = balance). The decision reads only folds ``!= k``, so the
@@ -34,7 +35,9 @@ K = 1: alpha = 0, the balance heuristic.
 
 Cost: per problem ``F (F - 1) / 2 + 2 F`` solves of N x N after the last block (one per inner pair of
 folds -- the pairs (k, l) and (l, k) share their fit set -- plus plain and ridge per fold);
-memory ``F x 2 N (N + C)`` numbers per problem (the fold sums), independent of K.
+memory ``F x 2 N (N + C)`` numbers per problem (the fold sums), independent of K. Without gradients on
+the CPU (``ldl`` solver) both the fold sums and the final stage run as compiled kernels
+(:mod:`mislab.estimators.crossfit_kernels`, equal to this module's torch code to rounding).
 """
 
 from __future__ import annotations
