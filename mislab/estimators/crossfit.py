@@ -25,7 +25,8 @@ problems). Per fold k and channel, alpha_k is the plain solve only if the plain 
 balance heuristic in an inner cross-validation over the other folds: for each other fold l the
 plain solve of the folds ``!= k, l`` is scored on fold l by the unbiased excess squared error over
 balance ``a^T Q_l a + 2 a . (r_l - d_l F_fit)`` (``d_l = K_l - A_l n``, ``F_fit`` the fitting folds'
-balance mean; as in :mod:`mislab.estimators.progressive`), summed over l; if the sum is negative
+balance mean; as in :mod:`mislab.estimators.progressive`), summed over l; if the sum is below minus its
+rounding bound (a tie within rounding goes to the ridge, whatever the order of the sums)
 the plain solve is used, else the ridge solve of :mod:`mislab.estimators.progressive`
 (``(<A> + lambda diag(1/n)) alpha = <b>``, lambda one average sample's diagonal, vanishing as
 1/samples; it shrinks alpha towards 0 = balance). The decision reads only folds ``!= k``, so the
@@ -34,7 +35,9 @@ K = 1: alpha = 0, the balance heuristic.
 
 Cost: per problem ``F (F - 1) / 2 + 2 F`` solves of N x N after the last block (one per inner pair of
 folds -- the pairs (k, l) and (l, k) share their fit set -- plus plain and ridge per fold);
-memory ``F x 2 N (N + C)`` numbers per problem (the fold sums), independent of K.
+memory ``F x 2 N (N + C)`` numbers per problem (the fold sums), independent of K. Without gradients on
+the CPU (``ldl`` solver) both the fold sums and the final stage run as compiled kernels
+(:mod:`mislab.estimators.crossfit_kernels`, equal to this module's torch code to rounding).
 """
 
 from __future__ import annotations
@@ -48,11 +51,12 @@ from torch import Tensor
 
 from mislab.registry import Spec
 
+from . import crossfit_kernels, numba_kernels
 from .accumulate import per_iteration_sums
 from .pooled import counts_tensor, large_value_scale
 from .progressive import FoldLayout, FoldSums, _ridge, _with_ridge
 from .registry import WEIGHTINGS, Index, Samples, SolverOptions, WeightingContext, WeightingMethod
-from .solve import solve_alpha
+from .solve import SOLVERS, default_rcond, solve_alpha
 from .validate import check_counts, check_sample_arrays
 
 __all__ = ["CrossFitOptions", "CrossFitCombiner", "crossfit_estimate", "fold_statistics", "crossfit_from_folds"]
@@ -64,6 +68,8 @@ def fold_statistics(f: Tensor, pdf: Tensor, counts: Sequence[int], folds: int, s
     ``f [*, k, M, C]``, ``pdf [*, k, M, N]``; the block's iteration p has global index ``start + p`` and
     belongs to fold ``(start + p) mod folds``. Returns ``[*, folds, 2 N (N + C)]``: per fold
     ``[A | b]`` and ``[Q | r]`` (module docstring)."""
+    if numba_kernels.usable(f, pdf):  # the same sums, one pass per problem
+        return crossfit_kernels.fold_statistics(f, pdf, counts, folds, start)
     matrix, contributions, scaled_sum, balance = per_iteration_sums(f, pdf, counts)  # Eq. 21-22 per iteration
     deviation = 1.0 - scaled_sum  # 1 - g_j, [*, k, N]
     index = (torch.arange(pdf.shape[-3], device=pdf.device) + start) % folds
@@ -86,8 +92,11 @@ def _safe_solve(matrix: Tensor, contributions: Tensor, counts: Sequence[int], so
 def _inner_excess(sums: FoldSums, fold_iterations: Tensor, counts: Sequence[int],
                   solver_options: dict[str, Any]) -> Tensor:
     """Per fold k and channel, the summed inner cross-validated excess over balance of the plain solve
-    (module docstring), up to a positive factor: ``[*, F, C]`` (negative: the plain solve wins).
-    ``sums``: fold sums ``[*, F, ...]``; ``fold_iterations [F]``."""
+    (module docstring), up to a positive factor, minus its rounding bound: ``[*, F, C]`` (negative: the
+    plain solve wins). The bound is ``(N + 2 F) eps`` times the same sum with every product replaced by its
+    absolute value (the error bound of the dot products): an excess within rounding of 0 -- a tie, e.g.
+    a plain alpha that is balance in every held-out direction -- goes to the ridge, whatever the order
+    of the sums (streaming, compiled). ``sums``: fold sums ``[*, F, ...]``; ``fold_iterations [F]``."""
     counts_vector = counts_tensor(counts, sums.matrix)
     folds = fold_iterations.shape[0]
     device = sums.matrix.device
@@ -107,13 +116,22 @@ def _inner_excess(sums: FoldSums, fold_iterations: Tensor, counts: Sequence[int]
     alpha = alpha / scale[..., None, None, :]
     fit_balance = fit_balance / scale[..., None, :]
     deviation = fold_iterations[:, None] - sums.matrix @ counts_vector  # d_l = K_l - A_l n, [*, F, N]
+    rounding = (len(counts) + 2 * folds) * torch.finfo(alpha.dtype).eps
 
     def held_out(index: Tensor) -> Tensor:
-        """excess of each pair's alpha on fold ``index[p]`` (one member of pair p): ``[*, P, C]``."""
+        """excess of each pair's alpha on fold ``index[p]`` (one member of pair p) minus its rounding bound:
+        ``[*, P, C]``."""
         r = sums.deviation_balance.index_select(-3, index) / scale[..., None, None, :]
-        centred = r - deviation.index_select(-2, index)[..., None] * fit_balance[..., None, :]
-        quadratic = (alpha * (sums.deviation_outer.index_select(-3, index) @ alpha)).sum(-2)
-        return quadratic + 2.0 * (alpha * centred).sum(-2)
+        held_deviation = deviation.index_select(-2, index)[..., None]
+        centred = r - held_deviation * fit_balance[..., None, :]
+        outer = sums.deviation_outer.index_select(-3, index)
+        quadratic = (alpha * (outer @ alpha)).sum(-2)
+        with torch.no_grad():  # |a|^T |Q| |a| + 2 |a| . (|r| + |d| |F_fit|)
+            size = alpha.detach().abs()
+            magnitude = ((size * (outer.detach().abs() @ size)).sum(-2)
+                         + 2.0 * (size * (r.detach().abs() + held_deviation.detach().abs()
+                                          * fit_balance.detach().abs()[..., None, :])).sum(-2))
+        return quadratic + 2.0 * (alpha * centred).sum(-2) + rounding * magnitude
 
     # fold k collects its pairs' excess on the OTHER member: on `second` for k = first, on `first` for k = second
     membership_first = torch.nn.functional.one_hot(first, folds).to(alpha.dtype)  # [P, F]
@@ -129,8 +147,23 @@ def crossfit_from_folds(packed: Tensor, fold_iterations: Sequence[int], counts: 
                         safeguard: bool = True, solver_options: dict[str, Any] | None = None) -> Tensor:
     """The cross-fitted estimate from fold sums ``packed [*, F, 2 N (N + C)]`` (:func:`fold_statistics`)
     with ``fold_iterations`` (K_k, the iterations of each fold): ``[*, C]`` (module docstring). The
-    problems are processed in chunks so the ``F (F - 1) / 2`` inner systems use bounded memory."""
+    problems are processed in chunks so the ``F (F - 1) / 2`` inner systems use bounded memory. Without
+    gradients on the CPU with the ``ldl`` solver, one compiled pass per problem
+    (:func:`mislab.estimators.crossfit_kernels.crossfit_final`, the same math to rounding)."""
     solver_options = solver_options or {}
+    method = solver_options.get("method", "ldl")
+    if method not in SOLVERS:
+        raise ValueError(f"solver: unknown method {method!r}; choose one of {SOLVERS}")
+    regularization = float(solver_options.get("regularization", 0.0))
+    if regularization < 0:
+        raise ValueError(f"regularization: must be >= 0, got {regularization}")
+    if method == "ldl" and numba_kernels.usable(packed):
+        if int(sum(fold_iterations)) < 1:
+            raise ValueError("folds: no iterations were added (K = 0)")
+        rcond = solver_options.get("rcond")
+        return crossfit_kernels.crossfit_final(packed, fold_iterations, counts, safeguard,
+                                               default_rcond(packed.dtype) if rcond is None else float(rcond),
+                                               regularization)
     batch, width = tuple(packed.shape[:-2]), packed.shape[-2:]
     per_problem = width[0] * width[0] * width[1]  # the inner systems of one problem (with the ridge pair)
     chunk = max(1, _CHUNK_NUMBERS // per_problem)
