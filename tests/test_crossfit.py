@@ -1,7 +1,8 @@
 """The cross-fit estimator (mislab.estimators.crossfit) against exact theory on 1-D problems.
 
-Problems: the Sec. 4 rows (configs/1d/sec4-row1.yaml, sec4-row2.yaml; configs/1d/* use only these two)
-and the three near-singular three-technique problems of scripts/progressive_tails.py. Exact V_opt from
+Problems: the Sec. 4 rows (configs/1d/sec4-row1.yaml, sec4-row2.yaml), the three near-singular
+three-technique problems of scripts/progressive_tails.py and its proportional-on-most (two techniques
+proportional except on one rarely sampled bin; configs/1d/proportional-on-most.yaml). Exact V_opt from
 mislab.theory. Checks, with fixed seeds:
 
 * unbiased at K = 2, 4, 16: |mean error| < 5 standard errors of the replicate mean (every K: the

@@ -2,8 +2,12 @@
 
 Problems: the Sec. 4 rows (configs/1d/sec4-row1.yaml, sec4-row2.yaml) and three three-technique
 problems whose <A> from one or two iterations is nearly singular (scripts/progressive_tails.py:
-near-duplicate techniques with a useful or a noisy difference, very different scales). With the
-plain solve the MSE was up to 3e6 x V_opt/K at U = 1 and the largest error 3e4 x balance's.
+near-duplicate techniques with a useful or a noisy difference, very different scales), and two
+techniques proportional except on one rarely sampled bin (proportional-on-most; more checks in
+tests/test_proportional_tails.py). With the plain solve the MSE was up to 3e6 x V_opt/K at U = 1 and the
+largest error 3e4 x balance's; with the two-fold rule alone proportional-on-most still had 23 / 41 x
+V_opt/K at U = 1 / 2 (largest errors 21 / 41 x balance's) until the rule also compared the fold solves'
+kept dimensions with the full solve's.
 
 Exact reference. Progressive's per-iteration errors are martingale differences (alpha_t depends on
 iterations < t only and E[1 - g_t] = 0), so its MSE is ``(1/K^2) sum_t E[V(alpha_t)]``, and

@@ -49,10 +49,21 @@ with several channels (plain and ridge, chosen per channel), and per iteration a
 ``[N, N + C]`` product and lag-two cumulative sums: measured by ``scripts/bench_estimators.py``
 (2^16 problems, K = 16, one thread, CPU time, interleaved with the plain-solve version on a shared
 machine) 2.0-3.0x the plain-solve Progressive's time for N = 2-8, U = 1 and 4.
+The dimension test costs, per decision, the pivot counts of the three solves (eager path: one more
+elimination of each; compiled: the plain solve of both folds is always done at a decision).
 Measured (20,000 replicas, K = 16, exact V_opt from :mod:`mislab.theory`): the tails disappear
 (largest errors at or below the balance heuristic's on every test problem) and the MSE is at or
-below the plain solve's on every problem where the plain solve had no tail; see
-``tests/test_progressive_safeguard.py`` and ``scripts/progressive_tails.py``.
+below the plain solve's on every problem where the plain solve had no tail; the dimension test
+changes no estimate of the five other problems of ``scripts/progressive_tails.py`` (identical
+tables at K = 16 and 256) and takes proportional-on-most at K = 16 from 23.3 / 41.1 / 1.22 to
+1.14 / 1.16 / 1.20 x V_opt/K (U = 1 / 2 / 4; largest errors 51.7 / 102 / 9.7 -> 2.4-2.5, balance's 2.5);
+see ``tests/test_progressive_safeguard.py``, ``tests/test_proportional_tails.py`` and
+``scripts/progressive_tails.py``.
+
+Known limit: between decisions the last decision is kept although the full solve may gain a
+dimension since (a pivot dropped at the decision and kept at a later update, e.g. every sample so far
+in one bin of proportional-on-most and then one in another bin); rare, since the decisions are dense
+early (t = 2, 3, 4, 6, 8, ...), and not visible in the tables above.
 """
 
 from __future__ import annotations
