@@ -63,7 +63,8 @@ see ``tests/test_progressive_safeguard.py``, ``tests/test_proportional_tails.py`
 Known limit: between decisions the last decision is kept although the full solve may gain a
 dimension since (a pivot dropped at the decision and kept at a later update, e.g. every sample so far
 in one bin of proportional-on-most and then one in another bin); rare, since the decisions are dense
-early (t = 2, 3, 4, 6, 8, ...), and not visible in the tables above.
+early (t = 2, 3, 4, 6, 8, ...): deciding at every update instead changes proportional-on-most's MSE at
+K = 20 and 64 by <= 0.1 % (20,000 replicas, U = 1, 2, 4).
 """
 
 from __future__ import annotations
