@@ -54,7 +54,7 @@ from mislab.registry import Spec
 from . import crossfit_kernels, numba_kernels
 from .accumulate import per_iteration_sums
 from .pooled import counts_tensor, large_value_scale
-from .progressive import FoldLayout, FoldSums, _ridge, _with_ridge
+from .progressive import FoldLayout, FoldSums, ridge_regularized
 from .registry import WEIGHTINGS, Index, Samples, SolverOptions, WeightingContext, WeightingMethod
 from .solve import SOLVERS, default_rcond, solve_alpha
 from .validate import check_counts, check_sample_arrays
@@ -85,7 +85,7 @@ def _safe_solve(matrix: Tensor, contributions: Tensor, counts: Sequence[int], so
                 ridge: bool) -> Tensor:
     """Eq. 12 on summed ``matrix [..., N, N]``, ``contributions [..., N, C]`` (plain, or with the ridge)."""
     if ridge:
-        matrix = _with_ridge(matrix, _ridge(matrix, counts), counts)
+        matrix = ridge_regularized(matrix, counts)
     return solve_alpha(matrix, contributions, **solver_options)
 
 
@@ -175,9 +175,10 @@ def crossfit_from_folds(packed: Tensor, fold_iterations: Sequence[int], counts: 
     return torch.cat(parts).reshape(*batch, -1)
 
 
-def _from_folds(packed: Tensor, fold_iterations: Sequence[int], counts: Sequence[int], safeguard: bool,
-                solver_options: dict[str, Any]) -> Tensor:
-    """:func:`crossfit_from_folds` on one chunk of problems."""
+def unpack_fold_sums(packed: Tensor, fold_iterations: Sequence[int],
+                     counts: Sequence[int]) -> tuple[FoldSums, Tensor, int, int]:
+    """Fold sums ``packed [*, F, 2 N (N + C)]`` (:func:`fold_statistics`) with ``fold_iterations`` iterations per
+    fold -> ``(sums, iterations_per_fold [F], K, C)``; K = 0 is a ``ValueError``."""
     size = len(counts)
     channels = packed.shape[-1] // (2 * size) - size
     sums = FoldLayout(size, channels).unpack(packed)
@@ -185,11 +186,18 @@ def _from_folds(packed: Tensor, fold_iterations: Sequence[int], counts: Sequence
     iterations = int(sum(fold_iterations))
     if iterations < 1:
         raise ValueError("folds: no iterations were added (K = 0)")
+    return sums, iterations_per_fold, iterations, channels
+
+
+def _from_folds(packed: Tensor, fold_iterations: Sequence[int], counts: Sequence[int], safeguard: bool,
+                solver_options: dict[str, Any]) -> Tensor:
+    """:func:`crossfit_from_folds` on one chunk of problems."""
+    sums, iterations_per_fold, iterations, channels = unpack_fold_sums(packed, fold_iterations, counts)
     counts_vector = counts_tensor(counts, packed)
     other_matrix = sums.matrix.sum(-3, keepdim=True) - sums.matrix  # sums over the folds != k, [*, F, N, N]
     other_contributions = sums.contributions.sum(-3, keepdim=True) - sums.contributions
     if safeguard:
-        systems = torch.stack([other_matrix, _with_ridge(other_matrix, _ridge(other_matrix, counts), counts)], -3)
+        systems = torch.stack([other_matrix, ridge_regularized(other_matrix, counts)], -3)
         both = solve_alpha(systems, other_contributions[..., None, :, :].expand(*systems.shape[:-1], channels),
                            **solver_options)  # [*, F, 2, N, C]
         plain = _inner_excess(sums, iterations_per_fold, counts, solver_options) < 0  # [*, F, C]

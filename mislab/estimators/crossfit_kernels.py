@@ -343,7 +343,7 @@ if numba is not None:
                     for c in range(channels):
                         for lane in range(LANES):
                             right[0, i, c, lane] = total[i, size + c, lane] - sums[k, 0, i, size + c, lane]
-                for lane in range(LANES):  # ridge lambda = sum n_k A_kk / (sum_live n_k * n^T A n) (progressive._ridge)
+                for lane in range(LANES):  # ridge lambda = sum n_k A_kk / (sum_live n_k * n^T A n) (progressive.ridge_strength)
                     quadratic[lane] = zero  # sum n_k A_kk
                     linear[lane] = zero  # sum_live n_k
                     ridge[lane] = zero  # n^T A n

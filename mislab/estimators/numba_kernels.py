@@ -649,7 +649,7 @@ if numba is not None:
                                     excess[b] += quadratic[b] + 2 * linear[b]
                             for b in range(LANES):
                                 lane_plain[c, b] = excess[b] < 0
-                    # full sums before t; ridge lambda = sum n_k A_kk / (sum_live n_k * n^T A n) (progressive._ridge)
+                    # full sums before t; ridge lambda = sum n_k A_kk / (sum_live n_k * n^T A n) (progressive.ridge_strength)
                     for b in range(LANES):
                         weighted_diagonal[b] = zero
                         live[b] = zero

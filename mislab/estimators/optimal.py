@@ -164,20 +164,15 @@ def direct_safeguarded_from_folds(packed: Tensor, fold_iterations: Sequence[int]
     Returns ``(estimate [*, C], alpha [*, N, C])``: per channel Direct's ``sum(alpha)`` of the plain solve
     of all iterations where it beats balance out of sample, else Eq. 16 with the ridge alpha (the alpha
     returned is the one used: Eq. 13's weights with it sum to the estimate)."""
-    from .progressive import FoldLayout, _ridge, _with_ridge  # progressive registers after optimal (api.py)
+    from .crossfit import unpack_fold_sums  # cross-fit and progressive register after optimal (api.py)
+    from .progressive import ridge_regularized
 
     solver_options = solver_options or {}
-    size = len(counts)
-    channels = packed.shape[-1] // (2 * size) - size
-    sums = FoldLayout(size, channels).unpack(packed)
-    iterations_per_fold = torch.tensor(list(fold_iterations), dtype=packed.dtype, device=packed.device)  # [F]
-    iterations = int(sum(fold_iterations))
-    if iterations < 1:
-        raise ValueError("folds: no iterations were added (K = 0)")
+    sums, iterations_per_fold, iterations, channels = unpack_fold_sums(packed, fold_iterations, counts)
     counts_vector = counts_tensor(counts, packed)
     matrix, contributions = sums.matrix.sum(-3), sums.contributions.sum(-3)  # K <A>, K <b> (Eq. 21-22)
     plain = _held_out_excess(sums, iterations_per_fold, counts, solver_options) < 0  # [*, C]
-    systems = torch.stack([matrix / iterations, _with_ridge(matrix, _ridge(matrix, counts), counts) / iterations], -3)
+    systems = torch.stack([matrix / iterations, ridge_regularized(matrix, counts) / iterations], -3)
     both = solve_alpha(systems, (contributions / iterations)[..., None, :, :].expand(*systems.shape[:-1], channels),
                        **solver_options)  # [*, 2, N, C]: plain and ridge
     ridge_alpha = both[..., 1, :, :]

@@ -212,7 +212,7 @@ def decision_iterations(iterations: Sequence[int], update_step: int) -> list[boo
     return decisions
 
 
-def _ridge(matrix: Tensor, counts: Sequence[int]) -> Tensor:
+def ridge_strength(matrix: Tensor, counts: Sequence[int]) -> Tensor:
     """``lambda = sum_k n_k <A>_kk / (sum_live n_k m)`` ``[*]`` for ``matrix [*, N, N]`` (module docstring;
     ``m = n^T <A> n`` samples with some pdf > 0, live: techniques with ``<A>_kk > 0``)."""
     counts_vector = counts_tensor(counts, matrix)
@@ -222,13 +222,19 @@ def _ridge(matrix: Tensor, counts: Sequence[int]) -> Tensor:
     return (diagonal * counts_vector).sum(-1) / (live_counts.clamp(min=1.0) * samples.clamp(min=1.0))
 
 
-def _with_ridge(matrix: Tensor, ridge: Tensor, counts: Sequence[int]) -> Tensor:
+def with_ridge(matrix: Tensor, ridge: Tensor, counts: Sequence[int]) -> Tensor:
     """``matrix + ridge diag(1/n_k)`` (penalty ``ridge sum_k alpha_k^2 / n_k``: for counts 1 ``mean(diag <A>) / m``
     times ``|alpha|^2``; unchanged when a technique is split into duplicates or one with pdf 0 everywhere
     is added)."""
     regularized = matrix.clone()
     regularized.diagonal(dim1=-2, dim2=-1).add_(ridge[..., None] / counts_tensor(counts, matrix))
     return regularized
+
+
+def ridge_regularized(matrix: Tensor, counts: Sequence[int]) -> Tensor:
+    """The safe rule's ridge system ``matrix + ridge_strength(matrix) diag(1/n_k)`` for ``matrix [*, N, N]`` (the
+    fallback of Progressive, cross-fit and Direct's safeguard)."""
+    return with_ridge(matrix, ridge_strength(matrix, counts), counts)
 
 
 def _decide(sums: FoldSums, iteration: Tensor, counts: Sequence[int], solver_options: dict[str, Any],
@@ -258,11 +264,11 @@ def _update_alpha(matrix: Tensor, contributions: Tensor, plain: Tensor, counts: 
                   solver_options: dict[str, Any]) -> Tensor:
     """alpha at updates from the full sums ``matrix [*, U, N, N]``, ``contributions [*, U, N, C]``: per
     channel the plain solve where ``plain [*, U, C]``, else the ridge solve. ``-> [*, U, N, C]``."""
-    ridge = _ridge(matrix, counts)
+    ridge = ridge_strength(matrix, counts)
     if contributions.shape[-1] == 1:  # one channel: one system per update, ridge 0 for the plain solve
         chosen = torch.where(plain[..., 0], torch.zeros_like(ridge), ridge)
-        return solve_alpha(_with_ridge(matrix, chosen, counts), contributions, **solver_options)
-    systems = torch.stack([matrix, _with_ridge(matrix, ridge, counts)], -3)  # [*, U, 2, N, N]
+        return solve_alpha(with_ridge(matrix, chosen, counts), contributions, **solver_options)
+    systems = torch.stack([matrix, with_ridge(matrix, ridge, counts)], -3)  # [*, U, 2, N, N]
     both = solve_alpha(systems, contributions[..., None, :, :].expand(*contributions.shape[:-2], 2, *contributions.shape[-2:]),
                        **solver_options)  # [*, U, 2, N, C]
     return torch.where(plain[..., None, :], both[..., 0, :, :], both[..., 1, :, :])
