@@ -45,7 +45,7 @@ from pathlib import Path
 import torch
 
 from mislab.estimators import WEIGHTINGS, WeightingContext, estimate, set_fused_accumulation, solve_alpha
-from mislab.estimators.accumulate import _sums
+from mislab.estimators.accumulate import total_sums
 from mislab.estimators.validate import check_sample_arrays
 
 
@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> list[dict]:
             f_channels = f.unsqueeze(-1)
 
             def accumulate_only():
-                matrix, contributions, _, _ = _sums(f_channels, pdf, counts, with_vectors=False)
+                matrix, contributions, _, _ = total_sums(f_channels, pdf, counts, with_vectors=False)
                 return matrix, contributions
 
             matrix, contributions = accumulate_only()

@@ -308,6 +308,6 @@ def test_fused_accumulation_formula_follows_the_same_rules():
     for factor in (1.0, 1e-310):
         scaled_pdf = pdf * factor
         fused = accumulate._fusable_sums(f[..., None] * factor, scaled_pdf, counts_tensor(COUNTS, pdf))
-        eager = accumulate._sums(f[..., None] * factor, scaled_pdf, COUNTS, with_vectors=False)[:2]
+        eager = accumulate.total_sums(f[..., None] * factor, scaled_pdf, COUNTS, with_vectors=False)[:2]
         for fused_value, eager_value in zip(fused, eager):
             torch.testing.assert_close(fused_value, eager_value, rtol=1e-9, atol=1e-12)

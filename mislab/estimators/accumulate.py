@@ -70,7 +70,7 @@ def _fusable_sums(f: Tensor, pdf: Tensor, counts_vector: Tensor) -> tuple[Tensor
     return matrix, contributions
 
 
-def _sums(
+def total_sums(
     f: Tensor, pdf: Tensor, counts: Sequence[int], *, with_vectors: bool = True
 ) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
     """Sums over all K iterations: ``(sum W W^T [*,N,N], sum f S W [*,N,C], sum W [*,N], sum f S [*,C])``
@@ -141,7 +141,7 @@ def technique_matrix_and_contributions(
     f_channels, has_channels, counts = check_sample_arrays(f, pdf, counts, check_values=validate)
     if validate:
         f_channels = zero_undrawable(f_channels, pdf, counts)
-    matrix, contributions, _, _ = _sums(f_channels, pdf, counts, with_vectors=False)
+    matrix, contributions, _, _ = total_sums(f_channels, pdf, counts, with_vectors=False)
     iterations = pdf.shape[-3]
     contributions = contributions / iterations
     return matrix / iterations, contributions if has_channels else contributions.squeeze(-1)
@@ -262,7 +262,7 @@ class OptimalMISAccumulator:
         the indexed shape.
         """
         f_channels = self._rescale(self._prepare(f, pdf, batch_index), batch_index)
-        matrix, contributions, _, balance = _sums(f_channels, pdf, self.counts)
+        matrix, contributions, _, balance = total_sums(f_channels, pdf, self.counts)
         self.matrix_sum = _add_state(self.matrix_sum, batch_index, matrix)
         self.contribution_sum = _add_state(self.contribution_sum, batch_index, contributions)
         self.balance_sum = _add_state(self.balance_sum, batch_index, balance)

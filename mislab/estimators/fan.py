@@ -36,7 +36,7 @@ from torch import Tensor
 
 from mislab.registry import Options
 
-from .accumulate import _sums
+from .accumulate import total_sums
 from .registry import (WEIGHTINGS, BlockMeanCombiner, Index, Real, Samples, SolverChoice, WeightingContext,
                        WeightingMethod)
 from .solve import solve_alpha
@@ -99,7 +99,7 @@ def fan2006_estimate(
     batch_shape = pdf.shape[:-3]
     f_batched = f.reshape(*batch_shape, batches, per_batch, *f.shape[-2:])
     pdf_batched = pdf.reshape(*batch_shape, batches, per_batch, *pdf.shape[-2:])
-    matrix, contributions, _, _ = _sums(f_batched, pdf_batched, counts, with_vectors=False)
+    matrix, contributions, _, _ = total_sums(f_batched, pdf_batched, counts, with_vectors=False)
     matrix, contributions = matrix / per_batch, contributions / per_batch  # batch means <A>, <b>
     if regularization > 0:
         penalty = ridge_matrix(counts, skip, dtype=pdf.dtype, device=pdf.device)

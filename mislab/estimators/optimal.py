@@ -52,7 +52,7 @@ from torch import Tensor
 from mislab.registry import Options, Spec
 
 from . import exact
-from .accumulate import OptimalMISAccumulator, _sums, per_iteration_sums, technique_matrix
+from .accumulate import OptimalMISAccumulator, total_sums, per_iteration_sums, technique_matrix
 from .heuristics import balance_weights
 from .pooled import balance_sum, counts_tensor, pooled_terms
 from .registry import (WEIGHTINGS, AlphaValue, BlockMeanCombiner, Index, Samples, SolverOptions, WeightingContext,
@@ -110,7 +110,7 @@ def direct_estimate(
     ``f [*batch, K, M, C]``, ``pdf [*batch, K, M, N]`` -> ``[*batch, C]`` (and ``alpha [*batch, N, C]``
     if ``return_alpha``). ``solver_options`` go to :func:`solve_alpha`.
     """
-    matrix, contributions, _, _ = _sums(f, pdf, counts, with_vectors=False)
+    matrix, contributions, _, _ = total_sums(f, pdf, counts, with_vectors=False)
     iterations = pdf.shape[-3]
     alpha = solve_alpha(matrix / iterations, contributions / iterations, **solver_options)
     estimate = alpha.sum(-2)
@@ -218,7 +218,7 @@ def direct_uncorrelated_estimate(
     """Uncorrelated Direct estimator (Sec. 7.4): ``<A>`` from ``matrix_pdf [*batch, K2, M, N]`` (an
     independent sample set), ``<b>`` from ``(f, pdf)``; ``sum(alpha)``. ``-> [*batch, C]``."""
     matrix = technique_matrix(matrix_pdf, counts, validate=False)
-    _, contributions, _, _ = _sums(f, pdf, counts, with_vectors=False)
+    _, contributions, _, _ = total_sums(f, pdf, counts, with_vectors=False)
     alpha = solve_alpha(matrix, contributions / pdf.shape[-3], **solver_options)
     return alpha.sum(-2)
 

@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from mislab.scenes.description import SceneDescription
-from mislab.scenes.procedural.staircase import _CAMERA, _room
+from mislab.scenes.procedural.staircase import STAIRCASE_CAMERA, build_staircase_room
 from mislab.scenes.registry import SCENES, ReferenceSettings, SceneOptions, SceneType
 
 __all__ = ["StaircaseManyOptions", "build_staircase_many", "light_grid"]
@@ -47,7 +47,7 @@ class StaircaseManyOptions(SceneOptions):
         return self.light_count
 
     def default_camera(self) -> dict[str, Any]:
-        return dict(_CAMERA)
+        return dict(STAIRCASE_CAMERA)
 
     def grid_shape(self) -> tuple[int, int]:
         """(rows, columns) of the light grid."""
@@ -75,7 +75,7 @@ def light_grid(options: StaircaseManyOptions) -> np.ndarray:
 
 def build_staircase_many(options: StaircaseManyOptions) -> SceneDescription:
     scene = SceneDescription()
-    _room(scene)
+    build_staircase_room(scene)
     rng = np.random.default_rng(options.seed)
     spread = math.log(options.power_spread)
     factors = np.exp(rng.uniform(-spread, spread, options.light_count))

@@ -12,9 +12,11 @@ from pydantic import Field
 from mislab.scenes.description import SceneDescription
 from mislab.scenes.registry import SCENES, ReferenceSettings, SceneOptions, SceneType
 
-__all__ = ["StaircaseOneOptions", "StaircaseTwoOptions", "build_staircase_one", "build_staircase_two"]
+__all__ = ["STAIRCASE_CAMERA", "StaircaseOneOptions", "StaircaseTwoOptions", "build_staircase_one", "build_staircase_room",
+           "build_staircase_two"]
 
-_CAMERA = dict(position=(0.4, 1.6, 3.9), look_at=(0.0, 1.0, -1.5), up=(0.0, 1.0, 0.0), vertical_fov=62.0)
+# the camera of every staircase scene (staircase-1, staircase-2, staircase-many)
+STAIRCASE_CAMERA = dict(position=(0.4, 1.6, 3.9), look_at=(0.0, 1.0, -1.5), up=(0.0, 1.0, 0.0), vertical_fov=62.0)
 
 _LIGHT_SLOTS = [
     # (centre, emitting normal, tint): the first two are staircase-1's lights.
@@ -40,7 +42,7 @@ class StaircaseOneOptions(SceneOptions):
         return 2
 
     def default_camera(self) -> dict[str, Any]:
-        return dict(_CAMERA)
+        return dict(STAIRCASE_CAMERA)
 
 
 class StaircaseTwoOptions(SceneOptions):
@@ -55,10 +57,12 @@ class StaircaseTwoOptions(SceneOptions):
         return self.light_count
 
     def default_camera(self) -> dict[str, Any]:
-        return dict(_CAMERA)
+        return dict(STAIRCASE_CAMERA)
 
 
-def _room(scene: SceneDescription) -> None:
+def build_staircase_room(scene: SceneDescription) -> None:
+    """The staircase room without its lights (walls, floor, ceiling, steps) added to ``scene``; shared by the
+    staircase scenes and ``staircase-many``."""
     wall = scene.material((0.75, 0.72, 0.68))
     floor = scene.material((0.45, 0.38, 0.30))
     ceiling = scene.material((0.8, 0.8, 0.8))
@@ -82,7 +86,7 @@ def _room(scene: SceneDescription) -> None:
 
 def _staircase(options: StaircaseOneOptions | StaircaseTwoOptions, light_count: int) -> SceneDescription:
     scene = SceneDescription()
-    _room(scene)
+    build_staircase_room(scene)
     rng = np.random.default_rng(options.seed)
     factors = np.asarray(_POWER_FACTORS[:light_count])
     if light_count > 2 and options.seed != 0:
