@@ -221,19 +221,19 @@ def state_numbers(techniques: int, dtype: torch.dtype, channels: int = 1) -> dic
         spec = WEIGHTINGS.parse(raw)
         combiner = spec.entry.combiner(spec, WeightingContext(techniques=techniques, counts=counts))
         combiner.update(f[..., None].expand(*f.shape, channels), pdf)
-        tensors = [value for value in _tensors(combiner) if value.shape[:1] == (4,)]
+        tensors = [value for value in tensors_held_by(combiner) if value.shape[:1] == (4,)]
         numbers[f"state_numbers_{label}"] = sum(value.numel() for value in tensors) // 4
     return numbers
 
 
-def _tensors(obj, depth: int = 0) -> list[torch.Tensor]:
+def tensors_held_by(obj, depth: int = 0) -> list[torch.Tensor]:
     """Every tensor attribute of a combiner (and of its accumulator), once."""
     found = []
     for value in vars(obj).values():
         if isinstance(value, torch.Tensor):
             found.append(value)
         elif depth < 2 and hasattr(value, "__dict__") and not isinstance(value, type):
-            found += _tensors(value, depth + 1)
+            found += tensors_held_by(value, depth + 1)
     return found
 
 

@@ -34,7 +34,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_estimators import _tensors, synthetic_chunk  # noqa: E402
+from bench_estimators import tensors_held_by, synthetic_chunk  # noqa: E402
 
 from mislab.estimators import estimate  # noqa: E402
 from mislab.estimators.registry import WEIGHTINGS, WeightingContext  # noqa: E402
@@ -95,7 +95,7 @@ def _state_numbers(raw: dict, techniques: int, channels: int = 3) -> int:
     spec = WEIGHTINGS.parse(raw)
     combiner = spec.entry.combiner(spec, WeightingContext(techniques=techniques, counts=(1,) * techniques))
     combiner.update(f[..., None].expand(*f.shape, channels), pdf)
-    return sum(value.numel() for value in _tensors(combiner) if value.shape[:1] == (4,)) // 4
+    return sum(value.numel() for value in tensors_held_by(combiner) if value.shape[:1] == (4,)) // 4
 
 
 def synthetic_part(techniques: int, blocks: list[int], iterations: int, problems: int, repeats: int) -> dict:
