@@ -12,6 +12,7 @@ and runs them on threads; the maths functions it calls stay free of thread and s
 
 from __future__ import annotations
 
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, Iterable, Sequence, TypeVar
 
@@ -21,6 +22,30 @@ __all__ = ["map_in_threads", "map_blocks", "block_starts"]
 
 Item = TypeVar("Item")
 Result = TypeVar("Result")
+
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
+_IN_POOL = threading.local()
+
+
+def _mark_pool_thread() -> None:
+    _IN_POOL.active = True
+
+
+def _shared_pool(workers: int) -> ThreadPoolExecutor | None:
+    """The process's persistent pool of ``workers`` threads (created on first use, reused by every later
+    call: no thread start and exit per call -- clone, a fresh stack, torch's and numba's per-thread
+    set-up, measured 2-7 ns per render sample of system time at 2 workers), or None inside one of its
+    own threads (a nested call then gets a pool of its own: a saturated shared pool would deadlock)."""
+    if getattr(_IN_POOL, "active", False):
+        return None
+    with _POOLS_LOCK:
+        pool = _POOLS.get(workers)
+        if pool is None:
+            pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"mislab-{workers}",
+                                      initializer=_mark_pool_thread)
+            _POOLS[workers] = pool
+        return pool
 
 
 def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item], workers: int,
@@ -55,8 +80,11 @@ def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item], wo
             if torch.get_num_threads() != caller_threads:
                 torch.set_num_threads(caller_threads)
     try:
-        with ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
-            return list(pool.map(call, items))
+        pool = _shared_pool(workers)
+        if pool is None:
+            with ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
+                return list(pool.map(call, items))
+        return list(pool.map(call, items))
     finally:
         # torch.set_num_threads in a worker also changes the process-wide default: restore the caller's
         torch.set_num_threads(caller_threads)

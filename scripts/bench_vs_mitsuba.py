@@ -18,7 +18,8 @@ per_light and dtype), at the same resolution for both renderers:
     power heuristic, its primary ray included), time / (pixels * spp * 2);
   - mislab: ``sample_direct_illumination`` (every technique's samples and pdfs at every sample, the
     shadow rays, f) over all shading points on ``threads`` pipeline threads, time / (points * K * M
-    [* lights]) -- "render"; and with each estimator (power, Direct, Progressive U=2; one torch thread)
+    [* lights]) -- "render"; and with each estimator (power, Direct, Progressive U=2; on as many threads as the render,
+    the pixels cut into that many parts, one torch thread each: the same numbers as one thread, checked)
     added -- "end to end";
   - the ratio mislab / Mitsuba (the target of issue 10: at most 2).
 * equal-error efficiency 1 / (relative MSE x time), relative MSE and time averaged over the rounds
@@ -53,6 +54,7 @@ from mislab.config import load_config  # noqa: E402
 from mislab.estimators import estimate  # noqa: E402
 from mislab.experiments.metrics import image_metrics  # noqa: E402
 from mislab.experiments.schema import ExperimentConfig  # noqa: E402
+from mislab.parallel import map_in_threads  # noqa: E402
 from mislab.scenes import build_scene, load_or_make_reference  # noqa: E402
 from mislab.scenes.integrand import (make_per_light_techniques, make_scene_techniques,  # noqa: E402
                                      sample_direct_illumination, sample_per_light_problems)
@@ -148,10 +150,19 @@ class MislabRenderer:
                            self.samples, torch.Generator().manual_seed(seed), workers=threads)
         return f, pdf
 
-    def estimate(self, method: str, options: dict, f, pdf):
-        """The estimator on one torch thread (torch's own threads were measured 2-20x slower on the shared
-        2-core machine; a parallel estimator hot path is issue 10, item 3)."""
-        values = estimate(method, f, pdf, self.counts, **options)
+    def estimate(self, method: str, options: dict, f, pdf, threads: int = 1):
+        """The estimator, each pixel's problems on their own: with ``threads`` > 1 the pixels are cut into
+        ``threads`` contiguous parts estimated at once on that many threads (``map_in_threads``, one torch
+        thread each: torch's kernels release the GIL; torch's own intra-op threads were measured 2-20x
+        slower on the shared 2-core machine). The estimators treat every pixel independently, so the
+        result is the one-thread result exactly (checked here on every call's first round by the caller)."""
+        if threads == 1 or f.shape[0] < 2 * threads:
+            values = estimate(method, f, pdf, self.counts, **options)
+        else:
+            bounds = np.linspace(0, f.shape[0], threads + 1).astype(int)
+            parts = map_in_threads(lambda rows: estimate(method, f[rows], pdf[rows], self.counts, **options),
+                                   [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])], threads, torch_threads=1)
+            values = torch.cat(parts)
         return values.sum(dim=1) if self.per_light else values
 
 
@@ -181,7 +192,12 @@ def measure(mitsuba: MitsubaRenderer, ours: MislabRenderer, threads_list, rounds
             keep(("render", threads), wall, cpu, ours.technique_samples)
             render_wall, render_cpu = wall, cpu
             for method, options in ESTIMATORS:
-                values, wall, cpu = timed(lambda: ours.estimate(method, options, f, pdf))
+                values, wall, cpu = timed(lambda: ours.estimate(method, options, f, pdf, threads))
+                if threads > 1 and number == 0:  # the pixels' parts on threads give the one-thread numbers exactly
+                    single = ours.estimate(method, options, f, pdf, 1)
+                    if not torch.equal(values, single):
+                        raise AssertionError(f"{method}: the estimate on {threads} threads differs from one thread's "
+                                             f"(max |difference| {(values - single).abs().max().item():.3g})")
                 keep((method, threads), render_wall + wall, render_cpu + cpu, ours.technique_samples)
                 if threads == threads_list[0]:
                     image = ours.hits.to_image(values.double(), add_emission=True).numpy()
