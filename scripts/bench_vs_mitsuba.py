@@ -13,7 +13,8 @@ Per scene (the Table-1 config ``configs/table1/<scene>.yaml``: its scene, the te
 of its first comparison -- Train+Uni, Train+NoMax, Par+Sp, BSDF+Light --, samples per technique,
 per_light and dtype), at the same resolution for both renderers:
 
-* cost per technique sample, for 1 and 2 threads, best of ``--rounds`` (wall clock; CPU time beside):
+* cost per technique sample, for 1 and 2 threads, best of ``--rounds`` (wall clock; CPU time beside, its own
+  best; every round measures every thread count, interleaved):
   - Mitsuba: ``mi.render`` at spp = samples per technique (each spp is one emitter and one BSDF sample,
     power heuristic, its primary ray included), time / (pixels * spp * 2);
   - mislab: ``sample_direct_illumination`` (every technique's samples and pdfs at every sample, the
@@ -60,6 +61,13 @@ from mislab.scenes.integrand import (make_per_light_techniques, make_scene_techn
                                      sample_direct_illumination, sample_per_light_problems)
 
 SCENES = ("staircase-1", "staircase-2", "dining-room", "veach-mis")
+SETTLE_S = 0.1
+"""Pause after every Mitsuba render before anything else is timed: drjit's worker threads (nanothread,
+``nt [i]``) keep spinning for a while after ``mi.render`` returns, in THIS process: timed right after it,
+mislab's 2-thread render shared the 2 cores with a spinning drjit worker (per-thread CPU from
+/proc/self/task/*/schedstat, staircase-1, 2 threads: the drjit worker ran 15-22 ms during mislab's
+40-45 ms render, counted in mislab's process CPU time -- +35-55% per sample -- and taking a core).
+Sleeping is neither wall nor CPU time of either renderer."""
 ESTIMATORS = (("power", {"beta": 2.0}), ("direct", {}), ("progressive", {"update_step": 2}))
 
 
@@ -167,8 +175,11 @@ class MislabRenderer:
 
 
 def measure(mitsuba: MitsubaRenderer, ours: MislabRenderer, threads_list, rounds: int) -> tuple[dict, dict, dict]:
-    """Best-of-rounds timings, rounds interleaved (Mitsuba, then mislab, per round), so both see the same
-    load; and the images of every round at the first thread count (a different seed each), with times."""
+    """Best-of-rounds timings: wall clock best of the rounds, CPU time best of the rounds (each on its own).
+    Every round measures every thread count, Mitsuba then mislab per thread count, so both renderers and
+    all thread counts see the same load (the machine's speed was seen to drift by 30-50% within seconds
+    on the shared machine: thread counts measured one after the other compared two machine states).
+    Also the images of every round at the first thread count (a different seed each), with times."""
     spp = ours.samples
     mitsuba_samples = mitsuba.pixels * spp * 2
     timings: dict = {}
@@ -176,16 +187,18 @@ def measure(mitsuba: MitsubaRenderer, ours: MislabRenderer, threads_list, rounds
 
     def keep(key, wall, cpu, samples):
         best = timings.get(key)
-        if best is None or wall < best[0]:
-            timings[key] = (wall, cpu, samples)
+        timings[key] = (wall, cpu, samples) if best is None else (min(wall, best[0]), min(cpu, best[1]), samples)
 
     warm_points = ours.hits.points.index(slice(0, min(ours.hits.points.count, 256)))
     for threads in threads_list:
         mitsuba.render(spp, threads)  # warm-up: kernel compilation, thread pools
+        time.sleep(SETTLE_S)
         ours.render(threads, 0, warm_points)
-        for number in range(rounds):
+    for number in range(rounds):
+        for threads in threads_list:
             image, wall, cpu = timed(lambda: mitsuba.render(spp, threads, seed=1 + number))
             keep(("mitsuba", threads), wall, cpu, mitsuba_samples)
+            time.sleep(SETTLE_S)  # drjit's workers stop spinning (see SETTLE_S)
             if threads == threads_list[0]:
                 images.setdefault("mitsuba", []).append((image, wall))
             (f, pdf), wall, cpu = timed(lambda: ours.render(threads, 100 + number))
