@@ -54,7 +54,9 @@ def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item], wo
 
     Each call runs under the CALLER's grad mode and inference mode, with torch intra-op threads set
     to ``torch_threads`` (default: the caller's ``torch.get_num_threads()``). ``workers == 1`` runs in
-    the calling thread (no pool). The process-wide torch thread count is restored afterwards.
+    the calling thread (no pool). The threads are the process's persistent pool of ``workers`` threads
+    (reused by every call; a call from inside one of them gets fresh threads). The process-wide torch
+    thread count is restored afterwards.
     The first exception raised by a call is re-raised in the caller.
     """
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:

@@ -35,6 +35,22 @@ def test_worker_threads_use_the_requested_torch_threads_and_the_caller_keeps_its
         torch.set_num_threads(previous)
 
 
+def test_worker_threads_persist_across_calls_and_nested_calls_do_not_deadlock():
+    """The pool's threads are reused by later calls (no thread start per render), and a call made from
+    inside a pool thread gets its own threads instead of waiting on the saturated shared pool."""
+    import threading
+
+    first = set(map_in_threads(lambda _: threading.current_thread().name, range(8), 2))
+    second = set(map_in_threads(lambda _: threading.current_thread().name, range(8), 2))
+    assert threading.current_thread().name not in first
+    assert first == second and 1 <= len(first) <= 2
+
+    def nested(item: int) -> list[int]:
+        return map_in_threads(lambda x: x * item, range(3), 2)
+
+    assert map_in_threads(nested, range(4), 2) == [[0, item, 2 * item] for item in range(4)]
+
+
 def test_results_keep_item_order_and_errors_reach_the_caller():
     assert map_in_threads(lambda x: x * x, range(7), workers=3) == [x * x for x in range(7)]
 
