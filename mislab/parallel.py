@@ -12,6 +12,7 @@ and runs them on threads; the maths functions it calls stay free of thread and s
 
 from __future__ import annotations
 
+import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, Iterable, Sequence, TypeVar
@@ -26,6 +27,17 @@ Result = TypeVar("Result")
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 _POOLS_LOCK = threading.Lock()
 _IN_POOL = threading.local()
+
+
+def _forget_pools_in_child() -> None:
+    """A forked child has none of its parent's threads: its pools start afresh."""
+    global _POOLS_LOCK
+    _POOLS.clear()
+    _POOLS_LOCK = threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pools_in_child)
 
 
 def _mark_pool_thread() -> None:

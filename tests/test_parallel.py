@@ -4,6 +4,12 @@ configs/design/parallel*.yaml on main: ``Can't call numpy() on Tensor that requi
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -49,6 +55,25 @@ def test_worker_threads_persist_across_calls_and_nested_calls_do_not_deadlock():
         return map_in_threads(lambda x: x * item, range(3), 2)
 
     assert map_in_threads(nested, range(4), 2) == [[0, item, 2 * item] for item in range(4)]
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_a_forked_child_gets_its_own_pool_threads():
+    """The persistent pool's threads do not exist in a forked child: its calls must not wait on them."""
+    script = textwrap.dedent("""
+        import os
+        import signal
+        from mislab.parallel import map_in_threads
+        assert map_in_threads(lambda x: x + 1, range(4), 2) == [1, 2, 3, 4]
+        pid = os.fork()
+        if pid == 0:
+            signal.alarm(30)  # a hung child ends itself
+            os._exit(0 if map_in_threads(lambda x: 2 * x, range(4), 2) == [0, 2, 4, 6] else 3)
+        assert os.waitpid(pid, 0)[1] == 0
+    """)
+    completed = subprocess.run([sys.executable, "-c", script], timeout=60, capture_output=True, text=True,
+                               env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    assert completed.returncode == 0, completed.stderr
 
 
 def test_results_keep_item_order_and_errors_reach_the_caller():
