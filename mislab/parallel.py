@@ -12,6 +12,8 @@ and runs them on threads; the maths functions it calls stay free of thread and s
 
 from __future__ import annotations
 
+import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, Iterable, Sequence, TypeVar
 
@@ -22,6 +24,41 @@ __all__ = ["map_in_threads", "map_blocks", "block_starts"]
 Item = TypeVar("Item")
 Result = TypeVar("Result")
 
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
+_IN_POOL = threading.local()
+
+
+def _forget_pools_in_child() -> None:
+    """A forked child has none of its parent's threads: its pools start afresh."""
+    global _POOLS_LOCK
+    _POOLS.clear()
+    _POOLS_LOCK = threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pools_in_child)
+
+
+def _mark_pool_thread() -> None:
+    _IN_POOL.active = True
+
+
+def _shared_pool(workers: int) -> ThreadPoolExecutor | None:
+    """The process's persistent pool of ``workers`` threads (created on first use, reused by every later
+    call: no thread start and exit per call -- clone, a fresh stack, torch's and numba's per-thread
+    set-up, measured 2-7 ns per render sample of system time at 2 workers), or None inside one of its
+    own threads (a nested call then gets a pool of its own: a saturated shared pool would deadlock)."""
+    if getattr(_IN_POOL, "active", False):
+        return None
+    with _POOLS_LOCK:
+        pool = _POOLS.get(workers)
+        if pool is None:
+            pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"mislab-{workers}",
+                                      initializer=_mark_pool_thread)
+            _POOLS[workers] = pool
+        return pool
+
 
 def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item], workers: int,
                    torch_threads: int | None = None) -> list[Result]:
@@ -29,7 +66,9 @@ def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item], wo
 
     Each call runs under the CALLER's grad mode and inference mode, with torch intra-op threads set
     to ``torch_threads`` (default: the caller's ``torch.get_num_threads()``). ``workers == 1`` runs in
-    the calling thread (no pool). The process-wide torch thread count is restored afterwards.
+    the calling thread (no pool). The threads are the process's persistent pool of ``workers`` threads
+    (reused by every call; a call from inside one of them gets fresh threads). The process-wide torch
+    thread count is restored afterwards.
     The first exception raised by a call is re-raised in the caller.
     """
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
@@ -55,8 +94,11 @@ def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item], wo
             if torch.get_num_threads() != caller_threads:
                 torch.set_num_threads(caller_threads)
     try:
-        with ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
-            return list(pool.map(call, items))
+        pool = _shared_pool(workers)
+        if pool is None:
+            with ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
+                return list(pool.map(call, items))
+        return list(pool.map(call, items))
     finally:
         # torch.set_num_threads in a worker also changes the process-wide default: restore the caller's
         torch.set_num_threads(caller_threads)

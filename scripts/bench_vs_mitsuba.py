@@ -13,12 +13,14 @@ Per scene (the Table-1 config ``configs/table1/<scene>.yaml``: its scene, the te
 of its first comparison -- Train+Uni, Train+NoMax, Par+Sp, BSDF+Light --, samples per technique,
 per_light and dtype), at the same resolution for both renderers:
 
-* cost per technique sample, for 1 and 2 threads, best of ``--rounds`` (wall clock; CPU time beside):
+* cost per technique sample, for 1 and 2 threads, best of ``--rounds`` (wall clock; CPU time beside, its own
+  best; every round measures every thread count, interleaved):
   - Mitsuba: ``mi.render`` at spp = samples per technique (each spp is one emitter and one BSDF sample,
     power heuristic, its primary ray included), time / (pixels * spp * 2);
   - mislab: ``sample_direct_illumination`` (every technique's samples and pdfs at every sample, the
     shadow rays, f) over all shading points on ``threads`` pipeline threads, time / (points * K * M
-    [* lights]) -- "render"; and with each estimator (power, Direct, Progressive U=2; one torch thread)
+    [* lights]) -- "render"; and with each estimator (power, Direct, Progressive U=2; on as many threads as the render,
+    the pixels cut into that many parts, one torch thread each: the same numbers as one thread, checked)
     added -- "end to end";
   - the ratio mislab / Mitsuba (the target of issue 10: at most 2).
 * equal-error efficiency 1 / (relative MSE x time), relative MSE and time averaged over the rounds
@@ -53,11 +55,19 @@ from mislab.config import load_config  # noqa: E402
 from mislab.estimators import estimate  # noqa: E402
 from mislab.experiments.metrics import image_metrics  # noqa: E402
 from mislab.experiments.schema import ExperimentConfig  # noqa: E402
+from mislab.parallel import map_in_threads  # noqa: E402
 from mislab.scenes import build_scene, load_or_make_reference  # noqa: E402
 from mislab.scenes.integrand import (make_per_light_techniques, make_scene_techniques,  # noqa: E402
                                      sample_direct_illumination, sample_per_light_problems)
 
 SCENES = ("staircase-1", "staircase-2", "dining-room", "veach-mis")
+SETTLE_S = 0.1
+"""Pause after every Mitsuba render before anything else is timed: drjit's worker threads (nanothread,
+``nt [i]``) keep spinning for a while after ``mi.render`` returns, in THIS process: timed right after it,
+mislab's 2-thread render shared the 2 cores with a spinning drjit worker (per-thread CPU from
+/proc/self/task/*/schedstat, staircase-1, 2 threads: the drjit worker ran 15-22 ms during mislab's
+40-45 ms render, counted in mislab's process CPU time -- +35-55% per sample -- and taking a core).
+Sleeping is neither wall nor CPU time of either renderer."""
 ESTIMATORS = (("power", {"beta": 2.0}), ("direct", {}), ("progressive", {"update_step": 2}))
 
 
@@ -148,16 +158,28 @@ class MislabRenderer:
                            self.samples, torch.Generator().manual_seed(seed), workers=threads)
         return f, pdf
 
-    def estimate(self, method: str, options: dict, f, pdf):
-        """The estimator on one torch thread (torch's own threads were measured 2-20x slower on the shared
-        2-core machine; a parallel estimator hot path is issue 10, item 3)."""
-        values = estimate(method, f, pdf, self.counts, **options)
+    def estimate(self, method: str, options: dict, f, pdf, threads: int = 1):
+        """The estimator, each pixel's problems on their own: with ``threads`` > 1 the pixels are cut into
+        ``threads`` contiguous parts estimated at once on that many threads (``map_in_threads``, one torch
+        thread each: torch's kernels release the GIL; torch's own intra-op threads were measured 2-20x
+        slower on the shared 2-core machine). The estimators treat every pixel independently, so the
+        result is the one-thread result exactly (checked here on every call's first round by the caller)."""
+        if threads == 1 or f.shape[0] < 2 * threads:
+            values = estimate(method, f, pdf, self.counts, **options)
+        else:
+            bounds = np.linspace(0, f.shape[0], threads + 1).astype(int)
+            parts = map_in_threads(lambda rows: estimate(method, f[rows], pdf[rows], self.counts, **options),
+                                   [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])], threads, torch_threads=1)
+            values = torch.cat(parts)
         return values.sum(dim=1) if self.per_light else values
 
 
 def measure(mitsuba: MitsubaRenderer, ours: MislabRenderer, threads_list, rounds: int) -> tuple[dict, dict, dict]:
-    """Best-of-rounds timings, rounds interleaved (Mitsuba, then mislab, per round), so both see the same
-    load; and the images of every round at the first thread count (a different seed each), with times."""
+    """Best-of-rounds timings: wall clock best of the rounds, CPU time best of the rounds (each on its own).
+    Every round measures every thread count, Mitsuba then mislab per thread count, so both renderers and
+    all thread counts see the same load (the machine's speed was seen to drift by 30-50% within seconds
+    on the shared machine: thread counts measured one after the other compared two machine states).
+    Also the images of every round at the first thread count (a different seed each), with times."""
     spp = ours.samples
     mitsuba_samples = mitsuba.pixels * spp * 2
     timings: dict = {}
@@ -165,23 +187,30 @@ def measure(mitsuba: MitsubaRenderer, ours: MislabRenderer, threads_list, rounds
 
     def keep(key, wall, cpu, samples):
         best = timings.get(key)
-        if best is None or wall < best[0]:
-            timings[key] = (wall, cpu, samples)
+        timings[key] = (wall, cpu, samples) if best is None else (min(wall, best[0]), min(cpu, best[1]), samples)
 
     warm_points = ours.hits.points.index(slice(0, min(ours.hits.points.count, 256)))
     for threads in threads_list:
         mitsuba.render(spp, threads)  # warm-up: kernel compilation, thread pools
+        time.sleep(SETTLE_S)
         ours.render(threads, 0, warm_points)
-        for number in range(rounds):
+    for number in range(rounds):
+        for threads in threads_list:
             image, wall, cpu = timed(lambda: mitsuba.render(spp, threads, seed=1 + number))
             keep(("mitsuba", threads), wall, cpu, mitsuba_samples)
+            time.sleep(SETTLE_S)  # drjit's workers stop spinning (see SETTLE_S)
             if threads == threads_list[0]:
                 images.setdefault("mitsuba", []).append((image, wall))
             (f, pdf), wall, cpu = timed(lambda: ours.render(threads, 100 + number))
             keep(("render", threads), wall, cpu, ours.technique_samples)
             render_wall, render_cpu = wall, cpu
             for method, options in ESTIMATORS:
-                values, wall, cpu = timed(lambda: ours.estimate(method, options, f, pdf))
+                values, wall, cpu = timed(lambda: ours.estimate(method, options, f, pdf, threads))
+                if threads > 1 and number == 0:  # the pixels' parts on threads give the one-thread numbers exactly
+                    single = ours.estimate(method, options, f, pdf, 1)
+                    if not torch.equal(values, single):
+                        raise AssertionError(f"{method}: the estimate on {threads} threads differs from one thread's "
+                                             f"(max |difference| {(values - single).abs().max().item():.3g})")
                 keep((method, threads), render_wall + wall, render_cpu + cpu, ours.technique_samples)
                 if threads == threads_list[0]:
                     image = ours.hits.to_image(values.double(), add_emission=True).numpy()
