@@ -37,7 +37,7 @@ import torch
 
 from mislab.estimators import estimate
 from mislab.estimators.optimal import control_variate_estimate, direct_safeguarded_estimate
-from mislab.estimators.solve import kept_dimensions
+from mislab.estimators.solve import has_weak_pivot, kept_dimensions
 from mislab.estimators.registry import WEIGHTINGS, WeightingContext
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
@@ -154,3 +154,15 @@ def test_safeguarded_direct_degenerate_input():
     with_empty = estimate("direct", torch.cat([f, torch.zeros_like(f[..., :1])], -1), zero_pdf, (1, 1, 1),
                           safeguard=True)
     torch.testing.assert_close(with_empty, reference, rtol=1e-9, atol=1e-12)
+
+
+def test_has_weak_pivot():
+    # 2x2: pivots d_0 = A_00, d_1 = A_11 - A_01^2 / A_00; a dropped pivot (duplicate) is never weak
+    matrix = torch.tensor([[4.0, 2.0], [2.0, 3.0]], dtype=torch.float64)  # d = (4, 2)
+    floors = torch.tensor([[0.0, 2.02], [0.0, 1.98], [4.0, 0.0], [3.9, 1.9]], dtype=torch.float64)
+    assert has_weak_pivot(matrix.expand(4, 2, 2), floors).tolist() == [True, False, True, False]
+    duplicated = torch.tensor([[1.0, 1.0], [1.0, 1.0]], dtype=torch.float64)  # d = (1, dropped)
+    assert has_weak_pivot(duplicated, torch.tensor([0.0, 1e9], dtype=torch.float64)).item() is False
+    assert has_weak_pivot(duplicated, torch.tensor([1.0, 0.0], dtype=torch.float64)).item() is True
+    with pytest.raises(ValueError, match="technique_matrix"):
+        has_weak_pivot(torch.zeros(3), torch.zeros(3))

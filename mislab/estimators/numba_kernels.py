@@ -430,6 +430,7 @@ if numba is not None:
         balance_mean = np.empty((2, channels, LANES), dtype=dtype)
         product = np.empty((size, LANES), dtype=dtype)
         dimensions = np.zeros((3, LANES), dtype=np.int64)  # kept pivots of the two fold solves and the full one
+        weak = np.zeros(LANES, dtype=np.bool_)  # the full solve keeps a weak pivot
         lane_scalars = np.empty((7, LANES), dtype=dtype)
         lane_scale, excess, quadratic, linear = lane_scalars[0], lane_scalars[1], lane_scalars[2], lane_scalars[3]
         weighted_diagonal, live, total_samples = lane_scalars[4], lane_scalars[5], lane_scalars[6]  # ridge: -> lambda
@@ -682,10 +683,16 @@ if numba is not None:
                         for i in range(size):
                             for b in range(LANES):
                                 dimensions[2, b] += pivot_inverse[i, b] != 0
+                        for b in range(LANES):  # a kept pivot d_i <= lambda / (n_i m^2) (solve.has_weak_pivot)
+                            weak[b] = False
+                        for i in range(size):
+                            for b in range(LANES):
+                                if pivot_inverse[i, b] != 0 and pivot_inverse[i, b] * (weighted_diagonal[b] / max(total_samples[b], one) ** 2 / counts[i]) >= one:
+                                    weak[b] = True
                         for c in range(channels):
                             for b in range(LANES):
-                                lane_plain[c, b] = (lane_plain[c, b] and dimensions[0, b] >= dimensions[2, b]
-                                                    and dimensions[1, b] >= dimensions[2, b])
+                                lane_plain[c, b] = (lane_plain[c, b] and (not weak[b] or (dimensions[0, b] >= dimensions[2, b]
+                                                    and dimensions[1, b] >= dimensions[2, b])))
                     any_plain = False
                     any_ridge = False
                     for c in range(channels):

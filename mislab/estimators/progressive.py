@@ -33,8 +33,18 @@ The rule used here (documented, deterministic given iterations ``< t``, hence un
   differ by 1%, and the full solve puts a huge alpha along a near-null vector whose components do not
   sum to 0 (measured at K = 20 before this test: MSE 20 / 39 x V_opt/K for U = 1 / 2, largest errors
   20-40 x balance's).
+  The test vetoes the plain solve only if the full solve also keeps a *weak* pivot,
+  ``d_k <= lambda / (n_k m^2)`` (the ridge's diagonal below divided by ``m^2``; for counts 1 about
+  ``d_k / A_kk <= 1 / m^3``, :func:`mislab.estimators.solve.has_weak_pivot`): a strong direction the
+  folds lack (staircase-1: two lights, a fold of two samples from one light has rank 1, but the two
+  techniques' light probabilities differ a lot) is kept. Measured on staircase-1 (96x72, Train+Uni,
+  seed 1, equal-sample improvement over power, U = 1 / 2 / 4): 5.49 / 4.86 / 3.38 without the
+  dimension test, 4.57 / 4.03 / 3.20 with the unconditional one, 5.44 / 4.79 / 3.38 with the weak-pivot
+  condition (floor lambda / n_k: 5.00 / 4.38 / 3.32; lambda / (n_k m): 5.34 / 4.68 / 3.36; the power of m
+  is chosen by these measurements, not derived);
+  proportional-on-most is unchanged (1.11 / 1.12 / 1.16 x V_opt/K at K = 20).
 * If that cross-fitted excess is negative (the plain solve beats balance out of sample) and the fold
-  solves kept as many dimensions as the full one, ``alpha_t``
+  solves kept as many dimensions as the full one (or the full one keeps no weak pivot), ``alpha_t``
   is the plain solve of all iterations ``< t``; otherwise (or while a fold is empty, i.e. at t = 1)
   it is the ridge solve ``(<A> + lambda diag(1/n_k)) alpha = <b>`` with
   ``lambda = sum_k n_k <A>_kk / (sum_live n_k m)``, m the number of samples in ``<A>`` with some
@@ -82,7 +92,7 @@ from . import numba_kernels
 from .accumulate import per_iteration_technique_matrix
 from .pooled import counts_tensor, f_over_pooled, large_value_scale, pooled_terms, zero_undrawable
 from .registry import WEIGHTINGS, Index, Samples, SolverOptions, WeightingContext, WeightingMethod
-from .solve import default_rcond, kept_dimensions, solve_alpha
+from .solve import default_rcond, has_weak_pivot, kept_dimensions, solve_alpha
 from .validate import check_chunk_against_state, check_counts, check_estimator_dtype, check_sample_arrays
 
 
@@ -240,8 +250,8 @@ def ridge_regularized(matrix: Tensor, counts: Sequence[int]) -> Tensor:
 def _decide(sums: FoldSums, iteration: Tensor, counts: Sequence[int], solver_options: dict[str, Any],
             matrix_limit: int | None = None, full_matrix: Tensor | None = None) -> Tensor:
     """Per channel: does the plain solve beat balance out of sample (two-fold cross-fit, module docstring),
-    with fold solves that keep as many dimensions as the full solve? Fold sums ``[*, D, 2, ...]`` at decision
-    iterations ``iteration [D]`` (all >= 2) -> ``[*, D, C]`` bool. matrix_limit: (uncorrelated) only
+    with fold solves that keep as many dimensions as the full solve, or a full solve without weak pivots
+    (LDL pivots whatever the method)? Fold sums ``[*, D, 2, ...]`` at decision iterations ``iteration [D]`` (all >= 2) -> ``[*, D, C]`` bool. matrix_limit: (uncorrelated) only
     iterations ``< matrix_limit`` have a paired matrix iteration. full_matrix ``[*, D, N, N]``: the matrix of
     the full solve at those updates (None: the sum of the folds'; uncorrelated: with the update's own pair)."""
     fold_iterations = torch.stack([(iteration + 1) // 2, iteration // 2], -1).to(sums.matrix.dtype)  # [D, 2]
@@ -255,8 +265,16 @@ def _decide(sums: FoldSums, iteration: Tensor, counts: Sequence[int], solver_opt
     # the cross-validation tested only the directions the fold solves kept: the full solve must keep no more
     rank_options = {key: solver_options[key] for key in ("method", "rcond", "regularization") if key in solver_options}
     fold_dimensions = kept_dimensions(sums.matrix, **rank_options)  # [*, D, 2]
-    full_dimensions = kept_dimensions(sums.matrix.sum(-3) if full_matrix is None else full_matrix, **rank_options)  # [*, D]
-    tested = (fold_dimensions >= full_dimensions[..., None]).all(-1)
+    full_matrix = sums.matrix.sum(-3) if full_matrix is None else full_matrix
+    full_dimensions = kept_dimensions(full_matrix, **rank_options)  # [*, D]
+    # an untested direction matters only if the full solve keeps a weak pivot: d_k <= lambda / (n_k m^2), the
+    # ridge's diagonal over m^2 (m samples; for counts 1 about d_k / A_kk <= 1 / m^3; module docstring)
+    counts_vector = counts_tensor(counts, full_matrix)
+    samples = (full_matrix * (counts_vector[:, None] * counts_vector)).sum((-2, -1)).clamp(min=1.0)
+    floor = (ridge_strength(full_matrix, counts) / samples**2)[..., None] / counts_vector  # [*, D, N]
+    weak_options = {key: rank_options[key] for key in ("rcond", "regularization") if key in rank_options}
+    weak = has_weak_pivot(full_matrix, floor, **weak_options)  # [*, D]
+    tested = (fold_dimensions >= full_dimensions[..., None]).all(-1) | ~weak
     return beats_balance & tested[..., None]
 
 

@@ -140,6 +140,30 @@ def kept_dimensions(
         return (_ldl_pivot_inverses(matrix, rcond)[1] != 0).sum(-1)
 
 
+def has_weak_pivot(
+    technique_matrix: Tensor, floor: Tensor, *, rcond: float | None = None, regularization: float = 0.0
+) -> Tensor:
+    """Does the LDL elimination of :func:`solve_alpha` (``"ldl"`` order and pivot test, ``regularization``
+    added first) keep a pivot ``d_j <= floor_j``? ``technique_matrix [*, N, N]``, ``floor [*, N]`` (same
+    measure as the diagonal of the matrix) -> ``[*]`` bool; no gradient. Tested as ``floor_j / d_j >= 1``
+    (the compiled Progressive kernel does the same)."""
+    if technique_matrix.dim() < 2 or technique_matrix.shape[-1] != technique_matrix.shape[-2]:
+        raise ValueError(f"technique_matrix: expected [*batch, N, N], got {tuple(technique_matrix.shape)}")
+    if regularization < 0:
+        raise ValueError(f"regularization: must be >= 0, got {regularization}")
+    if rcond is None:
+        rcond = default_rcond(technique_matrix.dtype)
+    size = technique_matrix.shape[-1]
+    with torch.no_grad():
+        matrix = technique_matrix.detach()
+        if regularization > 0:
+            scale = matrix.diagonal(dim1=-2, dim2=-1).mean(-1)
+            matrix = matrix + (regularization * scale)[..., None, None] * torch.eye(size, dtype=matrix.dtype,
+                                                                                  device=matrix.device)
+        pivot_inverses = _ldl_pivot_inverses(matrix, rcond)[1]
+        return ((pivot_inverses != 0) & (pivot_inverses * floor.detach() >= 1)).any(-1)
+
+
 def _ldl_pivot_inverses(matrix: Tensor, rcond: float) -> tuple[list[Tensor], Tensor]:
     """The elimination of :func:`_ldl_solve`: the columns of L below the diagonal (``[*, N - j - 1]`` each)
     and the pivot inverses ``[*, N]`` (0 for a dropped pivot)."""
