@@ -121,19 +121,8 @@ def kept_dimensions(
     arguments as :func:`solve_alpha` (``regularization`` is added first, as there); no gradient."""
     if method not in SOLVERS:
         raise ValueError(f"solver: unknown method {method!r}; choose one of {SOLVERS}")
-    if technique_matrix.dim() < 2 or technique_matrix.shape[-1] != technique_matrix.shape[-2]:
-        raise ValueError(f"technique_matrix: expected [*batch, N, N], got {tuple(technique_matrix.shape)}")
-    if regularization < 0:
-        raise ValueError(f"regularization: must be >= 0, got {regularization}")
-    if rcond is None:
-        rcond = default_rcond(technique_matrix.dtype)
-    size = technique_matrix.shape[-1]
+    matrix, rcond = _regularized_detached(technique_matrix, rcond, regularization)
     with torch.no_grad():
-        matrix = technique_matrix.detach()
-        if regularization > 0:
-            scale = matrix.diagonal(dim1=-2, dim2=-1).mean(-1)
-            matrix = matrix + (regularization * scale)[..., None, None] * torch.eye(size, dtype=matrix.dtype,
-                                                                                  device=matrix.device)
         if method == "pinv":
             eigenvalues = torch.linalg.eigvalsh(matrix)
             return (eigenvalues.abs() > rcond * eigenvalues.abs().amax(-1, keepdim=True)).sum(-1)
@@ -147,21 +136,26 @@ def has_weak_pivot(
     added first) keep a pivot ``d_j <= floor_j``? ``technique_matrix [*, N, N]``, ``floor [*, N]`` (same
     measure as the diagonal of the matrix) -> ``[*]`` bool; no gradient. Tested as ``floor_j / d_j >= 1``
     (the compiled Progressive kernel does the same)."""
+    matrix, rcond = _regularized_detached(technique_matrix, rcond, regularization)
+    with torch.no_grad():
+        pivot_inverses = _ldl_pivot_inverses(matrix, rcond)[1]
+        return ((pivot_inverses != 0) & (pivot_inverses * floor.detach() >= 1)).any(-1)
+
+
+def _regularized_detached(technique_matrix: Tensor, rcond: float | None,
+                          regularization: float) -> tuple[Tensor, float]:
+    """The checked ``[*, N, N]`` matrix, detached, with ``regularization * mean(diag)`` added to its diagonal
+    as :func:`solve_alpha` does, and the rcond to use (None: the dtype's default)."""
     if technique_matrix.dim() < 2 or technique_matrix.shape[-1] != technique_matrix.shape[-2]:
         raise ValueError(f"technique_matrix: expected [*batch, N, N], got {tuple(technique_matrix.shape)}")
     if regularization < 0:
         raise ValueError(f"regularization: must be >= 0, got {regularization}")
-    if rcond is None:
-        rcond = default_rcond(technique_matrix.dtype)
-    size = technique_matrix.shape[-1]
-    with torch.no_grad():
-        matrix = technique_matrix.detach()
-        if regularization > 0:
-            scale = matrix.diagonal(dim1=-2, dim2=-1).mean(-1)
-            matrix = matrix + (regularization * scale)[..., None, None] * torch.eye(size, dtype=matrix.dtype,
-                                                                                  device=matrix.device)
-        pivot_inverses = _ldl_pivot_inverses(matrix, rcond)[1]
-        return ((pivot_inverses != 0) & (pivot_inverses * floor.detach() >= 1)).any(-1)
+    matrix = technique_matrix.detach()
+    if regularization > 0:
+        scale = matrix.diagonal(dim1=-2, dim2=-1).mean(-1)
+        matrix = matrix + (regularization * scale)[..., None, None] * torch.eye(matrix.shape[-1], dtype=matrix.dtype,
+                                                                              device=matrix.device)
+    return matrix, default_rcond(technique_matrix.dtype) if rcond is None else rcond
 
 
 def _ldl_pivot_inverses(matrix: Tensor, rcond: float) -> tuple[list[Tensor], Tensor]:
