@@ -60,6 +60,18 @@ def _assert_close_but_flips(actual, expected, rtol, flip_fraction, what):
         f"{float(((actual - expected).abs() / scale).max()):.3g}")
 
 
+def _compiled_and_torch_samples(scene, techniques, plan, points, counts, iterations):
+    """The compiled plan's (f, pdf, directions) and the torch path's (directions, pdf, f) for the same
+    uniforms (``torch_streams=True``, generator seed 5)."""
+    f, pdf, directions = plan.sample_block(points, counts, iterations, torch.Generator().manual_seed(5),
+                                           keep_directions=True, torch_streams=True)
+    reference_directions = integrand._draw(techniques, points, counts, iterations, torch.Generator().manual_seed(5))
+    reference_pdf = integrand._all_pdfs(techniques, points, reference_directions)
+    flat = reference_directions.reshape(points.count, -1, 3)
+    reference_f = integrand._integrand(scene, points, flat, None).reshape(f.shape)
+    return f, pdf, directions, reference_directions, reference_pdf, reference_f
+
+
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_same_uniforms_same_samples_pdfs_and_f(scene, dtype):
     techniques = _techniques(scene, dtype)
@@ -68,12 +80,8 @@ def test_same_uniforms_same_samples_pdfs_and_f(scene, dtype):
     counts, iterations = [1] * len(techniques), 3
     plan = compiled_plan(scene, techniques)
     assert plan is not None
-    f, pdf, directions = plan.sample_block(points, counts, iterations, torch.Generator().manual_seed(5),
-                                           keep_directions=True, torch_streams=True)
-    reference_directions = integrand._draw(techniques, points, counts, iterations, torch.Generator().manual_seed(5))
-    reference_pdf = integrand._all_pdfs(techniques, points, reference_directions)
-    flat = reference_directions.reshape(points.count, -1, 3)
-    reference_f = integrand._integrand(scene, points, flat, None).reshape(f.shape)
+    f, pdf, directions, reference_directions, reference_pdf, reference_f = _compiled_and_torch_samples(
+        scene, techniques, plan, points, counts, iterations)
     direction_tolerance, rtol, flips = _tolerances(dtype)
     assert f.dtype == pdf.dtype == directions.dtype == dtype
     assert float((directions - reference_directions).abs().max()) < direction_tolerance
@@ -417,12 +425,8 @@ def test_triangle_emitters_same_uniforms_same_samples_pdfs_and_f(dtype):
         counts, iterations = [1] * len(techniques), 4
         plan = compiled_plan(scene, techniques)
         assert plan is not None
-        f, pdf, directions = plan.sample_block(points, counts, iterations, torch.Generator().manual_seed(5),
-                                               keep_directions=True, torch_streams=True)
-        reference_directions = integrand._draw(techniques, points, counts, iterations, torch.Generator().manual_seed(5))
-        reference_pdf = integrand._all_pdfs(techniques, points, reference_directions)
-        flat = reference_directions.reshape(points.count, -1, 3)
-        reference_f = integrand._integrand(scene, points, flat, None).reshape(f.shape)
+        f, pdf, directions, reference_directions, reference_pdf, reference_f = _compiled_and_torch_samples(
+            scene, techniques, plan, points, counts, iterations)
         direction_tolerance, rtol, flips = _tolerances(dtype)
         assert float((directions - reference_directions).abs().max()) < direction_tolerance
         assert float((reference_pdf[..., 0] > 0).double().mean()) > 0.2 and float((reference_f > 0).double().mean()) > 0.05
