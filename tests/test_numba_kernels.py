@@ -60,7 +60,8 @@ CASES = ["random", "zero-pdfs", "duplicate", "f-zero", "huge", "subnormal"]
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("case", CASES)
-@pytest.mark.parametrize("techniques,channels", [(1, None), (2, None), (3, 3), (7, None)])
+# 17 >= POOLED_ROWS_BY_SAMPLE_FROM: q per sample first, then the scaled transposition
+@pytest.mark.parametrize("techniques,channels", [(1, None), (2, None), (3, 3), (7, None), (17, None)])
 def test_direct_and_accumulator_match_eager(dtype, case, techniques, channels):
     f, pdf = samples(dtype, techniques=techniques, channels=channels, case=case)
     counts = (1,) * techniques
@@ -162,8 +163,11 @@ def test_progressive_dimension_rule_matches_eager(dtype, gram_from, monkeypatch)
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("case", ["random", "huge"])
-def test_progressive_many_techniques_match_eager(dtype, case):
-    """N = 9 >= FOLD_GRAM_FROM (the fold sums by Gram passes per lane), 2 full blocks of LANES and a padded one."""
+@pytest.mark.parametrize("gram_from", [1, 100])
+def test_progressive_many_techniques_match_eager(dtype, case, gram_from, monkeypatch):
+    """N = 9, the fold sums by Gram passes per lane (``gram_from`` 1) and iteration by iteration (100), 2 full
+    blocks of LANES and a padded one."""
+    monkeypatch.setattr(numba_kernels, "FOLD_GRAM_FROM", gram_from)
     f, pdf = samples(dtype, batch=(37,), iterations=16, techniques=9, case=case, seed=5)
     counts = (1,) * 9
     for update_step in (1, 4):

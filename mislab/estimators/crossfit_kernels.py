@@ -68,7 +68,7 @@ if numba is not None:
         channels = f.shape[3]
         folds = state.shape[1]
         one, tiny, infinity = constants[0], constants[1], constants[2]
-        zero = 0 * one
+        zero = one - one
         weights = np.empty(size, dtype=pdf.dtype)
         f_scaled = np.empty(channels, dtype=pdf.dtype)
         matrix = np.empty((size, size), dtype=pdf.dtype)
@@ -201,7 +201,7 @@ if numba is not None:
         width = state.shape[4]
         channels = width - size
         one = constants[0]
-        zero = 0 * one
+        zero = one - one
         two = one + one
         pairs = folds * (folds - 1) // 2
         rounding = (size + 2 * folds) * constants[1]  # the tie tolerance of the decision (crossfit._inner_excess)

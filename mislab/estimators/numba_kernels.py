@@ -75,6 +75,13 @@ def _constants(dtype: torch.dtype) -> np.ndarray:
     return np.array([1.0, np.finfo(numpy_dtype).tiny, np.inf], dtype=numpy_dtype)
 
 
+POOLED_ROWS_BY_SAMPLE_FROM = 16
+"""From this many techniques :func:`_pooled_rows` computes each sample's ``q`` from its contiguous pdfs and then
+transposes once (scaled); below, it transposes first and computes ``q`` on the rows. Measured (one thread, CPU
+time, K = 16, M = N, per problem): float64 N = 16 5.1 -> 4.2-4.6 us, N = 32 35 -> 27 us; at N = 8 the
+transposition first is faster (0.70-0.76 vs 0.97-1.13 us). float64 at N = 16 does not fit the pdfs and the
+rows of a problem in the 48 KiB L1 data cache, which the repeated strided passes of the first form need."""
+
 if numba is not None:
     _kernel = numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy", nogil=True)
     _inlined = numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy", inline="always")  # no per-call refcounts
@@ -93,9 +100,9 @@ if numba is not None:
                 largest = max(largest, counts[k] * pdf[s, k])
             if not largest > 0:  # every pdf 0: the sample contributes nothing (0/0 := 0)
                 for k in range(size):
-                    scaled[k, s] = 0 * one
+                    scaled[k, s] = one - one
                 for c in range(channels):
-                    f_scaled[c, s] = 0 * one
+                    f_scaled[c, s] = one - one
                 continue
             ratio_sum = counts[0] * (pdf[s, 0] / largest)
             for k in range(1, size):
@@ -111,7 +118,7 @@ if numba is not None:
         """``gram[i, j] = rows[i] . rows[j]`` for ``j <= i`` (``rows [R, S]``, ``gram [R, R]``), four rows ``i``
         per pass over a row ``j`` (independent accumulators: the dot products are not latency bound)."""
         count, samples = rows.shape
-        zero = 0 * rows[0, 0] if samples else rows.dtype.type(0)
+        zero = rows.dtype.type(0)  # the rows' dtype (0 * x would be float64: numba promotes int64 * float32)
         for j in range(count):
             i = j
             while i + 3 < count:
@@ -146,26 +153,41 @@ if numba is not None:
         samples, size = pdf.shape[1], pdf.shape[2]
         channels = f.shape[2]
         one, tiny, infinity = constants[0], constants[1], constants[2]
-        for k in range(size):
-            for s in range(samples):
-                rows[k, s] = pdf[g, s, k]
-        for s in range(samples):
-            rows[size + channels, s] = one
-            reciprocal[s] = counts[0] * rows[0, s]
-        for k in range(1, size):
-            for s in range(samples):
-                reciprocal[s] += counts[k] * rows[k, s]
         outside = 0
-        for s in range(samples):
-            pooled = reciprocal[s]
-            outside += (pooled < tiny) | (pooled >= infinity) | (pooled != pooled)
-            reciprocal[s] = one / pooled
-        if outside:
-            _pooled_terms_safe(pdf[g], f[g], counts, constants, rows[:size], rows[size:size + channels])
-            return
-        for k in range(size):
+        if size >= POOLED_ROWS_BY_SAMPLE_FROM:  # q from each sample's contiguous pdfs, then one scaled transposition
             for s in range(samples):
-                rows[k, s] *= reciprocal[s]
+                pooled = counts[0] * pdf[g, s, 0]
+                for k in range(1, size):
+                    pooled += counts[k] * pdf[g, s, k]
+                outside += (pooled < tiny) | (pooled >= infinity) | (pooled != pooled)
+                reciprocal[s] = one / pooled
+                rows[size + channels, s] = one
+            if outside:
+                _pooled_terms_safe(pdf[g], f[g], counts, constants, rows[:size], rows[size:size + channels])
+                return
+            for k in range(size):
+                for s in range(samples):
+                    rows[k, s] = pdf[g, s, k] * reciprocal[s]
+        else:  # the transposition first, then q and the scaling on the rows (SIMD over the samples)
+            for k in range(size):
+                for s in range(samples):
+                    rows[k, s] = pdf[g, s, k]
+            for s in range(samples):
+                rows[size + channels, s] = one
+                reciprocal[s] = counts[0] * rows[0, s]
+            for k in range(1, size):
+                for s in range(samples):
+                    reciprocal[s] += counts[k] * rows[k, s]
+            for s in range(samples):
+                pooled = reciprocal[s]
+                outside += (pooled < tiny) | (pooled >= infinity) | (pooled != pooled)
+                reciprocal[s] = one / pooled
+            if outside:
+                _pooled_terms_safe(pdf[g], f[g], counts, constants, rows[:size], rows[size:size + channels])
+                return
+            for k in range(size):
+                for s in range(samples):
+                    rows[k, s] *= reciprocal[s]
         for c in range(channels):
             for s in range(samples):
                 rows[size + c, s] = f[g, s, c] * reciprocal[s]
@@ -232,7 +254,7 @@ if numba is not None:
         ``regularization`` adds ``lambda mean(diag) I`` first. ``work [N, N]``, ``pivot_inverse [N]`` scratch."""
         size = matrix.shape[1]
         channels = columns.shape[2]
-        zero = 0 * matrix[mp, 0, 0]
+        zero = matrix.dtype.type(0)
         for i in range(size):
             for j in range(i + 1):
                 work[i, j] = matrix[mp, i, j]
@@ -300,29 +322,32 @@ def ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
 
 LANES = 16
 """Problems processed together by the Progressive kernel, one per lane: every loop over techniques, channels,
-samples and iterations has an innermost loop over the LANES problems (a compile-time count, unrolled by LLVM;
-not vectorized: it cannot prove the scratch arrays do not alias), so small N and C cost no loop set-up per
+samples and iterations has an innermost loop over the LANES problems, so small N and C cost no loop set-up per
 operation and the index arithmetic is shared by 16 problems; the last block is padded (pdf 1, f 0, state 0).
-Measured (one thread, CPU time, K = 16, U = 4, shared machine): Progressive per problem at N = 2 from 1.5-1.6 us
-to 0.5-0.8 us, N = 16 from 36-37 us to 24-28 us (with :data:`FOLD_GRAM_FROM`)."""
+The kernel reads the count at run time (``lane_count``): with a compile-time 16 LLVM unrolls each lane loop
+fully and then cannot vectorize it (it cannot prove the scratch arrays do not alias); a run-time count is
+vectorized with a run-time alias check. Measured (one thread, CPU time, K = 16, U = 4, per problem, shared
+machine): N = 4 float32 1.60 -> 1.32 us, float64 1.89 -> 1.55 us; with :data:`FOLD_GRAM_FROM` 8 -> 48, N = 8
+float32 6.7 -> 4.4 us, N = 16 23.8 -> 18.2 us."""
 
 if numba is not None:
 
     @_inlined
     def _ldl_solve_lanes(matrix, mp, columns, cp, rcond, regularization, work, pivot_inverse, column, alpha, ap):  # pragma: no cover
-        """:func:`_ldl_solve_one` for LANES problems at once (same order and pivot test per lane):
+        """:func:`_ldl_solve_one` for lane_count problems at once (same order and pivot test per lane):
         ``matrix[mp] [N, N, L]`` (lower triangle read), ``columns[cp] [N, C, L]`` -> ``alpha[ap] [N, C, L]``;
         ``work [N, N, L]``, ``pivot_inverse [N, L]``, ``column [N, L]`` scratch."""
         size = matrix.shape[1]
         channels = columns.shape[2]
-        zero = 0 * matrix[mp, 0, 0, 0]
-        one = zero + 1
+        lane_count = work.shape[2]  # LANES, read at run time (a compile-time count is unrolled, not vectorized)
+        zero = matrix.dtype.type(0)
+        one = matrix.dtype.type(1)
         for i in range(size):
             for j in range(i + 1):
-                for b in range(LANES):
+                for b in range(lane_count):
                     work[i, j, b] = matrix[mp, i, j, b]
         if regularization > 0:
-            for b in range(LANES):
+            for b in range(lane_count):
                 scale = zero
                 for i in range(size):
                     scale += matrix[mp, i, i, b]
@@ -330,35 +355,35 @@ if numba is not None:
                 for i in range(size):
                     work[i, i, b] = work[i, i, b] + shift
         for i in range(size):
-            for b in range(LANES):
+            for b in range(lane_count):
                 pivot_inverse[i, b] = work[i, i, b]  # the (regularized) diagonal, read by step i before it is replaced
         for j in range(size):  # right-looking elimination on the trailing Schur complement (lower part)
-            for b in range(LANES):
+            for b in range(lane_count):
                 pivot = work[j, j, b]
                 # else technique j is in the span of those before: dropped (inverse 0)
                 pivot_inverse[j, b] = one / pivot if pivot > rcond * pivot_inverse[j, b] else zero
             for k in range(j + 1, size):  # column j below the pivot: kept unscaled, replaced by column j of L
-                for b in range(LANES):
+                for b in range(lane_count):
                     column[k, b] = work[k, j, b]
                     work[k, j, b] = work[k, j, b] * pivot_inverse[j, b]
             for i in range(j + 1, size):
                 for k in range(j + 1, i + 1):
-                    for b in range(LANES):
+                    for b in range(lane_count):
                         work[i, k, b] -= work[i, j, b] * column[k, b]
         for c in range(channels):
             for i in range(size):
-                for b in range(LANES):
+                for b in range(lane_count):
                     alpha[ap, i, c, b] = columns[cp, i, c, b]
             for j in range(size):  # L y = b
                 for k in range(j + 1, size):
-                    for b in range(LANES):
+                    for b in range(lane_count):
                         alpha[ap, k, c, b] -= work[k, j, b] * alpha[ap, j, c, b]
             for j in range(size):  # z = D^+ y
-                for b in range(LANES):
+                for b in range(lane_count):
                     alpha[ap, j, c, b] *= pivot_inverse[j, b]
             for j in range(size - 1, -1, -1):  # L^T alpha = z
                 for k in range(j + 1, size):
-                    for b in range(LANES):
+                    for b in range(lane_count):
                         alpha[ap, j, c, b] -= work[k, j, b] * alpha[ap, k, c, b]
 
     @_inlined
@@ -393,9 +418,9 @@ if numba is not None:
 
     @_kernel
     def _progressive_kernel(pdf, f, counts, constants, is_update, is_decision, start, rcond, regularization,
-                            lazy, state, alpha, plain, estimates):  # pragma: no cover - compiled
+                            lazy, state, alpha, plain, estimates, lane_count):  # pragma: no cover - compiled
         """Alg. 1 with the safe early solves (:func:`mislab.estimators.progressive.progressive_chunk`, same
-        rule) over a chunk of k iterations of every problem, LANES problems at a time (one per SIMD lane).
+        rule) over a chunk of k iterations of every problem, lane_count problems at a time (one per SIMD lane).
 
         ``pdf [B, k, M, N]``, ``f [B, k, M, C]``; ``is_update``/``is_decision [k]`` (chunk positions);
         fold state (global parity) in :class:`~mislab.estimators.progressive.FoldLayout`'s packed layout,
@@ -412,30 +437,30 @@ if numba is not None:
         total = chunk * samples
         with_state = state.shape[0] > 0  # else: from zero state (iteration 0), the state after not wanted
         one, tiny, infinity = constants[0], constants[1], constants[2]
-        zero = 0 * one
+        zero = one - one
         dtype = pdf.dtype
-        rows = np.empty((0 if lazy else total, width, LANES), dtype=dtype)  # [W, f S] of every sample
-        stats = np.empty((chunk, width, LANES), dtype=dtype)  # [1 - g, F^b] of every iteration
-        sums = np.empty((2, 2, size, width, LANES), dtype=dtype)  # the block's fold state
-        lane_alpha = np.empty((size, channels, LANES), dtype=dtype)
-        lane_plain = np.empty((channels, LANES), dtype=np.bool_)
-        lane_estimates = np.empty((chunk, channels, LANES), dtype=dtype)
-        work = np.empty((size, size, LANES), dtype=dtype)
-        pivot_inverse = np.empty((size, LANES), dtype=dtype)
-        column = np.empty((size, LANES), dtype=dtype)
-        system = np.empty((2, size, size, LANES), dtype=dtype)  # [plain, ridge] or the two folds
-        right = np.empty((2, size, channels, LANES), dtype=dtype)
-        solution = np.zeros((2, size, channels, LANES), dtype=dtype)  # zeros: padding lanes may read an unsolved one
-        deviation = np.empty((2, size, LANES), dtype=dtype)
-        balance_mean = np.empty((2, channels, LANES), dtype=dtype)
-        product = np.empty((size, LANES), dtype=dtype)
-        dimensions = np.zeros((3, LANES), dtype=np.int64)  # kept pivots of the two fold solves and the full one
-        weak = np.zeros(LANES, dtype=np.bool_)  # the full solve keeps a weak pivot
-        lane_scalars = np.empty((7, LANES), dtype=dtype)
+        rows = np.empty((0 if lazy else total, width, lane_count), dtype=dtype)  # [W, f S] of every sample
+        stats = np.empty((chunk, width, lane_count), dtype=dtype)  # [1 - g, F^b] of every iteration
+        sums = np.empty((2, 2, size, width, lane_count), dtype=dtype)  # the block's fold state
+        lane_alpha = np.empty((size, channels, lane_count), dtype=dtype)
+        lane_plain = np.empty((channels, lane_count), dtype=np.bool_)
+        lane_estimates = np.empty((chunk, channels, lane_count), dtype=dtype)
+        work = np.empty((size, size, lane_count), dtype=dtype)
+        pivot_inverse = np.empty((size, lane_count), dtype=dtype)
+        column = np.empty((size, lane_count), dtype=dtype)
+        system = np.empty((2, size, size, lane_count), dtype=dtype)  # [plain, ridge] or the two folds
+        right = np.empty((2, size, channels, lane_count), dtype=dtype)
+        solution = np.zeros((2, size, channels, lane_count), dtype=dtype)  # zeros: padding lanes may read an unsolved one
+        deviation = np.empty((2, size, lane_count), dtype=dtype)
+        balance_mean = np.empty((2, channels, lane_count), dtype=dtype)
+        product = np.empty((size, lane_count), dtype=dtype)
+        dimensions = np.zeros((3, lane_count), dtype=np.int64)  # kept pivots of the two fold solves and the full one
+        weak = np.zeros(lane_count, dtype=np.bool_)  # the full solve keeps a weak pivot
+        lane_scalars = np.empty((7, lane_count), dtype=dtype)
         lane_scale, excess, quadratic, linear = lane_scalars[0], lane_scalars[1], lane_scalars[2], lane_scalars[3]
         weighted_diagonal, live, total_samples = lane_scalars[4], lane_scalars[5], lane_scalars[6]  # ridge: -> lambda
-        pooled = np.empty(LANES, dtype=dtype)
-        lazy_lanes = LANES if lazy else 0
+        pooled = np.empty(lane_count, dtype=dtype)
+        lazy_lanes = lane_count if lazy else 0
         lazy_total = total if lazy else 0
         natural = np.empty((width + 1, lazy_total), dtype=dtype)  # one problem's [W, f S, 1] (lazy)
         reciprocal = np.empty(lazy_total, dtype=dtype)
@@ -458,10 +483,10 @@ if numba is not None:
         flushed_stats = np.zeros(2, dtype=np.int64)
         flat_pdf = pdf.reshape(problems, total, size)
         flat_f = f.reshape(problems, total, channels)
-        for first_problem in range(0, problems, LANES):
-            lanes = min(LANES, problems - first_problem)
-            if lanes < LANES:  # padding: every pdf 1, f 0, state 0 (finite; discarded)
-                for b in range(lanes, LANES):
+        for first_problem in range(0, problems, lane_count):
+            lanes = min(lane_count, problems - first_problem)
+            if lanes < lane_count:  # padding: every pdf 1, f 0, state 0 (finite; discarded)
+                for b in range(lanes, lane_count):
                     for s in range(0 if lazy else total):
                         for k in range(size):
                             rows[s, k, b] = one
@@ -496,7 +521,7 @@ if numba is not None:
                         for b in range(lanes):
                             rows[s, size + c, b] = flat_f[first_problem + b, s, c]
             if lazy:  # per lane: Eq. 22 (as Direct), 1 - g and F^b per iteration, the samples in fold order
-                for b in range(LANES):
+                for b in range(lane_count):
                     if b < lanes:
                         _pooled_rows(flat_pdf, flat_f, first_problem + b, counts, constants, natural, reciprocal)
                     else:
@@ -517,18 +542,18 @@ if numba is not None:
             else:
                 # Eq. 22 per sample: S = 1/q, W = S p, f S (q normal and finite; else the ratio form, below)
                 for s in range(total):
-                    for b in range(LANES):
+                    for b in range(lane_count):
                         pooled[b] = counts[0] * rows[s, 0, b]
                     for k in range(1, size):
-                        for b in range(LANES):
+                        for b in range(lane_count):
                             pooled[b] += counts[k] * rows[s, k, b]
                     outside = 0
-                    for b in range(LANES):
+                    for b in range(lane_count):
                         value = pooled[b]
                         outside += (value < tiny) | (value >= infinity) | (value != value)
                         pooled[b] = one / value
                     for k in range(width):
-                        for b in range(LANES):
+                        for b in range(lane_count):
                             rows[s, k, b] *= pooled[b]
                     if outside:  # some lane's q is 0, subnormal or overflows: the ratio form for those lanes
                         for b in range(lanes):
@@ -556,13 +581,13 @@ if numba is not None:
                 for position in range(chunk):  # per iteration 1 - g and F^b
                     first = position * samples
                     for i in range(width):
-                        for b in range(LANES):
+                        for b in range(lane_count):
                             stats[position, i, b] = rows[first, i, b]
                         for s in range(first + 1, first + samples):
-                            for b in range(LANES):
+                            for b in range(lane_count):
                                 stats[position, i, b] += rows[s, i, b]
                         if i < size:
-                            for b in range(LANES):
+                            for b in range(lane_count):
                                 stats[position, i, b] = one - stats[position, i, b]
             for q in range(2):
                 seen[q] = 0
@@ -572,7 +597,7 @@ if numba is not None:
                 t = start + position
                 if is_update[position] and lazy:
                     for q in range(2):  # the folds' sums of every iteration before t (the statistics of the
-                        for b in range(LANES):  # rule: for a decision only)
+                        for b in range(lane_count):  # rule: for a decision only)
                             _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q],
                                         base[q] + seen[q], 0, gram, sums, b, q)
                             if is_decision[position]:
@@ -587,110 +612,110 @@ if numba is not None:
                         for q in range(2):
                             for i in range(size):
                                 for j in range(i + 1):
-                                    for b in range(LANES):
+                                    for b in range(lane_count):
                                         system[q, i, j, b] = sums[q, 0, i, j, b]
                                 for c in range(channels):
-                                    for b in range(LANES):
+                                    for b in range(lane_count):
                                         right[q, i, c, b] = sums[q, 0, i, size + c, b]
                             _ldl_solve_lanes(system, q, right, q, rcond, regularization, work, pivot_inverse,
                                              column, solution, q)
-                            for b in range(LANES):  # kept pivots (solve.kept_dimensions)
+                            for b in range(lane_count):  # kept pivots (solve.kept_dimensions)
                                 dimensions[q, b] = 0
                             for i in range(size):
-                                for b in range(LANES):
+                                for b in range(lane_count):
                                     dimensions[q, b] += pivot_inverse[i, b] != 0
                         # per lane the arithmetic of the one-problem rule, in the same order
                         fold_iterations = ((t + 1) // 2, t // 2)
                         for q in range(2):
                             for i in range(size):
-                                for b in range(LANES):
+                                for b in range(lane_count):
                                     deviation[q, i, b] = fold_iterations[q] * one
                                 for j in range(size):
                                     high, low, count_j = max(i, j), min(i, j), counts[j]
-                                    for b in range(LANES):
+                                    for b in range(lane_count):
                                         deviation[q, i, b] -= sums[q, 0, high, low, b] * count_j
                             for c in range(channels):
-                                for b in range(LANES):
+                                for b in range(lane_count):
                                     balance_mean[q, c, b] = zero
                                 for i in range(size):
-                                    for b in range(LANES):
+                                    for b in range(lane_count):
                                         balance_mean[q, c, b] += counts[i] * sums[q, 0, i, size + c, b]
-                                for b in range(LANES):
+                                for b in range(lane_count):
                                     balance_mean[q, c, b] = balance_mean[q, c, b] / fold_iterations[q]
                         for c in range(channels):
-                            for b in range(LANES):
+                            for b in range(lane_count):
                                 lane_scale[b] = zero
                                 excess[b] = zero
                             for q in range(2):
                                 for i in range(size):
-                                    for b in range(LANES):
+                                    for b in range(lane_count):
                                         lane_scale[b] = max(lane_scale[b], abs(solution[q, i, c, b]))
-                            for b in range(LANES):
+                            for b in range(lane_count):
                                 lane_scale[b] = lane_scale[b] if lane_scale[b] > 0 else one
                             for fit in range(2):
                                 held = 1 - fit
                                 for i in range(size):
-                                    for b in range(LANES):
+                                    for b in range(lane_count):
                                         product[i, b] = zero
                                     for j in range(size):
                                         high, low = max(i, j), min(i, j)
-                                        for b in range(LANES):
+                                        for b in range(lane_count):
                                             product[i, b] += sums[held, 1, high, low, b] * (solution[fit, j, c, b] / lane_scale[b])
-                                for b in range(LANES):
+                                for b in range(lane_count):
                                     quadratic[b] = zero
                                     linear[b] = zero
                                 for i in range(size):
-                                    for b in range(LANES):
+                                    for b in range(lane_count):
                                         a_i = solution[fit, i, c, b] / lane_scale[b]
                                         quadratic[b] += a_i * product[i, b]
                                         centred = (sums[held, 1, i, size + c, b] / lane_scale[b]
                                                    - deviation[held, i, b] * (balance_mean[fit, c, b] / lane_scale[b]))
                                         linear[b] += a_i * centred
-                                for b in range(LANES):
+                                for b in range(lane_count):
                                     excess[b] += quadratic[b] + 2 * linear[b]
-                            for b in range(LANES):
+                            for b in range(lane_count):
                                 lane_plain[c, b] = excess[b] < 0
                     # full sums before t; ridge lambda = sum n_k A_kk / (sum_live n_k * n^T A n) (progressive.ridge_strength)
-                    for b in range(LANES):
+                    for b in range(lane_count):
                         weighted_diagonal[b] = zero
                         live[b] = zero
                         total_samples[b] = zero
                     for i in range(size):
                         for j in range(size):
                             high, low, count_i, count_j = max(i, j), min(i, j), counts[i], counts[j]
-                            for b in range(LANES):
+                            for b in range(lane_count):
                                 value = sums[0, 0, high, low, b] + sums[1, 0, high, low, b]
                                 system[0, i, j, b] = value
                                 system[1, i, j, b] = value
                                 total_samples[b] += value * count_i * count_j
-                        for b in range(LANES):
+                        for b in range(lane_count):
                             weighted_diagonal[b] += system[0, i, i, b] * counts[i]
                             live[b] += (system[0, i, i, b] > 0) * counts[i]
                         for c in range(channels):
-                            for b in range(LANES):
+                            for b in range(lane_count):
                                 right[0, i, c, b] = sums[0, 0, i, size + c, b] + sums[1, 0, i, size + c, b]
-                    for b in range(LANES):
+                    for b in range(lane_count):
                         weighted_diagonal[b] = weighted_diagonal[b] / (max(live[b], one) * max(total_samples[b], one))
                     for i in range(size):
-                        for b in range(LANES):
+                        for b in range(lane_count):
                             system[1, i, i, b] = system[1, i, i, b] + weighted_diagonal[b] / counts[i]
                     solved_plain = False
                     if is_decision[position]:  # the plain solve of both folds may keep no more pivots than each fold's
                         _ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 0)
                         solved_plain = True
-                        for b in range(LANES):
+                        for b in range(lane_count):
                             dimensions[2, b] = 0
                         for i in range(size):
-                            for b in range(LANES):
+                            for b in range(lane_count):
                                 dimensions[2, b] += pivot_inverse[i, b] != 0
-                        for b in range(LANES):  # a kept pivot d_i <= lambda / (n_i m^2) (solve.has_weak_pivot)
+                        for b in range(lane_count):  # a kept pivot d_i <= lambda / (n_i m^2) (solve.has_weak_pivot)
                             weak[b] = False
                         for i in range(size):
-                            for b in range(LANES):
+                            for b in range(lane_count):
                                 if pivot_inverse[i, b] != 0 and pivot_inverse[i, b] * (weighted_diagonal[b] / max(total_samples[b], one) ** 2 / counts[i]) >= one:
                                     weak[b] = True
                         for c in range(channels):
-                            for b in range(LANES):
+                            for b in range(lane_count):
                                 lane_plain[c, b] = (lane_plain[c, b] and (not weak[b] or (dimensions[0, b] >= dimensions[2, b]
                                                     and dimensions[1, b] >= dimensions[2, b])))
                     any_plain = False
@@ -707,14 +732,14 @@ if numba is not None:
                         _ldl_solve_lanes(system, 1, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 1)
                     for c in range(channels):
                         for i in range(size):
-                            for b in range(LANES):
+                            for b in range(lane_count):
                                 lane_alpha[i, c, b] = solution[0, i, c, b] if lane_plain[c, b] else solution[1, i, c, b]
                 # this iteration's Eq. 16 estimate F^b + alpha . (1 - g)
                 for c in range(channels):
-                    for b in range(LANES):
+                    for b in range(lane_count):
                         lane_estimates[position, c, b] = stats[position, size + c, b]
                     for i in range(size):
-                        for b in range(LANES):
+                        for b in range(lane_count):
                             lane_estimates[position, c, b] += lane_alpha[i, c, b] * stats[position, i, b]
                 fold = t % 2
                 seen[fold] += 1
@@ -724,21 +749,21 @@ if numba is not None:
                 for s in range(position * samples, (position + 1) * samples):
                     for i in range(size):
                         for j in range(i + 1):
-                            for b in range(LANES):
+                            for b in range(lane_count):
                                 sums[fold, 0, i, j, b] += rows[s, i, b] * rows[s, j, b]
                         for j in range(size, width):
-                            for b in range(LANES):
+                            for b in range(lane_count):
                                 sums[fold, 0, i, j, b] += rows[s, i, b] * rows[s, j, b]
                 for i in range(size):
                     for j in range(i + 1):
-                        for b in range(LANES):
+                        for b in range(lane_count):
                             sums[fold, 1, i, j, b] += stats[position, i, b] * stats[position, j, b]
                     for j in range(size, width):
-                        for b in range(LANES):
+                        for b in range(lane_count):
                             sums[fold, 1, i, j, b] += stats[position, i, b] * stats[position, j, b]
             if lazy:
                 for q in range(2):
-                    for b in range(LANES):
+                    for b in range(lane_count):
                         _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q], base[q] + seen[q], 0,
                                     gram, sums, b, q)
                         _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed_stats[q],
@@ -764,10 +789,11 @@ if numba is not None:
                         alpha[p, i, c] = lane_alpha[i, c, b]
 
 
-FOLD_GRAM_FROM = 8
+FOLD_GRAM_FROM = 48
 """From this many techniques on the Progressive kernel adds the fold sums by Gram passes (``lazy``); below,
-lane by lane, iteration by iteration. Measured (one thread, CPU time, U = 4, per problem): N = 4 lane by lane
-1.8-2.0 us, Gram passes 2.9-3.3 us; N = 8 7.0-7.7 vs 6.6-6.9 us; N = 16 33-36 vs 24-27 us."""
+lane by lane, iteration by iteration. Measured (one thread, CPU time, K = 16, U = 4, per problem, lane loops
+vectorized): lane by lane vs Gram passes, float32 N = 8 4.5 vs 6.0 us, N = 16 18.5 vs 18.9, N = 32 94 vs 92,
+N = 64 576 vs 509; float64 N = 8 5.2 vs 6.4, N = 16 24.7 vs 25.7, N = 32 136 vs 146, N = 64 856 vs 758."""
 
 
 def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, is_update: Sequence[bool],
@@ -802,7 +828,7 @@ def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int,
             np.asarray(counts, dtype=constants.dtype), constants, np.asarray(is_update, dtype=np.bool_),
             np.asarray(is_decision, dtype=np.bool_), int(start), float(rcond), float(regularization),
             bool(size >= FOLD_GRAM_FROM if lazy is None else lazy), state.numpy(), alpha_state.numpy(),
-            plain_state.numpy(), estimates.numpy())
+            plain_state.numpy(), estimates.numpy(), LANES)
     elif problems:
         estimates.zero_()
     if not with_state:
@@ -837,7 +863,7 @@ if numba is not None:
         problems, iterations, samples, size = pdf.shape
         channels = f.shape[3]
         one, tiny, infinity = constants[0], constants[1], constants[2]
-        zero = 0 * one
+        zero = one - one
         weighted = np.empty(size, dtype=pdf.dtype)
         total = np.empty(channels, dtype=pdf.dtype)
         for p in range(problems):
@@ -967,10 +993,10 @@ if numba is not None:
         channels = f.shape[2]
         flat_pdf = pdf.reshape(problems, samples * size)
         flat_f = f.reshape(problems, samples * channels)
-        zero = 0 * pdf[0, 0, 0]
+        zero = pdf.dtype.type(0)
         pdf_total = zero
         pdf_sign = zero
-        f_total = 0 * f.dtype.type(0)
+        f_total = f.dtype.type(0)
         undrawable = 0
         for p in range(problems):
             for index in range(samples * size):
