@@ -116,7 +116,7 @@ def test_solve_matches_eager(dtype, size):
 @pytest.mark.parametrize("update_step", [1, 4])
 # batch: one padded block of LANES problems, or two full blocks and a padded one; gram_from: the fold sums by
 # Gram passes (1) / iteration by iteration (100) / the default for these N (iteration by iteration)
-@pytest.mark.parametrize("batch,gram_from", [((5, 3), 1), ((5, 3), 100), ((37,), None)])
+@pytest.mark.parametrize("batch,gram_from", [((5, 3), 1), ((5, 3), 100), ((2 * numba_kernels.LANES + 5,), None)])
 def test_progressive_matches_eager(dtype, case, techniques, channels, update_step, batch, gram_from, monkeypatch):
     if gram_from is not None:
         monkeypatch.setattr(numba_kernels, "FOLD_GRAM_FROM", gram_from)
@@ -168,7 +168,7 @@ def test_progressive_many_techniques_match_eager(dtype, case, gram_from, monkeyp
     """N = 9, the fold sums by Gram passes per lane (``gram_from`` 1) and iteration by iteration (100), 2 full
     blocks of LANES and a padded one."""
     monkeypatch.setattr(numba_kernels, "FOLD_GRAM_FROM", gram_from)
-    f, pdf = samples(dtype, batch=(37,), iterations=16, techniques=9, case=case, seed=5)
+    f, pdf = samples(dtype, batch=(2 * numba_kernels.LANES + 5,), iterations=16, techniques=9, case=case, seed=5)
     counts = (1,) * 9
     for update_step in (1, 4):
         fast, eager = both(lambda: estimate("progressive", f, pdf, counts, update_step=update_step))

@@ -320,15 +320,18 @@ def ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
     return alpha.reshape(*batch, size, channels)
 
 
-LANES = 16
+LANES = 32
 """Problems processed together by the Progressive kernel, one per lane: every loop over techniques, channels,
 samples and iterations has an innermost loop over the LANES problems, so small N and C cost no loop set-up per
-operation and the index arithmetic is shared by 16 problems; the last block is padded (pdf 1, f 0, state 0).
-The kernel reads the count at run time (``lane_count``): with a compile-time 16 LLVM unrolls each lane loop
+operation and the index arithmetic is shared by the lanes; the last block is padded (pdf 1, f 0, state 0).
+The kernel reads the count at run time (``lane_count``): with a compile-time count LLVM unrolls each lane loop
 fully and then cannot vectorize it (it cannot prove the scratch arrays do not alias); a run-time count is
-vectorized with a run-time alias check. Measured (one thread, CPU time, K = 16, U = 4, per problem, shared
-machine): N = 4 float32 1.60 -> 1.32 us, float64 1.89 -> 1.55 us; with :data:`FOLD_GRAM_FROM` 8 -> 48, N = 8
-float32 6.7 -> 4.4 us, N = 16 23.8 -> 18.2 us."""
+vectorized with a run-time alias check, and 32 lanes fill its vector body (16 float32 lanes fell to the scalar
+remainder loop). Measured (one thread, CPU time, K = 16, U = 4, per problem, shared machine), compile-time 16
+lanes -> run-time 16 -> run-time 32: float32 N = 2 0.51 -> 0.46 -> 0.31 us, N = 4 1.60 -> 1.44 -> 0.91 us,
+N = 8 (with :data:`FOLD_GRAM_FROM` 8 -> 48) 6.7 -> 4.5 -> 3.1 us; float64 N = 4 1.89 -> 1.58 -> 1.35 us,
+N = 8 6.9 -> 5.1 -> 5.1 us (64 lanes: float32 N = 8 3.5 us, float64 no better). Scratch: about
+``K M (N + C) LANES`` numbers per call (float64 N = 47, K = 16: 9 MB)."""
 
 if numba is not None:
 
@@ -791,9 +794,9 @@ if numba is not None:
 
 FOLD_GRAM_FROM = 48
 """From this many techniques on the Progressive kernel adds the fold sums by Gram passes (``lazy``); below,
-lane by lane, iteration by iteration. Measured (one thread, CPU time, K = 16, U = 4, per problem, lane loops
-vectorized): lane by lane vs Gram passes, float32 N = 8 4.5 vs 6.0 us, N = 16 18.5 vs 18.9, N = 32 94 vs 92,
-N = 64 576 vs 509; float64 N = 8 5.2 vs 6.4, N = 16 24.7 vs 25.7, N = 32 136 vs 146, N = 64 856 vs 758."""
+lane by lane, iteration by iteration. Measured (one thread, CPU time, K = 16, U = 4, per problem, LANES 32):
+lane by lane vs Gram passes, float32 N = 8 3.2 vs 5.2 us, N = 16 14.9 vs 18.6, N = 32 81 vs 95,
+N = 64 477 vs 488; float64 N = 8 5.1 vs 6.4, N = 16 23.0 vs 27.1, N = 32 124 vs 143, N = 64 884 vs 860."""
 
 
 def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, is_update: Sequence[bool],
