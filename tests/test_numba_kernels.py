@@ -60,8 +60,9 @@ CASES = ["random", "zero-pdfs", "duplicate", "f-zero", "huge", "subnormal"]
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("case", CASES)
+# 8 + 3 + 1 and 17 + 1 + 1 rows >= GRAM_PAIRS_FROM (two columns per pass; even and odd counts);
 # 17 >= POOLED_ROWS_BY_SAMPLE_FROM: q per sample first, then the scaled transposition
-@pytest.mark.parametrize("techniques,channels", [(1, None), (2, None), (3, 3), (7, None), (17, None)])
+@pytest.mark.parametrize("techniques,channels", [(1, None), (2, None), (3, 3), (7, None), (8, 3), (17, None)])
 def test_direct_and_accumulator_match_eager(dtype, case, techniques, channels):
     f, pdf = samples(dtype, techniques=techniques, channels=channels, case=case)
     counts = (1,) * techniques

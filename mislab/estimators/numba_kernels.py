@@ -75,6 +75,12 @@ def _constants(dtype: torch.dtype) -> np.ndarray:
     return np.array([1.0, np.finfo(numpy_dtype).tiny, np.inf], dtype=numpy_dtype)
 
 
+GRAM_PAIRS_FROM = 10
+"""From this many rows (N + C + 1: N >= 8 with one channel) :func:`_gram_lower` works on two columns per pass.
+Measured (one thread, CPU time, rows [N + 2, 16 N] in cache, per Gram matrix): float64 N = 8 571 -> 500 ns,
+N = 16 3226 -> 2573 ns, N = 32 23440 -> 15833 ns; float32 N = 32 14602 -> 10210 ns; at N = 2-4 the pairs are
+10-30 % slower."""
+
 POOLED_ROWS_BY_SAMPLE_FROM = 16
 """From this many techniques :func:`_pooled_rows` computes each sample's ``q`` from its contiguous pdfs and then
 transposes once (scaled); below, it transposes first and computes ``q`` on the rows. Measured (one thread, CPU
@@ -115,10 +121,72 @@ if numba is not None:
 
     @_inlined
     def _gram_lower(rows, gram):  # pragma: no cover - compiled
-        """``gram[i, j] = rows[i] . rows[j]`` for ``j <= i`` (``rows [R, S]``, ``gram [R, R]``), four rows ``i``
-        per pass over a row ``j`` (independent accumulators: the dot products are not latency bound)."""
+        """``gram[i, j] = rows[i] . rows[j]`` for ``j <= i`` (``rows [R, S]``, ``gram [R, R]``): from
+        :data:`GRAM_PAIRS_FROM` rows on two columns ``j, j + 1`` and four rows ``i`` per pass over the samples
+        (8 independent accumulators, 6 loads per 8 FMAs), else one column and four rows (5 loads per 4)."""
         count, samples = rows.shape
         zero = rows.dtype.type(0)  # the rows' dtype (0 * x would be float64: numba promotes int64 * float32)
+        if count >= GRAM_PAIRS_FROM:
+            j = 0
+            while j + 1 < count:
+                t0 = zero
+                t1 = zero
+                for s in range(samples):
+                    t0 += rows[j, s] * rows[j, s]
+                    t1 += rows[j + 1, s] * rows[j, s]
+                gram[j, j] = t0
+                gram[j + 1, j] = t1
+                i = j + 1  # rows i >= j + 1 against columns j and j + 1 (gram[j + 1, j] is rewritten equal)
+                while i + 3 < count:
+                    a0 = zero
+                    a1 = zero
+                    a2 = zero
+                    a3 = zero
+                    b0 = zero
+                    b1 = zero
+                    b2 = zero
+                    b3 = zero
+                    for s in range(samples):
+                        w = rows[j, s]
+                        v = rows[j + 1, s]
+                        r0 = rows[i, s]
+                        r1 = rows[i + 1, s]
+                        r2 = rows[i + 2, s]
+                        r3 = rows[i + 3, s]
+                        a0 += r0 * w
+                        a1 += r1 * w
+                        a2 += r2 * w
+                        a3 += r3 * w
+                        b0 += r0 * v
+                        b1 += r1 * v
+                        b2 += r2 * v
+                        b3 += r3 * v
+                    gram[i, j] = a0
+                    gram[i + 1, j] = a1
+                    gram[i + 2, j] = a2
+                    gram[i + 3, j] = a3
+                    gram[i, j + 1] = b0
+                    gram[i + 1, j + 1] = b1
+                    gram[i + 2, j + 1] = b2
+                    gram[i + 3, j + 1] = b3
+                    i += 4
+                while i < count:
+                    a0 = zero
+                    b0 = zero
+                    for s in range(samples):
+                        r0 = rows[i, s]
+                        a0 += r0 * rows[j, s]
+                        b0 += r0 * rows[j + 1, s]
+                    gram[i, j] = a0
+                    gram[i, j + 1] = b0
+                    i += 1
+                j += 2
+            if j < count:
+                t0 = zero
+                for s in range(samples):
+                    t0 += rows[j, s] * rows[j, s]
+                gram[j, j] = t0
+            return
         for j in range(count):
             i = j
             while i + 3 < count:
@@ -244,84 +312,8 @@ def group_sums(f: Tensor, pdf: Tensor, counts: Sequence[int], group_dims: int) -
             scaled_sum.reshape(*leading, size), balance.reshape(*leading, channels))
 
 
-if numba is not None:
-
-    @_inlined
-    def _ldl_solve_one(matrix, mp, columns, cp, rcond, regularization, work, pivot_inverse, alpha, ap):  # pragma: no cover
-        """Pivot-dropping ``L D L^T`` solve of one system (:func:`mislab.estimators.solve._ldl_solve`, same
-        order and test): ``matrix[mp] [N, N]`` (lower triangle read), ``columns[cp] [N, C]`` -> ``alpha[ap]``
-        (3-D arrays indexed here: a view per call would cost refcounts);
-        ``regularization`` adds ``lambda mean(diag) I`` first. ``work [N, N]``, ``pivot_inverse [N]`` scratch."""
-        size = matrix.shape[1]
-        channels = columns.shape[2]
-        zero = matrix.dtype.type(0)
-        for i in range(size):
-            for j in range(i + 1):
-                work[i, j] = matrix[mp, i, j]
-        if regularization > 0:
-            scale = zero
-            for i in range(size):
-                scale += matrix[mp, i, i]
-            shift = regularization * (scale / size)
-            for i in range(size):
-                work[i, i] = work[i, i] + shift
-        for i in range(size):
-            pivot_inverse[i] = work[i, i]  # the (regularized) diagonal, read by step i before it is replaced
-        for j in range(size):  # right-looking elimination on the trailing Schur complement (lower part)
-            pivot = work[j, j]
-            if pivot > rcond * pivot_inverse[j]:  # else technique j is in the span of those before: dropped
-                inverse = 1 / pivot
-            else:
-                inverse = zero
-            pivot_inverse[j] = inverse
-            for k in range(j + 1, size):  # column j below the pivot, copied into the unused upper triangle
-                work[j, k] = work[k, j]   # (row j: a contiguous inner loop; the same numbers)
-            for i in range(j + 1, size):
-                below = work[i, j]
-                multiplier = below * inverse
-                for k in range(j + 1, i + 1):
-                    work[i, k] -= multiplier * work[j, k]
-            for i in range(j + 1, size):
-                work[i, j] = work[i, j] * inverse  # column j of L
-        for c in range(channels):
-            for i in range(size):
-                alpha[ap, i, c] = columns[cp, i, c]
-            for j in range(size):  # L y = b
-                for k in range(j + 1, size):
-                    alpha[ap, k, c] -= work[k, j] * alpha[ap, j, c]
-            for j in range(size):  # z = D^+ y
-                alpha[ap, j, c] *= pivot_inverse[j]
-            for j in range(size - 1, -1, -1):  # L^T alpha = z
-                value = alpha[ap, j, c]
-                for k in range(j + 1, size):
-                    value -= work[k, j] * alpha[ap, k, c]
-                alpha[ap, j, c] = value
-
-    @_kernel
-    def _ldl_solve_batch(matrix, columns, rcond, alpha):  # pragma: no cover - compiled
-        """:func:`_ldl_solve_one` for every problem: ``matrix [B, N, N]``, ``columns [B, N, C]`` -> ``alpha``."""
-        problems, size = matrix.shape[0], matrix.shape[1]
-        work = np.empty((size, size), dtype=matrix.dtype)
-        pivot_inverse = np.empty(size, dtype=matrix.dtype)
-        for p in range(problems):
-            _ldl_solve_one(matrix, p, columns, p, rcond, 0.0, work, pivot_inverse, alpha, p)
-
-
-def ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
-    """The pivot-dropping LDL^T solve of :mod:`mislab.estimators.solve` (same order, same pivot test),
-    ``matrix [*, N, N]``, ``columns [*, N, C]`` (same batch shape) -> ``alpha [*, N, C]``. Only when :func:`usable`."""
-    batch, size, channels = matrix.shape[:-2], matrix.shape[-1], columns.shape[-1]
-    problems = int(np.prod(batch, dtype=np.int64))
-    alpha = columns.new_empty(problems, size, channels)
-    if problems and size:
-        _ldl_solve_batch(matrix.detach().reshape(problems, size, size).contiguous().numpy(),
-                         columns.detach().reshape(problems, size, channels).contiguous().numpy(), float(rcond),
-                         alpha.numpy())
-    return alpha.reshape(*batch, size, channels)
-
-
 LANES = 32
-"""Problems processed together by the Progressive kernel, one per lane: every loop over techniques, channels,
+"""Problems processed together by the Progressive kernel and :func:`ldl_solve`, one per lane: every loop over techniques, channels,
 samples and iterations has an innermost loop over the LANES problems, so small N and C cost no loop set-up per
 operation and the index arithmetic is shared by the lanes; the last block is padded (pdf 1, f 0, state 0).
 The kernel reads the count at run time (``lane_count``): with a compile-time count LLVM unrolls each lane loop
@@ -337,7 +329,8 @@ if numba is not None:
 
     @_inlined
     def _ldl_solve_lanes(matrix, mp, columns, cp, rcond, regularization, work, pivot_inverse, column, alpha, ap):  # pragma: no cover
-        """:func:`_ldl_solve_one` for lane_count problems at once (same order and pivot test per lane):
+        """The pivot-dropping ``L D L^T`` solve (:func:`mislab.estimators.solve._ldl_solve`, same order and pivot
+        test per lane; ``regularization`` adds ``lambda mean(diag) I`` first) of lane_count problems at once:
         ``matrix[mp] [N, N, L]`` (lower triangle read), ``columns[cp] [N, C, L]`` -> ``alpha[ap] [N, C, L]``;
         ``work [N, N, L]``, ``pivot_inverse [N, L]``, ``column [N, L]`` scratch."""
         size = matrix.shape[1]
@@ -388,6 +381,40 @@ if numba is not None:
                 for k in range(j + 1, size):
                     for b in range(lane_count):
                         alpha[ap, j, c, b] -= work[k, j, b] * alpha[ap, k, c, b]
+
+    @_kernel
+    def _ldl_solve_lanes_batch(matrix, columns, rcond, alpha, lane_count):  # pragma: no cover - compiled
+        """:func:`_ldl_solve_lanes` for every problem, ``lane_count`` at a time (the last block padded with
+        zero systems: alpha 0): ``matrix [B, N, N]`` (lower triangle read), ``columns [B, N, C]`` -> ``alpha``."""
+        problems, size = matrix.shape[0], matrix.shape[1]
+        channels = columns.shape[2]
+        dtype = matrix.dtype
+        zero = dtype.type(0)
+        lane_matrix = np.zeros((1, size, size, lane_count), dtype=dtype)
+        lane_columns = np.zeros((1, size, channels, lane_count), dtype=dtype)
+        lane_alpha = np.empty((1, size, channels, lane_count), dtype=dtype)
+        work = np.empty((size, size, lane_count), dtype=dtype)
+        pivot_inverse = np.empty((size, lane_count), dtype=dtype)
+        column = np.empty((size, lane_count), dtype=dtype)
+        for first in range(0, problems, lane_count):
+            lanes = min(lane_count, problems - first)
+            for b in range(lanes):
+                for i in range(size):
+                    for j in range(i + 1):
+                        lane_matrix[0, i, j, b] = matrix[first + b, i, j]
+                    for c in range(channels):
+                        lane_columns[0, i, c, b] = columns[first + b, i, c]
+            for b in range(lanes, lane_count):
+                for i in range(size):
+                    for j in range(i + 1):
+                        lane_matrix[0, i, j, b] = zero
+                    for c in range(channels):
+                        lane_columns[0, i, c, b] = zero
+            _ldl_solve_lanes(lane_matrix, 0, lane_columns, 0, rcond, 0.0, work, pivot_inverse, column, lane_alpha, 0)
+            for b in range(lanes):
+                for i in range(size):
+                    for c in range(channels):
+                        alpha[first + b, i, c] = lane_alpha[0, i, c, b]
 
     @_inlined
     def _flush_fold(ordered, ordered_stats, samples, size, low, high, pair, gram, sums, b, q):  # pragma: no cover
@@ -790,6 +817,22 @@ if numba is not None:
                     plain[p, c] = lane_plain[c, b]
                     for i in range(size):
                         alpha[p, i, c] = lane_alpha[i, c, b]
+
+
+def ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
+    """The pivot-dropping LDL^T solve of :mod:`mislab.estimators.solve` (same order, same pivot test),
+    ``matrix [*, N, N]``, ``columns [*, N, C]`` (same batch shape) -> ``alpha [*, N, C]``, LANES systems at a
+    time (SIMD over the problems). Measured (one thread, CPU time, per system, 2^14 random SPD systems, against
+    the earlier one-by-one kernel): float64 N = 3 47 -> 31 ns, N = 8 254 -> 107 ns, N = 16 1103 -> 549 ns;
+    float32 N = 16 2056 -> 458 ns. Only when :func:`usable`."""
+    batch, size, channels = matrix.shape[:-2], matrix.shape[-1], columns.shape[-1]
+    problems = int(np.prod(batch, dtype=np.int64))
+    alpha = columns.new_empty(problems, size, channels)
+    if problems and size:
+        _ldl_solve_lanes_batch(matrix.detach().reshape(problems, size, size).contiguous().numpy(),
+                               columns.detach().reshape(problems, size, channels).contiguous().numpy(),
+                               float(rcond), alpha.numpy(), LANES)
+    return alpha.reshape(*batch, size, channels)
 
 
 FOLD_GRAM_FROM = 48
