@@ -298,3 +298,19 @@ def test_fused_checks_undrawable_samples_follow_the_tensor(dtype):
         zeroed = f.clone()
         zeroed[2, 1, 3] = 0.0
         assert_close(fast, estimate(method, zeroed, changed, counts, validate=False), dtype)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_compile_kernels_compiles_every_kernel(dtype):
+    """After compile_kernels(dtype) every kernel (the nogil dispatchers called from Python) has a signature for
+    dtype: a timed pass then compiles none (measured before: the undrawable-sample pass compiled inside the
+    first timed method, +0.1-0.3 s with a cold numba cache)."""
+    numba = pytest.importorskip("numba")
+    numba_kernels.compile_kernels(dtype)
+    numpy_dtype = numba.float32 if dtype == torch.float32 else numba.float64
+    kernels = {name: value for name, value in vars(numba_kernels).items()
+               if isinstance(value, numba.core.registry.CPUDispatcher) and value.targetoptions.get("nogil")
+               and name != "_pooled_terms_safe"}  # called only from inside compiled kernels (linked there)
+    assert len(kernels) >= 6
+    for name, kernel in kernels.items():
+        assert any(numpy_dtype in (getattr(arg, "dtype", None) for arg in signature) for signature in kernel.signatures), name

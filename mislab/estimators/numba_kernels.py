@@ -1073,3 +1073,29 @@ def value_checks(f: Tensor | None, pdf: Tensor, counts: Sequence[int]) -> tuple[
         _value_check_kernel(pdf.detach().reshape(problems, rows, size).contiguous().numpy(),
                             values.contiguous().numpy(), np.tile(_technique_array(counts), iterations), out)
     return int(out[0]), int(out[1]), int(out[2]), int(out[3])
+
+
+def compile_kernels(dtype: torch.dtype) -> None:
+    """Compile (or load from numba's cache) every kernel of this module for ``dtype`` by calling each on a tiny
+    input (2 problems, K = 2, N = M = 2, one channel; both Progressive sum forms, with and without state).
+
+    Timed passes call it first (:meth:`mislab.experiments.runner.Experiment.warm_up`): a kernel first called
+    inside a timed method is compiled there, and a path the untimed tiny render does not take (measured: the
+    undrawable-sample pass, first called by the equal-sample pass's power heuristic) added its compile time,
+    0.1-0.3 s, to that method's ``time_s`` in a process with a cold numba cache. No-op without numba."""
+    if numba is None:
+        return
+    pdf = torch.full((2, 2, 2, 2), 0.5, dtype=dtype)
+    f = torch.ones(2, 2, 2, 1, dtype=dtype)
+    counts = (1, 1)
+    group_sums(f, pdf, counts, 2)
+    ldl_solve(torch.eye(2, dtype=dtype).expand(2, 2, 2), torch.ones(2, 2, 1, dtype=dtype), 1e-7)
+    for kind in HEURISTIC_KINDS:
+        heuristic_estimate(kind, f, pdf, counts, 1.0)
+    any_undrawable(pdf, counts)
+    value_checks(f, pdf, counts)
+    for lazy in (False, True):
+        _, sums, alpha, plain = progressive_chunk(f, pdf, counts, 0, [False, True], [False, True],
+                                                  pdf.new_zeros(2, 2, 2 * 2 * 3), pdf.new_zeros(2, 2, 1),
+                                                  torch.zeros(2, 1, dtype=torch.bool), 1e-7, 0.0, lazy=lazy)
+        progressive_chunk(f, pdf, counts, 0, [False, True], [False, True], None, None, None, 1e-7, 0.0, lazy=lazy)

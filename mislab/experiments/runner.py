@@ -34,6 +34,7 @@ from tqdm import tqdm
 from mislab.config import ConfigError, validation_error
 from mislab.outputs import write_json, write_yaml
 from mislab.experiments import metrics, report_data
+from mislab.estimators import numba_kernels
 from mislab.estimators.registry import check_spec
 from mislab.experiments.allocation import WARM_UP_PASS, render_allocated
 from mislab.experiments.combine import Combiner, WeightMapAccumulator, has_weight_map
@@ -344,6 +345,7 @@ class Experiment:
                 multiple = Combiner(method.weighting, method.counts).batch_iterations
                 jobs.append((method, -(-method.weighting.entry.min_iterations // multiple) * multiple))
             self.render(jobs, WARM_UP_PASS)
+            numba_kernels.compile_kernels(self.dtype)  # kernels of paths the tiny render did not take
         finally:
             self.view = saved_view
 
