@@ -127,26 +127,31 @@ if numba is not None:
                         state[b, fold, 0, i, size + c] += contributions[i, c]
                         state[b, fold, 1, i, size + c] += deviation[i] * balance[c]
 
-LANES = 8
+LANES = 32
 """Problems the final-stage kernel processes side by side (one SIMD lane each): the small solves of one
-problem are a chain of dependent divisions and short loops; across problems they are independent."""
+problem are a chain of dependent divisions and short loops; across problems they are independent. The kernel
+reads the count at run time (``lane_count``; as :data:`mislab.estimators.numba_kernels.LANES`: a compile-time
+count is unrolled and not vectorized). Measured (one thread, CPU time, K = 16, 8 folds, whole cross-fit estimate
+per problem, shared machine), compile-time 8 lanes -> run-time 32: float32 N = 2 3.85 -> 2.47 us, N = 4
+5.66 -> 3.45 us, N = 8 19.5 -> 13.3 us."""
 
 if numba is not None:
 
     @_inlined
     def _ldl_solve_lanes(system, sp, right, rp, rcond, regularization, work, pivot_inverse, multiplier, alpha, ap, zero):  # pragma: no cover
-        """Pivot-dropping ``L D L^T`` solves of ``LANES`` systems at once, the lane index last (:func:`mislab.
+        """Pivot-dropping ``L D L^T`` solves of ``lane_count`` systems at once, the lane index last (:func:`mislab.
         estimators.solve._ldl_solve` per lane: same order, pivot test ``d_j > rcond * A_jj`` -- a select --, a
         dropped pivot gives ``alpha_j = 0``; ``regularization`` adds ``lambda mean(diag) I`` first):
         ``system[sp] [N, N, L]`` (lower triangle read), ``right[rp] [N, C, L]`` -> ``alpha[ap] [N, C, L]``. ``work [N, N, L]``, ``pivot_inverse [N, L]``, ``multiplier [L]`` scratch."""
         size = system.shape[1]
         channels = right.shape[2]
+        lane_count = work.shape[2]  # read at run time: a compile-time count is unrolled, not vectorized
         for i in range(size):
             for j in range(i + 1):
-                for lane in range(LANES):
+                for lane in range(lane_count):
                     work[i, j, lane] = system[sp, i, j, lane]
         if regularization > 0:
-            for lane in range(LANES):
+            for lane in range(lane_count):
                 scale = zero
                 for i in range(size):
                     scale += system[sp, i, i, lane]
@@ -154,46 +159,46 @@ if numba is not None:
                 for i in range(size):
                     work[i, i, lane] = work[i, i, lane] + shift
         for i in range(size):
-            for lane in range(LANES):
+            for lane in range(lane_count):
                 pivot_inverse[i, lane] = work[i, i, lane]
         for j in range(size):
-            for lane in range(LANES):
+            for lane in range(lane_count):
                 pivot = work[j, j, lane]
                 kept = pivot > rcond * pivot_inverse[j, lane]
-                pivot_inverse[j, lane] = 1 / (pivot if kept else 1 + zero) if kept else zero
+                pivot_inverse[j, lane] = (1 + zero) / (pivot if kept else 1 + zero) if kept else zero
             for k in range(j + 1, size):
-                for lane in range(LANES):
+                for lane in range(lane_count):
                     work[j, k, lane] = work[k, j, lane]
             for i in range(j + 1, size):
-                for lane in range(LANES):
+                for lane in range(lane_count):
                     multiplier[lane] = work[i, j, lane] * pivot_inverse[j, lane]
                 for k in range(j + 1, i + 1):
-                    for lane in range(LANES):
+                    for lane in range(lane_count):
                         work[i, k, lane] -= multiplier[lane] * work[j, k, lane]
             for i in range(j + 1, size):
-                for lane in range(LANES):
+                for lane in range(lane_count):
                     work[i, j, lane] = work[i, j, lane] * pivot_inverse[j, lane]
         for c in range(channels):
             for i in range(size):
-                for lane in range(LANES):
+                for lane in range(lane_count):
                     alpha[ap, i, c, lane] = right[rp, i, c, lane]
             for j in range(size):  # L y = b
                 for k in range(j + 1, size):
-                    for lane in range(LANES):
+                    for lane in range(lane_count):
                         alpha[ap, k, c, lane] -= work[k, j, lane] * alpha[ap, j, c, lane]
             for j in range(size):  # z = D^+ y
-                for lane in range(LANES):
+                for lane in range(lane_count):
                     alpha[ap, j, c, lane] *= pivot_inverse[j, lane]
             for j in range(size - 1, -1, -1):  # L^T alpha = z
                 for k in range(j + 1, size):
-                    for lane in range(LANES):
+                    for lane in range(lane_count):
                         alpha[ap, j, c, lane] -= work[k, j, lane] * alpha[ap, k, c, lane]
 
     @_kernel
-    def _final_lanes_kernel(state, fold_iterations, counts, constants, safeguard, rcond, regularization, out):  # pragma: no cover
-        """The cross-fitted estimate (:func:`mislab.estimators.crossfit._from_folds`, same rule), ``LANES``
+    def _final_lanes_kernel(state, fold_iterations, counts, constants, safeguard, rcond, regularization, out, lane_count):  # pragma: no cover
+        """The cross-fitted estimate (:func:`mislab.estimators.crossfit._from_folds`, same rule), ``lane_count``
         problems at a time: ``state [B, F, 2, N, N + C]`` fold sums (``[A | b]``, ``[Q | r]``, full symmetric
-        blocks; B a multiple of ``LANES``), ``fold_iterations [F]`` (K_k), ``counts [N]`` -> ``out [B, C]``.
+        blocks; B a multiple of ``lane_count``), ``fold_iterations [F]`` (K_k), ``counts [N]`` -> ``out [B, C]``.
         Per problem: the sums over all folds; the safeguard's plain solve per inner pair k < l (of the folds
         != k, l) and its held-out excess over balance minus the rounding bound; per fold the plain and the
         ridge solve of the folds != k, selected per channel; Eq. 16 on fold k."""
@@ -209,29 +214,29 @@ if numba is not None:
         for k in range(folds):
             iterations += fold_iterations[k]
         dtype = state.dtype
-        sums = np.empty((folds, 2, size, width, LANES), dtype=dtype)  # this block's fold sums, lane last
-        total = np.empty((size, width, LANES), dtype=dtype)
-        system = np.empty((2, size, size, LANES), dtype=dtype)  # [plain, ridge]
-        right = np.empty((1, size, channels, LANES), dtype=dtype)
-        solution = np.empty((2, size, channels, LANES), dtype=dtype)
-        pair_alpha = np.empty((pairs, size, channels, LANES), dtype=dtype)
-        pair_balance = np.empty((pairs, channels, LANES), dtype=dtype)
-        deviation = np.empty((folds, size, LANES), dtype=dtype)
-        excess = np.zeros((folds, channels, LANES), dtype=dtype)
-        held_balance = np.empty((folds, size, channels, LANES), dtype=dtype)
-        scale = np.empty((channels, LANES), dtype=dtype)
-        product = np.empty(LANES, dtype=dtype)
-        quadratic = np.empty(LANES, dtype=dtype)
-        linear = np.empty(LANES, dtype=dtype)
-        bound = np.empty(LANES, dtype=dtype)
-        product_bound = np.empty(LANES, dtype=dtype)
-        work = np.empty((size, size, LANES), dtype=dtype)
-        pivot_inverse = np.empty((size, LANES), dtype=dtype)
-        ridge = np.empty(LANES, dtype=dtype)
-        estimate = np.empty((channels, LANES), dtype=dtype)
-        for block in range(problems // LANES):
-            first = block * LANES
-            for lane in range(LANES):  # transpose the block: lane last
+        sums = np.empty((folds, 2, size, width, lane_count), dtype=dtype)  # this block's fold sums, lane last
+        total = np.empty((size, width, lane_count), dtype=dtype)
+        system = np.empty((2, size, size, lane_count), dtype=dtype)  # [plain, ridge]
+        right = np.empty((1, size, channels, lane_count), dtype=dtype)
+        solution = np.empty((2, size, channels, lane_count), dtype=dtype)
+        pair_alpha = np.empty((pairs, size, channels, lane_count), dtype=dtype)
+        pair_balance = np.empty((pairs, channels, lane_count), dtype=dtype)
+        deviation = np.empty((folds, size, lane_count), dtype=dtype)
+        excess = np.zeros((folds, channels, lane_count), dtype=dtype)
+        held_balance = np.empty((folds, size, channels, lane_count), dtype=dtype)
+        scale = np.empty((channels, lane_count), dtype=dtype)
+        product = np.empty(lane_count, dtype=dtype)
+        quadratic = np.empty(lane_count, dtype=dtype)
+        linear = np.empty(lane_count, dtype=dtype)
+        bound = np.empty(lane_count, dtype=dtype)
+        product_bound = np.empty(lane_count, dtype=dtype)
+        work = np.empty((size, size, lane_count), dtype=dtype)
+        pivot_inverse = np.empty((size, lane_count), dtype=dtype)
+        ridge = np.empty(lane_count, dtype=dtype)
+        estimate = np.empty((channels, lane_count), dtype=dtype)
+        for block in range(problems // lane_count):
+            first = block * lane_count
+            for lane in range(lane_count):  # transpose the block: lane last
                 for k in range(folds):
                     for pair in range(2):
                         for i in range(size):
@@ -239,23 +244,23 @@ if numba is not None:
                                 sums[k, pair, i, j, lane] = state[first + lane, k, pair, i, j]
             for i in range(size):
                 for j in range(width):
-                    for lane in range(LANES):
+                    for lane in range(lane_count):
                         total[i, j, lane] = sums[0, 0, i, j, lane]
                     for k in range(1, folds):
-                        for lane in range(LANES):
+                        for lane in range(lane_count):
                             total[i, j, lane] += sums[k, 0, i, j, lane]
             for k in range(folds):  # d_k = K_k - A_k n
                 for i in range(size):
-                    for lane in range(LANES):
+                    for lane in range(lane_count):
                         deviation[k, i, lane] = fold_iterations[k]
                     for j in range(size):
-                        for lane in range(LANES):
+                        for lane in range(lane_count):
                             deviation[k, i, lane] -= sums[k, 0, i, j, lane] * counts[j]
             for c in range(channels):
-                for lane in range(LANES):
+                for lane in range(lane_count):
                     estimate[c, lane] = zero
                 for i in range(size):
-                    for lane in range(LANES):
+                    for lane in range(lane_count):
                         estimate[c, lane] += counts[i] * total[i, size + c, lane]
             if safeguard:
                 p = 0
@@ -263,45 +268,45 @@ if numba is not None:
                     for l in range(k + 1, folds):
                         for i in range(size):
                             for j in range(i + 1):
-                                for lane in range(LANES):
+                                for lane in range(lane_count):
                                     system[0, i, j, lane] = total[i, j, lane] - (sums[k, 0, i, j, lane] + sums[l, 0, i, j, lane])
                             for c in range(channels):
-                                for lane in range(LANES):
+                                for lane in range(lane_count):
                                     right[0, i, c, lane] = total[i, size + c, lane] - (sums[k, 0, i, size + c, lane]
                                                                                        + sums[l, 0, i, size + c, lane])
                         _ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, product, pair_alpha, p, zero)
                         fit_iterations = max(iterations - (fold_iterations[k] + fold_iterations[l]), one)
                         for c in range(channels):
-                            for lane in range(LANES):
+                            for lane in range(lane_count):
                                 pair_balance[p, c, lane] = zero
                             for i in range(size):
-                                for lane in range(LANES):
+                                for lane in range(lane_count):
                                     pair_balance[p, c, lane] += counts[i] * right[0, i, c, lane]
-                            for lane in range(LANES):
+                            for lane in range(lane_count):
                                 pair_balance[p, c, lane] = pair_balance[p, c, lane] / fit_iterations
                         p += 1
                 for c in range(channels):
-                    for lane in range(LANES):
+                    for lane in range(lane_count):
                         scale[c, lane] = zero
                     for q in range(pairs):
                         for i in range(size):
-                            for lane in range(LANES):
+                            for lane in range(lane_count):
                                 scale[c, lane] = max(scale[c, lane], abs(pair_alpha[q, i, c, lane]))
-                    for lane in range(LANES):
+                    for lane in range(lane_count):
                         scale[c, lane] = scale[c, lane] if scale[c, lane] > 0 else one
                 for q in range(pairs):
                     for c in range(channels):
                         for i in range(size):
-                            for lane in range(LANES):
+                            for lane in range(lane_count):
                                 pair_alpha[q, i, c, lane] = pair_alpha[q, i, c, lane] / scale[c, lane]
-                        for lane in range(LANES):
+                        for lane in range(lane_count):
                             pair_balance[q, c, lane] = pair_balance[q, c, lane] / scale[c, lane]
                 for k in range(folds):
                     for c in range(channels):
-                        for lane in range(LANES):
+                        for lane in range(lane_count):
                             excess[k, c, lane] = zero
                         for i in range(size):
-                            for lane in range(LANES):
+                            for lane in range(lane_count):
                                 held_balance[k, i, c, lane] = sums[k, 1, i, size + c, lane] / scale[c, lane]
                 p = 0
                 for k in range(folds):
@@ -310,19 +315,19 @@ if numba is not None:
                             held = l if side == 0 else k
                             owner = k if side == 0 else l
                             for c in range(channels):
-                                for lane in range(LANES):
+                                for lane in range(lane_count):
                                     quadratic[lane] = zero
                                     linear[lane] = zero
                                     bound[lane] = zero
                                 for i in range(size):
-                                    for lane in range(LANES):
+                                    for lane in range(lane_count):
                                         product[lane] = zero
                                         product_bound[lane] = zero
                                     for j in range(size):
-                                        for lane in range(LANES):
+                                        for lane in range(lane_count):
                                             product[lane] += sums[held, 1, i, j, lane] * pair_alpha[p, j, c, lane]
                                             product_bound[lane] += abs(sums[held, 1, i, j, lane]) * abs(pair_alpha[p, j, c, lane])
-                                    for lane in range(LANES):
+                                    for lane in range(lane_count):
                                         a_i = pair_alpha[p, i, c, lane]
                                         quadratic[lane] += a_i * product[lane]
                                         linear[lane] += a_i * (held_balance[held, i, c, lane]
@@ -330,48 +335,48 @@ if numba is not None:
                                         bound[lane] += abs(a_i) * (product_bound[lane] + two * (
                                             abs(held_balance[held, i, c, lane])
                                             + abs(deviation[held, i, lane]) * abs(pair_balance[p, c, lane])))
-                                for lane in range(LANES):
+                                for lane in range(lane_count):
                                     excess[owner, c, lane] += quadratic[lane] + two * linear[lane] + rounding * bound[lane]
                         p += 1
             for k in range(folds):  # alpha_k from the folds != k (plain and ridge); Eq. 16 on fold k
                 for i in range(size):
                     for j in range(size):
-                        for lane in range(LANES):
+                        for lane in range(lane_count):
                             value = total[i, j, lane] - sums[k, 0, i, j, lane]
                             system[0, i, j, lane] = value
                             system[1, i, j, lane] = value
                     for c in range(channels):
-                        for lane in range(LANES):
+                        for lane in range(lane_count):
                             right[0, i, c, lane] = total[i, size + c, lane] - sums[k, 0, i, size + c, lane]
-                for lane in range(LANES):  # ridge lambda = sum n_k A_kk / (sum_live n_k * n^T A n) (progressive.ridge_strength)
+                for lane in range(lane_count):  # ridge lambda = sum n_k A_kk / (sum_live n_k * n^T A n) (progressive.ridge_strength)
                     quadratic[lane] = zero  # sum n_k A_kk
                     linear[lane] = zero  # sum_live n_k
                     ridge[lane] = zero  # n^T A n
                 for i in range(size):
                     for j in range(size):
-                        for lane in range(LANES):
+                        for lane in range(lane_count):
                             ridge[lane] += system[0, i, j, lane] * (counts[i] * counts[j])
-                    for lane in range(LANES):
+                    for lane in range(lane_count):
                         quadratic[lane] += system[0, i, i, lane] * counts[i]
                         linear[lane] += counts[i] if system[0, i, i, lane] > 0 else zero
-                for lane in range(LANES):
+                for lane in range(lane_count):
                     ridge[lane] = quadratic[lane] / (max(linear[lane], one) * max(ridge[lane], one))
                 _ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, product, solution, 0, zero)
                 if safeguard:
                     for i in range(size):
-                        for lane in range(LANES):
+                        for lane in range(lane_count):
                             system[1, i, i, lane] = system[1, i, i, lane] + ridge[lane] / counts[i]
                     _ldl_solve_lanes(system, 1, right, 0, rcond, regularization, work, pivot_inverse, product, solution, 1, zero)
                 for c in range(channels):
-                    for lane in range(LANES):
+                    for lane in range(lane_count):
                         product[lane] = zero
                     for i in range(size):
-                        for lane in range(LANES):
+                        for lane in range(lane_count):
                             plain = (not safeguard) or excess[k, c, lane] < 0
                             product[lane] += (solution[0, i, c, lane] if plain else solution[1, i, c, lane]) * deviation[k, i, lane]
-                    for lane in range(LANES):
+                    for lane in range(lane_count):
                         estimate[c, lane] += product[lane]
-            for lane in range(LANES):
+            for lane in range(lane_count):
                 for c in range(channels):
                     out[first + lane, c] = estimate[c, lane] / iterations
 
@@ -411,6 +416,6 @@ def crossfit_final(packed: Tensor, fold_iterations: Sequence[int], counts: Seque
         result = out if padded == problems else packed.new_zeros(padded, channels)
         _final_lanes_kernel(state.contiguous().numpy(), np.asarray(fold_iterations, dtype=constants.dtype),
                             np.asarray(counts, dtype=constants.dtype), constants, bool(safeguard), float(rcond),
-                            float(regularization), result.numpy())
+                            float(regularization), result.numpy(), LANES)
         out = result[:problems]
     return out.reshape(*batch, channels)
