@@ -449,3 +449,51 @@ def test_triangle_emitters_same_uniforms_same_samples_pdfs_and_f(dtype):
         assert compiled_plan(scene, spherical) is None
     finally:
         scene.close()
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_per_light_problems_in_one_call_equal_one_call_per_light(dtype):
+    """CompiledProblems (every light's problem of a block in one kernel call, the per-light pipeline's
+    path) gives exactly the numbers of each light's plan called one after the other on the same generator:
+    with the kernel's own streams (the same seeds, drawn in light order) and with the torch path's uniforms
+    (``torch_streams``), for Veach's techniques and for ones with per-point set-ups (Spherical, Parallel);
+    and the pipeline writes those numbers."""
+    from mislab.scenes import make_per_light_techniques, sample_per_light_problems
+    from mislab.scenes.compiled import compiled_problems
+
+    scene = build_scene({"type": "veach-mis", "width": 24, "height": 18}, workers=1)
+    try:
+        points = scene.shading_points(dtype).points
+        for specs in ([{"type": "bsdf"}, {"type": "light", "selection": "uniform", "point": "uniform-area"}],
+                      [{"type": "light", "point": "spherical"}, {"type": "bsdf"}, {"type": "light", "point": "parallel"}]):
+            groups = make_per_light_techniques(scene, specs, torch.Generator().manual_seed(0), dtype=dtype)
+            plans = [compiled_plan(scene, group) for group in groups]
+            problems = compiled_problems(plans, range(scene.lights.count))
+            assert problems is not None
+            counts = [1] * len(specs)
+            for torch_streams in (False, True):
+                f, pdf = problems.sample_block(points, counts, 3, torch.Generator().manual_seed(7),
+                                               torch_streams=torch_streams)
+                generator = torch.Generator().manual_seed(7)
+                each = [plan.sample_block(points, counts, 3, generator, light=light, torch_streams=torch_streams)
+                        for light, plan in enumerate(plans)]
+                assert f.shape == (points.count, scene.lights.count, 3, len(specs), 3)
+                assert torch.equal(f, torch.stack([e[0] for e in each], dim=1))
+                assert torch.equal(pdf, torch.stack([e[1] for e in each], dim=1))
+                assert float((f > 0).double().mean()) > 0.05
+            # the pipeline (blocks of 100 points, written in place) against its blocks rendered light by light
+            f, pdf, _ = sample_per_light_problems(scene, points, groups, counts, 3, torch.Generator().manual_seed(5),
+                                                  block_samples=100 * 3 * len(specs) * scene.lights.count)
+            starts = list(range(0, points.count, 100))
+            seeds = torch.randint(0, 2**62, (len(starts),), generator=torch.Generator().manual_seed(5)).tolist()
+            for start, seed in zip(starts, seeds):
+                generator = torch.Generator().manual_seed(seed)
+                sub = points.index(slice(start, start + 100))
+                each = [plan.sample_block(sub, counts, 3, generator, light=light) for light, plan in enumerate(plans)]
+                assert torch.equal(f[start:start + 100], torch.stack([e[0] for e in each], dim=1))
+                assert torch.equal(pdf[start:start + 100], torch.stack([e[1] for e in each], dim=1))
+        with pytest.raises(ValueError, match="out: f must be a torch.float.. tensor of shape"):
+            problems.sample_block(points.index(slice(0, 4)), counts, 3, torch.Generator(),
+                                  out=(torch.empty(4, 3, 3, 3, 3, dtype=dtype), torch.empty(4, 4, 3, 3, 3, dtype=dtype)))
+    finally:
+        scene.close()

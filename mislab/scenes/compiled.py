@@ -30,7 +30,7 @@ from mislab.techniques.geometry import QuadLights, ShadingPoints, TriangleLights
 from mislab.techniques.kernel_forms import TECHNIQUE_BSDF, TECHNIQUE_PARALLEL, TECHNIQUE_SPHERICAL, KernelForm
 from mislab.techniques.protocols import LightMixtureTechnique
 
-__all__ = ["KernelScene", "CompiledPlan", "compiled_plan", "RENDER_PATH_VARIABLE", "render_path"]
+__all__ = ["KernelScene", "CompiledPlan", "CompiledProblems", "compiled_plan", "compiled_problems", "RENDER_PATH_VARIABLE", "render_path"]
 
 EMITTER_QUERY_MARGIN = 0.01
 """The emitter query's quads are enlarged by this fraction of each edge on every side: a superset of the
@@ -120,6 +120,7 @@ class CompiledPlan:
         self.emitter_kind, self.emitter, _ = emitter_table(emitter_lights)
         self.radiance = np.ascontiguousarray(kernel_scene.lights.radiance.double().numpy())
         self._grid_cache: dict = {}
+        self._sample_technique_cache: dict = {}
 
     def _grids(self, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(grid_cells [N, 4], grid_bounds [N, 2, 3], grid_table [rows, L]) of the techniques whose selection
@@ -152,6 +153,61 @@ class CompiledPlan:
         self._grid_cache[dtype] = result
         return result
 
+    def sample_technique(self, counts: Sequence[int]) -> np.ndarray:
+        """[M] int64: the technique of each sample of an iteration (n_1 of technique 0, then n_2 of technique
+        1, ...), cached per ``counts``."""
+        key = tuple(int(count) for count in counts)
+        cached = self._sample_technique_cache.get(key)
+        if cached is None:
+            cached = np.repeat(np.arange(len(key), dtype=np.int64), key)
+            self._sample_technique_cache[key] = cached
+        return cached
+
+    def stream_uniforms(self, points: ShadingPoints, counts: Sequence[int], iterations: int,
+                        generator: torch.Generator) -> np.ndarray:
+        """[P, K * M, 3] float64: the techniques' ``kernel_uniforms`` (the torch path's draws, technique by
+        technique from ``generator``), laid out as the kernel's samples (``torch_streams``)."""
+        count_points = points.count
+        blocks = []
+        for technique, count in zip(self.techniques, counts):
+            if count == 0:
+                continue
+            drawn = technique.kernel_uniforms(points, count * iterations, generator)
+            if drawn.shape != (count_points, count * iterations, 3):
+                raise ValueError(f"techniques: {getattr(technique, 'name', technique)!r}.kernel_uniforms "
+                                 f"returned shape {tuple(drawn.shape)}, expected "
+                                 f"{(count_points, count * iterations, 3)}")
+            blocks.append(drawn.reshape(count_points, iterations, count, 3))
+        return np.ascontiguousarray(torch.cat(blocks, dim=2).reshape(
+            count_points, iterations * sum(counts), 3).double().numpy())
+
+    def light_arrays(self, points: ShadingPoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(weights [N, P, L], restrict [N] bool, plane_normal [N, P, 3]) of the kernel for these points: the
+        light techniques' light weights (zero for those whose selection is a grid, ``kernel_selection_grid``:
+        the kernel looks the row up itself; every built-in selection is one), whether the kernel restricts
+        them to the samplable emitters, and the Parallel techniques' plane normals."""
+        dtype = points.position.dtype
+        count_points = points.count
+        technique_count, light_count = len(self.techniques), self.emitter.shape[0]
+        grid_cells = self._grids(dtype)[0]
+        weights = np.zeros((technique_count, count_points, light_count))
+        restrict = np.zeros(technique_count, dtype=np.bool_)
+        plane_normal = np.zeros((technique_count, count_points, 3))
+        for number, technique in enumerate(self.techniques):
+            if self.codes[number] == TECHNIQUE_BSDF:
+                continue
+            selection = getattr(technique, "kernel_selection", None)
+            if grid_cells[number, 0] > 0:  # the kernel looks the cell up itself
+                restrict[number] = True
+            elif callable(selection):  # the kernel restricts it to the samplable emitters and renormalizes
+                weights[number] = selection(points).detach().double().numpy()
+                restrict[number] = True
+            else:
+                weights[number] = technique.light_weights(points).detach().double().numpy()
+            if self.codes[number] == TECHNIQUE_PARALLEL:
+                plane_normal[number] = technique.point_sampler.kernel_plane_normal(points).double().numpy()
+        return weights, restrict, plane_normal
+
     def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int,
                      generator: torch.Generator, light: int | None = None, keep_directions: bool = False,
                      torch_streams: bool = False, given: np.ndarray | None = None, trace: bool = True,
@@ -177,48 +233,14 @@ class CompiledPlan:
         count_points = points.count
         samples_per_iteration = sum(counts)
         technique_count = len(self.techniques)
-        light_count = self.emitter.shape[0]
-        slots = []
-        for number, count in enumerate(counts):
-            slots += [number] * count
         if torch_streams and given is None:
-            blocks = []
-            for technique, count in zip(self.techniques, counts):
-                if count == 0:
-                    continue
-                drawn = technique.kernel_uniforms(points, count * iterations, generator)
-                if drawn.shape != (count_points, count * iterations, 3):
-                    raise ValueError(f"techniques: {getattr(technique, 'name', technique)!r}.kernel_uniforms "
-                                     f"returned shape {tuple(drawn.shape)}, expected "
-                                     f"{(count_points, count * iterations, 3)}")
-                blocks.append(drawn.reshape(count_points, iterations, count, 3))
-            uniforms = np.ascontiguousarray(torch.cat(blocks, dim=2).reshape(
-                count_points, iterations * samples_per_iteration, 3).double().numpy())
+            uniforms = self.stream_uniforms(points, counts, iterations, generator)
             seed = 0
         else:
             uniforms = np.zeros((0, iterations * samples_per_iteration, 3))
             seed = int(torch.randint(0, 2**62, (1,), generator=generator))
         grid_cells, grid_bounds, grid_table = self._grids(dtype)
-        weights = np.zeros((technique_count, count_points, light_count))
-        restrict = np.zeros(technique_count, dtype=np.bool_)
-        plane_normal = np.zeros((technique_count, count_points, 3))
-        for number, technique in enumerate(self.techniques):
-            if self.codes[number] == TECHNIQUE_BSDF:
-                continue
-            selection = getattr(technique, "kernel_selection", None)
-            if grid_cells[number, 0] > 0:  # the kernel looks the cell up itself
-                restrict[number] = True
-            elif callable(selection):  # the kernel restricts it to the samplable emitters and renormalizes
-                weights[number] = selection(points).detach().double().numpy()
-                restrict[number] = True
-            else:
-                weights[number] = technique.light_weights(points).detach().double().numpy()
-            if self.codes[number] == TECHNIQUE_PARALLEL:
-                plane_normal[number] = technique.point_sampler.kernel_plane_normal(points).double().numpy()
-
-        def array(tensor: Tensor) -> np.ndarray:
-            return np.ascontiguousarray(tensor.detach().double().numpy())
-
+        weights, restrict, plane_normal = self.light_arrays(points)
         f_shape = (count_points, iterations, samples_per_iteration, 3)
         pdf_shape = (count_points, iterations, samples_per_iteration, technique_count)
         if out is None:
@@ -235,9 +257,8 @@ class CompiledPlan:
         if not trace:
             f.zero_()
         kernel_start = time.thread_time()
-        render_block(array(points.position), array(points.normal), array(points.wo), array(points.albedo),
-                     array(points.exponent), uniforms, np.uint64(seed),
-                     np.asarray(slots, dtype=np.int64), self.codes, self.parameters, self.slots, weights, restrict,
+        render_block(*point_arrays(points), uniforms, np.uint64(seed),
+                     self.sample_technique(counts), self.codes, self.parameters, self.slots, weights, restrict,
                      grid_cells, grid_bounds, grid_table, plane_normal, self.emitter_kind, self.emitter, self.radiance, np.uint64(self.scene.embree.handle),
                      band_epsilon(torch.finfo(dtype).eps), dtype == torch.float32, -1 if light is None else int(light),
                      trace, SHADOW_EPSILON, *_flat(f), *_flat(pdf),
@@ -262,10 +283,135 @@ class CompiledPlan:
         return f.reshape(count_points, samples, 3), pdf.reshape(count_points, samples, len(self.techniques))
 
 
+class CompiledProblems:
+    """Q problems of the same points in ONE kernel call per pixel block (per-light problems, Veach Sec. 8.4):
+    one :class:`CompiledPlan` per problem, all over the same kernel scene and emitters with techniques of the
+    same compiled forms (they differ in their light selections: ``kernel_selection_grid`` rows, or weights),
+    problem q keeping emitter ``restrict_lights[q]``'s contribution alone. Built by :func:`compiled_problems`.
+
+    The numbers are those of the plans' ``sample_block`` called one after the other on the same generator
+    (one seed per problem, in problem order; or with ``torch_streams`` their uniforms in that order): the
+    per-block set-up (point arrays, outputs, grids, the call itself) is done once, not Q times -- the
+    serial, GIL-holding part of a block (kernel.render_problems)."""
+
+    def __init__(self, plans: Sequence[CompiledPlan], restrict_lights: Sequence[int]) -> None:
+        self.plans = list(plans)
+        self.restrict_lights = np.asarray(restrict_lights, dtype=np.int64)
+        if not self.plans or len(self.plans) != len(self.restrict_lights):
+            raise ValueError(f"restrict_lights: expected one light per plan ({len(self.plans)}), got "
+                             f"{len(self.restrict_lights)}")
+        self._grid_cache: dict = {}
+
+    def _grids(self, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(grid_cells [Q, N, 4], grid_bounds [Q, N, 2, 3], grid_table): every plan's grids, their rows in one
+        table (cached per dtype)."""
+        cached = self._grid_cache.get(dtype)
+        if cached is not None:
+            return cached
+        cells, bounds, tables = [], [], []
+        rows = 0
+        for plan in self.plans:
+            plan_cells, plan_bounds, plan_table = plan._grids(dtype)
+            plan_cells = plan_cells.copy()
+            plan_cells[:, 3] += rows
+            cells.append(plan_cells)
+            bounds.append(plan_bounds)
+            tables.append(plan_table)
+            rows += plan_table.shape[0]
+        cached = (np.ascontiguousarray(np.stack(cells)), np.ascontiguousarray(np.stack(bounds)),
+                  np.ascontiguousarray(np.concatenate(tables)))
+        self._grid_cache[dtype] = cached
+        return cached
+
+    def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int, generator: torch.Generator,
+                     torch_streams: bool = False, trace: bool = True, timings: dict | None = None,
+                     out: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
+        """(f [P, Q, K, M, 3], pdf [P, Q, K, M, N]) of one block: problem q is plan q's
+        ``sample_block(points, counts, iterations, generator, light=restrict_lights[q])``, the problems
+        drawing from ``generator`` in order. ``torch_streams``, ``trace``, ``timings``: as
+        :meth:`CompiledPlan.sample_block`. ``out``: (f, pdf) of those shapes and the points' dtype, each
+        [p, q] problem contiguous (e.g. row slices of the chunk's outputs), written in place and returned."""
+        start = time.thread_time()
+        from mislab.scenes.kernel import render_problems
+        from mislab.techniques.kernels import band_epsilon
+
+        first = self.plans[0]
+        dtype = points.position.dtype
+        count_points, problems = points.count, len(self.plans)
+        samples = iterations * sum(counts)
+        technique_count = len(first.techniques)
+        if torch_streams:
+            uniforms = np.ascontiguousarray(np.stack([plan.stream_uniforms(points, counts, iterations, generator)
+                                                      for plan in self.plans]))
+            seeds = np.zeros(problems, dtype=np.uint64)
+        else:  # one draw of Q seeds: the Q single draws of the plans one after the other (mt19937)
+            uniforms = np.zeros((problems, 0, samples, 3))
+            seeds = torch.randint(0, 2**62, (problems,), generator=generator).numpy().astype(np.uint64)
+        grid_cells, grid_bounds, grid_table = self._grids(dtype)
+        arrays = [plan.light_arrays(points) for plan in self.plans]
+        weights = np.stack([a[0] for a in arrays])
+        restrict = np.stack([a[1] for a in arrays])
+        plane_normal = np.stack([a[2] for a in arrays])
+        f_shape = (count_points, problems, iterations, sum(counts), 3)
+        pdf_shape = (count_points, problems, iterations, sum(counts), technique_count)
+        if out is None:
+            f, pdf = torch.empty(f_shape, dtype=dtype), torch.empty(pdf_shape, dtype=dtype)
+        else:
+            f, pdf = out
+            for name, tensor, shape in (("f", f, f_shape), ("pdf", pdf, pdf_shape)):
+                if tuple(tensor.shape) != shape or tensor.dtype != dtype or not (
+                        count_points == 0 or tensor[0, 0].is_contiguous()):
+                    raise ValueError(f"out: {name} must be a {dtype} tensor of shape {shape} whose problems (one per "
+                                     f"point and light) are contiguous, got {tensor.dtype} {tuple(tensor.shape)} with "
+                                     f"strides {tensor.stride()}")
+        if not trace:
+            f.zero_()
+        f_buffer, f_offset, f_stride = _flat(f)
+        pdf_buffer, pdf_offset, pdf_stride = _flat(pdf)
+        problem = np.arange(problems, dtype=np.int64)
+        kernel_start = time.thread_time()
+        render_problems(*point_arrays(points), uniforms, seeds, first.sample_technique(counts), first.codes,
+                        first.parameters, first.slots, weights, restrict, grid_cells, grid_bounds, grid_table,
+                        plane_normal, first.emitter_kind, first.emitter, first.radiance,
+                        np.uint64(first.scene.embree.handle), band_epsilon(torch.finfo(dtype).eps),
+                        dtype == torch.float32, self.restrict_lights, trace, SHADOW_EPSILON,
+                        f_buffer, f_offset + problem * f.stride(1), f_stride,
+                        pdf_buffer, pdf_offset + problem * pdf.stride(1), pdf_stride,
+                        first.emitter_query, first.filter_address, first.scene.emitter_of_triangle)
+        if timings is not None:
+            end = time.thread_time()
+            timings["kernel"] = timings.get("kernel", 0.0) + end - kernel_start
+            timings["prepare"] = timings.get("prepare", 0.0) + kernel_start - start
+        return f, pdf
+
+
+def compiled_problems(plans: Sequence[CompiledPlan | None], restrict_lights: Sequence[int]) -> CompiledProblems | None:
+    """A :class:`CompiledProblems` of the per-problem plans, or None when a plan is None (the torch path) or
+    the plans differ in more than their light selections (scene, emitters, compiled forms, emitter query):
+    then each plan renders its problem on its own."""
+    if not plans or any(plan is None for plan in plans):
+        return None
+    first = plans[0]
+    for plan in plans[1:]:
+        if not (plan.scene is first.scene and np.array_equal(plan.codes, first.codes)
+                and np.array_equal(plan.parameters, first.parameters) and np.array_equal(plan.slots, first.slots)
+                and np.array_equal(plan.emitter_kind, first.emitter_kind) and np.array_equal(plan.emitter, first.emitter)
+                and np.array_equal(plan.radiance, first.radiance) and plan.emitter_query == first.emitter_query):
+            return None
+    return CompiledProblems(plans, restrict_lights)
+
+
 def _rows_contiguous(tensor: Tensor) -> bool:
     """Is every row ``tensor[p]`` contiguous (any stride between rows, e.g. one light's problem of a
     [P, L, K, M, C] output)?"""
     return tensor[0].is_contiguous() if tensor.shape[0] > 0 else True
+
+
+def point_arrays(points: ShadingPoints) -> tuple[np.ndarray, ...]:
+    """(position, normal, wo, albedo [P, 3], exponent [P]) as contiguous float64 arrays for the kernel (no
+    copy for float64 points that are already contiguous)."""
+    return tuple(np.ascontiguousarray(tensor.detach().double().numpy())
+                 for tensor in (points.position, points.normal, points.wo, points.albedo, points.exponent))
 
 
 def _flat(tensor: Tensor) -> tuple[np.ndarray, int, int]:

@@ -32,7 +32,7 @@ import torch
 from torch import Tensor
 
 from mislab.parallel import map_blocks
-from mislab.scenes.compiled import CompiledPlan, compiled_plan
+from mislab.scenes.compiled import CompiledPlan, compiled_plan, compiled_problems
 from mislab.techniques.bsdf import brdf_lobe
 from mislab.techniques.geometry import (EmitterCrossings, LightHits, QuadLights, ShadingPoints, TriangleLights,
                                         emitter_crossings, intersect_lights)
@@ -312,7 +312,8 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
     techniques_per_light: L lists of N techniques (list l: light l's problem, e.g. from
     :func:`make_per_light_techniques`). Problem (p, l) has f restricted to light l and samples
     drawn by light l's techniques; within a pixel block the problems draw light by light from the
-    block's generator. Returns ``(f [P, L, K, M, 3], pdf [P, L, K, M, N], counts)``; blocks hold
+    block's generator (compiled path: one kernel call renders a block's L problems,
+    :class:`mislab.scenes.compiled.CompiledProblems`). Returns ``(f [P, L, K, M, 3], pdf [P, L, K, M, N], counts)``; blocks hold
     about ``block_samples`` samples of all L problems together.
     """
     workers = _check_run(iterations, generator, block_samples, workers, scene)
@@ -325,8 +326,12 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
         raise ValueError("techniques_per_light: every light needs the same number of techniques")
     counts = _check_counts(counts, technique_count)
     plans = [compiled_plan(scene, group) for group in groups]
+    # compiled: every light's problem of a block in one kernel call (one set-up per block, not one per light)
+    problems = compiled_problems(plans, range(len(groups)))
 
     def block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
+        if problems is not None:
+            return problems.sample_block(sub, counts, iterations, block_generator, out=out)
         if out is not None:  # compiled: each light's problem written in place into its rows of the outputs
             for light, (group, plan) in enumerate(zip(groups, plans)):
                 _sample_block(scene, sub, group, counts, iterations, block_generator, light=light, plan=plan,

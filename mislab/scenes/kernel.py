@@ -68,7 +68,7 @@ from mislab.techniques.kernels import (
     spherical_setup,
 )
 
-__all__ = ["render_block"]
+__all__ = ["render_block", "render_problems"]
 
 _INVALID = 0xFFFFFFFF
 _INVALID_CONTEXT = np.uint64(0xFFFFFFFFFFFFFFFF)  # RTCRayQueryContext: instID, instPrimID invalid
@@ -623,4 +623,32 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                     scalar = float(np.float32(scalar))
                 for c in range(3):
                     f_out[f_base + 3 * s + c] = radiance[light, c] * scalar * albedo[p, c]
+    return 0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def render_problems(position, normal, wo, albedo, exponent, uniforms, seeds, sample_technique, technique_code,
+                    technique_parameter, technique_slot, weights, restrict_weights, grid_cells, grid_bounds, grid_table,
+                    plane_normal, emitter_kind, emitter, radiance, scene_handle, band, round32, restrict_lights, trace,
+                    shadow_epsilon, f_out, f_offsets, f_point_stride, pdf_out, pdf_offsets, pdf_point_stride,
+                    emitter_query, filter_address, emitter_of_triangle):
+    """:func:`render_block` for Q problems of the same points and techniques' forms in ONE call (per-light
+    problems: problem q keeps emitter ``restrict_lights[q]``'s contribution alone), problem by problem.
+
+    Per problem q (first axis): uniforms [Q, P, S, 3] or [Q, 0, S, 3] (then the kernel draws them from
+    ``seeds[q]`` (uint64), as render_block), weights [Q, N, P, L] (or [Q, N, 0, L] when every light technique
+    reads a grid), restrict_weights [Q, N], grid_cells [Q, N, 4] (rows of the shared grid_table), grid_bounds
+    [Q, N, 2, 3], plane_normal [Q, N, P, 3] (or [Q, N, 0, 3] without Parallel techniques), f_offsets [Q] and
+    pdf_offsets [Q] (problem q's element [0, ...] in f_out / pdf_out; the point strides are shared). The other
+    arguments are render_block's, the same for every problem. Problem q's numbers are those of render_block
+    called with problem q's arguments."""
+    samples = uniforms.shape[2]
+    no_directions = np.zeros((0, samples, 3))
+    for q in range(seeds.shape[0]):
+        render_block(position, normal, wo, albedo, exponent, uniforms[q], seeds[q], sample_technique, technique_code,
+                     technique_parameter, technique_slot, weights[q], restrict_weights[q], grid_cells[q],
+                     grid_bounds[q], grid_table, plane_normal[q], emitter_kind, emitter, radiance, scene_handle, band,
+                     round32, restrict_lights[q], trace, shadow_epsilon, f_out, f_offsets[q], f_point_stride, pdf_out,
+                     pdf_offsets[q], pdf_point_stride, no_directions, no_directions, emitter_query, filter_address,
+                     emitter_of_triangle)
     return 0

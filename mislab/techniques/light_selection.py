@@ -82,6 +82,16 @@ class LightSelection:
         raise NotImplementedError
 
 
+
+def constant_kernel_grid(row: Tensor, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A selection that is the same ``row`` [L] at every point, as a grid of ONE cell for the compiled
+    render path's own look-up (``GridLightSelection.kernel_grid``'s format: bounds [2, 3] (zero: every
+    point is in cell 0), resolution (1, 1, 1), table [1, L] of the values in ``dtype``, float64): the
+    kernel then reads the row itself and no [P, L] tensor is built per pixel block."""
+    return (np.zeros((2, 3)), np.ones(3, dtype=np.int64),
+            row.detach().to(dtype).double().numpy().reshape(1, -1).copy())
+
+
 class UniformSelection(LightSelection):
     """*Uniform*: every light with probability 1 / L."""
 
@@ -96,6 +106,12 @@ class UniformSelection(LightSelection):
         """[P, L] all equal to 1 / L."""
         dtype = points.position.dtype
         return torch.full((points.count, self.light_count), 1.0 / self.light_count, dtype=dtype)
+
+    def kernel_grid(self, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """:meth:`probabilities` as a one-cell grid (:func:`constant_kernel_grid`); None for a subclass."""
+        if type(self) is not UniformSelection:
+            return None
+        return constant_kernel_grid(torch.full((self.light_count,), 1.0 / self.light_count, dtype=dtype), dtype)
 
 
 class PowerSelection(LightSelection):
@@ -114,6 +130,12 @@ class PowerSelection(LightSelection):
     def probabilities(self, points: ShadingPoints) -> Tensor:
         """[P, L] the same power-proportional row at every point (all 0 if every power is 0)."""
         return self.table.to(points.position.dtype)[None].expand(points.count, -1)
+
+    def kernel_grid(self, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """:meth:`probabilities` as a one-cell grid (:func:`constant_kernel_grid`); None for a subclass."""
+        if type(self) is not PowerSelection:
+            return None
+        return constant_kernel_grid(self.table, dtype)
 
 
 def grid_resolution(resolution: int | Sequence[int]) -> tuple[int, int, int]:
@@ -425,6 +447,15 @@ class SingleLightTechnique(LightMixtureTechnique):
         if type(self) is not SingleLightTechnique:
             return None
         return self.point_sampler.kernel_form()
+
+    def kernel_selection_grid(self, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """:meth:`kernel_selection` (one-hot, the same at every point) as a one-cell grid
+        (:func:`constant_kernel_grid`), for this class; None for a subclass."""
+        if type(self) is not SingleLightTechnique:
+            return None
+        row = torch.zeros(self.point_sampler.lights.count, dtype=dtype)
+        row[self.light_index] = 1.0
+        return constant_kernel_grid(row, dtype)
 
     def sample(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
         """[P, count, 3] unit directions towards light ``light_index``."""
