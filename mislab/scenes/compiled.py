@@ -121,6 +121,8 @@ class CompiledPlan:
         self.radiance = np.ascontiguousarray(kernel_scene.lights.radiance.double().numpy())
         self._grid_cache: dict = {}
         self._sample_technique_cache: dict = {}
+        self._needs_point_arrays: dict = {}
+        self._zeros: dict = {}  # per block size: (zero weights, restrict, zero plane normals), never written
 
     def _grids(self, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(grid_cells [N, 4], grid_bounds [N, 2, 3], grid_table [rows, L]) of the techniques whose selection
@@ -181,15 +183,36 @@ class CompiledPlan:
         return np.ascontiguousarray(torch.cat(blocks, dim=2).reshape(
             count_points, iterations * sum(counts), 3).double().numpy())
 
+    def needs_point_arrays(self, dtype: torch.dtype) -> bool:
+        """Does a block need per-point light weights (a light technique without a ``kernel_selection_grid``)
+        or plane normals (a Parallel technique)? Cached per dtype."""
+        needed = self._needs_point_arrays.get(dtype)
+        if needed is None:
+            grid_cells = self._grids(dtype)[0]
+            needed = any(code == TECHNIQUE_PARALLEL or (code != TECHNIQUE_BSDF and grid_cells[number, 0] == 0)
+                         for number, code in enumerate(self.codes))
+            self._needs_point_arrays[dtype] = needed
+        return needed
+
     def light_arrays(self, points: ShadingPoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(weights [N, P, L], restrict [N] bool, plane_normal [N, P, 3]) of the kernel for these points: the
         light techniques' light weights (zero for those whose selection is a grid, ``kernel_selection_grid``:
         the kernel looks the row up itself; every built-in selection is one), whether the kernel restricts
-        them to the samplable emitters, and the Parallel techniques' plane normals."""
+        them to the samplable emitters, and the Parallel techniques' plane normals. Without per-point
+        weights and Parallel techniques the zero arrays are cached per block size (shared: the kernel only
+        reads them)."""
         dtype = points.position.dtype
         count_points = points.count
         technique_count, light_count = len(self.techniques), self.emitter.shape[0]
         grid_cells = self._grids(dtype)[0]
+        if not self.needs_point_arrays(dtype):  # every selection is a grid: cached zeros (never written)
+            zeros = self._zeros.get(count_points)
+            if zeros is None:
+                zeros = (np.zeros((technique_count, count_points, light_count)),
+                         np.asarray([code != TECHNIQUE_BSDF for code in self.codes], dtype=np.bool_),
+                         np.zeros((technique_count, count_points, 3)))
+                self._zeros[count_points] = zeros
+            return zeros
         weights = np.zeros((technique_count, count_points, light_count))
         restrict = np.zeros(technique_count, dtype=np.bool_)
         plane_normal = np.zeros((technique_count, count_points, 3))
@@ -301,6 +324,7 @@ class CompiledProblems:
             raise ValueError(f"restrict_lights: expected one light per plan ({len(self.plans)}), got "
                              f"{len(self.restrict_lights)}")
         self._grid_cache: dict = {}
+        self._stacked: dict = {}
 
     def _grids(self, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(grid_cells [Q, N, 4], grid_bounds [Q, N, 2, 3], grid_table): every plan's grids, their rows in one
@@ -322,6 +346,20 @@ class CompiledProblems:
                   np.ascontiguousarray(np.concatenate(tables)))
         self._grid_cache[dtype] = cached
         return cached
+
+    def _light_arrays(self, points: ShadingPoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(weights [Q, N, P, L], restrict [Q, N], plane_normal [Q, N, P, 3]): the plans' ``light_arrays``
+        stacked; cached per block size when no plan builds per-point arrays (the kernel only reads them)."""
+        dtype = points.position.dtype
+        constant = not any(plan.needs_point_arrays(dtype) for plan in self.plans)
+        key = (points.count, dtype)
+        if constant and key in self._stacked:
+            return self._stacked[key]
+        arrays = [plan.light_arrays(points) for plan in self.plans]
+        stacked = tuple(np.stack([a[part] for a in arrays]) for part in range(3))
+        if constant:
+            self._stacked[key] = stacked
+        return stacked
 
     def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int, generator: torch.Generator,
                      torch_streams: bool = False, trace: bool = True, timings: dict | None = None,
@@ -348,10 +386,7 @@ class CompiledProblems:
             uniforms = np.zeros((problems, 0, samples, 3))
             seeds = torch.randint(0, 2**62, (problems,), generator=generator).numpy().astype(np.uint64)
         grid_cells, grid_bounds, grid_table = self._grids(dtype)
-        arrays = [plan.light_arrays(points) for plan in self.plans]
-        weights = np.stack([a[0] for a in arrays])
-        restrict = np.stack([a[1] for a in arrays])
-        plane_normal = np.stack([a[2] for a in arrays])
+        weights, restrict, plane_normal = self._light_arrays(points)
         f_shape = (count_points, problems, iterations, sum(counts), 3)
         pdf_shape = (count_points, problems, iterations, sum(counts), technique_count)
         if out is None:
