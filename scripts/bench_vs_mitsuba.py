@@ -19,7 +19,8 @@ per_light and dtype), at the same resolution for both renderers:
     power heuristic, its primary ray included), time / (pixels * spp * 2);
   - mislab: ``sample_direct_illumination`` (every technique's samples and pdfs at every sample, the
     shadow rays, f) over all shading points on ``threads`` pipeline threads, time / (points * K * M
-    [* lights]) -- "render"; and with each estimator (power, Direct, Progressive U=2; on as many threads as the render,
+    [* lights]) -- "render", into the same output tensors every round (``--fresh-outputs``: new ones, see
+    FRESH_OUTPUTS_NOTE); and with each estimator (power, Direct, Progressive U=2; on as many threads as the render,
     the pixels cut into that many parts, one torch thread each: the same numbers as one thread, checked)
     added -- "end to end";
   - the ratio mislab / Mitsuba (the target of issue 10: at most 2).
@@ -69,6 +70,10 @@ mislab's 2-thread render shared the 2 cores with a spinning drjit worker (per-th
 40-45 ms render, counted in mislab's process CPU time -- +35-55% per sample -- and taking a core).
 Sleeping is neither wall nor CPU time of either renderer."""
 ESTIMATORS = (("power", {"beta": 2.0}), ("direct", {}), ("progressive", {"update_step": 2}))
+FRESH_OUTPUTS_NOTE = """mislab's render writes into the same (f, pdf) tensors in every round (``out=``), as Mitsuba's
+renders get drjit's cached buffers: fresh outputs (``--fresh-outputs``) are newly mapped memory, a page fault
+per 4 KiB on first write (~0.75 us each on the shared 2-core VM: 40 MB written fresh 10 ms, rewritten 2.4 ms;
+veach-mis's float64 per-light outputs are 39 MB at 128x96, ~10% of its render)."""
 
 
 def find_llvm() -> str | None:
@@ -132,7 +137,7 @@ class MitsubaRenderer:
 class MislabRenderer:
     """The Table-1 config's headline techniques in mislab's scene: samples, then estimators."""
 
-    def __init__(self, config: dict, scene) -> None:
+    def __init__(self, config: dict, scene, fresh_outputs: bool = False) -> None:
         # the config's dtype as the runner resolves it (float32 unless the config says otherwise)
         self.dtype = getattr(torch, config.get("dtype", ExperimentConfig.model_fields["dtype"].default))
         self.per_light = bool(config.get("per_light", False))
@@ -151,11 +156,23 @@ class MislabRenderer:
         self.technique_count = len(specs)
         self.problems = scene.lights.count if self.per_light else 1
         self.technique_samples = self.hits.points.count * self.samples * sum(self.counts) * self.problems
+        self.fresh_outputs = fresh_outputs
+        problems = (self.problems,) if self.per_light else ()
+        shape = (self.hits.points.count, *problems, self.samples, sum(self.counts))
+        self.outputs = (torch.zeros(*shape, 3, dtype=self.dtype), torch.zeros(*shape, self.technique_count,
+                                                                             dtype=self.dtype))  # mapped now
 
     def render(self, threads: int, seed: int, points=None):
+        """(f, pdf) of every shading point (or of ``points``). The full render writes into the same output
+        tensors every time (``out=``, as a renderer renders into its framebuffer and as drjit's allocator
+        hands Mitsuba its cached buffers) unless ``fresh_outputs``: a fresh [P, (L,) K, M, 3 + N] output
+        costs a page fault per 4 KiB on its first write (FRESH_OUTPUTS_NOTE)."""
         sample = sample_per_light_problems if self.per_light else sample_direct_illumination
+        out = None
+        if points is None and not self.fresh_outputs:
+            out = self.outputs
         f, pdf, _ = sample(self.scene, self.hits.points if points is None else points, self.techniques, self.counts,
-                           self.samples, torch.Generator().manual_seed(seed), workers=threads)
+                           self.samples, torch.Generator().manual_seed(seed), workers=threads, out=out)
         return f, pdf
 
     def estimate(self, method: str, options: dict, f, pdf, threads: int = 1):
@@ -233,6 +250,9 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--dtype", choices=("config", "float32", "float64"), default="config",
                         help="mislab's dtype: the config's as the runner resolves it (default), or this one")
+    parser.add_argument("--fresh-outputs", action="store_true",
+                        help="mislab renders into new output tensors every round (as the Table-1 runner's chunks "
+                             "today) instead of reusing them")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     mi, dr, variant, note = setup_mitsuba()
@@ -240,8 +260,10 @@ def main(argv=None) -> int:
         print(f"bench_vs_mitsuba: {note}", file=sys.stderr)
         return 2
     print(f"Mitsuba {mi.__version__}, variant {variant} ({note}); torch threads in the samplers: 1; "
+          f"mislab outputs {'fresh every round' if args.fresh_outputs else 'reused across rounds'}; "
           f"load average {os.getloadavg()} on {os.cpu_count()} CPUs", flush=True)
-    results = {"variant": variant, "note": note, "load_average_start": os.getloadavg(), "scenes": {}}
+    results = {"variant": variant, "note": note, "fresh_outputs": args.fresh_outputs,
+               "load_average_start": os.getloadavg(), "scenes": {}}
     for name in args.scenes:
         config = load_config(ROOT / "configs" / "table1" / f"{name}.yaml",
                              [f"scene.width={args.width}", f"scene.height={args.height}"]
@@ -253,7 +275,7 @@ def main(argv=None) -> int:
             hits = scene.shading_points(torch.float64)
             interior, _ = comparison_mask(scene, hits)
             mitsuba = MitsubaRenderer(mi, dr, scene, args.out / name)
-            ours = MislabRenderer(config, scene)
+            ours = MislabRenderer(config, scene, fresh_outputs=args.fresh_outputs)
             ns, cpu_ns, images = measure(mitsuba, ours, args.threads, args.rounds)
             mitsuba_reference = mitsuba.render(args.reference_spp, max(args.threads), seed=12345)
         finally:

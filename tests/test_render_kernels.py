@@ -497,3 +497,36 @@ def test_per_light_problems_in_one_call_equal_one_call_per_light(dtype):
                                   out=(torch.empty(4, 3, 3, 3, 3, dtype=dtype), torch.empty(4, 4, 3, 3, 3, dtype=dtype)))
     finally:
         scene.close()
+
+
+@pytest.mark.parametrize("path", ["compiled", "torch"])
+def test_pipeline_writes_into_given_outputs(monkeypatch, path):
+    """``out=`` (a caller's reused buffers): both pipelines write the numbers they return without it into
+    the given tensors and return them; a wrong buffer is refused by name before any work."""
+    from mislab.scenes import make_per_light_techniques, sample_per_light_problems
+
+    monkeypatch.setenv(RENDER_PATH_VARIABLE, path)
+    scene = build_scene({"type": "veach-mis", "width": 12, "height": 9}, workers=2)
+    try:
+        points = scene.shading_points(torch.float64).points
+        specs = [{"type": "bsdf"}, {"type": "light", "selection": "uniform", "point": "uniform-area"}]
+        single = make_scene_techniques(scene, specs, torch.Generator().manual_seed(0))
+        groups = make_per_light_techniques(scene, specs, torch.Generator().manual_seed(0))
+        lights = scene.lights.count
+        for sample, techniques, problems in ((sample_direct_illumination, single, ()),
+                                             (sample_per_light_problems, groups, (lights,))):
+            expected_f, expected_pdf, _ = sample(scene, points, techniques, [1, 1], 2, torch.Generator().manual_seed(3),
+                                                 block_samples=200, workers=2)
+            out = (torch.full((points.count, *problems, 2, 2, 3), float("nan"), dtype=torch.float64),
+                   torch.full((points.count, *problems, 2, 2, 2), float("nan"), dtype=torch.float64))
+            f, pdf, _ = sample(scene, points, techniques, [1, 1], 2, torch.Generator().manual_seed(3),
+                               block_samples=200, workers=2, out=out)
+            assert f is out[0] and pdf is out[1]
+            assert torch.equal(f, expected_f) and torch.equal(pdf, expected_pdf)
+            assert float((f > 0).double().mean()) > 0.02
+            with pytest.raises(ValueError, match=r"out: pdf must be a contiguous torch.float64 tensor of shape"):
+                sample(scene, points, techniques, [1, 1], 2, torch.Generator(), out=(out[0], out[1].float()))
+            with pytest.raises(ValueError, match=r"out: f must be a contiguous"):
+                sample(scene, points, techniques, [1, 1], 2, torch.Generator(), out=(out[0][:-1], out[1]))
+    finally:
+        scene.close()

@@ -218,6 +218,23 @@ def _check_run(iterations: int, generator: torch.Generator, block_samples: int, 
     return workers
 
 
+def _outputs(out: tuple[Tensor, Tensor] | None, f_shape: tuple[int, ...], pdf_shape: tuple[int, ...],
+             dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+    """The pipeline's outputs (f, pdf): ``out`` checked (ValueError naming it: contiguous tensors of those
+    shapes and the points' dtype), or new tensors."""
+    if out is None:
+        return torch.empty(f_shape, dtype=dtype), torch.empty(pdf_shape, dtype=dtype)
+    if not (isinstance(out, (tuple, list)) and len(out) == 2):
+        raise ValueError(f"out: expected a pair (f, pdf) of tensors, got {type(out).__name__}")
+    for name, tensor, shape in (("f", out[0], f_shape), ("pdf", out[1], pdf_shape)):
+        if not isinstance(tensor, Tensor) or tuple(tensor.shape) != shape or tensor.dtype != dtype \
+                or not tensor.is_contiguous():
+            got = (f"{tensor.dtype} {tuple(tensor.shape)}, contiguous {tensor.is_contiguous()}"
+                   if isinstance(tensor, Tensor) else type(tensor).__name__)
+            raise ValueError(f"out: {name} must be a contiguous {dtype} tensor of shape {shape}, got {got}")
+    return out[0], out[1]
+
+
 def _in_blocks(scene: IntegrandScene, points: ShadingPoints, block_function, samples_per_pixel: int,
                generator: torch.Generator, block_samples: int, workers: int,
                compiled: bool = False, outputs: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
@@ -246,7 +263,8 @@ def _in_blocks(scene: IntegrandScene, points: ShadingPoints, block_function, sam
 
 def sample_direct_illumination(scene: IntegrandScene, points: ShadingPoints, techniques: Sequence[Any],
                                counts: Sequence[int], iterations: int, generator: torch.Generator,
-                               block_samples: int = 32768, workers: int | None = None):
+                               block_samples: int = 32768, workers: int | None = None,
+                               out: tuple[Tensor, Tensor] | None = None):
     """Draw samples and assemble ``(f, pdf, counts)`` for the estimators (one problem per pixel).
 
     scene:      an :class:`IntegrandScene` (rays are traced in it).
@@ -271,6 +289,11 @@ def sample_direct_illumination(scene: IntegrandScene, points: ShadingPoints, tec
     workers:    blocks processed at once by this many threads (default ``scene.ray_workers``); each
                 runs the whole pipeline on its blocks and traces on its own ray-tracing helper.
 
+    out:        optional (f, pdf), contiguous tensors of the result's shapes and the points' dtype, written
+                and returned (a caller rendering chunk after chunk reuses its buffers: fresh outputs cost
+                a page fault per 4 KiB on first write, ~0.8 us each here -- ~10% of the compiled path's
+                time for float64 outputs, measured).
+
     Memory: the outputs, P * K * M * (3 + N) numbers of the points' dtype, plus per worker the
     temporaries of one block (~block_samples * (L + a few) * 3 numbers). Chunk pixels so that
     P * K * M stays near 1-4 million (e.g. P = 4096 pixels for K = 20 iterations of M = 2 samples).
@@ -293,19 +316,23 @@ def sample_direct_illumination(scene: IntegrandScene, points: ShadingPoints, tec
     def block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
         return _sample_block(scene, sub, techniques, counts, iterations, block_generator, plan=plan, out=out)
 
+    shapes = ((points.count, iterations, sum(counts), 3), (points.count, iterations, sum(counts), len(techniques)))
     outputs = None
-    if plan is not None:  # the blocks write into the outputs (the torch path's blocks are concatenated)
-        dtype = points.position.dtype
-        outputs = (torch.empty(points.count, iterations, sum(counts), 3, dtype=dtype),
-                   torch.empty(points.count, iterations, sum(counts), len(techniques), dtype=dtype))
+    if plan is not None or out is not None:  # compiled: the blocks write into the outputs
+        outputs = _outputs(out, *shapes, points.position.dtype)
     f, pdf = _in_blocks(scene, points, block, iterations * sum(counts), generator, block_samples, workers,
-                        compiled=plan is not None, outputs=outputs)
+                        compiled=plan is not None, outputs=outputs if plan is not None else None)
+    if plan is None and outputs is not None:  # the torch path's concatenated blocks, into ``out``
+        outputs[0].copy_(f)
+        outputs[1].copy_(pdf)
+        f, pdf = outputs
     return f, pdf, counts
 
 
 def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
                               techniques_per_light: Sequence[Sequence[Any]], counts: Sequence[int], iterations: int,
-                              generator: torch.Generator, block_samples: int = 32768, workers: int | None = None):
+                              generator: torch.Generator, block_samples: int = 32768, workers: int | None = None,
+                              out: tuple[Tensor, Tensor] | None = None):
     """:func:`sample_direct_illumination` for L problems per pixel, one per light (Veach, Sec. 8.4:
     each light's illumination estimated separately, then added).
 
@@ -314,7 +341,8 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
     drawn by light l's techniques; within a pixel block the problems draw light by light from the
     block's generator (compiled path: one kernel call renders a block's L problems,
     :class:`mislab.scenes.compiled.CompiledProblems`). Returns ``(f [P, L, K, M, 3], pdf [P, L, K, M, N], counts)``; blocks hold
-    about ``block_samples`` samples of all L problems together.
+    about ``block_samples`` samples of all L problems together. ``out``: optional (f, pdf) to write into,
+    as in :func:`sample_direct_illumination`.
     """
     workers = _check_run(iterations, generator, block_samples, workers, scene)
     groups = [list(group) for group in techniques_per_light]
@@ -343,13 +371,17 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
 
     samples_per_pixel = iterations * sum(counts) * len(groups)
     compiled = all(plan is not None for plan in plans)
+    shapes = ((points.count, len(groups), iterations, sum(counts), 3),
+              (points.count, len(groups), iterations, sum(counts), technique_count))
     outputs = None
-    if compiled:  # no stack per block, no concatenation of the blocks (copies of every output)
-        dtype = points.position.dtype
-        outputs = (torch.empty(points.count, len(groups), iterations, sum(counts), 3, dtype=dtype),
-                   torch.empty(points.count, len(groups), iterations, sum(counts), technique_count, dtype=dtype))
+    if compiled or out is not None:  # compiled: no stack per block, no concatenation of the blocks
+        outputs = _outputs(out, *shapes, points.position.dtype)
     f, pdf = _in_blocks(scene, points, block, samples_per_pixel, generator, block_samples, workers,
-                        compiled=compiled, outputs=outputs)
+                        compiled=compiled, outputs=outputs if compiled else None)
+    if not compiled and outputs is not None:  # the torch path's concatenated blocks, into ``out``
+        outputs[0].copy_(f)
+        outputs[1].copy_(pdf)
+        f, pdf = outputs
     return f, pdf, counts
 
 
