@@ -12,6 +12,7 @@ and runs them on threads; the maths functions it calls stay free of thread and s
 
 from __future__ import annotations
 
+import itertools
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -146,4 +147,22 @@ def map_blocks(function: Callable[[slice, torch.Generator], Result], total: int,
         return [run(number) for number in range(len(starts))]
     if before_threads is not None:
         before_threads()
-    return map_in_threads(run, range(len(starts)), workers, torch_threads=torch_threads)
+    # each thread takes the next block until none is left: one task per thread, not one per block (a task
+    # per block cost the calling thread a wake-up and its futures per block, ~30 us each, measured)
+    results: list = [None] * len(starts)
+    next_block = itertools.count()  # next() is atomic under the GIL
+    failed = threading.Event()
+
+    def take_blocks(_: int) -> None:
+        while not failed.is_set():
+            number = next(next_block)
+            if number >= len(starts):
+                return
+            try:
+                results[number] = run(number)
+            except BaseException:
+                failed.set()  # the other threads stop after their current block
+                raise
+
+    map_in_threads(take_blocks, range(workers), workers, torch_threads=torch_threads)
+    return results

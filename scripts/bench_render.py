@@ -3,7 +3,7 @@
 Usage:
     .venv/bin/python scripts/bench_render.py [--pixels 4096] [--iterations 16] [--rounds 5]
                                              [--dtype float64] [--block-samples 32768] [--path compiled|torch]
-                                             [--json out.json]
+                                             [--fresh-outputs] [--json out.json]
 
 On the SAME rays (the samples of one run of Trained + Uniform spherical light sampling, one sample
 per technique per iteration, 6 lights) it measures, for 1 and 2 workers:
@@ -11,7 +11,8 @@ per technique per iteration, 6 lights) it measures, for 1 and 2 workers:
     the caller and one helper process),
   * raw embreex closest-hit throughput (``RayTracer.first_hit``),
   * end-to-end ``sample_direct_illumination`` (light selection + point sampling + every pdf + the
-    rays + f) in samples/s; workers = pipeline threads (``workers=W``, torch intra-op threads 1). The
+    rays + f) in samples/s, into the same output tensors every call (``--fresh-outputs``: new ones);
+    workers = pipeline threads (``workers=W``, torch intra-op threads 1). The
     compiled path (default) traces in the threads themselves (GIL released); ``--path torch`` times the
     torch reference path (``MISLAB_RENDER_PATH=torch``: closest-hit rays on W helper processes),
   * a control: the speed-up of 2 threads over 1 on a trivially parallel compiled loop, measured in the
@@ -130,6 +131,8 @@ def main(argv=None) -> int:
     parser.add_argument("--dtype", choices=("float64", "float32"), default="float64")
     parser.add_argument("--block-samples", type=int, default=32768)
     parser.add_argument("--path", choices=("compiled", "torch"), default="compiled")
+    parser.add_argument("--fresh-outputs", action="store_true",
+                        help="end to end into new output tensors every call instead of the same ones")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     os.environ["MISLAB_RENDER_PATH"] = args.path
@@ -155,10 +158,17 @@ def main(argv=None) -> int:
     ray_directions = directions[traced].to(torch.float32).numpy()
     far = np.full(len(origins), 1e3, dtype=np.float32)
 
+    # the pipeline renders into the same outputs every time (out=, as a renderer into its framebuffer), unless
+    # --fresh-outputs: new tensors are newly mapped memory, a page fault per 4 KiB on first write (~0.75 us each
+    # here), taken by both workers at once
+    outputs = None if args.fresh_outputs else (
+        torch.zeros(points.count, args.iterations, sum(counts), 3, dtype=dtype),
+        torch.zeros(points.count, args.iterations, sum(counts), len(techniques), dtype=dtype))
+
     def end_to_end(workers):
         return sample_direct_illumination(scene, points, techniques, counts, args.iterations,
                                           torch.Generator().manual_seed(1), block_samples=args.block_samples,
-                                          workers=workers)
+                                          workers=workers, out=outputs)
 
     for workers in (1, 2):  # warm-up: helpers started, caches and allocator warm
         scene.tracer.set_workers(workers)
@@ -206,7 +216,8 @@ def main(argv=None) -> int:
     stage_keys = list(rounds[0]["ns_per_sample_1"])
     summary["ns_per_sample_1"] = {key: {"best": min(r["ns_per_sample_1"][key] for r in rounds),
                                         "max": max(r["ns_per_sample_1"][key] for r in rounds)} for key in stage_keys}
-    result = {"scene": "staircase-2", "path": args.path, "dtype": args.dtype, "pixels": points.count, "iterations": args.iterations,
+    result = {"scene": "staircase-2", "path": args.path, "dtype": args.dtype, "fresh_outputs": args.fresh_outputs,
+              "pixels": points.count, "iterations": args.iterations,
               "samples": samples, "rays_above_horizon": int(len(origins)), "block_samples": args.block_samples,
               "cpu_count": os.cpu_count(), "rounds": rounds, "summary": summary}
 

@@ -3,7 +3,7 @@
 Usage:
     .venv/bin/python scripts/bench_vs_mitsuba.py [staircase-1 staircase-2 dining-room veach-mis]
         [--width 128 --height 96] [--rounds 3] [--threads 1 2] [--reference-spp 1024] [--dtype config]
-        [--json out.json]
+        [--fresh-outputs] [--json out.json]
 
 Mitsuba is an optional extra (``pip install mitsuba``). Its ``llvm_ad_rgb`` variant needs an LLVM
 shared library (Debian: ``apt-get install libllvm19``; LLVM 15 aborts the process): the script looks

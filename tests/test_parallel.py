@@ -88,6 +88,42 @@ def test_results_keep_item_order_and_errors_reach_the_caller():
         map_in_threads(_modes, range(3), workers=0)
 
 
+def test_map_blocks_threads_take_every_block_once_in_block_order():
+    """With 2 threads each thread takes the next block until none is left: every block once, results in
+    block order, block b's generator the serial one's; an error reaches the caller and the other thread
+    stops taking blocks."""
+    import threading
+    import time
+
+    from mislab.parallel import map_blocks
+
+    taken = []
+
+    def block(rows, generator):
+        taken.append(rows.start)
+        time.sleep(0.002)
+        return rows.start, threading.current_thread().name, float(torch.rand(1, generator=generator))
+
+    results = map_blocks(block, 100, 7, torch.Generator().manual_seed(0), workers=2)
+    serial = map_blocks(lambda rows, generator: (rows.start, None, float(torch.rand(1, generator=generator))),
+                        100, 7, torch.Generator().manual_seed(0), workers=1)
+    starts = list(range(0, 100, 7))
+    assert [r[0] for r in results] == starts and sorted(taken) == starts
+    assert [r[2] for r in results] == [r[2] for r in serial]
+    assert len({r[1] for r in results}) == 2  # both threads took blocks (2 ms each)
+    calls = []
+
+    def failing(rows, generator):
+        calls.append(rows.start)
+        time.sleep(0.002)
+        if rows.start == 14:
+            raise KeyError(rows.start)
+
+    with pytest.raises(KeyError):
+        map_blocks(failing, 100, 7, torch.Generator(), workers=2)
+    assert len(calls) < len(starts)
+
+
 @pytest.fixture(scope="module")
 def dining_room():
     from mislab.scenes import build_scene
