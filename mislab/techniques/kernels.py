@@ -413,7 +413,8 @@ def bsdf_lobe_axis(nx, ny, nz, ox, oy, oz, exponent):
 @njit(cache=True, error_model="numpy")
 def sample_lobe(ax, ay, az, k, u0, u1):
     """Power-cosine lobe sample (bsdf.sample_bsdf): cos = (1 - u0)^(1/(k+1)), azimuth 2 pi u1, in the
-    Duff et al. 2017 frame of the axis."""
+    Duff et al. 2017 frame of the axis. The azimuth's sine and cosine by :func:`sincos` (within 2 ulp of
+    libm's, inlined: libm's sincos was ~8% of the veach-mis render, perf)."""
     cos_alpha = math.sqrt(1.0 - u0) if k == 1.0 else (1.0 - u0) ** (1.0 / (k + 1.0))
     sin_alpha = math.sqrt(max(1.0 - cos_alpha * cos_alpha, 0.0))
     phi = _TWO_PI * u1
@@ -422,8 +423,9 @@ def sample_lobe(ax, ay, az, k, u0, u1):
     b = ax * ay * a
     tx, ty, tz = 1.0 + sign * ax * ax * a, sign * b, -sign * ax
     bx, by, bz = b, sign + ay * ay * a, -ay
-    cp = sin_alpha * math.cos(phi)
-    sp = sin_alpha * math.sin(phi)
+    sine, cosine = sincos(phi)
+    cp = sin_alpha * cosine
+    sp = sin_alpha * sine
     dx = cp * tx + sp * bx + cos_alpha * ax
     dy = cp * ty + sp * by + cos_alpha * ay
     dz = cp * tz + sp * bz + cos_alpha * az
