@@ -92,7 +92,7 @@ class CompiledPlan:
     """The compiled ``_sample_block`` for one technique list (see the module docstring)."""
 
     def __init__(self, kernel_scene: KernelScene, techniques: Sequence[Any], forms: Sequence[KernelForm],
-                 emitter_lights, emitter_query: bool | None = None) -> None:
+                 emitter_lights, emitter_query: bool | None = None, emitter_tables: dict | None = None) -> None:
         from mislab.scenes import embree
         from mislab.techniques.kernels import emitter_table
 
@@ -117,7 +117,12 @@ class CompiledPlan:
                 key = ("none",)
             slots.append(keys.setdefault(key, len(keys)))
         self.slots = np.asarray(slots, dtype=np.int64)
-        self.emitter_kind, self.emitter, _ = emitter_table(emitter_lights)
+        table = None if emitter_tables is None else emitter_tables.get(id(emitter_lights))
+        if table is None or table[0] is not emitter_lights:
+            table = (emitter_lights, *emitter_table(emitter_lights)[:2])
+            if emitter_tables is not None:
+                emitter_tables[id(emitter_lights)] = table
+        _, self.emitter_kind, self.emitter = table
         self.radiance = np.ascontiguousarray(kernel_scene.lights.radiance.double().numpy())
         self._grid_cache: dict = {}
         self._sample_technique_cache: dict = {}
@@ -490,10 +495,13 @@ def emitter_query_triangles(lights, margin: float = EMITTER_QUERY_MARGIN) -> tup
     return triangles.astype(np.float32), np.repeat(np.arange(lights.count, dtype=np.int64), 2)
 
 
-def compiled_plan(scene: Any, techniques: Sequence[Any], emitter_query: bool | None = None) -> CompiledPlan | None:
+def compiled_plan(scene: Any, techniques: Sequence[Any], emitter_query: bool | None = None,
+                  emitter_tables: dict | None = None) -> CompiledPlan | None:
     """A :class:`CompiledPlan` for the techniques in the scene, or None (the torch path; see the
     module docstring for when; also when a technique's pdf must carry a gradient). ``emitter_query``:
-    None -- from EMITTER_QUERY_FROM emitters on; True / False -- always / never (tests, benchmarks)."""
+    None -- from EMITTER_QUERY_FROM emitters on; True / False -- always / never (tests, benchmarks).
+    ``emitter_tables``: a dict shared by the plans of ONE render (the per-light problems' plans over the
+    same lights object build its kernel table once; ~0.3 ms per plan); None: built here."""
     if render_path() != "compiled" or not techniques:
         return None
     if any(_needs_gradients(technique) for technique in techniques):
@@ -524,4 +532,5 @@ def compiled_plan(scene: Any, techniques: Sequence[Any], emitter_query: bool | N
         emitter_lights = kernel_scene.lights
     elif not _same_lights(emitter_lights, kernel_scene.lights.to(emitter_lights.corner.dtype)):
         return None
-    return CompiledPlan(kernel_scene, techniques, forms, emitter_lights, emitter_query=emitter_query)
+    return CompiledPlan(kernel_scene, techniques, forms, emitter_lights, emitter_query=emitter_query,
+                        emitter_tables=emitter_tables)
