@@ -20,7 +20,8 @@ The boundary to scenes and techniques is declared, not discovered:
   a :class:`~mislab.techniques.protocols.LightMixtureTechnique` takes the torch fast path (pdfs of
   all techniques sharing a point sampler from one ``pdf_per_light`` evaluation, grouped by the
   samplers' declared ``group_key``);
-* per-light problems (:func:`sample_per_light_problems`) wrap the one-problem path per light;
+* per-light problems (:func:`sample_per_light_problems`) wrap the one-problem path per light (compiled:
+  a block's L problems in one kernel call, :class:`mislab.scenes.compiled.CompiledProblems`);
 * pixel blocks and their threads are scheduled by :func:`mislab.parallel.map_blocks`.
 """
 
