@@ -20,7 +20,8 @@ The boundary to scenes and techniques is declared, not discovered:
   a :class:`~mislab.techniques.protocols.LightMixtureTechnique` takes the torch fast path (pdfs of
   all techniques sharing a point sampler from one ``pdf_per_light`` evaluation, grouped by the
   samplers' declared ``group_key``);
-* per-light problems (:func:`sample_per_light_problems`) wrap the one-problem path per light;
+* per-light problems (:func:`sample_per_light_problems`) wrap the one-problem path per light (compiled:
+  a block's L problems in one kernel call, :class:`mislab.scenes.compiled.CompiledProblems`);
 * pixel blocks and their threads are scheduled by :func:`mislab.parallel.map_blocks`.
 """
 
@@ -32,7 +33,7 @@ import torch
 from torch import Tensor
 
 from mislab.parallel import map_blocks
-from mislab.scenes.compiled import CompiledPlan, compiled_plan
+from mislab.scenes.compiled import CompiledPlan, compiled_plan, compiled_problems
 from mislab.techniques.bsdf import brdf_lobe
 from mislab.techniques.geometry import (EmitterCrossings, LightHits, QuadLights, ShadingPoints, TriangleLights,
                                         emitter_crossings, intersect_lights)
@@ -218,6 +219,23 @@ def _check_run(iterations: int, generator: torch.Generator, block_samples: int, 
     return workers
 
 
+def _outputs(out: tuple[Tensor, Tensor] | None, f_shape: tuple[int, ...], pdf_shape: tuple[int, ...],
+             dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+    """The pipeline's outputs (f, pdf): ``out`` checked (ValueError naming it: contiguous tensors of those
+    shapes and the points' dtype), or new tensors."""
+    if out is None:
+        return torch.empty(f_shape, dtype=dtype), torch.empty(pdf_shape, dtype=dtype)
+    if not (isinstance(out, (tuple, list)) and len(out) == 2):
+        raise ValueError(f"out: expected a pair (f, pdf) of tensors, got {type(out).__name__}")
+    for name, tensor, shape in (("f", out[0], f_shape), ("pdf", out[1], pdf_shape)):
+        if not isinstance(tensor, Tensor) or tuple(tensor.shape) != shape or tensor.dtype != dtype \
+                or not tensor.is_contiguous():
+            got = (f"{tensor.dtype} {tuple(tensor.shape)}, contiguous {tensor.is_contiguous()}"
+                   if isinstance(tensor, Tensor) else type(tensor).__name__)
+            raise ValueError(f"out: {name} must be a contiguous {dtype} tensor of shape {shape}, got {got}")
+    return out[0], out[1]
+
+
 def _in_blocks(scene: IntegrandScene, points: ShadingPoints, block_function, samples_per_pixel: int,
                generator: torch.Generator, block_samples: int, workers: int,
                compiled: bool = False, outputs: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
@@ -246,7 +264,8 @@ def _in_blocks(scene: IntegrandScene, points: ShadingPoints, block_function, sam
 
 def sample_direct_illumination(scene: IntegrandScene, points: ShadingPoints, techniques: Sequence[Any],
                                counts: Sequence[int], iterations: int, generator: torch.Generator,
-                               block_samples: int = 32768, workers: int | None = None):
+                               block_samples: int = 32768, workers: int | None = None,
+                               out: tuple[Tensor, Tensor] | None = None):
     """Draw samples and assemble ``(f, pdf, counts)`` for the estimators (one problem per pixel).
 
     scene:      an :class:`IntegrandScene` (rays are traced in it).
@@ -271,6 +290,11 @@ def sample_direct_illumination(scene: IntegrandScene, points: ShadingPoints, tec
     workers:    blocks processed at once by this many threads (default ``scene.ray_workers``); each
                 runs the whole pipeline on its blocks and traces on its own ray-tracing helper.
 
+    out:        optional (f, pdf), contiguous tensors of the result's shapes and the points' dtype, written
+                and returned (a caller rendering chunk after chunk reuses its buffers: fresh outputs cost
+                a page fault per 4 KiB on first write, ~0.8 us each here -- ~10% of the compiled path's
+                time for float64 outputs, measured).
+
     Memory: the outputs, P * K * M * (3 + N) numbers of the points' dtype, plus per worker the
     temporaries of one block (~block_samples * (L + a few) * 3 numbers). Chunk pixels so that
     P * K * M stays near 1-4 million (e.g. P = 4096 pixels for K = 20 iterations of M = 2 samples).
@@ -293,27 +317,33 @@ def sample_direct_illumination(scene: IntegrandScene, points: ShadingPoints, tec
     def block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
         return _sample_block(scene, sub, techniques, counts, iterations, block_generator, plan=plan, out=out)
 
+    shapes = ((points.count, iterations, sum(counts), 3), (points.count, iterations, sum(counts), len(techniques)))
     outputs = None
-    if plan is not None:  # the blocks write into the outputs (the torch path's blocks are concatenated)
-        dtype = points.position.dtype
-        outputs = (torch.empty(points.count, iterations, sum(counts), 3, dtype=dtype),
-                   torch.empty(points.count, iterations, sum(counts), len(techniques), dtype=dtype))
+    if plan is not None or out is not None:  # compiled: the blocks write into the outputs
+        outputs = _outputs(out, *shapes, points.position.dtype)
     f, pdf = _in_blocks(scene, points, block, iterations * sum(counts), generator, block_samples, workers,
-                        compiled=plan is not None, outputs=outputs)
+                        compiled=plan is not None, outputs=outputs if plan is not None else None)
+    if plan is None and outputs is not None:  # the torch path's concatenated blocks, into ``out``
+        outputs[0].copy_(f)
+        outputs[1].copy_(pdf)
+        f, pdf = outputs
     return f, pdf, counts
 
 
 def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
                               techniques_per_light: Sequence[Sequence[Any]], counts: Sequence[int], iterations: int,
-                              generator: torch.Generator, block_samples: int = 32768, workers: int | None = None):
+                              generator: torch.Generator, block_samples: int = 32768, workers: int | None = None,
+                              out: tuple[Tensor, Tensor] | None = None):
     """:func:`sample_direct_illumination` for L problems per pixel, one per light (Veach, Sec. 8.4:
     each light's illumination estimated separately, then added).
 
     techniques_per_light: L lists of N techniques (list l: light l's problem, e.g. from
     :func:`make_per_light_techniques`). Problem (p, l) has f restricted to light l and samples
     drawn by light l's techniques; within a pixel block the problems draw light by light from the
-    block's generator. Returns ``(f [P, L, K, M, 3], pdf [P, L, K, M, N], counts)``; blocks hold
-    about ``block_samples`` samples of all L problems together.
+    block's generator (compiled path: one kernel call renders a block's L problems,
+    :class:`mislab.scenes.compiled.CompiledProblems`). Returns ``(f [P, L, K, M, 3], pdf [P, L, K, M, N], counts)``; blocks hold
+    about ``block_samples`` samples of all L problems together. ``out``: optional (f, pdf) to write into,
+    as in :func:`sample_direct_illumination`.
     """
     workers = _check_run(iterations, generator, block_samples, workers, scene)
     groups = [list(group) for group in techniques_per_light]
@@ -324,9 +354,14 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
     if any(len(group) != technique_count for group in groups):
         raise ValueError("techniques_per_light: every light needs the same number of techniques")
     counts = _check_counts(counts, technique_count)
-    plans = [compiled_plan(scene, group) for group in groups]
+    emitter_tables: dict = {}  # the plans over the same lights share one kernel table
+    plans = [compiled_plan(scene, group, emitter_tables=emitter_tables) for group in groups]
+    # compiled: every light's problem of a block in one kernel call (one set-up per block, not one per light)
+    problems = compiled_problems(plans, range(len(groups)))
 
     def block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
+        if problems is not None:
+            return problems.sample_block(sub, counts, iterations, block_generator, out=out)
         if out is not None:  # compiled: each light's problem written in place into its rows of the outputs
             for light, (group, plan) in enumerate(zip(groups, plans)):
                 _sample_block(scene, sub, group, counts, iterations, block_generator, light=light, plan=plan,
@@ -338,13 +373,17 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
 
     samples_per_pixel = iterations * sum(counts) * len(groups)
     compiled = all(plan is not None for plan in plans)
+    shapes = ((points.count, len(groups), iterations, sum(counts), 3),
+              (points.count, len(groups), iterations, sum(counts), technique_count))
     outputs = None
-    if compiled:  # no stack per block, no concatenation of the blocks (copies of every output)
-        dtype = points.position.dtype
-        outputs = (torch.empty(points.count, len(groups), iterations, sum(counts), 3, dtype=dtype),
-                   torch.empty(points.count, len(groups), iterations, sum(counts), technique_count, dtype=dtype))
+    if compiled or out is not None:  # compiled: no stack per block, no concatenation of the blocks
+        outputs = _outputs(out, *shapes, points.position.dtype)
     f, pdf = _in_blocks(scene, points, block, samples_per_pixel, generator, block_samples, workers,
-                        compiled=compiled, outputs=outputs)
+                        compiled=compiled, outputs=outputs if compiled else None)
+    if not compiled and outputs is not None:  # the torch path's concatenated blocks, into ``out``
+        outputs[0].copy_(f)
+        outputs[1].copy_(pdf)
+        f, pdf = outputs
     return f, pdf, counts
 
 
