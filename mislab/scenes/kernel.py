@@ -44,6 +44,11 @@ import math
 import numpy as np
 from numba import njit
 
+from mislab import numba_cache
+from mislab.scenes import embree as _embree_module
+from mislab.techniques import geometry as _geometry_module
+from mislab.techniques import kernel_forms as _kernel_forms_module
+from mislab.techniques import kernels as _technique_kernels_module
 from mislab.scenes.embree import (HIT_CONTEXT_WORDS, PACKET, RTC_FEATURE_FLAG_ALL, RTC_RAY_QUERY_FLAG_INVOKE_ARGUMENT_FILTER,
                                   rtc_intersect1, rtc_occluded8)
 from mislab.techniques.kernels import (
@@ -67,6 +72,10 @@ from mislab.techniques.kernels import (
     uniform_area_direction,
     spherical_setup,
 )
+
+# the kernels below inline compiled code and constants of these modules: their edits must invalidate the cache
+numba_cache.refresh_dependent_cache(__file__, [module.__file__ for module in (
+    _technique_kernels_module, _geometry_module, _kernel_forms_module, _embree_module)])
 
 __all__ = ["render_block", "render_problems"]
 

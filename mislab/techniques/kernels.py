@@ -39,9 +39,15 @@ import math
 import numpy as np
 from numba import njit
 
+from mislab import numba_cache
+from mislab.techniques import geometry as _geometry_module
+from mislab.techniques import kernel_forms as _kernel_forms_module
 from mislab.techniques.geometry import EDGE_TOLERANCE, QuadLights, TriangleLights
 from mislab.techniques.kernel_forms import (TECHNIQUE_BSDF, TECHNIQUE_PARALLEL, TECHNIQUE_SPHERICAL,
                                             TECHNIQUE_UNIFORM_AREA)
+
+# the kernels below read constants of these modules (frozen into the compiled code): edits invalidate the cache
+numba_cache.refresh_dependent_cache(__file__, [_geometry_module.__file__, _kernel_forms_module.__file__])
 
 __all__ = ["EMITTER_QUAD", "EMITTER_TRIANGLE", "EMITTER_COLUMNS", "TECHNIQUE_BSDF", "TECHNIQUE_UNIFORM_AREA", "TECHNIQUE_SPHERICAL",
            "TECHNIQUE_PARALLEL", "CACHE_COLUMNS", "emitter_table", "band_epsilon"]
