@@ -900,7 +900,8 @@ if numba is not None:
         with ``l = max_k n_k p_k`` and ``r_k = n_k p_k / l``, a sample of technique ``t = technique[m]``
         contributes ``f factor / l``: balance ``factor = l / q`` (``f / q`` with ``q = sum_k n_k p_k`` when q is
         a normal finite number, else the ratio form ``(f / l) / sum_k r_k``); power ``r_t^(beta - 1) /
-        sum_k r_k^beta``; maximum 1 if t is the first technique with the largest ``n_k p_k``, else 0; cutoff
+        sum_k r_k^beta`` (beta = 2: ``f n_t p_t / sum_k (n_k p_k)^2``, one division, where that sum is a normal
+        finite number); maximum 1 if t is the first technique with the largest ``n_k p_k``, else 0; cutoff
         ``1 / sum_{kept} r_k`` if t is kept (``n_t p_t >= alpha l``), else 0. ``f factor / l`` is one product
         with ``factor / l`` where that is finite, else ``(f factor) / l`` (a subnormal l). A sample with
         every pdf 0 contributes 0, and so does one whose own pdf is 0 (balance: its f, zeroed by the value
@@ -950,6 +951,14 @@ if numba is not None:
                     if kind == 1:  # power: r_t^(beta - 1) / sum_k r_k^beta
                         powered = zero
                         if parameter == 2:
+                            for j in range(size):
+                                powered += weighted[j] * weighted[j]
+                            if powered >= tiny and powered < infinity:  # factor / l = n_t p_t / sum_k (n_k p_k)^2
+                                combined = own / powered
+                                for c in range(channels):
+                                    total[c] += f[p, k, m, c] * combined
+                                continue
+                            powered = zero  # the squares under- or overflow: the ratio form
                             for j in range(size):
                                 ratio = weighted[j] / largest
                                 powered += ratio * ratio
