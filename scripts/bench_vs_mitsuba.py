@@ -210,7 +210,9 @@ def measure(mitsuba: MitsubaRenderer, ours: MislabRenderer, threads_list, rounds
     for threads in threads_list:
         mitsuba.render(spp, threads)  # warm-up: kernel compilation, thread pools
         time.sleep(SETTLE_S)
-        ours.render(threads, 0, warm_points)
+        warm_f, warm_pdf = ours.render(threads, 0, warm_points)
+        for method, options in ESTIMATORS:  # the estimators' kernels compiled (or loaded) before any timed call
+            ours.estimate(method, options, warm_f, warm_pdf, threads)
     for number in range(rounds):
         for threads in threads_list:
             image, wall, cpu = timed(lambda: mitsuba.render(spp, threads, seed=1 + number))

@@ -314,3 +314,20 @@ def test_compile_kernels_compiles_every_kernel(dtype):
     assert len(kernels) >= 6
     for name, kernel in kernels.items():
         assert any(numpy_dtype in (getattr(arg, "dtype", None) for arg in signature) for signature in kernel.signatures), name
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_zero_undrawable_compiled_matches_torch(dtype):
+    """The compiled copy (one pass) zeroes exactly the samples whose own technique's pdf is 0, like the torch
+    mask; with none undrawable f itself is returned."""
+    from mislab.estimators.pooled import zero_undrawable
+
+    f, pdf = samples(dtype, batch=(7, 2), iterations=5, techniques=3, channels=3, case="zero-pdfs", seed=4)
+    counts = (1, 1, 1)
+    fast, eager = both(lambda: zero_undrawable(f, pdf, counts))
+    assert torch.equal(fast, eager)
+    own = pdf.diagonal(dim1=-2, dim2=-1)
+    assert bool((own == 0).any()) and bool((fast[own == 0] == 0).all())
+    assert torch.equal(fast[own > 0], f[own > 0])
+    f, pdf = samples(dtype, techniques=3, channels=3)
+    assert zero_undrawable(f, pdf, counts) is f

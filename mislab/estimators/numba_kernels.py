@@ -1000,6 +1000,40 @@ if numba is not None:
         return count
 
 
+if numba is not None:
+
+    @_kernel
+    def _zero_undrawable_kernel(pdf, f, technique, out):  # pragma: no cover - compiled
+        """``out = f`` with the values of the samples whose own technique's pdf is not > 0 set to 0:
+        ``pdf [B, M, N]``, ``f [B, M, C]``, ``technique [M]`` -> ``out [B, M, C]``."""
+        problems, samples = pdf.shape[0], pdf.shape[1]
+        channels = f.shape[2]
+        zero = f.dtype.type(0)
+        for p in range(problems):
+            for m in range(samples):
+                if pdf[p, m, technique[m]] > 0:
+                    for c in range(channels):
+                        out[p, m, c] = f[p, m, c]
+                else:
+                    for c in range(channels):
+                        out[p, m, c] = zero
+
+
+def zero_undrawable_copy(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> Tensor:
+    """A copy of ``f [*, M, C]`` with the values of the samples of ``pdf [*, M, N]`` whose own technique's pdf is
+    0 set to 0, in one pass (against a mask, a broadcast and ``torch.where`` in torch: measured on veach-mis's
+    per-light outputs, float64, 16% of the samples undrawable, 28 -> 8 ns per pixel sample, one thread, CPU).
+    Only when :func:`usable`."""
+    samples, size, channels = pdf.shape[-2], pdf.shape[-1], f.shape[-1]
+    problems = int(np.prod(pdf.shape[:-2], dtype=np.int64))
+    out = torch.empty(f.shape, dtype=f.dtype)
+    if problems and samples and channels:
+        _zero_undrawable_kernel(pdf.detach().reshape(problems, samples, size).contiguous().numpy(),
+                                f.detach().reshape(problems, samples, channels).contiguous().numpy(),
+                                _technique_array(counts), out.numpy().reshape(problems, samples, channels))
+    return out
+
+
 def _technique_array(counts: Sequence[int]) -> np.ndarray:
     """The technique that drew each sample of an iteration, ``[M]`` (int64)."""
     return np.repeat(np.arange(len(counts), dtype=np.int64), np.asarray(counts, dtype=np.int64))
@@ -1102,6 +1136,7 @@ def compile_kernels(dtype: torch.dtype) -> None:
     for kind in HEURISTIC_KINDS:
         heuristic_estimate(kind, f, pdf, counts, 1.0)
     any_undrawable(pdf, counts)
+    zero_undrawable_copy(f, pdf, counts)
     value_checks(f, pdf, counts)
     for lazy in (False, True):
         _, sums, alpha, plain = progressive_chunk(f, pdf, counts, 0, [False, True], [False, True],

@@ -71,7 +71,12 @@ def drawable(pdf: Tensor, counts: Sequence[int]) -> Tensor | None:
 
 
 def zero_undrawable(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> Tensor:
-    """``f [*batch, K, M, C]`` with the values of undrawable samples (own technique's pdf 0) set to 0."""
+    """``f [*batch, K, M, C]`` with the values of undrawable samples (own technique's pdf 0) set to 0 (``f``
+    itself when there are none; a new tensor otherwise)."""
+    if pdf.numel() and f.shape[:-1] == pdf.shape[:-1] and numba_kernels.usable(f, pdf):
+        if known_drawable(pdf, counts) or not numba_kernels.any_undrawable(pdf, counts):
+            return f
+        return numba_kernels.zero_undrawable_copy(f, pdf, counts)  # one compiled pass
     mask = drawable(pdf, counts)
     return f if mask is None else torch.where(mask[..., None], f, torch.zeros((), dtype=f.dtype, device=f.device))
 
