@@ -21,6 +21,8 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from mislab.outputs import write_text
+
 __all__ = ["dependency_stamp", "refresh_dependent_cache"]
 
 STAMP_SUFFIX = ".dependencies.sha256"
@@ -64,7 +66,7 @@ def refresh_dependent_cache(module_file: str | os.PathLike, dependencies: Sequen
             for index in directory.glob(f"{module_file.stem}.*.nbi"):
                 index.unlink(missing_ok=True)
                 removed = True
-            stamp_file.write_text(stamp + "\n")
+            write_text(stamp_file, stamp + "\n")  # atomic: concurrent processes may refresh at once
         except OSError:
             continue
     return removed
