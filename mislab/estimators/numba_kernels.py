@@ -562,11 +562,15 @@ if numba is not None:
                         first = position * samples
                         target = slot[position] * samples
                         for i in range(width):
+                            # views, so that the loop's indices start at 0 (no negative-index wrap-around test
+                            # per element: the loop vectorizes)
+                            source = natural[i, first:first + samples]
+                            destination = ordered[b, i, target:target + samples]
                             value = zero
                             for s in range(samples):
-                                entry = natural[i, first + s]
+                                entry = source[s]
                                 value += entry
-                                ordered[b, i, target + s] = entry
+                                destination[s] = entry
                             stats[position, i, b] = one - value if i < size else value
                             ordered_stats[b, i, slot[position]] = stats[position, i, b]
             else:
@@ -819,6 +823,14 @@ if numba is not None:
                         alpha[p, i, c] = lane_alpha[i, c, b]
 
 
+LAZY_LANES = 16
+"""Lanes of the Progressive kernel when it adds the fold sums by Gram passes (:data:`FOLD_GRAM_FROM`): it keeps
+every lane's samples of the chunk in fold order until the updates read them (``K M (N + C)`` numbers per lane,
+17 MB for 32 lanes at N = 64, K = 16, float64), so fewer lanes stay in cache. Measured (one thread, CPU time,
+K = 16, U = 4, per problem) with 4 / 8 / 16 / 32 lanes: float64 N = 48 424 / 371 / 322 / 353 us, N = 64
+941 / 787 / 744 / 869 us; float32 N = 64 818 / 583 / 476 / 457 us."""
+
+
 def ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
     """The pivot-dropping LDL^T solve of :mod:`mislab.estimators.solve` (same order, same pivot test),
     ``matrix [*, N, N]``, ``columns [*, N, C]`` (same batch shape) -> ``alpha [*, N, C]``, LANES systems at a
@@ -868,13 +880,14 @@ def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int,
     estimates = pdf.new_empty(problems, chunk, channels)
     if problems and chunk and samples:
         constants = _constants(pdf.dtype)
+        use_gram = bool(size >= FOLD_GRAM_FROM if lazy is None else lazy)
         _progressive_kernel(
             pdf.detach().reshape(problems, chunk, samples, size).contiguous().numpy(),
             f.detach().reshape(problems, chunk, samples, channels).contiguous().numpy(),
             np.asarray(counts, dtype=constants.dtype), constants, np.asarray(is_update, dtype=np.bool_),
             np.asarray(is_decision, dtype=np.bool_), int(start), float(rcond), float(regularization),
-            bool(size >= FOLD_GRAM_FROM if lazy is None else lazy), state.numpy(), alpha_state.numpy(),
-            plain_state.numpy(), estimates.numpy(), LANES)
+            use_gram, state.numpy(), alpha_state.numpy(), plain_state.numpy(), estimates.numpy(),
+            LAZY_LANES if use_gram else LANES)
     elif problems:
         estimates.zero_()
     if not with_state:
