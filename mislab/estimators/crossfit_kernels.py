@@ -53,8 +53,13 @@ def _constants(dtype: torch.dtype) -> np.ndarray:
 
 
 if numba is not None:
+    from mislab import numba_cache
+    from mislab.estimators import numba_kernels
+    from mislab.estimators.numba_kernels import ldl_solve_lanes
+
+    # the final stage inlines numba_kernels' compiled solver: an edit there must invalidate this module's cache
+    numba_cache.refresh_dependent_cache(__file__, [numba_kernels.__file__])
     _kernel = numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy", nogil=True)
-    _inlined = numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy", inline="always")
 
     @_kernel
     def _fold_statistics_kernel(pdf, f, counts, constants, start, state):  # pragma: no cover - compiled
@@ -137,63 +142,6 @@ per problem, shared machine), compile-time 8 lanes -> run-time 32: float32 N = 2
 
 if numba is not None:
 
-    @_inlined
-    def _ldl_solve_lanes(system, sp, right, rp, rcond, regularization, work, pivot_inverse, multiplier, alpha, ap, zero):  # pragma: no cover
-        """Pivot-dropping ``L D L^T`` solves of ``lane_count`` systems at once, the lane index last (:func:`mislab.
-        estimators.solve._ldl_solve` per lane: same order, pivot test ``d_j > rcond * A_jj`` -- a select --, a
-        dropped pivot gives ``alpha_j = 0``; ``regularization`` adds ``lambda mean(diag) I`` first):
-        ``system[sp] [N, N, L]`` (lower triangle read), ``right[rp] [N, C, L]`` -> ``alpha[ap] [N, C, L]``. ``work [N, N, L]``, ``pivot_inverse [N, L]``, ``multiplier [L]`` scratch."""
-        size = system.shape[1]
-        channels = right.shape[2]
-        lane_count = work.shape[2]  # read at run time: a compile-time count is unrolled, not vectorized
-        for i in range(size):
-            for j in range(i + 1):
-                for lane in range(lane_count):
-                    work[i, j, lane] = system[sp, i, j, lane]
-        if regularization > 0:
-            for lane in range(lane_count):
-                scale = zero
-                for i in range(size):
-                    scale += system[sp, i, i, lane]
-                shift = regularization * (scale / size)
-                for i in range(size):
-                    work[i, i, lane] = work[i, i, lane] + shift
-        for i in range(size):
-            for lane in range(lane_count):
-                pivot_inverse[i, lane] = work[i, i, lane]
-        for j in range(size):
-            for lane in range(lane_count):
-                pivot = work[j, j, lane]
-                kept = pivot > rcond * pivot_inverse[j, lane]
-                pivot_inverse[j, lane] = (1 + zero) / (pivot if kept else 1 + zero) if kept else zero
-            for k in range(j + 1, size):
-                for lane in range(lane_count):
-                    work[j, k, lane] = work[k, j, lane]
-            for i in range(j + 1, size):
-                for lane in range(lane_count):
-                    multiplier[lane] = work[i, j, lane] * pivot_inverse[j, lane]
-                for k in range(j + 1, i + 1):
-                    for lane in range(lane_count):
-                        work[i, k, lane] -= multiplier[lane] * work[j, k, lane]
-            for i in range(j + 1, size):
-                for lane in range(lane_count):
-                    work[i, j, lane] = work[i, j, lane] * pivot_inverse[j, lane]
-        for c in range(channels):
-            for i in range(size):
-                for lane in range(lane_count):
-                    alpha[ap, i, c, lane] = right[rp, i, c, lane]
-            for j in range(size):  # L y = b
-                for k in range(j + 1, size):
-                    for lane in range(lane_count):
-                        alpha[ap, k, c, lane] -= work[k, j, lane] * alpha[ap, j, c, lane]
-            for j in range(size):  # z = D^+ y
-                for lane in range(lane_count):
-                    alpha[ap, j, c, lane] *= pivot_inverse[j, lane]
-            for j in range(size - 1, -1, -1):  # L^T alpha = z
-                for k in range(j + 1, size):
-                    for lane in range(lane_count):
-                        alpha[ap, j, c, lane] -= work[k, j, lane] * alpha[ap, k, c, lane]
-
     @_kernel
     def _final_lanes_kernel(state, fold_iterations, counts, constants, safeguard, rcond, regularization, out, lane_count):  # pragma: no cover
         """The cross-fitted estimate (:func:`mislab.estimators.crossfit._from_folds`, same rule), ``lane_count``
@@ -232,6 +180,7 @@ if numba is not None:
         product_bound = np.empty(lane_count, dtype=dtype)
         work = np.empty((size, size, lane_count), dtype=dtype)
         pivot_inverse = np.empty((size, lane_count), dtype=dtype)
+        column = np.empty((size, lane_count), dtype=dtype)
         ridge = np.empty(lane_count, dtype=dtype)
         estimate = np.empty((channels, lane_count), dtype=dtype)
         for block in range(problems // lane_count):
@@ -274,7 +223,7 @@ if numba is not None:
                                 for lane in range(lane_count):
                                     right[0, i, c, lane] = total[i, size + c, lane] - (sums[k, 0, i, size + c, lane]
                                                                                        + sums[l, 0, i, size + c, lane])
-                        _ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, product, pair_alpha, p, zero)
+                        ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, column, pair_alpha, p)
                         fit_iterations = max(iterations - (fold_iterations[k] + fold_iterations[l]), one)
                         for c in range(channels):
                             for lane in range(lane_count):
@@ -361,12 +310,12 @@ if numba is not None:
                         linear[lane] += counts[i] if system[0, i, i, lane] > 0 else zero
                 for lane in range(lane_count):
                     ridge[lane] = quadratic[lane] / (max(linear[lane], one) * max(ridge[lane], one))
-                _ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, product, solution, 0, zero)
+                ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 0)
                 if safeguard:
                     for i in range(size):
                         for lane in range(lane_count):
                             system[1, i, i, lane] = system[1, i, i, lane] + ridge[lane] / counts[i]
-                    _ldl_solve_lanes(system, 1, right, 0, rcond, regularization, work, pivot_inverse, product, solution, 1, zero)
+                    ldl_solve_lanes(system, 1, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 1)
                 for c in range(channels):
                     for lane in range(lane_count):
                         product[lane] = zero

@@ -328,9 +328,9 @@ N = 8 6.9 -> 5.1 -> 5.1 us (64 lanes: float32 N = 8 3.5 us, float64 no better). 
 if numba is not None:
 
     @_inlined
-    def _ldl_solve_lanes(matrix, mp, columns, cp, rcond, regularization, work, pivot_inverse, column, alpha, ap):  # pragma: no cover
+    def ldl_solve_lanes(matrix, mp, columns, cp, rcond, regularization, work, pivot_inverse, column, alpha, ap):  # pragma: no cover
         """The pivot-dropping ``L D L^T`` solve (:func:`mislab.estimators.solve._ldl_solve`, same order and pivot
-        test per lane; ``regularization`` adds ``lambda mean(diag) I`` first) of lane_count problems at once:
+        test per lane; the compiled solver of every lane kernel, :mod:`mislab.estimators.crossfit_kernels` too; ``regularization`` adds ``lambda mean(diag) I`` first) of lane_count problems at once:
         ``matrix[mp] [N, N, L]`` (lower triangle read), ``columns[cp] [N, C, L]`` -> ``alpha[ap] [N, C, L]``;
         ``work [N, N, L]``, ``pivot_inverse [N, L]``, ``column [N, L]`` scratch."""
         size = matrix.shape[1]
@@ -384,7 +384,7 @@ if numba is not None:
 
     @_kernel
     def _ldl_solve_lanes_batch(matrix, columns, rcond, alpha, lane_count):  # pragma: no cover - compiled
-        """:func:`_ldl_solve_lanes` for every problem, ``lane_count`` at a time (the last block padded with
+        """:func:`ldl_solve_lanes` for every problem, ``lane_count`` at a time (the last block padded with
         zero systems: alpha 0): ``matrix [B, N, N]`` (lower triangle read), ``columns [B, N, C]`` -> ``alpha``."""
         problems, size = matrix.shape[0], matrix.shape[1]
         channels = columns.shape[2]
@@ -410,7 +410,7 @@ if numba is not None:
                         lane_matrix[0, i, j, b] = zero
                     for c in range(channels):
                         lane_columns[0, i, c, b] = zero
-            _ldl_solve_lanes(lane_matrix, 0, lane_columns, 0, rcond, 0.0, work, pivot_inverse, column, lane_alpha, 0)
+            ldl_solve_lanes(lane_matrix, 0, lane_columns, 0, rcond, 0.0, work, pivot_inverse, column, lane_alpha, 0)
             for b in range(lanes):
                 for i in range(size):
                     for c in range(channels):
@@ -651,7 +651,7 @@ if numba is not None:
                                 for c in range(channels):
                                     for b in range(lane_count):
                                         right[q, i, c, b] = sums[q, 0, i, size + c, b]
-                            _ldl_solve_lanes(system, q, right, q, rcond, regularization, work, pivot_inverse,
+                            ldl_solve_lanes(system, q, right, q, rcond, regularization, work, pivot_inverse,
                                              column, solution, q)
                             for b in range(lane_count):  # kept pivots (solve.kept_dimensions)
                                 dimensions[q, b] = 0
@@ -735,7 +735,7 @@ if numba is not None:
                             system[1, i, i, b] = system[1, i, i, b] + weighted_diagonal[b] / counts[i]
                     solved_plain = False
                     if is_decision[position]:  # the plain solve of both folds may keep no more pivots than each fold's
-                        _ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 0)
+                        ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 0)
                         solved_plain = True
                         for b in range(lane_count):
                             dimensions[2, b] = 0
@@ -761,9 +761,9 @@ if numba is not None:
                             else:
                                 any_ridge = True
                     if any_plain and not solved_plain:
-                        _ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 0)
+                        ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 0)
                     if any_ridge:
-                        _ldl_solve_lanes(system, 1, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 1)
+                        ldl_solve_lanes(system, 1, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 1)
                     for c in range(channels):
                         for i in range(size):
                             for b in range(lane_count):
