@@ -417,6 +417,20 @@ if numba is not None:
                         alpha[first + b, i, c] = lane_alpha[0, i, c, b]
 
     @_inlined
+    def _add_outer_lanes(sums, fold, pair, vectors, row, size, lane_count):  # pragma: no cover - compiled
+        """``sums[fold, pair, i, j, :] += v_i v_j`` for ``j <= i < size`` and for ``size <= j < width``, with
+        ``v = vectors[row] [width, lanes]`` (one vector per lane): one sample's or one iteration's outer product
+        into the lower triangle and the right-hand block of a fold's sums."""
+        width = vectors.shape[1]
+        for i in range(size):
+            for j in range(i + 1):
+                for b in range(lane_count):
+                    sums[fold, pair, i, j, b] += vectors[row, i, b] * vectors[row, j, b]
+            for j in range(size, width):
+                for b in range(lane_count):
+                    sums[fold, pair, i, j, b] += vectors[row, i, b] * vectors[row, j, b]
+
+    @_inlined
     def _flush_fold(ordered, ordered_stats, samples, size, low, high, pair, gram, sums, b, q):  # pragma: no cover
         """Add iterations ``[low, high)`` of lane b's fold-ordered columns to fold q's sums: pair 0,
         ``sums[q, 0, :, :, b]`` += the Gram blocks of ``r = [W, f S]`` over their samples (``<A>`` lower triangle,
@@ -779,22 +793,10 @@ if numba is not None:
                 seen[fold] += 1
                 if lazy:
                     continue
-                # this iteration's sums into its fold (lower triangles)
+                # this iteration's sums into its fold (lower triangles): [<A> | <b>] from its samples, [Q | r] from it
                 for s in range(position * samples, (position + 1) * samples):
-                    for i in range(size):
-                        for j in range(i + 1):
-                            for b in range(lane_count):
-                                sums[fold, 0, i, j, b] += rows[s, i, b] * rows[s, j, b]
-                        for j in range(size, width):
-                            for b in range(lane_count):
-                                sums[fold, 0, i, j, b] += rows[s, i, b] * rows[s, j, b]
-                for i in range(size):
-                    for j in range(i + 1):
-                        for b in range(lane_count):
-                            sums[fold, 1, i, j, b] += stats[position, i, b] * stats[position, j, b]
-                    for j in range(size, width):
-                        for b in range(lane_count):
-                            sums[fold, 1, i, j, b] += stats[position, i, b] * stats[position, j, b]
+                    _add_outer_lanes(sums, fold, 0, rows, s, size, lane_count)
+                _add_outer_lanes(sums, fold, 1, stats, position, size, lane_count)
             if lazy:
                 for q in range(2):
                     for b in range(lane_count):
