@@ -331,3 +331,36 @@ def test_zero_undrawable_compiled_matches_torch(dtype):
     assert torch.equal(fast[own > 0], f[own > 0])
     f, pdf = samples(dtype, techniques=3, channels=3)
     assert zero_undrawable(f, pdf, counts) is f
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_undrawable_samples_whose_f_is_already_zero_need_no_copy(dtype):
+    """A renderer writes f = 0 where a technique could not draw: the value checks see it and zeroing returns f
+    itself (no copy); one undrawable sample with f != 0 (in one channel) still gets its copy zeroed. Both give
+    the eager path's numbers."""
+    from mislab.estimators.pooled import zero_undrawable
+    from mislab.estimators.validate import check_sample_arrays
+
+    f, pdf = samples(dtype, techniques=3, channels=3)
+    counts = (1, 1, 1)
+    pdf = pdf.clone()
+    pdf[1, 2, 3].diagonal().zero_()  # every sample of one iteration undrawable
+    pdf[4, 0, 0, 2, 2] = 0.0
+    rendered = f.clone()
+    rendered[1, 2, 3] = 0.0
+    rendered[4, 0, 0, 2] = 0.0
+    channels, _, _ = check_sample_arrays(rendered, pdf, counts)
+    assert zero_undrawable(channels, pdf, counts) is channels
+    assert not numba_kernels.any_undrawable(pdf, counts, rendered)
+    assert numba_kernels.any_undrawable(pdf, counts)
+    stray = rendered.clone()
+    stray[4, 0, 0, 2, 1] = 5.0  # one channel of one undrawable sample
+    assert numba_kernels.any_undrawable(pdf, counts, stray)
+    channels, _, _ = check_sample_arrays(stray, pdf, counts)
+    zeroed = zero_undrawable(channels, pdf, counts)
+    assert zeroed is not channels and torch.equal(zeroed, rendered)
+    for method in ("direct", "progressive", "balance", "power"):
+        for values in (rendered, stray):
+            fast, eager = both(lambda: estimate(method, values, pdf, counts))
+            assert_close(fast, eager, dtype)
+        assert torch.equal(estimate(method, stray, pdf, counts), estimate(method, rendered, pdf, counts))

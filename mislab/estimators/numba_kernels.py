@@ -1014,6 +1014,21 @@ if numba is not None:
                 count += not pdf[p, m, technique[m]] > 0
         return count
 
+    @_kernel
+    def _undrawable_with_f_count(pdf, f, technique):  # pragma: no cover - compiled
+        """Number of samples whose own technique's pdf is 0 and whose f is not 0 in every channel (``pdf [B, M,
+        N]``, ``f [B, M, C]``, ``technique [M]``): the samples :func:`zero_undrawable_copy` would change."""
+        problems, samples, channels = pdf.shape[0], pdf.shape[1], f.shape[2]
+        count = 0
+        for p in range(problems):
+            for m in range(samples):
+                if not pdf[p, m, technique[m]] > 0:
+                    carries_f = False
+                    for c in range(channels):
+                        carries_f = carries_f or not f[p, m, c] == 0
+                    count += carries_f
+        return count
+
 
 if numba is not None:
 
@@ -1071,14 +1086,18 @@ def heuristic_estimate(kind: str, f: Tensor, pdf: Tensor, counts: Sequence[int],
     return out.reshape(*batch, channels) / iterations
 
 
-def any_undrawable(pdf: Tensor, counts: Sequence[int]) -> bool:
-    """Has some sample of ``pdf [*, M, N]`` its own technique's pdf 0? One pass. Only when :func:`usable`."""
+def any_undrawable(pdf: Tensor, counts: Sequence[int], f: Tensor | None = None) -> bool:
+    """Has some sample of ``pdf [*, M, N]`` its own technique's pdf 0 (and, given ``f [*, M, C]``, an f that is
+    not 0 in every channel there: a sample that zeroing would change)? One pass. Only when :func:`usable`."""
     samples, size = pdf.shape[-2], pdf.shape[-1]
     problems = int(np.prod(pdf.shape[:-2], dtype=np.int64))
     if not problems or not samples:
         return False
-    return bool(_undrawable_count(pdf.detach().reshape(problems, samples, size).contiguous().numpy(),
-                                  _technique_array(counts)))
+    flat_pdf = pdf.detach().reshape(problems, samples, size).contiguous().numpy()
+    if f is None:
+        return bool(_undrawable_count(flat_pdf, _technique_array(counts)))
+    values = f.detach().reshape(problems, samples, f.shape[-1]).contiguous().numpy()
+    return bool(_undrawable_with_f_count(flat_pdf, values, _technique_array(counts)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -1120,7 +1139,9 @@ if numba is not None:
 
 def value_checks(f: Tensor | None, pdf: Tensor, counts: Sequence[int]) -> tuple[int, int, int, int]:
     """``(pdf has NaN/Inf, pdf has negative values, f has NaN/Inf, number of undrawable samples)`` of
-    ``pdf [*, K, M, N]`` and ``f [*, K, M, C]`` (None: no f) in one pass (numba). Only when :func:`usable`."""
+    ``pdf [*, K, M, N]`` and ``f [*, K, M, C]`` (None: no f) in one pass (numba). Only when :func:`usable`.
+    (Whether f is 0 at the undrawable samples is :func:`any_undrawable` with f, a second pass: inside this one
+    the test made the whole pass 2.7x slower, 1.8 -> 4.7 ns per sample on veach-mis's outputs.)"""
     iterations, samples, size = (pdf.shape[-3] if pdf.dim() >= 3 else 1), pdf.shape[-2], pdf.shape[-1]
     problems = int(np.prod(pdf.shape[:-3], dtype=np.int64)) if pdf.dim() >= 3 else 1
     out = np.zeros(4, dtype=np.int64)
@@ -1151,6 +1172,7 @@ def compile_kernels(dtype: torch.dtype) -> None:
     for kind in HEURISTIC_KINDS:
         heuristic_estimate(kind, f, pdf, counts, 1.0)
     any_undrawable(pdf, counts)
+    any_undrawable(pdf, counts, f)
     zero_undrawable_copy(f, pdf, counts)
     value_checks(f, pdf, counts)
     for lazy in (False, True):

@@ -33,7 +33,7 @@ import torch
 from torch import Tensor
 
 from . import numba_kernels
-from .validate import known_drawable
+from .validate import known_drawable, known_zero_where_undrawable
 
 
 def counts_tensor(counts: Sequence[int], like: Tensor) -> Tensor:
@@ -72,9 +72,12 @@ def drawable(pdf: Tensor, counts: Sequence[int]) -> Tensor | None:
 
 def zero_undrawable(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> Tensor:
     """``f [*batch, K, M, C]`` with the values of undrawable samples (own technique's pdf 0) set to 0 (``f``
-    itself when there are none; a new tensor otherwise)."""
+    itself when there are none or when f is 0 there already -- a renderer's output --; a new tensor otherwise:
+    measured on veach-mis's per-light outputs, float64, the copy and its fresh pages cost about 11 ns per
+    technique sample, a third of Direct's time)."""
     if pdf.numel() and f.shape[:-1] == pdf.shape[:-1] and numba_kernels.usable(f, pdf):
-        if known_drawable(pdf, counts) or not numba_kernels.any_undrawable(pdf, counts):
+        if (known_drawable(pdf, counts) or known_zero_where_undrawable(f, pdf, counts)
+                or not numba_kernels.any_undrawable(pdf, counts, f)):
             return f
         return numba_kernels.zero_undrawable_copy(f, pdf, counts)  # one compiled pass
     mask = drawable(pdf, counts)

@@ -4,7 +4,8 @@ Every check raises :class:`ValueError` naming the argument and what is wrong. Th
 (NaN/Inf, negative pdf) cost one reduction over each tensor; where the numba kernels apply
 (:func:`mislab.estimators.numba_kernels.usable`) :func:`check_sample_arrays` makes them and the
 undrawable-sample count of :func:`mislab.estimators.pooled.zero_undrawable` in one pass over pdf and f
-(:func:`~mislab.estimators.numba_kernels.value_checks`; same errors, same order). Pass ``validate=False`` to
+(:func:`~mislab.estimators.numba_kernels.value_checks`; same errors, same order; it also sees whether f is
+already 0 at the undrawable samples, so that zeroing them needs no copy). Pass ``validate=False`` to
 :func:`mislab.estimators.estimate` to skip them on a hot path whose inputs are known good
 (shape and option checks always run: they cost nothing).
 """
@@ -91,6 +92,9 @@ def check_sample_arrays(
             raise ValueError("f: contains NaN or Inf")
         if not undrawable:
             _remember_drawable(pdf, counts)
+        elif not numba_kernels.any_undrawable(pdf, counts, f_channels):
+            # a renderer's output: f is already 0 wherever the sample was not drawable (zeroing needs no copy)
+            _remember_zero_where_undrawable(f_channels, pdf, counts)
     elif check_values and f.numel() and not _all_finite(f):
         raise ValueError("f: contains NaN or Inf")
     return f_channels, has_channels, counts
@@ -128,6 +132,7 @@ def _check_f(f: Tensor, pdf: Tensor, counts: Sequence[int] | Tensor) -> tuple[Te
 
 
 _checked_drawable: dict[str, Any] = {"pdf": None, "key": None}
+_checked_zero_f: dict[str, Any] = {"f": None, "pdf": None, "key": None}
 
 
 def _drawable_key(pdf: Tensor, counts: Sequence[int]) -> tuple:
@@ -139,6 +144,22 @@ def _remember_drawable(pdf: Tensor, counts: Sequence[int]) -> None:
     with its storage address and version: an in-place change or another tensor does not match)."""
     _checked_drawable["pdf"] = weakref.ref(pdf)
     _checked_drawable["key"] = _drawable_key(pdf, counts)
+
+
+def _remember_zero_where_undrawable(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> None:
+    """Record that the fused value checks found ``f`` 0 in every channel at every undrawable sample of ``pdf``
+    (both tensors by weak reference, with their storage addresses and versions, as :func:`_remember_drawable`)."""
+    _checked_zero_f["f"], _checked_zero_f["pdf"] = weakref.ref(f), weakref.ref(pdf)
+    _checked_zero_f["key"] = (_drawable_key(f, ()), _drawable_key(pdf, counts))
+
+
+def known_zero_where_undrawable(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> bool:
+    """True when the last fused value checks found this very ``f`` (unchanged since) already 0 at every undrawable
+    sample of this very ``pdf``: :func:`mislab.estimators.pooled.zero_undrawable` then returns ``f`` itself
+    (renderers write f = 0 where a technique could not draw: veach-mis's per-light outputs, 16% of the samples)."""
+    f_reference, pdf_reference = _checked_zero_f["f"], _checked_zero_f["pdf"]
+    return (f_reference is not None and f_reference() is f and pdf_reference() is pdf
+            and _checked_zero_f["key"] == (_drawable_key(f, ()), _drawable_key(pdf, counts)))
 
 
 def known_drawable(pdf: Tensor, counts: Sequence[int]) -> bool:
