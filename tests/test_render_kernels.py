@@ -328,6 +328,45 @@ def test_branch_free_sincos_is_within_two_ulp_of_libm():
     assert (np.abs(sine - np.sin(x))[big] <= 2 * np.spacing(np.abs(np.sin(x)))[big]).all()
 
 
+def test_branch_free_asin_is_within_two_ulp_of_libm():
+    """kernels.asin_unit (the inlined arcsine of the spherical set-up) against numpy's on [0, 1]: both of its
+    forms, the switch at 0.5 and the ends."""
+    import numpy as np
+    from numba import njit
+
+    from mislab.techniques.kernels import asin_unit
+
+    @njit(cache=True)
+    def all_of(x, out):
+        for i in range(x.shape[0]):
+            out[i] = asin_unit(x[i])
+
+    x = np.concatenate([np.linspace(0.0, 1.0, 400_001), [0.5, np.nextafter(0.5, 0), np.nextafter(0.5, 1), 1.0,
+                                                         np.nextafter(1.0, 0), 1e-300, 5e-324, 0.975]])
+    out = np.empty_like(x)
+    all_of(x, out)
+    reference = np.arcsin(x)
+    assert (np.abs(out - reference) <= 2 * np.spacing(reference)).all()
+    assert out[x == 1.0][0] == np.pi / 2 and out[x == 0.0][0] == 0.0
+
+
+def test_kernel_grid_follows_its_table():
+    """GridLightSelection.kernel_grid is cached while its table is the same unchanged tensor: an in-place change
+    or another table gives the new numbers."""
+    from mislab.techniques.light_selection import GridLightSelection
+
+    table = torch.full((8, 3), 1.0 / 3.0, dtype=torch.float64)
+    grid = GridLightSelection(torch.tensor([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]), 2, table)
+    first = grid.kernel_grid(torch.float64)
+    assert grid.kernel_grid(torch.float64)[2] is first[2]
+    table[3] = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)  # in place
+    changed = grid.kernel_grid(torch.float64)[2]
+    assert changed[3].tolist() == [1.0, 0.0, 0.0] and first[2][3].tolist() != [1.0, 0.0, 0.0]
+    grid.table = torch.full((8, 3), 0.25, dtype=torch.float64).softmax(-1)
+    assert (grid.kernel_grid(torch.float64)[2] == grid.table.numpy()).all()
+    assert (grid.kernel_grid(torch.float32)[2] == grid.table.float().double().numpy()).all()
+
+
 def test_no_false_shadows_at_grazing_angles_on_a_light():
     """A shadow ray towards a light seen at a grazing angle (veach-mis: the (point, light) pairs with the
     smallest |cos| at the light, directions to uniform points on it) is never blocked where the torch

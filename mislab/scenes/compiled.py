@@ -139,7 +139,7 @@ class CompiledPlan:
         technique_count, light_count = len(self.techniques), self.emitter.shape[0]
         cells = np.zeros((technique_count, 4), dtype=np.int64)
         bounds = np.zeros((technique_count, 2, 3))
-        tables = [np.zeros((0, light_count))]
+        tables = []
         rows = 0
         for number, technique in enumerate(self.techniques):
             grid_of = getattr(technique, "kernel_selection_grid", None)
@@ -156,7 +156,7 @@ class CompiledPlan:
             bounds[number] = grid_bounds
             tables.append(np.asarray(table, dtype=np.float64))
             rows += table.shape[0]
-        result = (cells, bounds, np.ascontiguousarray(np.concatenate(tables)))
+        result = (cells, bounds, _stacked_tables(tables, light_count))
         self._grid_cache[dtype] = result
         return result
 
@@ -441,6 +441,31 @@ def compiled_problems(plans: Sequence[CompiledPlan | None], restrict_lights: Seq
     return CompiledProblems(plans, restrict_lights)
 
 
+_STACKED_TABLES: dict = {}
+"""The last few stacks of grid tables: {ids: (the tables, their stack)} (a render builds its plan anew;
+staircase-2's two 32^3-cell tables cost ~1 ms per render to stack)."""
+
+
+def _stacked_tables(tables: list[np.ndarray], light_count: int) -> np.ndarray:
+    """The grid tables [cells_i, L] one under the other, [rows, L] float64 contiguous: one table as it is, a stack
+    from a small cache when the tables are the same objects as before (``kernel_selection_grid`` returns arrays
+    the kernel only reads and nobody changes in place: GridLightSelection.kernel_grid's cached ones; numba
+    arrays marked read-only would be another signature, so they are not marked)."""
+    if not tables:
+        return np.zeros((0, light_count))
+    if len(tables) == 1:
+        return np.ascontiguousarray(tables[0])
+    key = tuple(id(table) for table in tables)
+    cached = _STACKED_TABLES.get(key)
+    if cached is not None and all(a is b for a, b in zip(cached[0], tables)):
+        return cached[1]
+    stacked = np.ascontiguousarray(np.concatenate(tables))
+    if len(_STACKED_TABLES) >= 8:
+        _STACKED_TABLES.pop(next(iter(_STACKED_TABLES)))
+    _STACKED_TABLES[key] = (list(tables), stacked)  # the tables kept alive: their ids stay theirs
+    return stacked
+
+
 def _rows_contiguous(tensor: Tensor) -> bool:
     """Is every row ``tensor[p]`` contiguous (any stride between rows, e.g. one light's problem of a
     [P, L, K, M, C] output)?"""
@@ -450,7 +475,8 @@ def _rows_contiguous(tensor: Tensor) -> bool:
 def point_arrays(points: ShadingPoints) -> tuple[np.ndarray, ...]:
     """(position, normal, wo, albedo [P, 3], exponent [P]) as contiguous float64 arrays for the kernel (no
     copy for float64 points that are already contiguous)."""
-    return tuple(np.ascontiguousarray(tensor.detach().double().numpy())
+    # numpy's conversion: a torch .double() per array cost ~5 us of dispatch, 6 per block (measured)
+    return tuple(np.ascontiguousarray(tensor.detach().numpy(), dtype=np.float64)
                  for tensor in (points.position, points.normal, points.wo, points.albedo, points.exponent))
 
 

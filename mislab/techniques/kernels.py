@@ -54,7 +54,7 @@ __all__ = ["EMITTER_QUAD", "EMITTER_TRIANGLE", "EMITTER_COLUMNS", "TECHNIQUE_BSD
 
 EMITTER_QUAD = 0
 EMITTER_TRIANGLE = 1
-EMITTER_COLUMNS = 27
+EMITTER_COLUMNS = 36
 
 
 CACHE_COLUMNS = 40
@@ -80,9 +80,15 @@ def emitter_table(lights) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     shortest = np.minimum(np.minimum(length_u, length_v), np.linalg.norm(edge_v - edge_u, axis=1)) if triangles \
         else np.minimum(length_u, length_v)
     area = 0.5 * length if triangles else length
+    # the rectangle's frame of spherical_setup (Urena et al. 2013), the same expressions, once per emitter
+    axis_x = edge_u / length_u[:, None]
+    axis_y = edge_v / length_v[:, None]
+    axis_z = np.stack([axis_x[:, 1] * axis_y[:, 2] - axis_x[:, 2] * axis_y[:, 1],
+                       axis_x[:, 2] * axis_y[:, 0] - axis_x[:, 0] * axis_y[:, 2],
+                       axis_x[:, 0] * axis_y[:, 1] - axis_x[:, 1] * axis_y[:, 0]], axis=1)
     rows = np.concatenate([corner, edge_u, edge_v, cross, grad_u, grad_v, cross_sq[:, None],
                            length_u[:, None], length_v[:, None], area[:, None], cross / length[:, None],
-                           (1.0 / length)[:, None], shortest[:, None]], axis=1)
+                           (1.0 / length)[:, None], shortest[:, None], axis_x, axis_y, axis_z], axis=1)
     kinds = np.full(corner.shape[0], EMITTER_TRIANGLE if triangles else EMITTER_QUAD, dtype=np.int64)
     radiance = lights.radiance.detach().double().numpy().copy()
     return kinds, np.ascontiguousarray(rows), np.ascontiguousarray(radiance)
@@ -160,14 +166,11 @@ def uniform_area_direction(kind, c0, c1, c2, u0_, u1_, u2_, v0_, v1_, v2_, px, p
 # ------------------------------------------------------------------------------------ spherical
 
 
-@njit(cache=True, error_model="numpy")
-def _angle_between(ax, ay, az, bx, by, bz):
-    """light_points._angle_between (pbrt-v4 AngleBetween)."""
-    if _dot(ax, ay, az, bx, by, bz) < 0.0:
-        sx, sy, sz = ax + bx, ay + by, az + bz
-        return math.pi - 2.0 * math.asin(min(math.sqrt(sx * sx + sy * sy + sz * sz) / 2.0, 1.0))
-    dx, dy, dz = bx - ax, by - ay, bz - az
-    return 2.0 * math.asin(min(math.sqrt(dx * dx + dy * dy + dz * dz) / 2.0, 1.0))
+@njit(cache=True, error_model="numpy", inline="always")
+def _unit(x, y, z):
+    """x / max(|x|, 1e-12) as :func:`_normalize`, by one division and three products (within 1 ulp of it)."""
+    inverse = 1.0 / max(math.sqrt(x * x + y * y + z * z), _TINY)
+    return x * inverse, y * inverse, z * inverse
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -181,9 +184,9 @@ def spherical_setup(kind, table, e, px, py, pz, out, t, light):
     into out[t, light, 0:19]: x0 x1 y0 y1 z0 b0 b1 angle_low angle_high solid_angle, axis_x, axis_y, axis_z."""
     lu = table[e, 19]
     lv = table[e, 20]
-    axx, axy, axz = table[e, 3] / lu, table[e, 4] / lu, table[e, 5] / lu
-    ayx, ayy, ayz = table[e, 6] / lv, table[e, 7] / lv, table[e, 8] / lv
-    azx, azy, azz = _cross(axx, axy, axz, ayx, ayy, ayz)
+    axx, axy, axz = table[e, 27], table[e, 28], table[e, 29]  # edge_u / |edge_u|, edge_v / |edge_v| and their
+    ayx, ayy, ayz = table[e, 30], table[e, 31], table[e, 32]  # cross product: per emitter (emitter_table)
+    azx, azy, azz = table[e, 33], table[e, 34], table[e, 35]
     ox, oy, oz = table[e, 0] - px, table[e, 1] - py, table[e, 2] - pz
     x0 = _dot(ox, oy, oz, axx, axy, axz)
     y0 = _dot(ox, oy, oz, ayx, ayy, ayz)
@@ -195,17 +198,17 @@ def spherical_setup(kind, table, e, px, py, pz, out, t, light):
     x1 = x0 + lu
     y1 = y0 + lv
     cx, cy, cz = _cross(x0, y0, z0, x1, y0, z0)
-    n0x, n0y, n0z = _normalize(cx, cy, cz)
+    n0x, n0y, n0z = _unit(cx, cy, cz)
     cx, cy, cz = _cross(x1, y0, z0, x1, y1, z0)
-    n1x, n1y, n1z = _normalize(cx, cy, cz)
+    n1x, n1y, n1z = _unit(cx, cy, cz)
     cx, cy, cz = _cross(x1, y1, z0, x0, y1, z0)
-    n2x, n2y, n2z = _normalize(cx, cy, cz)
+    n2x, n2y, n2z = _unit(cx, cy, cz)
     cx, cy, cz = _cross(x0, y1, z0, x0, y0, z0)
-    n3x, n3y, n3z = _normalize(cx, cy, cz)
-    g0 = _angle_between(-n0x, -n0y, -n0z, n1x, n1y, n1z)
-    g1 = _angle_between(-n1x, -n1y, -n1z, n2x, n2y, n2z)
-    g2 = _angle_between(-n2x, -n2y, -n2z, n3x, n3y, n3z)
-    g3 = _angle_between(-n3x, -n3y, -n3z, n0x, n0y, n0z)
+    n3x, n3y, n3z = _unit(cx, cy, cz)
+    g0 = _angle_between_unit(-n0x, -n0y, -n0z, n1x, n1y, n1z)
+    g1 = _angle_between_unit(-n1x, -n1y, -n1z, n2x, n2y, n2z)
+    g2 = _angle_between_unit(-n2x, -n2y, -n2z, n3x, n3y, n3z)
+    g3 = _angle_between_unit(-n3x, -n3y, -n3z, n0x, n0y, n0z)
     solid_angle = max(g0 + g1 + g2 + g3 - _TWO_PI, 0.0)
     if not (front and z0 < 0.0):
         solid_angle = 0.0
@@ -222,6 +225,43 @@ def spherical_setup(kind, table, e, px, py, pz, out, t, light):
     out[t, light, 10], out[t, light, 11], out[t, light, 12] = axx, axy, axz
     out[t, light, 13], out[t, light, 14], out[t, light, 15] = ayx, ayy, ayz
     out[t, light, 16], out[t, light, 17], out[t, light, 18] = azx, azy, azz
+
+
+# fdlibm's asin (e_asin.c): pio2 split and the rational approximation R(t) = t P(t) / Q(t) of
+# (asin(x) - x) / x at t = x^2 (|x| < 0.5) and t = (1 - |x|) / 2 (0.5 <= |x| <= 1)
+_ASIN_PIO2_HIGH = 1.57079632679489655800e+00
+_ASIN_PIO2_LOW = 6.12323399573676603587e-17
+_ASIN_P = (1.66666666666666657415e-01, -3.25565818622400915405e-01, 2.01212532134862925881e-01,
+           -4.00555345006794114027e-02, 7.91534994289814532176e-04, 3.47933107596021167570e-05)
+_ASIN_Q = (-2.40339491173441421878e+00, 2.02094576023350569471e+00, -6.88283971605453293030e-01,
+           7.70381505559019352791e-02)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def asin_unit(x):
+    """asin x for x in [0, 1] to ~1-2 ulp, without a library call and without branches (a loop of them
+    vectorizes; libm's does not): fdlibm's R(t) at t = x^2 below 0.5, else pi/2 - 2 (s + s R(t)) with
+    s = sqrt(t), t = (1 - x) / 2 (fdlibm's form for x >= 0.975, here from 0.5 on: at most 1 ulp more)."""
+    small = x < 0.5
+    t = x * x if small else (1.0 - x) * 0.5
+    p0, p1, p2, p3, p4, p5 = _ASIN_P
+    q1, q2, q3, q4 = _ASIN_Q
+    ratio = t * (p0 + t * (p1 + t * (p2 + t * (p3 + t * (p4 + t * p5))))) / (1.0 + t * (q1 + t * (q2 + t * (q3 + t * q4))))
+    s = x if small else math.sqrt(t)
+    return s + s * ratio if small else _ASIN_PIO2_HIGH - (2.0 * (s + s * ratio) - _ASIN_PIO2_LOW)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _angle_between_unit(ax, ay, az, bx, by, bz):
+    """light_points._angle_between (pbrt-v4 AngleBetween) of unit vectors, with selects for its branch and
+    :func:`asin_unit` for libm's asin: inlined, no call (spherical_setup: 120 -> ~70 ns per rectangle with the
+    per-emitter frame, measured on staircase-2's points)."""
+    opposite = _dot(ax, ay, az, bx, by, bz) < 0.0
+    dx = ax + bx if opposite else bx - ax
+    dy = ay + by if opposite else by - ay
+    dz = az + bz if opposite else bz - az
+    half = asin_unit(min(math.sqrt(dx * dx + dy * dy + dz * dz) / 2.0, 1.0))
+    return math.pi - 2.0 * half if opposite else 2.0 * half
 
 
 # Cody-Waite split of pi / 2 (fdlibm's pio2_1, pio2_1t: q * _PIO2_HIGH is exact for |q| < 2^20) and the

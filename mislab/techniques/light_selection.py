@@ -219,11 +219,26 @@ class GridLightSelection(LightSelection):
     def kernel_grid(self, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """(bounds [2, 3], resolution [3] int64, table [cells, L]) as float64 arrays of the values in
         ``dtype``, for the compiled render path's own cell look-up (:meth:`cell_index`'s arithmetic in
-        ``dtype``); None for a subclass (it may change :meth:`probabilities`: torch code)."""
+        ``dtype``); None for a subclass (it may change :meth:`probabilities`: torch code). The arrays are
+        cached while ``table`` and ``bounds`` are the same, unchanged tensors, and shared: read them only."""
         if type(self) is not GridLightSelection:
             return None
-        return (self.bounds.to(dtype).double().numpy().copy(), np.asarray(self.resolution, dtype=np.int64),
+        # cached per dtype while the same table and bounds tensors are unchanged (version counters): a
+        # render builds its compiled plan anew, and the copies of a 32^3-cell table cost ~1 ms per render
+        key = (_tensor_key(self.table), _tensor_key(self.bounds), tuple(self.resolution))
+        cache = self.__dict__.setdefault("_kernel_grids", {})
+        cached = cache.get(dtype)  # (key, grid, the tensors themselves: their ids stay theirs while cached)
+        if cached is not None and cached[0] == key and cached[2] is self.table and cached[3] is self.bounds:
+            return cached[1]
+        grid = (self.bounds.to(dtype).double().numpy().copy(), np.asarray(self.resolution, dtype=np.int64),
                 self.table.detach().to(dtype).double().numpy().copy())
+        cache[dtype] = (key, grid, self.table, self.bounds)
+        return grid
+
+
+def _tensor_key(tensor: Tensor) -> tuple:
+    """What identifies a tensor's values for a cache (with the tensor itself kept): storage, version, shape."""
+    return (tensor.data_ptr(), tensor._version, tuple(tensor.shape), tuple(tensor.stride()), tensor.dtype)
 
 
 TRAINING_CHUNK_NUMBERS = 1 << 23
