@@ -11,7 +11,9 @@ For every shading point of a block and every one of its K * M samples, :func:`re
    pdf, and for light-mixture techniques sum_l w_l(x) p_l(w) over the emitters whose front the ray
    crosses. The emitters are walked one by one over all samples of the point (two short loops per
    emitter): no [P, S, L] temporaries; per (point, emitter) set-ups (spherical rectangle, clipped
-   Parallel polygon) are computed once per point, for the emitters a sample needs. The same walk finds
+   Parallel polygon) are computed once per point, for the emitters a sample needs -- with at most
+   ``kernels.SETUP_LANES`` quad emitters the spherical set-ups of all of them at once, in a vectorized loop
+   (staircase-2: 6 rectangles in ~150 ns per point instead of ~360 ns one by one). The same walk finds
    the NEAREST emitter each direction crosses. With many emitters (from
    ``compiled.EMITTER_QUERY_FROM``) the walk is replaced by an emitter query: embree lists the
    emitters (slightly enlarged) each direction crosses (``rtcIntersect1`` with a filter function that
@@ -53,7 +55,10 @@ from mislab.scenes.embree import (HIT_CONTEXT_WORDS, PACKET, RTC_FEATURE_FLAG_AL
                                   rtc_intersect1, rtc_occluded8)
 from mislab.techniques.kernels import (
     CACHE_COLUMNS,
+    EMITTER_QUAD,
     EMITTER_TRIANGLE,
+    SETUP_INPUTS,
+    SETUP_LANES,
     TECHNIQUE_BSDF,
     TECHNIQUE_PARALLEL,
     TECHNIQUE_SPHERICAL,
@@ -71,6 +76,8 @@ from mislab.techniques.kernels import (
     spherical_directions_batch,
     uniform_area_direction,
     spherical_setup,
+    spherical_setup_inputs,
+    spherical_setup_lanes,
 )
 
 # the kernels below inline compiled code and constants of these modules: their edits must invalidate the cache
@@ -286,6 +293,24 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
         packet_bits[_MASK + lane] = _INVALID
         packet_bits[_ID + lane] = 0
         packet_bits[_FLAGS + lane] = 0
+    # the spherical set-ups of every emitter at once per point (vectorized; few quad emitters), copied into
+    # each spherical technique's cache slot: the samples then never set one up on their own
+    spherical_slots = np.zeros(max(slots, 1), dtype=np.int64)
+    spherical_slot_count = 0
+    for t in range(techniques):
+        if technique_code[t] == TECHNIQUE_SPHERICAL:
+            known = False
+            for j in range(spherical_slot_count):
+                known = known or spherical_slots[j] == technique_slot[t]
+            if not known:
+                spherical_slots[spherical_slot_count] = technique_slot[t]
+                spherical_slot_count += 1
+    eager_setups = spherical_slot_count > 0 and 0 < lights <= SETUP_LANES
+    for light in range(lights):
+        eager_setups = eager_setups and emitter_kind[light] == EMITTER_QUAD
+    setup_inputs = np.empty((SETUP_INPUTS, SETUP_LANES))  # constant shapes: the set-up loop vectorizes
+    setup_terms = np.empty((19, SETUP_LANES))
+    setup_lanes = spherical_setup_inputs(emitter, lights, setup_inputs) if eager_setups else 0
     for p in range(points):
         stamp = p + 1
         f_base = f_offset + p * f_point_stride
@@ -302,6 +327,14 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                 + (emitter[light, 2] - pz) * emitter[light, 11]
             light_terms[light, 0] = numer
             light_terms[light, 5] = 1.0 if numer < 0.0 else 0.0
+        if eager_setups:
+            spherical_setup_lanes(setup_lanes, setup_inputs, px, py, pz, setup_terms)
+            for j in range(spherical_slot_count):
+                slot = spherical_slots[j]
+                for light in range(lights):
+                    for word in range(19):
+                        caches[slot, light, word] = setup_terms[word, light]
+                    stamps[slot, light] = stamp
         # every light technique's weights w_l(x) at this point, and their CDF
         for t in range(techniques):
             code = technique_code[t]

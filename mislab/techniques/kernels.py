@@ -178,23 +178,17 @@ def _cross(ax, ay, az, bx, by, bz):
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 
 
-@njit(cache=True, error_model="numpy")
-def spherical_setup(kind, table, e, px, py, pz, out, t, light):
-    """Urena et al. 2013 set-up of one (point, rectangle) pair (light_points._spherical_rectangle_setup)
-    into out[t, light, 0:19]: x0 x1 y0 y1 z0 b0 b1 angle_low angle_high solid_angle, axis_x, axis_y, axis_z."""
-    lu = table[e, 19]
-    lv = table[e, 20]
-    axx, axy, axz = table[e, 27], table[e, 28], table[e, 29]  # edge_u / |edge_u|, edge_v / |edge_v| and their
-    ayx, ayy, ayz = table[e, 30], table[e, 31], table[e, 32]  # cross product: per emitter (emitter_table)
-    azx, azy, azz = table[e, 33], table[e, 34], table[e, 35]
-    ox, oy, oz = table[e, 0] - px, table[e, 1] - py, table[e, 2] - pz
+@njit(cache=True, error_model="numpy", inline="always")
+def _rectangle_setup(lu, lv, axx, axy, axz, ayx, ayy, ayz, azx, azy, azz, ox, oy, oz):
+    """Urena et al. 2013 set-up of the rectangle with edge lengths lu, lv, unit frame axis_x, axis_y, axis_z
+    and corner - x = (ox, oy, oz), without branches (selects): the 19 words of :func:`spherical_setup`."""
     x0 = _dot(ox, oy, oz, axx, axy, axz)
     y0 = _dot(ox, oy, oz, ayx, ayy, ayz)
     z0 = _dot(ox, oy, oz, azx, azy, azz)
     front = z0 < 0.0
-    if z0 > 0.0:
-        azx, azy, azz = -azx, -azy, -azz
-        z0 = -z0
+    flip = z0 > 0.0
+    azx, azy, azz = (-azx if flip else azx), (-azy if flip else azy), (-azz if flip else azz)
+    z0 = -z0 if flip else z0
     x1 = x0 + lu
     y1 = y0 + lv
     cx, cy, cz = _cross(x0, y0, z0, x1, y0, z0)
@@ -210,21 +204,64 @@ def spherical_setup(kind, table, e, px, py, pz, out, t, light):
     g2 = _angle_between_unit(-n2x, -n2y, -n2z, n3x, n3y, n3z)
     g3 = _angle_between_unit(-n3x, -n3y, -n3z, n0x, n0y, n0z)
     solid_angle = max(g0 + g1 + g2 + g3 - _TWO_PI, 0.0)
-    if not (front and z0 < 0.0):
-        solid_angle = 0.0
-    out[t, light, 0] = x0
-    out[t, light, 1] = x1
-    out[t, light, 2] = y0
-    out[t, light, 3] = y1
-    out[t, light, 4] = z0
-    out[t, light, 5] = n0z
-    out[t, light, 6] = n2z
-    out[t, light, 7] = g0 + g1 - _TWO_PI
-    out[t, light, 8] = g2 + g3
-    out[t, light, 9] = solid_angle
-    out[t, light, 10], out[t, light, 11], out[t, light, 12] = axx, axy, axz
-    out[t, light, 13], out[t, light, 14], out[t, light, 15] = ayx, ayy, ayz
-    out[t, light, 16], out[t, light, 17], out[t, light, 18] = azx, azy, azz
+    solid_angle = solid_angle if (front and z0 < 0.0) else 0.0
+    return (x0, x1, y0, y1, z0, n0z, n2z, g0 + g1 - _TWO_PI, g2 + g3, solid_angle,
+            axx, axy, axz, ayx, ayy, ayz, azx, azy, azz)
+
+
+@njit(cache=True, error_model="numpy")
+def spherical_setup(kind, table, e, px, py, pz, out, t, light):
+    """Urena et al. 2013 set-up of one (point, rectangle) pair (light_points._spherical_rectangle_setup)
+    into out[t, light, 0:19]: x0 x1 y0 y1 z0 b0 b1 angle_low angle_high solid_angle, axis_x, axis_y, axis_z
+    (the frame: edge_u / |edge_u|, edge_v / |edge_v| and their cross product, per emitter in emitter_table)."""
+    values = _rectangle_setup(table[e, 19], table[e, 20], table[e, 27], table[e, 28], table[e, 29], table[e, 30],
+                              table[e, 31], table[e, 32], table[e, 33], table[e, 34], table[e, 35],
+                              table[e, 0] - px, table[e, 1] - py, table[e, 2] - pz)
+    for word in range(19):
+        out[t, light, word] = values[word]
+
+
+SETUP_LANES = 16
+"""Most rectangles whose spherical set-ups the render kernel computes all at once per point
+(:func:`spherical_setup_lanes`, in arrays of this many lanes); with more emitters it sets them up one by one,
+when a sample first needs one."""
+
+SETUP_INPUTS = 14
+"""Words per rectangle of :func:`spherical_setup_lanes`' inputs (:func:`spherical_setup_inputs`)."""
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def spherical_setup_inputs(table, lights, inputs):
+    """Fill inputs [SETUP_INPUTS, SETUP_LANES] with the rectangles 0..lights-1 of the emitter table (lu, lv, the
+    frame's 9 words, the corner), the lanes after the last repeating it; returns the lanes to compute: lights
+    rounded up to 4 (the vector width the loop gets)."""
+    lanes = min(((lights + 3) // 4) * 4, SETUP_LANES)
+    for j in range(lanes):
+        e = min(j, lights - 1)
+        inputs[0, j], inputs[1, j] = table[e, 19], table[e, 20]
+        for word in range(9):
+            inputs[2 + word, j] = table[e, 27 + word]
+        inputs[11, j], inputs[12, j], inputs[13, j] = table[e, 0], table[e, 1], table[e, 2]
+    return lanes
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def spherical_setup_lanes(lanes, inputs, px, py, pz, terms):
+    """:func:`spherical_setup` of every rectangle of ``inputs`` (:func:`spherical_setup_inputs`) at x at once:
+    terms[word, j] for lanes j < ``lanes`` -- the same numbers. Inlined into a caller that allocates ``inputs``
+    and ``terms`` with constant shapes ([SETUP_INPUTS, SETUP_LANES], [19, SETUP_LANES]), the loop is
+    vectorized (4 lanes: staircase-2's 6 rectangles in ~150 ns per point against ~360 ns one by one)."""
+    for j in range(lanes):
+        values = _rectangle_setup(inputs[0, j], inputs[1, j], inputs[2, j], inputs[3, j], inputs[4, j],
+                                  inputs[5, j], inputs[6, j], inputs[7, j], inputs[8, j], inputs[9, j],
+                                  inputs[10, j], inputs[11, j] - px, inputs[12, j] - py, inputs[13, j] - pz)
+        terms[0, j], terms[1, j], terms[2, j], terms[3, j], terms[4, j] = values[0], values[1], values[2], \
+            values[3], values[4]
+        terms[5, j], terms[6, j], terms[7, j], terms[8, j], terms[9, j] = values[5], values[6], values[7], \
+            values[8], values[9]
+        terms[10, j], terms[11, j], terms[12, j] = values[10], values[11], values[12]
+        terms[13, j], terms[14, j], terms[15, j] = values[13], values[14], values[15]
+        terms[16, j], terms[17, j], terms[18, j] = values[16], values[17], values[18]
 
 
 # fdlibm's asin (e_asin.c): pio2 split and the rational approximation R(t) = t P(t) / Q(t) of
