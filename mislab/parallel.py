@@ -18,6 +18,7 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, Iterable, Sequence, TypeVar
 
+import numpy as np
 import torch
 
 __all__ = ["map_in_threads", "map_blocks", "block_starts"]
@@ -112,9 +113,9 @@ def block_starts(total: int, block: int) -> list[int]:
     return list(range(0, total, block))
 
 
-def map_blocks(function: Callable[[slice, torch.Generator], Result], total: int, block: int,
+def map_blocks(function: Callable[..., Result], total: int, block: int,
                generator: torch.Generator, workers: int = 1, torch_threads: int = 1,
-               before_threads: Callable[[], None] | None = None) -> Sequence[Result]:
+               before_threads: Callable[[], None] | None = None, split_tail: bool = False) -> Sequence[Result]:
     """``[function(items of block b, generator of block b)]`` over the blocks of ``range(total)``.
 
     The items are cut into consecutive blocks of ``block`` (the last may be shorter); ``function``
@@ -130,13 +131,19 @@ def map_blocks(function: Callable[[slice, torch.Generator], Result], total: int,
     machine); 1 computes them in the calling thread, torch settings untouched.
     before_threads: called once before the threads start (e.g. to prepare one ray-tracing helper
     per thread); not called when the blocks run in the calling thread.
+    split_tail: for a ``function(items, generator, first)`` whose result on the items of a block from its
+        item ``first`` on, with a NEW generator seeded as the block's, is that part of the block's result
+        (the compiled render path: one random stream per point): with more than one worker the last
+        ``workers`` blocks are cut into ``workers`` parts each, so that the threads finish together (the
+        threads take the work in order: whole blocks, then the parts). Results then one per piece, in
+        order; the numbers do not depend on ``workers`` either way. Without it ``function(items, generator)``.
     Results in block order.
     """
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
     starts = block_starts(total, block)
     if len(starts) <= 1:
-        return [function(slice(0, total), generator)]
+        return [function(slice(0, total), generator, 0) if split_tail else function(slice(0, total), generator)]
     seeds = torch.randint(0, 2**62, (len(starts),), generator=generator).tolist()
 
     def run(number: int) -> Result:
@@ -144,7 +151,26 @@ def map_blocks(function: Callable[[slice, torch.Generator], Result], total: int,
 
     workers = min(workers, len(starts))
     if workers == 1:
+        if split_tail:
+            return [function(slice(start, min(start + block, total)), torch.Generator().manual_seed(seed), 0)
+                    for start, seed in zip(starts, seeds)]
         return [run(number) for number in range(len(starts))]
+    if split_tail:  # pieces (block number, first item, end): whole blocks, then the last blocks in parts
+        pieces = [(number, starts[number], min(starts[number] + block, total)) for number in range(len(starts))]
+        tail = pieces[-workers:]
+        pieces = pieces[:-workers]
+        for number, first, end in tail:
+            cuts = np.linspace(first, end, workers + 1).round().astype(int)
+            pieces.extend((number, int(a), int(b)) for a, b in zip(cuts[:-1], cuts[1:]) if b > a)
+
+        block_starts_list = list(starts)
+
+        def run(index: int) -> Result:  # noqa: F811 - the pieces' form of run
+            number, first, end = pieces[index]
+            return function(slice(first, end), torch.Generator().manual_seed(seeds[number]),
+                            first - block_starts_list[number])
+
+        starts = [piece[1] for piece in pieces]  # one result per piece
     if before_threads is not None:
         before_threads()
     # each thread takes the next block until none is left: one task per thread, not one per block (a task

@@ -364,3 +364,24 @@ def test_undrawable_samples_whose_f_is_already_zero_need_no_copy(dtype):
             fast, eager = both(lambda: estimate(method, values, pdf, counts))
             assert_close(fast, eager, dtype)
         assert torch.equal(estimate(method, stray, pdf, counts), estimate(method, rendered, pdf, counts))
+
+
+def test_remembered_checks_are_per_thread():
+    """The fused checks' record ('every sample drawable', 'f is 0 where undrawable') is the calling thread's: the
+    estimators of two threads' pixel parts (scripts/bench_vs_mitsuba.py, 2 threads) do not overwrite each
+    other's and redo the zeroing pass."""
+    import threading
+
+    from mislab.estimators.validate import check_sample_arrays, known_drawable
+
+    f, pdf = samples(torch.float64, techniques=3)
+    other_f, other_pdf = samples(torch.float64, techniques=3, seed=1)
+    check_sample_arrays(f, pdf, (1, 1, 1))
+    seen = []
+    worker = threading.Thread(target=lambda: (check_sample_arrays(other_f, other_pdf, (1, 1, 1)),
+                                              seen.append((known_drawable(other_pdf, (1, 1, 1)),
+                                                           known_drawable(pdf, (1, 1, 1))))))
+    worker.start()
+    worker.join()
+    assert seen == [(True, False)]
+    assert known_drawable(pdf, (1, 1, 1)) and not known_drawable(other_pdf, (1, 1, 1))

@@ -88,6 +88,29 @@ def test_results_keep_item_order_and_errors_reach_the_caller():
         map_in_threads(_modes, range(3), workers=0)
 
 
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_map_blocks_split_tail_cuts_the_last_blocks_into_parts_with_their_block_generators(workers):
+    """split_tail: whole blocks, then the last ``workers`` blocks in ``workers`` parts each; every item once; a
+    part gets its block's generator (a new one with the block's seed) and its first item's place in the block."""
+    from mislab.parallel import map_blocks
+
+    def piece(rows, generator, first):
+        return rows.start, rows.stop, first, float(torch.rand(1, generator=generator))
+
+    pieces = map_blocks(piece, 100, 7, torch.Generator().manual_seed(0), workers=workers, split_tail=True)
+    blocks = map_blocks(lambda rows, generator: (rows.start, float(torch.rand(1, generator=generator))),
+                        100, 7, torch.Generator().manual_seed(0), workers=1)
+    draw_of_block = {start: draw for start, draw in blocks}
+    assert sorted(i for start, stop, _, _ in pieces for i in range(start, stop)) == list(range(100))
+    for start, stop, first, draw in pieces:
+        assert draw == draw_of_block[start - first] and (start - first) % 7 == 0
+    whole = len(range(0, 100, 7)) - (workers if workers > 1 else 0)
+    assert all(stop - start == 7 for start, stop, _, _ in pieces[:whole - 1])
+    tail = list(range(0, 100, 7))[whole:]  # each cut into min(workers, its size) non-empty parts
+    assert len(pieces) == whole + sum(min(workers, len(range(start, min(start + 7, 100)))) for start in tail)
+    assert map_blocks(piece, 5, 7, torch.Generator().manual_seed(0), workers=2, split_tail=True)[0][:3] == (0, 5, 0)
+
+
 def test_map_blocks_threads_take_every_block_once_in_block_order():
     """With 2 threads each thread takes the next block until none is left: every block once, results in
     block order, block b's generator the serial one's; an error reaches the caller and the other thread

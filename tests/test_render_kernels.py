@@ -164,8 +164,9 @@ def test_own_random_numbers_do_not_depend_on_workers():
         techniques = make_scene_techniques(scene, SPECS[:2], torch.Generator().manual_seed(1))
         points = scene.shading_points().points
         results = [sample_direct_illumination(scene, points, techniques, [1, 1], 4, torch.Generator().manual_seed(7),
-                                              block_samples=800, workers=workers) for workers in (1, 2)]
-        assert torch.equal(results[0][0], results[1][0]) and torch.equal(results[0][1], results[1][1])
+                                              block_samples=800, workers=workers) for workers in (1, 2, 3)]
+        for other in results[1:]:  # 2 and 3 threads: the last blocks in parts (map_blocks' split_tail)
+            assert torch.equal(results[0][0], other[0]) and torch.equal(results[0][1], other[1])
         f, pdf, _ = results[0]
         assert float((f > 0).double().mean()) > 0.1
         # every sample with f > 0 has pdf > 0 under the technique that drew it

@@ -12,6 +12,7 @@ already 0 at the undrawable samples, so that zeroing them needs no copy). Pass `
 
 from __future__ import annotations
 
+import threading
 import weakref
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
@@ -131,8 +132,10 @@ def _check_f(f: Tensor, pdf: Tensor, counts: Sequence[int] | Tensor) -> tuple[Te
     return f_channels, has_channels, counts
 
 
-_checked_drawable: dict[str, Any] = {"pdf": None, "key": None}
-_checked_zero_f: dict[str, Any] = {"f": None, "pdf": None, "key": None}
+_checked = threading.local()
+"""What the fused value checks last found, per thread (the estimators of two threads' pixel parts check their own
+tensors: one shared record made each thread's zeroing pass repeat the checks): ``drawable`` = (weak pdf, key),
+``zero_f`` = (weak f, weak pdf, key)."""
 
 
 def _drawable_key(pdf: Tensor, counts: Sequence[int]) -> tuple:
@@ -142,32 +145,29 @@ def _drawable_key(pdf: Tensor, counts: Sequence[int]) -> tuple:
 def _remember_drawable(pdf: Tensor, counts: Sequence[int]) -> None:
     """Record that the fused value checks found every sample of ``pdf`` drawable (the tensor by weak reference,
     with its storage address and version: an in-place change or another tensor does not match)."""
-    _checked_drawable["pdf"] = weakref.ref(pdf)
-    _checked_drawable["key"] = _drawable_key(pdf, counts)
+    _checked.drawable = (weakref.ref(pdf), _drawable_key(pdf, counts))
 
 
 def _remember_zero_where_undrawable(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> None:
     """Record that the fused value checks found ``f`` 0 in every channel at every undrawable sample of ``pdf``
     (both tensors by weak reference, with their storage addresses and versions, as :func:`_remember_drawable`)."""
-    _checked_zero_f["f"], _checked_zero_f["pdf"] = weakref.ref(f), weakref.ref(pdf)
-    _checked_zero_f["key"] = (_drawable_key(f, ()), _drawable_key(pdf, counts))
+    _checked.zero_f = (weakref.ref(f), weakref.ref(pdf), (_drawable_key(f, ()), _drawable_key(pdf, counts)))
 
 
 def known_zero_where_undrawable(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> bool:
     """True when the last fused value checks found this very ``f`` (unchanged since) already 0 at every undrawable
     sample of this very ``pdf``: :func:`mislab.estimators.pooled.zero_undrawable` then returns ``f`` itself
     (renderers write f = 0 where a technique could not draw: veach-mis's per-light outputs, 16% of the samples)."""
-    f_reference, pdf_reference = _checked_zero_f["f"], _checked_zero_f["pdf"]
-    return (f_reference is not None and f_reference() is f and pdf_reference() is pdf
-            and _checked_zero_f["key"] == (_drawable_key(f, ()), _drawable_key(pdf, counts)))
+    record = getattr(_checked, "zero_f", None)
+    return (record is not None and record[0]() is f and record[1]() is pdf
+            and record[2] == (_drawable_key(f, ()), _drawable_key(pdf, counts)))
 
 
 def known_drawable(pdf: Tensor, counts: Sequence[int]) -> bool:
     """True when the last fused value checks found every sample of this very ``pdf`` (unchanged since) drawable:
     :func:`mislab.estimators.pooled.zero_undrawable` then needs no pass of its own."""
-    reference = _checked_drawable["pdf"]
-    return (reference is not None and reference() is pdf
-            and _checked_drawable["key"] == _drawable_key(pdf, counts))
+    record = getattr(_checked, "drawable", None)
+    return record is not None and record[0]() is pdf and record[1] == _drawable_key(pdf, counts)
 
 
 def check_pdf(pdf: Tensor, counts: Sequence[int] | Tensor, *, check_values: bool = True, name: str = "pdf") -> Tensor:

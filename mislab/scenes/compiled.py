@@ -239,7 +239,7 @@ class CompiledPlan:
     def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int,
                      generator: torch.Generator, light: int | None = None, keep_directions: bool = False,
                      torch_streams: bool = False, given: np.ndarray | None = None, trace: bool = True,
-                     timings: dict | None = None, out: tuple[Tensor, Tensor] | None = None,
+                     timings: dict | None = None, out: tuple[Tensor, Tensor] | None = None, first_point: int = 0,
                      ) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
         """(f [P, K, M, 3], pdf [P, K, M, N]) of one block, as integrand._sample_block; with
         ``keep_directions`` also the directions [P, K, M, 3].
@@ -252,7 +252,10 @@ class CompiledPlan:
         (``kernel``) and of the rest (``prepare``). ``out``: (f, pdf) tensors of the result's shapes and
         the points' dtype, each row (point) contiguous (e.g. row slices of the whole chunk's outputs, or one
         light's problem of [P, L, K, M, C] outputs), written in place
-        and returned (the pipeline's blocks then need no concatenation)."""
+        and returned (the pipeline's blocks then need no concatenation). ``first_point``: these points are a
+        part of a block starting at its point ``first_point``, drawn from the block's generator (a new one with
+        the block's seed): the kernel's streams are the block's, so the part gets the block's numbers for
+        these points (:func:`mislab.parallel.map_blocks`' ``split_tail``)."""
         start = time.thread_time()
         from mislab.scenes.kernel import render_block
         from mislab.techniques.kernels import band_epsilon
@@ -261,6 +264,9 @@ class CompiledPlan:
         count_points = points.count
         samples_per_iteration = sum(counts)
         technique_count = len(self.techniques)
+        if first_point and (torch_streams or given is not None):
+            raise ValueError("first_point: a part of a block has the block's numbers only with the kernel's own "
+                             "random streams (torch_streams=False, no given directions)")
         if torch_streams and given is None:
             uniforms = self.stream_uniforms(points, counts, iterations, generator)
             seed = 0
@@ -293,7 +299,7 @@ class CompiledPlan:
                      directions.numpy().reshape(directions.shape[0], iterations * samples_per_iteration, 3),
                      given.reshape(given.shape[0], -1, 3) if given is not None
                      else np.zeros((0, iterations * samples_per_iteration, 3)),
-                     self.emitter_query, self.filter_address, self.scene.emitter_of_triangle)
+                     self.emitter_query, self.filter_address, self.scene.emitter_of_triangle, int(first_point))
         if timings is not None:
             end = time.thread_time()
             timings["kernel"] = timings.get("kernel", 0.0) + end - kernel_start
@@ -368,10 +374,10 @@ class CompiledProblems:
 
     def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int, generator: torch.Generator,
                      torch_streams: bool = False, trace: bool = True, timings: dict | None = None,
-                     out: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
+                     out: tuple[Tensor, Tensor] | None = None, first_point: int = 0) -> tuple[Tensor, Tensor]:
         """(f [P, Q, K, M, 3], pdf [P, Q, K, M, N]) of one block: problem q is plan q's
         ``sample_block(points, counts, iterations, generator, light=restrict_lights[q])``, the problems
-        drawing from ``generator`` in order. ``torch_streams``, ``trace``, ``timings``: as
+        drawing from ``generator`` in order. ``torch_streams``, ``trace``, ``timings``, ``first_point``: as
         :meth:`CompiledPlan.sample_block`. ``out``: (f, pdf) of those shapes and the points' dtype, each
         [p, q] problem contiguous (e.g. row slices of the chunk's outputs), written in place and returned."""
         start = time.thread_time()
@@ -379,6 +385,9 @@ class CompiledProblems:
         from mislab.techniques.kernels import band_epsilon
 
         first = self.plans[0]
+        if first_point and torch_streams:
+            raise ValueError("first_point: a part of a block has the block's numbers only with the kernel's own "
+                             "random streams (torch_streams=False)")
         dtype = points.position.dtype
         count_points, problems = points.count, len(self.plans)
         samples = iterations * sum(counts)
@@ -417,7 +426,7 @@ class CompiledProblems:
                         dtype == torch.float32, self.restrict_lights, trace, SHADOW_EPSILON,
                         f_buffer, f_offset + problem * f.stride(1), f_stride,
                         pdf_buffer, pdf_offset + problem * pdf.stride(1), pdf_stride,
-                        first.emitter_query, first.filter_address, first.scene.emitter_of_triangle)
+                        first.emitter_query, first.filter_address, first.scene.emitter_of_triangle, int(first_point))
         if timings is not None:
             end = time.thread_time()
             timings["kernel"] = timings.get("kernel", 0.0) + end - kernel_start

@@ -186,13 +186,17 @@ def _all_pdfs(techniques: Sequence[Any], points: ShadingPoints, directions: Tens
 
 def _sample_block(scene: IntegrandScene, points: ShadingPoints, techniques: Sequence[Any], counts: list[int],
                   iterations: int, generator: torch.Generator, light: int | None = None,
-                  plan: CompiledPlan | None = None, out: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
+                  plan: CompiledPlan | None = None, out: tuple[Tensor, Tensor] | None = None,
+                  first_point: int = 0) -> tuple[Tensor, Tensor]:
     """(f [P, K, M, 3], pdf [P, K, M, N]) of one block of pixels (arguments validated); ``light``:
     light ``light``'s problem (f restricted to it); ``plan``: the compiled path for these techniques
     (:func:`mislab.scenes.compiled.compiled_plan`), None: the torch path. ``out``: (f, pdf) to write
-    into (contiguous, those shapes), returned."""
+    into (contiguous, those shapes), returned. ``first_point``: compiled path only, the points are a part of a
+    block from its point ``first_point`` on (CompiledPlan.sample_block)."""
     if plan is not None:
-        return plan.sample_block(points, counts, iterations, generator, light, out=out)
+        return plan.sample_block(points, counts, iterations, generator, light, out=out, first_point=first_point)
+    if first_point:
+        raise ValueError("first_point: only the compiled path renders a part of a block with the block's numbers")
     directions = _draw(techniques, points, counts, iterations, generator)  # [P, K, M, 3]
     pdf = _all_pdfs(techniques, points, directions)
     flat = directions.reshape(points.count, directions.shape[1] * directions.shape[2], 3)
@@ -248,6 +252,11 @@ def _in_blocks(scene: IntegrandScene, points: ShadingPoints, block_function, sam
     output after the threads: ~10% of the compiled path's time, measured)."""
     block_pixels = max(1, block_samples // samples_per_pixel)
     before_threads = None if compiled else scene.prepare_concurrent_queries
+    if outputs is not None and compiled:  # a part of a block gets the block's numbers: the threads end together
+        map_blocks(lambda rows, block_generator, first: block_function(
+                       points.index(rows), block_generator, out=(outputs[0][rows], outputs[1][rows]), first_point=first),
+                   points.count, block_pixels, generator, workers=workers, torch_threads=1, split_tail=True)
+        return outputs
     if outputs is not None:
         map_blocks(lambda rows, block_generator: block_function(points.index(rows), block_generator,
                                                                 out=(outputs[0][rows], outputs[1][rows])),
@@ -314,8 +323,10 @@ def sample_direct_illumination(scene: IntegrandScene, points: ShadingPoints, tec
     counts = _check_counts(counts, len(techniques))
     plan = compiled_plan(scene, techniques)
 
-    def block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
-        return _sample_block(scene, sub, techniques, counts, iterations, block_generator, plan=plan, out=out)
+    def block(sub: ShadingPoints, block_generator: torch.Generator, out=None, first_point: int = 0
+              ) -> tuple[Tensor, Tensor]:
+        return _sample_block(scene, sub, techniques, counts, iterations, block_generator, plan=plan, out=out,
+                             first_point=first_point)
 
     shapes = ((points.count, iterations, sum(counts), 3), (points.count, iterations, sum(counts), len(techniques)))
     outputs = None
@@ -359,13 +370,14 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
     # compiled: every light's problem of a block in one kernel call (one set-up per block, not one per light)
     problems = compiled_problems(plans, range(len(groups)))
 
-    def block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
+    def block(sub: ShadingPoints, block_generator: torch.Generator, out=None, first_point: int = 0
+              ) -> tuple[Tensor, Tensor]:
         if problems is not None:
-            return problems.sample_block(sub, counts, iterations, block_generator, out=out)
+            return problems.sample_block(sub, counts, iterations, block_generator, out=out, first_point=first_point)
         if out is not None:  # compiled: each light's problem written in place into its rows of the outputs
             for light, (group, plan) in enumerate(zip(groups, plans)):
                 _sample_block(scene, sub, group, counts, iterations, block_generator, light=light, plan=plan,
-                              out=(out[0][:, light], out[1][:, light]))
+                              out=(out[0][:, light], out[1][:, light]), first_point=first_point)
             return out
         results = [_sample_block(scene, sub, group, counts, iterations, block_generator, light=light, plan=plan)
                    for light, (group, plan) in enumerate(zip(groups, plans))]

@@ -175,14 +175,15 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
                  plane_normal, emitter_kind, emitter,
                  radiance, scene_handle, band, round32, restrict_light, trace, shadow_epsilon, f_out, f_offset,
                  f_point_stride, pdf_out, pdf_offset, pdf_point_stride,
-                 directions_out, directions_in, emitter_query, filter_address, emitter_of_triangle):
+                 directions_out, directions_in, emitter_query, filter_address, emitter_of_triangle, first_point):
     """Samples, pdfs and f of one pixel block (see the module docstring).
 
     position, normal, wo, albedo [P, 3], exponent [P]: the shading points (float64).
     uniforms [P, S, 3] float64: per sample the technique's uniforms (S = K * M, sample s belongs to
         technique ``sample_technique[s % M]``; word 0 is the light-choice uniform of light techniques);
         or [0, S, 3]: the kernel draws them itself, 3 per sample, from a SplitMix64 stream per point
-        seeded by ``seed`` (uint64) and the point's index in the block (:func:`_uniform`).
+        seeded by ``seed`` (uint64) and the point's index in the block, ``first_point + p`` for the p-th point
+        given (:func:`_uniform`; ``first_point`` > 0: a part of a block, with the block's numbers).
     technique_code [N] (mislab.techniques.kernels.TECHNIQUE_*), technique_parameter [N] (spherical:
         min_solid_angle, parallel: clip_epsilon), technique_slot [N]: the set-up cache of the technique
         (techniques whose point samplers have equal set-ups share one), weights [N, P, L] float64 (light
@@ -315,7 +316,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
         stamp = p + 1
         f_base = f_offset + p * f_point_stride
         pdf_base = pdf_offset + p * pdf_point_stride
-        state = _stream_start(seed, p)
+        state = _stream_start(seed, first_point + p)
         px, py, pz = position[p, 0], position[p, 1], position[p, 2]
         nx, ny, nz = normal[p, 0], normal[p, 1], normal[p, 2]
         e = exponent[p]
@@ -673,7 +674,7 @@ def render_problems(position, normal, wo, albedo, exponent, uniforms, seeds, sam
                     technique_parameter, technique_slot, weights, restrict_weights, grid_cells, grid_bounds, grid_table,
                     plane_normal, emitter_kind, emitter, radiance, scene_handle, band, round32, restrict_lights, trace,
                     shadow_epsilon, f_out, f_offsets, f_point_stride, pdf_out, pdf_offsets, pdf_point_stride,
-                    emitter_query, filter_address, emitter_of_triangle):
+                    emitter_query, filter_address, emitter_of_triangle, first_point):
     """:func:`render_block` for Q problems of the same points and techniques' forms in ONE call (per-light
     problems: problem q keeps emitter ``restrict_lights[q]``'s contribution alone), problem by problem.
 
@@ -692,5 +693,5 @@ def render_problems(position, normal, wo, albedo, exponent, uniforms, seeds, sam
                      grid_bounds[q], grid_table, plane_normal[q], emitter_kind, emitter, radiance, scene_handle, band,
                      round32, restrict_lights[q], trace, shadow_epsilon, f_out, f_offsets[q], f_point_stride, pdf_out,
                      pdf_offsets[q], pdf_point_stride, no_directions, no_directions, emitter_query, filter_address,
-                     emitter_of_triangle)
+                     emitter_of_triangle, first_point)
     return 0
