@@ -388,12 +388,12 @@ def test_remembered_checks_are_per_thread():
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_sum_over_techniques_is_torch_sum_exactly(dtype):
-    """optimal.sum_over_techniques (Direct's sum_i alpha_i) gives torch's sum(-2) bit for bit, N = 1..6."""
-    from mislab.estimators.optimal import sum_over_techniques
+def test_sliced_sum_is_torch_sum(dtype):
+    """pooled.sum_second_last (Direct's sum_i alpha_i) gives torch's sum(-2) bit for bit, n = 1..8."""
+    from mislab.estimators.pooled import sum_second_last
 
     generator = torch.Generator().manual_seed(4)
-    for size in range(1, 7):
+    for size in range(1, 9):
         values = torch.randn(300, 4, size, 3, generator=generator, dtype=dtype) * torch.logspace(
             -6, 6, size * 3, dtype=dtype).reshape(size, 3)
-        assert torch.equal(sum_over_techniques(values), values.sum(-2))
+        assert torch.equal(sum_second_last(values), values.sum(-2))

@@ -54,7 +54,7 @@ from mislab.registry import Options, Spec
 from . import exact
 from .accumulate import OptimalMISAccumulator, total_sums, per_iteration_sums, technique_matrix
 from .heuristics import balance_weights
-from .pooled import balance_sum, counts_tensor, pooled_terms
+from .pooled import balance_sum, counts_tensor, pooled_terms, sum_second_last
 from .registry import (WEIGHTINGS, AlphaValue, BlockMeanCombiner, Index, Samples, SolverOptions, WeightingContext,
                        WeightingMethod, channel_alpha)
 from .solve import solve_alpha
@@ -102,24 +102,6 @@ def control_variate_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], alph
     return balance_sum(f, terms) / iterations + torch.einsum("...ic,...i->...c", alpha, 1.0 - mean_scaled)
 
 
-SLICED_SUM_UP_TO = 4
-"""Up to this many techniques :func:`sum_over_techniques` adds the slices: torch's ``sum(-2)`` over a dim of 2
-took 2.5 ms for alpha [11982, 4, 2, 3] (veach-mis's per-light problems), the sliced sum 0.16 ms; up to 4 both
-add in order (the same numbers, checked equal), beyond they do not."""
-
-
-def sum_over_techniques(values: Tensor) -> Tensor:
-    """``values.sum(-2)`` of ``[*, N, C]`` (e.g. ``sum_i alpha_i``, Eq. 16's estimate): for N <= SLICED_SUM_UP_TO
-    the slices added in order, the same numbers as ``sum(-2)``, 10-15x faster for small C."""
-    size = values.shape[-2]
-    if not 1 < size <= SLICED_SUM_UP_TO:
-        return values.sum(-2)
-    total = values[..., 0, :] + values[..., 1, :]
-    for index in range(2, size):
-        total = total + values[..., index, :]
-    return total
-
-
 def direct_estimate(
     f: Tensor, pdf: Tensor, counts: Sequence[int], *, return_alpha: bool = False, **solver_options: Any
 ) -> Tensor | tuple[Tensor, Tensor]:
@@ -131,7 +113,7 @@ def direct_estimate(
     matrix, contributions, _, _ = total_sums(f, pdf, counts, with_vectors=False)
     iterations = pdf.shape[-3]
     alpha = solve_alpha(matrix / iterations, contributions / iterations, **solver_options)
-    estimate = sum_over_techniques(alpha)
+    estimate = sum_second_last(alpha)
     return (estimate, alpha) if return_alpha else estimate
 
 

@@ -84,6 +84,25 @@ def zero_undrawable(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> Tensor:
     return f if mask is None else torch.where(mask[..., None], f, torch.zeros((), dtype=f.dtype, device=f.device))
 
 
+SLICED_SUM_UP_TO = 4
+"""Up to this many rows torch's ``sum(-2)`` adds them in order, and :func:`sum_second_last` adds the slices:
+the same numbers (checked equal, float32 and float64)."""
+
+
+def sum_second_last(values: Tensor) -> Tensor:
+    """``values.sum(-2)`` of ``[*, n, C]``, for 2 <= n <= SLICED_SUM_UP_TO the rows added in order one slice at a
+    time -- the same numbers. torch's reduction over a middle dim of 2 rows with C = 3 took 2.5 ms for alpha
+    [11982, 4, 2, 3] (Direct's sum_i alpha_i on veach-mis's per-light problems), the slices 0.2 ms. (Not for
+    many rows: each slice then reads the whole tensor again; 10 rows took 5.5 ms against torch's 2.9.)"""
+    rows = values.shape[-2]
+    if not 1 < rows <= SLICED_SUM_UP_TO:
+        return values.sum(-2)
+    total = values[..., 0, :] + values[..., 1, :]
+    for index in range(2, rows):
+        total = total + values[..., index, :]
+    return total
+
+
 def safe_reciprocal(value: Tensor) -> Tensor:
     """``1/value`` where ``value > 0``, else 0 (the ``0/0 := 0`` convention; gradient-safe)."""
     positive = value > 0
