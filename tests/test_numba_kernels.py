@@ -397,3 +397,17 @@ def test_sliced_sum_is_torch_sum(dtype):
         values = torch.randn(300, 4, size, 3, generator=generator, dtype=dtype) * torch.logspace(
             -6, 6, size * 3, dtype=dtype).reshape(size, 3)
         assert torch.equal(sum_second_last(values), values.sum(-2))
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_compiled_mean_over_iterations_is_torch_mean(dtype):
+    """numba_kernels.mean_second_last (Progressive's mean of its per-iteration estimates) against torch's mean(-2)
+    to rounding, K = 1..12, C = 1 and 3; K = 0 gives torch's NaN."""
+    generator = torch.Generator().manual_seed(5)
+    for rows in range(1, 13):
+        for channels in (1, 3):
+            values = torch.randn(7, 5, rows, channels, generator=generator, dtype=dtype) * 1e3
+            expected = values.mean(-2)
+            tolerance = rows * torch.finfo(dtype).eps * values.abs().amax(-2)
+            assert ((numba_kernels.mean_second_last(values) - expected).abs() <= tolerance).all()
+    assert torch.isnan(numba_kernels.mean_second_last(torch.zeros(2, 0, 3, dtype=dtype))).all()

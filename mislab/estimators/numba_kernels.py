@@ -1100,6 +1100,38 @@ def any_undrawable(pdf: Tensor, counts: Sequence[int], f: Tensor | None = None) 
     return bool(_undrawable_with_f_count(flat_pdf, values, _technique_array(counts)))
 
 
+if numba is not None:
+
+    @_kernel
+    def _mean_rows_kernel(values, out):  # pragma: no cover - compiled
+        """``out[b, c] = sum_k values[b, k, c] / K`` in order of k (``values [B, K, C]``)."""
+        problems, rows, channels = values.shape
+        zero = values.dtype.type(0)
+        count = values.dtype.type(rows)
+        for b in range(problems):
+            for c in range(channels):  # a scalar sum (an out[b, c] += ... may alias values: a store per row)
+                total = zero
+                for k in range(rows):
+                    total += values[b, k, c]
+                out[b, c] = total / count
+
+
+def mean_second_last(values: Tensor) -> Tensor:
+    """``values.mean(-2)`` of ``[*, K, C]`` in one compiled pass (Progressive's mean of its K per-iteration
+    estimates, Alg. 1): torch's reduction over a middle dim of 10 rows with C = 3 took 3.9 ms for
+    [11982, 4, 10, 3] (veach-mis's per-light problems), this pass ~0.5 ms. The rows are added in order (torch's
+    order may differ: equal to rounding). Only when :func:`usable`."""
+    *batch, rows, channels = values.shape
+    problems = int(np.prod(batch, dtype=np.int64))
+    out = values.new_empty(problems, channels)
+    if problems and channels:
+        if rows == 0:
+            out.fill_(float("nan"))  # torch's mean of no rows
+        else:
+            _mean_rows_kernel(values.detach().reshape(problems, rows, channels).contiguous().numpy(), out.numpy())
+    return out.reshape(*batch, channels)
+
+
 # --------------------------------------------------------------------------------------------
 # the value checks of mislab.estimators.validate in one pass
 # --------------------------------------------------------------------------------------------
@@ -1175,6 +1207,7 @@ def compile_kernels(dtype: torch.dtype) -> None:
     any_undrawable(pdf, counts, f)
     zero_undrawable_copy(f, pdf, counts)
     value_checks(f, pdf, counts)
+    mean_second_last(f)
     for lazy in (False, True):
         _, sums, alpha, plain = progressive_chunk(f, pdf, counts, 0, [False, True], [False, True],
                                                   pdf.new_zeros(2, 2, 2 * 2 * 3), pdf.new_zeros(2, 2, 1),

@@ -480,7 +480,13 @@ def progressive_estimate(
     f: Tensor, pdf: Tensor, counts: Sequence[int], *, update_step: int = 1, **solver_options: Any
 ) -> Tensor:
     """Progressive estimator, Alg. 1 (mean of :func:`progressive_estimates` over K): ``[*batch, C]``."""
-    return progressive_estimates(f, pdf, counts, update_step=update_step, **solver_options).mean(-2)
+    return _mean_over_iterations(progressive_estimates(f, pdf, counts, update_step=update_step, **solver_options))
+
+
+def _mean_over_iterations(estimates: Tensor) -> Tensor:
+    """``estimates [*, K, C]`` averaged over K (Alg. 1's mean of the per-iteration estimates); one compiled pass
+    where the kernels apply (:func:`~mislab.estimators.numba_kernels.mean_second_last`)."""
+    return numba_kernels.mean_second_last(estimates) if numba_kernels.usable(estimates) else estimates.mean(-2)
 
 
 class ProgressiveMISAccumulator:
@@ -737,8 +743,8 @@ class _ProgressiveCombiner:
 
 
 def _progressive(options: ProgressiveOptions, samples: Samples) -> Tensor:
-    return progressive_estimates(samples.f, samples.pdf, samples.counts, update_step=options.update_step,
-                                 **options.solver_options()).mean(-2)
+    return _mean_over_iterations(progressive_estimates(samples.f, samples.pdf, samples.counts,
+                                                       update_step=options.update_step, **options.solver_options()))
 
 
 def _progressive_combiner(spec: Any, context: WeightingContext) -> _ProgressiveCombiner:
