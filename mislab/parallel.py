@@ -145,44 +145,36 @@ def map_blocks(function: Callable[..., Result], total: int, block: int,
     if len(starts) <= 1:
         return [function(slice(0, total), generator, 0) if split_tail else function(slice(0, total), generator)]
     seeds = torch.randint(0, 2**62, (len(starts),), generator=generator).tolist()
-
-    def run(number: int) -> Result:
-        return function(slice(starts[number], starts[number] + block), torch.Generator().manual_seed(seeds[number]))
-
     workers = min(workers, len(starts))
-    if workers == 1:
-        if split_tail:
-            return [function(slice(start, min(start + block, total)), torch.Generator().manual_seed(seed), 0)
-                    for start, seed in zip(starts, seeds)]
-        return [run(number) for number in range(len(starts))]
-    if split_tail:  # pieces (block number, first item, end): whole blocks, then the last blocks in parts
-        pieces = [(number, starts[number], min(starts[number] + block, total)) for number in range(len(starts))]
+    # the work: (items, block number, first item's place in its block); split_tail: the last blocks in parts
+    pieces = [(slice(start, min(start + block, total)), number, 0) for number, start in enumerate(starts)]
+    if split_tail and workers > 1:
         tail = pieces[-workers:]
-        pieces = pieces[:-workers]
-        for number, first, end in tail:
-            cuts = np.linspace(first, end, workers + 1).round().astype(int)
-            pieces.extend((number, int(a), int(b)) for a, b in zip(cuts[:-1], cuts[1:]) if b > a)
+        del pieces[-workers:]
+        for items, number, _ in tail:
+            cuts = np.linspace(items.start, items.stop, workers + 1).round().astype(int)
+            pieces.extend((slice(int(a), int(b)), number, int(a) - items.start)
+                          for a, b in zip(cuts[:-1], cuts[1:]) if b > a)
 
-        block_starts_list = list(starts)
+    def run(index: int) -> Result:
+        items, number, first = pieces[index]
+        block_generator = torch.Generator().manual_seed(seeds[number])
+        return function(items, block_generator, first) if split_tail else function(items, block_generator)
 
-        def run(index: int) -> Result:  # noqa: F811 - the pieces' form of run
-            number, first, end = pieces[index]
-            return function(slice(first, end), torch.Generator().manual_seed(seeds[number]),
-                            first - block_starts_list[number])
-
-        starts = [piece[1] for piece in pieces]  # one result per piece
+    if workers == 1:
+        return [run(index) for index in range(len(pieces))]
     if before_threads is not None:
         before_threads()
     # each thread takes the next block until none is left: one task per thread, not one per block (a task
     # per block cost the calling thread a wake-up and its futures per block, ~30 us each, measured)
-    results: list = [None] * len(starts)
+    results: list = [None] * len(pieces)
     next_block = itertools.count()  # next() is atomic under the GIL
     failed = threading.Event()
 
     def take_blocks(_: int) -> None:
         while not failed.is_set():
             number = next(next_block)
-            if number >= len(starts):
+            if number >= len(pieces):
                 return
             try:
                 results[number] = run(number)
