@@ -59,6 +59,7 @@ from mislab.techniques.kernels import (
     EMITTER_TRIANGLE,
     SETUP_INPUTS,
     SETUP_LANES,
+    SPHERICAL_WORDS,
     TECHNIQUE_BSDF,
     TECHNIQUE_PARALLEL,
     TECHNIQUE_SPHERICAL,
@@ -310,7 +311,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
     for light in range(lights):
         eager_setups = eager_setups and emitter_kind[light] == EMITTER_QUAD
     setup_inputs = np.empty((SETUP_INPUTS, SETUP_LANES))  # constant shapes: the set-up loop vectorizes
-    setup_terms = np.empty((19, SETUP_LANES))
+    setup_terms = np.empty((SPHERICAL_WORDS, SETUP_LANES))
     setup_lanes = spherical_setup_inputs(emitter, lights, setup_inputs) if eager_setups else 0
     for p in range(points):
         stamp = p + 1
@@ -333,7 +334,7 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seed, sample_
             for j in range(spherical_slot_count):
                 slot = spherical_slots[j]
                 for light in range(lights):
-                    for word in range(19):
+                    for word in range(SPHERICAL_WORDS):
                         caches[slot, light, word] = setup_terms[word, light]
                     stamps[slot, light] = stamp
         # every light technique's weights w_l(x) at this point, and their CDF

@@ -217,7 +217,7 @@ def spherical_setup(kind, table, e, px, py, pz, out, t, light):
     values = _rectangle_setup(table[e, 19], table[e, 20], table[e, 27], table[e, 28], table[e, 29], table[e, 30],
                               table[e, 31], table[e, 32], table[e, 33], table[e, 34], table[e, 35],
                               table[e, 0] - px, table[e, 1] - py, table[e, 2] - pz)
-    for word in range(19):
+    for word in range(SPHERICAL_WORDS):
         out[t, light, word] = values[word]
 
 
@@ -228,6 +228,10 @@ when a sample first needs one."""
 
 SETUP_INPUTS = 14
 """Words per rectangle of :func:`spherical_setup_lanes`' inputs (:func:`spherical_setup_inputs`)."""
+
+SPHERICAL_WORDS = 19
+"""Words of a spherical set-up (:func:`spherical_setup`'s out[t, light, 0:19], the rows of
+:func:`spherical_setup_lanes`' terms)."""
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -249,7 +253,7 @@ def spherical_setup_inputs(table, lights, inputs):
 def spherical_setup_lanes(lanes, inputs, px, py, pz, terms):
     """:func:`spherical_setup` of every rectangle of ``inputs`` (:func:`spherical_setup_inputs`) at x at once:
     terms[word, j] for lanes j < ``lanes`` -- the same numbers. Inlined into a caller that allocates ``inputs``
-    and ``terms`` with constant shapes ([SETUP_INPUTS, SETUP_LANES], [19, SETUP_LANES]), the loop is
+    and ``terms`` with constant shapes ([SETUP_INPUTS, SETUP_LANES], [SPHERICAL_WORDS, SETUP_LANES]), the loop is
     vectorized (4 lanes: staircase-2's 6 rectangles in ~150 ns per point against ~360 ns one by one)."""
     for j in range(lanes):
         values = _rectangle_setup(inputs[0, j], inputs[1, j], inputs[2, j], inputs[3, j], inputs[4, j],
