@@ -641,19 +641,24 @@ if numba is not None:
                 seen[q] = 0
                 flushed[q] = 0
                 flushed_stats[q] = 0
-            for position in range(chunk):
-                t = start + position
-                if is_update[position] and lazy:
-                    for q in range(2):  # the folds' sums of every iteration before t (the statistics of the
-                        for b in range(lane_count):  # rule: for a decision only)
-                            _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q],
-                                        base[q] + seen[q], 0, gram, sums, b, q)
-                            if is_decision[position]:
-                                _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed_stats[q],
-                                            base[q] + seen[q], 1, gram, sums, b, q)
+            for position in range(chunk + 1):  # the chunk's iterations, then (position == chunk) its end
+                final = position == chunk
+                if lazy and (final or is_update[position]):
+                    # the folds' sums of every iteration before t, the statistics of the rule for a decision
+                    # and at the end (one call site: the Gram pass is compiled once)
+                    both_pairs = final or is_decision[position]
+                    for q in range(2):
+                        for b in range(lane_count):
+                            for pair in range(2 if both_pairs else 1):
+                                low = flushed[q] if pair == 0 else flushed_stats[q]
+                                _flush_fold(ordered, ordered_stats, samples, size, base[q] + low,
+                                            base[q] + seen[q], pair, gram, sums, b, q)
                         flushed[q] = seen[q]
-                        if is_decision[position]:
+                        if both_pairs:
                             flushed_stats[q] = seen[q]
+                if final:
+                    break
+                t = start + position
                 if is_update[position]:
                     if is_decision[position]:
                         # plain solve of each fold; cross-fitted excess over balance (progressive._cross_fitted_excess)
@@ -747,10 +752,20 @@ if numba is not None:
                     for i in range(size):
                         for b in range(lane_count):
                             system[1, i, i, b] = system[1, i, i, b] + weighted_diagonal[b] / counts[i]
-                    solved_plain = False
-                    if is_decision[position]:  # the plain solve of both folds may keep no more pivots than each fold's
-                        ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 0)
-                        solved_plain = True
+                    # the full solves: `which` 0 the plain one (always at a decision, else when a lane keeps it),
+                    # 1 the ridge one (when a lane takes it); one call site
+                    for which in range(2):
+                        needed = which == 0 and is_decision[position]
+                        for c in range(channels):
+                            for b in range(lanes):
+                                needed |= lane_plain[c, b] == (which == 0)
+                        if not needed:
+                            continue
+                        ldl_solve_lanes(system, which, right, 0, rcond, regularization, work, pivot_inverse, column,
+                                        solution, which)
+                        if which == 1 or not is_decision[position]:
+                            continue
+                        # the plain solve of both folds may keep no more pivots than each fold's
                         for b in range(lane_count):
                             dimensions[2, b] = 0
                         for i in range(size):
@@ -766,18 +781,6 @@ if numba is not None:
                             for b in range(lane_count):
                                 lane_plain[c, b] = (lane_plain[c, b] and (not weak[b] or (dimensions[0, b] >= dimensions[2, b]
                                                     and dimensions[1, b] >= dimensions[2, b])))
-                    any_plain = False
-                    any_ridge = False
-                    for c in range(channels):
-                        for b in range(lanes):
-                            if lane_plain[c, b]:
-                                any_plain = True
-                            else:
-                                any_ridge = True
-                    if any_plain and not solved_plain:
-                        ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 0)
-                    if any_ridge:
-                        ldl_solve_lanes(system, 1, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 1)
                     for c in range(channels):
                         for i in range(size):
                             for b in range(lane_count):
@@ -797,13 +800,6 @@ if numba is not None:
                 for s in range(position * samples, (position + 1) * samples):
                     _add_outer_lanes(sums, fold, 0, rows, s, size, lane_count)
                 _add_outer_lanes(sums, fold, 1, stats, position, size, lane_count)
-            if lazy:
-                for q in range(2):
-                    for b in range(lane_count):
-                        _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed[q], base[q] + seen[q], 0,
-                                    gram, sums, b, q)
-                        _flush_fold(ordered, ordered_stats, samples, size, base[q] + flushed_stats[q],
-                                    base[q] + seen[q], 1, gram, sums, b, q)
             for b in range(lanes):  # back to the problems (the N x N blocks mirrored)
                 p = first_problem + b
                 for position in range(chunk):
