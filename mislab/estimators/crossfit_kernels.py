@@ -310,12 +310,13 @@ if numba is not None:
                         linear[lane] += counts[i] if system[0, i, i, lane] > 0 else zero
                 for lane in range(lane_count):
                     ridge[lane] = quadratic[lane] / (max(linear[lane], one) * max(ridge[lane], one))
-                ldl_solve_lanes(system, 0, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 0)
-                if safeguard:
-                    for i in range(size):
-                        for lane in range(lane_count):
-                            system[1, i, i, lane] = system[1, i, i, lane] + ridge[lane] / counts[i]
-                    ldl_solve_lanes(system, 1, right, 0, rcond, regularization, work, pivot_inverse, column, solution, 1)
+                for which in range(2 if safeguard else 1):  # the plain solve, then the ridge one (one call site)
+                    if which == 1:
+                        for i in range(size):
+                            for lane in range(lane_count):
+                                system[1, i, i, lane] = system[1, i, i, lane] + ridge[lane] / counts[i]
+                    ldl_solve_lanes(system, which, right, 0, rcond, regularization, work, pivot_inverse, column,
+                                    solution, which)
                 for c in range(channels):
                     for lane in range(lane_count):
                         product[lane] = zero

@@ -498,6 +498,9 @@ if numba is not None:
         deviation = np.empty((2, size, lane_count), dtype=dtype)
         balance_mean = np.empty((2, channels, lane_count), dtype=dtype)
         product = np.empty((size, lane_count), dtype=dtype)
+        scaled_alpha = np.empty((2, size, lane_count), dtype=dtype)  # per fold alpha / max |alpha| (one channel)
+        scaled_balance_sums = np.empty((2, size, lane_count), dtype=dtype)  # per fold sum (1 - g) F^b, scaled so
+        scaled_balance_mean = np.empty((2, lane_count), dtype=dtype)  # per fold the balance mean, scaled so
         dimensions = np.zeros((3, lane_count), dtype=np.int64)  # kept pivots of the two fold solves and the full one
         weak = np.zeros(lane_count, dtype=np.bool_)  # the full solve keeps a weak pivot
         lane_scalars = np.empty((7, lane_count), dtype=dtype)
@@ -705,6 +708,13 @@ if numba is not None:
                                         lane_scale[b] = max(lane_scale[b], abs(solution[q, i, c, b]))
                             for b in range(lane_count):
                                 lane_scale[b] = lane_scale[b] if lane_scale[b] > 0 else one
+                            for fit in range(2):  # the scaled alpha, <b>-deviation sums and balance means (once each)
+                                for i in range(size):
+                                    for b in range(lane_count):
+                                        scaled_alpha[fit, i, b] = solution[fit, i, c, b] / lane_scale[b]
+                                        scaled_balance_sums[fit, i, b] = sums[fit, 1, i, size + c, b] / lane_scale[b]
+                                for b in range(lane_count):
+                                    scaled_balance_mean[fit, b] = balance_mean[fit, c, b] / lane_scale[b]
                             for fit in range(2):
                                 held = 1 - fit
                                 for i in range(size):
@@ -713,16 +723,16 @@ if numba is not None:
                                     for j in range(size):
                                         high, low = max(i, j), min(i, j)
                                         for b in range(lane_count):
-                                            product[i, b] += sums[held, 1, high, low, b] * (solution[fit, j, c, b] / lane_scale[b])
+                                            product[i, b] += sums[held, 1, high, low, b] * scaled_alpha[fit, j, b]
                                 for b in range(lane_count):
                                     quadratic[b] = zero
                                     linear[b] = zero
                                 for i in range(size):
                                     for b in range(lane_count):
-                                        a_i = solution[fit, i, c, b] / lane_scale[b]
+                                        a_i = scaled_alpha[fit, i, b]
                                         quadratic[b] += a_i * product[i, b]
-                                        centred = (sums[held, 1, i, size + c, b] / lane_scale[b]
-                                                   - deviation[held, i, b] * (balance_mean[fit, c, b] / lane_scale[b]))
+                                        centred = (scaled_balance_sums[held, i, b]
+                                                   - deviation[held, i, b] * scaled_balance_mean[fit, b])
                                         linear[b] += a_i * centred
                                 for b in range(lane_count):
                                     excess[b] += quadratic[b] + 2 * linear[b]
@@ -775,16 +785,17 @@ if numba is not None:
                             weak[b] = False
                         for i in range(size):
                             for b in range(lane_count):
-                                if pivot_inverse[i, b] != 0 and pivot_inverse[i, b] * (weighted_diagonal[b] / max(total_samples[b], one) ** 2 / counts[i]) >= one:
-                                    weak[b] = True
+                                inverse = pivot_inverse[i, b]  # no branch: the loop vectorizes
+                                weak[b] |= (inverse != 0) & (inverse * (weighted_diagonal[b] / max(total_samples[b], one) ** 2 / counts[i]) >= one)
                         for c in range(channels):
                             for b in range(lane_count):
-                                lane_plain[c, b] = (lane_plain[c, b] and (not weak[b] or (dimensions[0, b] >= dimensions[2, b]
-                                                    and dimensions[1, b] >= dimensions[2, b])))
+                                lane_plain[c, b] &= ~weak[b] | ((dimensions[0, b] >= dimensions[2, b])
+                                                                & (dimensions[1, b] >= dimensions[2, b]))
                     for c in range(channels):
                         for i in range(size):
                             for b in range(lane_count):
-                                lane_alpha[i, c, b] = solution[0, i, c, b] if lane_plain[c, b] else solution[1, i, c, b]
+                                plain_alpha, ridge_alpha = solution[0, i, c, b], solution[1, i, c, b]  # both loaded: a select
+                                lane_alpha[i, c, b] = plain_alpha if lane_plain[c, b] else ridge_alpha
                 # this iteration's Eq. 16 estimate F^b + alpha . (1 - g)
                 for c in range(channels):
                     for b in range(lane_count):

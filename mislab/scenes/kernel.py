@@ -687,12 +687,14 @@ def render_problems(position, normal, wo, albedo, exponent, uniforms, seeds, sam
     arguments are render_block's, the same for every problem. Problem q's numbers are those of render_block
     called with problem q's arguments."""
     samples = uniforms.shape[2]
-    no_directions = np.zeros((0, samples, 3))
+    # the types sample_block passes (out: the output dtype, in: float64): render_block's compiled signature is shared
+    no_directions_out = np.zeros((0, samples, 3), dtype=f_out.dtype)
+    no_directions_in = np.zeros((0, samples, 3))
     for q in range(seeds.shape[0]):
         render_block(position, normal, wo, albedo, exponent, uniforms[q], seeds[q], sample_technique, technique_code,
                      technique_parameter, technique_slot, weights[q], restrict_weights[q], grid_cells[q],
                      grid_bounds[q], grid_table, plane_normal[q], emitter_kind, emitter, radiance, scene_handle, band,
                      round32, restrict_lights[q], trace, shadow_epsilon, f_out, f_offsets[q], f_point_stride, pdf_out,
-                     pdf_offsets[q], pdf_point_stride, no_directions, no_directions, emitter_query, filter_address,
+                     pdf_offsets[q], pdf_point_stride, no_directions_out, no_directions_in, emitter_query, filter_address,
                      emitter_of_triangle, first_point)
     return 0
