@@ -225,6 +225,29 @@ def test_heuristics_match_eager(dtype, case, techniques, channels):
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("outlier", ["huge", "subnormal"])
+def test_heuristics_mixed_batch_redoes_only_the_problems_that_need_it(dtype, outlier):
+    """Balance and power take a problem column by column unless some denominator of it is not a normal
+    finite number: in one batch of ordinary problems and problems whose squares overflow (huge) or whose
+    sums are subnormal, each problem's estimate equals the one it gets alone, and the eager one."""
+    f_plain, pdf_plain = samples(dtype, batch=(6,), techniques=3, channels=3, case="random")
+    f_out, pdf_out = samples(dtype, batch=(6,), techniques=3, channels=3, case=outlier, seed=1)
+    pick = torch.tensor([0, 1, 0, 0, 1, 1, 0, 1, 0, 1, 0, 1], dtype=torch.bool)  # interleaved problems
+    f = torch.empty(12, *f_plain.shape[1:], dtype=dtype)
+    pdf = torch.empty(12, *pdf_plain.shape[1:], dtype=dtype)
+    f[~pick], pdf[~pick] = f_plain, pdf_plain
+    f[pick], pdf[pick] = f_out, pdf_out
+    counts = (1, 1, 1)
+    for method, options in [("balance", {}), ("power", {})]:
+        fast, eager = both(lambda: estimate(method, f, pdf, counts, **options))
+        assert_close(fast, eager, dtype)
+        with compiled_kernels(True):
+            alone_plain = estimate(method, f_plain, pdf_plain, counts, **options)
+            alone_out = estimate(method, f_out, pdf_out, counts, **options)
+        assert torch.equal(fast[~pick], alone_plain) and torch.equal(fast[pick], alone_out)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_heuristics_other_counts_k1_and_streaming(dtype):
     f, pdf = samples(dtype, batch=(4,), iterations=1, techniques=3, case="zero-pdfs")
     pdf = torch.cat([pdf, pdf[..., :1, :]], -2)  # M = 4 samples: counts (2, 1, 1)
