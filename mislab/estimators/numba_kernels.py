@@ -498,9 +498,10 @@ if numba is not None:
         deviation = np.empty((2, size, lane_count), dtype=dtype)
         balance_mean = np.empty((2, channels, lane_count), dtype=dtype)
         product = np.empty((size, lane_count), dtype=dtype)
-        scaled_alpha = np.empty((2, size, lane_count), dtype=dtype)  # per fold alpha / max |alpha| (one channel)
-        scaled_balance_sums = np.empty((2, size, lane_count), dtype=dtype)  # per fold sum (1 - g) F^b, scaled so
-        scaled_balance_mean = np.empty((2, lane_count), dtype=dtype)  # per fold the balance mean, scaled so
+        # per fold, one channel at a time, divided by that channel's max |alpha| over both folds' solves:
+        scaled_alpha = np.empty((2, size, lane_count), dtype=dtype)  # the fold's plain-solve alpha
+        scaled_balance_sums = np.empty((2, size, lane_count), dtype=dtype)  # sum over its iterations of (1 - g) F^b
+        scaled_balance_mean = np.empty((2, lane_count), dtype=dtype)  # its balance mean
         dimensions = np.zeros((3, lane_count), dtype=np.int64)  # kept pivots of the two fold solves and the full one
         weak = np.zeros(lane_count, dtype=np.bool_)  # the full solve keeps a weak pivot
         lane_scalars = np.empty((7, lane_count), dtype=dtype)
@@ -970,18 +971,18 @@ if numba is not None:
                         own_of[s] = value if technique_of[s] == j else own_of[s]
                 outside = 0
                 for s in range(sample_count):
-                    value = denominator_of[s]
-                    normal = (value >= tiny) & (value < infinity)
+                    denominator = denominator_of[s]
+                    normal = (denominator >= tiny) & (denominator < infinity)
                     outside += (~normal) & (pooled_of[s] != zero)  # every pdf 0 (pooled 0): contributes 0
                     numerator = own_of[s] if kind == 1 else one  # power: 0 where the own pdf is 0
-                    factor_of[s] = numerator / value if normal else zero
+                    factor_of[s] = numerator / denominator if normal else zero
                 if not outside:
                     values = flat_f[p]
                     for c in range(channels):
-                        value = zero
+                        channel_sum = zero
                         for s in range(sample_count):
-                            value += values[s, c] * factor_of[s]
-                        out[p, c] = value
+                            channel_sum += values[s, c] * factor_of[s]
+                        out[p, c] = channel_sum
                     continue
             for c in range(channels):
                 total[c] = zero
