@@ -199,25 +199,31 @@ class CompiledPlan:
             self._needs_point_arrays[dtype] = needed
         return needed
 
+    def constant_light_arrays(self, count_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`light_arrays` when no technique needs per-point arrays (``needs_point_arrays`` False): zero
+        weights and plane normals for ``count_points`` points and the restrict flags, cached per count (shared:
+        the kernel only reads them)."""
+        zeros = self._zeros.get(count_points)
+        if zeros is None:
+            technique_count, light_count = len(self.techniques), self.emitter.shape[0]
+            zeros = (np.zeros((technique_count, count_points, light_count)),
+                     np.asarray([code != TECHNIQUE_BSDF for code in self.codes], dtype=np.bool_),
+                     np.zeros((technique_count, count_points, 3)))
+            self._zeros[count_points] = zeros
+        return zeros
+
     def light_arrays(self, points: ShadingPoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(weights [N, P, L], restrict [N] bool, plane_normal [N, P, 3]) of the kernel for these points: the
         light techniques' light weights (zero for those whose selection is a grid, ``kernel_selection_grid``:
         the kernel looks the row up itself; every built-in selection is one), whether the kernel restricts
         them to the samplable emitters, and the Parallel techniques' plane normals. Without per-point
-        weights and Parallel techniques the zero arrays are cached per block size (shared: the kernel only
-        reads them)."""
+        weights and Parallel techniques: :meth:`constant_light_arrays`."""
         dtype = points.position.dtype
         count_points = points.count
         technique_count, light_count = len(self.techniques), self.emitter.shape[0]
         grid_cells = self._grids(dtype)[0]
         if not self.needs_point_arrays(dtype):  # every selection is a grid: cached zeros (never written)
-            zeros = self._zeros.get(count_points)
-            if zeros is None:
-                zeros = (np.zeros((technique_count, count_points, light_count)),
-                         np.asarray([code != TECHNIQUE_BSDF for code in self.codes], dtype=np.bool_),
-                         np.zeros((technique_count, count_points, 3)))
-                self._zeros[count_points] = zeros
-            return zeros
+            return self.constant_light_arrays(count_points)
         weights = np.zeros((technique_count, count_points, light_count))
         restrict = np.zeros(technique_count, dtype=np.bool_)
         plane_normal = np.zeros((technique_count, count_points, 3))
@@ -235,6 +241,13 @@ class CompiledPlan:
             if self.codes[number] == TECHNIQUE_PARALLEL:
                 plane_normal[number] = technique.point_sampler.kernel_plane_normal(points).double().numpy()
         return weights, restrict, plane_normal
+
+    def blocks(self, points: ShadingPoints, counts: Sequence[int], iterations: int, light: int | None = None,
+               keep_directions: bool = False, torch_streams: bool = False, given: np.ndarray | None = None,
+               trace: bool = True, out: tuple[Tensor, Tensor] | None = None) -> "PlanBlocks":
+        """The kernel calls of one render over ``points``, block by block (:class:`PlanBlocks`); the arguments
+        as :meth:`sample_block`'s, ``out`` for all the points."""
+        return PlanBlocks(self, points, counts, iterations, light, keep_directions, torch_streams, given, trace, out)
 
     def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int,
                      generator: torch.Generator, light: int | None = None, keep_directions: bool = False,
@@ -257,26 +270,47 @@ class CompiledPlan:
         the block's seed): the kernel's streams are the block's, so the part gets the block's numbers for
         these points (:func:`mislab.parallel.map_blocks`' ``split_tail``)."""
         start = time.thread_time()
-        from mislab.scenes.kernel import render_block
+        calls = self.blocks(points, counts, iterations, light, keep_directions, torch_streams, given, trace, out)
+        calls(slice(0, points.count), generator, first_point, timings=timings, started=start)
+        if keep_directions:
+            return calls.f, calls.pdf, calls.directions
+        return calls.f, calls.pdf
+
+    def evaluate(self, points: ShadingPoints, directions: Tensor, light: int | None = None) -> tuple[Tensor, Tensor]:
+        """(f [P, S, 3], pdf [P, S, N]) at given directions [P, S, 3] (unit, the points' dtype): the
+        compiled counterparts of ``evaluate_direct_integrand`` and every technique's ``pdf`` (tests)."""
+        count_points, samples = directions.shape[:2]
+        f, pdf = self.sample_block(points, [samples] + [0] * (len(self.techniques) - 1), 1, torch.Generator(),
+                                   light, given=np.ascontiguousarray(directions.detach().double().numpy()))
+        return f.reshape(count_points, samples, 3), pdf.reshape(count_points, samples, len(self.techniques))
+
+
+class PlanBlocks:
+    """The kernel calls of one render of a :class:`CompiledPlan` over P points, one per pixel block: what is the
+    same for every block -- the points as kernel arrays, the outputs' buffers and strides, the grids, the light
+    arrays -- is prepared here once, and a block's call (:meth:`__call__`) draws its seed, slices and calls
+    the kernel. That per-block Python holds the GIL: done per block it cost ~80 us of CPU per block on one
+    thread and about twice that on two (staircase-1, 128x96: ~8% of the render on one thread, ~15% on two;
+    ``scripts/bench_vs_mitsuba.py``).
+
+    ``f [P, K, M, 3]``, ``pdf [P, K, M, N]``: the outputs (``out``, each row contiguous, checked here, or new),
+    written in place by the calls; ``directions [P or 0, K, M, 3]`` (``keep_directions``). The other arguments
+    as :meth:`CompiledPlan.sample_block`'s."""
+
+    def __init__(self, plan: CompiledPlan, points: ShadingPoints, counts: Sequence[int], iterations: int,
+                 light: int | None = None, keep_directions: bool = False, torch_streams: bool = False,
+                 given: np.ndarray | None = None, trace: bool = True, out: tuple[Tensor, Tensor] | None = None) -> None:
         from mislab.techniques.kernels import band_epsilon
 
         dtype = points.position.dtype
         count_points = points.count
         samples_per_iteration = sum(counts)
-        technique_count = len(self.techniques)
-        if first_point and (torch_streams or given is not None):
-            raise ValueError("first_point: a part of a block has the block's numbers only with the kernel's own "
-                             "random streams (torch_streams=False, no given directions)")
-        if torch_streams and given is None:
-            uniforms = self.stream_uniforms(points, counts, iterations, generator)
-            seed = 0
-        else:
-            uniforms = np.zeros((0, iterations * samples_per_iteration, 3))
-            seed = int(torch.randint(0, 2**62, (1,), generator=generator))
-        grid_cells, grid_bounds, grid_table = self._grids(dtype)
-        weights, restrict, plane_normal = self.light_arrays(points)
+        samples = iterations * samples_per_iteration
+        self.plan, self.points, self.counts, self.iterations = plan, points, counts, iterations
+        self.torch_streams = torch_streams and given is None
+        self._own_streams = not torch_streams and given is None
         f_shape = (count_points, iterations, samples_per_iteration, 3)
-        pdf_shape = (count_points, iterations, samples_per_iteration, technique_count)
+        pdf_shape = (count_points, iterations, samples_per_iteration, len(plan.techniques))
         if out is None:
             f, pdf = torch.empty(f_shape, dtype=dtype), torch.empty(pdf_shape, dtype=dtype)
         else:
@@ -286,35 +320,68 @@ class CompiledPlan:
                     raise ValueError(f"out: {name} must be a {dtype} tensor of shape {shape} whose rows (one per "
                                      f"point) are contiguous, got {tensor.dtype} {tuple(tensor.shape)} with strides "
                                      f"{tensor.stride()}")
-        directions = torch.empty((count_points if keep_directions else 0), iterations, samples_per_iteration, 3,
-                                 dtype=dtype)
         if not trace:
             f.zero_()
+        self.f, self.pdf = f, pdf
+        self.directions = torch.empty((count_points if keep_directions else 0), iterations, samples_per_iteration, 3,
+                                      dtype=dtype)
+        self._directions = self.directions.numpy().reshape(self.directions.shape[0], samples, 3)
+        self._given = (given.reshape(given.shape[0], -1, 3) if given is not None else np.zeros((0, samples, 3)))
+        self._no_uniforms = np.zeros((0, samples, 3))
+        self._points = point_arrays(points)
+        self._f, self._f_offset, self._f_stride = _flat(f)
+        self._pdf, self._pdf_offset, self._pdf_stride = _flat(pdf)
+        self._grids = plan._grids(dtype)
+        # per-point light arrays (rare: no built-in selection needs them; Parallel's plane normals) for all the
+        # points at once, sliced per block; else the cached zeros of the block's size
+        self._light = plan.light_arrays(points) if plan.needs_point_arrays(dtype) else None
+        self._sample_technique = plan.sample_technique(counts)
+        self._band = band_epsilon(torch.finfo(dtype).eps)
+        self._round32 = dtype == torch.float32
+        self._light_code = -1 if light is None else int(light)
+        self._trace = trace
+        self._handle = np.uint64(plan.scene.embree.handle)
+
+    def __call__(self, rows: slice, generator: torch.Generator, first_point: int = 0, timings: dict | None = None,
+                 started: float | None = None) -> None:
+        """Render the points ``rows`` (a slice of the P points: a block, or a part of one from its point
+        ``first_point`` on) into their rows of the outputs, from the block's ``generator``. ``timings``: adds
+        the thread CPU seconds of the kernel (``kernel``) and of the rest (``prepare``, from ``started``)."""
+        from mislab.scenes.kernel import render_block
+
+        start = time.thread_time() if started is None else started
+        if first_point and not self._own_streams:
+            raise ValueError("first_point: a part of a block has the block's numbers only with the kernel's own "
+                             "random streams (torch_streams=False, no given directions)")
+        low, high, _ = rows.indices(self.points.count)
+        plan = self.plan
+        if self.torch_streams:
+            uniforms = plan.stream_uniforms(self.points.index(rows), self.counts, self.iterations, generator)
+            seed = 0
+        else:
+            uniforms = self._no_uniforms
+            seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+        if self._light is None:
+            weights, restrict, plane_normal = plan.constant_light_arrays(high - low)
+        else:
+            weights, restrict, plane_normal = (np.ascontiguousarray(self._light[0][:, low:high]), self._light[1],
+                                               np.ascontiguousarray(self._light[2][:, low:high]))
+        grid_cells, grid_bounds, grid_table = self._grids
+        given = self._given[low:high] if self._given.shape[0] else self._given
+        directions = self._directions[low:high] if self._directions.shape[0] else self._directions
         kernel_start = time.thread_time()
-        render_block(*point_arrays(points), uniforms, np.uint64(seed),
-                     self.sample_technique(counts), self.codes, self.parameters, self.slots, weights, restrict,
-                     grid_cells, grid_bounds, grid_table, plane_normal, self.emitter_kind, self.emitter, self.radiance, np.uint64(self.scene.embree.handle),
-                     band_epsilon(torch.finfo(dtype).eps), dtype == torch.float32, -1 if light is None else int(light),
-                     trace, SHADOW_EPSILON, *_flat(f), *_flat(pdf),
-                     directions.numpy().reshape(directions.shape[0], iterations * samples_per_iteration, 3),
-                     given.reshape(given.shape[0], -1, 3) if given is not None
-                     else np.zeros((0, iterations * samples_per_iteration, 3)),
-                     self.emitter_query, self.filter_address, self.scene.emitter_of_triangle, int(first_point))
+        render_block(*(array[low:high] for array in self._points), uniforms, np.uint64(seed),
+                     self._sample_technique, plan.codes, plan.parameters, plan.slots, weights, restrict,
+                     grid_cells, grid_bounds, grid_table, plane_normal, plan.emitter_kind, plan.emitter, plan.radiance,
+                     self._handle, self._band, self._round32, self._light_code, self._trace, SHADOW_EPSILON,
+                     self._f, self._f_offset + low * self._f_stride, self._f_stride,
+                     self._pdf, self._pdf_offset + low * self._pdf_stride, self._pdf_stride,
+                     directions, given, plan.emitter_query, plan.filter_address, plan.scene.emitter_of_triangle,
+                     int(first_point))
         if timings is not None:
             end = time.thread_time()
             timings["kernel"] = timings.get("kernel", 0.0) + end - kernel_start
             timings["prepare"] = timings.get("prepare", 0.0) + kernel_start - start
-        if keep_directions:
-            return f, pdf, directions
-        return f, pdf
-
-    def evaluate(self, points: ShadingPoints, directions: Tensor, light: int | None = None) -> tuple[Tensor, Tensor]:
-        """(f [P, S, 3], pdf [P, S, N]) at given directions [P, S, 3] (unit, the points' dtype): the
-        compiled counterparts of ``evaluate_direct_integrand`` and every technique's ``pdf`` (tests)."""
-        count_points, samples = directions.shape[:2]
-        f, pdf = self.sample_block(points, [samples] + [0] * (len(self.techniques) - 1), 1, torch.Generator(),
-                                   light, given=np.ascontiguousarray(directions.detach().double().numpy()))
-        return f.reshape(count_points, samples, 3), pdf.reshape(count_points, samples, len(self.techniques))
 
 
 class CompiledProblems:
@@ -358,19 +425,35 @@ class CompiledProblems:
         self._grid_cache[dtype] = cached
         return cached
 
-    def _light_arrays(self, points: ShadingPoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def needs_point_arrays(self, dtype: torch.dtype) -> bool:
+        """Does some plan need per-point light arrays (:meth:`CompiledPlan.needs_point_arrays`)?"""
+        return any(plan.needs_point_arrays(dtype) for plan in self.plans)
+
+    def light_arrays(self, points: ShadingPoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(weights [Q, N, P, L], restrict [Q, N], plane_normal [Q, N, P, 3]): the plans' ``light_arrays``
-        stacked; cached per block size when no plan builds per-point arrays (the kernel only reads them)."""
+        stacked; cached per number of points when no plan builds per-point arrays (the kernel only reads them)."""
         dtype = points.position.dtype
-        constant = not any(plan.needs_point_arrays(dtype) for plan in self.plans)
-        key = (points.count, dtype)
-        if constant and key in self._stacked:
-            return self._stacked[key]
+        if not self.needs_point_arrays(dtype):
+            return self.constant_light_arrays(points.count, dtype)
         arrays = [plan.light_arrays(points) for plan in self.plans]
-        stacked = tuple(np.stack([a[part] for a in arrays]) for part in range(3))
-        if constant:
+        return tuple(np.stack([a[part] for a in arrays]) for part in range(3))
+
+    def constant_light_arrays(self, count_points: int, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`light_arrays` when no plan needs per-point arrays: the plans' ``constant_light_arrays``
+        stacked, cached per number of points (shared: the kernel only reads them)."""
+        key = (count_points, dtype)
+        stacked = self._stacked.get(key)
+        if stacked is None:
+            arrays = [plan.constant_light_arrays(count_points) for plan in self.plans]
+            stacked = tuple(np.stack([a[part] for a in arrays]) for part in range(3))
             self._stacked[key] = stacked
         return stacked
+
+    def blocks(self, points: ShadingPoints, counts: Sequence[int], iterations: int, torch_streams: bool = False,
+               trace: bool = True, out: tuple[Tensor, Tensor] | None = None) -> "ProblemBlocks":
+        """The kernel calls of one render over ``points``, block by block (:class:`ProblemBlocks`); the
+        arguments as :meth:`sample_block`'s, ``out`` for all the points."""
+        return ProblemBlocks(self, points, counts, iterations, torch_streams, trace, out)
 
     def sample_block(self, points: ShadingPoints, counts: Sequence[int], iterations: int, generator: torch.Generator,
                      torch_streams: bool = False, trace: bool = True, timings: dict | None = None,
@@ -381,28 +464,29 @@ class CompiledProblems:
         :meth:`CompiledPlan.sample_block`. ``out``: (f, pdf) of those shapes and the points' dtype, each
         [p, q] problem contiguous (e.g. row slices of the chunk's outputs), written in place and returned."""
         start = time.thread_time()
-        from mislab.scenes.kernel import render_problems
+        calls = self.blocks(points, counts, iterations, torch_streams, trace, out)
+        calls(slice(0, points.count), generator, first_point, timings=timings, started=start)
+        return calls.f, calls.pdf
+
+
+class ProblemBlocks:
+    """:class:`PlanBlocks` for the Q problems of a :class:`CompiledProblems`: one render's kernel calls
+    (``kernel.render_problems``), one per pixel block, with what every block shares prepared once.
+    ``f [P, Q, K, M, 3]``, ``pdf [P, Q, K, M, N]``: the outputs (``out``, each [p, q] problem contiguous,
+    checked here, or new)."""
+
+    def __init__(self, problems: CompiledProblems, points: ShadingPoints, counts: Sequence[int], iterations: int,
+                 torch_streams: bool = False, trace: bool = True, out: tuple[Tensor, Tensor] | None = None) -> None:
         from mislab.techniques.kernels import band_epsilon
 
-        first = self.plans[0]
-        if first_point and torch_streams:
-            raise ValueError("first_point: a part of a block has the block's numbers only with the kernel's own "
-                             "random streams (torch_streams=False)")
+        first = problems.plans[0]
         dtype = points.position.dtype
-        count_points, problems = points.count, len(self.plans)
+        count_points, problem_count = points.count, len(problems.plans)
         samples = iterations * sum(counts)
-        technique_count = len(first.techniques)
-        if torch_streams:
-            uniforms = np.ascontiguousarray(np.stack([plan.stream_uniforms(points, counts, iterations, generator)
-                                                      for plan in self.plans]))
-            seeds = np.zeros(problems, dtype=np.uint64)
-        else:  # one draw of Q seeds: the Q single draws of the plans one after the other (mt19937)
-            uniforms = np.zeros((problems, 0, samples, 3))
-            seeds = torch.randint(0, 2**62, (problems,), generator=generator).numpy().astype(np.uint64)
-        grid_cells, grid_bounds, grid_table = self._grids(dtype)
-        weights, restrict, plane_normal = self._light_arrays(points)
-        f_shape = (count_points, problems, iterations, sum(counts), 3)
-        pdf_shape = (count_points, problems, iterations, sum(counts), technique_count)
+        self.problems, self.points, self.counts, self.iterations = problems, points, counts, iterations
+        self.torch_streams = torch_streams
+        f_shape = (count_points, problem_count, iterations, sum(counts), 3)
+        pdf_shape = (count_points, problem_count, iterations, sum(counts), len(first.techniques))
         if out is None:
             f, pdf = torch.empty(f_shape, dtype=dtype), torch.empty(pdf_shape, dtype=dtype)
         else:
@@ -415,23 +499,63 @@ class CompiledProblems:
                                      f"strides {tensor.stride()}")
         if not trace:
             f.zero_()
-        f_buffer, f_offset, f_stride = _flat(f)
-        pdf_buffer, pdf_offset, pdf_stride = _flat(pdf)
-        problem = np.arange(problems, dtype=np.int64)
+        self.f, self.pdf = f, pdf
+        problem = np.arange(problem_count, dtype=np.int64)
+        self._f, f_offset, self._f_stride = _flat(f)
+        self._pdf, pdf_offset, self._pdf_stride = _flat(pdf)
+        self._f_offsets = f_offset + problem * f.stride(1)  # of point 0's problems
+        self._pdf_offsets = pdf_offset + problem * pdf.stride(1)
+        self._no_uniforms = np.zeros((problem_count, 0, samples, 3))
+        self._points = point_arrays(points)
+        self._grids = problems._grids(dtype)
+        self._light = problems.light_arrays(points) if problems.needs_point_arrays(dtype) else None
+        self._sample_technique = first.sample_technique(counts)
+        self._band = band_epsilon(torch.finfo(dtype).eps)
+        self._round32 = dtype == torch.float32
+        self._trace = trace
+        self._dtype = dtype
+        self._handle = np.uint64(first.scene.embree.handle)
+
+    def __call__(self, rows: slice, generator: torch.Generator, first_point: int = 0, timings: dict | None = None,
+                 started: float | None = None) -> None:
+        """Render the points ``rows`` (a block, or a part of one from its point ``first_point`` on) into their
+        rows of the outputs, from the block's ``generator``; ``timings``, ``started``: as
+        :meth:`PlanBlocks.__call__`."""
+        from mislab.scenes.kernel import render_problems
+
+        start = time.thread_time() if started is None else started
+        if first_point and self.torch_streams:
+            raise ValueError("first_point: a part of a block has the block's numbers only with the kernel's own "
+                             "random streams (torch_streams=False)")
+        low, high, _ = rows.indices(self.points.count)
+        problems = self.problems
+        first = problems.plans[0]
+        if self.torch_streams:
+            block = self.points.index(rows)
+            uniforms = np.ascontiguousarray(np.stack([plan.stream_uniforms(block, self.counts, self.iterations,
+                                                                           generator) for plan in problems.plans]))
+            seeds = np.zeros(len(problems.plans), dtype=np.uint64)
+        else:  # one draw of Q seeds: the Q single draws of the plans one after the other (mt19937)
+            uniforms = self._no_uniforms
+            seeds = torch.randint(0, 2**62, (len(problems.plans),), generator=generator).numpy().astype(np.uint64)
+        if self._light is None:
+            weights, restrict, plane_normal = problems.constant_light_arrays(high - low, self._dtype)
+        else:
+            weights, restrict, plane_normal = (np.ascontiguousarray(self._light[0][:, :, low:high]), self._light[1],
+                                               np.ascontiguousarray(self._light[2][:, :, low:high]))
+        grid_cells, grid_bounds, grid_table = self._grids
         kernel_start = time.thread_time()
-        render_problems(*point_arrays(points), uniforms, seeds, first.sample_technique(counts), first.codes,
-                        first.parameters, first.slots, weights, restrict, grid_cells, grid_bounds, grid_table,
-                        plane_normal, first.emitter_kind, first.emitter, first.radiance,
-                        np.uint64(first.scene.embree.handle), band_epsilon(torch.finfo(dtype).eps),
-                        dtype == torch.float32, self.restrict_lights, trace, SHADOW_EPSILON,
-                        f_buffer, f_offset + problem * f.stride(1), f_stride,
-                        pdf_buffer, pdf_offset + problem * pdf.stride(1), pdf_stride,
+        render_problems(*(array[low:high] for array in self._points), uniforms, seeds, self._sample_technique,
+                        first.codes, first.parameters, first.slots, weights, restrict, grid_cells, grid_bounds,
+                        grid_table, plane_normal, first.emitter_kind, first.emitter, first.radiance, self._handle,
+                        self._band, self._round32, problems.restrict_lights, self._trace, SHADOW_EPSILON,
+                        self._f, self._f_offsets + low * self._f_stride, self._f_stride,
+                        self._pdf, self._pdf_offsets + low * self._pdf_stride, self._pdf_stride,
                         first.emitter_query, first.filter_address, first.scene.emitter_of_triangle, int(first_point))
         if timings is not None:
             end = time.thread_time()
             timings["kernel"] = timings.get("kernel", 0.0) + end - kernel_start
             timings["prepare"] = timings.get("prepare", 0.0) + kernel_start - start
-        return f, pdf
 
 
 def compiled_problems(plans: Sequence[CompiledPlan | None], restrict_lights: Sequence[int]) -> CompiledProblems | None:

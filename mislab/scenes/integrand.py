@@ -33,7 +33,7 @@ import torch
 from torch import Tensor
 
 from mislab.parallel import map_blocks
-from mislab.scenes.compiled import CompiledPlan, compiled_plan, compiled_problems
+from mislab.scenes.compiled import compiled_plan, compiled_problems
 from mislab.techniques.bsdf import brdf_lobe
 from mislab.techniques.geometry import (EmitterCrossings, LightHits, QuadLights, ShadingPoints, TriangleLights,
                                         emitter_crossings, intersect_lights)
@@ -186,17 +186,10 @@ def _all_pdfs(techniques: Sequence[Any], points: ShadingPoints, directions: Tens
 
 def _sample_block(scene: IntegrandScene, points: ShadingPoints, techniques: Sequence[Any], counts: list[int],
                   iterations: int, generator: torch.Generator, light: int | None = None,
-                  plan: CompiledPlan | None = None, out: tuple[Tensor, Tensor] | None = None,
-                  first_point: int = 0) -> tuple[Tensor, Tensor]:
-    """(f [P, K, M, 3], pdf [P, K, M, N]) of one block of pixels (arguments validated); ``light``:
-    light ``light``'s problem (f restricted to it); ``plan``: the compiled path for these techniques
-    (:func:`mislab.scenes.compiled.compiled_plan`), None: the torch path. ``out``: (f, pdf) to write
-    into (contiguous, those shapes), returned. ``first_point``: compiled path only, the points are a part of a
-    block from its point ``first_point`` on (CompiledPlan.sample_block)."""
-    if plan is not None:
-        return plan.sample_block(points, counts, iterations, generator, light, out=out, first_point=first_point)
-    if first_point:
-        raise ValueError("first_point: only the compiled path renders a part of a block with the block's numbers")
+                  out: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
+    """(f [P, K, M, 3], pdf [P, K, M, N]) of one block of pixels on the torch path (arguments validated; the
+    compiled path's blocks: :class:`mislab.scenes.compiled.PlanBlocks`); ``light``: light ``light``'s problem
+    (f restricted to it). ``out``: (f, pdf) to write into (contiguous, those shapes), returned."""
     directions = _draw(techniques, points, counts, iterations, generator)  # [P, K, M, 3]
     pdf = _all_pdfs(techniques, points, directions)
     flat = directions.reshape(points.count, directions.shape[1] * directions.shape[2], 3)
@@ -246,16 +239,18 @@ def _in_blocks(scene: IntegrandScene, points: ShadingPoints, block_function, sam
     """Run ``block_function(points of a block, generator) -> (f, pdf)`` over pixel blocks of about
     ``block_samples`` samples (at least one pixel) on ``workers`` threads; concatenated results.
     ``compiled``: every block takes the compiled path (it traces in the calling thread, GIL released:
-    no ray-tracing helper processes are started). ``outputs``: (f, pdf) of all the points (first
+    no ray-tracing helper processes are started); ``block_function(rows, generator, first_point)`` then
+    renders the points ``rows`` (a slice) into their rows of ``outputs`` itself (the render's
+    :class:`~mislab.scenes.compiled.PlanBlocks`), and a part of a block gets the block's numbers, so the
+    last blocks are cut for the threads to end together. ``outputs``: (f, pdf) of all the points (first
     dimension P, contiguous): each block writes its rows in place (``block_function(points, generator,
     out=(f[rows], pdf[rows]))``) and they are returned -- no concatenation (a serial copy of every
     output after the threads: ~10% of the compiled path's time, measured)."""
     block_pixels = max(1, block_samples // samples_per_pixel)
     before_threads = None if compiled else scene.prepare_concurrent_queries
-    if outputs is not None and compiled:  # a part of a block gets the block's numbers: the threads end together
-        map_blocks(lambda rows, block_generator, first: block_function(
-                       points.index(rows), block_generator, out=(outputs[0][rows], outputs[1][rows]), first_point=first),
-                   points.count, block_pixels, generator, workers=workers, torch_threads=1, split_tail=True)
+    if compiled:
+        map_blocks(block_function, points.count, block_pixels, generator, workers=workers, torch_threads=1,
+                   split_tail=True)
         return outputs
     if outputs is not None:
         map_blocks(lambda rows, block_generator: block_function(points.index(rows), block_generator,
@@ -323,15 +318,15 @@ def sample_direct_illumination(scene: IntegrandScene, points: ShadingPoints, tec
     counts = _check_counts(counts, len(techniques))
     plan = compiled_plan(scene, techniques)
 
-    def block(sub: ShadingPoints, block_generator: torch.Generator, out=None, first_point: int = 0
-              ) -> tuple[Tensor, Tensor]:
-        return _sample_block(scene, sub, techniques, counts, iterations, block_generator, plan=plan, out=out,
-                             first_point=first_point)
+    def block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
+        return _sample_block(scene, sub, techniques, counts, iterations, block_generator, out=out)
 
     shapes = ((points.count, iterations, sum(counts), 3), (points.count, iterations, sum(counts), len(techniques)))
     outputs = None
     if plan is not None or out is not None:  # compiled: the blocks write into the outputs
         outputs = _outputs(out, *shapes, points.position.dtype)
+    if plan is not None:  # the blocks' kernel calls, what they share prepared once
+        block = plan.blocks(points, counts, iterations, out=outputs)
     f, pdf = _in_blocks(scene, points, block, iterations * sum(counts), generator, block_samples, workers,
                         compiled=plan is not None, outputs=outputs if plan is not None else None)
     if plan is None and outputs is not None:  # the torch path's concatenated blocks, into ``out``
@@ -370,17 +365,14 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
     # compiled: every light's problem of a block in one kernel call (one set-up per block, not one per light)
     problems = compiled_problems(plans, range(len(groups)))
 
-    def block(sub: ShadingPoints, block_generator: torch.Generator, out=None, first_point: int = 0
-              ) -> tuple[Tensor, Tensor]:
-        if problems is not None:
-            return problems.sample_block(sub, counts, iterations, block_generator, out=out, first_point=first_point)
-        if out is not None:  # compiled: each light's problem written in place into its rows of the outputs
-            for light, (group, plan) in enumerate(zip(groups, plans)):
-                _sample_block(scene, sub, group, counts, iterations, block_generator, light=light, plan=plan,
-                              out=(out[0][:, light], out[1][:, light]), first_point=first_point)
+    def block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
+        if out is not None:  # each light's problem written in place into its rows of the outputs
+            for light, group in enumerate(groups):
+                _sample_block(scene, sub, group, counts, iterations, block_generator, light=light,
+                              out=(out[0][:, light], out[1][:, light]))
             return out
-        results = [_sample_block(scene, sub, group, counts, iterations, block_generator, light=light, plan=plan)
-                   for light, (group, plan) in enumerate(zip(groups, plans))]
+        results = [_sample_block(scene, sub, group, counts, iterations, block_generator, light=light)
+                   for light, group in enumerate(groups)]
         return torch.stack([r[0] for r in results], dim=1), torch.stack([r[1] for r in results], dim=1)
 
     samples_per_pixel = iterations * sum(counts) * len(groups)
@@ -390,6 +382,15 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
     outputs = None
     if compiled or out is not None:  # compiled: no stack per block, no concatenation of the blocks
         outputs = _outputs(out, *shapes, points.position.dtype)
+    if problems is not None:  # the blocks' kernel calls, what they share prepared once
+        block = problems.blocks(points, counts, iterations, out=outputs)
+    elif compiled:  # the plans differ in more than their selections: each light's problem by its own calls, in order
+        calls = [plan.blocks(points, counts, iterations, light=light, out=(outputs[0][:, light], outputs[1][:, light]))
+                 for light, plan in enumerate(plans)]
+
+        def block(rows: slice, block_generator: torch.Generator, first_point: int = 0) -> None:
+            for light_calls in calls:
+                light_calls(rows, block_generator, first_point)
     f, pdf = _in_blocks(scene, points, block, samples_per_pixel, generator, block_samples, workers,
                         compiled=compiled, outputs=outputs if compiled else None)
     if not compiled and outputs is not None:  # the torch path's concatenated blocks, into ``out``
