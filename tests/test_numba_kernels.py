@@ -379,6 +379,12 @@ def test_undrawable_samples_whose_f_is_already_zero_need_no_copy(dtype):
     stray = rendered.clone()
     stray[4, 0, 0, 2, 1] = 5.0  # one channel of one undrawable sample
     assert numba_kernels.any_undrawable(pdf, counts, stray)
+    # the one-pass checks count the undrawable samples and those of them carrying f, over blocks of problems too
+    assert numba_kernels.value_checks(rendered, pdf, counts)[3:] == (4, 0)
+    assert numba_kernels.value_checks(stray, pdf, counts)[3:] == (4, 1)
+    copies = numba_kernels.VALUE_CHECK_BLOCK // 8  # many blocks of problems, the last one partial
+    many_pdf, many_stray = pdf.repeat(copies, *[1] * (pdf.dim() - 1)), stray.repeat(copies, *[1] * (stray.dim() - 1))
+    assert numba_kernels.value_checks(many_stray, many_pdf, counts)[3:] == (4 * copies, copies)
     channels, _, _ = check_sample_arrays(stray, pdf, counts)
     zeroed = zero_undrawable(channels, pdf, counts)
     assert zeroed is not channels and torch.equal(zeroed, rendered)

@@ -1191,54 +1191,80 @@ def mean_second_last(values: Tensor) -> Tensor:
 # the value checks of mislab.estimators.validate in one pass
 # --------------------------------------------------------------------------------------------
 
+VALUE_CHECK_BLOCK = 4096
+"""Numbers (pdf and f) per block of problems in :func:`value_checks`' pass (32 KiB of float64: in L1/L2 when
+the own-pdf tests read the block's pdfs again)."""
+
 if numba is not None:
 
     @_kernel
     def _value_check_kernel(pdf, f, technique, out):  # pragma: no cover - compiled
         """One pass over ``pdf [B, M, N]`` and ``f [B, M, C]`` (``technique [M]``: the technique of each sample):
-        ``out = [pdf has NaN/Inf, pdf has a value < 0, f has NaN/Inf, undrawable samples (own pdf not > 0)]``.
-        ``sum (x - x)`` is 0 when every x is finite and NaN otherwise (NaN and +-Inf give NaN), ``sum (x - |x|)``
-        is negative when some finite x is: sums, so that the pass is SIMD."""
+        ``out = [pdf has NaN/Inf, pdf has a value < 0, f has NaN/Inf, undrawable samples (own pdf not > 0),
+        undrawable samples whose f is not 0 in every channel]`` (the last: the samples
+        :func:`zero_undrawable_copy` would change). ``sum (x - x)`` is 0 when every x is finite and NaN
+        otherwise (NaN and +-Inf give NaN), ``sum (x - |x|)`` is negative when some finite x is: sums, so that
+        the pass is SIMD. The f test runs only on the problems with an undrawable sample, while their rows
+        are in cache (in the SIMD loops it made the pass 2.7x slower, 1.8 -> 4.7 ns per sample on
+        veach-mis's outputs; a second pass of its own cost 3.3 ns per sample there)."""
         problems, samples, size = pdf.shape
         channels = f.shape[2]
-        flat_pdf = pdf.reshape(problems, samples * size)
-        flat_f = f.reshape(problems, samples * channels)
+        flat_pdf = pdf.reshape(problems * samples * size)
+        flat_f = f.reshape(problems * samples * channels)
         zero = pdf.dtype.type(0)
         pdf_total = zero
         pdf_sign = zero
         f_total = f.dtype.type(0)
         undrawable = 0
-        for p in range(problems):
-            for index in range(samples * size):
-                value = flat_pdf[p, index]
+        carrying = 0
+        # blocks of problems: the value sums in long SIMD loops (a problem's rows alone are a few vectors: the
+        # loops' remainders and reductions cost more than their adds), the own-pdf tests on rows still in cache
+        block = max(1, VALUE_CHECK_BLOCK // max(samples * (size + channels), 1))
+        for first in range(0, problems, block):
+            last = min(first + block, problems)
+            # views, so that the loops' indices start at 0 (no negative-index wrap-around test: they vectorize)
+            pdf_values = flat_pdf[first * samples * size:last * samples * size]
+            f_values = flat_f[first * samples * channels:last * samples * channels]
+            for index in range(pdf_values.shape[0]):
+                value = pdf_values[index]
                 pdf_total += value - value
                 pdf_sign += value - abs(value)  # 2 x < 0 for x < 0, else 0: a sum of non-positive terms
-            for index in range(samples * channels):
-                value = flat_f[p, index]
+            for index in range(f_values.shape[0]):
+                value = f_values[index]
                 f_total += value - value
-            for m in range(samples):
-                undrawable += not pdf[p, m, technique[m]] > 0
+            for p in range(first, last):
+                missing = 0
+                for m in range(samples):
+                    missing += not pdf[p, m, technique[m]] > 0
+                undrawable += missing
+                if missing and channels:
+                    for m in range(samples):
+                        if not pdf[p, m, technique[m]] > 0:
+                            carries_f = False
+                            for c in range(channels):
+                                carries_f = carries_f or not f[p, m, c] == 0
+                            carrying += carries_f
         out[0] = not pdf_total == 0
         out[1] = pdf_sign < 0
         out[2] = not f_total == 0
         out[3] = undrawable
+        out[4] = carrying
 
 
-def value_checks(f: Tensor | None, pdf: Tensor, counts: Sequence[int]) -> tuple[int, int, int, int]:
-    """``(pdf has NaN/Inf, pdf has negative values, f has NaN/Inf, number of undrawable samples)`` of
-    ``pdf [*, K, M, N]`` and ``f [*, K, M, C]`` (None: no f) in one pass (numba). Only when :func:`usable`.
-    (Whether f is 0 at the undrawable samples is :func:`any_undrawable` with f, a second pass: inside this one
-    the test made the whole pass 2.7x slower, 1.8 -> 4.7 ns per sample on veach-mis's outputs.)"""
+def value_checks(f: Tensor | None, pdf: Tensor, counts: Sequence[int]) -> tuple[int, int, int, int, int]:
+    """``(pdf has NaN/Inf, pdf has negative values, f has NaN/Inf, number of undrawable samples, number of
+    undrawable samples whose f is not 0 in every channel)`` of ``pdf [*, K, M, N]`` and ``f [*, K, M, C]``
+    (None: no f, the last count 0) in one pass (numba). Only when :func:`usable`."""
     iterations, samples, size = (pdf.shape[-3] if pdf.dim() >= 3 else 1), pdf.shape[-2], pdf.shape[-1]
     problems = int(np.prod(pdf.shape[:-3], dtype=np.int64)) if pdf.dim() >= 3 else 1
-    out = np.zeros(4, dtype=np.int64)
+    out = np.zeros(5, dtype=np.int64)
     if problems and iterations and samples:  # per problem its K M samples in one row (long SIMD loops)
         rows = iterations * samples
         values = (f.detach().reshape(problems, rows, f.shape[-1]) if f is not None
                   else pdf.new_empty(problems, rows, 0))
         _value_check_kernel(pdf.detach().reshape(problems, rows, size).contiguous().numpy(),
                             values.contiguous().numpy(), np.tile(_technique_array(counts), iterations), out)
-    return int(out[0]), int(out[1]), int(out[2]), int(out[3])
+    return int(out[0]), int(out[1]), int(out[2]), int(out[3]), int(out[4])
 
 
 def compile_kernels(dtype: torch.dtype) -> None:

@@ -84,7 +84,7 @@ def check_sample_arrays(
             check_pdf(pdf, counts, check_values=True)
         raise
     if fused:
-        pdf_bad, negative, f_bad, undrawable = numba_kernels.value_checks(f_channels, pdf, counts)
+        pdf_bad, negative, f_bad, undrawable, carrying_f = numba_kernels.value_checks(f_channels, pdf, counts)
         if pdf_bad:
             raise ValueError("pdf: contains NaN or Inf")
         if negative:
@@ -93,7 +93,7 @@ def check_sample_arrays(
             raise ValueError("f: contains NaN or Inf")
         if not undrawable:
             _remember_drawable(pdf, counts)
-        elif not numba_kernels.any_undrawable(pdf, counts, f_channels):
+        elif not carrying_f:
             # a renderer's output: f is already 0 wherever the sample was not drawable (zeroing needs no copy)
             _remember_zero_where_undrawable(f_channels, pdf, counts)
     elif check_values and f.numel() and not _all_finite(f):
