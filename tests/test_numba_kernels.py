@@ -440,3 +440,20 @@ def test_compiled_mean_over_iterations_is_torch_mean(dtype):
             tolerance = rows * torch.finfo(dtype).eps * values.abs().amax(-2)
             assert ((numba_kernels.mean_second_last(values) - expected).abs() <= tolerance).all()
     assert torch.isnan(numba_kernels.mean_second_last(torch.zeros(2, 0, 3, dtype=dtype))).all()
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_progressive_kernel_averages_like_the_mean_of_its_estimates(dtype):
+    """The Progressive kernel's own mean over the K iterations (``averaged``: no [*, K, C] estimates) gives the
+    numbers of the per-iteration estimates' compiled mean exactly, over several lane blocks (the last one
+    padded), and the eager mean to rounding."""
+    from mislab.estimators.progressive import _mean_over_iterations, progressive_estimate, progressive_estimates
+
+    f, pdf = samples(dtype, batch=(numba_kernels.LANES + 7, 2), iterations=9, techniques=3, channels=3)
+    counts = (1, 1, 1)
+    for update_step in (1, 2, 4):
+        averaged = progressive_estimate(f, pdf, counts, update_step=update_step)
+        estimates = progressive_estimates(f, pdf, counts, update_step=update_step)
+        assert averaged.shape == (numba_kernels.LANES + 7, 2, 3)
+        assert torch.equal(averaged, _mean_over_iterations(estimates))
+        assert_close(averaged, estimates.mean(-2), dtype)

@@ -462,7 +462,7 @@ if numba is not None:
 
     @_kernel
     def _progressive_kernel(pdf, f, counts, constants, is_update, is_decision, start, rcond, regularization,
-                            lazy, state, alpha, plain, estimates, lane_count):  # pragma: no cover - compiled
+                            lazy, state, alpha, plain, estimates, averaged, lane_count):  # pragma: no cover - compiled
         """Alg. 1 with the safe early solves (:func:`mislab.estimators.progressive.progressive_chunk`, same
         rule) over a chunk of k iterations of every problem, lane_count problems at a time (one per SIMD lane).
 
@@ -471,7 +471,9 @@ if numba is not None:
         updated in place: ``state [B, 2 (fold), 2, N, N + C]`` (``[<A> | <b>]`` and ``[Q | r]`` per fold;
         symmetric N x N blocks; inside the kernel only their lower triangles are updated, mirrored at the
         end), ``alpha [B, N, C]``, ``plain [B, C]`` (uint8); out: ``estimates [B, k, C]`` (Eq. 16 per
-        iteration). ``state``, ``alpha`` and ``plain`` with 0 problems: start from zero state, none kept. ``lazy`` (many techniques): the fold sums are added just before an update reads them (and
+        iteration), or with ``averaged`` ``estimates [B, 1, C]``: their mean over the chunk (added in order of
+        the iterations; Alg. 1's estimate when the chunk is all K iterations: no [B, K, C] array and no pass of
+        its own). ``state``, ``alpha`` and ``plain`` with 0 problems: start from zero state, none kept. ``lazy`` (many techniques): the fold sums are added just before an update reads them (and
         at the end) by Gram passes over each lane's samples laid out contiguously per fold (SIMD over the
         samples); else each iteration's samples are added to its fold's sums after its estimate (lane by lane
         operations: no loop set-up per operation for small N, C)."""
@@ -483,12 +485,14 @@ if numba is not None:
         one, tiny, infinity = constants[0], constants[1], constants[2]
         zero = one - one
         dtype = pdf.dtype
+        iteration_count = dtype.type(chunk)  # the dtype's (an int64 divisor would make the mean float64)
         rows = np.empty((0 if lazy else total, width, lane_count), dtype=dtype)  # [W, f S] of every sample
         stats = np.empty((chunk, width, lane_count), dtype=dtype)  # [1 - g, F^b] of every iteration
         sums = np.empty((2, 2, size, width, lane_count), dtype=dtype)  # the block's fold state
         lane_alpha = np.empty((size, channels, lane_count), dtype=dtype)
         lane_plain = np.empty((channels, lane_count), dtype=np.bool_)
         lane_estimates = np.empty((chunk, channels, lane_count), dtype=dtype)
+        estimate_sum = np.empty((channels, lane_count), dtype=dtype)  # averaged: the sum of the lanes' estimates
         work = np.empty((size, size, lane_count), dtype=dtype)
         pivot_inverse = np.empty((size, lane_count), dtype=dtype)
         column = np.empty((size, lane_count), dtype=dtype)
@@ -812,11 +816,23 @@ if numba is not None:
                 for s in range(position * samples, (position + 1) * samples):
                     _add_outer_lanes(sums, fold, 0, rows, s, size, lane_count)
                 _add_outer_lanes(sums, fold, 1, stats, position, size, lane_count)
-            for b in range(lanes):  # back to the problems (the N x N blocks mirrored)
-                p = first_problem + b
+            if averaged:  # the mean over the chunk, its iterations added in order (SIMD over the lanes)
+                for c in range(channels):
+                    for b in range(lane_count):
+                        estimate_sum[c, b] = zero
                 for position in range(chunk):
                     for c in range(channels):
-                        estimates[p, position, c] = lane_estimates[position, c, b]
+                        for b in range(lane_count):
+                            estimate_sum[c, b] += lane_estimates[position, c, b]
+            for b in range(lanes):  # back to the problems (the N x N blocks mirrored)
+                p = first_problem + b
+                if averaged:
+                    for c in range(channels):
+                        estimates[p, 0, c] = estimate_sum[c, b] / iteration_count
+                else:
+                    for position in range(chunk):
+                        for c in range(channels):
+                            estimates[p, position, c] = lane_estimates[position, c, b]
                 if not with_state:
                     continue
                 for q in range(2):
@@ -866,14 +882,15 @@ N = 64 477 vs 488; float64 N = 8 5.1 vs 6.4, N = 16 23.0 vs 27.1, N = 32 124 vs 
 
 def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, is_update: Sequence[bool],
                       is_decision: Sequence[bool], sums: Tensor | None, alpha: Tensor | None, plain: Tensor | None,
-                      rcond: float, regularization: float,
-                      lazy: bool | None = None) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
+                      rcond: float, regularization: float, lazy: bool | None = None,
+                      averaged: bool = False) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
     """The kernel above on torch tensors: ``sums [*, 2, D]`` are the fold sums before the chunk in
     :class:`~mislab.estimators.progressive.FoldLayout`'s packed layout (``D = 2 N (N + C)``); returns
     ``(estimates [*, k, C], sums after [*, 2, D], alpha after [*, N, C], plain after [*, C])``. ``sums``,
     ``alpha``, ``plain`` all None: from zero state (``start`` 0), and the state after is not returned (None).
     ``lazy``: how the fold sums are added (default: from :data:`FOLD_GRAM_FROM` techniques on; the same
-    numbers to rounding). Only when :func:`usable`."""
+    numbers to rounding). ``averaged``: the estimates' mean over the chunk, ``[*, C]``, instead of the
+    estimates (the kernel adds them in order: :func:`mean_second_last`'s numbers). Only when :func:`usable`."""
     batch, chunk, samples, size = pdf.shape[:-3], pdf.shape[-3], pdf.shape[-2], pdf.shape[-1]
     channels = f.shape[-1]
     problems = int(np.prod(batch, dtype=np.int64))
@@ -887,7 +904,7 @@ def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int,
         state = pdf.new_empty(kept, 2, 2, size, size + channels)
         alpha_state = pdf.new_empty(kept, size, channels)
         plain_state = torch.empty(kept, channels, dtype=torch.uint8)
-    estimates = pdf.new_empty(problems, chunk, channels)
+    estimates = pdf.new_empty(problems, 1 if averaged else chunk, channels)
     if problems and chunk and samples:
         constants = _constants(pdf.dtype)
         use_gram = bool(size >= FOLD_GRAM_FROM if lazy is None else lazy)
@@ -896,13 +913,14 @@ def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int,
             f.detach().reshape(problems, chunk, samples, channels).contiguous().numpy(),
             np.asarray(counts, dtype=constants.dtype), constants, np.asarray(is_update, dtype=np.bool_),
             np.asarray(is_decision, dtype=np.bool_), int(start), float(rcond), float(regularization),
-            use_gram, state.numpy(), alpha_state.numpy(), plain_state.numpy(), estimates.numpy(),
+            use_gram, state.numpy(), alpha_state.numpy(), plain_state.numpy(), estimates.numpy(), bool(averaged),
             LAZY_LANES if use_gram else LANES)
     elif problems:
-        estimates.zero_()
+        estimates.fill_(float("nan") if averaged and not chunk else 0.0)  # the mean of no iterations: torch's NaN
+    shape = (*batch, channels) if averaged else (*batch, chunk, channels)
     if not with_state:
-        return estimates.reshape(*batch, chunk, channels), None, None, None
-    return (estimates.reshape(*batch, chunk, channels), state.reshape(*batch, 2, 2 * size * (size + channels)),
+        return estimates.reshape(shape), None, None, None
+    return (estimates.reshape(shape), state.reshape(*batch, 2, 2 * size * (size + channels)),
             alpha_state.reshape(*batch, size, channels), plain_state.bool().reshape(*batch, channels))
 
 

@@ -407,9 +407,11 @@ def progressive_chunk(
 
 def _compiled_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, update_step: int,
                     sums_before: Tensor | None, alpha_before: Tensor | None, plain_before: Tensor | None,
-                    solver_options: dict[str, Any]) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
+                    solver_options: dict[str, Any], averaged: bool = False
+                    ) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
     """:func:`progressive_chunk` (correlated) by the numba kernel: the same updates, decisions and solves. The
-    state before all None: from zero state (``start`` 0), and the state after is not returned (None)."""
+    state before all None: from zero state (``start`` 0), and the state after is not returned (None).
+    ``averaged``: the mean of the chunk's estimates ``[*, C]`` instead of the estimates."""
     chunk = pdf.shape[-3]
     is_update = [start + p >= 1 and (start + p) % update_step == 0 for p in range(chunk)]
     updates = [p for p in range(chunk) if is_update[p]]
@@ -421,7 +423,7 @@ def _compiled_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, u
         raise ValueError(f"regularization: must be >= 0, got {regularization}")
     return numba_kernels.progressive_chunk(  # on the packed fold sums: no unpacking
         f, pdf, counts, start, is_update, is_decision, sums_before, alpha_before, plain_before,
-        default_rcond(pdf.dtype) if rcond is None else rcond, regularization)
+        default_rcond(pdf.dtype) if rcond is None else rcond, regularization, averaged=averaged)
 
 
 def progressive_estimates(
@@ -479,7 +481,11 @@ def progressive_uncorrelated_estimates(
 def progressive_estimate(
     f: Tensor, pdf: Tensor, counts: Sequence[int], *, update_step: int = 1, **solver_options: Any
 ) -> Tensor:
-    """Progressive estimator, Alg. 1 (mean of :func:`progressive_estimates` over K): ``[*batch, C]``."""
+    """Progressive estimator, Alg. 1 (mean of :func:`progressive_estimates` over K): ``[*batch, C]``. Where the
+    kernels apply, the kernel averages the estimates itself (veach-mis's per-light outputs: the [*, K, C]
+    estimates and their pass were ~5% of the estimator's time)."""
+    if solver_options.get("method", "ldl") == "ldl" and numba_kernels.usable(f, pdf):
+        return _compiled_chunk(f, pdf, counts, 0, update_step, None, None, None, solver_options, averaged=True)[0]
     return _mean_over_iterations(progressive_estimates(f, pdf, counts, update_step=update_step, **solver_options))
 
 
@@ -743,8 +749,8 @@ class _ProgressiveCombiner:
 
 
 def _progressive(options: ProgressiveOptions, samples: Samples) -> Tensor:
-    return _mean_over_iterations(progressive_estimates(samples.f, samples.pdf, samples.counts,
-                                                       update_step=options.update_step, **options.solver_options()))
+    return progressive_estimate(samples.f, samples.pdf, samples.counts, update_step=options.update_step,
+                                **options.solver_options())
 
 
 def _progressive_combiner(spec: Any, context: WeightingContext) -> _ProgressiveCombiner:
