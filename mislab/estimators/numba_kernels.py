@@ -35,6 +35,32 @@ except ImportError:  # pragma: no cover - exercised only without numba
 
 _switch = {"enabled": numba is not None}
 
+if numba is not None:
+    from llvmlite import ir as _llvm_ir
+    from numba.core import cgutils as _cgutils
+    from numba.core import types as _numba_types
+    from numba.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def prefetch(typing_context, array, index):  # pragma: no cover - compiled
+        """``llvm.prefetch`` of ``array``'s element ``index`` (a flat index into its data; read, keep in all
+        cache levels): a hint, no effect on the numbers. The Progressive kernel asks for the next lane block's
+        samples while it computes the current one (they come from memory, not cache: the outputs of a render)."""
+        signature = _numba_types.void(array, _numba_types.intp)
+
+        def codegen(context, builder, signature, arguments):
+            array_type = signature.args[0]
+            data = context.make_array(array_type)(context, builder, arguments[0]).data
+            address = builder.bitcast(builder.gep(data, [arguments[1]]), _llvm_ir.IntType(8).as_pointer())
+            word = _llvm_ir.IntType(32)
+            function = _cgutils.get_or_insert_function(
+                builder.module, _llvm_ir.FunctionType(_llvm_ir.VoidType(), [address.type, word, word, word]),
+                "llvm.prefetch.p0")
+            builder.call(function, [address, word(0), word(3), word(1)])  # read, high locality, data cache
+            return context.get_dummy_value()
+
+        return signature, codegen
+
 
 def set_compiled_kernels(enabled: bool = True) -> None:
     """Use the numba kernels where they apply (default on when numba imports); off: always eager torch."""
@@ -431,6 +457,43 @@ if numba is not None:
                     sums[fold, pair, i, j, b] += vectors[row, i, b] * vectors[row, j, b]
 
     @_inlined
+    def _to_lanes(values, first, lanes, row_of, lane_rows):  # pragma: no cover - compiled
+        """``lane_rows[row_of[j], b] = values[first + b, j]`` for ``b < lanes``: problems' contiguous numbers
+        ``values [B, J]`` into lane-minor rows ``lane_rows [R, lanes]``, by blocks of 4 lanes x 4 numbers (four
+        contiguous loads, four contiguous stores: LLVM's shuffles). Measured (float64, veach-mis's shape, 100
+        numbers per problem, one thread): 147 ns per problem lane by lane, number by number -> 47-56 ns (a
+        plain read of them: 30 ns)."""
+        count = values.shape[1]
+        b = 0
+        while b + 4 <= lanes:
+            r0 = values[first + b]
+            r1 = values[first + b + 1]
+            r2 = values[first + b + 2]
+            r3 = values[first + b + 3]
+            j = 0
+            while j + 4 <= count:
+                for jj in range(4):
+                    row = lane_rows[row_of[j + jj]]
+                    row[b] = r0[j + jj]
+                    row[b + 1] = r1[j + jj]
+                    row[b + 2] = r2[j + jj]
+                    row[b + 3] = r3[j + jj]
+                j += 4
+            while j < count:
+                row = lane_rows[row_of[j]]
+                row[b] = r0[j]
+                row[b + 1] = r1[j]
+                row[b + 2] = r2[j]
+                row[b + 3] = r3[j]
+                j += 1
+            b += 4
+        while b < lanes:
+            values_b = values[first + b]
+            for j in range(count):
+                lane_rows[row_of[j], b] = values_b[j]
+            b += 1
+
+    @_inlined
     def _flush_fold(ordered, ordered_stats, samples, size, low, high, pair, gram, sums, b, q):  # pragma: no cover
         """Add iterations ``[low, high)`` of lane b's fold-ordered columns to fold q's sums: pair 0,
         ``sums[q, 0, :, :, b]`` += the Gram blocks of ``r = [W, f S]`` over their samples (``<A>`` lower triangle,
@@ -535,6 +598,19 @@ if numba is not None:
         flushed_stats = np.zeros(2, dtype=np.int64)
         flat_pdf = pdf.reshape(problems, total, size)
         flat_f = f.reshape(problems, total, channels)
+        problem_pdf = pdf.reshape(problems, total * size)  # one row per problem, for _to_lanes
+        problem_f = f.reshape(problems, total * channels)
+        all_pdf = pdf.reshape(problems * total * size)  # flat, for prefetch
+        all_f = f.reshape(problems * total * channels)
+        line_numbers = max(64 // pdf.itemsize, 1)  # numbers per 64-byte cache line
+        sample_rows = rows.reshape(rows.shape[0] * width, lane_count)  # rows[s, k] is sample_rows[s * width + k]
+        pdf_row_of = np.empty(0 if lazy else total * size, dtype=np.int64)  # the sample row of each problem number
+        f_row_of = np.empty(0 if lazy else total * channels, dtype=np.int64)
+        for s in range(0 if lazy else total):
+            for k in range(size):
+                pdf_row_of[s * size + k] = s * width + k
+            for c in range(channels):
+                f_row_of[s * channels + c] = s * width + size + c
         for first_problem in range(0, problems, lane_count):
             lanes = min(lane_count, problems - first_problem)
             if lanes < lane_count:  # padding: every pdf 1, f 0, state 0 (finite; discarded)
@@ -564,14 +640,16 @@ if numba is not None:
                     lane_plain[c, b] = plain[p, c] != 0 if with_state else False
                     for i in range(size):
                         lane_alpha[i, c, b] = alpha[p, i, c] if with_state else zero
-            if not lazy:  # the block's samples, lane-minor (one stream per problem)
-                for s in range(total):
-                    for k in range(size):
-                        for b in range(lanes):
-                            rows[s, k, b] = flat_pdf[first_problem + b, s, k]
-                    for c in range(channels):
-                        for b in range(lanes):
-                            rows[s, size + c, b] = flat_f[first_problem + b, s, c]
+            if not lazy:  # the block's samples, lane-minor; the next block's asked for (a cache line each)
+                _to_lanes(problem_pdf, first_problem, lanes, pdf_row_of, sample_rows)
+                _to_lanes(problem_f, first_problem, lanes, f_row_of, sample_rows)
+                next_last = min(first_problem + 2 * lane_count, problems)
+                for index in range(min(first_problem + lane_count, problems) * total * size, next_last * total * size,
+                                   line_numbers):
+                    prefetch(all_pdf, index)
+                for index in range(min(first_problem + lane_count, problems) * total * channels,
+                                   next_last * total * channels, line_numbers):
+                    prefetch(all_f, index)
             if lazy:  # per lane: Eq. 22 (as Direct), 1 - g and F^b per iteration, the samples in fold order
                 for b in range(lane_count):
                     if b < lanes:
