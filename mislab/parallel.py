@@ -16,7 +16,7 @@ import itertools
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
-from typing import Callable, Iterable, Sequence, TypeVar
+from typing import Any, Callable, Iterable, Sequence, TypeVar
 
 import numpy as np
 import torch
@@ -115,7 +115,8 @@ def block_starts(total: int, block: int) -> list[int]:
 
 def map_blocks(function: Callable[..., Result], total: int, block: int,
                generator: torch.Generator, workers: int = 1, torch_threads: int = 1,
-               before_threads: Callable[[], None] | None = None, split_tail: bool = False) -> Sequence[Result]:
+               before_threads: Callable[[], None] | None = None, split_tail: bool = False,
+               block_state: Callable[[torch.Generator], Any] | None = None) -> Sequence[Result]:
     """``[function(items of block b, generator of block b)]`` over the blocks of ``range(total)``.
 
     The items are cut into consecutive blocks of ``block`` (the last may be shorter); ``function``
@@ -137,14 +138,21 @@ def map_blocks(function: Callable[..., Result], total: int, block: int,
         ``workers`` blocks are cut into ``workers`` parts each, so that the threads finish together (the
         threads take the work in order: whole blocks, then the parts). Results then one per piece, in
         order; the numbers do not depend on ``workers`` either way. Without it ``function(items, generator)``.
+    block_state: ``block_state(generator of block b)`` is called for every block here, in block order and in
+        the calling thread, and ``function`` gets its result in place of the generator (the parts of a split
+        block share it): what a block draws from its generator, drawn before the threads start (the compiled
+        render path's kernel seeds: a torch call per block in the threads cost ~60 us of CPU each, with the
+        caches cold after a kernel call, measured).
     Results in block order.
     """
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
     starts = block_starts(total, block)
     if len(starts) <= 1:
-        return [function(slice(0, total), generator, 0) if split_tail else function(slice(0, total), generator)]
+        source = generator if block_state is None else block_state(generator)
+        return [function(slice(0, total), source, 0) if split_tail else function(slice(0, total), source)]
     seeds = torch.randint(0, 2**62, (len(starts),), generator=generator).tolist()
+    states = None if block_state is None else [block_state(torch.Generator().manual_seed(seed)) for seed in seeds]
     workers = min(workers, len(starts))
     # the work: (items, block number, first item's place in its block); split_tail: the last blocks in parts
     pieces = [(slice(start, min(start + block, total)), number, 0) for number, start in enumerate(starts)]
@@ -158,8 +166,8 @@ def map_blocks(function: Callable[..., Result], total: int, block: int,
 
     def run(index: int) -> Result:
         items, number, first = pieces[index]
-        block_generator = torch.Generator().manual_seed(seeds[number])
-        return function(items, block_generator, first) if split_tail else function(items, block_generator)
+        source = torch.Generator().manual_seed(seeds[number]) if states is None else states[number]
+        return function(items, source, first) if split_tail else function(items, source)
 
     if workers == 1:
         return [run(index) for index in range(len(pieces))]

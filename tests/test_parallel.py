@@ -111,6 +111,38 @@ def test_map_blocks_split_tail_cuts_the_last_blocks_into_parts_with_their_block_
     assert map_blocks(piece, 5, 7, torch.Generator().manual_seed(0), workers=2, split_tail=True)[0][:3] == (0, 5, 0)
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_map_blocks_block_state_is_drawn_once_per_block_before_the_threads(workers):
+    """block_state: called once per block, in block order, in the calling thread, on the block's generator;
+    every piece of the block (split_tail parts too) gets that result in place of the generator, so the
+    pieces' numbers are those drawn from the generators inside the pieces."""
+    import threading
+
+    from mislab.parallel import map_blocks
+
+    states = []
+
+    def block_state(generator):
+        states.append(threading.current_thread().name)
+        return float(torch.rand(1, generator=generator))
+
+    def piece_from_state(rows, state, first):
+        return rows.start - first, state
+
+    def piece_from_generator(rows, generator, first):
+        return rows.start - first, float(torch.rand(1, generator=generator))
+
+    with_state = map_blocks(piece_from_state, 100, 7, torch.Generator().manual_seed(3), workers=workers,
+                            split_tail=True, block_state=block_state)
+    drawn = map_blocks(piece_from_generator, 100, 7, torch.Generator().manual_seed(3), workers=workers,
+                       split_tail=True)
+    assert with_state == drawn
+    assert states == [threading.current_thread().name] * len(range(0, 100, 7))
+    single = map_blocks(piece_from_state, 5, 7, torch.Generator().manual_seed(3), workers=workers,
+                        split_tail=True, block_state=block_state)
+    assert single == [(0, float(torch.rand(1, generator=torch.Generator().manual_seed(3))))]
+
+
 def test_map_blocks_threads_take_every_block_once_in_block_order():
     """With 2 threads each thread takes the next block until none is left: every block once, results in
     block order, block b's generator the serial one's; an error reaches the caller and the other thread

@@ -342,11 +342,19 @@ class PlanBlocks:
         self._trace = trace
         self._handle = np.uint64(plan.scene.embree.handle)
 
-    def __call__(self, rows: slice, generator: torch.Generator, first_point: int = 0, timings: dict | None = None,
-                 started: float | None = None) -> None:
+    def block_seed(self, generator: torch.Generator) -> np.uint64 | torch.Generator:
+        """What a block's call draws from the block's ``generator``, drawn now: the kernel's seed (one draw);
+        with ``torch_streams`` the generator itself (the uniforms are drawn for the block's points)."""
+        if self.torch_streams:
+            return generator
+        return np.uint64(int(torch.randint(0, 2**62, (1,), generator=generator)))
+
+    def __call__(self, rows: slice, source: torch.Generator | np.uint64, first_point: int = 0,
+                 timings: dict | None = None, started: float | None = None) -> None:
         """Render the points ``rows`` (a slice of the P points: a block, or a part of one from its point
-        ``first_point`` on) into their rows of the outputs, from the block's ``generator``. ``timings``: adds
-        the thread CPU seconds of the kernel (``kernel``) and of the rest (``prepare``, from ``started``)."""
+        ``first_point`` on) into their rows of the outputs, from the block's generator (``source``) or from
+        what :meth:`block_seed` drew from it. ``timings``: adds the thread CPU seconds of the kernel
+        (``kernel``) and of the rest (``prepare``, from ``started``)."""
         from mislab.scenes.kernel import render_block
 
         start = time.thread_time() if started is None else started
@@ -355,12 +363,14 @@ class PlanBlocks:
                              "random streams (torch_streams=False, no given directions)")
         low, high, _ = rows.indices(self.points.count)
         plan = self.plan
+        if isinstance(source, torch.Generator):
+            source = self.block_seed(source)
         if self.torch_streams:
-            uniforms = plan.stream_uniforms(self.points.index(rows), self.counts, self.iterations, generator)
+            uniforms = plan.stream_uniforms(self.points.index(rows), self.counts, self.iterations, source)
             seed = 0
         else:
             uniforms = self._no_uniforms
-            seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+            seed = source
         if self._light is None:
             weights, restrict, plane_normal = plan.constant_light_arrays(high - low)
         else:
@@ -516,11 +526,19 @@ class ProblemBlocks:
         self._dtype = dtype
         self._handle = np.uint64(first.scene.embree.handle)
 
-    def __call__(self, rows: slice, generator: torch.Generator, first_point: int = 0, timings: dict | None = None,
-                 started: float | None = None) -> None:
+    def block_seed(self, generator: torch.Generator) -> np.ndarray | torch.Generator:
+        """What a block's call draws from the block's ``generator``, drawn now: the kernel's Q seeds (one draw
+        of Q: the Q single draws of the plans one after the other, mt19937); with ``torch_streams`` the
+        generator itself."""
+        if self.torch_streams:
+            return generator
+        return torch.randint(0, 2**62, (len(self.problems.plans),), generator=generator).numpy().astype(np.uint64)
+
+    def __call__(self, rows: slice, source: torch.Generator | np.ndarray, first_point: int = 0,
+                 timings: dict | None = None, started: float | None = None) -> None:
         """Render the points ``rows`` (a block, or a part of one from its point ``first_point`` on) into their
-        rows of the outputs, from the block's ``generator``; ``timings``, ``started``: as
-        :meth:`PlanBlocks.__call__`."""
+        rows of the outputs, from the block's generator (``source``) or from what :meth:`block_seed` drew from
+        it; ``timings``, ``started``: as :meth:`PlanBlocks.__call__`."""
         from mislab.scenes.kernel import render_problems
 
         start = time.thread_time() if started is None else started
@@ -530,14 +548,16 @@ class ProblemBlocks:
         low, high, _ = rows.indices(self.points.count)
         problems = self.problems
         first = problems.plans[0]
+        if isinstance(source, torch.Generator):
+            source = self.block_seed(source)
         if self.torch_streams:
             block = self.points.index(rows)
             uniforms = np.ascontiguousarray(np.stack([plan.stream_uniforms(block, self.counts, self.iterations,
-                                                                           generator) for plan in problems.plans]))
+                                                                           source) for plan in problems.plans]))
             seeds = np.zeros(len(problems.plans), dtype=np.uint64)
-        else:  # one draw of Q seeds: the Q single draws of the plans one after the other (mt19937)
+        else:
             uniforms = self._no_uniforms
-            seeds = torch.randint(0, 2**62, (len(problems.plans),), generator=generator).numpy().astype(np.uint64)
+            seeds = source
         if self._light is None:
             weights, restrict, plane_normal = problems.constant_light_arrays(high - low, self._dtype)
         else:

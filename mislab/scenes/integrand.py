@@ -248,9 +248,9 @@ def _in_blocks(scene: IntegrandScene, points: ShadingPoints, block_function, sam
     output after the threads: ~10% of the compiled path's time, measured)."""
     block_pixels = max(1, block_samples // samples_per_pixel)
     before_threads = None if compiled else scene.prepare_concurrent_queries
-    if compiled:
+    if compiled:  # every block's kernel seeds drawn before the threads start (block_seed)
         map_blocks(block_function, points.count, block_pixels, generator, workers=workers, torch_threads=1,
-                   split_tail=True)
+                   split_tail=True, block_state=block_function.block_seed)
         return outputs
     if outputs is not None:
         map_blocks(lambda rows, block_generator: block_function(points.index(rows), block_generator,
@@ -385,12 +385,9 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
     if problems is not None:  # the blocks' kernel calls, what they share prepared once
         block = problems.blocks(points, counts, iterations, out=outputs)
     elif compiled:  # the plans differ in more than their selections: each light's problem by its own calls, in order
-        calls = [plan.blocks(points, counts, iterations, light=light, out=(outputs[0][:, light], outputs[1][:, light]))
-                 for light, plan in enumerate(plans)]
-
-        def block(rows: slice, block_generator: torch.Generator, first_point: int = 0) -> None:
-            for light_calls in calls:
-                light_calls(rows, block_generator, first_point)
+        block = _ProblemByProblem([plan.blocks(points, counts, iterations, light=light,
+                                               out=(outputs[0][:, light], outputs[1][:, light]))
+                                   for light, plan in enumerate(plans)])
     f, pdf = _in_blocks(scene, points, block, samples_per_pixel, generator, block_samples, workers,
                         compiled=compiled, outputs=outputs if compiled else None)
     if not compiled and outputs is not None:  # the torch path's concatenated blocks, into ``out``
@@ -398,6 +395,21 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
         outputs[1].copy_(pdf)
         f, pdf = outputs
     return f, pdf, counts
+
+
+class _ProblemByProblem:
+    """The per-light problems' block calls when their plans cannot share one kernel call: each light's
+    :class:`~mislab.scenes.compiled.PlanBlocks` in light order, drawing from the block's generator in turn."""
+
+    def __init__(self, calls: Sequence[Any]) -> None:
+        self.calls = list(calls)
+
+    def block_seed(self, generator: torch.Generator) -> list:
+        return [calls.block_seed(generator) for calls in self.calls]
+
+    def __call__(self, rows: slice, seeds: list, first_point: int = 0) -> None:
+        for calls, seed in zip(self.calls, seeds):
+            calls(rows, seed, first_point)
 
 
 def make_scene_techniques(scene: IntegrandScene, specs: Sequence[Any], generator: torch.Generator | None = None,
