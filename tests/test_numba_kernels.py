@@ -457,3 +457,41 @@ def test_progressive_kernel_averages_like_the_mean_of_its_estimates(dtype):
         assert averaged.shape == (numba_kernels.LANES + 7, 2, 3)
         assert torch.equal(averaged, _mean_over_iterations(estimates))
         assert_close(averaged, estimates.mean(-2), dtype)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_heuristics_progressive_and_direct_check_values_in_their_kernels_pass(dtype, monkeypatch):
+    """Methods with ``checks_values`` make the value checks in their kernel's pass (no pass of their own):
+    with the separate pass disabled they still raise the value errors in order, count f as 0 at undrawable
+    samples (the eager path's numbers), and Progressive with many techniques (fold sums by Gram passes, not
+    checked in the kernel) checks before."""
+    f, pdf = samples(dtype, techniques=3, channels=3)
+    counts = (1, 1, 1)
+    undrawable = pdf.clone()
+    undrawable[1, 2, 3].diagonal().zero_()  # own pdfs 0, f != 0 there: counts as 0
+    expected = {method: estimate(method, f, undrawable, counts) for method in ("balance", "power", "progressive",
+                                                                                "direct")}
+
+    def no_separate_pass(*args, **kwargs):
+        raise AssertionError("the separate value-check pass ran")
+
+    monkeypatch.setattr(numba_kernels, "value_checks", no_separate_pass)
+    nan_pdf, negative_pdf, nan_f = pdf.clone(), pdf.clone(), f.clone()
+    nan_pdf[1, 2, 3, 0, 1] = float("nan")
+    negative_pdf[0, 0, 0, 2, 2] = -1e-30
+    nan_f[1, 2, 3, 1, 0] = float("inf")  # at an undrawable sample of `undrawable`: still an error
+    for method, options in (("balance", {}), ("power", {}), ("power", {"beta": 3.0}), ("maximum", {}),
+                            ("cutoff", {}), ("progressive", {"update_step": 2}), ("direct", {})):
+        for values, densities, message in ((f, nan_pdf, "pdf: contains NaN or Inf"),
+                                           (nan_f, negative_pdf, "pdf: contains negative"),
+                                           (nan_f, undrawable, "f: contains NaN or Inf")):
+            with pytest.raises(ValueError, match=message):
+                estimate(method, values, densities, counts, **options)
+        if method in expected and not options:
+            assert torch.equal(estimate(method, f, undrawable, counts), expected[method])
+    monkeypatch.undo()
+    many = samples(dtype, batch=(2,), iterations=3, techniques=numba_kernels.FOLD_GRAM_FROM, channels=1)
+    bad_many = many[1].clone()
+    bad_many[0, 1, 2, 3] = float("nan")
+    with pytest.raises(ValueError, match="pdf: contains NaN or Inf"):
+        estimate("progressive", many[0], bad_many, (1,) * numba_kernels.FOLD_GRAM_FROM)

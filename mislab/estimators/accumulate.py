@@ -53,6 +53,11 @@ def set_fused_accumulation(enabled: bool = True) -> None:
         _fused_accumulation["function"] = torch.compile(_fusable_sums)
 
 
+def fused_accumulation_enabled() -> bool:
+    """Is the ``torch.compile`` accumulation of :func:`set_fused_accumulation` on?"""
+    return bool(_fused_accumulation["enabled"])
+
+
 def _fusable_sums(f: Tensor, pdf: Tensor, counts_vector: Tensor) -> tuple[Tensor, Tensor]:
     """Eq. 21-22 written as broadcast-and-reduce, for torch.compile to fuse (eager it would materialize
     ``[*, K, M, N, N]``; it is only ever run compiled). Always the scale-safe ratio form of

@@ -28,7 +28,8 @@ from mislab.registry import Options
 
 from . import exact, numba_kernels
 from .registry import (WEIGHTINGS, Index, NoOptions, Real, Samples, WeightingContext, WeightingMethod,
-                       block_mean_combiner)
+                       block_mean_combiner, checked_values)
+from .validate import kernel_value_errors
 from .pooled import (  # noqa: F401 - re-exported: part of this module's interface
     balance_sum,
     counts_tensor,
@@ -127,7 +128,7 @@ def balance_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> Tensor:
     ``f [*batch, K, M, C], pdf [*batch, K, M, N] -> [*batch, C]``.
     """
     if numba_kernels.usable(f, pdf):  # one fused pass per problem; the same per-sample arithmetic
-        return numba_kernels.heuristic_estimate("balance", f, pdf, counts)
+        return numba_kernels.heuristic_estimate("balance", f, pdf, counts)[0]
     return balance_sum(f, pooled_terms(pdf, counts, with_scaled=False)) / pdf.shape[-3]
 
 
@@ -155,7 +156,7 @@ def power_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], beta: float = 
     if beta == 1:
         return balance_estimate(f, pdf, counts)
     if numba_kernels.usable(f, pdf):
-        return numba_kernels.heuristic_estimate("power", f, pdf, counts, beta)
+        return numba_kernels.heuristic_estimate("power", f, pdf, counts, beta)[0]
     ratios, largest = weighted_ratios(pdf, counts)
     total = (ratios**beta).sum(-1)  # >= 1 where l > 0
     own = own_values(ratios, counts)
@@ -170,7 +171,7 @@ def maximum_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int]) -> Tensor:
     """Maximum-heuristic estimate: a sample counts ``f / (n_t p_t)`` if its own technique t has the largest
     ``n_k p_k`` (ties: the first), else 0. ``-> [*batch, C]``."""
     if numba_kernels.usable(f, pdf):
-        return numba_kernels.heuristic_estimate("maximum", f, pdf, counts)
+        return numba_kernels.heuristic_estimate("maximum", f, pdf, counts)[0]
     weighted = pdf * counts_tensor(counts, pdf)
     largest = weighted.amax(-1)
     techniques = technique_of_sample(counts, pdf.device)
@@ -182,7 +183,7 @@ def cutoff_estimate(f: Tensor, pdf: Tensor, counts: Sequence[int], alpha: float 
     """Cutoff-heuristic estimate: a sample whose own technique is kept counts ``f / sum_{k kept} n_k p_k``.
     ``-> [*batch, C]``."""
     if numba_kernels.usable(f, pdf):
-        return numba_kernels.heuristic_estimate("cutoff", f, pdf, counts, alpha)
+        return numba_kernels.heuristic_estimate("cutoff", f, pdf, counts, alpha)[0]
     kept_ratios = _kept_ratios(pdf, counts, alpha)
     largest = (pdf * counts_tensor(counts, pdf)).amax(-1)
     own_kept = own_values(kept_ratios, counts) > 0  # kept and p_t > 0 (undrawable samples drop out)
@@ -226,19 +227,47 @@ def _check_index(options: SingleTechniqueOptions, context: WeightingContext) -> 
                          f"techniques)")
 
 
+def _checked_in_kernel(kind: str, samples: Samples, parameter: float = 0.0) -> Tensor | None:
+    """The heuristic's estimate with the value checks made in the kernel's pass (``checks_values``: samples not
+    yet checked), or None when they are checked or the kernel does not apply."""
+    if samples.values_checked or not numba_kernels.usable(samples.f, samples.pdf):
+        return None
+    estimate, check_sums = numba_kernels.heuristic_estimate(kind, samples.f, samples.pdf, samples.counts, parameter,
+                                                            checked=True)
+    kernel_value_errors(check_sums)
+    return estimate
+
+
 def _balance(options: NoOptions, samples: Samples) -> Tensor:
+    fused = _checked_in_kernel("balance", samples)
+    if fused is not None:
+        return fused
+    samples = checked_values(samples)
     return balance_estimate(samples.f, samples.pdf, samples.counts)
 
 
 def _power(options: PowerOptions, samples: Samples) -> Tensor:
+    fused = _checked_in_kernel("balance", samples) if options.beta == 1 else \
+        _checked_in_kernel("power", samples, options.beta)
+    if fused is not None:
+        return fused
+    samples = checked_values(samples)
     return power_estimate(samples.f, samples.pdf, samples.counts, options.beta)
 
 
 def _maximum(options: NoOptions, samples: Samples) -> Tensor:
+    fused = _checked_in_kernel("maximum", samples)
+    if fused is not None:
+        return fused
+    samples = checked_values(samples)
     return maximum_estimate(samples.f, samples.pdf, samples.counts)
 
 
 def _cutoff(options: CutoffOptions, samples: Samples) -> Tensor:
+    fused = _checked_in_kernel("cutoff", samples, options.alpha)
+    if fused is not None:
+        return fused
+    samples = checked_values(samples)
     return cutoff_estimate(samples.f, samples.pdf, samples.counts, options.alpha)
 
 
@@ -268,22 +297,22 @@ def _technique_weights(options: SingleTechniqueOptions, pdf: Tensor, counts: Seq
 
 WEIGHTINGS.register(WeightingMethod(
     name="balance", options=NoOptions, summary="balance heuristic, Eq. 1 + Eq. 5 with beta = 1: w_i = n_i p_i / sum_k n_k p_k",
-    estimate=_balance, weights=_balance_weights, combiner=block_mean_combiner, exact_weights=exact.balance,
+    estimate=_balance, weights=_balance_weights, combiner=block_mean_combiner, checks_values=True, exact_weights=exact.balance,
 ))
 WEIGHTINGS.register(WeightingMethod(
     name="power", options=PowerOptions, summary="power heuristic, Eq. 5: w_i = (n_i p_i)^beta / sum_k (n_k p_k)^beta",
     examples=({}, {"beta": 3.0}, {"beta": 1.0}),
-    estimate=_power, weights=_power_weights, combiner=block_mean_combiner, exact_weights=exact.power,
+    estimate=_power, weights=_power_weights, combiner=block_mean_combiner, checks_values=True, exact_weights=exact.power,
 ))
 WEIGHTINGS.register(WeightingMethod(
     name="maximum", options=NoOptions, summary="maximum heuristic (Veach): w = 1 for the largest n_i p_i (ties: the first)",
-    estimate=_maximum, weights=_maximum_weights, combiner=block_mean_combiner, exact_weights=exact.maximum,
+    estimate=_maximum, weights=_maximum_weights, combiner=block_mean_combiner, checks_values=True, exact_weights=exact.maximum,
 ))
 WEIGHTINGS.register(WeightingMethod(
     name="cutoff", options=CutoffOptions,
     summary="cutoff heuristic (Veach): n_i p_i < alpha max_k n_k p_k -> weight 0, the rest share balance-style",
     examples=({}, {"alpha": 0.5}),
-    estimate=_cutoff, weights=_cutoff_weights, combiner=block_mean_combiner, exact_weights=exact.cutoff,
+    estimate=_cutoff, weights=_cutoff_weights, combiner=block_mean_combiner, checks_values=True, exact_weights=exact.cutoff,
     option_aliases={"cutoff": "alpha"},
 ))
 WEIGHTINGS.register(WeightingMethod(

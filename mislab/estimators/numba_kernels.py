@@ -287,11 +287,14 @@ if numba is not None:
                 rows[size + c, s] = f[g, s, c] * reciprocal[s]
 
     @_kernel
-    def _group_sums_kernel(pdf, f, counts, constants, matrix, contributions, scaled_sum, balance):  # pragma: no cover
+    def _group_sums_kernel(pdf, f, counts, constants, matrix, contributions, scaled_sum, balance, checked,
+                           technique, check_sums):  # pragma: no cover
         """Per group g (a problem, or one iteration of one): ``matrix[g] = sum_s W W^T``,
         ``contributions[g] = sum_s W (f S)^T``, ``scaled_sum[g] = sum_s W``, ``balance[g] = sum_s f S``
         over the S samples of ``pdf [G, S, N]``, ``f [G, S, C]`` (Eq. 21-22): all four are blocks of the
-        Gram matrix of the rows ``[W, f S, 1]``."""
+        Gram matrix of the rows ``[W, f S, 1]``. ``checked``: the value checks made as each group is read
+        (``check_sums [3]`` <- :func:`value_checks`' sums; the caller raises) and f counted as 0 at the
+        undrawable samples (``technique [S]``: each sample's technique)."""
         groups, samples, size = pdf.shape
         channels = f.shape[2]
         count = size + channels + 1
@@ -299,8 +302,29 @@ if numba is not None:
         gram = np.empty((count, count), dtype=pdf.dtype)
         reciprocal = np.empty(samples, dtype=pdf.dtype)
         ones = size + channels
+        zero = constants[0] - constants[0]
+        group_pdf = pdf.reshape(groups, samples * size)  # flat rows, for the value checks
+        group_f = f.reshape(groups, samples * channels)
+        pdf_total = zero
+        pdf_sign = zero
+        f_total = zero
         for g in range(groups):
+            if checked:  # the value checks' sums over the group's numbers (then in cache for the sums)
+                pdf_values = group_pdf[g]
+                f_values = group_f[g]
+                for index in range(pdf_values.shape[0]):
+                    value = pdf_values[index]
+                    pdf_total += value - value
+                    pdf_sign += value - abs(value)
+                for index in range(f_values.shape[0]):
+                    value = f_values[index]
+                    f_total += value - value
             _pooled_rows(pdf, f, g, counts, constants, rows, reciprocal)
+            if checked:  # f S := 0 at the undrawable samples
+                for s in range(samples):
+                    if not pdf[g, s, technique[s]] > zero:
+                        for c in range(channels):
+                            rows[size + c, s] = zero
             _gram_lower(rows, gram)
             for i in range(size):
                 for j in range(i + 1):
@@ -311,13 +335,18 @@ if numba is not None:
                 scaled_sum[g, i] = gram[ones, i]
             for c in range(channels):
                 balance[g, c] = gram[ones, size + c]
+        check_sums[0] = pdf_total
+        check_sums[1] = pdf_sign
+        check_sums[2] = f_total
 
 
-def group_sums(f: Tensor, pdf: Tensor, counts: Sequence[int], group_dims: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+def group_sums(f: Tensor, pdf: Tensor, counts: Sequence[int], group_dims: int,
+               checked: bool = False) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Eq. 21-22 sums over the trailing ``group_dims`` sample dims (2: over K and M, the Direct sums;
     1: over M, per iteration) of ``f [*, K, M, C]``, ``pdf [*, K, M, N]``: ``sum W W^T [.., N, N]``,
     ``sum W (f S)^T [.., N, C]``, ``sum W [.., N]``, ``sum f S [.., C]`` (``..`` = the leading dims).
-    Only call when :func:`usable`."""
+    ``checked``: the value checks made in the pass, f counted as 0 at the undrawable samples; raises their
+    ValueError (:func:`mislab.estimators.validate.kernel_value_errors`) after it. Only call when :func:`usable`."""
     size, channels = pdf.shape[-1], f.shape[-1]
     leading = pdf.shape[:-1 - group_dims]
     groups, samples = int(np.prod(leading, dtype=np.int64)), int(np.prod(pdf.shape[-1 - group_dims:-1], dtype=np.int64))
@@ -328,9 +357,15 @@ def group_sums(f: Tensor, pdf: Tensor, counts: Sequence[int], group_dims: int) -
     scaled_sum = pdf.new_empty(groups, size)
     balance = pdf.new_empty(groups, channels)
     if groups and samples:
+        check_sums = np.zeros(3, dtype=_constants(pdf.dtype).dtype)
         _group_sums_kernel(pdf_groups.contiguous().numpy(), f_groups.contiguous().numpy(),
                            np.asarray(counts, dtype=_constants(pdf.dtype).dtype), _constants(pdf.dtype),
-                           matrix.numpy(), contributions.numpy(), scaled_sum.numpy(), balance.numpy())
+                           matrix.numpy(), contributions.numpy(), scaled_sum.numpy(), balance.numpy(), bool(checked),
+                           np.tile(_technique_array(counts), samples // pdf.shape[-2]), check_sums)
+        if checked:
+            from .validate import kernel_value_errors  # (validate imports this module)
+
+            kernel_value_errors(check_sums)
     elif groups:
         for tensor in (matrix, contributions, scaled_sum, balance):
             tensor.zero_()
@@ -525,7 +560,8 @@ if numba is not None:
 
     @_kernel
     def _progressive_kernel(pdf, f, counts, constants, is_update, is_decision, start, rcond, regularization,
-                            lazy, state, alpha, plain, estimates, averaged, lane_count):  # pragma: no cover - compiled
+                            lazy, state, alpha, plain, estimates, averaged, checked, technique, check_sums,
+                            lane_count):  # pragma: no cover - compiled
         """Alg. 1 with the safe early solves (:func:`mislab.estimators.progressive.progressive_chunk`, same
         rule) over a chunk of k iterations of every problem, lane_count problems at a time (one per SIMD lane).
 
@@ -536,7 +572,9 @@ if numba is not None:
         end), ``alpha [B, N, C]``, ``plain [B, C]`` (uint8); out: ``estimates [B, k, C]`` (Eq. 16 per
         iteration), or with ``averaged`` ``estimates [B, 1, C]``: their mean over the chunk (added in order of
         the iterations; Alg. 1's estimate when the chunk is all K iterations: no [B, K, C] array and no pass of
-        its own). ``state``, ``alpha`` and ``plain`` with 0 problems: start from zero state, none kept. ``lazy`` (many techniques): the fold sums are added just before an update reads them (and
+        its own). ``checked`` (not ``lazy``): the value checks made on the lanes' samples as they are read
+        (``check_sums [3]`` <- :func:`value_checks`' sums; the caller raises) and f counted as 0 at the
+        undrawable samples (own pdf not > 0; ``technique [M]``: each sample's technique). ``state``, ``alpha`` and ``plain`` with 0 problems: start from zero state, none kept. ``lazy`` (many techniques): the fold sums are added just before an update reads them (and
         at the end) by Gram passes over each lane's samples laid out contiguously per fold (SIMD over the
         samples); else each iteration's samples are added to its fold's sums after its estimate (lane by lane
         operations: no loop set-up per operation for small N, C)."""
@@ -556,6 +594,7 @@ if numba is not None:
         lane_plain = np.empty((channels, lane_count), dtype=np.bool_)
         lane_estimates = np.empty((chunk, channels, lane_count), dtype=dtype)
         estimate_sum = np.empty((channels, lane_count), dtype=dtype)  # averaged: the sum of the lanes' estimates
+        check_lanes = np.zeros((3, lane_count), dtype=dtype)  # checked: the value checks' sums per lane
         work = np.empty((size, size, lane_count), dtype=dtype)
         pivot_inverse = np.empty((size, lane_count), dtype=dtype)
         column = np.empty((size, lane_count), dtype=dtype)
@@ -643,6 +682,19 @@ if numba is not None:
             if not lazy:  # the block's samples, lane-minor; the next block's asked for (a cache line each)
                 _to_lanes(problem_pdf, first_problem, lanes, pdf_row_of, sample_rows)
                 _to_lanes(problem_f, first_problem, lanes, f_row_of, sample_rows)
+                if checked:  # the value checks' sums (padding lanes: pdf 1, f 0), then f := 0 where undrawable
+                    for s in range(total):
+                        own = technique[s % samples]
+                        for k in range(size):
+                            for b in range(lane_count):
+                                value = rows[s, k, b]
+                                check_lanes[0, b] += value - value
+                                check_lanes[1, b] += value - abs(value)
+                        for c in range(channels):
+                            for b in range(lane_count):
+                                value = rows[s, size + c, b]
+                                check_lanes[2, b] += value - value
+                                rows[s, size + c, b] = value if rows[s, own, b] > zero else zero
                 next_last = min(first_problem + 2 * lane_count, problems)
                 for index in range(min(first_problem + lane_count, problems) * total * size, next_last * total * size,
                                    line_numbers):
@@ -710,8 +762,10 @@ if numba is not None:
                             inverse_sum = one / ratio_sum
                             for k in range(size):
                                 rows[s, k, b] = (flat_pdf[p, s, k] / largest) * inverse_sum
+                            drawable = not checked or flat_pdf[p, s, technique[s % samples]] > zero
                             for c in range(channels):
-                                rows[s, size + c, b] = (flat_f[p, s, c] / largest) * inverse_sum
+                                f_value = flat_f[p, s, c] if drawable else zero
+                                rows[s, size + c, b] = (f_value / largest) * inverse_sum
                 for position in range(chunk):  # per iteration 1 - g and F^b
                     first = position * samples
                     for i in range(width):
@@ -925,6 +979,11 @@ if numba is not None:
                     plain[p, c] = lane_plain[c, b]
                     for i in range(size):
                         alpha[p, i, c] = lane_alpha[i, c, b]
+        for which in range(3):
+            value = zero
+            for b in range(lane_count):
+                value += check_lanes[which, b]
+            check_sums[which] = value
 
 
 LAZY_LANES = 16
@@ -961,14 +1020,18 @@ N = 64 477 vs 488; float64 N = 8 5.1 vs 6.4, N = 16 23.0 vs 27.1, N = 32 124 vs 
 def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, is_update: Sequence[bool],
                       is_decision: Sequence[bool], sums: Tensor | None, alpha: Tensor | None, plain: Tensor | None,
                       rcond: float, regularization: float, lazy: bool | None = None,
-                      averaged: bool = False) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
+                      averaged: bool = False, checked: bool = False
+                      ) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
     """The kernel above on torch tensors: ``sums [*, 2, D]`` are the fold sums before the chunk in
     :class:`~mislab.estimators.progressive.FoldLayout`'s packed layout (``D = 2 N (N + C)``); returns
     ``(estimates [*, k, C], sums after [*, 2, D], alpha after [*, N, C], plain after [*, C])``. ``sums``,
     ``alpha``, ``plain`` all None: from zero state (``start`` 0), and the state after is not returned (None).
     ``lazy``: how the fold sums are added (default: from :data:`FOLD_GRAM_FROM` techniques on; the same
     numbers to rounding). ``averaged``: the estimates' mean over the chunk, ``[*, C]``, instead of the
-    estimates (the kernel adds them in order: :func:`mean_second_last`'s numbers). Only when :func:`usable`."""
+    estimates (the kernel adds them in order: :func:`mean_second_last`'s numbers). ``checked`` (only with the
+    sums added per iteration, ``lazy`` False): the value checks made as the kernel reads the samples, f counted
+    as 0 at the undrawable samples; raises their ValueError (:func:`mislab.estimators.validate.kernel_value_errors`)
+    after the pass. Only when :func:`usable`."""
     batch, chunk, samples, size = pdf.shape[:-3], pdf.shape[-3], pdf.shape[-2], pdf.shape[-1]
     channels = f.shape[-1]
     problems = int(np.prod(batch, dtype=np.int64))
@@ -983,16 +1046,24 @@ def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int,
         alpha_state = pdf.new_empty(kept, size, channels)
         plain_state = torch.empty(kept, channels, dtype=torch.uint8)
     estimates = pdf.new_empty(problems, 1 if averaged else chunk, channels)
+    constants = _constants(pdf.dtype)
+    check_sums = np.zeros(3, dtype=constants.dtype)
+    use_gram = bool(size >= FOLD_GRAM_FROM if lazy is None else lazy)
+    if checked and use_gram:
+        raise ValueError("checked: the value checks are made in the kernel only when it adds the fold sums per "
+                         "iteration (lazy False)")
     if problems and chunk and samples:
-        constants = _constants(pdf.dtype)
-        use_gram = bool(size >= FOLD_GRAM_FROM if lazy is None else lazy)
         _progressive_kernel(
             pdf.detach().reshape(problems, chunk, samples, size).contiguous().numpy(),
             f.detach().reshape(problems, chunk, samples, channels).contiguous().numpy(),
             np.asarray(counts, dtype=constants.dtype), constants, np.asarray(is_update, dtype=np.bool_),
             np.asarray(is_decision, dtype=np.bool_), int(start), float(rcond), float(regularization),
             use_gram, state.numpy(), alpha_state.numpy(), plain_state.numpy(), estimates.numpy(), bool(averaged),
-            LAZY_LANES if use_gram else LANES)
+            bool(checked), _technique_array(counts), check_sums, LAZY_LANES if use_gram else LANES)
+        if checked:
+            from .validate import kernel_value_errors  # (validate imports this module)
+
+            kernel_value_errors(check_sums)
     elif problems:
         estimates.fill_(float("nan") if averaged and not chunk else 0.0)  # the mean of no iterations: torch's NaN
     shape = (*batch, channels) if averaged else (*batch, chunk, channels)
@@ -1012,7 +1083,8 @@ HEURISTIC_KINDS = {"balance": 0, "power": 1, "maximum": 2, "cutoff": 3}
 if numba is not None:
 
     @_kernel
-    def _heuristic_kernel(pdf, f, counts, technique, constants, kind, parameter, out):  # pragma: no cover
+    def _heuristic_kernel(pdf, f, counts, technique, constants, kind, parameter, checked, check_sums,
+                          out):  # pragma: no cover
         """Eq. 1 with a heuristic's weights, ``sum_{K, M} w_t f / (n_t p_t)`` per problem (divided by K by the
         caller), same per-sample arithmetic as :mod:`mislab.estimators.heuristics`:
 
@@ -1025,6 +1097,9 @@ if numba is not None:
         with ``factor / l`` where that is finite, else ``(f factor) / l`` (a subnormal l). A sample with
         every pdf 0 contributes 0, and so does one whose own pdf is 0 (balance: its f, zeroed by the value
         checks as for the eager code). ``pdf [B, K, M, N]``, ``f [B, K, M, C]``, ``technique [M]``, ``parameter``: beta or alpha; -> ``out [B, C]``.
+        ``checked``: the value checks made here, as each problem is read (``check_sums [3]`` <- ``sum (p - p)``,
+        ``sum (p - |p|)``, ``sum (f - f)``: :func:`value_checks`' sums; the caller raises), and f counted as 0
+        at the undrawable samples (balance; the other kinds give them weight 0 anyway).
 
         Balance and power with beta = 2 take a problem column by column (SIMD over its samples; the sum over
         the samples is reassociated, so it equals the sample-by-sample one to rounding) unless some sample's
@@ -1052,7 +1127,22 @@ if numba is not None:
         technique_of = np.empty(sample_count, dtype=np.int64)
         for s in range(sample_count):
             technique_of[s] = technique[s % samples]
+        problem_pdf = pdf.reshape(problems, iterations * samples * size)  # flat rows, for the value checks
+        problem_f = f.reshape(problems, iterations * samples * channels)
+        pdf_total = zero
+        pdf_sign = zero
+        f_total = zero
         for p in range(problems):
+            if checked:  # the value checks' sums over the problem's numbers (then in cache for the estimate)
+                pdf_values = problem_pdf[p]
+                f_values = problem_f[p]
+                for index in range(pdf_values.shape[0]):
+                    value = pdf_values[index]
+                    pdf_total += value - value
+                    pdf_sign += value - abs(value)
+                for index in range(f_values.shape[0]):
+                    value = f_values[index]
+                    f_total += value - value
             if columns:
                 source = flat_pdf[p]
                 for s in range(sample_count):
@@ -1070,7 +1160,8 @@ if numba is not None:
                     denominator = denominator_of[s]
                     normal = (denominator >= tiny) & (denominator < infinity)
                     outside += (~normal) & (pooled_of[s] != zero)  # every pdf 0 (pooled 0): contributes 0
-                    numerator = own_of[s] if kind == 1 else one  # power: 0 where the own pdf is 0
+                    # power: 0 where the own pdf is 0; balance too when checked (f counts as 0 there)
+                    numerator = own_of[s] if kind == 1 else (one if not checked or own_of[s] > zero else zero)
                     factor_of[s] = numerator / denominator if normal else zero
                 if not outside:
                     values = flat_f[p]
@@ -1098,8 +1189,8 @@ if numba is not None:
                     if not largest > 0:  # every pdf 0: contributes 0
                         continue
                     own = weighted[t]
-                    if kind != 0 and not own > 0:  # own pdf 0 (undrawable): w_t = 0 (balance: f is zeroed by
-                        continue                   # the callers' value checks, as for the eager code)
+                    if (kind != 0 or checked) and not own > 0:  # own pdf 0 (undrawable): w_t = 0 (balance: f
+                        continue  # counts as 0, zeroed by the callers' value checks or here when checked)
                     factor = one
                     if kind == 0:  # balance: f / q
                         if pooled >= tiny and pooled < infinity:
@@ -1154,6 +1245,9 @@ if numba is not None:
                             total[c] += (f[p, k, m, c] * factor) / largest
             for c in range(channels):
                 out[p, c] = total[c]
+        check_sums[0] = pdf_total
+        check_sums[1] = pdf_sign
+        check_sums[2] = f_total
 
     @_kernel
     def _undrawable_count(pdf, technique):  # pragma: no cover - compiled
@@ -1220,21 +1314,30 @@ def _technique_array(counts: Sequence[int]) -> np.ndarray:
     return np.repeat(np.arange(len(counts), dtype=np.int64), np.asarray(counts, dtype=np.int64))
 
 
-def heuristic_estimate(kind: str, f: Tensor, pdf: Tensor, counts: Sequence[int], parameter: float = 0.0) -> Tensor:
+def heuristic_estimate(kind: str, f: Tensor, pdf: Tensor, counts: Sequence[int], parameter: float = 0.0,
+                       checked: bool = False) -> tuple[Tensor, np.ndarray]:
     """A heuristic's Eq. 1 estimate averaged over K (``kind`` in :data:`HEURISTIC_KINDS`; ``parameter``: power's
-    beta, cutoff's alpha): ``f [*, K, M, C]``, ``pdf [*, K, M, N]`` -> ``[*, C]``, one pass per problem. Only
-    when :func:`usable`."""
+    beta, cutoff's alpha): ``f [*, K, M, C]``, ``pdf [*, K, M, N]`` -> ``([*, C], check sums [3])``, one pass per
+    problem. ``checked``: the value checks made in that pass and f counted as 0 at the undrawable samples
+    (the check sums for :func:`mislab.estimators.validate.kernel_value_errors`; zeros otherwise). Only when
+    :func:`usable`."""
     batch, iterations, samples, size = pdf.shape[:-3], pdf.shape[-3], pdf.shape[-2], pdf.shape[-1]
     channels = f.shape[-1]
     problems = int(np.prod(batch, dtype=np.int64))
     out = pdf.new_zeros(problems, channels)
+    constants = _constants(pdf.dtype)
+    check_sums = np.zeros(3, dtype=constants.dtype)
     if problems and iterations and samples and channels:
-        constants = _constants(pdf.dtype)
         _heuristic_kernel(pdf.detach().reshape(problems, iterations, samples, size).contiguous().numpy(),
                           f.detach().reshape(problems, iterations, samples, channels).contiguous().numpy(),
                           np.asarray(counts, dtype=constants.dtype), _technique_array(counts), constants,
-                          HEURISTIC_KINDS[kind], constants.dtype.type(parameter), out.numpy())
-    return out.reshape(*batch, channels) / iterations
+                          HEURISTIC_KINDS[kind], constants.dtype.type(parameter), bool(checked), check_sums,
+                          out.numpy())
+    elif checked and problems and iterations and samples:  # no channels: the pdf's checks alone
+        pdf_bad, negative, _, _, _ = value_checks(None, pdf, counts)
+        check_sums[0] = np.nan if pdf_bad else 0.0
+        check_sums[1] = -1.0 if negative else 0.0
+    return out.reshape(*batch, channels) / iterations, check_sums
 
 
 def any_undrawable(pdf: Tensor, counts: Sequence[int], f: Tensor | None = None) -> bool:

@@ -51,12 +51,13 @@ from torch import Tensor
 
 from mislab.registry import Options, Spec
 
-from . import exact
-from .accumulate import OptimalMISAccumulator, total_sums, per_iteration_sums, technique_matrix
+from . import exact, numba_kernels
+from .accumulate import (OptimalMISAccumulator, fused_accumulation_enabled, per_iteration_sums, technique_matrix,
+                         total_sums)
 from .heuristics import balance_weights
 from .pooled import balance_sum, counts_tensor, pooled_terms, sum_second_last
 from .registry import (WEIGHTINGS, AlphaValue, BlockMeanCombiner, Index, Samples, SolverOptions, WeightingContext,
-                       WeightingMethod, channel_alpha)
+                       WeightingMethod, channel_alpha, checked_values)
 from .solve import solve_alpha
 
 
@@ -363,6 +364,14 @@ class DirectOptions(SolverOptions):
 
 
 def _direct(options: DirectOptions, samples: Samples) -> Tensor:
+    if not samples.values_checked:  # checks_values: in the sums' pass (the compiled one), else before
+        if not options.safeguard and numba_kernels.usable(samples.f, samples.pdf) and not fused_accumulation_enabled():
+            matrix, contributions, _, _ = numba_kernels.group_sums(samples.f, samples.pdf, samples.counts, 2,
+                                                                   checked=True)
+            iterations = samples.iterations
+            return sum_second_last(solve_alpha(matrix / iterations, contributions / iterations,
+                                               **options.solver_options()))  # direct_estimate's solve and sum
+        samples = checked_values(samples)
     if options.safeguard:
         return direct_safeguarded_estimate(samples.f, samples.pdf, samples.counts, folds=options.folds,
                                            **options.solver_options())
@@ -370,6 +379,7 @@ def _direct(options: DirectOptions, samples: Samples) -> Tensor:
 
 
 def _direct_alpha(options: DirectOptions, samples: Samples) -> Tensor:
+    samples = checked_values(samples)
     if options.safeguard:
         return direct_safeguarded_estimate(samples.f, samples.pdf, samples.counts, folds=options.folds,
                                            return_alpha=True, **options.solver_options())[1]
@@ -426,7 +436,7 @@ WEIGHTINGS.register(WeightingMethod(
     examples=({}, {"solver": "pinv"}, {"regularization": 0.01}, {"safeguard": True}, {"safeguard": True, "folds": 3},
               {"safeguard": False}),
     estimate=_direct, alpha=_direct_alpha, combiner=_direct_combiner, asymptotic_variance=_optimal_variance,
-    optimal=True, unbiased=False, estimates_alpha=True,
+    checks_values=True, optimal=True, unbiased=False, estimates_alpha=True,
 ))
 WEIGHTINGS.register(WeightingMethod(
     name="direct-uncorrelated", options=SolverOptions,

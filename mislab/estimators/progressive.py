@@ -91,7 +91,7 @@ from mislab.registry import Options
 from . import numba_kernels
 from .accumulate import per_iteration_technique_matrix
 from .pooled import counts_tensor, f_over_pooled, large_value_scale, pooled_terms, zero_undrawable
-from .registry import WEIGHTINGS, Index, Samples, SolverOptions, WeightingContext, WeightingMethod
+from .registry import WEIGHTINGS, Index, Samples, SolverOptions, WeightingContext, WeightingMethod, checked_values
 from .solve import default_rcond, has_weak_pivot, kept_dimensions, solve_alpha
 from .validate import check_chunk_against_state, check_counts, check_estimator_dtype, check_sample_arrays
 
@@ -407,11 +407,12 @@ def progressive_chunk(
 
 def _compiled_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, update_step: int,
                     sums_before: Tensor | None, alpha_before: Tensor | None, plain_before: Tensor | None,
-                    solver_options: dict[str, Any], averaged: bool = False
+                    solver_options: dict[str, Any], averaged: bool = False, checked: bool = False
                     ) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
     """:func:`progressive_chunk` (correlated) by the numba kernel: the same updates, decisions and solves. The
     state before all None: from zero state (``start`` 0), and the state after is not returned (None).
-    ``averaged``: the mean of the chunk's estimates ``[*, C]`` instead of the estimates."""
+    ``averaged``: the mean of the chunk's estimates ``[*, C]`` instead of the estimates; ``checked``: the value
+    checks made in the kernel (:func:`mislab.estimators.numba_kernels.progressive_chunk`)."""
     chunk = pdf.shape[-3]
     is_update = [start + p >= 1 and (start + p) % update_step == 0 for p in range(chunk)]
     updates = [p for p in range(chunk) if is_update[p]]
@@ -423,7 +424,7 @@ def _compiled_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, u
         raise ValueError(f"regularization: must be >= 0, got {regularization}")
     return numba_kernels.progressive_chunk(  # on the packed fold sums: no unpacking
         f, pdf, counts, start, is_update, is_decision, sums_before, alpha_before, plain_before,
-        default_rcond(pdf.dtype) if rcond is None else rcond, regularization, averaged=averaged)
+        default_rcond(pdf.dtype) if rcond is None else rcond, regularization, averaged=averaged, checked=checked)
 
 
 def progressive_estimates(
@@ -749,8 +750,15 @@ class _ProgressiveCombiner:
 
 
 def _progressive(options: ProgressiveOptions, samples: Samples) -> Tensor:
+    solver_options = options.solver_options()
+    if not samples.values_checked:  # checks_values: in the kernel's pass where it adds the sums per iteration
+        if (solver_options.get("method", "ldl") == "ldl" and numba_kernels.usable(samples.f, samples.pdf)
+                and samples.techniques < numba_kernels.FOLD_GRAM_FROM):
+            return _compiled_chunk(samples.f, samples.pdf, samples.counts, 0, options.update_step, None, None, None,
+                                   solver_options, averaged=True, checked=True)[0]
+        samples = checked_values(samples)
     return progressive_estimate(samples.f, samples.pdf, samples.counts, update_step=options.update_step,
-                                **options.solver_options())
+                                **solver_options)
 
 
 def _progressive_combiner(spec: Any, context: WeightingContext) -> _ProgressiveCombiner:
@@ -786,7 +794,7 @@ WEIGHTINGS.register(WeightingMethod(
     summary="Alg. 1: alpha re-solved every U iterations from the previous ones (safe early solves); unbiased",
     examples=({}, {"update_step": 2}, {"update_step": 3, "solver": "pinv"}),
     estimate=_progressive, combiner=_progressive_combiner, asymptotic_variance=_optimal_variance,
-    optimal=True, estimates_alpha=True,
+    checks_values=True, optimal=True, estimates_alpha=True,
 ))
 WEIGHTINGS.register(WeightingMethod(
     name="progressive-uncorrelated", options=ProgressiveOptions,

@@ -56,7 +56,7 @@ __all__ = [
     "Samples", "WeightingContext", "StreamingCombiner", "WeightingMethod", "WEIGHTINGS", "Weighting",
     "BlockMeanCombiner", "block_mean_combiner",
     "parse_weighting", "options_error", "check_spec", "spec_problem", "config_check", "iteration_multiple",
-    "estimate_spec", "overflow_safe", "has_weights", "channel_alpha",
+    "estimate_spec", "checked_values", "overflow_safe", "has_weights", "channel_alpha",
 ]
 
 
@@ -144,7 +144,9 @@ class Samples:
     an independent sample set for ``<A>`` (uncorrelated variants; None: split the iterations);
     exact_alpha: ``[*batch, N]`` or ``[N]`` the exact alpha of :mod:`mislab.theory` (1-D lab; None
     elsewhere); f_scale: ``[*batch]`` power of two ``f`` was divided by (overflow-safe recomputation):
-    f-proportional options (a given alpha) must be divided by it too; None: 1.
+    f-proportional options (a given alpha) must be divided by it too; None: 1. values_checked: False when
+    ``validate`` and the method checks the values itself (``WeightingMethod.checks_values``): f may then
+    still be non-zero at undrawable samples (:func:`checked_values` gives the checked samples).
     """
 
     f: Tensor
@@ -155,6 +157,7 @@ class Samples:
     matrix_pdf: Tensor | None = None
     exact_alpha: Tensor | None = None
     f_scale: Tensor | None = None
+    values_checked: bool = True
 
     @property
     def batch(self) -> tuple[int, ...]:
@@ -241,6 +244,12 @@ class WeightingMethod(Entry):
     asymptotic_variance(options, problem) -> V such that the MSE ~ V / K as K grows (consistent
         estimators without fixed weights); None: no such reference (fan2006 is not consistent).
 
+    checks_values: ``estimate`` makes the value checks itself when ``samples.values_checked`` is False -- in
+    its kernel's pass over the samples where it can (no pass of their own over memory: 3-7 ns per sample
+    on veach-mis's outputs after a render, measured), else by :func:`checked_values` first -- with the same
+    errors in the same order and the undrawable-sample convention (f counts as 0 where the own pdf is 0);
+    the option checks against the problem then come before the value errors.
+
     optimal: Eq. 13 / Eq. 16 form (weight maps need its alpha); unbiased: E[estimate] = F for every
     K; consistent: the estimate converges to F as K grows; estimates_alpha: alpha comes from the
     samples (so the estimate has a ~1/K bias or an iteration-dependent alpha); independent_matrix:
@@ -259,6 +268,7 @@ class WeightingMethod(Entry):
     exact_weights: ExactWeightsFunction | None = None
     exact_variance: VarianceFunction | None = None
     asymptotic_variance: VarianceFunction | None = None
+    checks_values: bool = False
     optimal: bool = False
     unbiased: bool = True
     consistent: bool = True
@@ -432,6 +442,17 @@ def channel_alpha(alpha: Any, samples: Samples, name: str = "alpha") -> Tensor:
     return result
 
 
+def checked_values(samples: Samples) -> Samples:
+    """``samples`` with their values checked (:func:`~mislab.estimators.validate.check_sample_arrays`' value
+    checks: ValueError for NaN/Inf or a negative pdf) and f set to 0 at the undrawable samples: what a method
+    with ``checks_values`` does where its kernel does not check as it reads. Checked samples are returned as
+    they are."""
+    if samples.values_checked:
+        return samples
+    f, _, _ = check_sample_arrays(samples.f, samples.pdf, samples.counts, check_values=True)
+    return dataclasses.replace(samples, f=zero_undrawable(f, samples.pdf, samples.counts), values_checked=True)
+
+
 def overflow_safe(compute: Callable[[Samples], Tensor], samples: Samples) -> Tensor:
     """``compute(samples) -> [*batch, C]``, recomputed with ``f`` divided by a per-problem power of two
     (``samples.f_scale``, which f-proportional options follow) where the first result is not finite:
@@ -473,15 +494,18 @@ def estimate_spec(spec: Spec[WeightingMethod], f: Tensor, pdf: Tensor, counts: S
     if matrix_pdf is not None and not entry.independent_matrix:
         raise ValueError(f"matrix_pdf: unknown option of weighting method {entry.name!r} (only methods with an "
                          f"independent <A> set take it: {[e.name for e in WEIGHTINGS if e.independent_matrix]})")
-    f_channels, has_channels, counts = check_sample_arrays(f, pdf, counts, check_values=validate)
+    deferred = validate and entry.checks_values and matrix_pdf is None  # the method checks the values itself
+    f_channels, has_channels, counts = check_sample_arrays(f, pdf, counts, check_values=validate and not deferred,
+                                                           deferred_values=deferred)
     if matrix_pdf is not None:
         _check_matrix_pdf(matrix_pdf, pdf, counts, validate)
     check_spec(spec, WeightingContext(techniques=pdf.shape[-1], counts=counts, iterations=pdf.shape[-3],
                                       channels=f_channels.shape[-1], matrix_set=matrix_pdf is not None,
                                       exact_alpha=exact_alpha is not None, batch=tuple(pdf.shape[:-3])))
-    if validate:  # an undrawable sample (own technique's pdf 0) counts with f = 0 (package docstring)
+    if validate and not deferred:  # an undrawable sample (own technique's pdf 0) counts with f = 0 (package docstring)
         f_channels = zero_undrawable(f_channels, pdf, counts)
-    samples = Samples(f_channels, pdf, counts, has_channels, validate, matrix_pdf, exact_alpha)
+    samples = Samples(f_channels, pdf, counts, has_channels, validate, matrix_pdf, exact_alpha,
+                      values_checked=not deferred)
     result = overflow_safe(lambda s: entry.estimate(spec.options, s), samples)
     return result if has_channels else result.squeeze(-1)
 

@@ -65,13 +65,16 @@ def check_counts(counts: Sequence[int] | Tensor, num_techniques: int | None = No
 
 
 def check_sample_arrays(
-    f: Tensor, pdf: Tensor, counts: Sequence[int] | Tensor, *, check_values: bool = True
+    f: Tensor, pdf: Tensor, counts: Sequence[int] | Tensor, *, check_values: bool = True,
+    deferred_values: bool = False,
 ) -> tuple[Tensor, bool, tuple[int, ...]]:
     """Validate ``(f, pdf, counts)`` and return ``(f_with_channel_dim, has_channels, counts)``.
 
     Shapes: ``f`` is ``[*batch, K, M]`` or ``[*batch, K, M, C]``, ``pdf`` is ``[*batch, K, M, N]``,
     ``sum(counts) == M``, ``len(counts) == N``. The returned ``f`` always has a trailing channel
-    dimension (``C = 1`` added when ``f`` had none).
+    dimension (``C = 1`` added when ``f`` had none). ``deferred_values`` (with ``check_values`` False): the
+    values are checked later (by a method's kernel), so a bad ``f`` reports the pdf's value errors first,
+    as the checks here would.
     """
     if not isinstance(f, Tensor):
         raise ValueError(f"f: expected a torch.Tensor, got {type(f).__name__}")
@@ -80,17 +83,12 @@ def check_sample_arrays(
     try:
         f_channels, has_channels, counts = _check_f(f, pdf, counts)
     except ValueError:
-        if fused:  # the pdf's value errors come first, as without the fused pass
+        if fused or deferred_values:  # the pdf's value errors come first, as without the fused pass
             check_pdf(pdf, counts, check_values=True)
         raise
     if fused:
         pdf_bad, negative, f_bad, undrawable, carrying_f = numba_kernels.value_checks(f_channels, pdf, counts)
-        if pdf_bad:
-            raise ValueError("pdf: contains NaN or Inf")
-        if negative:
-            raise ValueError("pdf: contains negative densities")
-        if f_bad:
-            raise ValueError("f: contains NaN or Inf")
+        raise_value_errors(pdf_bad, negative, f_bad)
         if not undrawable:
             _remember_drawable(pdf, counts)
         elif not carrying_f:
@@ -99,6 +97,23 @@ def check_sample_arrays(
     elif check_values and f.numel() and not _all_finite(f):
         raise ValueError("f: contains NaN or Inf")
     return f_channels, has_channels, counts
+
+
+def raise_value_errors(pdf_bad: bool, negative: bool, f_bad: bool) -> None:
+    """The value checks' ValueError for what a pass found, in their order: pdf NaN/Inf, then a negative pdf, then
+    f NaN/Inf (one message for all callers: this module's checks and the kernels that check as they read)."""
+    if pdf_bad:
+        raise ValueError("pdf: contains NaN or Inf")
+    if negative:
+        raise ValueError("pdf: contains negative densities")
+    if f_bad:
+        raise ValueError("f: contains NaN or Inf")
+
+
+def kernel_value_errors(check_sums: Any) -> None:
+    """:func:`raise_value_errors` for a kernel's three check sums ``[sum (p - p), sum (p - |p|), sum (f - f)]``
+    over every value it read (0, 0, 0 when every value is finite and every pdf >= 0; NaN for a NaN or Inf)."""
+    raise_value_errors(not check_sums[0] == 0, check_sums[1] < 0, not check_sums[2] == 0)
 
 
 def _check_f(f: Tensor, pdf: Tensor, counts: Sequence[int] | Tensor) -> tuple[Tensor, bool, tuple[int, ...]]:
