@@ -341,12 +341,13 @@ if numba is not None:
 
 
 def group_sums(f: Tensor, pdf: Tensor, counts: Sequence[int], group_dims: int,
-               checked: bool = False) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+               check_sums: np.ndarray | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Eq. 21-22 sums over the trailing ``group_dims`` sample dims (2: over K and M, the Direct sums;
     1: over M, per iteration) of ``f [*, K, M, C]``, ``pdf [*, K, M, N]``: ``sum W W^T [.., N, N]``,
     ``sum W (f S)^T [.., N, C]``, ``sum W [.., N]``, ``sum f S [.., C]`` (``..`` = the leading dims).
-    ``checked``: the value checks made in the pass, f counted as 0 at the undrawable samples; raises their
-    ValueError (:func:`mislab.estimators.validate.kernel_value_errors`) after it. Only call when :func:`usable`."""
+    ``check_sums [3]`` (float64; given: the value checks made in the pass, f counted as 0 at the undrawable
+    samples): <- the checks' sums, for :func:`mislab.estimators.validate.kernel_value_errors`. Only call when
+    :func:`usable`."""
     size, channels = pdf.shape[-1], f.shape[-1]
     leading = pdf.shape[:-1 - group_dims]
     groups, samples = int(np.prod(leading, dtype=np.int64)), int(np.prod(pdf.shape[-1 - group_dims:-1], dtype=np.int64))
@@ -356,16 +357,14 @@ def group_sums(f: Tensor, pdf: Tensor, counts: Sequence[int], group_dims: int,
     contributions = pdf.new_empty(groups, size, channels)
     scaled_sum = pdf.new_empty(groups, size)
     balance = pdf.new_empty(groups, channels)
+    checked = check_sums is not None
+    sums = check_sums if checked else np.zeros(3)
+    sums[:] = 0
     if groups and samples:
-        check_sums = np.zeros(3, dtype=_constants(pdf.dtype).dtype)
         _group_sums_kernel(pdf_groups.contiguous().numpy(), f_groups.contiguous().numpy(),
                            np.asarray(counts, dtype=_constants(pdf.dtype).dtype), _constants(pdf.dtype),
-                           matrix.numpy(), contributions.numpy(), scaled_sum.numpy(), balance.numpy(), bool(checked),
-                           np.tile(_technique_array(counts), samples // pdf.shape[-2]), check_sums)
-        if checked:
-            from .validate import kernel_value_errors  # (validate imports this module)
-
-            kernel_value_errors(check_sums)
+                           matrix.numpy(), contributions.numpy(), scaled_sum.numpy(), balance.numpy(), checked,
+                           np.tile(_technique_array(counts), samples // pdf.shape[-2]), sums)
     elif groups:
         for tensor in (matrix, contributions, scaled_sum, balance):
             tensor.zero_()
@@ -1020,7 +1019,7 @@ N = 64 477 vs 488; float64 N = 8 5.1 vs 6.4, N = 16 23.0 vs 27.1, N = 32 124 vs 
 def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, is_update: Sequence[bool],
                       is_decision: Sequence[bool], sums: Tensor | None, alpha: Tensor | None, plain: Tensor | None,
                       rcond: float, regularization: float, lazy: bool | None = None,
-                      averaged: bool = False, checked: bool = False
+                      averaged: bool = False, check_sums: np.ndarray | None = None
                       ) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
     """The kernel above on torch tensors: ``sums [*, 2, D]`` are the fold sums before the chunk in
     :class:`~mislab.estimators.progressive.FoldLayout`'s packed layout (``D = 2 N (N + C)``); returns
@@ -1028,10 +1027,10 @@ def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int,
     ``alpha``, ``plain`` all None: from zero state (``start`` 0), and the state after is not returned (None).
     ``lazy``: how the fold sums are added (default: from :data:`FOLD_GRAM_FROM` techniques on; the same
     numbers to rounding). ``averaged``: the estimates' mean over the chunk, ``[*, C]``, instead of the
-    estimates (the kernel adds them in order: :func:`mean_second_last`'s numbers). ``checked`` (only with the
-    sums added per iteration, ``lazy`` False): the value checks made as the kernel reads the samples, f counted
-    as 0 at the undrawable samples; raises their ValueError (:func:`mislab.estimators.validate.kernel_value_errors`)
-    after the pass. Only when :func:`usable`."""
+    estimates (the kernel adds them in order: :func:`mean_second_last`'s numbers). ``check_sums [3]`` (float64;
+    only with the sums added per iteration, ``lazy`` False; given: the value checks made as the kernel
+    reads the samples, f counted as 0 at the undrawable samples): <- the checks' sums, for
+    :func:`mislab.estimators.validate.kernel_value_errors`. Only when :func:`usable`."""
     batch, chunk, samples, size = pdf.shape[:-3], pdf.shape[-3], pdf.shape[-2], pdf.shape[-1]
     channels = f.shape[-1]
     problems = int(np.prod(batch, dtype=np.int64))
@@ -1047,10 +1046,12 @@ def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int,
         plain_state = torch.empty(kept, channels, dtype=torch.uint8)
     estimates = pdf.new_empty(problems, 1 if averaged else chunk, channels)
     constants = _constants(pdf.dtype)
-    check_sums = np.zeros(3, dtype=constants.dtype)
+    checked = check_sums is not None
+    sums_of_checks = check_sums if checked else np.zeros(3)
+    sums_of_checks[:] = 0
     use_gram = bool(size >= FOLD_GRAM_FROM if lazy is None else lazy)
     if checked and use_gram:
-        raise ValueError("checked: the value checks are made in the kernel only when it adds the fold sums per "
+        raise ValueError("check_sums: the value checks are made in the kernel only when it adds the fold sums per "
                          "iteration (lazy False)")
     if problems and chunk and samples:
         _progressive_kernel(
@@ -1059,11 +1060,7 @@ def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int,
             np.asarray(counts, dtype=constants.dtype), constants, np.asarray(is_update, dtype=np.bool_),
             np.asarray(is_decision, dtype=np.bool_), int(start), float(rcond), float(regularization),
             use_gram, state.numpy(), alpha_state.numpy(), plain_state.numpy(), estimates.numpy(), bool(averaged),
-            bool(checked), _technique_array(counts), check_sums, LAZY_LANES if use_gram else LANES)
-        if checked:
-            from .validate import kernel_value_errors  # (validate imports this module)
-
-            kernel_value_errors(check_sums)
+            checked, _technique_array(counts), sums_of_checks, LAZY_LANES if use_gram else LANES)
     elif problems:
         estimates.fill_(float("nan") if averaged and not chunk else 0.0)  # the mean of no iterations: torch's NaN
     shape = (*batch, channels) if averaged else (*batch, chunk, channels)
@@ -1326,7 +1323,7 @@ def heuristic_estimate(kind: str, f: Tensor, pdf: Tensor, counts: Sequence[int],
     problems = int(np.prod(batch, dtype=np.int64))
     out = pdf.new_zeros(problems, channels)
     constants = _constants(pdf.dtype)
-    check_sums = np.zeros(3, dtype=constants.dtype)
+    check_sums = np.zeros(3)
     if problems and iterations and samples and channels:
         _heuristic_kernel(pdf.detach().reshape(problems, iterations, samples, size).contiguous().numpy(),
                           f.detach().reshape(problems, iterations, samples, channels).contiguous().numpy(),

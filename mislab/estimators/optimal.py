@@ -45,6 +45,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import torch
 from pydantic import Field
 from torch import Tensor
@@ -59,6 +60,7 @@ from .pooled import balance_sum, counts_tensor, pooled_terms, sum_second_last
 from .registry import (WEIGHTINGS, AlphaValue, BlockMeanCombiner, Index, Samples, SolverOptions, WeightingContext,
                        WeightingMethod, channel_alpha, checked_values)
 from .solve import solve_alpha
+from .validate import kernel_value_errors
 
 
 def optimal_weights(pdf: Tensor, counts: Sequence[int], f: Tensor, alpha: Tensor) -> Tensor:
@@ -366,8 +368,10 @@ class DirectOptions(SolverOptions):
 def _direct(options: DirectOptions, samples: Samples) -> Tensor:
     if not samples.values_checked:  # checks_values: in the sums' pass (the compiled one), else before
         if not options.safeguard and numba_kernels.usable(samples.f, samples.pdf) and not fused_accumulation_enabled():
+            check_sums = np.zeros(3)
             matrix, contributions, _, _ = numba_kernels.group_sums(samples.f, samples.pdf, samples.counts, 2,
-                                                                   checked=True)
+                                                                   check_sums=check_sums)
+            kernel_value_errors(check_sums)
             iterations = samples.iterations
             return sum_second_last(solve_alpha(matrix / iterations, contributions / iterations,
                                                **options.solver_options()))  # direct_estimate's solve and sum

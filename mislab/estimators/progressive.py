@@ -82,6 +82,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
+import numpy as np
 import torch
 from pydantic import Field
 from torch import Tensor
@@ -93,7 +94,8 @@ from .accumulate import per_iteration_technique_matrix
 from .pooled import counts_tensor, f_over_pooled, large_value_scale, pooled_terms, zero_undrawable
 from .registry import WEIGHTINGS, Index, Samples, SolverOptions, WeightingContext, WeightingMethod, checked_values
 from .solve import default_rcond, has_weak_pivot, kept_dimensions, solve_alpha
-from .validate import check_chunk_against_state, check_counts, check_estimator_dtype, check_sample_arrays
+from .validate import (check_chunk_against_state, check_counts, check_estimator_dtype, check_sample_arrays,
+                       kernel_value_errors)
 
 
 class FoldSums(NamedTuple):
@@ -422,9 +424,13 @@ def _compiled_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int, u
     regularization = solver_options.get("regularization") or 0.0
     if regularization < 0:
         raise ValueError(f"regularization: must be >= 0, got {regularization}")
-    return numba_kernels.progressive_chunk(  # on the packed fold sums: no unpacking
+    check_sums = np.zeros(3) if checked else None
+    result = numba_kernels.progressive_chunk(  # on the packed fold sums: no unpacking
         f, pdf, counts, start, is_update, is_decision, sums_before, alpha_before, plain_before,
-        default_rcond(pdf.dtype) if rcond is None else rcond, regularization, averaged=averaged, checked=checked)
+        default_rcond(pdf.dtype) if rcond is None else rcond, regularization, averaged=averaged, check_sums=check_sums)
+    if checked:
+        kernel_value_errors(check_sums)
+    return result
 
 
 def progressive_estimates(
