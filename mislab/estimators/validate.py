@@ -5,7 +5,10 @@ Every check raises :class:`ValueError` naming the argument and what is wrong. Th
 (:func:`mislab.estimators.numba_kernels.usable`) :func:`check_sample_arrays` makes them and the
 undrawable-sample count of :func:`mislab.estimators.pooled.zero_undrawable` in one pass over pdf and f
 (:func:`~mislab.estimators.numba_kernels.value_checks`; same errors, same order; it also sees whether f is
-already 0 at the undrawable samples, so that zeroing them needs no copy). Pass ``validate=False`` to
+already 0 at the undrawable samples, so that zeroing them needs no copy). A method that declares
+``checks_values`` (:class:`mislab.estimators.registry.WeightingMethod`: the heuristics, Direct, Progressive)
+makes the same checks in its own kernel's pass instead (:func:`kernel_value_errors` raises what that pass found,
+with these messages in this order). Pass ``validate=False`` to
 :func:`mislab.estimators.estimate` to skip them on a hot path whose inputs are known good
 (shape and option checks always run: they cost nothing).
 """
