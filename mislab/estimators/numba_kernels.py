@@ -118,6 +118,20 @@ if numba is not None:
     _kernel = numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy", nogil=True)
     _inlined = numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy", inline="always")  # no per-call refcounts
 
+    @_inlined
+    def _add_value_sums(pdf_values, f_values, pdf_total, pdf_sign, f_total):  # pragma: no cover - compiled
+        """The value checks' sums over contiguous numbers, returned updated: ``pdf_total += sum (p - p)`` (0 when
+        every p is finite, NaN otherwise: NaN and +-Inf give NaN), ``pdf_sign += sum (p - |p|)`` (negative when
+        some finite p is), ``f_total += sum (f - f)``: sums, so that the loops are SIMD (indices from 0)."""
+        for index in range(pdf_values.shape[0]):
+            value = pdf_values[index]
+            pdf_total += value - value
+            pdf_sign += value - abs(value)  # 2 x < 0 for x < 0, else 0: a sum of non-positive terms
+        for index in range(f_values.shape[0]):
+            value = f_values[index]
+            f_total += value - value
+        return pdf_total, pdf_sign, f_total
+
     @_kernel
     def _pooled_terms_safe(pdf, f, counts, constants, scaled, f_scaled):  # pragma: no cover - compiled
         """Ratio form of ``W``, ``f S`` for every sample of one problem (``pdf [S, N]``, ``f [S, C]`` into
@@ -310,15 +324,7 @@ if numba is not None:
         f_total = zero
         for g in range(groups):
             if checked:  # the value checks' sums over the group's numbers (then in cache for the sums)
-                pdf_values = group_pdf[g]
-                f_values = group_f[g]
-                for index in range(pdf_values.shape[0]):
-                    value = pdf_values[index]
-                    pdf_total += value - value
-                    pdf_sign += value - abs(value)
-                for index in range(f_values.shape[0]):
-                    value = f_values[index]
-                    f_total += value - value
+                pdf_total, pdf_sign, f_total = _add_value_sums(group_pdf[g], group_f[g], pdf_total, pdf_sign, f_total)
             _pooled_rows(pdf, f, g, counts, constants, rows, reciprocal)
             if checked:  # f S := 0 at the undrawable samples
                 for s in range(samples):
@@ -1131,15 +1137,8 @@ if numba is not None:
         f_total = zero
         for p in range(problems):
             if checked:  # the value checks' sums over the problem's numbers (then in cache for the estimate)
-                pdf_values = problem_pdf[p]
-                f_values = problem_f[p]
-                for index in range(pdf_values.shape[0]):
-                    value = pdf_values[index]
-                    pdf_total += value - value
-                    pdf_sign += value - abs(value)
-                for index in range(f_values.shape[0]):
-                    value = f_values[index]
-                    f_total += value - value
+                pdf_total, pdf_sign, f_total = _add_value_sums(problem_pdf[p], problem_f[p], pdf_total, pdf_sign,
+                                                               f_total)
             if columns:
                 source = flat_pdf[p]
                 for s in range(sample_count):
@@ -1256,19 +1255,26 @@ if numba is not None:
                 count += not pdf[p, m, technique[m]] > 0
         return count
 
+    @_inlined
+    def _undrawable_with_f_in(pdf, f, technique, p):  # pragma: no cover - compiled
+        """Number of problem p's samples whose own technique's pdf is 0 and whose f is not 0 in every channel
+        (``pdf [B, M, N]``, ``f [B, M, C]``, ``technique [M]``)."""
+        count = 0
+        for m in range(pdf.shape[1]):
+            if not pdf[p, m, technique[m]] > 0:
+                carries_f = False
+                for c in range(f.shape[2]):
+                    carries_f = carries_f or not f[p, m, c] == 0
+                count += carries_f
+        return count
+
     @_kernel
     def _undrawable_with_f_count(pdf, f, technique):  # pragma: no cover - compiled
         """Number of samples whose own technique's pdf is 0 and whose f is not 0 in every channel (``pdf [B, M,
         N]``, ``f [B, M, C]``, ``technique [M]``): the samples :func:`zero_undrawable_copy` would change."""
-        problems, samples, channels = pdf.shape[0], pdf.shape[1], f.shape[2]
         count = 0
-        for p in range(problems):
-            for m in range(samples):
-                if not pdf[p, m, technique[m]] > 0:
-                    carries_f = False
-                    for c in range(channels):
-                        carries_f = carries_f or not f[p, m, c] == 0
-                    count += carries_f
+        for p in range(pdf.shape[0]):
+            count += _undrawable_with_f_in(pdf, f, technique, p)
         return count
 
 
@@ -1419,27 +1425,16 @@ if numba is not None:
         for first in range(0, problems, block):
             last = min(first + block, problems)
             # views, so that the loops' indices start at 0 (no negative-index wrap-around test: they vectorize)
-            pdf_values = flat_pdf[first * samples * size:last * samples * size]
-            f_values = flat_f[first * samples * channels:last * samples * channels]
-            for index in range(pdf_values.shape[0]):
-                value = pdf_values[index]
-                pdf_total += value - value
-                pdf_sign += value - abs(value)  # 2 x < 0 for x < 0, else 0: a sum of non-positive terms
-            for index in range(f_values.shape[0]):
-                value = f_values[index]
-                f_total += value - value
+            pdf_total, pdf_sign, f_total = _add_value_sums(flat_pdf[first * samples * size:last * samples * size],
+                                                           flat_f[first * samples * channels:last * samples * channels],
+                                                           pdf_total, pdf_sign, f_total)
             for p in range(first, last):
                 missing = 0
                 for m in range(samples):
                     missing += not pdf[p, m, technique[m]] > 0
                 undrawable += missing
                 if missing and channels:
-                    for m in range(samples):
-                        if not pdf[p, m, technique[m]] > 0:
-                            carries_f = False
-                            for c in range(channels):
-                                carries_f = carries_f or not f[p, m, c] == 0
-                            carrying += carries_f
+                    carrying += _undrawable_with_f_in(pdf, f, technique, p)
         out[0] = not pdf_total == 0
         out[1] = pdf_sign < 0
         out[2] = not f_total == 0
