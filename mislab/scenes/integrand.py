@@ -318,15 +318,15 @@ def sample_direct_illumination(scene: IntegrandScene, points: ShadingPoints, tec
     counts = _check_counts(counts, len(techniques))
     plan = compiled_plan(scene, techniques)
 
-    def block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
+    def torch_block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
         return _sample_block(scene, sub, techniques, counts, iterations, block_generator, out=out)
 
     shapes = ((points.count, iterations, sum(counts), 3), (points.count, iterations, sum(counts), len(techniques)))
     outputs = None
     if plan is not None or out is not None:  # compiled: the blocks write into the outputs
         outputs = _outputs(out, *shapes, points.position.dtype)
-    if plan is not None:  # the blocks' kernel calls, what they share prepared once
-        block = plan.blocks(points, counts, iterations, out=outputs)
+    # compiled: the blocks' kernel calls, what they share prepared once
+    block = plan.blocks(points, counts, iterations, out=outputs) if plan is not None else torch_block
     f, pdf = _in_blocks(scene, points, block, iterations * sum(counts), generator, block_samples, workers,
                         compiled=plan is not None, outputs=outputs if plan is not None else None)
     if plan is None and outputs is not None:  # the torch path's concatenated blocks, into ``out``
@@ -365,7 +365,7 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
     # compiled: every light's problem of a block in one kernel call (one set-up per block, not one per light)
     problems = compiled_problems(plans, range(len(groups)))
 
-    def block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
+    def torch_block(sub: ShadingPoints, block_generator: torch.Generator, out=None) -> tuple[Tensor, Tensor]:
         if out is not None:  # each light's problem written in place into its rows of the outputs
             for light, group in enumerate(groups):
                 _sample_block(scene, sub, group, counts, iterations, block_generator, light=light,
@@ -388,6 +388,8 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
         block = _ProblemByProblem([plan.blocks(points, counts, iterations, light=light,
                                                out=(outputs[0][:, light], outputs[1][:, light]))
                                    for light, plan in enumerate(plans)])
+    else:
+        block = torch_block
     f, pdf = _in_blocks(scene, points, block, samples_per_pixel, generator, block_samples, workers,
                         compiled=compiled, outputs=outputs if compiled else None)
     if not compiled and outputs is not None:  # the torch path's concatenated blocks, into ``out``
