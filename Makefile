@@ -10,6 +10,10 @@ TORCH_VERSION := 2.13.0
 #   make test TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
 TORCH_INDEX_URL ?=
 TORCH_PIP_ARGS := $(if $(strip $(TORCH_INDEX_URL)),--index-url $(TORCH_INDEX_URL),)
+# Test processes (pytest-xdist): one per core, at most 4 (each compiles the numba kernels it meets once,
+# so more processes repeat that work). On the 2-core lab machine a cold-cache suite took 646 s in one
+# process and 370 s in two. TEST_WORKERS=0: one process, no xdist.
+TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); if [ $$n -gt 4 ]; then n=4; fi; echo $$n)
 
 .PHONY: demo test bench clean-venv
 
@@ -26,7 +30,7 @@ demo: $(STAMP)
 	$(PY) -m mislab report runs/demo --out runs/demo/report
 
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_WORKERS)
 
 bench: $(STAMP)
 	$(PY) scripts/bench_estimators.py
