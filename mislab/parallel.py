@@ -15,7 +15,7 @@ from __future__ import annotations
 import itertools
 import os
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from typing import Any, Callable, Iterable, Sequence, TypeVar
 
 import numpy as np
@@ -63,7 +63,7 @@ def _shared_pool(workers: int) -> ThreadPoolExecutor | None:
 
 
 def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item], workers: int,
-                   torch_threads: int | None = None) -> list[Result]:
+                   torch_threads: int | None = None, caller_takes_first: bool = False) -> list[Result]:
     """``[function(item) for item in items]`` computed by ``workers`` threads, results in item order.
 
     Each call runs under the CALLER's grad mode and inference mode, with torch intra-op threads set
@@ -71,7 +71,12 @@ def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item], wo
     the calling thread (no pool). The threads are the process's persistent pool of ``workers`` threads
     (reused by every call; a call from inside one of them gets fresh threads). The process-wide torch
     thread count is restored afterwards.
-    The first exception raised by a call is re-raised in the caller.
+    caller_takes_first: the calling thread computes ``items[0]`` itself while ``workers - 1`` pool threads
+        compute the others (for one item per worker that finishes its part of the work: the caller does not
+        wait idle, and one thread fewer is woken; a 2-worker render's first block then starts ~0.8 ms
+        sooner, measured on staircase-2).
+    The first exception raised by a call is re-raised in the caller (with ``caller_takes_first``, after
+    the other items' calls have returned).
     """
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
@@ -95,6 +100,8 @@ def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item], wo
         finally:
             if torch.get_num_threads() != caller_threads:
                 torch.set_num_threads(caller_threads)
+    if caller_takes_first:
+        return _with_caller(call, items, workers - 1, caller_threads)
     try:
         pool = _shared_pool(workers)
         if pool is None:
@@ -103,6 +110,25 @@ def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item], wo
         return list(pool.map(call, items))
     finally:
         # torch.set_num_threads in a worker also changes the process-wide default: restore the caller's
+        torch.set_num_threads(caller_threads)
+
+
+def _with_caller(call: Callable[[Item], Result], items: list, pool_workers: int, caller_threads: int) -> list:
+    """``call(items[0])`` in the calling thread, the other items on ``pool_workers`` pool threads."""
+    own_pool = None
+    pool = _shared_pool(pool_workers)
+    if pool is None:
+        pool = own_pool = ThreadPoolExecutor(max_workers=min(pool_workers, len(items) - 1))
+    try:
+        futures = [pool.submit(call, item) for item in items[1:]]
+        try:
+            first = call(items[0])
+        finally:
+            wait(futures)  # the others share the caller's data: wait for them, even on an error
+        return [first] + [future.result() for future in futures]
+    finally:
+        if own_pool is not None:
+            own_pool.shutdown()
         torch.set_num_threads(caller_threads)
 
 
@@ -190,5 +216,6 @@ def map_blocks(function: Callable[..., Result], total: int, block: int,
                 failed.set()  # the other threads stop after their current block
                 raise
 
-    map_in_threads(take_blocks, range(workers), workers, torch_threads=torch_threads)
+    # the calling thread takes blocks too: the first block starts without waking a thread
+    map_in_threads(take_blocks, range(workers), workers, torch_threads=torch_threads, caller_takes_first=True)
     return results

@@ -3,7 +3,7 @@
 Usage:
     .venv/bin/python scripts/bench_render.py [--pixels 4096] [--iterations 16] [--rounds 5]
                                              [--dtype float64] [--block-samples 32768] [--path compiled|torch]
-                                             [--fresh-outputs] [--json out.json]
+                                             [--fresh-outputs] [--repeats 3] [--json out.json]
 
 On the SAME rays (the samples of one run of Trained + Uniform spherical light sampling, one sample
 per technique per iteration, 6 lights) it measures, for 1 and 2 workers:
@@ -24,9 +24,13 @@ and, on 1 worker, the split by stage over the same pixel blocks as the pipeline 
 CPU time). Compiled path: ``prepare`` (the block's seed, light selections, array conversions),
 ``sampling+pdfs`` (the kernel without rays), ``rays+f`` (the rest of the kernel). Torch path:
 sampling, pdfs, closest-hit rays (with their conversions), f.
-Each round measures everything once (1 worker, then 2), so the ratios within a round are
-comparable; ``--rounds`` rounds give the best and the spread (min..max). The load average is
-printed: on a shared machine only the ratios within a round mean something.
+Each round measures everything ``--repeats`` times (default 3), 1 worker and 2 workers alternately, and keeps
+the best of each quantity (the control too: its 1-thread and 2-thread times, alternately): a timing of one
+render (~30-70 ms here) is at the mercy of a burst of work elsewhere on a shared host, which the best of a few
+interleaved repeats filters out (as ``timeit`` does), while a round whose repeats were all disturbed still shows
+in the spread. ``--rounds`` rounds give the best and the spread (min..max); ``--repeats 1`` gives the single
+timings of the script before the option. The load average is printed: on a shared machine only the ratios
+within a round mean something.
 """
 
 from __future__ import annotations
@@ -74,16 +78,19 @@ def _control_work(count: int) -> float:
 _CONTROL = None
 
 
-def control_speedup(count: int = 2_000_000, items: int = 8) -> float:
+def control_speedup(count: int = 2_000_000, items: int = 8, repeats: int = 1) -> float:
     """Wall-clock speed-up of 2 threads over 1 on ``items`` equal pieces of :func:`_control_work`: the
     parallelism the machine offers at the moment (about 2 on an idle 2-core machine, ~1 when another
-    process keeps a core busy)."""
+    process keeps a core busy). ``repeats``: 1 thread and 2 threads timed alternately this many times,
+    the best time of each."""
     from concurrent.futures import ThreadPoolExecutor
 
     _control_work(10)
-    one = wall(lambda: [_control_work(count) for _ in range(items)])
+    one = two = math.inf
     with ThreadPoolExecutor(2) as pool:
-        two = wall(lambda: list(pool.map(_control_work, [count] * items)))
+        for _ in range(repeats):
+            one = min(one, wall(lambda: [_control_work(count) for _ in range(items)]))
+            two = min(two, wall(lambda: list(pool.map(_control_work, [count] * items))))
     return one / two
 
 
@@ -128,6 +135,9 @@ def main(argv=None) -> int:
     parser.add_argument("--pixels", type=int, default=4096)
     parser.add_argument("--iterations", type=int, default=16)
     parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="within a round, 1 and 2 workers timed alternately this many times, the best of each "
+                             "(1: one timing each, the figures of the rounds before this option)")
     parser.add_argument("--dtype", choices=("float64", "float32"), default="float64")
     parser.add_argument("--block-samples", type=int, default=32768)
     parser.add_argument("--path", choices=("compiled", "torch"), default="compiled")
@@ -135,6 +145,8 @@ def main(argv=None) -> int:
                         help="end to end into new output tensors every call instead of the same ones")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
+    if args.repeats < 1 or args.rounds < 1:
+        parser.error("--repeats and --rounds: expected integers >= 1")
     os.environ["MISLAB_RENDER_PATH"] = args.path
     dtype = getattr(torch, args.dtype)
     torch.set_num_threads(1)
@@ -176,21 +188,29 @@ def main(argv=None) -> int:
         end_to_end(workers)
     rounds = []
     for _ in range(args.rounds):
-        row = {"load_average_1min": os.getloadavg()[0], "control_speedup_2_over_1": control_speedup()}
-        for workers in (1, 2):
-            scene.tracer.set_workers(workers)
-            scene.tracer.occluded(origins[:20000], ray_directions[:20000], far[:20000])  # helpers awake
-            row[f"raw_occluded_rays_per_s_{workers}"] = len(origins) / wall(
-                lambda: scene.tracer.occluded(origins, ray_directions, far))
-            row[f"raw_first_hit_rays_per_s_{workers}"] = len(origins) / wall(
-                lambda: scene.tracer.first_hit(origins, ray_directions))
-            if args.path == "torch":
-                scene.tracer.concurrent()  # (the pipeline calls it too; here its helper start-up is not timed)
-            cpu_start = time.process_time()
-            row[f"end_to_end_samples_per_s_{workers}"] = samples / wall(lambda: end_to_end(workers))
-            # CPU time of the whole process (every thread) per sample: 2 workers costing the CPU time of 1
-            # means the wall-clock speed-up is bounded only by the free cores (on a loaded machine)
-            row[f"end_to_end_cpu_ns_per_sample_{workers}"] = (time.process_time() - cpu_start) / samples * 1e9
+        row = {"load_average_1min": os.getloadavg()[0],
+               "control_speedup_2_over_1": control_speedup(repeats=args.repeats)}
+        # --repeats: 1 and 2 workers measured alternately, each quantity the best of its repeats
+        for _ in range(args.repeats):
+            for workers in (1, 2):
+                scene.tracer.set_workers(workers)
+                scene.tracer.occluded(origins[:20000], ray_directions[:20000], far[:20000])  # helpers awake
+                measured = {
+                    f"raw_occluded_rays_per_s_{workers}": len(origins) / wall(
+                        lambda: scene.tracer.occluded(origins, ray_directions, far)),
+                    f"raw_first_hit_rays_per_s_{workers}": len(origins) / wall(
+                        lambda: scene.tracer.first_hit(origins, ray_directions))}
+                if args.path == "torch":
+                    scene.tracer.concurrent()  # (the pipeline calls it too; here its helper start-up is not timed)
+                cpu_start = time.process_time()
+                measured[f"end_to_end_samples_per_s_{workers}"] = samples / wall(lambda: end_to_end(workers))
+                for key, value in measured.items():
+                    row[key] = max(row.get(key, 0.0), value)
+                # CPU time of the whole process (every thread) per sample: 2 workers costing the CPU time of 1
+                # means the wall-clock speed-up is bounded only by the free cores (on a loaded machine)
+                cpu = (time.process_time() - cpu_start) / samples * 1e9
+                key = f"end_to_end_cpu_ns_per_sample_{workers}"
+                row[key] = min(row.get(key, math.inf), cpu)
         scene.tracer.set_workers(1)
         split = (compiled_stage_split if args.path == "compiled" else stage_split)(
             scene, points, techniques, counts, args.iterations, args.block_samples, torch.Generator().manual_seed(2))
@@ -218,12 +238,12 @@ def main(argv=None) -> int:
                                         "max": max(r["ns_per_sample_1"][key] for r in rounds)} for key in stage_keys}
     result = {"scene": "staircase-2", "path": args.path, "dtype": args.dtype, "fresh_outputs": args.fresh_outputs,
               "pixels": points.count, "iterations": args.iterations,
-              "samples": samples, "rays_above_horizon": int(len(origins)), "block_samples": args.block_samples,
+              "repeats": args.repeats, "samples": samples, "rays_above_horizon": int(len(origins)), "block_samples": args.block_samples,
               "cpu_count": os.cpu_count(), "rounds": rounds, "summary": summary}
 
     print(f"staircase-2 ({scene.lights.count} lights), {args.path} path, {args.dtype}, {points.count} pixels x {args.iterations} "
           f"iterations x 2 techniques = {samples} samples ({len(origins)} rays above the horizon), "
-          f"{args.rounds} rounds; load average (1 min) during the rounds "
+          f"{args.rounds} rounds of {args.repeats} repeats; load average (1 min) during the rounds "
           f"{summary['load_average_1min']['min']:.2f}..{summary['load_average_1min']['max']:.2f} "
           f"on {os.cpu_count()} CPUs")
     print("quantity                              best        spread (min..max over rounds)")

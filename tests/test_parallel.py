@@ -57,6 +57,40 @@ def test_worker_threads_persist_across_calls_and_nested_calls_do_not_deadlock():
     assert map_in_threads(nested, range(4), 2) == [[0, item, 2 * item] for item in range(4)]
 
 
+def test_the_caller_takes_the_first_item_and_waits_for_the_others_on_an_error():
+    """caller_takes_first: item 0 in the calling thread, the others on pool threads, results in order, the
+    caller's modes and the requested torch threads everywhere; an error in the caller's item is raised only
+    after the others' calls have returned (they may share the caller's data)."""
+    import threading
+    import time
+
+    caller = threading.current_thread().name
+
+    def where(item):
+        return item, threading.current_thread().name, *_modes(item)
+
+    with torch.no_grad():
+        results = map_in_threads(where, range(3), 3, torch_threads=1, caller_takes_first=True)
+    assert [r[0] for r in results] == [0, 1, 2]
+    assert results[0][1] == caller and caller not in {r[1] for r in results[1:]}
+    assert {r[2:] for r in results} == {(False, False, 1)}
+    finished = []
+
+    def failing(item):
+        if item == 0:
+            raise RuntimeError("the caller's item failed")
+        time.sleep(0.2)
+        finished.append(item)
+        return item
+
+    with pytest.raises(RuntimeError, match="the caller's item failed"):
+        map_in_threads(failing, range(2), 2, caller_takes_first=True)
+    assert finished == [1]
+    with pytest.raises(ValueError, match="pool item"):
+        map_in_threads(lambda item: item if item == 0 else (_ for _ in ()).throw(ValueError("pool item")),
+                       range(2), 2, caller_takes_first=True)
+
+
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
 def test_a_forked_child_gets_its_own_pool_threads():
     """The persistent pool's threads do not exist in a forked child: its calls must not wait on them."""

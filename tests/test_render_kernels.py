@@ -368,6 +368,38 @@ def test_kernel_grid_follows_its_table():
     assert (grid.kernel_grid(torch.float32)[2] == grid.table.float().double().numpy()).all()
 
 
+def test_constant_grids_and_emitter_tables_are_shared_until_their_tensors_change():
+    """The one-cell grids of Uniform and Power selection and the kernel's emitter table are the same arrays
+    render after render (so the stack of a plan's grid tables is reused, not copied), and new numbers after an
+    in-place change of what they are made of."""
+    import numpy as np
+
+    from mislab.scenes.compiled import _emitter_table_of
+    from mislab.techniques.geometry import QuadLights
+    from mislab.techniques.kernels import emitter_table
+    from mislab.techniques.light_selection import PowerSelection, UniformSelection
+
+    lights = QuadLights(corner=torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]], dtype=torch.float64),
+                        edge_u=torch.tensor([[0.5, 0.0, 0.0], [0.5, 0.0, 0.0]], dtype=torch.float64),
+                        edge_v=torch.tensor([[0.0, 0.5, 0.0], [0.0, 0.25, 0.0]], dtype=torch.float64),
+                        radiance=torch.ones(2, 3, dtype=torch.float64))
+    uniform = UniformSelection(2)
+    assert uniform.kernel_grid(torch.float32)[2] is uniform.kernel_grid(torch.float32)[2]
+    assert uniform.kernel_grid(torch.float64)[2].tolist() == [[0.5, 0.5]]
+    power = PowerSelection(lights)
+    first = power.kernel_grid(torch.float64)[2]
+    assert power.kernel_grid(torch.float64)[2] is first
+    assert first.tolist() == [[2.0 / 3.0, 1.0 / 3.0]]
+    power.table[0] = 0.25  # in place
+    assert power.kernel_grid(torch.float64)[2].tolist() == [[0.25, 1.0 / 3.0]]
+    rows = _emitter_table_of(lights)[1]
+    assert _emitter_table_of(lights)[1] is rows
+    assert np.array_equal(rows, emitter_table(lights)[1])
+    lights.corner[1, 2] = 2.0  # in place
+    moved = _emitter_table_of(lights)[1]
+    assert moved is not rows and np.array_equal(moved, emitter_table(lights)[1]) and moved[1, 2] == 2.0
+
+
 def test_no_false_shadows_at_grazing_angles_on_a_light():
     """A shadow ray towards a light seen at a grazing angle (veach-mis: the (point, light) pairs with the
     smallest |cos| at the light, directions to uniform points on it) is never blocked where the torch

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from mislab.techniques.geometry import QuadLights, ShadingPoints, TriangleLights
+from mislab.techniques.geometry import QuadLights, ShadingPoints, TriangleLights, tensor_key
 from mislab.techniques.kernel_forms import TECHNIQUE_BSDF, TECHNIQUE_PARALLEL, TECHNIQUE_SPHERICAL, KernelForm
 from mislab.techniques.protocols import LightMixtureTechnique
 
@@ -92,9 +92,8 @@ class CompiledPlan:
     """The compiled ``_sample_block`` for one technique list (see the module docstring)."""
 
     def __init__(self, kernel_scene: KernelScene, techniques: Sequence[Any], forms: Sequence[KernelForm],
-                 emitter_lights, emitter_query: bool | None = None, emitter_tables: dict | None = None) -> None:
+                 emitter_lights, emitter_query: bool | None = None) -> None:
         from mislab.scenes import embree
-        from mislab.techniques.kernels import emitter_table
 
         self.scene = kernel_scene
         # emitter query: from EMITTER_QUERY_FROM emitters on, or as asked (tests)
@@ -117,12 +116,7 @@ class CompiledPlan:
                 key = ("none",)
             slots.append(keys.setdefault(key, len(keys)))
         self.slots = np.asarray(slots, dtype=np.int64)
-        table = None if emitter_tables is None else emitter_tables.get(id(emitter_lights))
-        if table is None or table[0] is not emitter_lights:
-            table = (emitter_lights, *emitter_table(emitter_lights)[:2])
-            if emitter_tables is not None:
-                emitter_tables[id(emitter_lights)] = table
-        _, self.emitter_kind, self.emitter = table
+        self.emitter_kind, self.emitter = _emitter_table_of(emitter_lights)
         self.radiance = np.ascontiguousarray(kernel_scene.lights.radiance.double().numpy())
         self._grid_cache: dict = {}
         self._sample_technique_cache: dict = {}
@@ -594,6 +588,28 @@ def compiled_problems(plans: Sequence[CompiledPlan | None], restrict_lights: Seq
     return CompiledProblems(plans, restrict_lights)
 
 
+_EMITTER_TABLES: dict = {}
+"""The kernel's emitter tables of the last few light objects: {id: (the lights, their tensors' keys, (kinds,
+rows))} (a render builds its plan anew; the table cost ~0.5 ms of the calling thread per render right after
+a render's kernel, staircase-2, measured; the per-light problems' plans share their lights' one table)."""
+
+
+def _emitter_table_of(lights) -> tuple[np.ndarray, np.ndarray]:
+    """(kinds [L] int64, rows [L, EMITTER_COLUMNS] float64) of ``emitter_table(lights)``, the same arrays while
+    ``lights`` is the same object with unchanged geometry tensors (:func:`tensor_key`; read them only)."""
+    from mislab.techniques.kernels import emitter_table
+
+    keys = tuple(tensor_key(tensor) for tensor in (lights.corner, lights.edge_u, lights.edge_v))
+    cached = _EMITTER_TABLES.get(id(lights))
+    if cached is not None and cached[0] is lights and cached[1] == keys:
+        return cached[2]
+    table = emitter_table(lights)[:2]
+    if len(_EMITTER_TABLES) >= 8:
+        _EMITTER_TABLES.pop(next(iter(_EMITTER_TABLES)))
+    _EMITTER_TABLES[id(lights)] = (lights, keys, table)  # the lights kept alive: their id stays theirs
+    return table
+
+
 _STACKED_TABLES: dict = {}
 """The last few stacks of grid tables: {ids: (the tables, their stack)} (a render builds its plan anew;
 staircase-2's two 32^3-cell tables cost ~1 ms per render to stack)."""
@@ -674,13 +690,10 @@ def emitter_query_triangles(lights, margin: float = EMITTER_QUERY_MARGIN) -> tup
     return triangles.astype(np.float32), np.repeat(np.arange(lights.count, dtype=np.int64), 2)
 
 
-def compiled_plan(scene: Any, techniques: Sequence[Any], emitter_query: bool | None = None,
-                  emitter_tables: dict | None = None) -> CompiledPlan | None:
+def compiled_plan(scene: Any, techniques: Sequence[Any], emitter_query: bool | None = None) -> CompiledPlan | None:
     """A :class:`CompiledPlan` for the techniques in the scene, or None (the torch path; see the
     module docstring for when; also when a technique's pdf must carry a gradient). ``emitter_query``:
-    None -- from EMITTER_QUERY_FROM emitters on; True / False -- always / never (tests, benchmarks).
-    ``emitter_tables``: a dict shared by the plans of ONE render (the per-light problems' plans over the
-    same lights object build its kernel table once; ~0.3 ms per plan); None: built here."""
+    None -- from EMITTER_QUERY_FROM emitters on; True / False -- always / never (tests, benchmarks)."""
     if render_path() != "compiled" or not techniques:
         return None
     if any(_needs_gradients(technique) for technique in techniques):
@@ -711,5 +724,4 @@ def compiled_plan(scene: Any, techniques: Sequence[Any], emitter_query: bool | N
         emitter_lights = kernel_scene.lights
     elif not _same_lights(emitter_lights, kernel_scene.lights.to(emitter_lights.corner.dtype)):
         return None
-    return CompiledPlan(kernel_scene, techniques, forms, emitter_lights, emitter_query=emitter_query,
-                        emitter_tables=emitter_tables)
+    return CompiledPlan(kernel_scene, techniques, forms, emitter_lights, emitter_query=emitter_query)

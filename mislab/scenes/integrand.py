@@ -360,8 +360,7 @@ def sample_per_light_problems(scene: IntegrandScene, points: ShadingPoints,
     if any(len(group) != technique_count for group in groups):
         raise ValueError("techniques_per_light: every light needs the same number of techniques")
     counts = _check_counts(counts, technique_count)
-    emitter_tables: dict = {}  # the plans over the same lights share one kernel table
-    plans = [compiled_plan(scene, group, emitter_tables=emitter_tables) for group in groups]
+    plans = [compiled_plan(scene, group) for group in groups]  # (over the same lights: one emitter table)
     # compiled: every light's problem of a block in one kernel call (one set-up per block, not one per light)
     problems = compiled_problems(plans, range(len(groups)))
 

@@ -98,6 +98,13 @@ class QuadLights:
 # ---------------------------------------------------------------------------------------------
 
 
+def tensor_key(tensor: Tensor) -> tuple:
+    """What identifies a tensor's values for a cache that also keeps the tensor itself (so that its storage is
+    not reused while cached): storage address, version counter (bumped by every in-place change), shape,
+    strides, dtype."""
+    return (tensor.data_ptr(), tensor._version, tuple(tensor.shape), tuple(tensor.stride()), tensor.dtype)
+
+
 def safe_normalize(vectors: Tensor, fallback: Tensor) -> Tensor:
     """Unit vectors ``vectors / |vectors|`` ([..., 3]); where ``|vectors|`` is 0 or not finite, ``fallback``.
 

@@ -39,7 +39,7 @@ from pydantic import Field
 from torch import Tensor
 
 from mislab.config import ConfigError
-from mislab.techniques.geometry import LightHits, QuadLights, ShadingPoints
+from mislab.techniques.geometry import LightHits, QuadLights, ShadingPoints, tensor_key
 from mislab.techniques.kernel_forms import KernelForm
 from mislab.techniques.light_points import LightPointSampler, make_point_sampler
 from mislab.techniques.protocols import LightMixtureTechnique, check_points_directions, mixture_pdf
@@ -92,6 +92,24 @@ def constant_kernel_grid(row: Tensor, dtype: torch.dtype) -> tuple[np.ndarray, n
             row.detach().to(dtype).double().numpy().reshape(1, -1).copy())
 
 
+def cached_kernel_grid(owner, dtype: torch.dtype, key: tuple, build, tensor: Tensor | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``build()``'s grid (a ``kernel_grid``), kept in ``owner`` per dtype while ``key`` (plain values: what the
+    grid is made of) stays equal and ``tensor`` (the one it is made from, if any) is the same object with the
+    same :func:`tensor_key`: later renders get the SAME arrays (read them only). The compiled path stacks the grid
+    tables of a plan's techniques and keeps the stack while the tables are the same objects; a fresh one-row
+    table of Uniform per render made it copy Trained's 32^3-cell table beside it every render (~0.45 ms of the
+    calling thread before the blocks start, staircase-2, measured)."""
+    cache = owner.__dict__.setdefault("_kernel_grids", {})
+    key = (key, None if tensor is None else tensor_key(tensor))
+    cached = cache.get(dtype)  # (key, grid, the tensor itself: its storage stays its own while cached)
+    if cached is not None and cached[0] == key and cached[2] is tensor:
+        return cached[1]
+    grid = build()
+    cache[dtype] = (key, grid, tensor)
+    return grid
+
+
 class UniformSelection(LightSelection):
     """*Uniform*: every light with probability 1 / L."""
 
@@ -111,7 +129,8 @@ class UniformSelection(LightSelection):
         """:meth:`probabilities` as a one-cell grid (:func:`constant_kernel_grid`); None for a subclass."""
         if type(self) is not UniformSelection:
             return None
-        return constant_kernel_grid(torch.full((self.light_count,), 1.0 / self.light_count, dtype=dtype), dtype)
+        return cached_kernel_grid(self, dtype, (self.light_count,), lambda: constant_kernel_grid(
+            torch.full((self.light_count,), 1.0 / self.light_count, dtype=dtype), dtype))
 
 
 class PowerSelection(LightSelection):
@@ -135,7 +154,8 @@ class PowerSelection(LightSelection):
         """:meth:`probabilities` as a one-cell grid (:func:`constant_kernel_grid`); None for a subclass."""
         if type(self) is not PowerSelection:
             return None
-        return constant_kernel_grid(self.table, dtype)
+        table = self.table
+        return cached_kernel_grid(self, dtype, (), lambda: constant_kernel_grid(table, dtype), tensor=table)
 
 
 def grid_resolution(resolution: int | Sequence[int]) -> tuple[int, int, int]:
@@ -225,7 +245,7 @@ class GridLightSelection(LightSelection):
             return None
         # cached per dtype while the same table and bounds tensors are unchanged (version counters): a
         # render builds its compiled plan anew, and the copies of a 32^3-cell table cost ~1 ms per render
-        key = (_tensor_key(self.table), _tensor_key(self.bounds), tuple(self.resolution))
+        key = (tensor_key(self.table), tensor_key(self.bounds), tuple(self.resolution))
         cache = self.__dict__.setdefault("_kernel_grids", {})
         cached = cache.get(dtype)  # (key, grid, the tensors themselves: their ids stay theirs while cached)
         if cached is not None and cached[0] == key and cached[2] is self.table and cached[3] is self.bounds:
@@ -234,11 +254,6 @@ class GridLightSelection(LightSelection):
                 self.table.detach().to(dtype).double().numpy().copy())
         cache[dtype] = (key, grid, self.table, self.bounds)
         return grid
-
-
-def _tensor_key(tensor: Tensor) -> tuple:
-    """What identifies a tensor's values for a cache (with the tensor itself kept): storage, version, shape."""
-    return (tensor.data_ptr(), tensor._version, tuple(tensor.shape), tuple(tensor.stride()), tensor.dtype)
 
 
 TRAINING_CHUNK_NUMBERS = 1 << 23
@@ -468,9 +483,13 @@ class SingleLightTechnique(LightMixtureTechnique):
         (:func:`constant_kernel_grid`), for this class; None for a subclass."""
         if type(self) is not SingleLightTechnique:
             return None
-        row = torch.zeros(self.point_sampler.lights.count, dtype=dtype)
-        row[self.light_index] = 1.0
-        return constant_kernel_grid(row, dtype)
+        light_count = self.point_sampler.lights.count
+
+        def build():
+            row = torch.zeros(light_count, dtype=dtype)
+            row[self.light_index] = 1.0
+            return constant_kernel_grid(row, dtype)
+        return cached_kernel_grid(self, dtype, (self.light_index, light_count), build)
 
     def sample(self, points: ShadingPoints, count: int, generator: torch.Generator) -> Tensor:
         """[P, count, 3] unit directions towards light ``light_index``."""
