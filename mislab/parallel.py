@@ -121,9 +121,12 @@ def _with_caller(call: Callable[[Item], Result], items: list, pool_workers: int,
         pool = own_pool = ThreadPoolExecutor(max_workers=min(pool_workers, len(items) - 1))
     try:
         futures = [pool.submit(call, item) for item in items[1:]]
+        was_in_pool = getattr(_IN_POOL, "active", False)
+        _IN_POOL.active = True  # a nested call from the caller's item gets fresh threads, as from a pool thread
         try:
             first = call(items[0])
         finally:
+            _IN_POOL.active = was_in_pool
             wait(futures)  # the others share the caller's data: wait for them, even on an error
         return [first] + [future.result() for future in futures]
     finally:

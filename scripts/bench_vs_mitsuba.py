@@ -38,7 +38,6 @@ from __future__ import annotations
 import argparse
 import glob
 import json
-import math
 import os
 import re
 import sys
@@ -177,16 +176,17 @@ class MislabRenderer:
 
     def estimate(self, method: str, options: dict, f, pdf, threads: int = 1):
         """The estimator, each pixel's problems on their own: with ``threads`` > 1 the pixels are cut into
-        ``threads`` contiguous parts estimated at once on that many threads (``map_in_threads``, one torch
-        thread each: torch's kernels release the GIL; torch's own intra-op threads were measured 2-20x
-        slower on the shared 2-core machine). The estimators treat every pixel independently, so the
+        ``threads`` contiguous parts estimated at once on that many threads (``map_in_threads``, the calling
+        thread taking the first part; one torch thread each: torch's kernels release the GIL; torch's own
+        intra-op threads were measured 2-20x slower on the shared 2-core machine). The estimators treat every pixel independently, so the
         result is the one-thread result exactly (checked here on every call's first round by the caller)."""
         if threads == 1 or f.shape[0] < 2 * threads:
             values = estimate(method, f, pdf, self.counts, **options)
         else:
             bounds = np.linspace(0, f.shape[0], threads + 1).astype(int)
             parts = map_in_threads(lambda rows: estimate(method, f[rows], pdf[rows], self.counts, **options),
-                                   [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])], threads, torch_threads=1)
+                                   [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])], threads, torch_threads=1,
+                                   caller_takes_first=True)
             values = torch.cat(parts)
         return values.sum(dim=1) if self.per_light else values
 
