@@ -332,7 +332,7 @@ class PlanBlocks:
         self._sample_technique = plan.sample_technique(counts)
         self._band = band_epsilon(torch.finfo(dtype).eps)
         self._round32 = dtype == torch.float32
-        self._light_code = -1 if light is None else int(light)
+        self._light_codes = np.full(1, -1 if light is None else int(light), dtype=np.int64)
         self._trace = trace
         self._handle = np.uint64(plan.scene.embree.handle)
 
@@ -374,14 +374,15 @@ class PlanBlocks:
         given = self._given[low:high] if self._given.shape[0] else self._given
         directions = self._directions[low:high] if self._directions.shape[0] else self._directions
         kernel_start = time.thread_time()
-        render_block(*(array[low:high] for array in self._points), uniforms, np.uint64(seed),
-                     self._sample_technique, plan.codes, plan.parameters, plan.slots, weights, restrict,
-                     grid_cells, grid_bounds, grid_table, plane_normal, plan.emitter_kind, plan.emitter, plan.radiance,
-                     self._handle, self._band, self._round32, self._light_code, self._trace, SHADOW_EPSILON,
-                     self._f, self._f_offset + low * self._f_stride, self._f_stride,
-                     self._pdf, self._pdf_offset + low * self._pdf_stride, self._pdf_stride,
-                     directions, given, plan.emitter_query, plan.filter_address, plan.scene.emitter_of_triangle,
-                     int(first_point))
+        # one problem: the kernel's per-problem arguments with a first axis of 1 (views, no copies)
+        render_block(*(array[low:high] for array in self._points), uniforms[None], np.full(1, seed, dtype=np.uint64),
+                     self._sample_technique, plan.codes, plan.parameters, plan.slots, weights[None], restrict[None],
+                     grid_cells[None], grid_bounds[None], grid_table, plane_normal[None], plan.emitter_kind, plan.emitter,
+                     plan.radiance, self._handle, self._band, self._round32, self._light_codes, self._trace,
+                     SHADOW_EPSILON, self._f, np.full(1, self._f_offset + low * self._f_stride, dtype=np.int64),
+                     self._f_stride, self._pdf, np.full(1, self._pdf_offset + low * self._pdf_stride, dtype=np.int64),
+                     self._pdf_stride, directions, given, plan.emitter_query, plan.filter_address,
+                     plan.scene.emitter_of_triangle, int(first_point))
         if timings is not None:
             end = time.thread_time()
             timings["kernel"] = timings.get("kernel", 0.0) + end - kernel_start
@@ -397,7 +398,7 @@ class CompiledProblems:
     The numbers are those of the plans' ``sample_block`` called one after the other on the same generator
     (one seed per problem, in problem order; or with ``torch_streams`` their uniforms in that order): the
     per-block set-up (point arrays, outputs, grids, the call itself) is done once, not Q times -- the
-    serial, GIL-holding part of a block (kernel.render_problems)."""
+    serial, GIL-holding part of a block (kernel.render_block)."""
 
     def __init__(self, plans: Sequence[CompiledPlan], restrict_lights: Sequence[int]) -> None:
         self.plans = list(plans)
@@ -475,7 +476,7 @@ class CompiledProblems:
 
 class ProblemBlocks:
     """:class:`PlanBlocks` for the Q problems of a :class:`CompiledProblems`: one render's kernel calls
-    (``kernel.render_problems``), one per pixel block, with what every block shares prepared once.
+    (``kernel.render_block``), one per pixel block, with what every block shares prepared once.
     ``f [P, Q, K, M, 3]``, ``pdf [P, Q, K, M, N]``: the outputs (``out``, each [p, q] problem contiguous,
     checked here, or new)."""
 
@@ -510,6 +511,8 @@ class ProblemBlocks:
         self._f_offsets = f_offset + problem * f.stride(1)  # of point 0's problems
         self._pdf_offsets = pdf_offset + problem * pdf.stride(1)
         self._no_uniforms = np.zeros((problem_count, 0, samples, 3))
+        self._no_directions_out = np.zeros((0, samples, 3), dtype=self._f.dtype)
+        self._no_directions_in = np.zeros((0, samples, 3))
         self._points = point_arrays(points)
         self._grids = problems._grids(dtype)
         self._light = problems.light_arrays(points) if problems.needs_point_arrays(dtype) else None
@@ -533,7 +536,7 @@ class ProblemBlocks:
         """Render the points ``rows`` (a block, or a part of one from its point ``first_point`` on) into their
         rows of the outputs, from the block's generator (``source``) or from what :meth:`block_seed` drew from
         it; ``timings``, ``started``: as :meth:`PlanBlocks.__call__`."""
-        from mislab.scenes.kernel import render_problems
+        from mislab.scenes.kernel import render_block
 
         start = time.thread_time() if started is None else started
         if first_point and self.torch_streams:
@@ -559,13 +562,14 @@ class ProblemBlocks:
                                                np.ascontiguousarray(self._light[2][:, :, low:high]))
         grid_cells, grid_bounds, grid_table = self._grids
         kernel_start = time.thread_time()
-        render_problems(*(array[low:high] for array in self._points), uniforms, seeds, self._sample_technique,
-                        first.codes, first.parameters, first.slots, weights, restrict, grid_cells, grid_bounds,
-                        grid_table, plane_normal, first.emitter_kind, first.emitter, first.radiance, self._handle,
-                        self._band, self._round32, problems.restrict_lights, self._trace, SHADOW_EPSILON,
-                        self._f, self._f_offsets + low * self._f_stride, self._f_stride,
-                        self._pdf, self._pdf_offsets + low * self._pdf_stride, self._pdf_stride,
-                        first.emitter_query, first.filter_address, first.scene.emitter_of_triangle, int(first_point))
+        render_block(*(array[low:high] for array in self._points), uniforms, seeds, self._sample_technique,
+                     first.codes, first.parameters, first.slots, weights, restrict, grid_cells, grid_bounds,
+                     grid_table, plane_normal, first.emitter_kind, first.emitter, first.radiance, self._handle,
+                     self._band, self._round32, problems.restrict_lights, self._trace, SHADOW_EPSILON,
+                     self._f, self._f_offsets + low * self._f_stride, self._f_stride,
+                     self._pdf, self._pdf_offsets + low * self._pdf_stride, self._pdf_stride,
+                     self._no_directions_out, self._no_directions_in, first.emitter_query, first.filter_address,
+                     first.scene.emitter_of_triangle, int(first_point))
         if timings is not None:
             end = time.thread_time()
             timings["kernel"] = timings.get("kernel", 0.0) + end - kernel_start
