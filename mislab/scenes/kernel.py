@@ -439,13 +439,15 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seeds, sample
                     if code == TECHNIQUE_UNIFORM_AREA:
                         wx, wy, wz = uniform_area_direction(
                             kind, emitter[light, 0], emitter[light, 1], emitter[light, 2], emitter[light, 3],
-                            emitter[light, 4], emitter[light, 5], emitter[light, 6], emitter[light, 7], emitter[light, 8],
+                            emitter[light, 4], emitter[light, 5], emitter[light, 6], emitter[light, 7],
+                            emitter[light, 8],
                             px, py, pz, nx, ny, nz, u1, u2)
                     else:
                         slot = technique_slot[t]
                         mx, my, mz = plane_normal_q[t, p, 0], plane_normal_q[t, p, 1], plane_normal_q[t, p, 2]
                         if stamps[slot, light] != stamp:
-                            _compute_setup(code, kind, emitter, caches, stamps, slot, light, stamp, px, py, pz, mx, my, mz,
+                            _compute_setup(code, kind, emitter, caches, stamps, slot, light, stamp, px, py, pz,
+                                           mx, my, mz,
                                            technique_parameter[t])
                         if code == TECHNIQUE_PARALLEL:
                             wx, wy, wz = sample_parallel(caches, slot, light, mx, my, mz, u1, u2)
@@ -469,7 +471,8 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seeds, sample
                                 emitter[light, 8], px, py, pz, nx, ny, nz, u1, u2)
                 direction_x[s], direction_y[s], direction_z[s] = wx, wy, wz
             if batched > 0:
-                spherical_directions_batch(batched, batch_terms, batch_u0, batch_u1, nx, ny, nz, batch_x, batch_y, batch_z)
+                spherical_directions_batch(batched, batch_terms, batch_u0, batch_u1, nx, ny, nz, batch_x, batch_y,
+                                           batch_z)
                 for j in range(batched):
                     s = batch_sample[j]
                     wx, wy, wz = batch_x[j], batch_y[j], batch_z[j]
@@ -500,7 +503,8 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seeds, sample
                 if light_terms[light, 5] == 0.0:
                     continue  # x is not in front of the emitter: no direction hits its front
                 if term_stamps[light] != point_stamp:
-                    _light_terms(emitter_kind[light], emitter, light, px, py, pz, band, light_terms, term_stamps, point_stamp)
+                    _light_terms(emitter_kind[light], emitter, light, px, py, pz, band, light_terms, term_stamps,
+                                 point_stamp)
                 kind = emitter_kind[light]
                 cx, cy, cz = emitter[light, 9], emitter[light, 10], emitter[light, 11]
                 gux, guy, guz = emitter[light, 12], emitter[light, 13], emitter[light, 14]
@@ -597,7 +601,8 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seeds, sample
                         if light_terms[light, 5] == 0.0:
                             continue
                         if term_stamps[light] != point_stamp:
-                            _light_terms(emitter_kind[light], emitter, light, px, py, pz, band, light_terms, term_stamps, point_stamp)
+                            _light_terms(emitter_kind[light], emitter, light, px, py, pz, band, light_terms,
+                                         term_stamps, point_stamp)
                         kind = emitter_kind[light]
                         denom = wx * emitter[light, 9] + wy * emitter[light, 10] + wz * emitter[light, 11]
                         distance = light_terms[light, 0] / denom
@@ -605,7 +610,8 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seeds, sample
                             - light_terms[light, 1]
                         v = distance * (wx * emitter[light, 15] + wy * emitter[light, 16] + wz * emitter[light, 17]) \
                             - light_terms[light, 2]
-                        if not ((denom < 0.0) and emitter_contains(kind, u, v, light_terms[light, 3], light_terms[light, 4])):
+                        if not ((denom < 0.0) and emitter_contains(kind, u, v, light_terms[light, 3],
+                                                                   light_terms[light, 4])):
                             continue
                         if distance < nearest_distance[s]:
                             nearest_distance[s] = distance
@@ -626,7 +632,8 @@ def render_block(position, normal, wo, albedo, exponent, uniforms, seeds, sample
                             slot = technique_slot[t]
                             if stamps[slot, light] != stamp:
                                 _compute_setup(code, kind, emitter, caches, stamps, slot, light, stamp, px, py, pz,
-                                               plane_normal_q[t, p, 0], plane_normal_q[t, p, 1], plane_normal_q[t, p, 2],
+                                               plane_normal_q[t, p, 0], plane_normal_q[t, p, 1],
+                                               plane_normal_q[t, p, 2],
                                                technique_parameter[t])
                             if code == TECHNIQUE_SPHERICAL:
                                 solid_angle = caches[slot, light, 9]
