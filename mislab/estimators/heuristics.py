@@ -227,48 +227,40 @@ def _check_index(options: SingleTechniqueOptions, context: WeightingContext) -> 
                          f"techniques)")
 
 
-def _checked_in_kernel(kind: str, samples: Samples, parameter: float = 0.0) -> Tensor | None:
-    """The heuristic's estimate with the value checks made in the kernel's pass (``checks_values``: samples not
-    yet checked), or None when they are checked or the kernel does not apply."""
-    if samples.values_checked or not numba_kernels.usable(samples.f, samples.pdf):
-        return None
-    estimate, check_sums = numba_kernels.heuristic_estimate(kind, samples.f, samples.pdf, samples.counts, parameter,
-                                                            checked=True)
-    kernel_value_errors(check_sums)
-    return estimate
+def _heuristic(kind: str, samples: Samples, parameter: float = 0.0) -> Tensor:
+    """The heuristic ``kind`` (a ``numba_kernels.HEURISTIC_KINDS`` name; ``parameter``: power's beta, cutoff's
+    alpha). ``checks_values``: samples not yet checked are checked in the kernel's own pass where it applies,
+    else by :func:`checked_values` before the estimate."""
+    if not samples.values_checked and numba_kernels.usable(samples.f, samples.pdf):
+        estimate, check_sums = numba_kernels.heuristic_estimate(kind, samples.f, samples.pdf, samples.counts,
+                                                                parameter, checked=True)
+        kernel_value_errors(check_sums)
+        return estimate
+    samples = checked_values(samples)
+    f, pdf, counts = samples.f, samples.pdf, samples.counts
+    if kind == "balance":
+        return balance_estimate(f, pdf, counts)
+    if kind == "power":
+        return power_estimate(f, pdf, counts, parameter)
+    if kind == "maximum":
+        return maximum_estimate(f, pdf, counts)
+    return cutoff_estimate(f, pdf, counts, parameter)
 
 
 def _balance(options: NoOptions, samples: Samples) -> Tensor:
-    fused = _checked_in_kernel("balance", samples)
-    if fused is not None:
-        return fused
-    samples = checked_values(samples)
-    return balance_estimate(samples.f, samples.pdf, samples.counts)
+    return _heuristic("balance", samples)
 
 
 def _power(options: PowerOptions, samples: Samples) -> Tensor:
-    fused = _checked_in_kernel("balance", samples) if options.beta == 1 else \
-        _checked_in_kernel("power", samples, options.beta)
-    if fused is not None:
-        return fused
-    samples = checked_values(samples)
-    return power_estimate(samples.f, samples.pdf, samples.counts, options.beta)
+    return _heuristic("balance", samples) if options.beta == 1 else _heuristic("power", samples, options.beta)
 
 
 def _maximum(options: NoOptions, samples: Samples) -> Tensor:
-    fused = _checked_in_kernel("maximum", samples)
-    if fused is not None:
-        return fused
-    samples = checked_values(samples)
-    return maximum_estimate(samples.f, samples.pdf, samples.counts)
+    return _heuristic("maximum", samples)
 
 
 def _cutoff(options: CutoffOptions, samples: Samples) -> Tensor:
-    fused = _checked_in_kernel("cutoff", samples, options.alpha)
-    if fused is not None:
-        return fused
-    samples = checked_values(samples)
-    return cutoff_estimate(samples.f, samples.pdf, samples.counts, options.alpha)
+    return _heuristic("cutoff", samples, options.alpha)
 
 
 def _technique(options: SingleTechniqueOptions, samples: Samples) -> Tensor:
