@@ -30,7 +30,11 @@ render (~30-70 ms here) is at the mercy of a burst of work elsewhere on a shared
 interleaved repeats filters out (as ``timeit`` does), while a round whose repeats were all disturbed still shows
 in the spread. ``--rounds`` rounds give the best and the spread (min..max); ``--repeats 1`` gives the single
 timings of the script before the option. The load average is printed: on a shared machine only the ratios
-within a round mean something.
+within a round mean something. "Over the run" gives each ratio once more from the best timing of each of its
+two quantities over all rounds and repeats (every round measures both, interleaved): a round's own ratio is
+inflated past the cores when a burst elsewhere slowed all its 1-worker repeats (best 2.31-2.39 seen), and
+deflated when it slowed the 2-worker ones; the run's best timings are the least disturbed of each. It also
+counts the rounds whose 2-over-1 speed-up reached 1.8 (the target of issue 10).
 """
 
 from __future__ import annotations
@@ -78,9 +82,9 @@ def _control_work(count: int) -> float:
 _CONTROL = None
 
 
-def control_speedup(count: int = 2_000_000, items: int = 8, repeats: int = 1) -> float:
-    """Wall-clock speed-up of 2 threads over 1 on ``items`` equal pieces of :func:`_control_work`: the
-    parallelism the machine offers at the moment (about 2 on an idle 2-core machine, ~1 when another
+def control_times(count: int = 2_000_000, items: int = 8, repeats: int = 1) -> tuple[float, float]:
+    """(1-thread, 2-thread) wall-clock seconds of ``items`` equal pieces of :func:`_control_work`; their ratio
+    is the parallelism the machine offers at the moment (about 2 on an idle 2-core machine, ~1 when another
     process keeps a core busy). ``repeats``: 1 thread and 2 threads timed alternately this many times,
     the best time of each."""
     from concurrent.futures import ThreadPoolExecutor
@@ -91,7 +95,7 @@ def control_speedup(count: int = 2_000_000, items: int = 8, repeats: int = 1) ->
         for _ in range(repeats):
             one = min(one, wall(lambda: [_control_work(count) for _ in range(items)]))
             two = min(two, wall(lambda: list(pool.map(_control_work, [count] * items))))
-    return one / two
+    return one, two
 
 
 def compiled_stage_split(scene, points, techniques, counts, iterations, block_samples, generator) -> dict:
@@ -187,9 +191,11 @@ def main(argv=None) -> int:
         scene.tracer.occluded(origins, ray_directions, far)
         end_to_end(workers)
     rounds = []
+    control = []  # per round: the control's best 1-thread and 2-thread seconds
     for _ in range(args.rounds):
-        row = {"load_average_1min": os.getloadavg()[0],
-               "control_speedup_2_over_1": control_speedup(repeats=args.repeats)}
+        control_one, control_two = control_times(repeats=args.repeats)
+        row = {"load_average_1min": os.getloadavg()[0], "control_speedup_2_over_1": control_one / control_two}
+        control.append((control_one, control_two))
         # --repeats: 1 and 2 workers measured alternately, each quantity the best of its repeats
         for _ in range(args.repeats):
             for workers in (1, 2):
@@ -233,6 +239,23 @@ def main(argv=None) -> int:
     summary = {key: {"best": (min if key in lower_is_better else max)(r[key] for r in rounds),
                      "min": min(r[key] for r in rounds), "max": max(r[key] for r in rounds)}
                for key in scalar_keys}
+    # over the run: each quantity from the best timing of ALL rounds' repeats (the least disturbed one, as timeit's
+    # minimum), e.g. the 2-over-1 speed-up from the fastest 1-worker and the fastest 2-worker render of the run. A
+    # round's own ratio can exceed the cores when a burst of work elsewhere slowed all of its 1-worker repeats
+    best = {key: summary[key]["best"] for key in scalar_keys}
+    over_run = {f"speedup_2_over_1_{name}": best[f"{name}_2"] / best[f"{name}_1"]
+                for name in ("raw_occluded_rays_per_s", "raw_first_hit_rays_per_s", "end_to_end_samples_per_s")}
+    over_run["control_speedup_2_over_1"] = min(one for one, _ in control) / min(two for _, two in control)
+    over_run["speedup_2_over_1_end_to_end_over_control"] = (over_run["speedup_2_over_1_end_to_end_samples_per_s"]
+                                                            / over_run["control_speedup_2_over_1"])
+    over_run["cpu_time_2_over_1_end_to_end"] = (best["end_to_end_cpu_ns_per_sample_2"]
+                                                / best["end_to_end_cpu_ns_per_sample_1"])
+    for workers in (1, 2):
+        over_run[f"end_to_end_over_raw_occluded_{workers}"] = (best[f"end_to_end_samples_per_s_{workers}"]
+                                                               / best[f"raw_occluded_rays_per_s_{workers}"])
+    speedups = [r["speedup_2_over_1_end_to_end_samples_per_s"] for r in rounds]
+    over_run["rounds_with_speedup_at_least_1.8"] = sum(value >= 1.8 for value in speedups)
+    summary["over_the_run"] = over_run
     stage_keys = list(rounds[0]["ns_per_sample_1"])
     summary["ns_per_sample_1"] = {key: {"best": min(r["ns_per_sample_1"][key] for r in rounds),
                                         "max": max(r["ns_per_sample_1"][key] for r in rounds)} for key in stage_keys}
@@ -250,6 +273,9 @@ def main(argv=None) -> int:
     for key in scalar_keys[1:]:
         s = summary[key]
         print(f"{key:40s} {s['best']:10.3g}   {s['min']:.3g}..{s['max']:.3g}")
+    print(f"over the run (best timing of all {args.rounds * args.repeats} repeats of each quantity): " + ", ".join(
+        f"{key} {value:.3g}" if isinstance(value, float) else f"{key} {value} of {args.rounds}"
+        for key, value in over_run.items()))
     print("1-worker split, ns/sample (best..worst): " + ", ".join(
         f"{key} {summary['ns_per_sample_1'][key]['best']:.0f}..{summary['ns_per_sample_1'][key]['max']:.0f}"
         for key in stage_keys))
