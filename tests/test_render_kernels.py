@@ -400,6 +400,40 @@ def test_constant_grids_and_emitter_tables_are_shared_until_their_tensors_change
     assert moved is not rows and np.array_equal(moved, emitter_table(lights)[1]) and moved[1, 2] == 2.0
 
 
+def test_point_arrays_and_the_scene_lights_match_are_kept_until_their_tensors_change():
+    """The float64 arrays of float32 shading points are converted once while the tensors (or views of the same
+    rows) are unchanged, and again after an in-place change; float64 contiguous points are not copied at all.
+    The check that a technique's emitters are the scene's is answered again after an in-place change."""
+    import numpy as np
+
+    from mislab.scenes.compiled import _are_scene_lights, point_arrays
+    from mislab.techniques.geometry import QuadLights, ShadingPoints
+
+    generator = torch.Generator().manual_seed(3)
+    position, normal, wo, albedo = (torch.rand(6, 3, generator=generator) for _ in range(4))
+    points = ShadingPoints(position, normal, wo, albedo, torch.zeros(6))
+    first = point_arrays(points)
+    again = point_arrays(ShadingPoints(position[:], normal[:], wo[:], albedo[:], points.exponent[:]))  # views
+    assert all(a is b for a, b in zip(first, again))
+    assert np.array_equal(first[0], position.double().numpy()) and first[0].dtype == np.float64
+    position[2, 1] = 5.0  # in place
+    moved = point_arrays(points)
+    assert moved[0] is not first[0] and moved[0][2, 1] == 5.0 and moved[1] is not first[1]
+    as_float64 = ShadingPoints(*(t.double() for t in (position, normal, wo, albedo)), torch.zeros(6, dtype=torch.float64))
+    assert np.shares_memory(point_arrays(as_float64)[0], as_float64.position.numpy())
+
+    scene_lights = QuadLights(corner=torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64),
+                              edge_u=torch.tensor([[0.5, 0.0, 0.0]], dtype=torch.float64),
+                              edge_v=torch.tensor([[0.0, 0.1, 0.0]], dtype=torch.float64),
+                              radiance=torch.ones(1, 3, dtype=torch.float64))
+    lights = scene_lights.to(torch.float32)
+    assert _are_scene_lights(lights, scene_lights) and _are_scene_lights(lights, scene_lights)
+    lights.corner[0, 0] = 0.25  # in place
+    assert not _are_scene_lights(lights, scene_lights)
+    scene_lights.corner[0, 0] = 0.25
+    assert _are_scene_lights(lights, scene_lights)
+
+
 def test_no_false_shadows_at_grazing_angles_on_a_light():
     """A shadow ray towards a light seen at a grazing angle (veach-mis: the (point, light) pairs with the
     smallest |cos| at the light, directions to uniform points on it) is never blocked where the torch

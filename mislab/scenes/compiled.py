@@ -88,6 +88,30 @@ def _same_lights(a, b) -> bool:
                                                           (a.edge_v, b.edge_v))))
 
 
+def _geometry_keys(lights) -> tuple:
+    return tuple(tensor_key(tensor) for tensor in (lights.corner, lights.edge_u, lights.edge_v))
+
+
+_SCENE_LIGHT_MATCHES: dict = {}
+"""The last few answers of :func:`_are_scene_lights`: {(id, id): (the two lights, their geometry keys, answer)}."""
+
+
+def _are_scene_lights(lights, scene_lights) -> bool:
+    """Are ``lights`` (a technique's emitters) the scene's emitters ``scene_lights`` in the technique's dtype
+    (``_same_lights`` with the scene's rounded to it)? Kept while both objects are the same and their geometry
+    tensors unchanged (:func:`tensor_key`): a render asks once per call, and the comparison's dozen torch calls
+    cost ~0.3 ms of the calling thread right after a render's kernels (staircase-2, measured)."""
+    keys = (_geometry_keys(lights), _geometry_keys(scene_lights))
+    cached = _SCENE_LIGHT_MATCHES.get((id(lights), id(scene_lights)))
+    if cached is not None and cached[0] is lights and cached[1] is scene_lights and cached[2] == keys:
+        return cached[3]
+    answer = _same_lights(lights, scene_lights.to(lights.corner.dtype))
+    if len(_SCENE_LIGHT_MATCHES) >= 8:
+        _SCENE_LIGHT_MATCHES.pop(next(iter(_SCENE_LIGHT_MATCHES)))
+    _SCENE_LIGHT_MATCHES[(id(lights), id(scene_lights))] = (lights, scene_lights, keys, answer)  # kept alive
+    return answer
+
+
 class CompiledPlan:
     """The compiled ``_sample_block`` for one technique list (see the module docstring)."""
 
@@ -645,12 +669,40 @@ def _rows_contiguous(tensor: Tensor) -> bool:
     return tensor[0].is_contiguous() if tensor.shape[0] > 0 else True
 
 
+_POINT_ARRAYS: dict = {}
+"""The last few conversions of :func:`point_arrays`: {keys of the five tensors: (the tensors, the arrays)}."""
+
+POINT_ARRAYS_CACHED_BYTES = 64 << 20
+"""Most bytes of converted point arrays :func:`point_arrays` keeps (larger conversions are not kept)."""
+
+
 def point_arrays(points: ShadingPoints) -> tuple[np.ndarray, ...]:
     """(position, normal, wo, albedo [P, 3], exponent [P]) as contiguous float64 arrays for the kernel (no
-    copy for float64 points that are already contiguous)."""
+    copy for float64 points that are already contiguous). The kernel only reads them: converted arrays
+    (float32 points) are kept while the tensors are unchanged (:func:`tensor_key`: the same memory, shape,
+    strides and version; a view of the same rows has the same key), up to POINT_ARRAYS_CACHED_BYTES, so
+    that a render of the same points again (a reference's passes, a benchmark's rounds, a chunk for
+    another method) does not convert them again: staircase-2's 12,239 float32 points cost ~0.25 ms of
+    the calling thread per render right after a render's kernels (~50 us in a loop of conversions)."""
+    tensors = tuple(tensor.detach() for tensor in (points.position, points.normal, points.wo, points.albedo,
+                                                   points.exponent))
+    if all(tensor.dtype == torch.float64 and tensor.is_contiguous() for tensor in tensors):
+        return tuple(tensor.numpy() for tensor in tensors)
+    keys = tuple(tensor_key(tensor) for tensor in tensors)
+    cached = _POINT_ARRAYS.get(keys)
+    if cached is not None:
+        return cached[1]
     # numpy's conversion: a torch .double() per array cost ~5 us of dispatch, 6 per block (measured)
-    return tuple(np.ascontiguousarray(tensor.detach().numpy(), dtype=np.float64)
-                 for tensor in (points.position, points.normal, points.wo, points.albedo, points.exponent))
+    arrays = tuple(np.ascontiguousarray(tensor.numpy(), dtype=np.float64) for tensor in tensors)
+    size = sum(array.nbytes for array in arrays)
+    if size <= POINT_ARRAYS_CACHED_BYTES:
+        while _POINT_ARRAYS and size + sum(sum(a.nbytes for a in entry[1]) for entry in _POINT_ARRAYS.values()) \
+                > POINT_ARRAYS_CACHED_BYTES:
+            _POINT_ARRAYS.pop(next(iter(_POINT_ARRAYS)))
+        if len(_POINT_ARRAYS) >= 16:
+            _POINT_ARRAYS.pop(next(iter(_POINT_ARRAYS)))
+        _POINT_ARRAYS[keys] = (tensors, arrays)  # the tensors kept alive: their memory stays theirs
+    return arrays
 
 
 def _flat(tensor: Tensor) -> tuple[np.ndarray, int, int]:
@@ -726,6 +778,6 @@ def compiled_plan(scene: Any, techniques: Sequence[Any], emitter_query: bool | N
         return None
     if emitter_lights is None:
         emitter_lights = kernel_scene.lights
-    elif not _same_lights(emitter_lights, kernel_scene.lights.to(emitter_lights.corner.dtype)):
+    elif not _are_scene_lights(emitter_lights, kernel_scene.lights):
         return None
     return CompiledPlan(kernel_scene, techniques, forms, emitter_lights, emitter_query=emitter_query)
