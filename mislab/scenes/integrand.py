@@ -309,9 +309,10 @@ def sample_direct_illumination(scene: IntegrandScene, points: ShadingPoints, tec
     the same seed its samples differ from the torch path's; it gives the same distribution (and the
     same numbers for the same uniforms: tests/test_render_kernels.py).
 
-    Cost (staircase-2, 6 lights, Trained + Uniform spherical, float64, 1 worker, thread CPU time,
-    scripts/bench_render.py on a loaded machine): compiled ~180 ns per sample -- preparation ~15
-    (seed, light selections), sampling and every pdf ~100, shadow rays + f ~65; torch path ~1 us.
+    Cost (staircase-2, 6 lights, Trained + Uniform spherical, float64, 1 worker, scripts/bench_render.py
+    --pixels 16384, load 0.3-0.8): compiled ~120 ns of process CPU per sample -- preparation 3-6 (seed,
+    light selections), sampling and every pdf 65-69, shadow rays + f 48-53 (thread CPU, best..worst of 5
+    rounds); the torch path 1.26-1.34 us (`--path torch --pixels 4096`).
     """
     workers = _check_run(iterations, generator, block_samples, workers, scene)
     techniques = list(techniques)
