@@ -434,6 +434,30 @@ def test_point_arrays_and_the_scene_lights_match_are_kept_until_their_tensors_ch
     assert _are_scene_lights(lights, scene_lights)
 
 
+def test_point_arrays_from_many_threads_at_once_are_each_their_points():
+    """Conversions of many different float32 point sets from 4 threads at once (more sets than the cache keeps:
+    it evicts while others read and fill it) each return their own points' numbers, and the cache stays bounded."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import numpy as np
+
+    from mislab.scenes import compiled
+
+    generator = torch.Generator().manual_seed(5)
+    sets = [compiled.ShadingPoints(*(torch.rand(40, 3, generator=generator) for _ in range(4)), torch.rand(40))
+            for _ in range(48)]
+
+    def convert(index: int) -> bool:
+        points = sets[index % len(sets)]
+        arrays = compiled.point_arrays(points)
+        return all(np.array_equal(array, tensor.double().numpy()) for array, tensor in
+                   zip(arrays, (points.position, points.normal, points.wo, points.albedo, points.exponent)))
+
+    with ThreadPoolExecutor(4) as pool:
+        assert all(pool.map(convert, range(600)))
+    assert len(compiled._POINT_ARRAYS) <= 16
+
+
 def test_no_false_shadows_at_grazing_angles_on_a_light():
     """A shadow ray towards a light seen at a grazing angle (veach-mis: the (point, light) pairs with the
     smallest |cos| at the light, directions to uniform points on it) is never blocked where the torch

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import threading
 import time
 from typing import Any, Sequence
 
@@ -88,6 +89,11 @@ def _same_lights(a, b) -> bool:
                                                           (a.edge_v, b.edge_v))))
 
 
+_CACHES_LOCK = threading.Lock()
+"""Guards the changes of this module's small caches (renders in several threads at once, e.g. a sweep's, may
+fill them at once)."""
+
+
 def _geometry_keys(lights) -> tuple:
     return tuple(tensor_key(tensor) for tensor in (lights.corner, lights.edge_u, lights.edge_v))
 
@@ -106,9 +112,10 @@ def _are_scene_lights(lights, scene_lights) -> bool:
     if cached is not None and cached[0] is lights and cached[1] is scene_lights and cached[2] == keys:
         return cached[3]
     answer = _same_lights(lights, scene_lights.to(lights.corner.dtype))
-    if len(_SCENE_LIGHT_MATCHES) >= 8:
-        _SCENE_LIGHT_MATCHES.pop(next(iter(_SCENE_LIGHT_MATCHES)))
-    _SCENE_LIGHT_MATCHES[(id(lights), id(scene_lights))] = (lights, scene_lights, keys, answer)  # kept alive
+    with _CACHES_LOCK:
+        while len(_SCENE_LIGHT_MATCHES) >= 8:
+            _SCENE_LIGHT_MATCHES.pop(next(iter(_SCENE_LIGHT_MATCHES)))
+        _SCENE_LIGHT_MATCHES[(id(lights), id(scene_lights))] = (lights, scene_lights, keys, answer)  # kept alive
     return answer
 
 
@@ -632,9 +639,10 @@ def _emitter_table_of(lights) -> tuple[np.ndarray, np.ndarray]:
     if cached is not None and cached[0] is lights and cached[1] == keys:
         return cached[2]
     table = emitter_table(lights)[:2]
-    if len(_EMITTER_TABLES) >= 8:
-        _EMITTER_TABLES.pop(next(iter(_EMITTER_TABLES)))
-    _EMITTER_TABLES[id(lights)] = (lights, keys, table)  # the lights kept alive: their id stays theirs
+    with _CACHES_LOCK:
+        while len(_EMITTER_TABLES) >= 8:
+            _EMITTER_TABLES.pop(next(iter(_EMITTER_TABLES)))
+        _EMITTER_TABLES[id(lights)] = (lights, keys, table)  # the lights kept alive: their id stays theirs
     return table
 
 
@@ -657,9 +665,10 @@ def _stacked_tables(tables: list[np.ndarray], light_count: int) -> np.ndarray:
     if cached is not None and all(a is b for a, b in zip(cached[0], tables)):
         return cached[1]
     stacked = np.ascontiguousarray(np.concatenate(tables))
-    if len(_STACKED_TABLES) >= 8:
-        _STACKED_TABLES.pop(next(iter(_STACKED_TABLES)))
-    _STACKED_TABLES[key] = (list(tables), stacked)  # the tables kept alive: their ids stay theirs
+    with _CACHES_LOCK:
+        while len(_STACKED_TABLES) >= 8:
+            _STACKED_TABLES.pop(next(iter(_STACKED_TABLES)))
+        _STACKED_TABLES[key] = (list(tables), stacked)  # the tables kept alive: their ids stay theirs
     return stacked
 
 
@@ -670,7 +679,7 @@ def _rows_contiguous(tensor: Tensor) -> bool:
 
 
 _POINT_ARRAYS: dict = {}
-"""The last few conversions of :func:`point_arrays`: {keys of the five tensors: (the tensors, the arrays)}."""
+"""The last few conversions of :func:`point_arrays`: {keys of the five tensors: (the tensors, the arrays, bytes)}."""
 
 POINT_ARRAYS_CACHED_BYTES = 64 << 20
 """Most bytes of converted point arrays :func:`point_arrays` keeps (larger conversions are not kept)."""
@@ -696,12 +705,11 @@ def point_arrays(points: ShadingPoints) -> tuple[np.ndarray, ...]:
     arrays = tuple(np.ascontiguousarray(tensor.numpy(), dtype=np.float64) for tensor in tensors)
     size = sum(array.nbytes for array in arrays)
     if size <= POINT_ARRAYS_CACHED_BYTES:
-        while _POINT_ARRAYS and size + sum(sum(a.nbytes for a in entry[1]) for entry in _POINT_ARRAYS.values()) \
-                > POINT_ARRAYS_CACHED_BYTES:
-            _POINT_ARRAYS.pop(next(iter(_POINT_ARRAYS)))
-        if len(_POINT_ARRAYS) >= 16:
-            _POINT_ARRAYS.pop(next(iter(_POINT_ARRAYS)))
-        _POINT_ARRAYS[keys] = (tensors, arrays)  # the tensors kept alive: their memory stays theirs
+        with _CACHES_LOCK:
+            while _POINT_ARRAYS and (len(_POINT_ARRAYS) >= 16 or size + sum(
+                    entry[2] for entry in _POINT_ARRAYS.values()) > POINT_ARRAYS_CACHED_BYTES):
+                _POINT_ARRAYS.pop(next(iter(_POINT_ARRAYS)))  # the oldest
+            _POINT_ARRAYS[keys] = (tensors, arrays, size)  # the tensors kept alive: their memory stays theirs
     return arrays
 
 
