@@ -18,7 +18,6 @@ import threading
 from concurrent.futures import ThreadPoolExecutor, wait
 from typing import Any, Callable, Iterable, Sequence, TypeVar
 
-import numpy as np
 import torch
 
 __all__ = ["map_in_threads", "map_blocks", "block_starts"]
@@ -101,7 +100,12 @@ def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item], wo
             if torch.get_num_threads() != caller_threads:
                 torch.set_num_threads(caller_threads)
     if caller_takes_first:
-        return _with_caller(call, items, workers - 1, caller_threads)
+        def call_here(item: Item) -> Result:  # the calling thread is in its own grad and inference mode already:
+            if caller_threads != threads:      # no torch call before the work (a torch call can hand the GIL
+                torch.set_num_threads(threads)  # to the woken pool thread: the first block then started ~0.3
+            return function(item)               # ms later on 2 workers, staircase-2, measured)
+
+        return _with_caller(call, call_here, items, workers - 1, caller_threads)
     try:
         pool = _shared_pool(workers)
         if pool is None:
@@ -113,8 +117,9 @@ def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item], wo
         torch.set_num_threads(caller_threads)
 
 
-def _with_caller(call: Callable[[Item], Result], items: list, pool_workers: int, caller_threads: int) -> list:
-    """``call(items[0])`` in the calling thread, the other items on ``pool_workers`` pool threads."""
+def _with_caller(call: Callable[[Item], Result], call_here: Callable[[Item], Result], items: list, pool_workers: int,
+                 caller_threads: int) -> list:
+    """``call_here(items[0])`` in the calling thread, ``call`` of the other items on ``pool_workers`` pool threads."""
     own_pool = None
     pool = _shared_pool(pool_workers)
     if pool is None:
@@ -124,7 +129,7 @@ def _with_caller(call: Callable[[Item], Result], items: list, pool_workers: int,
         was_in_pool = getattr(_IN_POOL, "active", False)
         _IN_POOL.active = True  # a nested call from the caller's item gets fresh threads, as from a pool thread
         try:
-            first = call(items[0])
+            first = call_here(items[0])
         finally:
             _IN_POOL.active = was_in_pool
             wait(futures)  # the others share the caller's data: wait for them, even on an error
@@ -188,10 +193,9 @@ def map_blocks(function: Callable[..., Result], total: int, block: int,
     if split_tail and workers > 1:
         tail = pieces[-workers:]
         del pieces[-workers:]
-        for items, number, _ in tail:
-            cuts = np.linspace(items.start, items.stop, workers + 1).round().astype(int)
-            pieces.extend((slice(int(a), int(b)), number, int(a) - items.start)
-                          for a, b in zip(cuts[:-1], cuts[1:]) if b > a)
+        for items, number, _ in tail:  # (integer cuts: numpy's linspace cost ~70 us per block here, cold)
+            cuts = [items.start + (items.stop - items.start) * part // workers for part in range(workers + 1)]
+            pieces.extend((slice(a, b), number, a - items.start) for a, b in zip(cuts[:-1], cuts[1:]) if b > a)
 
     def run(index: int) -> Result:
         items, number, first = pieces[index]

@@ -74,6 +74,15 @@ def test_the_caller_takes_the_first_item_and_waits_for_the_others_on_an_error():
     assert [r[0] for r in results] == [0, 1, 2]
     assert results[0][1] == caller and caller not in {r[1] for r in results[1:]}
     assert {r[2:] for r in results} == {(False, False, 1)}
+    with torch.inference_mode():
+        assert {r[2:4] for r in map_in_threads(where, range(3), 3, caller_takes_first=True)} == {(False, True)}
+    previous = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:  # the caller's own item too runs with the requested torch threads, and the caller gets its own back
+        assert {r[4] for r in map_in_threads(where, range(3), 3, torch_threads=1, caller_takes_first=True)} == {1}
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(previous)
     nested = map_in_threads(lambda item: map_in_threads(lambda x: x + item, range(3), 2), range(2), 2,
                             caller_takes_first=True)  # the caller's nested call gets threads of its own
     assert nested == [[0, 1, 2], [1, 2, 3]]
