@@ -100,10 +100,13 @@ def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item], wo
             if torch.get_num_threads() != caller_threads:
                 torch.set_num_threads(caller_threads)
     if caller_takes_first:
-        def call_here(item: Item) -> Result:  # the calling thread is in its own grad and inference mode already:
-            if caller_threads != threads:      # no torch call before the work (a torch call can hand the GIL
-                torch.set_num_threads(threads)  # to the woken pool thread: the first block then started ~0.3
-            return function(item)               # ms later on 2 workers, staircase-2, measured)
+        # the calling thread is in its own grad and inference mode already: no torch call before its work (a
+        # torch call can hand the GIL to the woken pool thread; the first block then started ~0.3 ms later on
+        # 2 workers, staircase-2, measured)
+        def call_here(item: Item) -> Result:
+            if caller_threads != threads:
+                torch.set_num_threads(threads)
+            return function(item)
 
         return _with_caller(call, call_here, items, workers - 1, caller_threads)
     try:

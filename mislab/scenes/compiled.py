@@ -94,6 +94,15 @@ _CACHES_LOCK = threading.Lock()
 fill them at once)."""
 
 
+def _keep(cache: dict, key, entry: tuple, most_entries: int, over_budget=lambda: False) -> None:
+    """``cache[key] = entry`` after dropping the oldest entries while the cache holds ``most_entries`` or
+    ``over_budget()`` says it is too large (under the lock: another thread may be filling it)."""
+    with _CACHES_LOCK:
+        while cache and (len(cache) >= most_entries or over_budget()):
+            cache.pop(next(iter(cache)))
+        cache[key] = entry
+
+
 def _geometry_keys(lights) -> tuple:
     return tuple(tensor_key(tensor) for tensor in (lights.corner, lights.edge_u, lights.edge_v))
 
@@ -112,10 +121,7 @@ def _are_scene_lights(lights, scene_lights) -> bool:
     if cached is not None and cached[0] is lights and cached[1] is scene_lights and cached[2] == keys:
         return cached[3]
     answer = _same_lights(lights, scene_lights.to(lights.corner.dtype))
-    with _CACHES_LOCK:
-        while len(_SCENE_LIGHT_MATCHES) >= 8:
-            _SCENE_LIGHT_MATCHES.pop(next(iter(_SCENE_LIGHT_MATCHES)))
-        _SCENE_LIGHT_MATCHES[(id(lights), id(scene_lights))] = (lights, scene_lights, keys, answer)  # kept alive
+    _keep(_SCENE_LIGHT_MATCHES, (id(lights), id(scene_lights)), (lights, scene_lights, keys, answer), 8)  # kept alive
     return answer
 
 
@@ -639,10 +645,7 @@ def _emitter_table_of(lights) -> tuple[np.ndarray, np.ndarray]:
     if cached is not None and cached[0] is lights and cached[1] == keys:
         return cached[2]
     table = emitter_table(lights)[:2]
-    with _CACHES_LOCK:
-        while len(_EMITTER_TABLES) >= 8:
-            _EMITTER_TABLES.pop(next(iter(_EMITTER_TABLES)))
-        _EMITTER_TABLES[id(lights)] = (lights, keys, table)  # the lights kept alive: their id stays theirs
+    _keep(_EMITTER_TABLES, id(lights), (lights, keys, table), 8)  # the lights kept alive: their id stays theirs
     return table
 
 
@@ -665,10 +668,7 @@ def _stacked_tables(tables: list[np.ndarray], light_count: int) -> np.ndarray:
     if cached is not None and all(a is b for a, b in zip(cached[0], tables)):
         return cached[1]
     stacked = np.ascontiguousarray(np.concatenate(tables))
-    with _CACHES_LOCK:
-        while len(_STACKED_TABLES) >= 8:
-            _STACKED_TABLES.pop(next(iter(_STACKED_TABLES)))
-        _STACKED_TABLES[key] = (list(tables), stacked)  # the tables kept alive: their ids stay theirs
+    _keep(_STACKED_TABLES, key, (list(tables), stacked), 8)  # the tables kept alive: their ids stay theirs
     return stacked
 
 
@@ -704,12 +704,9 @@ def point_arrays(points: ShadingPoints) -> tuple[np.ndarray, ...]:
     # numpy's conversion: a torch .double() per array cost ~5 us of dispatch, 6 per block (measured)
     arrays = tuple(np.ascontiguousarray(tensor.numpy(), dtype=np.float64) for tensor in tensors)
     size = sum(array.nbytes for array in arrays)
-    if size <= POINT_ARRAYS_CACHED_BYTES:
-        with _CACHES_LOCK:
-            while _POINT_ARRAYS and (len(_POINT_ARRAYS) >= 16 or size + sum(
-                    entry[2] for entry in _POINT_ARRAYS.values()) > POINT_ARRAYS_CACHED_BYTES):
-                _POINT_ARRAYS.pop(next(iter(_POINT_ARRAYS)))  # the oldest
-            _POINT_ARRAYS[keys] = (tensors, arrays, size)  # the tensors kept alive: their memory stays theirs
+    if size <= POINT_ARRAYS_CACHED_BYTES:  # the tensors kept alive: their memory stays theirs
+        _keep(_POINT_ARRAYS, keys, (tensors, arrays, size), 16, lambda: size + sum(
+            entry[2] for entry in _POINT_ARRAYS.values()) > POINT_ARRAYS_CACHED_BYTES)
     return arrays
 
 

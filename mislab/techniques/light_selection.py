@@ -92,21 +92,22 @@ def constant_kernel_grid(row: Tensor, dtype: torch.dtype) -> tuple[np.ndarray, n
             row.detach().to(dtype).double().numpy().reshape(1, -1).copy())
 
 
-def cached_kernel_grid(owner, dtype: torch.dtype, key: tuple, build, tensor: Tensor | None = None
+def cached_kernel_grid(owner, dtype: torch.dtype, key: tuple, build, tensors: tuple[Tensor, ...] = ()
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``build()``'s grid (a ``kernel_grid``), kept in ``owner`` per dtype while ``key`` (plain values: what the
-    grid is made of) stays equal and ``tensor`` (the one it is made from, if any) is the same object with the
+    grid is made of) stays equal and ``tensors`` (the ones it is made from, if any) are the same objects with the
     same :func:`tensor_key`: later renders get the SAME arrays (read them only). The compiled path stacks the grid
     tables of a plan's techniques and keeps the stack while the tables are the same objects; a fresh one-row
     table of Uniform per render made it copy Trained's 32^3-cell table beside it every render (~0.45 ms of the
-    calling thread before the blocks start, staircase-2, measured)."""
+    calling thread before the blocks start, staircase-2, measured), and a new copy of that table itself cost
+    ~1 ms per render."""
     cache = owner.__dict__.setdefault("_kernel_grids", {})
-    key = (key, None if tensor is None else tensor_key(tensor))
-    cached = cache.get(dtype)  # (key, grid, the tensor itself: its storage stays its own while cached)
-    if cached is not None and cached[0] == key and cached[2] is tensor:
+    key = (key, tuple(tensor_key(tensor) for tensor in tensors))
+    cached = cache.get(dtype)  # (key, grid, the tensors themselves: their storage stays theirs while cached)
+    if cached is not None and cached[0] == key and all(a is b for a, b in zip(cached[2], tensors)):
         return cached[1]
     grid = build()
-    cache[dtype] = (key, grid, tensor)
+    cache[dtype] = (key, grid, tensors)
     return grid
 
 
@@ -155,7 +156,7 @@ class PowerSelection(LightSelection):
         if type(self) is not PowerSelection:
             return None
         table = self.table
-        return cached_kernel_grid(self, dtype, (), lambda: constant_kernel_grid(table, dtype), tensor=table)
+        return cached_kernel_grid(self, dtype, (), lambda: constant_kernel_grid(table, dtype), tensors=(table,))
 
 
 def grid_resolution(resolution: int | Sequence[int]) -> tuple[int, int, int]:
@@ -243,17 +244,10 @@ class GridLightSelection(LightSelection):
         cached while ``table`` and ``bounds`` are the same, unchanged tensors, and shared: read them only."""
         if type(self) is not GridLightSelection:
             return None
-        # cached per dtype while the same table and bounds tensors are unchanged (version counters): a
-        # render builds its compiled plan anew, and the copies of a 32^3-cell table cost ~1 ms per render
-        key = (tensor_key(self.table), tensor_key(self.bounds), tuple(self.resolution))
-        cache = self.__dict__.setdefault("_kernel_grids", {})
-        cached = cache.get(dtype)  # (key, grid, the tensors themselves: their ids stay theirs while cached)
-        if cached is not None and cached[0] == key and cached[2] is self.table and cached[3] is self.bounds:
-            return cached[1]
-        grid = (self.bounds.to(dtype).double().numpy().copy(), np.asarray(self.resolution, dtype=np.int64),
-                self.table.detach().to(dtype).double().numpy().copy())
-        cache[dtype] = (key, grid, self.table, self.bounds)
-        return grid
+        table, bounds, resolution = self.table, self.bounds, tuple(self.resolution)
+        return cached_kernel_grid(self, dtype, resolution, lambda: (
+            bounds.to(dtype).double().numpy().copy(), np.asarray(resolution, dtype=np.int64),
+            table.detach().to(dtype).double().numpy().copy()), tensors=(table, bounds))
 
 
 TRAINING_CHUNK_NUMBERS = 1 << 23
