@@ -13,6 +13,7 @@ and runs them on threads; the maths functions it calls stay free of thread and s
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor, wait
@@ -20,7 +21,7 @@ from typing import Any, Callable, Iterable, Sequence, TypeVar
 
 import torch
 
-__all__ = ["map_in_threads", "map_blocks", "block_starts"]
+__all__ = ["map_in_threads", "map_blocks", "block_starts", "piece_plan"]
 
 Item = TypeVar("Item")
 Result = TypeVar("Result")
@@ -172,9 +173,10 @@ def map_blocks(function: Callable[..., Result], total: int, block: int,
     split_tail: for a ``function(items, generator, first)`` whose result on the items of a block from its
         item ``first`` on, with a NEW generator seeded as the block's, is that part of the block's result
         (the compiled render path: one random stream per point): with more than one worker the last
-        ``workers`` blocks are cut into ``workers`` parts each, so that the threads finish together (the
-        threads take the work in order: whole blocks, then the parts). Results then one per piece, in
-        order; the numbers do not depend on ``workers`` either way. Without it ``function(items, generator)``.
+        ``workers`` blocks are cut into parts of 1/2, 1/4, ... of a block (:func:`piece_plan`), so that the
+        threads finish together: they take the whole blocks in order, then the parts, largest first. Results
+        then one per piece, in item order; the numbers do not depend on ``workers`` either way. Without it
+        ``function(items, generator)``.
     block_state: ``block_state(generator of block b)`` is called for every block here, in block order and in
         the calling thread, and ``function`` gets its result in place of the generator (the parts of a split
         block share it): what a block draws from its generator, drawn before the threads start (the compiled
@@ -191,14 +193,7 @@ def map_blocks(function: Callable[..., Result], total: int, block: int,
     seeds = torch.randint(0, 2**62, (len(starts),), generator=generator).tolist()
     states = None if block_state is None else [block_state(torch.Generator().manual_seed(seed)) for seed in seeds]
     workers = min(workers, len(starts))
-    # the work: (items, block number, first item's place in its block); split_tail: the last blocks in parts
-    pieces = [(slice(start, min(start + block, total)), number, 0) for number, start in enumerate(starts)]
-    if split_tail and workers > 1:
-        tail = pieces[-workers:]
-        del pieces[-workers:]
-        for items, number, _ in tail:  # (integer cuts: numpy's linspace cost ~70 us per block here, cold)
-            cuts = [items.start + (items.stop - items.start) * part // workers for part in range(workers + 1)]
-            pieces.extend((slice(a, b), number, a - items.start) for a, b in zip(cuts[:-1], cuts[1:]) if b > a)
+    pieces, order = piece_plan(starts, block, total, workers, split_tail)
 
     def run(index: int) -> Result:
         items, number, first = pieces[index]
@@ -217,9 +212,10 @@ def map_blocks(function: Callable[..., Result], total: int, block: int,
 
     def take_blocks(_: int) -> None:
         while not failed.is_set():
-            number = next(next_block)
-            if number >= len(pieces):
+            taken = next(next_block)
+            if taken >= len(pieces):
                 return
+            number = order[taken]
             try:
                 results[number] = run(number)
             except BaseException:
@@ -229,3 +225,32 @@ def map_blocks(function: Callable[..., Result], total: int, block: int,
     # the calling thread takes blocks too: the first block starts without waking a thread
     map_in_threads(take_blocks, range(workers), workers, torch_threads=torch_threads, caller_takes_first=True)
     return results
+
+
+def piece_plan(starts: Sequence[int], block: int, total: int, workers: int,
+               split_tail: bool) -> tuple[list[tuple[slice, int, int]], list[int]]:
+    """The work of :func:`map_blocks`: ``(pieces, order)``.
+
+    pieces: ``(items, block number, first)`` in item order, ``first`` the piece's first item's place in its
+        block (0 for a whole block). With ``split_tail`` and ``workers > 1`` the last ``workers`` blocks are
+        cut into parts of 1/2, 1/4, ..., 1/2^h, 1/2^h of a block, h = ceil(log2(4 workers)) (integer cuts;
+        empty parts dropped); otherwise every piece is a whole block.
+    order: the order in which the threads take the pieces: the whole blocks in order, then the parts, largest
+        first (ties in item order). The threads' last pieces are then at most ~1/(4 workers) of a block, so
+        they finish within about that of each other: cutting the last blocks in ``workers`` equal parts left
+        1.25 ms between the two threads' ends (median, 2 workers, staircase-2 at 16384 pixels, ~40 ms
+        renders) and this cut 0.3-0.4 ms, for 4 more kernel calls of ~0.1 ms each.
+    """
+    pieces = [(slice(start, min(start + block, total)), number, 0) for number, start in enumerate(starts)]
+    if not split_tail or workers <= 1:
+        return pieces, list(range(len(pieces)))
+    tail = pieces[-workers:]
+    del pieces[-workers:]
+    whole = len(pieces)
+    halvings = math.ceil(math.log2(4 * workers))
+    for items, number, _ in tail:  # (integer cuts: numpy's linspace cost ~70 us per block here, cold)
+        size = items.stop - items.start
+        cuts = sorted({items.start + size - (size >> level) for level in range(halvings + 1)} | {items.stop})
+        pieces.extend((slice(a, b), number, a - items.start) for a, b in zip(cuts[:-1], cuts[1:]) if b > a)
+    parts = sorted(range(whole, len(pieces)), key=lambda index: (pieces[index][0].start - pieces[index][0].stop, index))
+    return pieces, list(range(whole)) + parts

@@ -136,9 +136,9 @@ def test_results_keep_item_order_and_errors_reach_the_caller():
 
 @pytest.mark.parametrize("workers", [1, 2, 3])
 def test_map_blocks_split_tail_cuts_the_last_blocks_into_parts_with_their_block_generators(workers):
-    """split_tail: whole blocks, then the last ``workers`` blocks in ``workers`` parts each; every item once; a
-    part gets its block's generator (a new one with the block's seed) and its first item's place in the block."""
-    from mislab.parallel import map_blocks
+    """split_tail: whole blocks, then the last ``workers`` blocks in parts; every item once; a part gets its
+    block's generator (a new one with the block's seed) and its first item's place in the block."""
+    from mislab.parallel import map_blocks, piece_plan
 
     def piece(rows, generator, first):
         return rows.start, rows.stop, first, float(torch.rand(1, generator=generator))
@@ -147,14 +147,46 @@ def test_map_blocks_split_tail_cuts_the_last_blocks_into_parts_with_their_block_
     blocks = map_blocks(lambda rows, generator: (rows.start, float(torch.rand(1, generator=generator))),
                         100, 7, torch.Generator().manual_seed(0), workers=1)
     draw_of_block = {start: draw for start, draw in blocks}
-    assert sorted(i for start, stop, _, _ in pieces for i in range(start, stop)) == list(range(100))
+    assert [i for start, stop, _, _ in pieces for i in range(start, stop)] == list(range(100))  # item order
     for start, stop, first, draw in pieces:
         assert draw == draw_of_block[start - first] and (start - first) % 7 == 0
-    whole = len(range(0, 100, 7)) - (workers if workers > 1 else 0)
-    assert all(stop - start == 7 for start, stop, _, _ in pieces[:whole - 1])
-    tail = list(range(0, 100, 7))[whole:]  # each cut into min(workers, its size) non-empty parts
-    assert len(pieces) == whole + sum(min(workers, len(range(start, min(start + 7, 100)))) for start in tail)
+    planned, _ = piece_plan(list(range(0, 100, 7)), 7, 100, workers, True)
+    assert [(start, stop, first) for start, stop, first, _ in pieces] == [
+        (items.start, items.stop, first) for items, _, first in planned]
     assert map_blocks(piece, 5, 7, torch.Generator().manual_seed(0), workers=2, split_tail=True)[0][:3] == (0, 5, 0)
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3, 4])
+def test_piece_plan_halves_the_last_blocks_and_hands_out_the_largest_parts_first(workers):
+    """The last ``workers`` blocks in parts of 1/2, 1/4, ..., 1/2^h, 1/2^h (h = ceil(log2(4 workers))); the
+    threads take the whole blocks in order, then the parts by decreasing size."""
+    import math
+
+    from mislab.parallel import piece_plan
+
+    total, block = 1000, 64
+    starts = list(range(0, total, block))
+    pieces, order = piece_plan(starts, block, total, workers, split_tail=True)
+    assert sorted(order) == list(range(len(pieces)))
+    assert [i for items, _, _ in pieces for i in range(items.start, items.stop)] == list(range(total))
+    for items, number, first in pieces:
+        assert items.start - first == starts[number]
+    if workers == 1:
+        assert [items for items, _, _ in pieces] == [slice(s, min(s + block, total)) for s in starts]
+        assert order == list(range(len(starts)))
+        return
+    whole = len(starts) - workers
+    assert all(first == 0 and items.stop - items.start == block for items, _, first in pieces[:whole])
+    assert order[:whole] == list(range(whole))
+    halvings = math.ceil(math.log2(4 * workers))
+    for number in range(whole, len(starts)):
+        size = min(block, total - starts[number])
+        sizes = [items.stop - items.start for items, n, _ in pieces if n == number]
+        expected = [(size >> level) - (size >> (level + 1)) for level in range(halvings)] + [size >> halvings]
+        assert sizes == [part for part in expected if part > 0]
+    part_sizes = [pieces[index][0].stop - pieces[index][0].start for index in order[whole:]]
+    assert part_sizes == sorted(part_sizes, reverse=True)
+    assert max(part_sizes[-workers:]) <= math.ceil(block / 2 ** halvings)
 
 
 @pytest.mark.parametrize("workers", [1, 2])
