@@ -34,7 +34,8 @@ within a round mean something. "Over the run" gives each ratio once more from th
 two quantities over all rounds and repeats (every round measures both, interleaved): a round's own ratio is
 inflated past the cores when a burst elsewhere slowed all its 1-worker repeats (best 2.31-2.39 seen), and
 deflated when it slowed the 2-worker ones; the run's best timings are the least disturbed of each. It also
-counts the rounds whose 2-over-1 speed-up reached 1.8 (the target of issue 10).
+counts the rounds whose 2-over-1 speed-up reached 1.8 (the target of issue 10), and the rounds in which the control
+itself reached 1.8 (what the machine allowed).
 """
 
 from __future__ import annotations
@@ -255,6 +256,9 @@ def main(argv=None) -> int:
                                                                / best[f"raw_occluded_rays_per_s_{workers}"])
     speedups = [r["speedup_2_over_1_end_to_end_samples_per_s"] for r in rounds]
     over_run["rounds_with_speedup_at_least_1.8"] = sum(value >= 1.8 for value in speedups)
+    # the machine's own: rounds in which the trivially parallel control itself reached 1.8 (on the shared 2-core VM
+    # 46 of 85 rounds did, in runs of 2026-12-16/17: the end-to-end count cannot be reliably higher than this one)
+    over_run["rounds_with_control_speedup_at_least_1.8"] = sum(r["control_speedup_2_over_1"] >= 1.8 for r in rounds)
     summary["over_the_run"] = over_run
     stage_keys = list(rounds[0]["ns_per_sample_1"])
     summary["ns_per_sample_1"] = {key: {"best": min(r["ns_per_sample_1"][key] for r in rounds),
