@@ -115,10 +115,12 @@ def test_solve_matches_eager(dtype, size):
 @pytest.mark.parametrize("case", ["random", "zero-pdfs", "duplicate", "f-zero", "huge"])
 @pytest.mark.parametrize("techniques,channels", [(2, None), (3, 3), (5, None)])
 @pytest.mark.parametrize("update_step", [1, 4])
-# batch: one padded block of LANES problems, or two full blocks and a padded one; gram_from: the fold sums by
+# batch: one padded block of LANES problems, or two full blocks and a padded one (LANES lanes here; any count gives
+# the same numbers: test_progressive_kernel_gives_the_same_numbers_for_any_lane_count); gram_from: the fold sums by
 # Gram passes (1) / iteration by iteration (100) / the default for these N (iteration by iteration)
 @pytest.mark.parametrize("batch,gram_from", [((5, 3), 1), ((5, 3), 100), ((2 * numba_kernels.LANES + 5,), None)])
 def test_progressive_matches_eager(dtype, case, techniques, channels, update_step, batch, gram_from, monkeypatch):
+    monkeypatch.setattr(numba_kernels, "progressive_lanes", lambda *shape: numba_kernels.LANES)
     if gram_from is not None:
         monkeypatch.setattr(numba_kernels, "FOLD_GRAM_FROM", gram_from)
     f, pdf = samples(dtype, batch=batch, iterations=16, techniques=techniques, channels=channels, case=case, seed=3)
@@ -169,11 +171,38 @@ def test_progressive_many_techniques_match_eager(dtype, case, gram_from, monkeyp
     """N = 9, the fold sums by Gram passes per lane (``gram_from`` 1) and iteration by iteration (100), 2 full
     blocks of LANES and a padded one."""
     monkeypatch.setattr(numba_kernels, "FOLD_GRAM_FROM", gram_from)
+    monkeypatch.setattr(numba_kernels, "progressive_lanes", lambda *shape: numba_kernels.LANES)
     f, pdf = samples(dtype, batch=(2 * numba_kernels.LANES + 5,), iterations=16, techniques=9, case=case, seed=5)
     counts = (1,) * 9
     for update_step in (1, 4):
         fast, eager = both(lambda: estimate("progressive", f, pdf, counts, update_step=update_step))
         assert_close(fast, eager, dtype)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("case", ["random", "zero-pdfs", "huge"])
+def test_progressive_kernel_gives_the_same_numbers_for_any_lane_count(dtype, case, monkeypatch):
+    """Each lane is its own problem: the estimates (whole and streamed in chunks, with the state after) are the
+    same numbers with 32, 64 and 128 lanes (:func:`numba_kernels.progressive_lanes` picks one by the shape),
+    over full and padded blocks; and the pick is 512 bytes of lanes for small problems, 32 for large ones."""
+    assert numba_kernels.progressive_lanes(10, 2, 2, 3, 4) == 128 and numba_kernels.progressive_lanes(10, 2, 2, 3, 8) == 64
+    assert numba_kernels.progressive_lanes(16, 16, 16, 1, 4) == numba_kernels.LANES
+    f, pdf = samples(dtype, batch=(2 * 128 + 37,), iterations=12, techniques=3, channels=3, case=case, seed=11)
+    counts = (1, 1, 1)
+
+    def run():
+        whole = [estimate("progressive", f, pdf, counts, update_step=step) for step in (1, 2, 4)]
+        accumulator = ProgressiveMISAccumulator(counts, update_step=2)
+        parts = [accumulator.update(f[:, low:high], pdf[:, low:high]) for low, high in ((0, 5), (5, 12))]
+        return whole + parts + [accumulator.estimate(), accumulator.current_alpha()]
+
+    results = {}
+    for lanes in (32, 64, 128):
+        monkeypatch.setattr(numba_kernels, "progressive_lanes", lambda *shape, count=lanes: count)
+        results[lanes] = run()
+    for lanes in (64, 128):
+        for one, other in zip(results[32], results[lanes]):
+            assert torch.equal(one, other), lanes
 
 
 def test_autograd_bypasses_the_kernels():

@@ -389,7 +389,8 @@ remainder loop). Measured (one thread, CPU time, K = 16, U = 4, per problem, sha
 lanes -> run-time 16 -> run-time 32: float32 N = 2 0.51 -> 0.46 -> 0.31 us, N = 4 1.60 -> 1.44 -> 0.91 us,
 N = 8 (with :data:`FOLD_GRAM_FROM` 8 -> 48) 6.7 -> 4.5 -> 3.1 us; float64 N = 4 1.89 -> 1.58 -> 1.35 us,
 N = 8 6.9 -> 5.1 -> 5.1 us (64 lanes: float32 N = 8 3.5 us, float64 no better). Scratch: about
-``K M (N + C) LANES`` numbers per call (float64 N = 47, K = 16: 9 MB)."""
+``K M (N + C) LANES`` numbers per call (float64 N = 47, K = 16: 9 MB). Small problems take more lanes in the
+Progressive kernel (:func:`progressive_lanes`)."""
 
 if numba is not None:
 
@@ -998,6 +999,30 @@ every lane's samples of the chunk in fold order until the updates read them (``K
 K = 16, U = 4, per problem) with 4 / 8 / 16 / 32 lanes: float64 N = 48 424 / 371 / 322 / 353 us, N = 64
 941 / 787 / 744 / 869 us; float32 N = 64 818 / 583 / 476 / 457 us."""
 
+WIDE_LANE_BYTES = 512
+"""Bytes of lanes of the Progressive kernel for small problems (:func:`progressive_lanes`)."""
+WIDE_LANE_SCRATCH = 256 * 1024
+"""Most bytes of a block's sample rows with :data:`WIDE_LANE_BYTES` of lanes (:func:`progressive_lanes`)."""
+
+
+def progressive_lanes(chunk: int, samples: int, size: int, channels: int, itemsize: int) -> int:
+    """Lanes of the Progressive kernel adding its fold sums iteration by iteration, for a chunk of ``chunk``
+    iterations of ``samples`` samples, N = ``size``, C = ``channels``, numbers of ``itemsize`` bytes:
+    :data:`WIDE_LANE_BYTES` of lanes (128 float32, 64 float64: eight 512-bit vectors per lane loop) when the
+    block's sample rows, ``chunk samples (N + C)`` numbers per lane, then fit in :data:`WIDE_LANE_SCRATCH`;
+    else :data:`LANES`. Each lane is its own problem and the kernel's arithmetic per lane does not depend on
+    the count: the estimates are the same numbers for any count (tests). The update's many small lane loops
+    (each with its set-up and alias check) cost less per problem over more lanes, while large N needs the
+    rows in cache. Measured (one thread, CPU time, U = 4, ns per problem, lanes 32 / 64 / 128, synthetic
+    samples): float32 K = 10, M = N = 2, C = 3 449 / 378 / 334, K = 20 738 / 603 / 550, K = 16, N = 4, C = 1
+    972 / 865 / 790, N = 8 3619 / 3630 / 3678, N = 16 16446 / 15865 / 20073; float64 K = 10, N = 2, C = 3
+    589 / 551 / 609, K = 20 1099 / 1056 / 953, K = 16, N = 4, C = 1 1406 / 1307 / 1461, N = 8 5649 / 5525 /
+    6552, N = 16 27044 / 30455 / 35447."""
+    wide = WIDE_LANE_BYTES // itemsize
+    if chunk * samples * (size + channels) * itemsize * wide <= WIDE_LANE_SCRATCH:
+        return wide
+    return LANES
+
 
 def ldl_solve(matrix: Tensor, columns: Tensor, rcond: float) -> Tensor:
     """The pivot-dropping LDL^T solve of :mod:`mislab.estimators.solve` (same order, same pivot test),
@@ -1066,7 +1091,8 @@ def progressive_chunk(f: Tensor, pdf: Tensor, counts: Sequence[int], start: int,
             np.asarray(counts, dtype=constants.dtype), constants, np.asarray(is_update, dtype=np.bool_),
             np.asarray(is_decision, dtype=np.bool_), int(start), float(rcond), float(regularization),
             use_gram, state.numpy(), alpha_state.numpy(), plain_state.numpy(), estimates.numpy(), bool(averaged),
-            checked, _technique_array(counts), sums_of_checks, LAZY_LANES if use_gram else LANES)
+            checked, _technique_array(counts), sums_of_checks,
+            LAZY_LANES if use_gram else progressive_lanes(chunk, samples, size, channels, pdf.element_size()))
     elif problems:
         estimates.fill_(float("nan") if averaged and not chunk else 0.0)  # the mean of no iterations: torch's NaN
     shape = (*batch, channels) if averaged else (*batch, chunk, channels)
