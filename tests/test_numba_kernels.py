@@ -8,6 +8,7 @@ through estimate must bypass the kernels and keep working.
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -60,9 +61,11 @@ CASES = ["random", "zero-pdfs", "duplicate", "f-zero", "huge", "subnormal"]
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("case", CASES)
-# 8 + 3 + 1 and 17 + 1 + 1 rows >= GRAM_PAIRS_FROM (two columns per pass; even and odd counts);
-# 17 >= POOLED_ROWS_BY_SAMPLE_FROM: q per sample first, then the scaled transposition
-@pytest.mark.parametrize("techniques,channels", [(1, None), (2, None), (3, 3), (7, None), (8, 3), (17, None)])
+# 3 to 9 rows (N + C + 1): the one-pass Gram of each count; 8 + 3 + 1 and 17 + 1 + 1 rows >= GRAM_PAIRS_FROM (two
+# columns per pass; even and odd counts); 17 >= POOLED_ROWS_BY_SAMPLE_FROM: q per sample first, then the scaled
+# transposition
+@pytest.mark.parametrize("techniques,channels", [(1, None), (2, None), (3, None), (2, 3), (3, 3), (4, 3), (7, None),
+                                                 (8, 3), (17, None)])
 def test_direct_and_accumulator_match_eager(dtype, case, techniques, channels):
     f, pdf = samples(dtype, techniques=techniques, channels=channels, case=case)
     counts = (1,) * techniques
@@ -524,3 +527,20 @@ def test_heuristics_progressive_and_direct_check_values_in_their_kernels_pass(dt
     bad_many[0, 1, 2, 3] = float("nan")
     with pytest.raises(ValueError, match="pdf: contains NaN or Inf"):
         estimate("progressive", many[0], bad_many, (1,) * numba_kernels.FOLD_GRAM_FROM)
+
+
+@pytest.mark.parametrize("count", [1, 3, 6, 9])
+def test_one_pass_gram_source_gives_the_lower_triangle_of_rows_rows_transposed(count):
+    """The generated one-pass Gram (plain Python here, compiled in the kernel) writes ``rows[i] . rows[j]`` for
+    ``j <= i`` and nothing above the diagonal; a bad count is refused by name."""
+    namespace: dict = {}
+    exec(numba_kernels.one_pass_gram_source(count), namespace)
+    rows = np.random.default_rng(count).random((count, 13))
+    out = np.full((count, count), -1.0)
+    namespace["gram"](rows, out)
+    expected = rows @ rows.T
+    lower = np.tril_indices(count)
+    np.testing.assert_allclose(out[lower], expected[lower], rtol=1e-13)
+    assert (out[np.triu_indices(count, 1)] == -1.0).all()
+    with pytest.raises(ValueError, match="count"):
+        numba_kernels.one_pass_gram_source(0)

@@ -107,6 +107,33 @@ Measured (one thread, CPU time, rows [N + 2, 16 N] in cache, per Gram matrix): f
 N = 16 3226 -> 2573 ns, N = 32 23440 -> 15833 ns; float32 N = 32 14602 -> 10210 ns; at N = 2-4 the pairs are
 10-30 % slower."""
 
+ONE_PASS_GRAM_UP_TO = 9
+"""Up to this many rows (N + C + 1: N = 2 with three channels, N <= 7 with one) :func:`_group_sums_kernel` takes
+its Gram matrix in ONE pass over the samples, every lower-triangle entry an accumulator of its own
+(:func:`one_pass_gram_source`), instead of :func:`_gram_lower`'s passes of four rows, each with its loop set-up
+and final reduction over a few dozen samples. Measured (one thread, rows in cache, ns per Gram matrix, passes ->
+one pass): float64 3 rows x 48 samples 38 -> 14, 5 x 48 79 -> 31, 6 x 20 72 -> 24, 6 x 40 118 -> 47, 8 x 40
+173 -> 90, 9 x 40 213 -> 128, 10 x 40 224 -> 178; float32 6 x 40 125 -> 31, 9 x 40 147 -> 82. The sums are
+reassociated differently: the same numbers to rounding."""
+
+
+def one_pass_gram_source(count: int) -> str:
+    """Python source of ``gram(rows, out)``: ``out[i, j] = rows[i] . rows[j]`` for ``j <= i`` (``rows [count, S]``,
+    ``out [count, count]``, lower triangle written) in one loop over the S samples with ``count (count + 1) / 2``
+    scalar accumulators (SIMD over the samples: the loop is a set of reductions). Generated, as the accumulators
+    must be separate variables for the compiler to keep them in registers."""
+    if not isinstance(count, int) or count < 1:
+        raise ValueError(f"count: expected an integer >= 1, got {count!r}")
+    pairs = [(i, j) for i in range(count) for j in range(i + 1)]
+    lines = ["def gram(rows, out):", "    zero = rows.dtype.type(0)"]
+    lines += [f"    a{i}_{j} = zero" for i, j in pairs]
+    lines.append("    for s in range(rows.shape[1]):")
+    lines += [f"        r{i} = rows[{i}, s]" for i in range(count)]
+    lines += [f"        a{i}_{j} += r{i} * r{j}" for i, j in pairs]
+    lines += [f"    out[{i}, {j}] = a{i}_{j}" for i, j in pairs]
+    return "\n".join(lines) + "\n"
+
+
 POOLED_ROWS_BY_SAMPLE_FROM = 16
 """From this many techniques :func:`_pooled_rows` computes each sample's ``q`` from its contiguous pdfs and then
 transposes once (scaled); below, it transposes first and computes ``q`` on the rows. Measured (one thread, CPU
@@ -252,6 +279,38 @@ if numba is not None:
                 gram[i, j] = t0
                 i += 1
 
+    def _one_pass_gram(count):
+        """The compiled :func:`one_pass_gram_source` of ``count`` rows (inlined into its caller; not cached on its
+        own: its caller's cache holds it)."""
+        namespace: dict = {}
+        exec(compile(one_pass_gram_source(count), f"<one-pass Gram of {count} rows>", "exec"), namespace)
+        return numba.njit(fastmath={"reassoc", "contract"}, error_model="numpy", inline="always")(namespace["gram"])
+
+    _gram_3, _gram_4, _gram_5, _gram_6, _gram_7, _gram_8, _gram_9 = (_one_pass_gram(count) for count in range(3, 10))
+    assert ONE_PASS_GRAM_UP_TO == 9  # the functions above
+
+    @_inlined
+    def _gram_of_rows(rows, gram):  # pragma: no cover - compiled
+        """:func:`_gram_lower`'s ``gram`` of ``rows [R, S]``, in one pass over the samples up to
+        :data:`ONE_PASS_GRAM_UP_TO` rows (R >= 3: N + C + 1)."""
+        count = rows.shape[0]
+        if count == 3:
+            _gram_3(rows, gram)
+        elif count == 4:
+            _gram_4(rows, gram)
+        elif count == 5:
+            _gram_5(rows, gram)
+        elif count == 6:
+            _gram_6(rows, gram)
+        elif count == 7:
+            _gram_7(rows, gram)
+        elif count == 8:
+            _gram_8(rows, gram)
+        elif count == 9:
+            _gram_9(rows, gram)
+        else:
+            _gram_lower(rows, gram)
+
     @_inlined
     def _pooled_rows(pdf, f, g, counts, constants, rows, reciprocal):  # pragma: no cover - compiled
         """Rows ``[W_1..W_N, (f S)_1..(f S)_C, 1]`` ``[N + C + 1, S]`` of the samples of group g of
@@ -331,7 +390,7 @@ if numba is not None:
                     if not pdf[g, s, technique[s]] > zero:
                         for c in range(channels):
                             rows[size + c, s] = zero
-            _gram_lower(rows, gram)
+            _gram_of_rows(rows, gram)
             for i in range(size):
                 for j in range(i + 1):
                     matrix[g, i, j] = gram[i, j]
