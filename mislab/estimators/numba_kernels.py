@@ -1,5 +1,5 @@
-"""Fused per-problem kernels (numba) for the estimator hot path: Eq. 21-22 sums, Alg. 1 (16 problems at a time),
-the heuristics' Eq. 1 estimates (balance, power, maximum, cutoff), and the value checks in one pass.
+"""Fused per-problem kernels (numba) for the estimator hot path: Eq. 21-22 sums, Alg. 1 (32 to 128 problems side
+by side), the heuristics' Eq. 1 estimates (balance, power, maximum, cutoff), and the value checks in one pass.
 
 The eager torch code makes one pass over memory per operation (``q = p . n``, ``1/q``, ``W = S p``,
 two batched matrix products); these kernels read each problem's ``pdf [K*M, N]`` and ``f [K*M, C]``
