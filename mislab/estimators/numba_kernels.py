@@ -279,37 +279,23 @@ if numba is not None:
                 gram[i, j] = t0
                 i += 1
 
-    def _one_pass_gram(count):
-        """The compiled :func:`one_pass_gram_source` of ``count`` rows (inlined into its caller; not cached on its
-        own: its caller's cache holds it)."""
-        namespace: dict = {}
-        exec(compile(one_pass_gram_source(count), f"<one-pass Gram of {count} rows>", "exec"), namespace)
-        return numba.njit(fastmath={"reassoc", "contract"}, error_model="numpy", inline="always")(namespace["gram"])
+    def _gram_of_rows_compiled():
+        """``gram_of_rows(rows, gram)``: :func:`_gram_lower`'s ``gram`` of ``rows [R, S]``, by the compiled
+        :func:`one_pass_gram_source` of R rows for 3 <= R <= :data:`ONE_PASS_GRAM_UP_TO` (N + C + 1 >= 3), else by
+        :func:`_gram_lower`; every function inlined into its caller (not cached on their own: the caller's cache
+        holds them)."""
+        compile_inlined = numba.njit(fastmath={"reassoc", "contract"}, error_model="numpy", inline="always")
+        namespace: dict = {"gram_lower": _gram_lower}
+        lines = ["def gram_of_rows(rows, gram):", "    count = rows.shape[0]"]
+        for count in range(3, ONE_PASS_GRAM_UP_TO + 1):
+            exec(compile(one_pass_gram_source(count), f"<one-pass Gram of {count} rows>", "exec"), namespace)
+            namespace[f"gram_{count}"] = compile_inlined(namespace.pop("gram"))
+            lines += [f"    {'if' if count == 3 else 'elif'} count == {count}:", f"        gram_{count}(rows, gram)"]
+        lines += ["    else:", "        gram_lower(rows, gram)"]
+        exec(compile("\n".join(lines) + "\n", "<Gram of rows>", "exec"), namespace)
+        return compile_inlined(namespace["gram_of_rows"])
 
-    _gram_3, _gram_4, _gram_5, _gram_6, _gram_7, _gram_8, _gram_9 = (_one_pass_gram(count) for count in range(3, 10))
-    assert ONE_PASS_GRAM_UP_TO == 9  # the functions above
-
-    @_inlined
-    def _gram_of_rows(rows, gram):  # pragma: no cover - compiled
-        """:func:`_gram_lower`'s ``gram`` of ``rows [R, S]``, in one pass over the samples up to
-        :data:`ONE_PASS_GRAM_UP_TO` rows (R >= 3: N + C + 1)."""
-        count = rows.shape[0]
-        if count == 3:
-            _gram_3(rows, gram)
-        elif count == 4:
-            _gram_4(rows, gram)
-        elif count == 5:
-            _gram_5(rows, gram)
-        elif count == 6:
-            _gram_6(rows, gram)
-        elif count == 7:
-            _gram_7(rows, gram)
-        elif count == 8:
-            _gram_8(rows, gram)
-        elif count == 9:
-            _gram_9(rows, gram)
-        else:
-            _gram_lower(rows, gram)
+    _gram_of_rows = _gram_of_rows_compiled()
 
     @_inlined
     def _pooled_rows(pdf, f, g, counts, constants, rows, reciprocal):  # pragma: no cover - compiled
