@@ -238,7 +238,7 @@ def piece_plan(starts: Sequence[int], block: int, total: int, workers: int,
     order: the order in which the threads take the pieces: the whole blocks in order, then the parts, largest
         first (ties in item order). The threads' last pieces are then at most ~1/(4 workers) of a block, so
         they finish within about that of each other: cutting the last blocks in ``workers`` equal parts left
-        1.25 ms between the two threads' ends (median, 2 workers, staircase-2 at 16384 pixels, ~40 ms
+        1.05-1.25 ms between the two threads' ends (median, 2 workers, staircase-2 at 16384 pixels, ~40 ms
         renders) and this cut 0.3-0.4 ms, for 4 more kernel calls of ~0.1 ms each.
     """
     pieces = [(slice(start, min(start + block, total)), number, 0) for number, start in enumerate(starts)]

@@ -188,7 +188,8 @@ def test_progressive_kernel_gives_the_same_numbers_for_any_lane_count(dtype, cas
     """Each lane is its own problem: the estimates (whole and streamed in chunks, with the state after) are the
     same numbers with 32, 64 and 128 lanes (:func:`numba_kernels.progressive_lanes` picks one by the shape),
     over full and padded blocks; and the pick is 512 bytes of lanes for small problems, 32 for large ones."""
-    assert numba_kernels.progressive_lanes(10, 2, 2, 3, 4) == 128 and numba_kernels.progressive_lanes(10, 2, 2, 3, 8) == 64
+    assert numba_kernels.progressive_lanes(10, 2, 2, 3, 4) == 128
+    assert numba_kernels.progressive_lanes(10, 2, 2, 3, 8) == 64
     assert numba_kernels.progressive_lanes(16, 16, 16, 1, 4) == numba_kernels.LANES
     f, pdf = samples(dtype, batch=(2 * 128 + 37,), iterations=12, techniques=3, channels=3, case=case, seed=11)
     counts = (1, 1, 1)
