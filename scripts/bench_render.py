@@ -257,7 +257,7 @@ def main(argv=None) -> int:
     speedups = [r["speedup_2_over_1_end_to_end_samples_per_s"] for r in rounds]
     over_run["rounds_with_speedup_at_least_1.8"] = sum(value >= 1.8 for value in speedups)
     # the machine's own: rounds in which the trivially parallel control itself reached 1.8 (on the shared 2-core VM
-    # 46 of 85 rounds did, in runs of 2026-12-16/17: the end-to-end count cannot be reliably higher than this one)
+    # 33 of 70 rounds did in fourteen runs on 2026-12-17 05:38-05:58 UTC: the end-to-end count can hardly be higher)
     over_run["rounds_with_control_speedup_at_least_1.8"] = sum(r["control_speedup_2_over_1"] >= 1.8 for r in rounds)
     summary["over_the_run"] = over_run
     stage_keys = list(rounds[0]["ns_per_sample_1"])
